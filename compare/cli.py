@@ -26,6 +26,179 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 # ---- subcommands (each owned by its package's issue; keep them thin) --------------------
 
+def _add_coarse_grain(sub) -> None:
+    p = sub.add_parser("coarse-grain", help="DEM trajectory -> FlowField (source=dem) on a PIV or bed grid")
+    p.add_argument("trajectory", help="trajectory .nc written by `granflow dem run`")
+    p.add_argument("-o", "--output", required=True, help="FlowField .nc to write (atomically)")
+    p.add_argument("--like", metavar="PIV.nc", help="use this FlowField's grid (default: a grid over the bed)")
+    p.add_argument("--width", type=float, metavar="M", help="kernel width (m); default the mean grain diameter")
+    p.add_argument("--cutoff", type=float, default=3.0, help="kernel truncation in widths (default 3)")
+    p.add_argument("--dx", type=float, metavar="M", help="node spacing (m) of the bed grid (without --like)")
+    p.add_argument("--frames", metavar="START:STOP[:STEP]", help="trajectory frames to coarse-grain (default all)")
+    p.add_argument("--local-density", action="store_true", help="also write the local density rho (kg m-2)")
+    p.add_argument("--normalise", choices=("rho_bar", "local"), default="rho_bar",
+                   help="divide momentum by the bed's mean density (default, the paper) or the local one")
+    _common(p)
+    p.set_defaults(func=_run_coarse_grain)
+
+
+def _run_coarse_grain(args) -> int:
+    from compare.field import open_flowfield, write_flowfield
+    from dem.coarse_grain import coarse_grain
+    from dem.trajectory import open_trajectory
+
+    frames = None
+    if args.frames:
+        try:
+            frames = slice(*[int(s) if s else None for s in args.frames.split(":")])
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"--frames {args.frames!r}: write START:STOP[:STEP] with integers, e.g. 0:100:2") from exc
+    traj = open_trajectory(args.trajectory)
+    like = open_flowfield(args.like) if args.like else None
+    ff = coarse_grain(traj, like=like, width=args.width, cutoff=args.cutoff, frames=frames, dx=args.dx,
+                      local_density=args.local_density, normalise=args.normalise, progress=show_progress(args))
+    ff.attrs["input"] = str(args.trajectory)
+    write_flowfield(ff, args.output)
+    logging.getLogger("granflow").info("wrote %s (%d frames)", args.output, ff.sizes["time"])
+    return 0
+
+
+def _add_compare(sub) -> None:
+    p = sub.add_parser("compare", help="FlowFields -> steady state, fits, verdicts: DIR/report.html, fits.nc, summary.json")
+    p.add_argument("fields", nargs="+", help="FlowField .nc files; the first is the reference (e.g. the experiment)")
+    p.add_argument("-o", "--output", required=True, metavar="DIR", help="report directory")
+    p.add_argument("--label", action="append", help="label of each input, in order (default: file stems)")
+    p.add_argument("--pdf", action="store_true", help="also write a deterministic DIR/report.pdf")
+    p.add_argument("--grain-mass", type=float, metavar="KG",
+                   help="grain mass (kg) for the inertial number (default: the field's, else 1e-4 kg)")
+    p.add_argument("--v-fraction", type=float, default=0.15, help="speed threshold as a fraction of v0 (default 0.15)")
+    p.add_argument("--any-grid", action="store_true",
+                   help="allow fields on different grids (compares curves against r/R only)")
+    _common(p)
+    p.set_defaults(func=_run_compare)
+
+
+def _run_compare(args) -> int:
+    from pathlib import Path
+
+    from compare.field import open_flowfield
+    from compare.report import write_report
+
+    labels = args.label or [Path(f).stem for f in args.fields]
+    if len(labels) != len(args.fields):
+        raise ValueError(f"{len(labels)} --label for {len(args.fields)} inputs: give one per input, in order.")
+    fields = [open_flowfield(f) for f in args.fields]
+    out = write_report(fields, args.output, labels=labels, pdf=args.pdf, grain_mass=args.grain_mass,
+                       require_same_grid=not args.any_grid, steady_kwargs={"v_fraction": args.v_fraction},
+                       progress=show_progress(args))
+    logging.getLogger("granflow").info("wrote %s", out)
+    return 0
+
+
+def _add_render(sub) -> None:
+    p = sub.add_parser("render", help="render a synthetic photoelastic video folder from a trajectory or a built-in scene",
+                       description="Render frames (16-bit TIFF by default) plus granflow.json and truth.nc into FOLDER "
+                                   "from a DEM trajectory .nc or a built-in scene (demo-scene, demo-ogive).")
+    p.add_argument("state", metavar="STATE_OR_SCENE", help="trajectory .nc file, or a built-in scene name")
+    p.add_argument("-o", "--output", required=True, metavar="FOLDER", help="video folder to write")
+    p.add_argument("--frames", type=int, default=None, metavar="N", help="render the first N frames (default: all; "
+                   "scenes: 40)")
+    p.add_argument("--bit-depth", type=int, default=16, choices=(8, 12, 16), help="bits per pixel (default 16)")
+    p.add_argument("--format", default="tif", choices=("tif", "png"), help="frame file format (default tif)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the scene and the sensor noise (default 0)")
+    p.add_argument("--fps", type=float, default=None, help="camera frame rate in Hz (default: the trajectory's "
+                   "frame spacing; scenes: 2333)")
+    p.add_argument("--exposure", type=float, default=None, metavar="S", help="exposure time in s for motion blur "
+                   "(default: none)")
+    p.add_argument("--resume", action="store_true", help="keep frames already in FOLDER, render the rest")
+    _common(p)
+    p.set_defaults(func=_run_render)
+
+
+def _run_render(args) -> int:
+    from pathlib import Path
+
+    import numpy as np
+
+    from synthetic_data.camera import Camera
+    from synthetic_data.scenes import SCENES, scene_trajectory
+    from synthetic_data.video import render_trajectory
+
+    if args.state in SCENES:
+        camera = Camera(fps=args.fps or 2333.0)
+        traj = scene_trajectory(args.state, n_frames=args.frames or 40, seed=args.seed, camera=camera)
+    else:
+        from dem.trajectory import open_trajectory
+
+        path = Path(args.state)
+        if not path.exists():
+            raise FileNotFoundError(f"{path}: no such trajectory file, and not a built-in scene ({sorted(SCENES)}).")
+        traj = open_trajectory(path)
+        t = np.asarray(traj["time"].values, float)
+        fps = args.fps or (1.0 / float(t[1] - t[0]) if t.size > 1 else 2333.0)
+        camera = Camera(fps=fps)
+    out = render_trajectory(traj, camera, args.output, frames=args.frames, progress=show_progress(args),
+                            bit_depth=args.bit_depth, fmt=args.format, seed=args.seed, exposure=args.exposure,
+                            resume=args.resume)
+    logging.getLogger("granflow.render").info("wrote %s", out)
+    return 0
+
+
+def _add_piv(sub) -> None:
+    p = sub.add_parser("piv", help="PIV of a frame folder / multi-page TIFF / video into a FlowField .nc",
+                       description="Correlate frame pairs (k, k+1) into a FlowField (source=piv). Calibration "
+                                   "comes from the granflow.json sidecar; the options below override it.")
+    p.add_argument("input", help="folder of frames, multi-page TIFF, video (AVI/MP4) or camera file")
+    p.add_argument("-o", "--output", required=True, help="FlowField file to write (.nc)")
+    p.add_argument("--fps", type=float, help="camera frame rate (Hz)")
+    p.add_argument("--m-per-px", type=float, help="calibration (metres per pixel)")
+    p.add_argument("--origin-px", type=float, nargs=2, metavar=("COL", "ROW"),
+                   help="pixel column and row of x = z = 0 (impact point on the free surface)")
+    p.add_argument("--windows", default="64,32,16", help="window sizes of the passes (px), e.g. 64,32,16")
+    p.add_argument("--overlap", type=float, default=0.5, help="window overlap (0..1)")
+    p.add_argument("--mask", help="static mask: image (nonzero = masked) or JSON polygon of (x, z) in metres")
+    p.add_argument("--intruder-radius", type=float, metavar="M", help="intruder radius (m): track and mask it")
+    p.add_argument("--roi", choices=["intruder"], help="correlate only the paper's box about the intruder")
+    p.add_argument("--workers", type=int, default=1, help="processes correlating pairs")
+    p.add_argument("--try", dest="try_pair", type=int, metavar="K",
+                   help="process pair K alone and write diagnostic PNGs into OUTPUT's stem + '_try<K>/'")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in OUTPUT")
+    p.add_argument("--skip-bad-frames", action="store_true",
+                   help="flag pairs using unreadable frames invalid and go on (default: stop)")
+    p.add_argument("--all-frames", action="store_true", help="also process pairs before impact and after rest")
+    _common(p)
+    p.set_defaults(func=_run_piv)
+
+
+def _run_piv(args) -> int:
+    from pathlib import Path
+
+    from piv.run import run_piv, try_pair
+    from piv.settings import PIVSettings
+
+    try:
+        windows = tuple(int(w) for w in str(args.windows).split(","))
+    except ValueError:
+        raise ValueError(f"--windows {args.windows!r}: give comma-separated whole pixels, e.g. 64,32,16.") from None
+    settings = PIVSettings(windows=windows, overlap=args.overlap,
+                           iterations=(1,) * (len(windows) - 1) + (2,))
+    common = dict(settings=settings, fps=args.fps, m_per_px=args.m_per_px, origin_px=args.origin_px,
+                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi)
+    out = Path(args.output)
+    if args.try_pair is not None:
+        folder = out.with_name(f"{out.stem}_try{args.try_pair}")
+        summary = try_pair(args.input, args.try_pair, folder, **common)
+        print(f"pair {summary['pair']}: {summary['ok']} ok, {summary['replaced']} replaced, {summary['masked']} "
+              f"masked, {summary['outside']} outside; {summary['n_correlated']} windows in {summary['seconds']:.2f} s")
+        for f in summary["files"]:
+            print(f)
+        return 0
+    path = run_piv(args.input, out, workers=args.workers, resume=args.resume, progress=show_progress(args),
+                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, **common)
+    logging.getLogger("granflow.piv").info("wrote %s", path)
+    return 0
+
+
 # @@SUBCOMMANDS@@
 
 

@@ -1,0 +1,196 @@
+"""Kinematics of the steady field: strain rate, shear rate, divergence, vorticity (PHYSICS.md 4).
+
+``D = (grad A + grad A^T) / 2`` with eigenvalues ``d1 >= d2``; the shear rate is
+``gamma_dot / v = (d1 - d2) / 2`` and the divergence ``tr D``, both in 1/m since ``A`` is
+dimensionless.  Derivatives are second-order central differences that respect invalid (NaN)
+cells: second-order one-sided where one neighbour is missing, NaN where no stencil exists.
+"""
+
+from __future__ import annotations
+
+import logging
+
+import numpy as np
+import xarray as xr
+from numba import njit
+
+__all__ = ["gradient", "strain_rate", "kinematics", "inertial_number"]
+
+log = logging.getLogger(__name__)
+
+
+@njit(cache=True)
+def _derivative_1d(f, h, out):
+    """d f / d s along the last axis of a 2D array, NaN-aware, second order."""
+    n0, n1 = f.shape
+    for i in range(n0):
+        for j in range(n1):
+            c = f[i, j]
+            if not np.isfinite(c):
+                out[i, j] = np.nan
+                continue
+            lft = f[i, j - 1] if j >= 1 else np.nan
+            rgt = f[i, j + 1] if j + 1 < n1 else np.nan
+            if np.isfinite(lft) and np.isfinite(rgt):
+                out[i, j] = (rgt - lft) / (2.0 * h)
+                continue
+            r2 = f[i, j + 2] if j + 2 < n1 else np.nan
+            l2 = f[i, j - 2] if j >= 2 else np.nan
+            if np.isfinite(rgt) and np.isfinite(r2):
+                out[i, j] = (-3.0 * c + 4.0 * rgt - r2) / (2.0 * h)
+            elif np.isfinite(lft) and np.isfinite(l2):
+                out[i, j] = (3.0 * c - 4.0 * lft + l2) / (2.0 * h)
+            else:
+                out[i, j] = np.nan
+
+
+def gradient(f, *, dx: float) -> tuple[np.ndarray, np.ndarray]:
+    """Derivatives ``(df/dz, df/dx)`` of a node field (units of f per m), NaN-aware.
+
+    Parameters
+    ----------
+    f : array (nz, nx)
+        Values on a square lattice (NaN = invalid).
+    dx : float
+        Node spacing (m).
+    """
+    f = np.ascontiguousarray(f, dtype=np.float64)
+    if f.ndim != 2:
+        raise ValueError(f"gradient needs a 2D (z, x) array, got shape {f.shape}.")
+    if not (np.isfinite(dx) and dx > 0):
+        raise ValueError(f"dx={dx!r} m: give the positive node spacing in metres.")
+    ddx = np.empty_like(f)
+    _derivative_1d(f, float(dx), ddx)
+    tmp = np.empty_like(f.T)
+    _derivative_1d(np.ascontiguousarray(f.T), float(dx), tmp)
+    return tmp.T.copy(), ddx
+
+
+def strain_rate(A_x, A_z, *, dx: float) -> dict:
+    """Strain-rate tensor, shear rate, divergence and vorticity of a 2D field (1/m for dimensionless A).
+
+    Parameters
+    ----------
+    A_x, A_z : arrays (nz, nx)
+        Field components (x rightward, z downward); NaN = invalid.
+    dx : float
+        Node spacing (m).
+
+    Returns
+    -------
+    dict of arrays (nz, nx)
+        ``D_xx, D_xz, D_zz``, ``shear_rate = (d1 - d2) / 2``, ``divergence = tr D`` and
+        ``vorticity = dA_z/dx - dA_x/dz`` (positive clockwise as viewed, since z points down).
+    """
+    A_x = np.asarray(A_x, float)
+    A_z = np.asarray(A_z, float)
+    if A_x.shape != A_z.shape:
+        raise ValueError(f"A_x {A_x.shape} and A_z {A_z.shape} must have the same (z, x) shape.")
+    dAx_dz, dAx_dx = gradient(A_x, dx=dx)
+    dAz_dz, dAz_dx = gradient(A_z, dx=dx)
+    Dxx, Dzz = dAx_dx, dAz_dz
+    Dxz = 0.5 * (dAx_dz + dAz_dx)
+    shear = np.sqrt((0.5 * (Dxx - Dzz)) ** 2 + Dxz**2)  # (d1 - d2) / 2 of the symmetric 2x2 tensor
+    return {"D_xx": Dxx, "D_xz": Dxz, "D_zz": Dzz, "shear_rate": shear,
+            "divergence": Dxx + Dzz, "vorticity": dAz_dx - dAx_dz}
+
+
+def _divergence_noise(err_x, err_z, dx):
+    """Standard deviation (1/m) of the central-difference divergence from independent node errors."""
+    ex = np.asarray(err_x, float) ** 2
+    ez = np.asarray(err_z, float) ** 2
+    var = np.full(ex.shape, np.nan)
+    var[1:-1, 1:-1] = (ex[1:-1, 2:] + ex[1:-1, :-2] + ez[2:, 1:-1] + ez[:-2, 1:-1]) / (4.0 * dx * dx)
+    return np.sqrt(var)
+
+
+def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0.0) -> xr.Dataset:
+    """Strain rate of the steady field ``A`` and a computed verdict on its divergence.
+
+    Parameters
+    ----------
+    steady : xarray.Dataset
+        From :func:`compare.steady.steady_state` (``A_x``, ``A_z``, their errors, ``A_half_*``).
+    front_only : bool
+        Summaries over the front half-space (at and below the centre, ``z_rel >= 0``) outside the
+        intruder only (default True).
+    margin : float
+        Exclude nodes closer than ``(1 + margin) R`` to the centre from the summaries.
+
+    Returns
+    -------
+    xarray.Dataset
+        Maps ``shear_rate``, ``divergence``, ``vorticity``, ``D_xx``, ``D_xz``, ``D_zz`` (1/m),
+        ``divergence_noise`` (1/m, propagated), and attributes ``shear_rms``, ``divergence_rms``,
+        ``divergence_noise_rms`` (max of the propagated and split-half estimates),
+        ``divergence_rms_over_shear_rms``, ``max_shear_rate_over_v`` (1/m),
+        ``divergence_zero_within_noise`` (1 or 0).
+    """
+    dx = float(steady.attrs["grid_spacing"])
+    R = float(steady.attrs["intruder_radius"])
+    k = strain_rate(steady["A_x"].values, steady["A_z"].values, dx=dx)
+    noise = _divergence_noise(steady["A_x_err"].values, steady["A_z_err"].values, dx)
+    X, Z = np.meshgrid(steady["x_rel"].values, steady["z_rel"].values)
+    region = X**2 + Z**2 >= ((1.0 + margin) * R) ** 2
+    if front_only:
+        region &= Z >= 0
+    div = k["divergence"]
+    ok = region & np.isfinite(div) & np.isfinite(k["shear_rate"])
+    nan = float("nan")
+    shear_rms = float(np.sqrt(np.mean(k["shear_rate"][ok] ** 2))) if ok.any() else nan
+    div_rms = float(np.sqrt(np.mean(div[ok] ** 2))) if ok.any() else nan
+    okn = ok & np.isfinite(noise)
+    prop_rms = float(np.sqrt(np.mean(noise[okn] ** 2))) if okn.any() else nan
+    split_rms = nan
+    if "A_half_x" in steady:
+        d0 = strain_rate(steady["A_half_x"].values[0], steady["A_half_z"].values[0], dx=dx)["divergence"]
+        d1 = strain_rate(steady["A_half_x"].values[1], steady["A_half_z"].values[1], dx=dx)["divergence"]
+        oks = ok & np.isfinite(d0) & np.isfinite(d1)
+        if oks.any():
+            # each half has twice the variance of the full mean: sd(full) = rms(d0 - d1) / 2
+            split_rms = float(np.sqrt(np.mean((d0 - d1)[oks] ** 2)) / 2.0)
+    noise_rms = np.nanmax([prop_rms, split_rms]) if np.isfinite([prop_rms, split_rms]).any() else nan
+    ratio = div_rms / shear_rms if shear_rms > 0 else nan
+    # zero within noise: the RMS divergence is no more than twice its noise RMS
+    within = float(div_rms <= 2.0 * noise_rms) if np.isfinite(div_rms) and np.isfinite(noise_rms) else nan
+    max_shear = float(np.max(k["shear_rate"][ok])) if ok.any() else nan
+    d2 = ("z_rel", "x_rel")
+    inv_m = {"units": "m-1"}
+    out = xr.Dataset(
+        {name: (d2, arr, dict(inv_m, long_name=name.replace("_", " ") + " of A")) for name, arr in k.items()},
+        coords={"z_rel": steady["z_rel"], "x_rel": steady["x_rel"]},
+    )
+    out["divergence_noise"] = (d2, noise, dict(inv_m, long_name="standard deviation of the divergence from noise"))
+    out["summary_region"] = (d2, ok, {"long_name": "nodes used in the summaries"})
+    out.attrs.update({
+        "intruder_radius": R, "grid_spacing": dx, "shear_rms": shear_rms, "divergence_rms": div_rms,
+        "divergence_noise_rms_propagated": prop_rms, "divergence_noise_rms_split_half": split_rms,
+        "divergence_noise_rms": noise_rms, "divergence_rms_over_shear_rms": ratio,
+        "max_shear_rate_over_v": max_shear, "divergence_zero_within_noise": within,
+    })
+    return out
+
+
+def inertial_number(shear_rate_over_v, *, grain_mass: float = 1e-4, h0_over_D: float = 5.0):
+    """The paper's inertial number estimate ``I = gamma_dot sqrt(m / P)``.
+
+    With ``P ~ F / D`` and ``F ~ h0 v^2`` the speed cancels: ``I = (gamma_dot / v) sqrt(m / (h0 / D))``.
+
+    Parameters
+    ----------
+    shear_rate_over_v : float or array
+        ``gamma_dot / v`` (1/m), e.g. the maximum of the shear-rate map (paper: ~20 /m).
+    grain_mass : float
+        Mass of one grain (kg); default 1e-4 kg (the paper's 0.1 g).
+    h0_over_D : float
+        Drag constant per intruder diameter (kg/m^2); default 5 (paper, circular noses).
+
+    Returns
+    -------
+    float or array
+        I (dimensionless); the paper's numbers give ~0.09.
+    """
+    if not (grain_mass > 0 and h0_over_D > 0):
+        raise ValueError("grain_mass (kg) and h0_over_D (kg/m^2) must be positive.")
+    return np.asarray(shear_rate_over_v, float) * np.sqrt(grain_mass / h0_over_D) if np.ndim(shear_rate_over_v) \
+        else float(shear_rate_over_v) * float(np.sqrt(grain_mass / h0_over_D))

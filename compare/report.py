@@ -1,0 +1,521 @@
+"""The comparison report: figures, report.html, fits.nc, summary.json (the only module that plots).
+
+``write_report`` takes FlowFields (one experiment and simulations, or several simulations),
+runs :func:`compare.metrics.analyse` on each and :func:`compare.metrics.compare` on all, and
+writes into a directory:
+
+- ``report.html``: self-contained (figures embedded as base64 PNG), readable offline;
+- ``figures/*.png`` (and ``report.pdf`` with ``pdf=True``, deterministic: no creation date);
+- ``fits.nc``: ``a_r, b_r, a_theta, b_theta`` and ``*_err`` on ``(source, r)``, ``r`` in m;
+- ``summary.json``: ``{LABEL: {key: number or null, key_ci: [low, high]}}``;
+- ``comparison.json``: the verdicts.
+
+Colour maps: magnitudes (``A'_rms``, shear rate) use ``cividis``, whose lightness rises
+monotonically so a grey-scale print keeps the ordering.  Signed fields (velocities, ``A``,
+``A'``, divergence) use ``PuOr``, whose two ends differ in lightness (dark purple vs. brown-orange)
+rather than only in hue as ``RdBu`` does, and the maps of ``A`` carry a dashed zero contour so
+the sign survives grey-scale printing (noisy instantaneous maps do not: there it is clutter).
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import io
+import json
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from compare.field import atomic_path
+from compare.metrics import AGREE, DIFFER, PARAMETERS, SUMMARY_KEYS, SUMMARY_UNITS, analyse, compare
+
+__all__ = ["write_report", "write_fits", "write_summary", "FIGURE_NAMES"]
+
+log = logging.getLogger(__name__)
+
+SIGNED_CMAP = "PuOr"
+MAG_CMAP = "cividis"
+FIT_RADII = (1.5, 2.0, 3.0)
+FIGURE_NAMES = ("instantaneous", "steady_A", "fluctuation", "A_prime_rms", "kinematics", "fits", "parameters",
+                "steady_thirds")
+
+
+def _mpl():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": 100, "font.size": 9, "svg.hashsalt": "granflow"})
+    return plt
+
+
+def _safe(label: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+def _signed_map(ax, x, z, f, title, *, R=None, vlim=None, unit="1", zero_contour=False):
+    plt = _mpl()
+    fin = np.isfinite(f)
+    if vlim is None:
+        vlim = float(np.nanpercentile(np.abs(f[fin]), 99)) if fin.any() else 1.0
+        vlim = vlim if vlim > 0 else 1.0
+    m = ax.pcolormesh(x, z, f, cmap=SIGNED_CMAP, vmin=-vlim, vmax=vlim, shading="nearest")
+    if zero_contour and fin.sum() > 4 and np.nanmin(f) < 0 < np.nanmax(f):
+        ax.contour(x, z, np.where(fin, f, np.nan), levels=[0.0], colors="k", linestyles="--", linewidths=0.6)
+    _decorate(ax, title, R)
+    plt.colorbar(m, ax=ax, label=unit, shrink=0.85)
+
+
+def _mag_map(ax, x, z, f, title, *, R=None, unit="1", vmax=None):
+    plt = _mpl()
+    fin = np.isfinite(f)
+    if vmax is None:
+        vmax = float(np.nanpercentile(f[fin], 99)) if fin.any() else 1.0
+    m = ax.pcolormesh(x, z, f, cmap=MAG_CMAP, vmin=0, vmax=vmax if vmax > 0 else 1.0, shading="nearest")
+    _decorate(ax, title, R)
+    plt.colorbar(m, ax=ax, label=unit, shrink=0.85)
+
+
+def _decorate(ax, title, R):
+    ax.set_aspect("equal")
+    if not ax.yaxis_inverted():
+        ax.invert_yaxis()  # z points down
+    ax.set_title(title)
+    if R is not None:
+        import matplotlib.patches as mp
+
+        ax.add_patch(mp.Circle((0, 0), R, fill=False, color="k", lw=0.8))
+
+
+def _box_axes(ax):
+    ax.set_xlabel("x - x0 (m)")
+    ax.set_ylabel("z - z0 (m, down)")
+
+
+def _fig_instantaneous(a, k):
+    plt = _mpl()
+    ds = a.field
+    st = a.steady
+    t = st["time"].values[k]
+    i = int(np.argmin(np.abs(ds["time"].values - t)))
+    v = float(ds["intruder_v"].values[i])
+    R = st.attrs["intruder_radius"]
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    xc, zc = float(ds["intruder_x"].values[i]), float(ds["intruder_z"].values[i])
+    for ax, comp, name in ((axs[0], "u_z", "u_z / v (down +)"), (axs[1], "u_x", "u_x / v (right +)")):
+        _signed_map(ax, ds["x"].values, ds["z"].values, ds[comp].values[i] / v, f"{name}, t = {t * 1e3:.2f} ms",
+                    vlim=1.0)
+        x0, x1 = xc + st["x_rel"].values[[0, -1]]
+        z0, z1 = zc + st["z_rel"].values[[0, -1]]
+        ax.plot([x0, x1, x1, x0, x0], [z0, z0, z1, z1, z0], color="r", lw=1.0, label="co-moving box")
+        import matplotlib.patches as mp
+
+        ax.add_patch(mp.Circle((xc, zc), R, fill=False, color="k", lw=0.8))
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("z (m, down)")
+        ax.legend(loc="lower right", fontsize=7)
+    fig.suptitle(f"{a.label}: instantaneous field (v = {v:.3g} m/s)")
+    return fig
+
+
+def _fig_steady(a):
+    plt = _mpl()
+    st = a.steady
+    R = st.attrs["intruder_radius"]
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
+    for ax, comp, name in ((axs[0], "A_z", "A_z (down +)"), (axs[1], "A_x", "A_x (right +)")):
+        _signed_map(ax, st["x_rel"].values, st["z_rel"].values, st[comp].values, name, R=R, vlim=1.0,
+                    zero_contour=True)
+        _box_axes(ax)
+    fig.suptitle(f"{a.label}: steady field A = <u / v> over {st.attrs['n_selected']} frames")
+    return fig
+
+
+def _fig_fluct(a, k):
+    plt = _mpl()
+    st = a.steady
+    R = st.attrs["intruder_radius"]
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
+    for ax, comp, name in ((axs[0], "Ap_z", "A'_z"), (axs[1], "Ap_x", "A'_x")):
+        _signed_map(ax, st["x_rel"].values, st["z_rel"].values, st[comp].values[k], name, R=R)
+        _box_axes(ax)
+    fig.suptitle(f"{a.label}: fluctuation A' = u / v - A at t = {st['time'].values[k] * 1e3:.2f} ms")
+    return fig
+
+
+def _fig_rms(a):
+    plt = _mpl()
+    st = a.steady
+    R = st.attrs["intruder_radius"]
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    _mag_map(axs[0], st["x_rel"].values, st["z_rel"].values, st["Ap_rms"].values, "A'_rms", R=R)
+    X, Z = np.meshgrid(st["x_rel"].values, st["z_rel"].values)
+    ben = st["beneath"].values
+    if ben.any():
+        axs[0].contour(X, Z, ben.astype(float), levels=[0.5], colors="w", linewidths=1.0)
+    _box_axes(axs[0])
+    t_ms = st["time"].values * 1e3
+    ax = axs[1]
+    ax.plot(t_ms, st["Ap_beneath"].values, "k--", lw=2, label="spatial mean of |A'| beneath")
+    styles = ("-", "-.", ":")
+    for p in range(st.sizes["probe"]):
+        zr = float(st["probe_z_rel"].values[p]) / R
+        ax.plot(t_ms, st["probe_Ap_z"].values[:, p], styles[p % 3], lw=1,
+                label=f"A'_z at z - z0 = {zr:.2g}R")
+    tau = st.attrs["correlation_time_s"]
+    ax.set_xlabel("t (ms)")
+    ax.set_ylabel("A' (1)")
+    ax.set_title("correlation time " + (f"{tau * 1e3:.2f} ms" if np.isfinite(tau) else "not resolved"))
+    ax.axhline(0, color="0.5", lw=0.5)
+    ax.legend(fontsize=7)
+    fig.suptitle(f"{a.label}: fluctuations")
+    return fig
+
+
+def _fig_kin(a):
+    plt = _mpl()
+    kin = a.kinematics
+    R = kin.attrs["intruder_radius"]
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
+    x, z = kin["x_rel"].values, kin["z_rel"].values
+    _mag_map(axs[0], x, z, kin["shear_rate"].values, "shear rate (d1 - d2)/2 of A", R=R, unit="1/m")
+    sh = kin["shear_rate"].values
+    vlim = float(np.nanpercentile(sh[np.isfinite(sh)], 99)) if np.isfinite(sh).any() else 1.0
+    _signed_map(axs[1], x, z, kin["divergence"].values, "divergence tr D of A", R=R, unit="1/m",
+                vlim=vlim if vlim > 0 else 1.0)
+    for ax in axs:
+        _box_axes(ax)
+    w = kin.attrs["divergence_zero_within_noise"]
+    verdict = "zero within noise" if w == 1 else "not zero within noise" if w == 0 else "noise unknown"
+    fig.suptitle(f"{a.label}: rms div / rms shear = {kin.attrs['divergence_rms_over_shear_rms']:.3g}; "
+                 f"divergence {verdict} (rms {kin.attrs['divergence_rms']:.3g} vs noise "
+                 f"{kin.attrs['divergence_noise_rms']:.3g} 1/m)")
+    return fig
+
+
+def _fig_fits(a):
+    plt = _mpl()
+    dec = a.decomposition
+    th = dec["theta"].values
+    fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    styles = ("-", "--", ":")
+    for n, q in enumerate(FIT_RADII):
+        k = int(np.argmin(np.abs(dec["r_over_R"].values - q)))
+        qq = float(dec["r_over_R"].values[k])
+        for ax, data, pa, pb, fn in ((axs[0], "f_r", "a_r", "b_r", np.cos), (axs[1], "f_theta", "a_theta", "b_theta", np.sin)):
+            line, = ax.plot(th, dec[data].values[k], styles[n], lw=1.5, label=f"data r = {qq:.2g}R")
+            a_, b_ = float(dec[pa].values[k]), float(dec[pb].values[k])
+            if np.isfinite(a_):
+                bb = b_ if np.isfinite(b_) else 1.0
+                ax.plot(th, a_ * fn(bb * th), styles[n], color="k", lw=0.8,
+                        label=f"fit a = {a_:.2f}, b = {b_:.2f}" if np.isfinite(b_) else f"fit a = {a_:.2f}, b n/a")
+    axs[0].set_ylabel("f_r = cos(theta) - A_r (1)")
+    axs[1].set_ylabel("f_theta = A_theta + sin(theta) (1)")
+    for ax in axs:
+        ax.set_xlabel("theta (rad, counterclockwise from down)")
+        ax.legend(fontsize=7)
+    fig.suptitle(f"{a.label}: fits at r = 1.5R, 2R, 3R")
+    return fig
+
+
+def _param_axes(fig):
+    axs = fig.subplots(2, 2)
+    return axs.ravel()
+
+
+def _plot_params(axs, analyses, *, with_decay=True):
+    markers = ("o", "x", "^", "*", "s", "d")
+    for n, a in enumerate(analyses):
+        dec = a.decomposition
+        q = dec["r_over_R"].values
+        for ax, p in zip(axs, PARAMETERS):
+            ax.errorbar(q, dec[p].values, yerr=dec[p + "_err"].values, fmt=markers[n % 6], ms=4, lw=0.8,
+                        capsize=1.5, label=a.label, fillstyle="none")
+    for ax, p in zip(axs, PARAMETERS):
+        ax.axhline(1.0, color="0.5", lw=0.5)
+        ax.set_xlabel("r / R")
+        ax.set_ylabel(f"{p} (1)")
+    axs[2].legend(fontsize=7, loc="upper right")
+    if not with_decay:
+        return
+    # semi-log insets of 1 - a_r and b_r - 1 with the decay fits
+    for ax, p, sign, key in ((axs[0], "a_r", -1, "ar"), (axs[1], "b_r", 1, "br")):
+        ins = ax.inset_axes([0.5, 0.08, 0.45, 0.42])
+        for n, a in enumerate(analyses):
+            dec = a.decomposition
+            q = dec["r_over_R"].values
+            y = sign * (dec[p].values - 1.0)
+            pos = y > 0
+            ins.semilogy(q[pos], y[pos], markers[n % 6], ms=3, fillstyle="none")
+            xi, C = dec.attrs[f"xi_{key}_over_R"], dec.attrs[f"C_{key}"]
+            if np.isfinite(xi) and np.isfinite(C) and C > 0:
+                ins.semilogy(q, C * np.exp(-(q - 1) / xi), "k-", lw=0.7)
+        ins.set_title("1 - a_r" if p == "a_r" else "b_r - 1", fontsize=7)
+        ins.tick_params(labelsize=6)
+
+
+def _fig_params(analyses, title):
+    plt = _mpl()
+    fig = plt.figure(figsize=(10, 7.5), constrained_layout=True)
+    axs = _param_axes(fig)
+    _plot_params(axs, analyses)
+    fig.suptitle(title)
+    return fig
+
+
+def _fig_thirds(a):
+    plt = _mpl()
+    st = a.steady
+    R = st.attrs["intruder_radius"]
+    j = int(np.argmin(np.abs(st["x_rel"].values)))
+    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    names = ("early (fastest)", "middle", "late (slowest)")
+    for b, name in enumerate(names):
+        lo, hi = st["thirds_v_min"].values[b], st["thirds_v_max"].values[b]
+        ax.plot(st["z_rel"].values / R, st["A_thirds_z"].values[b, :, j], ("-", "--", ":")[b],
+                label=f"{name}: v {lo:.3g}-{hi:.3g} m/s, n = {int(st['thirds_n'].values[b])}")
+    ax.plot(st["z_rel"].values / R, st["A_z"].values[:, j], "k-", lw=0.6, label="all frames")
+    ax.set_xlabel("(z - z0) / R on the axis")
+    ax.set_ylabel("A_z (1)")
+    ax.set_title(f"{a.label}: dynamic steady state, A over thirds of v")
+    ax.legend(fontsize=7)
+    return fig
+
+
+def _png(fig) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return buf.getvalue()
+
+
+def write_fits(analyses, path) -> Path:
+    """``fits.nc``: the four parameters and standard errors on ``(source, r)`` (r in m), atomically."""
+    R = [float(a.decomposition.attrs["intruder_radius"]) for a in analyses]
+    q = analyses[0].decomposition["r_over_R"].values
+    data = {}
+    for p in PARAMETERS:
+        for suf, ln in (("", p), ("_err", f"standard error of {p}")):
+            data[p + suf] = (("source", "r"), np.stack([a.decomposition[p + suf].values for a in analyses]),
+                             {"units": "1", "long_name": ln})
+    data["r_m"] = (("source", "r"), np.outer(R, q), {"units": "m", "long_name": "radius of each source's fit"})
+    data["source_intruder_radius"] = ("source", np.array(R), {"units": "m", "long_name": "intruder radius"})
+    for key, pre in (("xi_ar_over_R", "xi_ar"), ("xi_br_over_R", "xi_br")):
+        for name, ln in ((key, f"decay length {pre}"), (pre + "_ci_low", f"{pre} 95 % interval, low"),
+                         (pre + "_ci_high", f"{pre} 95 % interval, high")):
+            data[name] = ("source", np.array([float(a.decomposition.attrs[name]) for a in analyses]),
+                          {"units": "R", "long_name": ln})
+    ds = xr.Dataset(
+        data,
+        coords={"source": ("source", np.array([a.label for a in analyses], dtype=object),
+                           {"long_name": "input label"}),
+                "r": ("r", q * R[0], {"units": "m", "long_name": "distance from the intruder centre"}),
+                "r_over_R": ("r", q, {"units": "1"})},
+        attrs={"intruder_radius": R[0], "intruder_radius_units": "m", "Conventions": "CF-1.10",
+               "title": "granflow decomposition fits",
+               "note": "fits per radius of f_r = a_r cos(b_r theta), f_theta = a_theta sin(b_theta theta); "
+                       + ("all sources share intruder_radius" if np.allclose(R, R[0]) else
+                          "sources have different radii: r is for the first source, r_m gives each one's")},
+    )
+    enc = {v: {"_FillValue": np.nan} for v in ds.data_vars}
+    with atomic_path(path) as tmp:
+        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", encoding=enc)
+    return Path(path)
+
+
+def write_summary(analyses, path) -> Path:
+    """``summary.json``: ``{LABEL: {key: number or null, key_ci: [low, high]}}``, atomically."""
+    out = {a.label: {k: a.summary.get(k) for k in SUMMARY_KEYS} for a in analyses}
+    for a in analyses:
+        for k in SUMMARY_KEYS:
+            if a.summary.get(k + "_ci") is not None:
+                out[a.label][k + "_ci"] = a.summary[k + "_ci"]
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(out, indent=2, allow_nan=False))
+    return Path(path)
+
+
+def _json_clean(o):
+    if isinstance(o, dict):
+        return {k: _json_clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_json_clean(v) for v in o]
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    if isinstance(o, np.integer):
+        return int(o)
+    return o
+
+
+def _fmt(v, ci=None):
+    if v is None:
+        return "<em>not computed</em>"
+    s = f"{v:.4g}"
+    if ci and None not in ci:
+        s += f" [{ci[0]:.3g}, {ci[1]:.3g}]"
+    return s
+
+
+def _html(analyses, comp, figures, *, title):
+    e = html.escape
+    parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(title)}</title>",
+             "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
+             "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #999;padding:2px 6px;"
+             "font-size:90%}img{max-width:100%;display:block;margin:0.5em 0}.differ{font-weight:bold}"
+             "</style></head><body>", f"<h1>{e(title)}</h1>",
+             f"<p>Inputs: {', '.join(e(a.label) + ' (' + e(str(a.field.attrs.get('source', '?'))) + ')' for a in analyses)}."
+             f" Reference for differences: <b>{e(comp['reference'])}</b>.</p>"]
+    parts.append("<h2>Summary</h2><table><tr><th>quantity (unit)</th>" +
+                 "".join(f"<th>{e(a.label)}</th>" for a in analyses) + "<th>verdict vs reference</th></tr>")
+    for key in SUMMARY_KEYS:
+        rows = comp["scalars"][key]
+        verdicts = "; ".join(f"{e(r['label'])}: {e(r['verdict'])}" for r in rows if r["verdict"] != "reference")
+        parts.append(f"<tr><td>{e(key)} ({e(SUMMARY_UNITS[key])})</td>" +
+                     "".join(f"<td>{_fmt(r['value'], r['ci'])}</td>" for r in rows) + f"<td>{verdicts}</td></tr>")
+    parts.append("</table><p>Brackets: 95 % confidence intervals. A verdict needs an uncertainty on both sides; "
+                 "otherwise it reads 'not judged'.</p>")
+    if len(analyses) > 1:
+        parts.append("<h2>Fit parameters against r/R</h2><table><tr><th>parameter</th><th>source</th>"
+                     "<th>chi2 / dof</th><th>p</th><th>max |difference|</th><th>verdict</th></tr>")
+        for p, rows in comp["curve_verdicts"].items():
+            for r in rows:
+                chi = f"{r['chi2']:.3g} / {r['dof']}" if r["chi2"] is not None else "-"
+                pv = f"{r['p']:.3g}" if r["p"] is not None else "-"
+                md = f"{r.get('max_abs_diff', float('nan')):.3g}" if r["chi2"] is not None else "-"
+                cls = " class='differ'" if r["verdict"] == DIFFER else ""
+                parts.append(f"<tr><td>{p}</td><td>{e(r['label'])}</td><td>{chi}</td><td>{pv}</td><td>{md}</td>"
+                             f"<td{cls}>{e(r['verdict'])}</td></tr>")
+        parts.append("</table><h2>RMS difference of A over the box</h2><table><tr><th>source</th><th>RMS |dA|</th>"
+                     "<th>expected from noise</th><th>verdict</th></tr>")
+        for r in comp["A_rms_difference"]:
+            parts.append(f"<tr><td>{e(r['label'])}</td><td>{_fmt(r['rms'])}</td><td>{_fmt(r['noise_rms'])}</td>"
+                         f"<td>{e(r['verdict'])}</td></tr>")
+        parts.append("</table>")
+    parts.append("<h2>What could not be computed</h2>")
+    anyp = False
+    for a in analyses:
+        if a.problems:
+            anyp = True
+            parts.append(f"<p><b>{e(a.label)}</b></p><ul>" + "".join(f"<li>{e(p)}</li>" for p in a.problems) + "</ul>")
+    if not anyp:
+        parts.append("<p>Everything was computed for every input.</p>")
+    parts.append("<h2>Steady-state test</h2><table><tr><th>source</th><th>pair of thirds (by v)</th>"
+                 "<th>RMS |A_i - A_j|</th><th>expected from noise</th></tr>")
+    for a in analyses:
+        st = a.steady
+        for p, name in enumerate(st["pair"].values):
+            parts.append(f"<tr><td>{e(a.label)}</td><td>{e(str(name))}</td>"
+                         f"<td>{_fmt(_json_clean(float(st['thirds_rms_diff'].values[p])))}</td>"
+                         f"<td>{_fmt(_json_clean(float(st['thirds_noise_rms'].values[p])))}</td></tr>")
+    parts.append("</table><h2>Figures</h2>")
+    for name, caption, png in figures:
+        b64 = base64.b64encode(png).decode("ascii")
+        parts.append(f"<figure><img class='fig' alt='{e(name)}' src='data:image/png;base64,{b64}'>"
+                     f"<figcaption>{e(caption)}</figcaption></figure>")
+    parts.append("<p id='selfcheck'>figures: checking...</p><script>window.addEventListener('load',function(){"
+                 "var im=document.querySelectorAll('img.fig'),ok=0;for(var i=0;i<im.length;i++)"
+                 "{if(im[i].complete&&im[i].naturalWidth>0)ok++;}var p=document.getElementById('selfcheck');"
+                 "p.textContent='figures loaded: '+ok+' of '+im.length;p.setAttribute('data-loaded',ok);"
+                 "p.setAttribute('data-total',im.length);});</script></body></html>")
+    return "".join(parts)
+
+
+def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=None,
+                 require_same_grid: bool = True, steady_kwargs=None, progress: bool = False) -> Path:
+    """Analyse and compare FlowFields and write the report directory.
+
+    Parameters
+    ----------
+    fields : list of xarray.Dataset
+        FlowFields (the first is the reference, e.g. the experiment).
+    out_dir : path
+        Output directory (created).
+    labels : list of str
+        One per field (default ``field0``, ``field1``...; the CLI passes the file stems).
+    pdf : bool
+        Also write ``report.pdf`` (deterministic: no creation date in its metadata).
+    grain_mass : float, optional
+        Grain mass (kg) for the inertial number (default per field, see :func:`compare.metrics.analyse`).
+    require_same_grid : bool
+        Fields must share one grid (checked); False compares curves against r/R only.
+    steady_kwargs : dict, optional
+        Options of :func:`compare.steady.steady_state`.
+
+    Returns
+    -------
+    Path
+        ``out_dir / "report.html"``.
+    """
+    fields = list(fields)
+    if not fields:
+        raise ValueError("write_report needs at least one FlowField.")
+    labels = list(labels) if labels is not None else [f"field{k}" for k in range(len(fields))]
+    if len(labels) != len(fields):
+        raise ValueError(f"{len(labels)} labels for {len(fields)} fields: give one --label per input.")
+    if len(set(labels)) != len(labels):
+        raise ValueError(f"labels {labels} are not unique; give each input its own --label.")
+    out_dir = Path(out_dir)
+    (out_dir / "figures").mkdir(parents=True, exist_ok=True)
+    if require_same_grid and len(fields) > 1:  # fail before the slow part
+        from compare.field import check_same_grid
+
+        for lab, ds in zip(labels[1:], fields[1:]):
+            check_same_grid(fields[0], ds, names=(labels[0], lab))
+    it = zip(labels, fields)
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(list(it), desc="analyse", unit="field")
+    analyses = [analyse(ds, label=lab, grain_mass=grain_mass, steady_kwargs=steady_kwargs) for lab, ds in it]
+    comp = compare(analyses, require_same_grid=require_same_grid)
+    plt = _mpl()
+    figs = []
+    for a in analyses:
+        k = a.steady.sizes["time"] // 2
+        lab = _safe(a.label)
+        figs += [
+            (f"{lab}_instantaneous", f"{a.label}: instantaneous u_z/v and u_x/v with the co-moving box",
+             _fig_instantaneous(a, k)),
+            (f"{lab}_steady_A", f"{a.label}: the steady field A", _fig_steady(a)),
+            (f"{lab}_fluctuation", f"{a.label}: A' at one frame", _fig_fluct(a, k)),
+            (f"{lab}_A_prime_rms", f"{a.label}: A'_rms map (white: region beneath) and time series", _fig_rms(a)),
+            (f"{lab}_kinematics", f"{a.label}: shear rate and divergence of A", _fig_kin(a)),
+            (f"{lab}_fits", f"{a.label}: data and fits at r = 1.5R, 2R, 3R", _fig_fits(a)),
+            (f"{lab}_parameters", f"{a.label}: a_r, b_r, a_theta, b_theta against r/R",
+             _fig_params([a], f"{a.label}: fit parameters (insets: semi-log 1 - a_r and b_r - 1 with decay fits)")),
+            (f"{lab}_steady_thirds", f"{a.label}: A_z on the axis over thirds of the speed range", _fig_thirds(a)),
+        ]
+    if len(analyses) > 1:
+        figs.append(("overlay_parameters", "All inputs: fit parameters against r/R",
+                     _fig_params(analyses, "fit parameters: " + " vs ".join(a.label for a in analyses))))
+    figures = []
+    for name, caption, fig in figs:
+        png = _png(fig)
+        with atomic_path(out_dir / "figures" / f"{name}.png") as tmp:
+            tmp.write_bytes(png)
+        figures.append((name, caption, png))
+    if pdf:
+        from matplotlib.backends.backend_pdf import PdfPages
+
+        with atomic_path(out_dir / "report.pdf") as tmp:
+            with PdfPages(tmp, metadata={"CreationDate": None, "ModDate": None, "Producer": "granflow",
+                                         "Creator": "granflow compare"}) as pp:
+                for _, _, fig in figs:
+                    pp.savefig(fig)
+    for _, _, fig in figs:
+        plt.close(fig)
+    write_fits(analyses, out_dir / "fits.nc")
+    write_summary(analyses, out_dir / "summary.json")
+    cj = {k: v for k, v in comp.items() if k != "curves"}
+    cj["problems"] = {a.label: a.problems for a in analyses}
+    with atomic_path(out_dir / "comparison.json") as tmp:
+        tmp.write_text(json.dumps(_json_clean(cj), indent=2, allow_nan=False))
+    page = _html(analyses, comp, figures, title="granflow comparison: " + ", ".join(labels))
+    with atomic_path(out_dir / "report.html") as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    log.info("wrote %s", out_dir / "report.html")
+    return out_dir / "report.html"

@@ -1,0 +1,316 @@
+"""Coarse-graining: DEM trajectories to a FlowField on a given grid (PHYSICS.md section 3).
+
+The momentum density ``p(x, t) = sum_i m_i v_i phi(x - r_i)`` uses a normalized 2D Gaussian
+``phi`` of standard deviation ``width`` truncated at ``cutoff * width`` and renormalised so that
+the truncated kernel integrates to one.  The field compared with PIV is ``u = p / rho_bar``
+with ``rho_bar`` the *average* areal density of the settled bed (the paper: the local density
+vanishes at the free surface and near the intruder).  The nodes are those of a
+:class:`compare.field.Grid`, by default the grid of a PIV FlowField (``like=``), so the two
+fields align without interpolation.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+
+import numpy as np
+import xarray as xr
+from numba import njit
+
+from compare.field import (
+    FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FlowFieldError, Grid, config_hash, make_flowfield,
+)
+
+from dem.trajectory import KIND_GRAIN, validate_trajectory
+
+__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame"]
+
+log = logging.getLogger(__name__)
+
+CG_ATTRIBUTE_UNITS = {"grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)", "rho_bar": "kg m-2",
+                      "penetration_depth_m": "m", "thickness": "m"}
+
+
+def kernel_normalisation(width: float, cutoff: float) -> float:
+    """Prefactor (1/m^2) of the truncated Gaussian so that its integral over the disc is 1.
+
+    ``phi(r) = C exp(-r^2 / (2 w^2))`` for ``r <= cutoff w``; the integral of the untruncated
+    Gaussian is ``2 pi w^2``, the truncated one ``2 pi w^2 (1 - exp(-cutoff^2 / 2))``.
+    """
+    return 1.0 / (2.0 * np.pi * width**2 * (1.0 - np.exp(-0.5 * cutoff**2)))
+
+
+@njit(cache=True)
+def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, pz, count):
+    """Add every particle's mass and momentum to the nodes within its cutoff (in place)."""
+    rc = cutoff * width
+    rc2 = rc * rc
+    inv2w2 = 0.5 / (width * width)
+    for k in range(x.size):
+        xk = x[k]
+        zk = z[k]
+        if not (np.isfinite(xk) and np.isfinite(zk)):
+            continue
+        j0 = max(0, int(np.ceil((xk - rc - x0) / dx)))
+        j1 = min(nx - 1, int(np.floor((xk + rc - x0) / dx)))
+        i0 = max(0, int(np.ceil((zk - rc - z0) / dx)))
+        i1 = min(nz - 1, int(np.floor((zk + rc - z0) / dx)))
+        mk = m[k]
+        mvx = mk * vx[k]
+        mvz = mk * vz[k]
+        for i in range(i0, i1 + 1):
+            dz = z0 + i * dx - zk
+            dz2 = dz * dz
+            if dz2 > rc2:
+                continue
+            for j in range(j0, j1 + 1):
+                ddx = x0 + j * dx - xk
+                d2 = ddx * ddx + dz2
+                if d2 > rc2:
+                    continue
+                w = norm * np.exp(-d2 * inv2w2)
+                rho[i, j] += mk * w
+                px[i, j] += mvx * w
+                pz[i, j] += mvz * w
+                count[i, j] += 1
+
+
+def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: float = 3.0):
+    """Mass and momentum densities of one frame on the nodes of ``grid``.
+
+    Parameters
+    ----------
+    x, z : arrays (n,)
+        Particle centres (m), z downward.
+    v_x, v_z : arrays (n,)
+        Particle velocities (m/s).
+    mass : array (n,)
+        Particle masses (kg).
+    grid : Grid
+        Nodes (m).
+    width : float
+        Kernel standard deviation (m).
+    cutoff : float
+        Truncation radius in units of ``width``.
+
+    Returns
+    -------
+    rho : array (nz, nx)
+        Areal mass density (kg/m^2).
+    p_x, p_z : arrays (nz, nx)
+        Areal momentum density (kg/(m s)).
+    count : int array (nz, nx)
+        Number of particles within the cutoff of each node.
+    """
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"width={width!r} m: the kernel width must be a positive length (m).")
+    if not (np.isfinite(cutoff) and cutoff > 0):
+        raise ValueError(f"cutoff={cutoff!r}: give the truncation radius in kernel widths, e.g. 3.")
+    arrs = [np.ascontiguousarray(a, dtype=np.float64) for a in (x, z, v_x, v_z, mass)]
+    n = arrs[0].size
+    if any(a.shape != (n,) for a in arrs):
+        raise ValueError("x, z, v_x, v_z and mass must be 1D arrays of the same length (one entry per particle).")
+    rho = np.zeros(grid.shape)
+    px = np.zeros(grid.shape)
+    pz = np.zeros(grid.shape)
+    count = np.zeros(grid.shape, np.int32)
+    _deposit(*arrs, grid.x0, grid.z0, grid.dx, grid.nz, grid.nx, float(width), float(cutoff),
+             kernel_normalisation(width, cutoff), rho, px, pz, count)
+    return rho, px, pz, count
+
+
+def _mean_diameter(traj) -> float:
+    grains = np.asarray(traj["kind"].values) == KIND_GRAIN
+    if not grains.any():
+        raise FlowFieldError("trajectory has no grains (kind == 0): nothing to coarse-grain.")
+    return float(2.0 * np.mean(np.asarray(traj["radius"].values)[grains]))
+
+
+def bed_grid(traj, *, dx: float | None = None) -> Grid:
+    """A grid covering the bed (walls to walls, one intruder diameter above z = 0 to the floor).
+
+    ``dx`` (m) defaults to the mean grain diameter, the PIV grid size of the paper.
+    """
+    d = _mean_diameter(traj)
+    dx = d if dx is None else float(dx)
+    if not dx > 0:
+        raise ValueError(f"dx={dx!r} m: give a positive node spacing (m).")
+    a = traj.attrs
+    x_all = np.asarray(traj["x"].isel(time=0).values)
+    z_all = np.asarray(traj["z"].isel(time=0).values)
+    x_min = float(a.get("bed_x_min", np.nanmin(x_all)))
+    x_max = float(a.get("bed_x_max", np.nanmax(x_all)))
+    z_max = float(a.get("bed_depth", np.nanmax(z_all)))
+    z_min = -2.0 * float(a["intruder_radius"])
+    return Grid.covering(x_min=x_min, x_max=x_max, z_min=z_min, z_max=z_max, dx=dx)
+
+
+def _frame_indices(frames, nt: int) -> np.ndarray:
+    if frames is None:
+        return np.arange(nt)
+    if isinstance(frames, slice):
+        return np.arange(nt)[frames]
+    idx = np.atleast_1d(np.asarray(frames))
+    if idx.dtype.kind not in "iu":
+        raise ValueError(f"frames={frames!r}: give frame indices (integers), a slice, or None for all.")
+    if idx.size and (idx.min() < -nt or idx.max() >= nt):
+        raise ValueError(f"frames: indices must lie in [0, {nt}); the trajectory has {nt} frames.")
+    idx = np.unique(np.where(idx < 0, idx + nt, idx))
+    return idx
+
+
+def _intruder_mask(grid: Grid, xc: float, zc: float, radius: float, shape: str) -> np.ndarray:
+    """Nodes covered by the intruder: the disk, plus for an ogive the tail above the centre."""
+    X, Z = np.meshgrid(grid.x, grid.z)
+    inside = (X - xc) ** 2 + (Z - zc) ** 2 < radius**2
+    if shape == "ogive":  # rectangular tail of the nose's width, trailing upward (tail length unknown)
+        inside |= (np.abs(X - xc) < radius) & (Z <= zc)
+    return inside
+
+
+def coarse_grain(
+    traj: xr.Dataset,
+    grid: Grid | None = None,
+    *,
+    like: xr.Dataset | None = None,
+    width: float | None = None,
+    cutoff: float = 3.0,
+    frames=None,
+    dx: float | None = None,
+    local_density: bool = False,
+    normalise: str = "rho_bar",
+    progress: bool = False,
+) -> xr.Dataset:
+    """Coarse-grain a DEM trajectory into a FlowField (``source="dem"``).
+
+    Parameters
+    ----------
+    traj : xarray.Dataset
+        A trajectory (``dem.trajectory``): positions (m), velocities (m/s), masses (kg),
+        attribute ``rho_bar`` (kg/m^2).
+    grid : Grid, optional
+        Nodes (m).  Default: the grid of ``like``, else :func:`bed_grid` with spacing ``dx``.
+    like : xarray.Dataset, optional
+        A FlowField (typically PIV) whose grid to use, so both fields align node by node.
+    width : float, optional
+        Gaussian kernel standard deviation (m); default the mean grain diameter (PHYSICS.md 3).
+    cutoff : float
+        Kernel truncation radius in units of ``width`` (default 3, *chosen*).
+    frames : None, slice or int array
+        Trajectory frame indices to coarse-grain (default all).
+    dx : float, optional
+        Node spacing (m) of the default bed grid (ignored when ``grid`` or ``like`` is given).
+    local_density : bool
+        Also return the local areal density ``rho`` (kg/m^2) as a variable.
+    normalise : {"rho_bar", "local"}
+        Divide the momentum by the bed's average density (the paper's choice, default) or by
+        the local density (where it is at least 1 % of ``rho_bar``).
+    progress : bool
+        Draw a tqdm bar over frames.
+
+    Returns
+    -------
+    xarray.Dataset
+        FlowField with ``u_x``, ``u_z`` (m/s), flags (outside where no grain lies within the
+        cutoff, masked inside the intruder), intruder variables at the field times and
+        attributes ``intruder_radius``, ``penetration_depth_m`` (m), ``grain_mass`` (kg, mean),
+        ``cg_width`` (m), ``cg_cutoff``.
+    """
+    validate_trajectory(traj)
+    if grid is not None and like is not None:
+        raise ValueError("give either grid= or like=, not both.")
+    if like is not None:
+        grid = Grid.from_dataset(like)
+    elif grid is None:
+        grid = bed_grid(traj, dx=dx)
+    if not isinstance(grid, Grid):
+        raise ValueError(f"grid must be a compare.field.Grid, got {type(grid).__name__}.")
+    if normalise not in ("rho_bar", "local"):
+        raise ValueError(f"normalise={normalise!r}: use 'rho_bar' (the paper) or 'local'.")
+    rho_bar = float(traj.attrs["rho_bar"])
+    if not (np.isfinite(rho_bar) and rho_bar > 0):
+        raise FlowFieldError(f"trajectory attribute rho_bar={rho_bar!r} kg/m^2 must be positive.")
+    width = _mean_diameter(traj) if width is None else float(width)
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"width={width!r} m: give a positive kernel width in metres.")
+    if width < 0.5 * grid.dx:
+        log.warning("kernel width %.3g m is below half the node spacing %.3g m: the field will alias.",
+                    width, grid.dx)
+    nt_all = traj.sizes["time"]
+    idx = _frame_indices(frames, nt_all)
+    if idx.size == 0:
+        raise ValueError("frames selects no frame; give at least one frame index.")
+
+    kind = np.asarray(traj["kind"].values)
+    grains = kind == KIND_GRAIN  # wall particles are fixed: not part of the flowing bed
+    mass = np.asarray(traj["mass"].values, float)[grains]
+    radius = float(traj.attrs["intruder_radius"])
+    shape = str(traj.attrs.get("intruder_shape", "disk"))
+    t_all = np.asarray(traj["time"].values, float)
+    ix_all = np.asarray(traj["intruder_x"].values, float)
+    iz_all = np.asarray(traj["intruder_z"].values, float)
+    iv_all = np.asarray(traj["intruder_v_z"].values, float)
+
+    nt = idx.size
+    u_x = np.full((nt,) + grid.shape, np.nan)
+    u_z = np.full_like(u_x, np.nan)
+    flag = np.full(u_x.shape, FLAG_OUTSIDE, np.int8)
+    rho_out = np.full_like(u_x, np.nan) if local_density else None
+
+    it = idx
+    if progress:
+        from tqdm.auto import tqdm
+
+        it = tqdm(idx, desc="coarse-grain", unit="frame")
+    for n, k in enumerate(it):
+        fr = traj.isel(time=int(k))
+        rho, px, pz, count = deposit_frame(
+            np.asarray(fr["x"].values)[grains], np.asarray(fr["z"].values)[grains],
+            np.asarray(fr["v_x"].values)[grains], np.asarray(fr["v_z"].values)[grains],
+            mass, grid, width=width, cutoff=cutoff)
+        have = count > 0
+        if normalise == "rho_bar":
+            denom = np.full(grid.shape, rho_bar)
+        else:
+            have &= rho >= 0.01 * rho_bar
+            denom = np.where(have, rho, np.nan)
+        f = np.where(have, FLAG_OK, FLAG_OUTSIDE).astype(np.int8)
+        if np.isfinite(ix_all[k]) and np.isfinite(iz_all[k]):
+            f[_intruder_mask(grid, ix_all[k], iz_all[k], radius, shape)] = FLAG_MASKED
+        ok = f == FLAG_OK
+        u_x[n][ok] = (px / denom)[ok]
+        u_z[n][ok] = (pz / denom)[ok]
+        flag[n] = f
+        if local_density:
+            rho_out[n][have] = rho[have]
+
+    extra = {}
+    if local_density:
+        extra["rho"] = xr.DataArray(rho_out, dims=("time", "z", "x"),
+                                    attrs={"units": "kg m-2", "long_name": "coarse-grained areal mass density"})
+    attrs = {k: traj.attrs[k] for k in ("penetration_depth_m", "scene", "intruder_shape", "thickness")
+             if k in traj.attrs}
+    has_intruder = np.isfinite(iz_all).any()
+    ff = make_flowfield(
+        grid, t_all[idx], u_x, u_z, source="dem", flag=flag,
+        intruder_x=ix_all[idx] if has_intruder else None,
+        intruder_z=iz_all[idx] if has_intruder else None,
+        intruder_v=iv_all[idx] if has_intruder else None,
+        frame_time=t_all if has_intruder else None,
+        frame_intruder_x=ix_all if has_intruder else None,
+        frame_intruder_z=iz_all if has_intruder else None,
+        frame_intruder_v=iv_all if has_intruder else None,
+        intruder_radius=radius,
+        extra_vars=extra,
+        input=str(traj.encoding.get("source", traj.attrs.get("scene", ""))) or None,
+        config_hash=config_hash({"traj": traj.attrs.get("config_hash", ""), "width": width, "cutoff": cutoff,
+                                 "grid": grid.to_attrs(), "normalise": normalise}),
+        grain_mass=float(np.mean(mass)) if mass.size else None,
+        cg_width=width, cg_cutoff=float(cutoff), cg_normalise=normalise, rho_bar=rho_bar,
+        **attrs,
+    )
+    units = json.loads(ff.attrs["attribute_units"])
+    units.update(CG_ATTRIBUTE_UNITS)
+    ff.attrs["attribute_units"] = json.dumps(units)
+    return ff

@@ -1,0 +1,73 @@
+"""Contact laws: small numba kernels the engine composes at set-up (PHYSICS.md §2).
+
+Each kernel computes one piece of one contact in SI units; :func:`dem.engine.make_stepper`
+inlines the pieces the scene needs into its hot loop, so a linear scene never takes a square
+root for the Hertz factor and a frictionless scene never touches tangential history.
+
+Sign conventions (internal): ``n`` points from grain j to grain i, ``t = (-n_z, n_x)``; an angular
+velocity is positive from +x towards +z (clockwise as the picture is viewed; the trajectory
+writer flips it to the counterclockwise convention of dem/trajectory.py).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+KIND_GRAIN, KIND_WALL, KIND_INTRUDER = 0, 1, 2
+
+
+@njit(cache=True, inline="always")
+def normal_linear(x, v_n, k, gamma_m, fn_floor):
+    """Linear spring-dashpot ``k x - gamma_n m_eff v_n`` (N), floored at ``fn_floor`` (0 or -inf).
+
+    ``x`` overlap (m), ``v_n`` normal relative velocity (m/s, negative approaching), ``k`` (N/m),
+    ``gamma_m`` = gamma_n m_eff (kg/s).
+    """
+    return max(k * x - gamma_m * v_n, fn_floor)
+
+
+@njit(cache=True, inline="always")
+def hertz_factor(r_i, r_j, x, inv_d):
+    """The paper's nondimensional Hertz factor sqrt(d_i d_j / (d_i + d_j)) sqrt(x), lengths in units of d.
+
+    Radii and overlap in m, ``inv_d`` = 1 / mean diameter (1/m).  Dimensionless.
+    """
+    return math.sqrt(2.0 * r_i * r_j / (r_i + r_j) * x) * inv_d
+
+
+@njit(cache=True, inline="always")
+def tangential(s, v_t, dt, k_t, gamma_m_t, cap):
+    """Cundall–Strack spring on the accumulated tangential displacement, Coulomb-capped.
+
+    ``s`` tangential displacement (m) before the step, ``v_t`` tangential slip velocity (m/s),
+    ``dt`` (s), ``k_t`` (N/m), ``gamma_m_t`` = gamma_t m_eff (kg/s), ``cap`` = mu |F_n| (N).
+    Returns (force along t (N), updated s (m)).  When sliding, ``s`` is reset to the value whose
+    spring plus damping equals the cap (the LAMMPS gran/*/history rule), so the contact sticks
+    again as soon as the slip reverses.
+    """
+    s = s + v_t * dt
+    ft = -k_t * s - gamma_m_t * v_t
+    if abs(ft) > cap:
+        ft = cap if ft > 0 else -cap
+        s = -(ft + gamma_m_t * v_t) / k_t
+    return ft, s
+
+
+def pair_tables(*, tau_c: float, e_n: float, mu: float, wall_e_n: float, wall_mu: float):
+    """Per-pair damping rate gamma_n (1/s) and friction mu, indexed by the kinds of the pair.
+
+    Kinds: 0 grain, 1 fixed wall particle, 2 intruder.  A pair involving a wall particle takes the
+    wall's e_n and mu; every other pair takes the grains'.  gamma_n = -2 ln(e_n) / tau_c with the
+    scene's tau_c (PHYSICS.md §2).
+    """
+    g_grain = -2.0 * math.log(e_n) / tau_c
+    g_wall = -2.0 * math.log(wall_e_n) / tau_c
+    gn = np.full((3, 3), g_grain)
+    mu_t = np.full((3, 3), float(mu))
+    for a in range(3):
+        gn[a, KIND_WALL] = gn[KIND_WALL, a] = g_wall
+        mu_t[a, KIND_WALL] = mu_t[KIND_WALL, a] = wall_mu
+    return gn, mu_t

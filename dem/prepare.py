@@ -1,0 +1,240 @@
+"""Bed preparation (PHYSICS.md §2): lattice, settle, vibrate gently, settle again; cached by hash.
+
+The paper's protocol: grains on a rectangular lattice with random sizes and velocities settle
+under gravity, the box is vibrated (Γ = a ω² / g in [1, 5]) and the grains settle again.  The
+vibration is applied in the frame of the box, where it is an oscillating gravity
+``g (1 + Γ sin ω t)`` (exact for a rigidly shaken box).  Settling uses a temporary viscous drag
+(``[preparation] drag``) that is off during the vibration.  A softer preparation stiffness
+(``[preparation] k_n``) is raised to the run's in geometric stages with drag, because a sudden
+stiffening at fixed overlaps injects energy.
+
+The settled packing is stored as netCDF under a cache directory and in ``dem/packings`` for
+shipped scenes, named by the hash of everything that made it; a second call skips the work.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import os
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import xarray as xr
+
+from compare.field import atomic_path, config_hash, granflow_version
+from dem.engine import P_DRAG, P_VACC, P_VOMEGA
+from dem.build import engine_for, grain_count, grain_mass, lattice, walls
+from dem.scene import Scene
+
+logger = logging.getLogger(__name__)
+
+PACKING_DIR = Path(__file__).parent / "packings"
+PREP_VERSION = "prep-1"  # bump when the protocol changes: invalidates cached packings
+
+
+def default_cache_dir() -> Path:
+    """``$GRANFLOW_CACHE/packings`` or ``~/.cache/granflow/packings``."""
+    root = os.environ.get("GRANFLOW_CACHE")
+    return Path(root) / "packings" if root else Path.home() / ".cache" / "granflow" / "packings"
+
+
+@dataclass
+class Packing:
+    """A settled bed in lab coordinates (x right, z down, z = 0 at the free surface), SI units."""
+
+    pos: np.ndarray  # (n, 2) m
+    radius: np.ndarray  # (n,) m
+    mass: np.ndarray  # (n,) kg (wall particles: 0)
+    kind: np.ndarray  # (n,) 0 grain, 1 wall
+    vel: np.ndarray  # (n, 2) m/s
+    omega: np.ndarray  # (n,) rad/s, internal sense (+x towards +z)
+    attrs: dict  # hash, rho_bar (kg m-2), bed_depth (m), bed_x_min/max (m), packing_fraction, ...
+
+    @property
+    def n_grains(self) -> int:
+        return int((self.kind == 0).sum())
+
+    def save(self, path) -> Path:
+        ds = xr.Dataset(
+            {"x": ("particle", self.pos[:, 0], {"units": "m"}), "z": ("particle", self.pos[:, 1], {"units": "m"}),
+             "v_x": ("particle", self.vel[:, 0], {"units": "m s-1"}),
+             "v_z": ("particle", self.vel[:, 1], {"units": "m s-1"}),
+             "omega": ("particle", self.omega, {"units": "rad s-1", "long_name": "internal sense, +x towards +z"}),
+             "radius": ("particle", self.radius, {"units": "m"}), "mass": ("particle", self.mass, {"units": "kg"}),
+             "kind": ("particle", self.kind.astype(np.int8), {"units": "1", "flag_meanings": "grain wall"})},
+            attrs={k: v for k, v in self.attrs.items() if v is not None})
+        with atomic_path(path) as tmp:
+            ds.to_netcdf(tmp, engine="netcdf4")
+        return Path(path)
+
+    @classmethod
+    def load(cls, path) -> "Packing":
+        with xr.open_dataset(path, engine="netcdf4") as ds:
+            ds = ds.load()
+        return cls(pos=np.column_stack([ds["x"].values, ds["z"].values]), radius=ds["radius"].values,
+                   mass=ds["mass"].values, kind=ds["kind"].values.astype(np.int64),
+                   vel=np.column_stack([ds["v_x"].values, ds["v_z"].values]), omega=ds["omega"].values,
+                   attrs=dict(ds.attrs))
+
+
+def packing_hash(scene: Scene) -> str:
+    """Hash of everything that makes the packing: bed, contact, walls, preparation, time step."""
+    cfg = {k: dataclasses.asdict(getattr(scene, k)) for k in ("bed", "contact", "walls", "preparation")}
+    cfg["dt_fraction"] = scene.run.dt_fraction
+    cfg["skin"] = scene.run.skin
+    cfg["version"] = PREP_VERSION
+    return config_hash(cfg)
+
+
+def free_surface(pos, radius, kind, *, width: float, bin_width: float) -> float:
+    """Depth (m) of the free surface: the median over columns of the top of the highest grain."""
+    g = kind == 0
+    x, top = pos[g, 0], pos[g, 1] - radius[g]
+    edges = np.arange(-0.4 * width, 0.4 * width + bin_width, bin_width)
+    tops = [top[(x >= a) & (x < b)].min() for a, b in zip(edges[:-1], edges[1:]) if np.any((x >= a) & (x < b))]
+    if not tops:
+        raise ValueError("free_surface: no grains in the central 80 % of the bed.")
+    return float(np.median(tops))
+
+
+def packing_fraction(pos, radius, kind, *, x_min, x_max, z_min, z_max) -> float:
+    """Area fraction of grains whose centres lie in the window (m); the window should stay a few
+    diameters from walls and surface."""
+    g = kind == 0
+    inside = g & (pos[:, 0] >= x_min) & (pos[:, 0] < x_max) & (pos[:, 1] >= z_min) & (pos[:, 1] < z_max)
+    return float(np.sum(np.pi * radius[inside] ** 2) / ((x_max - x_min) * (z_max - z_min)))
+
+
+def _rms_speed(eng) -> float:
+    mob = eng.kind == 0
+    return float(np.sqrt(np.mean(np.sum(eng.vel[mob] ** 2, axis=1)))) if mob.any() else 0.0
+
+
+def _settle(eng, scene, *, max_time, label, bar=None):
+    """Run until the RMS grain speed drops below the settling criterion; returns the time taken (s)."""
+    t0 = eng.time
+    check = max(1, int(2e-3 / eng.dt))  # look every 2 ms of simulated time
+    while eng.time - t0 < max_time:
+        eng.step(check)
+        v = _rms_speed(eng)
+        if bar is not None:
+            bar.set_postfix_str(f"{label}: t={eng.time:.3f} s rms v={v:.2e} m/s")
+        if v < scene.preparation.settle_speed and eng.time - t0 > 0.02:
+            return eng.time - t0
+    logger.warning("%s: %s did not reach rms speed %.3g m/s in %.3g s (now %.3g m/s); continuing",
+                   scene.name, label, scene.preparation.settle_speed, max_time, _rms_speed(eng))
+    return eng.time - t0
+
+
+def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
+    """Prepare the settled bed of ``scene`` (no cache; see :func:`prepare`)."""
+    from tqdm.auto import tqdm
+
+    p = scene.preparation
+    n = grain_count(scene)
+    gpos, grad, gvel = lattice(scene, n=n, seed=p.seed)
+    height = -gpos[:, 1].min() + 3 * max(scene.bed.diameters)
+    wpos, wrad = walls(scene, height=height)
+    pos = np.vstack([gpos, wpos])
+    rad = np.concatenate([grad, wrad])
+    kind = np.concatenate([np.zeros(n, np.int64), np.ones(wpos.shape[0], np.int64)])
+    vel = np.vstack([gvel, np.zeros_like(wpos)])
+    k_prep = p.k_n if p.k_n is not None else scene.k_n
+    eng = engine_for(scene, pos, vel, rad, kind, k_n=k_prep, drag=p.drag)
+    bar = tqdm(total=4, desc=f"prepare {scene.name} ({n} grains)", disable=not progress, leave=False)
+    t_settle = _settle(eng, scene, max_time=p.max_settle_time, label="settle", bar=bar)
+    bar.update()
+    if p.gamma > 0 and p.vibration_time > 0:
+        eng.prm[P_DRAG] = 0.0  # the vibration is not damped
+        omega = 2 * math.pi * p.frequency
+        eng.prm[P_VACC], eng.prm[P_VOMEGA] = p.gamma * 9.81, omega
+        t0 = eng.time
+        chunk = max(1, int(2e-3 / eng.dt))
+        while eng.time - t0 < p.vibration_time:
+            eng.step(chunk)
+            bar.set_postfix_str(f"vibrate: t={eng.time:.3f} s")
+        eng.prm[P_VACC] = 0.0
+        eng.prm[P_DRAG] = p.drag
+    bar.update()
+    t_settle2 = _settle(eng, scene, max_time=p.max_settle_time, label="settle again", bar=bar)
+    bar.update()
+    # stiffen to the run's k_n in geometric stages, with drag, then settle at the run stiffness
+    if not math.isclose(k_prep, scene.k_n):
+        stages = max(1, int(math.ceil(abs(math.log(scene.k_n / k_prep)) / math.log(2.0))))
+        st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
+        for s in range(1, stages + 1):
+            k_s = k_prep * (scene.k_n / k_prep) ** (s / stages)
+            eng = engine_for(scene, st["pos"], st["vel"], rad, kind, k_n=k_s, drag=p.drag, omega=st["w"])
+            eng.step(int(20 / scene.run.dt_fraction))  # ~20 collision times at this stiffness
+            st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
+        _settle(eng, scene, max_time=p.max_settle_time, label="settle stiff", bar=bar)
+    bar.update()
+    bar.close()
+    pos = eng.ordered("pos")
+    rad_o = eng.ordered("rad")
+    kind_o = eng.ordered("kind")
+    z_s = free_surface(pos, rad_o, kind_o, width=scene.bed.width, bin_width=3 * max(scene.bed.diameters))
+    pos[:, 1] -= z_s
+    depth = -z_s  # the bottom's inner face was at z = 0 in box coordinates
+    dm = scene.d_mean
+    phi = packing_fraction(pos, rad_o, kind_o, x_min=-0.5 * scene.bed.width + 4 * dm,
+                           x_max=0.5 * scene.bed.width - 4 * dm, z_min=4 * dm, z_max=depth - 4 * dm)
+    mass = np.where(kind_o == 0, grain_mass(scene, rad_o), 0.0)
+    rho_bar = float(mass.sum() / (scene.bed.width * depth))
+    attrs = {"hash": packing_hash(scene), "scene": scene.name, "rho_bar": rho_bar, "rho_bar_units": "kg m-2",
+             "bed_depth": depth, "bed_width": scene.bed.width, "bed_x_min": -0.5 * scene.bed.width,
+             "bed_x_max": 0.5 * scene.bed.width, "packing_fraction": phi, "n_grains": n,
+             "settle_time_s": t_settle, "settle_again_time_s": t_settle2, "k_n_prep": k_prep,
+             "granflow_version": granflow_version()}
+    logger.info("%s: prepared %d grains, depth %.4g m, packing fraction %.3f", scene.name, n, depth, phi)
+    return Packing(pos=pos, radius=rad_o, mass=mass, kind=kind_o, vel=eng.ordered("vel"),
+                   omega=eng.ordered("w"), attrs=attrs)
+
+
+def cached_packing_path(scene: Scene, *, cache_dir=None) -> Path | None:
+    """The path of the cached packing of ``scene`` if one exists (shipped first, then the cache)."""
+    h = packing_hash(scene)
+    for folder in (PACKING_DIR, Path(cache_dir) if cache_dir else default_cache_dir()):
+        for cand in (folder / f"{scene.name}-{h}.nc", folder / f"{scene.name}.nc"):
+            if cand.exists():
+                try:
+                    with xr.open_dataset(cand, engine="netcdf4") as ds:
+                        if ds.attrs.get("hash") == h:
+                            return cand
+                except OSError:
+                    logger.warning("%s: unreadable cached packing, ignoring it", cand)
+    return None
+
+
+def prepare(scene: Scene, *, cache_dir=None, progress: bool = False, force: bool = False) -> Packing:
+    """The settled packing of ``scene``, from the cache when the same inputs made one before.
+
+    Parameters
+    ----------
+    scene : Scene
+    cache_dir : path, optional
+        Where packings are cached (default :func:`default_cache_dir`); shipped packings in
+        ``dem/packings`` are looked up first.
+    progress : bool
+        Draw a tqdm bar.
+    force : bool
+        Rebuild even if a cached packing exists.
+    """
+    if not force:
+        hit = cached_packing_path(scene, cache_dir=cache_dir)
+        if hit is not None:
+            logger.info("%s: using cached packing %s", scene.name, hit)
+            pk = Packing.load(hit)
+            pk.attrs["cache_hit"] = 1
+            return pk
+    pk = build_packing(scene, progress=progress)
+    folder = Path(cache_dir) if cache_dir else default_cache_dir()
+    path = folder / f"{scene.name}-{pk.attrs['hash']}.nc"
+    pk.save(path)
+    logger.info("%s: packing cached at %s", scene.name, path)
+    pk.attrs["cache_hit"] = 0
+    pk.attrs["path"] = str(path)
+    return pk

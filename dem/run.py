@@ -1,0 +1,227 @@
+"""The impact run: the intruder starts just above the settled bed at v0; states are written at
+the output frame rate to the trajectory netCDF of dem/trajectory.py.
+
+Frames are written in chunks, each chunk an atomic part file in ``OUTPUT.parts/`` with an atomic
+checkpoint of the full engine state beside it; ``resume=True`` restarts from the last checkpoint
+and continues bit for bit.  When the run ends the parts are joined into ``OUTPUT`` (atomically)
+and the parts folder is removed.  On a blow-up the parts and the last good checkpoint stay on disk.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+import shutil
+import time as _time
+from pathlib import Path
+
+import numpy as np
+
+from compare.field import atomic_path
+from dem.build import engine_for
+from dem.engine import BlowUpError
+from dem.prepare import prepare
+from dem.scene import G, Scene, load_scene
+from dem.stability import choose_dt
+from dem.trajectory import make_trajectory, write_trajectory
+
+logger = logging.getLogger(__name__)
+
+ENERGY_TOL = 0.02  # allowed relative growth of kinetic + potential + elastic energy
+
+
+def place_intruder(scene: Scene, pos, radius, kind) -> dict:
+    """Intruder at x = 0 with its lowest point ``gap`` above the highest grain beneath it, moving down at v0."""
+    R = scene.intruder.radius
+    g = (kind == 0) & (np.abs(pos[:, 0]) < R + 2 * max(scene.bed.diameters))
+    top = float((pos[g, 1] - radius[g]).min()) if g.any() else 0.0
+    gap = scene.intruder.gap if scene.intruder.gap is not None else 0.5 * scene.d_mean
+    return dict(x=0.0, z=top - gap - R, v_x=0.0, v_z=scene.intruder.v0, radius=R, mass=scene.intruder_mass,
+                inertia=scene.intruder_inertia, shape=scene.intruder.shape, tail_length=scene.tail_length)
+
+
+def frame_steps(scene: Scene) -> tuple[float, int]:
+    """(dt, steps per output frame): dt is lowered so that frames fall exactly at the frame rate."""
+    dt_max = choose_dt(scene)
+    period = 1.0 / scene.run.output_fps
+    n = max(1, int(math.ceil(period / dt_max - 1e-9)))
+    return period / n, n
+
+
+def _frame(eng):
+    q = eng.q
+    return {
+        "x": eng.ordered("pos")[:, 0].astype(np.float32), "z": eng.ordered("pos")[:, 1].astype(np.float32),
+        "v_x": eng.ordered("vel")[:, 0].astype(np.float32), "v_z": eng.ordered("vel")[:, 1].astype(np.float32),
+        # internal angles turn from +x towards +z; the trajectory's are counterclockwise as viewed
+        "omega": (-eng.ordered("w")).astype(np.float32), "angle": (-eng.ordered("ang")).astype(np.float32),
+        "force": eng.ordered("fmag").astype(np.float32),
+        "intruder": {"intruder_x": q[0], "intruder_z": q[1], "intruder_v_x": eng.u[0], "intruder_v_z": eng.u[1],
+                     "intruder_angle": -q[2], "intruder_force_x": eng.ifrc[0], "intruder_force_z": eng.ifrc[1]},
+    }
+
+
+def _energy(eng) -> float:
+    return eng.kinetic_energy() + eng.potential_energy() + eng.elastic_energy()
+
+
+def _atomic_npz(path, **arrays):
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, **arrays)
+
+
+def run_impact(scene, output, *, resume: bool = False, progress: bool = False, cache_dir=None,
+               packing=None, max_frames: int | None = None) -> Path:
+    """Simulate the impact of ``scene`` and write its trajectory to ``output``.
+
+    Parameters
+    ----------
+    scene : Scene or path
+        The scene (or its TOML file).
+    output : path
+        Trajectory netCDF to write (dem/trajectory.py schema).
+    resume : bool
+        Continue from the checkpoint in ``OUTPUT.parts/`` of an interrupted run.
+    progress : bool
+        tqdm bar with simulated time, steps/s, intruder depth and speed.
+    cache_dir : path, optional
+        Packing cache (see :func:`dem.prepare.prepare`).
+    packing : Packing, optional
+        Use this settled bed instead of preparing one.
+    max_frames : int, optional
+        Stop after this many frames (tests; interrupted runs).  The parts stay, ``output`` is not
+        written, and ``resume=True`` continues.
+
+    Returns
+    -------
+    Path of the trajectory, or of the parts folder when stopped by ``max_frames``.
+    """
+    from tqdm.auto import tqdm
+
+    if not isinstance(scene, Scene):
+        scene = load_scene(scene)
+    output = Path(output)
+    parts = output.with_name(output.name + ".parts")
+    ckpt = parts / "checkpoint.npz"
+    if resume and not ckpt.exists():
+        raise FileNotFoundError(f"{ckpt}: no checkpoint to resume from; run without --resume.")
+    if not resume and parts.exists():
+        shutil.rmtree(parts)
+    parts.mkdir(parents=True, exist_ok=True)
+    pk = packing if packing is not None else prepare(scene, cache_dir=cache_dir, progress=progress)
+    dt, nper = frame_steps(scene)
+    intr = place_intruder(scene, pk.pos, pk.radius, pk.kind)
+    eng = engine_for(scene, pk.pos, pk.vel, pk.radius, pk.kind, intruder=intr, omega=pk.omega)
+    eng.dt = dt
+    eng.prm[0] = dt
+    mobile = pk.kind == 0
+    meta = {}
+    if resume:
+        with np.load(ckpt) as z:
+            st = {k: z[k] for k in z.files}
+        meta = json.loads(str(st.pop("meta")))
+        eng.load_state(st)
+        frame = int(meta["frame"])
+        logger.info("%s: resuming at frame %d (t = %.4g s)", scene.name, frame, eng.time)
+    else:
+        frame = 0
+        meta = {"frame": 0, "e0": _energy(eng), "ke0": eng.kinetic_energy(), "rest_frames": 0, "chunks": 0,
+                "touched": False}
+    duration = scene.run.duration
+    n_total = int(math.floor(duration * scene.run.output_fps + 1e-9)) + 1
+    escale = meta["ke0"] + abs(G * float(pk.mass[mobile].sum()) * scene.d_mean)
+    bar = tqdm(total=n_total, initial=frame, desc=f"dem run {scene.name}", unit="frame", disable=not progress)
+    buf = []
+    t_wall, steps_done = _time.perf_counter(), 0
+    stop_reason = "duration"
+    try:
+        while frame < n_total:
+            if frame > 0 or resume:
+                eng.step(nper, record=True)
+                steps_done += nper
+            else:
+                eng.step(0, record=True)
+            st = _frame(eng)
+            st["time"] = eng.time
+            buf.append(st)
+            frame += 1
+            bar.update()
+            depth = eng.q[1] + scene.intruder.radius
+            speed = float(np.hypot(eng.u[0], eng.u[1]))
+            if progress:
+                rate = steps_done / max(_time.perf_counter() - t_wall, 1e-9)
+                bar.set_postfix_str(f"t={eng.time * 1e3:.1f} ms, {rate:.3g} steps/s, depth={depth * 100:.1f} cm, "
+                                    f"v={speed:.2f} m/s")
+            e = _energy(eng)
+            if e > meta["e0"] + ENERGY_TOL * escale:
+                raise BlowUpError(f"DEM blow-up at t = {eng.time:.6g} s: energy grew from {meta['e0']:.4g} J to "
+                                  f"{e:.4g} J (the system only dissipates); lower dt_fraction.")
+            meta["touched"] = bool(meta["touched"] or depth > 0)
+            meta["rest_frames"] = meta["rest_frames"] + 1 if (meta["touched"] and speed < scene.run.rest_speed) else 0
+            at_rest = scene.run.stop == "rest" and meta["rest_frames"] >= 10
+            limit = max_frames is not None and frame >= max_frames
+            if len(buf) >= scene.run.frames_per_chunk or at_rest or limit or frame >= n_total:
+                meta["frame"] = frame
+                _write_part(parts / f"part_{meta['chunks']:05d}.nc", buf, scene, pk, eng, dt)
+                meta["chunks"] += 1
+                buf = []
+                _atomic_npz(ckpt, meta=np.array(json.dumps(meta)), **eng.state_dict())
+            if at_rest:
+                stop_reason = "rest"
+                break
+            if limit:
+                bar.close()
+                return parts
+    except BlowUpError as exc:
+        bar.close()
+        raise BlowUpError(f"{scene.path or scene.name}: {exc} The last good state is in {ckpt} and the frames "
+                          f"before it in {parts}/.") from None
+    bar.close()
+    wall = _time.perf_counter() - t_wall
+    penetration = float(eng.q[1] + scene.intruder.radius)
+    out = _join_parts(sorted(parts.glob("part_*.nc")), output, penetration=penetration, stop=stop_reason,
+                      wall=wall, steps=steps_done, n=int(mobile.sum()))
+    shutil.rmtree(parts)
+    logger.info("%s: %d frames, penetration %.4g m, %.3g s wall, %.3g particle-steps/s", scene.name, frame,
+                penetration, wall, steps_done * mobile.sum() / max(wall, 1e-9))
+    return out
+
+
+def _write_part(path, buf, scene, pk, eng, dt):
+    time = np.array([b["time"] for b in buf])
+    per = {name: np.stack([b[name] for b in buf]) for name in ("x", "z", "v_x", "v_z", "omega", "angle", "force")}
+    intr = {name: np.array([b["intruder"][name] for b in buf]) for name in buf[0]["intruder"]}
+    attrs = {"intruder_radius": scene.intruder.radius, "intruder_shape": scene.intruder.shape,
+             "intruder_mass": scene.intruder_mass, "thickness": scene.bed.thickness,
+             "rho_bar": float(pk.attrs["rho_bar"]), "bed_width": scene.bed.width,
+             "bed_depth": float(pk.attrs["bed_depth"]), "bed_x_min": float(pk.attrs["bed_x_min"]),
+             "bed_x_max": float(pk.attrs["bed_x_max"]), "dt": dt, "output_fps": scene.run.output_fps,
+             "scene": scene.name, "config_hash": scene.hash(), "packing_hash": str(pk.attrs.get("hash", "")),
+             "model": scene.contact.model, "mu": scene.contact.mu, "e_n": scene.contact.e_n, "k_n": scene.k_n,
+             "v0": scene.intruder.v0, "intruder_tail_length": scene.tail_length,
+             "packing_fraction": float(pk.attrs.get("packing_fraction", np.nan))}
+    ds = make_trajectory(time, radius=pk.radius, mass=pk.mass, kind=pk.kind, intruder=intr, attrs=attrs, **per)
+    write_trajectory(ds, path)
+
+
+def _join_parts(paths, output, *, penetration, stop, wall, steps, n):
+    """Concatenate the part files along time into ``output`` (atomic, streaming)."""
+    import netCDF4
+
+    with atomic_path(output) as tmp:
+        shutil.copyfile(paths[0], tmp)
+        with netCDF4.Dataset(tmp, "a") as dst:
+            for p in paths[1:]:
+                with netCDF4.Dataset(p) as src:
+                    n0 = dst.dimensions["time"].size
+                    nt = src.dimensions["time"].size
+                    for name, var in src.variables.items():
+                        if var.dimensions and var.dimensions[0] == "time":
+                            dst.variables[name][n0:n0 + nt] = var[:]
+            dst.setncattr("penetration_depth_m", penetration)
+            dst.setncattr("stop_reason", stop)
+            dst.setncattr("wall_time_s", wall)
+            dst.setncattr("particle_steps_per_s", steps * n / max(wall, 1e-9))
+    return Path(output)

@@ -1,0 +1,379 @@
+"""Scene files: the TOML description of one DEM impact experiment, validated, in SI units.
+
+A scene has six tables; every key is optional (defaults are PHYSICS.md's experiment-matched
+scene) and an unknown key is an error naming the key and the file.
+
+``[bed]``
+    ``width`` (m, inner width between the wall faces, 0.90), ``depth`` (m, target settled depth,
+    0.70), ``diameters`` (m, [0.0043, 0.0060]), ``fractions`` (number fractions, [0.5, 0.5]),
+    ``thickness`` (m, 0.00318), ``density`` (kg m-3, 1200).
+``[contact]``
+    ``model`` ("linear" | "hertz"), ``e_n`` (0.5), ``mu`` (0.8; 0 makes the scene frictionless:
+    no tangential history, no rotation), stiffness as exactly one of ``k_n`` (nondimensional,
+    PHYSICS.md §2), ``force_1pct`` (N, the normal force of two mean grains at 1 % compression)
+    or ``v_f`` (m/s, target force speed: the mean-pair collision time is d / v_f); default
+    ``v_f = 300``.  ``k_t_ratio`` (k_t / k, 6/7), ``gamma_t_ratio`` (gamma_t / gamma_n, 0.5),
+    ``ending`` ("force": the normal force is never attractive, so a contact ends in effect when
+    it reaches zero, realised e = 0.54 for e_n = 0.5; or "overlap": ends at zero overlap, 0.49).
+``[walls]``
+    ``e_n`` (0.1), ``mu`` (0.9), ``diameter`` (m, of the fixed wall particles; default the mean
+    grain diameter).
+``[intruder]``
+    ``shape`` ("disk" | "ogive" = circular nose with a rectangular tail of ``tail_length``),
+    ``radius`` (m, 0.0635), ``density`` (kg m-3, 8800), ``thickness`` (m, 0.00635), ``v0`` (m/s,
+    downward, 4.0), ``tail_length`` (m, ogive only, default 2 radius), ``gap`` (m, initial gap
+    between the intruder's lowest point and the highest grain beneath it, default 0.5 d).
+``[preparation]``
+    ``seed`` (0), ``gamma`` (vibration Γ = a ω² / g, 2.0), ``frequency`` (Hz, 30), ``vibration_time``
+    (s, 0.3), ``initial_speed`` (m/s, RMS of the random lattice velocities, 0.1), ``settle_speed``
+    (m/s, settled when the RMS grain speed is below it, 0.005), ``max_settle_time`` (s, 5.0),
+    ``k_n`` (nondimensional stiffness used while preparing, default the contact's; softer is
+    faster, the bed is re-equilibrated at the run stiffness afterwards), ``drag`` (1/s, viscous
+    drag while settling, 5.0).
+``[run]``
+    ``dt_fraction`` (time step / collision time of the stiffest contact, 1/50), ``output_fps`` (Hz,
+    2333), ``stop`` ("rest" | "duration"), ``duration`` (s: the run length, or the longest a
+    "rest" run may take, 1.0), ``rest_speed`` (m/s, the intruder is at rest below it, 0.02),
+    ``skin`` (neighbour-list skin as a fraction of the mean diameter, 0.3), ``frames_per_chunk``
+    (output frames per written chunk and checkpoint, 50).
+
+Derived quantities (mean diameter and mass, k, tau_c, time step) are properties of
+:class:`Scene`; all are in SI units.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from compare.field import config_hash
+
+logger = logging.getLogger(__name__)
+
+G = 9.81  # m s-2, gravity along +z (z downward)
+SCENE_DIR = Path(__file__).parent / "scenes"
+
+
+class SceneError(ValueError):
+    """A scene file or value that cannot be used; the message says which key and how to fix it."""
+
+
+@dataclass(frozen=True)
+class Bed:
+    width: float = 0.90
+    depth: float = 0.70
+    diameters: tuple = (0.0043, 0.0060)
+    fractions: tuple = (0.5, 0.5)
+    thickness: float = 0.00318
+    density: float = 1200.0
+
+
+@dataclass(frozen=True)
+class Contact:
+    model: str = "linear"
+    e_n: float = 0.5
+    mu: float = 0.8
+    k_n: float | None = None
+    force_1pct: float | None = None
+    v_f: float | None = None
+    k_t_ratio: float = 6.0 / 7.0
+    gamma_t_ratio: float = 0.5
+    ending: str = "force"
+
+
+@dataclass(frozen=True)
+class Walls:
+    e_n: float = 0.1
+    mu: float = 0.9
+    diameter: float | None = None
+
+
+@dataclass(frozen=True)
+class Intruder:
+    shape: str = "disk"
+    radius: float = 0.0635
+    density: float = 8800.0
+    thickness: float = 0.00635
+    v0: float = 4.0
+    tail_length: float | None = None
+    gap: float | None = None
+
+
+@dataclass(frozen=True)
+class Preparation:
+    seed: int = 0
+    gamma: float = 2.0
+    frequency: float = 30.0
+    vibration_time: float = 0.3
+    initial_speed: float = 0.1
+    settle_speed: float = 0.005
+    max_settle_time: float = 5.0
+    k_n: float | None = None
+    drag: float = 5.0
+
+
+@dataclass(frozen=True)
+class Run:
+    dt_fraction: float = 1.0 / 50.0
+    output_fps: float = 2333.0
+    stop: str = "rest"
+    duration: float = 1.0
+    rest_speed: float = 0.02
+    skin: float = 0.3
+    frames_per_chunk: int = 50
+
+
+SECTIONS = {"bed": Bed, "contact": Contact, "walls": Walls, "intruder": Intruder,
+            "preparation": Preparation, "run": Run}
+
+
+@dataclass(frozen=True)
+class Scene:
+    """One validated scene (SI units).  Build with :func:`load_scene` or :func:`make_scene`."""
+
+    bed: Bed = field(default_factory=Bed)
+    contact: Contact = field(default_factory=Contact)
+    walls: Walls = field(default_factory=Walls)
+    intruder: Intruder = field(default_factory=Intruder)
+    preparation: Preparation = field(default_factory=Preparation)
+    run: Run = field(default_factory=Run)
+    name: str = "scene"
+    path: str | None = None
+
+    # ---- derived (SI) ------------------------------------------------------------------
+    @property
+    def d_mean(self) -> float:
+        """Number-mean grain diameter d (m), the paper's length unit."""
+        return float(np.dot(self.bed.diameters, self.bed.fractions))
+
+    @property
+    def grain_masses(self) -> np.ndarray:
+        """Mass of each grain species (kg)."""
+        d = np.asarray(self.bed.diameters, float)
+        return self.bed.density * self.bed.thickness * np.pi * d ** 2 / 4.0
+
+    @property
+    def m_mean(self) -> float:
+        """Number-mean grain mass m (kg), the paper's mass unit."""
+        return float(np.dot(self.grain_masses, self.bed.fractions))
+
+    @property
+    def k_n(self) -> float:
+        """Nondimensional normal stiffness k_n of the run (from k_n, force_1pct or v_f)."""
+        return stiffness_k_n(self.contact, d=self.d_mean, m=self.m_mean)
+
+    @property
+    def k(self) -> float:
+        """Dimensional stiffness k = k_n m g / d (N/m; for Hertz the prefactor of the nondimensional law)."""
+        return self.k_n * self.m_mean * G / self.d_mean
+
+    @property
+    def tau_c(self) -> float:
+        """Paper's binary collision time tau_c = pi sqrt(d / (2 g k_n)) (s)."""
+        return math.pi * math.sqrt(self.d_mean / (2.0 * G * self.k_n))
+
+    @property
+    def wall_diameter(self) -> float:
+        """Diameter of the fixed wall particles (m)."""
+        return float(self.walls.diameter or self.d_mean)
+
+    @property
+    def friction(self) -> bool:
+        """True when any pair has friction (grains or walls)."""
+        return self.contact.mu > 0 or self.walls.mu > 0
+
+    @property
+    def tail_length(self) -> float:
+        """Ogive tail length (m); 0 for a disk."""
+        if self.intruder.shape != "ogive":
+            return 0.0
+        return float(self.intruder.tail_length if self.intruder.tail_length is not None else 2 * self.intruder.radius)
+
+    @property
+    def intruder_area(self) -> float:
+        """Intruder area in the plane (m^2): disk, or half disk nose + rectangular tail for the ogive."""
+        r = self.intruder.radius
+        if self.intruder.shape == "disk":
+            return math.pi * r * r
+        return 0.5 * math.pi * r * r + 2 * r * self.tail_length
+
+    @property
+    def intruder_mass(self) -> float:
+        """Intruder mass (kg)."""
+        return self.intruder.density * self.intruder.thickness * self.intruder_area
+
+    @property
+    def intruder_inertia(self) -> float:
+        """Intruder moment of inertia about its nose centre (kg m^2)."""
+        r, rho_t = self.intruder.radius, self.intruder.density * self.intruder.thickness
+        if self.intruder.shape == "disk":
+            return 0.5 * self.intruder_mass * r * r
+        L = self.tail_length
+        half = rho_t * math.pi * r ** 4 / 4.0  # half disk about the centre of its flat side
+        rect = rho_t * 2 * r * L * ((2 * r) ** 2 + L ** 2) / 12.0 + rho_t * 2 * r * L * (L / 2) ** 2
+        return half + rect
+
+    def config(self) -> dict:
+        """Everything that defines the scene, as plain JSON-able data (for hashes and provenance)."""
+        return {k: dataclasses.asdict(getattr(self, k)) for k in SECTIONS}
+
+    def hash(self) -> str:
+        return config_hash(self.config())
+
+    def replace(self, **sections) -> "Scene":
+        """A new scene with some keys changed: ``scene.replace(contact={"mu": 0.0})``."""
+        raw = self.config()
+        for sec, vals in sections.items():
+            if sec not in SECTIONS:
+                raise SceneError(f"unknown scene section [{sec}]; known: {sorted(SECTIONS)}.")
+            raw[sec].update(vals)
+        return make_scene(raw, name=self.name, path=self.path)
+
+
+def stiffness_k_n(contact: Contact, *, d: float, m: float) -> float:
+    """Nondimensional k_n from whichever of k_n, force_1pct (N) or v_f (m/s) the contact gives.
+
+    For ``force_1pct`` the Hertz prefactor carries the nondimensional factor
+    sqrt(d_i d_j/(d_i + d_j)) sqrt(x) = sqrt(0.5 * 0.01) of a mean pair at 1 % compression (so it
+    is ~14 times the linear one, PHYSICS.md).  For ``v_f`` the linear k_n gives a mean-pair
+    collision time d / v_f; the Hertz k_n gives the same force at 1 % compression as that
+    linear law.
+    """
+    given = [key for key in ("k_n", "force_1pct", "v_f") if getattr(contact, key) is not None]
+    if len(given) > 1:
+        raise SceneError(f"[contact] gives {given}: give only one of k_n, force_1pct, v_f.")
+    hertz = contact.model == "hertz"
+    if contact.k_n is not None:
+        return float(contact.k_n)
+    if contact.force_1pct is not None:
+        k = contact.force_1pct / (0.01 * d)  # N/m for the linear law
+        if hertz:
+            k /= math.sqrt(0.5 * 0.01)
+        return k * d / (m * G)
+    v_f = contact.v_f if contact.v_f is not None else 300.0
+    k_n = math.pi ** 2 * v_f ** 2 / (2.0 * G * d)
+    if hertz:
+        k_n /= math.sqrt(0.5 * 0.01)
+    return k_n
+
+
+# -------------------------------------------------------------------------- validation
+def _check(cond, msg):
+    if not cond:
+        raise SceneError(msg)
+
+
+def _validate(scene: Scene, where: str) -> None:
+    b, c, w, i, p, r = scene.bed, scene.contact, scene.walls, scene.intruder, scene.preparation, scene.run
+    pos = {"[bed] width": b.width, "[bed] depth": b.depth, "[bed] thickness": b.thickness,
+           "[bed] density": b.density, "[intruder] radius": i.radius, "[intruder] density": i.density,
+           "[intruder] thickness": i.thickness, "[preparation] frequency": p.frequency,
+           "[run] output_fps": r.output_fps, "[run] duration": r.duration, "[run] skin": r.skin,
+           "[run] dt_fraction": r.dt_fraction, "[preparation] max_settle_time": p.max_settle_time,
+           "[preparation] settle_speed": p.settle_speed}
+    for key, val in pos.items():
+        _check(isinstance(val, (int, float)) and math.isfinite(val) and val > 0,
+               f"{where}: {key} = {val!r} must be a positive number (SI units).")
+    _check(len(b.diameters) >= 1 and len(b.diameters) == len(b.fractions),
+           f"{where}: [bed] diameters and fractions must be lists of the same length.")
+    _check(all(dd > 0 for dd in b.diameters), f"{where}: [bed] diameters (m) must be positive.")
+    _check(all(f >= 0 for f in b.fractions) and abs(sum(b.fractions) - 1) < 1e-6,
+           f"{where}: [bed] fractions must be non-negative number fractions summing to 1, got {list(b.fractions)}.")
+    _check(max(b.diameters) < 0.2 * min(b.width, b.depth),
+           f"{where}: [bed] grains of {max(b.diameters)} m do not fit a {b.width} m x {b.depth} m box; "
+           "diameters are in metres.")
+    _check(c.model in ("linear", "hertz"), f"{where}: [contact] model = {c.model!r}: use 'linear' or 'hertz'.")
+    _check(c.ending in ("force", "overlap"), f"{where}: [contact] ending = {c.ending!r}: use 'force' or 'overlap'.")
+    for key, e in (("[contact] e_n", c.e_n), ("[walls] e_n", w.e_n)):
+        _check(0 < e <= 1, f"{where}: {key} = {e!r} must be in (0, 1].")
+    for key, mu in (("[contact] mu", c.mu), ("[walls] mu", w.mu)):
+        _check(0 <= mu < 10, f"{where}: {key} = {mu!r} must be in [0, 10).")
+    for key in ("k_n", "force_1pct", "v_f"):
+        val = getattr(c, key)
+        _check(val is None or (math.isfinite(val) and val > 0), f"{where}: [contact] {key} = {val!r} must be positive.")
+    try:
+        stiffness_k_n(c, d=scene.d_mean, m=scene.m_mean)
+    except SceneError as exc:
+        raise SceneError(f"{where}: {exc}") from None
+    _check(c.k_t_ratio > 0 and c.gamma_t_ratio >= 0,
+           f"{where}: [contact] k_t_ratio must be > 0 and gamma_t_ratio >= 0.")
+    _check(w.diameter is None or w.diameter > 0, f"{where}: [walls] diameter (m) must be positive.")
+    _check(i.shape in ("disk", "ogive"), f"{where}: [intruder] shape = {i.shape!r}: use 'disk' or 'ogive'.")
+    _check(i.tail_length is None or (i.shape == "ogive" and i.tail_length > 0),
+           f"{where}: [intruder] tail_length (m) is for shape = 'ogive' only and must be positive.")
+    _check(i.v0 >= 0 and math.isfinite(i.v0), f"{where}: [intruder] v0 (m/s, downward) must be >= 0.")
+    _check(i.gap is None or i.gap >= 0, f"{where}: [intruder] gap (m) must be >= 0.")
+    _check(2 * i.radius < b.width, f"{where}: [intruder] radius {i.radius} m does not fit the {b.width} m bed.")
+    _check(0 <= p.gamma <= 10, f"{where}: [preparation] gamma = {p.gamma!r}: use 0 (no vibration) to 10; the paper uses [1, 5].")
+    _check(p.vibration_time >= 0 and p.initial_speed >= 0 and p.drag >= 0,
+           f"{where}: [preparation] vibration_time, initial_speed, drag must be >= 0.")
+    _check(p.k_n is None or p.k_n > 0, f"{where}: [preparation] k_n must be positive.")
+    _check(isinstance(p.seed, int), f"{where}: [preparation] seed must be an integer.")
+    _check(r.stop in ("rest", "duration"), f"{where}: [run] stop = {r.stop!r}: use 'rest' or 'duration'.")
+    _check(r.rest_speed > 0, f"{where}: [run] rest_speed (m/s) must be positive.")
+    _check(isinstance(r.frames_per_chunk, int) and r.frames_per_chunk >= 1,
+           f"{where}: [run] frames_per_chunk must be a positive integer.")
+
+
+def make_scene(raw: dict, *, name: str = "scene", path=None) -> Scene:
+    """Build and validate a Scene from a dict of tables (the parsed TOML)."""
+    where = str(path) if path else f"scene {name!r}"
+    if not isinstance(raw, dict):
+        raise SceneError(f"{where}: a scene is a table of tables ([bed], [contact], ...).")
+    sections = {}
+    for sec, val in raw.items():
+        if sec not in SECTIONS:
+            raise SceneError(f"{where}: unknown table [{sec}]; known tables: {', '.join(SECTIONS)}.")
+        if not isinstance(val, dict):
+            raise SceneError(f"{where}: [{sec}] must be a table of keys.")
+        cls = SECTIONS[sec]
+        known = {f.name: f for f in dataclasses.fields(cls)}
+        kw = {}
+        for key, v in val.items():
+            if key not in known:
+                raise SceneError(f"{where}: unknown key {key!r} in [{sec}]; known keys: {', '.join(known)}.")
+            if isinstance(v, list):
+                v = tuple(float(x) for x in v)
+            elif isinstance(v, bool) or v is None:
+                pass
+            elif isinstance(v, int) and key not in ("seed", "frames_per_chunk"):
+                v = float(v)
+            kw[key] = v
+        try:
+            sections[sec] = cls(**kw)
+        except TypeError as exc:
+            raise SceneError(f"{where}: [{sec}]: {exc}") from None
+    scene = Scene(**sections, name=name, path=str(path) if path else None)
+    try:
+        _validate(scene, where)
+    except TypeError as exc:
+        raise SceneError(f"{where}: a value has the wrong type ({exc}); numbers are plain TOML numbers.") from None
+    return scene
+
+
+def load_scene(path) -> Scene:
+    """Read and validate a TOML scene file.
+
+    ``path`` may also be the stem of a shipped scene in ``dem/scenes`` (e.g. ``"demo"``).
+    """
+    p = Path(path)
+    if not p.exists() and not p.suffix and (SCENE_DIR / f"{p.name}.toml").exists():
+        p = SCENE_DIR / f"{p.name}.toml"
+    if not p.exists():
+        raise FileNotFoundError(f"{p}: no such scene file (shipped scenes: {', '.join(list_scenes())}).")
+    try:
+        raw = tomllib.loads(p.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"{p}: not valid TOML ({exc}).") from None
+    return make_scene(raw, name=p.stem, path=p)
+
+
+def list_scenes() -> list[str]:
+    """Stems of the scene files shipped in dem/scenes."""
+    return sorted(q.stem for q in SCENE_DIR.glob("*.toml"))

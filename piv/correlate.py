@@ -1,0 +1,825 @@
+"""Multipass FFT cross-correlation of one image pair with window offset and symmetric deformation.
+
+Pixel convention (DESIGN.md): pixel (row i, column j) has its centre at (i, j); a window of
+``w`` px centred at ``c`` (fractional allowed) covers the samples ``c + k - (w - 1)/2``,
+``k = 0 .. w-1``. Displacements are in px per frame pair, ``drow`` downward.
+
+Each pass k correlates windows ``windows[k]`` on a lattice of step ``windows[k] (1 - overlap)``
+covering the requested nodes; the last pass uses the caller's nodes. From the second
+correlation on, both images are resampled at ``q -/+ u(q)/2`` (central difference, Wereley &
+Meinhart 2001), ``u`` the previous pass's validated field interpolated bilinearly, so the
+measured displacement belongs to the window centre at the pair's mid-time.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
+from piv.settings import PIVSettings
+from piv.subpixel import METHOD_CODES, _argmax_planes, _find_peaks_kernel
+from piv.validate import normalized_median_test, replace_invalid, smooth_field
+
+__all__ = ["PairResult", "correlate_pair", "correlate_windows", "pass_lattices"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """Result of :func:`correlate_pair` on the caller's nodes (shape (nz, nx)).
+
+    Attributes
+    ----------
+    dcol, drow : float arrays
+        Displacement (px per frame pair; ``drow`` downward), NaN where not measured.
+    flag : int8 array
+        compare.field FLAG_OK / FLAG_REPLACED / FLAG_MASKED / FLAG_OUTSIDE.
+    peak_ratio : float array
+        First/second correlation peak of the last correlation (dimensionless), NaN where masked.
+    n_correlated : int
+        Windows actually correlated, summed over all passes and iterations.
+    n_rejected : int
+        Final vectors that failed validation (replaced or dropped).
+    """
+
+    dcol: np.ndarray
+    drow: np.ndarray
+    flag: np.ndarray
+    peak_ratio: np.ndarray
+    n_correlated: int
+    n_rejected: int = 0
+
+
+@dataclass(frozen=True)
+class _Lattice:
+    """A regular lattice of window centres: origin (px), step (px), shape (ny, nx)."""
+
+    r0: float
+    c0: float
+    sr: float
+    sc: float
+    ny: int
+    nx: int
+
+    def centres(self):
+        rows = self.r0 + self.sr * np.arange(self.ny)
+        cols = self.c0 + self.sc * np.arange(self.nx)
+        return np.broadcast_to(rows[:, None], (self.ny, self.nx)), np.broadcast_to(cols[None, :], (self.ny, self.nx))
+
+
+# ----------------------------------------------------------------------------- numba kernels
+@njit(cache=True, inline="always")
+def _weights(t, kind):
+    """4 taps at -1, 0, 1, 2 for fraction t in [0, 1): kind 0 Keys cubic (a = -0.5), 1 cubic B-spline."""
+    if kind == 0:
+        t2 = t * t
+        t3 = t2 * t
+        w0 = -0.5 * t3 + t2 - 0.5 * t
+        w1 = 1.5 * t3 - 2.5 * t2 + 1.0
+        w2 = -1.5 * t3 + 2.0 * t2 + 0.5 * t
+        w3 = 0.5 * t3 - 0.5 * t2
+    else:
+        s = 1.0 - t
+        w0 = s * s * s / 6.0
+        w1 = (4.0 - 6.0 * t * t + 3.0 * t * t * t) / 6.0
+        w2 = (4.0 - 6.0 * s * s + 3.0 * s * s * s) / 6.0
+        w3 = t * t * t / 6.0
+    return w0, w1, w2, w3
+
+
+@njit(cache=True, inline="always")
+def _sample_img(img, r, c, kind):
+    """Sample ``img`` at (r, c) px; kind 0 Keys cubic, 1 B-spline (img prefiltered), 2 bilinear.
+
+    Returns (value, inside); off-image positions give (0, False). Taps beyond the border are
+    clamped to the edge pixel.
+    """
+    h, w = img.shape
+    if r < 0.0 or c < 0.0 or r > h - 1 or c > w - 1:
+        return 0.0, False
+    i = int(r)
+    j = int(c)
+    if i > h - 2:
+        i = h - 2
+    if j > w - 2:
+        j = w - 2
+    fr = r - i
+    fc = c - j
+    if kind == 2:
+        v00 = img[i, j]
+        v01 = img[i, j + 1]
+        v10 = img[i + 1, j]
+        v11 = img[i + 1, j + 1]
+        top = v00 + fc * (v01 - v00)
+        bot = v10 + fc * (v11 - v10)
+        return top + fr * (bot - top), True
+    r0, r1, r2, r3 = _weights(fr, kind)
+    c0, c1, c2, c3 = _weights(fc, kind)
+    jm = max(j - 1, 0)
+    jp = min(j + 2, w - 1)
+    acc = 0.0
+    for di in range(4):
+        ii = min(max(i - 1 + di, 0), h - 1)
+        wr = r0 if di == 0 else (r1 if di == 1 else (r2 if di == 2 else r3))
+        row = c0 * img[ii, jm] + c1 * img[ii, j] + c2 * img[ii, j + 1] + c3 * img[ii, jp]
+        acc += wr * row
+    return acc, True
+
+
+@njit(cache=True, inline="always")
+def _clamp_index(g, n):
+    """Lattice cell and weight for fractional index g; up to one cell of linear extrapolation
+    beyond the edge nodes (so edge windows see the local gradient), clamped further out."""
+    if n < 2:
+        return 0, 0.0
+    if g < -1.0:
+        g = -1.0
+    if g > n:
+        g = float(n)
+    k = int(np.floor(g))
+    if k < 0:
+        k = 0
+    if k > n - 2:
+        k = n - 2
+    return k, g - k
+
+
+@njit(cache=True, inline="always")
+def _bilinear_grid(f, x, y):
+    """Bilinear interpolation of a lattice field at fractional index (y, x)."""
+    ny, nx = f.shape
+    i, fy = _clamp_index(y, ny)
+    j, fx = _clamp_index(x, nx)
+    i1 = min(i + 1, ny - 1)
+    j1 = min(j + 1, nx - 1)
+    top = f[i, j] + fx * (f[i, j1] - f[i, j])
+    bot = f[i1, j] + fx * (f[i1, j1] - f[i1, j])
+    return top + fy * (bot - top)
+
+
+@njit(cache=True)
+def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, psc, mode, kind,
+                    wa, wb, energy, centre_r, centre_c):
+    """Resample and normalise the windows of both images.
+
+    For window n centred at (rows[n], cols[n]) and predictor (pv = drow, pu = dcol) on the
+    lattice (pr0, pc0, psr, psc): mode 0 = no predictor, 1 = symmetric deformation by the
+    interpolated predictor, 2 = rigid offset by the centre predictor rounded to whole pixels.
+    Samples outside the image or on masked pixels are zeroed after mean subtraction.
+    Writes the predictor actually applied at the centre to centre_r, centre_c.
+    """
+    n = rows.shape[0]
+    h = 0.5 * (w - 1)
+    good = np.empty((w, w), dtype=np.bool_)
+    mh, mw = mask.shape
+    for k in range(n):
+        rc = rows[k]
+        cc = cols[k]
+        off_ar = 0.0
+        off_ac = 0.0
+        off_br = 0.0
+        off_bc = 0.0
+        if mode == 0:
+            centre_r[k] = 0.0
+            centre_c[k] = 0.0
+        else:
+            gr = (rc - pr0) / psr
+            gc = (cc - pc0) / psc
+            ur = _bilinear_grid(pv, gc, gr)
+            uc = _bilinear_grid(pu, gc, gr)
+            if mode == 2:
+                ir = np.floor(ur + 0.5)
+                ic = np.floor(uc + 0.5)
+                off_ar = -np.floor(ir / 2.0)
+                off_ac = -np.floor(ic / 2.0)
+                off_br = ir + off_ar
+                off_bc = ic + off_ac
+                centre_r[k] = ir
+                centre_c[k] = ic
+            else:
+                centre_r[k] = ur
+                centre_c[k] = uc
+        sa = 0.0
+        sb = 0.0
+        ng = 0
+        for i in range(w):
+            qr = rc + i - h
+            for j in range(w):
+                qc = cc + j - h
+                if mode == 1:
+                    gr = (qr - pr0) / psr
+                    gc = (qc - pc0) / psc
+                    dr = 0.5 * _bilinear_grid(pv, gc, gr)
+                    dc = 0.5 * _bilinear_grid(pu, gc, gr)
+                    ar = qr - dr
+                    ac = qc - dc
+                    br = qr + dr
+                    bc = qc + dc
+                else:
+                    ar = qr + off_ar
+                    ac = qc + off_ac
+                    br = qr + off_br
+                    bc = qc + off_bc
+                va, ina = _sample_img(a, ar, ac, kind)
+                vb, inb = _sample_img(b, br, bc, kind)
+                ok = ina and inb
+                if ok and use_mask:
+                    ia = int(ar + 0.5)
+                    ja = int(ac + 0.5)
+                    ib = int(br + 0.5)
+                    jb = int(bc + 0.5)
+                    if ia >= mh:
+                        ia = mh - 1
+                    if ja >= mw:
+                        ja = mw - 1
+                    if ib >= mh:
+                        ib = mh - 1
+                    if jb >= mw:
+                        jb = mw - 1
+                    ok = not (mask[ia, ja] or mask[ib, jb])
+                good[i, j] = ok
+                if ok:
+                    sa += va
+                    sb += vb
+                    ng += 1
+                wa[k, i, j] = va
+                wb[k, i, j] = vb
+        ma = sa / ng if ng > 0 else 0.0
+        mb = sb / ng if ng > 0 else 0.0
+        ea = 0.0
+        eb = 0.0
+        for i in range(w):
+            for j in range(w):
+                if good[i, j]:
+                    x = wa[k, i, j] - ma
+                    y = wb[k, i, j] - mb
+                    wa[k, i, j] = x
+                    wb[k, i, j] = y
+                    ea += x * x
+                    eb += y * y
+                else:
+                    wa[k, i, j] = 0.0
+                    wb[k, i, j] = 0.0
+        energy[k] = np.sqrt(ea * eb)
+
+
+@njit(cache=True, inline="always")
+def _spline_fast(img, r, c):
+    """Cubic B-spline value of coefficient image ``img`` at (r, c), 4x4 stencil inside the image."""
+    i = int(r)
+    j = int(c)
+    t = r - i
+    s = 1.0 - t
+    r0 = s * s * s * (1.0 / 6.0)
+    r3 = t * t * t * (1.0 / 6.0)
+    r1 = (4.0 - 6.0 * t * t + 3.0 * t * t * t) * (1.0 / 6.0)
+    r2 = 1.0 - r0 - r1 - r3
+    t = c - j
+    s = 1.0 - t
+    c0 = s * s * s * (1.0 / 6.0)
+    c3 = t * t * t * (1.0 / 6.0)
+    c1 = (4.0 - 6.0 * t * t + 3.0 * t * t * t) * (1.0 / 6.0)
+    c2 = 1.0 - c0 - c1 - c3
+    return (r0 * (c0 * img[i - 1, j - 1] + c1 * img[i - 1, j] + c2 * img[i - 1, j + 1] + c3 * img[i - 1, j + 2])
+            + r1 * (c0 * img[i, j - 1] + c1 * img[i, j] + c2 * img[i, j + 1] + c3 * img[i, j + 2])
+            + r2 * (c0 * img[i + 1, j - 1] + c1 * img[i + 1, j] + c2 * img[i + 1, j + 1] + c3 * img[i + 1, j + 2])
+            + r3 * (c0 * img[i + 2, j - 1] + c1 * img[i + 2, j] + c2 * img[i + 2, j + 1] + c3 * img[i + 2, j + 2]))
+
+
+@njit(cache=True, inline="always")
+def _sample_any(img, r, c, kind):
+    h, w = img.shape
+    if kind == 1 and r >= 1.0 and c >= 1.0 and r < h - 3 and c < w - 3:
+        return _spline_fast(img, r, c), True
+    return _sample_img(img, r, c, kind)
+
+
+@njit(cache=True)
+def _lattice_weights(q0, n, p0, ps, np_):
+    """Bilinear index and weight along one axis for positions q0 + i (px) on a lattice p0 + ps k."""
+    idx = np.empty(n, dtype=np.int64)
+    wt = np.empty(n)
+    for i in range(n):
+        k, f = _clamp_index((q0 + i - p0) / ps, np_)
+        idx[i] = k
+        wt[i] = f
+    return idx, wt
+
+
+@njit(cache=True, fastmath=True)
+def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, use_pred, kind,
+                  da, db, good):
+    """Resample both images on the region rows R0 + i, cols C0 + j (px) at q -/+ u(q)/2.
+
+    ``u`` is the predictor (pu = dcol, pv = drow) interpolated bilinearly from its lattice;
+    ``good`` is False where a sample falls off the image or on a masked pixel.
+    """
+    py, px = pu.shape
+    iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
+    ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
+    mh, mw = mask.shape
+    for i in range(nr):
+        qr = R0 + i
+        y0 = iy[i]
+        y1 = min(y0 + 1, py - 1)
+        wy = fy[i]
+        for j in range(nc):
+            qc = C0 + j
+            dr = 0.0
+            dc = 0.0
+            if use_pred:
+                x0 = ix[j]
+                x1 = min(x0 + 1, px - 1)
+                wx = fx[j]
+                t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
+                u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
+                dr = 0.5 * (t + wy * (u - t))
+                t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
+                u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
+                dc = 0.5 * (t + wy * (u - t))
+            ar = qr - dr
+            ac = qc - dc
+            br = qr + dr
+            bc = qc + dc
+            va, ina = _sample_any(a, ar, ac, kind)
+            vb, inb = _sample_any(b, br, bc, kind)
+            ok = ina and inb
+            if ok and use_mask:
+                ia = min(int(ar + 0.5), mh - 1)
+                ja = min(int(ac + 0.5), mw - 1)
+                ib = min(int(br + 0.5), mh - 1)
+                jb = min(int(bc + 0.5), mw - 1)
+                ok = not (mask[ia, ja] or mask[ib, jb])
+            da[i, j] = va
+            db[i, j] = vb
+            good[i, j] = 1.0 if ok else 0.0
+
+
+@njit(cache=True, fastmath=True)
+def _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy):
+    """As _extract_windows when every sample of the region is good (no mask, inside the image)."""
+    inv = 1.0 / (w * w)
+    for k in range(r_start.shape[0]):
+        i0 = r_start[k]
+        j0 = c_start[k]
+        sa = np.float32(0.0)
+        sb = np.float32(0.0)
+        for i in range(w):
+            for j in range(w):
+                sa += da[i0 + i, j0 + j]
+                sb += db[i0 + i, j0 + j]
+        ma = np.float32(sa * inv)
+        mb = np.float32(sb * inv)
+        ea = np.float32(0.0)
+        eb = np.float32(0.0)
+        for i in range(w):
+            for j in range(w):
+                x = da[i0 + i, j0 + j] - ma
+                y = db[i0 + i, j0 + j] - mb
+                wa[k, i, j] = x
+                wb[k, i, j] = y
+                ea += x * x
+                eb += y * y
+        energy[k] = np.sqrt(np.float64(ea) * np.float64(eb))
+
+
+@njit(cache=True, fastmath=True)
+def _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy):
+    """Copy windows (start row/col in the region, px) out of the deformed region, subtract the
+    mean of the good samples (``good`` = 1.0, else 0.0), zero the others, store sqrt(Ea Eb)."""
+    for k in range(r_start.shape[0]):
+        i0 = r_start[k]
+        j0 = c_start[k]
+        sa = np.float32(0.0)
+        sb = np.float32(0.0)
+        ng = np.float32(0.0)
+        for i in range(w):
+            for j in range(w):
+                g = good[i0 + i, j0 + j]
+                sa += g * da[i0 + i, j0 + j]
+                sb += g * db[i0 + i, j0 + j]
+                ng += g
+        ma = np.float32(sa / ng) if ng > 0 else np.float32(0.0)
+        mb = np.float32(sb / ng) if ng > 0 else np.float32(0.0)
+        ea = np.float32(0.0)
+        eb = np.float32(0.0)
+        for i in range(w):
+            for j in range(w):
+                g = good[i0 + i, j0 + j]
+                x = g * (da[i0 + i, j0 + j] - ma)
+                y = g * (db[i0 + i, j0 + j] - mb)
+                wa[k, i, j] = x
+                wb[k, i, j] = y
+                ea += x * x
+                eb += y * y
+        energy[k] = np.sqrt(np.float64(ea) * np.float64(eb))
+
+
+@njit(cache=True)
+def _lattice_at(pu, pv, pr0, pc0, psr, psc, rows, cols, out_r, out_c):
+    """Predictor (drow, dcol) interpolated bilinearly at the given centres (px)."""
+    for k in range(rows.shape[0]):
+        gr = (rows[k] - pr0) / psr
+        gc = (cols[k] - pc0) / psc
+        out_r[k] = _bilinear_grid(pv, gc, gr)
+        out_c[k] = _bilinear_grid(pu, gc, gr)
+
+
+@njit(cache=True)
+def _masked_fraction(bad_cum, rows, cols, w, out):
+    """Fraction of each window's w x w box (rounded to whole pixels) that is masked or off-image."""
+    H = bad_cum.shape[0] - 1
+    W = bad_cum.shape[1] - 1
+    h = 0.5 * (w - 1)
+    for k in range(rows.shape[0]):
+        i0 = int(np.floor(rows[k] - h + 0.5))
+        j0 = int(np.floor(cols[k] - h + 0.5))
+        i1 = i0 + w
+        j1 = j0 + w
+        ci0 = min(max(i0, 0), H)
+        ci1 = min(max(i1, 0), H)
+        cj0 = min(max(j0, 0), W)
+        cj1 = min(max(j1, 0), W)
+        inside = (ci1 - ci0) * (cj1 - cj0)
+        masked = bad_cum[ci1, cj1] - bad_cum[ci0, cj1] - bad_cum[ci1, cj0] + bad_cum[ci0, cj0]
+        out[k] = (w * w - inside + masked) / (w * w)
+
+
+_INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2}
+
+
+_POLE = np.sqrt(3.0) - 2.0  # pole of the cubic B-spline prefilter (Unser 1999)
+
+
+@njit(cache=True)
+def _prefilter_rows(x, out):
+    """Cubic B-spline coefficients along axis 1 (mirror boundary), causal + anticausal IIR."""
+    z = _POLE
+    ny, nx = x.shape
+    horizon = min(nx, 30)  # z^30 ~ 1e-17
+    for i in range(ny):
+        s = 0.0
+        zk = 1.0
+        for k in range(horizon):
+            s += zk * x[i, k]
+            zk *= z
+        out[i, 0] = s
+        for k in range(1, nx):
+            out[i, k] = x[i, k] + z * out[i, k - 1]
+        out[i, nx - 1] = (z / (z * z - 1.0)) * (out[i, nx - 1] + z * out[i, nx - 2])
+        for k in range(nx - 2, -1, -1):
+            out[i, k] = z * (out[i, k + 1] - out[i, k])
+        for k in range(nx):
+            out[i, k] *= 6.0
+
+
+@njit(cache=True)
+def _prefilter_cols(x):
+    """The same filter along axis 0, in place, sweeping whole rows (cache friendly)."""
+    z = _POLE
+    ny, nx = x.shape
+    horizon = min(ny, 30)
+    first = np.zeros(nx)
+    zk = 1.0
+    for k in range(horizon):
+        for j in range(nx):
+            first[j] += zk * x[k, j]
+        zk *= z
+    for j in range(nx):
+        x[0, j] = first[j]
+    for i in range(1, ny):
+        for j in range(nx):
+            x[i, j] = x[i, j] + z * x[i - 1, j]
+    for j in range(nx):
+        x[ny - 1, j] = (z / (z * z - 1.0)) * (x[ny - 1, j] + z * x[ny - 2, j])
+    for i in range(ny - 2, -1, -1):
+        for j in range(nx):
+            x[i, j] = z * (x[i + 1, j] - x[i, j])
+    for i in range(ny):
+        for j in range(nx):
+            x[i, j] *= 6.0
+
+
+def _spline_coefficients(img):
+    """Cubic B-spline coefficients of an image (so that the spline interpolates the pixels)."""
+    if min(img.shape) < 2:
+        return np.ascontiguousarray(img, dtype=np.float32)
+    tmp = np.empty(img.shape, dtype=np.float64)
+    _prefilter_rows(img, tmp)
+    _prefilter_cols(tmp)
+    return tmp.astype(np.float32)
+
+
+# ----------------------------------------------------------------------------- FFT
+def _fft_scipy(wa, wb):
+    import scipy.fft as sfft
+
+    w = wa.shape[-1]
+    fa = sfft.rfft2(wa, axes=(1, 2), workers=1)
+    fb = sfft.rfft2(wb, axes=(1, 2), workers=1)
+    np.conjugate(fa, out=fa)
+    fa *= fb
+    return sfft.irfft2(fa, s=(w, w), axes=(1, 2), workers=1)
+
+
+_FFT = {"scipy": _fft_scipy}
+
+
+def correlate_windows(wa, wb, *, fft: str = "auto"):
+    """Circular cross-correlation planes of two stacks of windows (zero shift at index (0, 0)).
+
+    Parameters
+    ----------
+    wa, wb : float32 arrays (n, w, w)
+        Mean-subtracted windows (image intensity units).
+    fft : {"auto", "scipy", "matmul"}
+        Implementation of the batched FFTs.
+
+    Returns
+    -------
+    planes : float32 array (n, w, w); ``planes[k, i, j] = sum_x wa[k, x] wb[k, x + (i, j)]``.
+    """
+    if wa.shape != wb.shape or wa.ndim != 3 or wa.shape[1] != wa.shape[2]:
+        raise ValueError(f"wa and wb must be stacks (n, w, w) of one shape, got {wa.shape} and {wb.shape}.")
+    name = "scipy" if fft == "auto" else fft
+    if name not in _FFT:
+        raise ValueError(f"fft={fft!r}: choose one of {tuple(_FFT) + ('auto',)}.")
+    return _FFT[name](wa, wb)
+
+
+# ----------------------------------------------------------------------------- lattices
+def _final_lattice(cols, rows, shape):
+    cols = np.asarray(cols, dtype=np.float64)
+    rows = np.asarray(rows, dtype=np.float64)
+    if cols.ndim != 2 or cols.shape != rows.shape or cols.size == 0:
+        raise ValueError(
+            f"cols and rows must be 2D arrays (nz, nx) of one shape (e.g. from Grid.node_pixels), "
+            f"got {cols.shape} and {rows.shape}."
+        )
+    if not (np.all(np.isfinite(cols)) and np.all(np.isfinite(rows))):
+        raise ValueError("cols and rows (px) must be finite.")
+    H, W = shape
+    if cols.min() < 0 or rows.min() < 0 or cols.max() > W - 1 or rows.max() > H - 1:
+        raise ValueError(
+            f"window centres must lie inside the {H}x{W} image (cols in [0, {W - 1}], rows in [0, {H - 1}] px); "
+            f"got cols in [{cols.min():.2f}, {cols.max():.2f}], rows in [{rows.min():.2f}, {rows.max():.2f}]: "
+            "shrink the Grid or fix m_per_px/origin_px."
+        )
+    ny, nx = cols.shape
+    c_line = cols[0]
+    r_line = rows[:, 0]
+    sc = float(c_line[1] - c_line[0]) if nx > 1 else 1.0
+    sr = float(r_line[1] - r_line[0]) if ny > 1 else 1.0
+    tol = 1e-6 * max(1.0, abs(sc), abs(sr))
+    lat = _Lattice(float(r_line[0]), float(c_line[0]), sr, sc, ny, nx)
+    rr, cc = lat.centres()
+    if not (sc > 0 and sr > 0 and np.allclose(rr, rows, rtol=0, atol=tol) and np.allclose(cc, cols, rtol=0, atol=tol)):
+        raise ValueError(
+            "cols and rows must form a regular lattice increasing along x and z (as Grid.node_pixels "
+            "returns): cols constant down each column and evenly spaced, rows likewise."
+        )
+    return lat
+
+
+def _coarse_lattice(final, w, step, shape):
+    """Regular lattice of windows ``w`` covering the final nodes' area, whole-pixel windows inside the image."""
+    H, W = shape
+    if w > H or w > W:
+        raise ValueError(f"window size {w} px exceeds the {H}x{W} image; use smaller windows.")
+    out = []
+    for lo_c, hi_c, size in (
+        (final.r0, final.r0 + final.sr * (final.ny - 1), H),
+        (final.c0, final.c0 + final.sc * (final.nx - 1), W),
+    ):
+        # window starts (whole pixels) such that window centres span the final nodes
+        s0 = max(0, int(np.floor(lo_c - (w - 1) / 2)))
+        s1 = min(size - w, int(np.ceil(hi_c - (w - 1) / 2)))
+        if s1 < s0:
+            s1 = s0
+        n = int(np.floor((s1 - s0) / step)) + 1
+        shift = ((s1 - s0) - (n - 1) * step) // 2
+        if (s1 - s0) - (n - 1) * step > 0 and s0 + shift + (n - 1) * step + step <= size - w:
+            n += 1  # one more window so the lattice reaches past the last node
+            shift = max(0, ((s1 - s0) - (n - 1) * step) // 2)
+        out.append((s0 + shift + (w - 1) / 2, n))
+    (r0, ny), (c0, nx) = out
+    return _Lattice(float(r0), float(c0), float(step), float(step), ny, nx)
+
+
+def pass_lattices(cols, rows, *, shape, settings: PIVSettings):
+    """The lattice of window centres of every pass: list of (window px, rows, cols) arrays."""
+    final = _final_lattice(cols, rows, shape)
+    out = []
+    for k, w in enumerate(settings.windows):
+        lat = final if k == len(settings.windows) - 1 else _coarse_lattice(final, w, settings.step(k), shape)
+        r, c = lat.centres()
+        out.append((w, r, c))
+    return out
+
+
+# ----------------------------------------------------------------------------- driver
+def _is_whole(x):
+    return abs(x - round(x)) < 1e-6
+
+
+def _region(lat, active, w):
+    """Region (R0, C0, nrows, ncols) px spanned by the active windows of a whole-step lattice,
+    and each window's start (row, col) index inside it."""
+    m = active // lat.nx
+    n = active % lat.nx
+    sr = int(round(lat.sr))
+    sc = int(round(lat.sc))
+    h = 0.5 * (w - 1)
+    m0, m1, n0, n1 = m.min(), m.max(), n.min(), n.max()
+    R0 = lat.r0 + lat.sr * m0 - h
+    C0 = lat.c0 + lat.sc * n0 - h
+    nr = sr * (m1 - m0) + w
+    nc = sc * (n1 - n0) + w
+    r_start = np.ascontiguousarray((m - m0) * sr, dtype=np.int64)
+    c_start = np.ascontiguousarray((n - n0) * sc, dtype=np.int64)
+    return (float(R0), float(C0), int(nr), int(nc)), r_start, c_start
+
+
+def _check_images(a, b, mask):
+    a = np.asarray(a)
+    b = np.asarray(b)
+    if a.ndim != 2 or b.ndim != 2:
+        raise ValueError(f"a and b must be 2D grey images, got shapes {a.shape} and {b.shape}; convert colour frames to grey.")
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must have the same shape, got {a.shape} and {b.shape}.")
+    if a.dtype.kind not in "uif" or b.dtype.kind not in "uif":
+        raise ValueError(f"a and b must be numeric images, got dtypes {a.dtype} and {b.dtype}.")
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    b = np.ascontiguousarray(b, dtype=np.float32)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("a and b contain NaN or inf pixels; replace them (e.g. by 0) and mask them instead.")
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != a.shape:
+            raise ValueError(f"mask has shape {mask.shape} but the images are {a.shape}; give a mask of the image size.")
+        mask = np.ascontiguousarray(mask, dtype=np.bool_)
+    return a, b, mask
+
+
+def _validate_pass(du, dv, ratio, skip, settings):
+    """Rejected vectors of one pass: no peak, low peak ratio, or the normalised median test."""
+    bad = ~np.isfinite(du) | ~np.isfinite(dv)
+    if settings.min_peak_ratio > 1.0:
+        bad |= ~(ratio >= settings.min_peak_ratio)
+    bad &= ~skip
+    u = np.where(bad | skip, np.nan, du)
+    v = np.where(bad | skip, np.nan, dv)
+    bad |= normalized_median_test(u, v, threshold=settings.median_threshold, eps=settings.median_eps)
+    return bad
+
+
+def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> PairResult:
+    """Displacement field of one image pair at the given window centres.
+
+    Parameters
+    ----------
+    a, b : 2D arrays (H, W)
+        First and second frame (any intensity units; converted to float32, not modified).
+    cols, rows : float arrays (nz, nx)
+        Column and row (px) of the final-pass window centres, a regular lattice
+        (``Grid.node_pixels``); fractional positions are honoured exactly.
+    settings : PIVSettings
+        Window sequence, overlap, iterations, sub-pixel estimator and validation options.
+    mask : bool array (H, W), optional
+        True on pixels to ignore (intruder, static mask). Windows whose masked fraction
+        (off-image pixels count as masked) exceeds ``settings.mask_fraction`` are not
+        correlated; masked pixels of the other windows are zeroed after mean subtraction.
+
+    Returns
+    -------
+    PairResult
+        ``dcol, drow`` (px per frame pair, NaN where not measured), ``flag``, ``peak_ratio``,
+        ``n_correlated``, ``n_rejected``.
+    """
+    if not isinstance(settings, PIVSettings):
+        raise ValueError(f"settings must be a piv.settings.PIVSettings, got {type(settings).__name__}.")
+    a, b, mask = _check_images(a, b, mask)
+    shape = a.shape
+    final = _final_lattice(cols, rows, shape)
+    use_mask = mask is not None
+    mask_arr = mask if use_mask else np.zeros((1, 1), dtype=np.bool_)
+    bad = np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
+    if use_mask:
+        bad[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1)
+    method = METHOD_CODES[settings.subpixel]
+    kind = _INTERP_CODES[settings.interpolation]
+    a_s = b_s = None  # B-spline coefficients, computed once when the final pass needs them
+    npass = len(settings.windows)
+    # predictor on its lattice: (dcol, drow) arrays and the lattice
+    pu = np.zeros((1, 1))
+    pv = np.zeros((1, 1))
+    plat = final
+    have_pred = False
+    n_correlated = 0
+    for k, w in enumerate(settings.windows):
+        last_pass = k == npass - 1
+        lat = final if last_pass else _coarse_lattice(final, w, settings.step(k), shape)
+        rr, cc = lat.centres()
+        rflat = np.ascontiguousarray(rr.ravel())
+        cflat = np.ascontiguousarray(cc.ravel())
+        frac = np.empty(rflat.size)
+        _masked_fraction(bad, rflat, cflat, w, frac)
+        skip = (frac > settings.mask_fraction).reshape(lat.ny, lat.nx)
+        active = np.flatnonzero(~skip.ravel())
+        aligned = _is_whole(lat.sr) and _is_whole(lat.sc) and active.size > 0
+        if aligned:
+            reg, r_start, c_start = _region(lat, active, w)
+            da = np.empty((reg[2], reg[3]), dtype=np.float32)
+            db = np.empty_like(da)
+            good = np.empty(da.shape, dtype=np.float32)
+        for it in range(settings.iterations[k]):
+            last = last_pass and it == settings.iterations[k] - 1
+            mode = 0 if not have_pred else (1 if settings.deform else 2)
+            n = active.size
+            wa = np.empty((n, w, w), dtype=np.float32)
+            wb = np.empty((n, w, w), dtype=np.float32)
+            energy = np.empty(n)
+            pr = np.empty(n)
+            pc = np.empty(n)
+            if mode == 1 and aligned:
+                _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rflat[active], cflat[active], pr, pc)
+            # intermediate passes only feed the predictor: bilinear is enough there; the final
+            # pass uses the chosen (default B-spline) interpolation, whose bias is ~4x smaller
+            kk = kind if (mode == 1 and last_pass) else 2
+            if kk == 1 and a_s is None:
+                a_s, b_s = _spline_coefficients(a), _spline_coefficients(b)
+            ia, ib = (a_s, b_s) if kk == 1 else (a, b)
+            if aligned and mode != 2:
+                # deform the region once, then cut the (overlapping) windows out of it
+                _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                              pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
+                if good.min() > 0.0:
+                    _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy)
+                else:
+                    _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy)
+                if mode == 0:
+                    pr[:] = 0.0
+                    pc[:] = 0.0
+            else:
+                _sample_windows(ia, ib, mask_arr, use_mask, rflat[active], cflat[active], w,
+                                pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, energy, pr, pc)
+            n_correlated += n
+            planes = correlate_windows(wa, wb, fft=settings.fft)
+            ddr = np.empty(n)
+            ddc = np.empty(n)
+            p1 = np.empty(n)
+            p2 = np.empty(n)
+            _find_peaks_kernel(planes, _argmax_planes(planes), method, ddr, ddc, p1, p2)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ok = (energy > 0) & (p1 > 0)
+                ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)
+                ratio_a = np.where(ok & (p2 <= 0), np.inf, ratio_a)
+            du = np.full(lat.ny * lat.nx, np.nan)
+            dv = np.full(lat.ny * lat.nx, np.nan)
+            ratio = np.full(lat.ny * lat.nx, np.nan)
+            du[active] = np.where(ok, pc + ddc, np.nan)
+            dv[active] = np.where(ok, pr + ddr, np.nan)
+            ratio[active] = ratio_a
+            du = du.reshape(lat.ny, lat.nx)
+            dv = dv.reshape(lat.ny, lat.nx)
+            ratio = ratio.reshape(lat.ny, lat.nx)
+            rejected = _validate_pass(du, dv, ratio, skip, settings)
+            if last:
+                return _finish(du, dv, ratio, rejected, skip, settings, n_correlated)
+            # predictor for the next correlation: every node filled (masked ones too)
+            fu, fv, left = replace_invalid(du, dv, rejected | skip)
+            if left.all():
+                fu = np.zeros_like(fu)
+                fv = np.zeros_like(fv)
+            else:
+                fu[left] = np.nanmean(fu)
+                fv[left] = np.nanmean(fv)
+            pu, pv, plat, have_pred = fu, fv, lat, True
+    raise AssertionError("unreachable: the last pass returns")
+
+
+def _finish(du, dv, ratio, rejected, skip, settings, n_correlated):
+    flag = np.full(du.shape, FLAG_OK, dtype=np.int8)
+    n_rejected = int(rejected.sum())
+    if settings.replace and n_rejected:
+        du, dv, left = replace_invalid(du, dv, rejected)
+        flag[rejected] = FLAG_REPLACED
+        flag[left] = FLAG_OUTSIDE
+    else:
+        du = np.where(rejected, np.nan, du)
+        dv = np.where(rejected, np.nan, dv)
+        flag[rejected] = FLAG_OUTSIDE
+    flag[skip] = FLAG_MASKED
+    if settings.smooth:
+        du, dv = smooth_field(du, dv, sigma=settings.smooth_sigma)
+    hidden = (flag == FLAG_MASKED) | (flag == FLAG_OUTSIDE)
+    du = np.where(hidden, np.nan, du)
+    dv = np.where(hidden, np.nan, dv)
+    ratio = np.where(skip, np.nan, ratio)
+    return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(n_correlated),
+                      n_rejected=n_rejected)

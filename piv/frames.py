@@ -1,0 +1,453 @@
+"""Frame sources: image sequences and videos read lazily, one frame at a time.
+
+``open_frames(path)`` picks a reader by format (a folder of images, a multi-page TIFF, a
+video OpenCV decodes, optional camera formats) and returns a :class:`FrameSource`:
+``len(source)``, ``source[k]`` (a 2D array in the file's own dtype), ``source.meta``
+(the ``granflow.json`` sidecar, see docs/INTERFACES.md) and ``source.names``.
+Nothing is decoded until asked for, so memory stays bounded on long videos; every frame
+read is checked against frame 0 (size and bit depth) and a bad one raises
+:class:`FrameError` naming the file and frame.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import re
+from collections import OrderedDict
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = [
+    "FrameError", "FrameSource", "FolderSource", "MultiTiffSource", "VideoSource",
+    "open_frames", "register_reader", "READERS", "IMAGE_SUFFIXES", "read_sidecar",
+]
+
+log = logging.getLogger(__name__)
+
+IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".bmp", ".jpg", ".jpeg")
+VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv")
+SIDECAR = "granflow.json"
+# Files that live beside frames and are not frames (sidecar, ground truth, notes).
+_COMPANION_SUFFIXES = (".json", ".nc", ".txt", ".md", ".csv", ".toml", ".yaml", ".yml", ".log")
+
+
+class FrameError(ValueError):
+    """A frame that cannot be used; ``index`` is the frame number, ``name`` its file."""
+
+    def __init__(self, message: str, *, index: int | None = None, name: str | None = None):
+        super().__init__(message)
+        self.index = index
+        self.name = name
+
+
+def _natural_key(name: str):
+    return [int(t) if t.isdigit() else t.lower() for t in re.split(r"(\d+)", name)]
+
+
+def _describe(img: np.ndarray) -> str:
+    return f"{img.shape[1]}x{img.shape[0]} px {img.dtype.itemsize * 8}-bit ({img.dtype})"
+
+
+def _to_gray(img: np.ndarray) -> np.ndarray:
+    if img.ndim == 3 and img.shape[2] == 1:
+        return img[:, :, 0]
+    if img.ndim == 3 and img.shape[2] in (3, 4):
+        code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        return cv2.cvtColor(img, code)
+    return img
+
+
+def read_sidecar(path) -> dict:
+    """Read a ``granflow.json`` sidecar (raises FrameError naming the file if it is not JSON)."""
+    path = Path(path)
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise FrameError(f"{path}: sidecar is not valid JSON ({exc}); fix or delete it "
+                         "and give the calibration with --fps/--m-per-px/--origin-px.") from exc
+    if not isinstance(meta, dict):
+        raise FrameError(f"{path}: sidecar must be a JSON object like "
+                         '{"fps": 2333.0, "m_per_px": 0.0004, "origin_px": [512.0, 100.0]}.')
+    return meta
+
+
+class FrameSource:
+    """Base of all readers: lazy, indexable, checks every frame against frame 0.
+
+    Subclasses implement ``_count()``, ``_read(k)`` (raw array or None) and ``_name(k)``.
+    """
+
+    kind = "frames"
+
+    def __init__(self, path, *, meta: dict | None = None):
+        self.path = Path(path)
+        self.meta = dict(meta or {})
+        self._ref = None  # (shape, dtype) of frame 0
+
+    # -- protocol
+    def __len__(self) -> int:
+        return self._count()
+
+    @property
+    def names(self) -> list[str]:
+        return [self._name(k) for k in range(len(self))]
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        """(rows, columns) of every frame (px)."""
+        return self._reference()[0]
+
+    @property
+    def dtype(self) -> np.dtype:
+        return self._reference()[1]
+
+    def __getitem__(self, k: int) -> np.ndarray:
+        n = len(self)
+        k = int(k)
+        if k < 0:
+            k += n
+        if not 0 <= k < n:
+            raise IndexError(f"frame {k} out of range: {self.path} has {n} frames (0..{n - 1}).")
+        img = self._checked(k)
+        ref_shape, ref_dtype = self._reference()
+        if img.shape != ref_shape or img.dtype != ref_dtype:
+            raise FrameError(
+                f"{self._where(k)} is {_describe(img)} but frame 0 ({self._name(0)}) is "
+                f"{ref_shape[1]}x{ref_shape[0]} px {ref_dtype.itemsize * 8}-bit ({ref_dtype}); all frames "
+                "of a sequence need one size and bit depth: re-export the sequence (or pass "
+                "--skip-bad-frames to skip pairs using this frame).", index=k, name=self._name(k))
+        return img
+
+    def __iter__(self):
+        for k in range(len(self)):
+            yield self[k]
+
+    def close(self) -> None:
+        """Release file handles (a source reopens them on the next read)."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}({str(self.path)!r}, n={len(self)})"
+
+    # -- helpers
+    def _where(self, k: int) -> str:
+        return f"frame {k} ({self._name(k)})"
+
+    def _checked(self, k: int) -> np.ndarray:
+        try:
+            img = self._read(k)
+        except FrameError:
+            raise
+        except Exception as exc:  # decoder errors: report them as a bad frame, never as data
+            raise FrameError(f"{self._where(k)} could not be decoded ({exc}); replace the file or "
+                             "pass --skip-bad-frames.", index=k, name=self._name(k)) from exc
+        if img is None or img.size == 0:
+            raise FrameError(
+                f"{self._where(k)} is corrupt, truncated or not an image (the decoder returned nothing); "
+                "replace or delete the file, or pass --skip-bad-frames to mark the pairs that use it invalid.",
+                index=k, name=self._name(k))
+        img = _to_gray(np.asarray(img))
+        if img.ndim != 2:
+            raise FrameError(f"{self._where(k)} has shape {img.shape}; frames must be grey images.",
+                             index=k, name=self._name(k))
+        if img.dtype not in (np.uint8, np.uint16, np.float32, np.float64):
+            raise FrameError(f"{self._where(k)} has dtype {img.dtype}; frames must be 8/16-bit or float.",
+                             index=k, name=self._name(k))
+        return img
+
+    def _reference(self):
+        if self._ref is None:
+            img = self._checked(0)
+            self._ref = (img.shape, img.dtype)
+        return self._ref
+
+    def __getstate__(self):
+        return {k: v for k, v in self.__dict__.items() if not k.startswith("_h")}
+
+
+# ------------------------------------------------------------------------- folder
+class FolderSource(FrameSource):
+    """A folder of numbered TIFF/PNG/BMP/JPEG frames in natural sort order."""
+
+    kind = "folder"
+
+    def __init__(self, path, *, meta=None):
+        super().__init__(path, meta=meta)
+        if not self.path.is_dir():
+            raise FileNotFoundError(f"{self.path}: no such folder of frames.")
+        files = sorted((p for p in self.path.iterdir() if p.is_file() and not p.name.startswith(".")),
+                       key=lambda p: _natural_key(p.name))
+        frames = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+        if not frames:
+            raise FrameError(
+                f"{self.path}: no image frames ({', '.join(IMAGE_SUFFIXES)}) in this folder; point INPUT "
+                "at the folder that holds the frames, or at a video / multi-page TIFF file.")
+        prefixes = {re.sub(r"\d+$", "", p.stem) for p in frames}
+        for p in files:
+            if p.suffix.lower() in IMAGE_SUFFIXES or p.name == SIDECAR:
+                continue
+            if re.sub(r"\d+$", "", p.stem) in prefixes and re.search(r"\d+$", p.stem) \
+                    and p.suffix.lower() not in _COMPANION_SUFFIXES:
+                raise FrameError(
+                    f"{p}: a file named like the frames but not an image ({p.suffix or 'no suffix'}); "
+                    f"frames must be one of {', '.join(IMAGE_SUFFIXES)}: convert it or move it out of "
+                    f"{self.path}.", name=p.name)
+            log.debug("ignoring %s (not a frame)", p)
+        self._files = frames
+
+    def _count(self):
+        return len(self._files)
+
+    def _name(self, k):
+        return self._files[k].name
+
+    def _read(self, k):
+        # IMREAD_UNCHANGED keeps 16-bit frames 16-bit (the default flag silently makes them 8-bit).
+        return cv2.imread(str(self._files[k]), cv2.IMREAD_UNCHANGED)
+
+
+# ------------------------------------------------------------------- multi-page TIFF
+class MultiTiffSource(FrameSource):
+    """A multi-page TIFF, one page per frame, decoded one page at a time."""
+
+    kind = "multitiff"
+
+    def __init__(self, path, *, meta=None):
+        super().__init__(path, meta=meta)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such TIFF file.")
+        try:
+            n = int(cv2.imcount(str(self.path), cv2.IMREAD_UNCHANGED))
+        except cv2.error as exc:
+            raise FrameError(f"{self.path}: not a readable TIFF ({exc}); check the file or export "
+                             "the frames as a folder of images.") from exc
+        if n < 1:
+            raise FrameError(f"{self.path}: OpenCV finds no pages in this TIFF; it is corrupt or not a TIFF.")
+        self._n = n
+
+    def _count(self):
+        return self._n
+
+    def _name(self, k):
+        return f"{self.path.name} page {k}"
+
+    def _read(self, k):
+        ok, mats = cv2.imreadmulti(str(self.path), start=int(k), count=1, flags=cv2.IMREAD_UNCHANGED)
+        return mats[0] if ok and len(mats) else None
+
+
+# ------------------------------------------------------------------------- video
+class VideoSource(FrameSource):
+    """A video file OpenCV can decode (AVI, MP4, ...), grey frames.
+
+    Sequential reads decode forward; a jump seeks.  A small LRU cache serves the
+    overlapping frame of consecutive pairs without decoding it twice.
+    """
+
+    kind = "video"
+    cache_frames = 4
+
+    def __init__(self, path, *, meta=None):
+        super().__init__(path, meta=meta)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such video file.")
+        self._hcap = None
+        self._hnext = 0
+        self._hcache = OrderedDict()
+        cap = self._capture()
+        n = int(round(cap.get(cv2.CAP_PROP_FRAME_COUNT) or 0))
+        ok, first = cap.read()
+        if not ok or first is None:
+            self.close()
+            raise FrameError(
+                f"{self.path}: OpenCV cannot decode this video (codec missing or file corrupt); convert it "
+                f"to a folder of TIFF frames, e.g. `ffmpeg -i {self.path.name} frame_%05d.tif`.")
+        self._hnext = 1
+        self._store(0, first)
+        self.meta.setdefault("video_fps", float(cap.get(cv2.CAP_PROP_FPS) or 0.0))
+        self._n = max(n, 1)
+
+    def _capture(self):
+        if getattr(self, "_hcap", None) is None:
+            cap = cv2.VideoCapture(str(self.path))
+            if not cap.isOpened():
+                raise FrameError(
+                    f"{self.path}: OpenCV cannot open this video (unknown container/codec or corrupt file); "
+                    f"convert it to a folder of TIFF frames, e.g. `ffmpeg -i {self.path.name} frame_%05d.tif`.")
+            self._hcap = cap
+            self._hnext = 0
+            self._hcache = OrderedDict()
+        return self._hcap
+
+    def _store(self, k, img):
+        self._hcache[k] = img
+        self._hcache.move_to_end(k)
+        while len(self._hcache) > self.cache_frames:
+            self._hcache.popitem(last=False)
+
+    def _count(self):
+        return self._n
+
+    def _name(self, k):
+        return f"{self.path.name} frame {k}"
+
+    def _read(self, k):
+        if k in getattr(self, "_hcache", {}):
+            self._hcache.move_to_end(k)
+            return self._hcache[k]
+        cap = self._capture()
+        if k != self._hnext:
+            cap.set(cv2.CAP_PROP_POS_FRAMES, k)
+        ok, img = cap.read()
+        self._hnext = k + 1 if ok else -1
+        if not ok:
+            return None
+        self._store(k, img)
+        return img
+
+    def close(self):
+        if getattr(self, "_hcap", None) is not None:
+            self._hcap.release()
+        self._hcap = None
+        self._hcache = OrderedDict()
+
+
+# ------------------------------------------------------------------ camera formats
+class MrawSource(FrameSource):
+    """Photron .cih/.cihx + .mraw through the optional ``pyMRAW`` package (memory-mapped)."""
+
+    kind = "mraw"
+
+    def __init__(self, path, *, meta=None):
+        try:
+            import pyMRAW
+        except ImportError as exc:
+            raise ImportError(f"{path}: reading Photron .mraw needs the optional package pyMRAW: "
+                              "`pip install pyMRAW`, or export the frames as TIFF.") from exc
+        super().__init__(path, meta=meta)
+        cih = self.path if self.path.suffix.lower() in (".cih", ".cihx") else self.path.with_suffix(".cihx")
+        if not cih.exists():
+            cih = self.path.with_suffix(".cih")
+        images, info = pyMRAW.load_video(str(cih))
+        self._images = images
+        if "Record Rate(fps)" in info:
+            self.meta.setdefault("camera_fps", float(info["Record Rate(fps)"]))
+
+    def _count(self):
+        return int(self._images.shape[0])
+
+    def _name(self, k):
+        return f"{self.path.name} frame {k}"
+
+    def _read(self, k):
+        return np.array(self._images[k])
+
+
+class CineSource(FrameSource):
+    """Phantom .cine through the optional ``pycine`` package."""
+
+    kind = "cine"
+
+    def __init__(self, path, *, meta=None):
+        try:
+            from pycine.file import read_header
+            from pycine.raw import read_frames  # noqa: F401  (checked here, used per frame)
+        except ImportError as exc:
+            raise ImportError(f"{path}: reading Phantom .cine needs the optional package pycine: "
+                              "`pip install pycine`, or export the frames as TIFF.") from exc
+        super().__init__(path, meta=meta)
+        header = read_header(str(self.path))
+        self._n = int(header["cinefileheader"].ImageCount)
+
+    def _count(self):
+        return self._n
+
+    def _name(self, k):
+        return f"{self.path.name} frame {k}"
+
+    def _read(self, k):
+        from pycine.raw import read_frames
+
+        images, _setup, _bpp = read_frames(str(self.path), start_frame=int(k) + 1, count=1)
+        return np.asarray(next(iter(images)))
+
+
+# ------------------------------------------------------------------------ registry
+READERS: dict[str, tuple[tuple[str, ...], type]] = {}
+
+
+def register_reader(name: str, cls: type, *, suffixes: tuple[str, ...]) -> None:
+    """Register a reader class for files ending in ``suffixes`` (folders use name ``"folder"``)."""
+    READERS[name] = (tuple(s.lower() for s in suffixes), cls)
+
+
+register_reader("folder", FolderSource, suffixes=())
+register_reader("multitiff", MultiTiffSource, suffixes=(".tif", ".tiff"))
+register_reader("video", VideoSource, suffixes=VIDEO_SUFFIXES)
+register_reader("mraw", MrawSource, suffixes=(".mraw", ".cih", ".cihx"))
+register_reader("cine", CineSource, suffixes=(".cine",))
+
+
+def _sidecar_for(path: Path) -> Path | None:
+    candidates = [path / SIDECAR] if path.is_dir() else [
+        path.with_name(path.name + ".json"), path.with_name(path.stem + ".granflow.json")]
+    return next((c for c in candidates if c.is_file()), None)
+
+
+def open_frames(path, *, format: str | None = None, min_frames: int = 2) -> FrameSource:
+    """Open a sequence of frames lazily.
+
+    Parameters
+    ----------
+    path : str or Path
+        A folder of frames (with an optional ``granflow.json`` sidecar), a multi-page TIFF,
+        a video file, or a camera file (``.mraw``/``.cih(x)``, ``.cine``).  For a file the
+        sidecar is ``<file>.json`` or ``<stem>.granflow.json`` beside it.
+    format : str, optional
+        Force a reader by its registered name (``"folder"``, ``"multitiff"``, ``"video"``,
+        ``"mraw"``, ``"cine"``); default: from the path.
+    min_frames : int
+        Fewest frames accepted (2: PIV needs a pair).
+
+    Returns
+    -------
+    FrameSource
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file or folder of frames.")
+    if format is None:
+        if path.is_dir():
+            format = "folder"
+        else:
+            suffix = path.suffix.lower()
+            format = next((name for name, (sfx, _cls) in READERS.items() if suffix in sfx), None)
+            if format is None:
+                known = sorted({s for sfx, _ in READERS.values() for s in sfx})
+                raise FrameError(f"{path}: no frame reader for '{suffix}' files; use a folder of images or "
+                                 f"one of {', '.join(known)}.")
+    if format not in READERS:
+        raise ValueError(f"format={format!r}: choose one of {sorted(READERS)}.")
+    sidecar = _sidecar_for(path)
+    meta = read_sidecar(sidecar) if sidecar else {}
+    if sidecar:
+        meta["_sidecar"] = str(sidecar)
+    source = READERS[format][1](path, meta=meta)
+    n = len(source)
+    if n < min_frames:
+        raise FrameError(f"{path}: {n} frame(s) found; PIV needs at least {min_frames} consecutive frames "
+                         "(a pair). Check INPUT points at the whole sequence.")
+    source._reference()  # decode frame 0 now so a bad first frame fails at open
+    if format == "folder" and n > 1:
+        source[n - 1]  # and a size/depth mismatch of the last frame too (every read is checked again)
+    if sidecar and "n_frames" in meta and int(meta["n_frames"]) != n:
+        log.warning("%s says n_frames=%s but %s holds %d frames", sidecar, meta["n_frames"], path, n)
+    return source

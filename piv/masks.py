@@ -1,0 +1,196 @@
+"""Masks in the image plane: static (image or polygon), the moving intruder, the intruder's box.
+
+Kernels take arrays and return boolean images (True = masked) or boolean node arrays;
+only :func:`load_static_mask` touches files.  Polygons are given in metres (lab frame,
+z downward) and placed with the calibration of DESIGN.md.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+__all__ = ["mask_from_image", "polygon_mask", "load_static_mask", "disk_mask", "roi_nodes",
+           "window_outside", "ROI_BOX"]
+
+log = logging.getLogger(__name__)
+
+# The paper's box about the intruder (PHYSICS.md section 4), in units of R:
+# +-3R across, from -1.5R (above the centre) to +4R (below) along z.
+ROI_BOX = {"x_min": -3.0, "x_max": 3.0, "z_min": -1.5, "z_max": 4.0}
+
+
+def _check_shape(shape):
+    try:
+        h, w = (int(s) for s in shape)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"shape={shape!r} must be (rows, columns) in px.") from exc
+    if h < 1 or w < 1:
+        raise ValueError(f"shape={shape!r} must be positive (rows, columns) in px.")
+    return h, w
+
+
+def mask_from_image(image, *, shape, name: str = "mask") -> np.ndarray:
+    """Boolean mask from an image: nonzero pixels are masked.
+
+    Parameters
+    ----------
+    image : 2D or 3D array
+        The mask image (any dtype; colour is reduced to "any channel nonzero").
+    shape : (int, int)
+        Frame shape (rows, columns) in px the mask must match.
+    name : str
+        What to call the mask in error messages (e.g. its file name).
+    """
+    h, w = _check_shape(shape)
+    img = np.asarray(image)
+    if img.ndim == 3:
+        img = img.any(axis=2)
+    if img.ndim != 2:
+        raise ValueError(f"{name}: a mask image must be 2D, got shape {img.shape}.")
+    if img.shape != (h, w):
+        raise ValueError(
+            f"{name} is {img.shape[1]}x{img.shape[0]} px but the frames are {w}x{h} px; "
+            "draw the mask on a frame of this sequence (same size), or give a polygon in metres.")
+    return img != 0
+
+
+def polygon_mask(points_m, *, shape, m_per_px: float, origin_px) -> np.ndarray:
+    """Boolean mask of the inside of a polygon given in metres.
+
+    Parameters
+    ----------
+    points_m : array (n, 2)
+        Vertices (x, z) in m, lab frame (z downward), n >= 3.
+    shape : (int, int)
+        Frame shape (rows, columns) in px.
+    m_per_px : float
+        Calibration (m per px).
+    origin_px : (float, float)
+        (column, row) of x = z = 0 (px).
+    """
+    h, w = _check_shape(shape)
+    pts = np.asarray(points_m, float)
+    if pts.ndim != 2 or pts.shape[1] != 2 or pts.shape[0] < 3 or not np.all(np.isfinite(pts)):
+        raise ValueError(f"polygon must be a list of at least 3 finite (x, z) vertices in metres, "
+                         f"got shape {pts.shape}; e.g. [[-0.1, 0.2], [0.1, 0.2], [0.0, 0.3]].")
+    if not m_per_px > 0:
+        raise ValueError(f"m_per_px={m_per_px!r} must be positive (m per px).")
+    cols = pts[:, 0] / m_per_px + float(origin_px[0])
+    rows = pts[:, 1] / m_per_px + float(origin_px[1])
+    out = np.zeros((h, w), np.uint8)
+    shift = 4  # fixed-point vertices (1/16 px) so fractional positions are honoured
+    poly = np.round(np.stack([cols, rows], axis=1) * (1 << shift)).astype(np.int32)
+    cv2.fillPoly(out, [poly], 1, lineType=cv2.LINE_8, shift=shift)
+    return out.astype(bool)
+
+
+def load_static_mask(spec, *, shape, m_per_px: float, origin_px) -> np.ndarray:
+    """A static mask from a file: an image (nonzero = masked) or a JSON polygon in metres.
+
+    Parameters
+    ----------
+    spec : path, or list of (x, z)
+        An image file (``.png``, ``.tif`` ...), a ``.json`` file holding a list of (x, z)
+        vertices in m (or ``{"polygon": [...]}`` / a list of such lists), or the vertices.
+    shape : (int, int)
+        Frame shape (rows, columns) in px.
+    m_per_px : float
+        Calibration (m per px).
+    origin_px : (float, float)
+        (column, row) of x = z = 0 (px).
+    """
+    if not isinstance(spec, (str, Path)):
+        return polygon_mask(spec, shape=shape, m_per_px=m_per_px, origin_px=origin_px)
+    path = Path(spec)
+    if not path.is_file():
+        raise FileNotFoundError(f"mask {path}: no such file; give an image (nonzero = masked) or a JSON "
+                                "polygon of (x, z) vertices in metres.")
+    if path.suffix.lower() == ".json":
+        try:
+            data = json.loads(path.read_text())
+        except json.JSONDecodeError as exc:
+            raise ValueError(f"mask {path}: not valid JSON ({exc}); expected a list of (x, z) in metres.") from exc
+        if isinstance(data, dict):
+            data = data.get("polygon", data.get("polygons"))
+        polys = data if (data and np.ndim(data[0]) == 2) else [data]
+        out = np.zeros(_check_shape(shape), bool)
+        for poly in polys:
+            try:
+                out |= polygon_mask(poly, shape=shape, m_per_px=m_per_px, origin_px=origin_px)
+            except ValueError as exc:
+                raise ValueError(f"mask {path}: {exc}") from exc
+        return out
+    img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if img is None:
+        raise ValueError(f"mask {path}: not a readable image; give a PNG/TIFF (nonzero = masked) of the "
+                         "frames' size or a JSON polygon in metres.")
+    return mask_from_image(img, shape=shape, name=f"mask {path}")
+
+
+def disk_mask(shape, centres, radius_px: float, *, margin_px: float = 2.0) -> np.ndarray:
+    """Pixels within ``radius_px + margin_px`` of any of the given centres.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Frame shape (rows, columns) in px.
+    centres : array (n, 2)
+        Disk centres (column, row) in px (e.g. the intruder in both frames of a pair);
+        non-finite centres are ignored.
+    radius_px, margin_px : float
+        Disk radius and safety margin (px).
+    """
+    h, w = _check_shape(shape)
+    if not radius_px > 0 or margin_px < 0:
+        raise ValueError(f"radius_px={radius_px!r} must be > 0 and margin_px={margin_px!r} >= 0 (px).")
+    c = np.atleast_2d(np.asarray(centres, float))
+    out = np.zeros((h, w), bool)
+    r = radius_px + margin_px
+    for col, row in c:
+        if not (np.isfinite(col) and np.isfinite(row)):
+            continue
+        r0, r1 = max(int(np.floor(row - r)), 0), min(int(np.ceil(row + r)) + 1, h)
+        c0, c1 = max(int(np.floor(col - r)), 0), min(int(np.ceil(col + r)) + 1, w)
+        if r0 >= r1 or c0 >= c1:
+            continue
+        ii, jj = np.ogrid[r0:r1, c0:c1]
+        out[r0:r1, c0:c1] |= (ii - row) ** 2 + (jj - col) ** 2 <= r * r
+    return out
+
+
+def roi_nodes(cols, rows, centre_px, radius_px: float, *, box=ROI_BOX) -> np.ndarray:
+    """Nodes inside the paper's box about the intruder (True = inside, to be correlated).
+
+    Parameters
+    ----------
+    cols, rows : arrays (nz, nx)
+        Node positions (px).
+    centre_px : (float, float)
+        Intruder centre (column, row) in px.
+    radius_px : float
+        Intruder radius (px).
+    box : dict
+        Box edges in units of R (x_min, x_max across; z_min, z_max along z, downward).
+    """
+    col, row = float(centre_px[0]), float(centre_px[1])
+    if not (np.isfinite(col) and np.isfinite(row)):
+        return np.zeros(np.shape(cols), bool)
+    dc = (np.asarray(cols) - col) / radius_px
+    dr = (np.asarray(rows) - row) / radius_px
+    return (dc >= box["x_min"]) & (dc <= box["x_max"]) & (dr >= box["z_min"]) & (dr <= box["z_max"])
+
+
+def window_outside(cols, rows, *, window: int, shape) -> np.ndarray:
+    """Nodes whose final interrogation window (``window`` px square) leaves the image."""
+    h, w = _check_shape(shape)
+    half = window / 2.0
+    cols = np.asarray(cols)
+    rows = np.asarray(rows)
+    # window pixels span centre - half + 0.5 .. centre + half - 0.5 (pixel centres)
+    return (cols - half + 0.5 < 0) | (rows - half + 0.5 < 0) | (cols + half - 0.5 > w - 1) | \
+        (rows + half - 0.5 > h - 1)

@@ -1,0 +1,564 @@
+"""The PIV batch: frames in, a FlowField (source="piv") on disk, in resumable chunks.
+
+``run_piv`` opens the frames, resolves the calibration (arguments override the
+``granflow.json`` sidecar), tracks the intruder when its radius is known, builds the Grid
+(final window step x m_per_px, nodes anchored on the origin and covering the image),
+correlates pairs (k, k+1) over a process pool (bounded in-flight queue, results consumed in
+order), converts px/frame to m/s and appends the slices to the output every
+``chunk_pairs`` pairs.  An interrupted run resumes (``resume=True``) after the last pair
+on disk when the configuration hash matches.  ``try_pair`` runs one pair with diagnostics.
+
+Pixels and frames stay in here: the file holds metres, seconds and m/s only.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import time as _time
+from collections import deque
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass
+from multiprocessing import get_context
+from pathlib import Path
+
+import numpy as np
+
+from compare.field import (ATTRIBUTE_UNITS, FLAG_OUTSIDE, Grid, append_flowfield, config_hash,
+                           make_flowfield, write_flowfield)
+from piv.frames import FrameError, FrameSource, open_frames
+from piv.masks import disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
+
+__all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
+           "prepare"]
+
+log = logging.getLogger(__name__)
+
+RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s"}
+
+
+# ------------------------------------------------------------------ pure per-pair work
+@dataclass(frozen=True)
+class PairJob:
+    """Everything one pair needs (picklable): images cropped to the correlated region.
+
+    ``a, b`` frames (native dtype), ``cols, rows`` (px, in the crop) of the nodes
+    ``nodes = (i0, i1, j0, j1)`` of the full grid of shape ``grid_shape``; ``outside`` the
+    full-grid nodes to flag outside whatever the correlation says.
+    """
+
+    k: int
+    a: np.ndarray | None
+    b: np.ndarray | None
+    cols: np.ndarray | None
+    rows: np.ndarray | None
+    mask: np.ndarray | None
+    nodes: tuple
+    grid_shape: tuple
+    outside: np.ndarray
+    settings: object
+
+
+@dataclass(frozen=True)
+class PairOutput:
+    """Displacement of one pair on the full grid (px/frame), flags, and work done."""
+
+    k: int
+    dcol: np.ndarray
+    drow: np.ndarray
+    flag: np.ndarray
+    n_correlated: int
+    seconds: float
+
+
+def process_pair(job: PairJob) -> PairOutput:
+    """Correlate one pair and place the result on the full grid (pure; runs in a worker)."""
+    from piv.correlate import correlate_pair
+
+    t0 = _time.perf_counter()
+    nz, nx = job.grid_shape
+    dcol = np.full((nz, nx), np.nan, np.float32)
+    drow = np.full((nz, nx), np.nan, np.float32)
+    flag = np.full((nz, nx), FLAG_OUTSIDE, np.int8)
+    n_corr = 0
+    if job.a is not None:
+        res = correlate_pair(job.a, job.b, cols=job.cols, rows=job.rows, settings=job.settings, mask=job.mask)
+        i0, i1, j0, j1 = job.nodes
+        dcol[i0:i1, j0:j1] = res.dcol
+        drow[i0:i1, j0:j1] = res.drow
+        flag[i0:i1, j0:j1] = res.flag
+        n_corr = int(res.n_correlated)
+    flag[job.outside] = FLAG_OUTSIDE
+    hidden = flag >= 2
+    dcol[hidden] = np.nan
+    drow[hidden] = np.nan
+    return PairOutput(job.k, dcol, drow, flag, n_corr, _time.perf_counter() - t0)
+
+
+# ---------------------------------------------------------------------- calibration
+def resolve_calibration(meta: dict, *, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
+                        where: str = "input") -> dict:
+    """Calibration from arguments, falling back on the sidecar; raise naming what is missing.
+
+    Returns a dict: ``fps`` (Hz), ``m_per_px`` (m), ``origin_px`` (col, row), ``intruder_radius`` (m or None).
+    """
+    out = {
+        "fps": fps if fps is not None else meta.get("fps"),
+        "m_per_px": m_per_px if m_per_px is not None else meta.get("m_per_px"),
+        "origin_px": origin_px if origin_px is not None else meta.get("origin_px"),
+        "intruder_radius": intruder_radius if intruder_radius is not None else meta.get("intruder_radius_m"),
+    }
+    flags = {"fps": "--fps HZ", "m_per_px": "--m-per-px M", "origin_px": "--origin-px COL ROW"}
+    missing = [k for k in flags if out[k] is None]
+    if missing:
+        sidecar = meta.get("_sidecar")
+        src = f"the sidecar {sidecar} lacks them" if sidecar else "there is no granflow.json sidecar"
+        raise ValueError(
+            f"{where}: calibration missing ({', '.join(missing)}): {src}; pass "
+            f"{' '.join(flags[k] for k in missing)} (fps = camera frame rate, m_per_px = metres per pixel, "
+            "origin_px = column and row of the impact point on the free surface), or write them into granflow.json.")
+    try:
+        out["fps"] = float(out["fps"])
+        out["m_per_px"] = float(out["m_per_px"])
+        oc, orow = (float(v) for v in out["origin_px"])
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: calibration not numeric ({exc}); fps (Hz) and m_per_px (m) are numbers, "
+                         "origin_px is two numbers (column, row).") from exc
+    out["origin_px"] = (oc, orow)
+    if not (np.isfinite(out["fps"]) and out["fps"] > 0):
+        raise ValueError(f"{where}: fps={out['fps']!r} must be a positive frame rate (Hz).")
+    if not (np.isfinite(out["m_per_px"]) and out["m_per_px"] > 0):
+        raise ValueError(f"{where}: m_per_px={out['m_per_px']!r} must be positive (metres per pixel).")
+    if not (np.isfinite(oc) and np.isfinite(orow)):
+        raise ValueError(f"{where}: origin_px={out['origin_px']!r} must be finite (px).")
+    if out["intruder_radius"] is not None:
+        out["intruder_radius"] = float(out["intruder_radius"])
+        if not out["intruder_radius"] > 0:
+            raise ValueError(f"{where}: intruder radius {out['intruder_radius']!r} must be > 0 (m).")
+    return out
+
+
+def piv_grid(shape, *, settings, m_per_px: float, origin_px) -> Grid:
+    """The output Grid: spacing = final window step x m_per_px, a node on the origin, covering the image.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Frame (rows, columns) in px.
+    settings : PIVSettings
+        Supplies the final window and overlap.
+    m_per_px : float
+        Calibration (m per px).
+    origin_px : (float, float)
+        (column, row) of x = z = 0 (px).
+    """
+    h, w = shape
+    step = settings.step(len(settings.windows) - 1)
+    oc, orow = origin_px
+    # node k at k*step px from the origin: integer k, inside [0, size - 1] px
+    k0c, k1c = int(np.ceil((0 - oc) / step - 1e-9)), int(np.floor((w - 1 - oc) / step + 1e-9))
+    k0r, k1r = int(np.ceil((0 - orow) / step - 1e-9)), int(np.floor((h - 1 - orow) / step + 1e-9))
+    if k1c < k0c or k1r < k0r:
+        raise ValueError(f"frames of {w}x{h} px hold no grid node of step {step} px; use smaller windows.")
+    dx = step * m_per_px
+    return Grid(k0c * dx, k0r * dx, dx, k1c - k0c + 1, k1r - k0r + 1)
+
+
+# ---------------------------------------------------------------------------- set-up
+@dataclass
+class _Plan:
+    source: FrameSource
+    cal: dict
+    settings: object
+    grid: Grid
+    cols: np.ndarray
+    rows: np.ndarray
+    outside: np.ndarray
+    static_mask: np.ndarray | None
+    track: object
+    radius_px: float | None
+    roi: str | None
+    pairs: list
+    hash: str
+    margin_px: float
+
+
+def _settings(settings):
+    from piv.settings import PIVSettings
+
+    if settings is None:
+        return PIVSettings()
+    if isinstance(settings, dict):
+        return PIVSettings(**settings)
+    if not isinstance(settings, PIVSettings):
+        raise ValueError(f"settings must be a piv.settings.PIVSettings or a dict of its options, got "
+                         f"{type(settings).__name__}.")
+    return settings
+
+
+def _mask_digest(mask) -> str | None:
+    if mask is None:
+        return None
+    if isinstance(mask, (str, os.PathLike)):
+        p = Path(mask)
+        import hashlib
+
+        return f"{p.name}:{hashlib.sha256(p.read_bytes()).hexdigest()[:16]}" if p.is_file() else str(p)
+    arr = np.asarray(mask)
+    import hashlib
+
+    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:16]
+
+
+def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None, mask=None,
+            roi=None, all_frames: bool = False, intruder_margin_px: float = 2.0, progress: bool = False) -> _Plan:
+    """Open, calibrate, track and plan the pairs (shared by :func:`run_piv` and :func:`try_pair`)."""
+    from piv.track import track_intruder
+
+    settings = _settings(settings)
+    source = input if isinstance(input, FrameSource) else open_frames(input)
+    where = str(source.path)
+    if len(source) < 2:
+        raise FrameError(f"{where}: {len(source)} frame(s); PIV needs at least two.")
+    cal = resolve_calibration(source.meta, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
+                              intruder_radius=intruder_radius, where=where)
+    if roi not in (None, "intruder"):
+        raise ValueError(f"roi={roi!r}: the only region of interest is 'intruder' (the paper's box about it), or None.")
+    if roi == "intruder" and cal["intruder_radius"] is None:
+        raise ValueError(f"{where}: roi='intruder' needs the intruder radius: pass --intruder-radius M "
+                         "or set intruder_radius_m in granflow.json.")
+    shape = source.shape
+    for w in settings.windows:
+        if w > min(shape):
+            raise ValueError(f"{where}: window {w} px is larger than the {shape[1]}x{shape[0]} px frames; "
+                             "use smaller --windows.")
+    grid = piv_grid(shape, settings=settings, m_per_px=cal["m_per_px"], origin_px=cal["origin_px"])
+    cols, rows = grid.node_pixels(m_per_px=cal["m_per_px"], origin_px=cal["origin_px"])
+    cols, rows = np.ascontiguousarray(cols), np.ascontiguousarray(rows)
+    outside = window_outside(cols, rows, window=settings.windows[-1], shape=shape)
+    static = None
+    if mask is not None:
+        if isinstance(mask, np.ndarray):
+            static = mask_from_image(mask, shape=shape, name="mask")
+        else:
+            static = load_static_mask(mask, shape=shape, m_per_px=cal["m_per_px"], origin_px=cal["origin_px"])
+    track = None
+    radius_px = None
+    n = len(source)
+    if cal["intruder_radius"] is not None:
+        radius_px = cal["intruder_radius"] / cal["m_per_px"]
+        track = track_intruder(source, radius_px=radius_px, surface_row=cal["origin_px"][1], progress=progress)
+        if not np.isfinite(track.row).any():
+            raise ValueError(
+                f"{where}: no intruder of radius {cal['intruder_radius']} m ({radius_px:.1f} px) found in any frame; "
+                "check --intruder-radius and --m-per-px, or leave the radius out to run PIV without tracking.")
+        pairs = list(track.pair_range(all_frames=all_frames))
+        if not pairs:
+            raise ValueError(f"{where}: the intruder never reaches the free surface (row {cal['origin_px'][1]} px) "
+                             "in these frames; check --origin-px, or pass --all-frames to process every pair.")
+    else:
+        pairs = list(range(n - 1))
+    cfg = {
+        "settings": settings.to_dict(), "fps": cal["fps"], "m_per_px": cal["m_per_px"],
+        "origin_px": list(cal["origin_px"]), "intruder_radius": cal["intruder_radius"], "roi": roi,
+        "mask": _mask_digest(mask), "all_frames": bool(all_frames), "n_frames": n, "shape": list(shape),
+        "intruder_margin_px": float(intruder_margin_px),
+    }
+    return _Plan(source, cal, settings, grid, cols, rows, outside, static, track, radius_px, roi, pairs,
+                 config_hash(cfg), float(intruder_margin_px))
+
+
+def _centres(plan: _Plan, k: int) -> np.ndarray:
+    tr = plan.track
+    return np.array([[tr.col[k], tr.row[k]], [tr.col[k + 1], tr.row[k + 1]]])
+
+
+def _make_job(plan: _Plan, k: int, a, b) -> PairJob:
+    settings = plan.settings
+    shape = a.shape
+    nz, nx = plan.grid.shape
+    mask = plan.static_mask
+    if plan.track is not None:
+        intr = disk_mask(shape, _centres(plan, k), plan.radius_px, margin_px=plan.margin_px)
+        mask = intr if mask is None else (mask | intr)
+    nodes = (0, nz, 0, nx)
+    if plan.roi == "intruder":
+        c = np.nanmean(_centres(plan, k), axis=0)
+        inside = roi_nodes(plan.cols, plan.rows, c, plan.radius_px)
+        if not inside.any():
+            return PairJob(k, None, None, None, None, None, nodes, (nz, nx), plan.outside, settings)
+        ii, jj = np.flatnonzero(inside.any(axis=1)), np.flatnonzero(inside.any(axis=0))
+        i0, i1, j0, j1 = int(ii[0]), int(ii[-1]) + 1, int(jj[0]), int(jj[-1]) + 1
+        cols = plan.cols[i0:i1, j0:j1]
+        rows = plan.rows[i0:i1, j0:j1]
+        # crop so the coarse passes still see whole windows about the box (plus a displacement margin)
+        pad = settings.windows[0] + 8
+        r0 = max(int(np.floor(rows.min())) - pad, 0)
+        r1 = min(int(np.ceil(rows.max())) + pad + 1, shape[0])
+        c0 = max(int(np.floor(cols.min())) - pad, 0)
+        c1 = min(int(np.ceil(cols.max())) + pad + 1, shape[1])
+        a, b = a[r0:r1, c0:c1], b[r0:r1, c0:c1]
+        mask = None if mask is None else mask[r0:r1, c0:c1]
+        return PairJob(k, a, b, cols - c0, rows - r0, mask, (i0, i1, j0, j1), (nz, nx), plan.outside, settings)
+    return PairJob(k, a, b, plan.cols, plan.rows, mask, nodes, (nz, nx), plan.outside, settings)
+
+
+def _bad_output(plan: _Plan, k: int) -> PairOutput:
+    nz, nx = plan.grid.shape
+    nan = np.full((nz, nx), np.nan, np.float32)
+    return PairOutput(k, nan, nan.copy(), np.full((nz, nx), FLAG_OUTSIDE, np.int8), 0, 0.0)
+
+
+# --------------------------------------------------------------------------- output
+def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_name: str):
+    cal = plan.cal
+    fps, mpp = cal["fps"], cal["m_per_px"]
+    ks = np.array([o.k for o in outs])
+    scale = mpp * fps  # px/frame -> m/s
+    u_x = np.stack([o.dcol for o in outs]).astype(np.float32) * np.float32(scale)
+    u_z = np.stack([o.drow for o in outs]).astype(np.float32) * np.float32(scale)
+    flag = np.stack([o.flag for o in outs])
+    t0 = ks / fps
+    times = (ks + 0.5) / fps
+    kw = {}
+    tr = plan.track
+    if tr is not None:
+        oc, orow = cal["origin_px"]
+        kw.update(
+            intruder_x=0.5 * (tr.col[ks] + tr.col[ks + 1] - 2 * oc) * mpp,
+            intruder_z=0.5 * (tr.row[ks] + tr.row[ks + 1] - 2 * orow) * mpp,
+            intruder_v=0.5 * (tr.v_row[ks] + tr.v_row[ks + 1]) * scale,
+            intruder_radius=cal["intruder_radius"],
+        )
+        if with_track:
+            nf = tr.n_frames
+            kw.update(frame_time=np.arange(nf) / fps, frame_intruder_x=(tr.col - oc) * mpp,
+                      frame_intruder_z=(tr.row - orow) * mpp, frame_intruder_v=tr.v_row * scale)
+    ds = make_flowfield(
+        plan.grid, times, u_x, u_z, flag=flag, source="piv", time_bnds=np.stack([t0, t0 + 1.0 / fps], axis=1),
+        input=input_name, fps=fps, m_per_px=mpp, origin_px=np.asarray(cal["origin_px"], float),
+        config_hash=plan.hash, settings_json=__import__("json").dumps(plan.settings.to_dict()),
+        roi=plan.roi or "none", **kw)
+    if tr is not None:
+        if tr.impact_frame is not None:
+            ds.attrs["impact_time"] = tr.impact_frame / fps
+        if tr.rest_frame is not None:
+            ds.attrs["rest_time"] = tr.rest_frame / fps
+    ds.attrs["attribute_units"] = __import__("json").dumps(RUN_ATTRIBUTE_UNITS)
+    return ds
+
+
+def _done_pairs(output: Path, plan: _Plan) -> set:
+    import xarray as xr
+
+    with xr.open_dataset(output, engine="netcdf4", decode_times=False, decode_timedelta=False) as old:
+        old_hash = old.attrs.get("config_hash")
+        if old_hash != plan.hash:
+            raise ValueError(
+                f"{output} was written with another configuration (config_hash {old_hash} != {plan.hash}): "
+                "resume with the same input, calibration and settings, or drop --resume to start over.")
+        if "time_bnds" not in old.variables or old.sizes.get("time", 0) == 0:
+            return set()
+        first = np.asarray(old["time_bnds"].values[:, 0], float)
+    return set(np.rint(first * plan.cal["fps"]).astype(int).tolist())
+
+
+# ------------------------------------------------------------------------------ run
+def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
+            mask=None, roi=None, workers: int = 1, resume: bool = False, progress: bool = False,
+            skip_bad_frames: bool = False, all_frames: bool = False, chunk_pairs: int = 32,
+            intruder_margin_px: float = 2.0) -> Path:
+    """Turn a frame sequence into a FlowField file (source="piv").
+
+    Parameters
+    ----------
+    input : path or FrameSource
+        Folder of frames, multi-page TIFF, video or camera file (see ``piv.frames.open_frames``).
+    output : path
+        The ``.nc`` to write (replaced atomically, or extended with ``resume``).
+    settings : PIVSettings or dict, optional
+        Correlation options (default ``PIVSettings()``).
+    fps : float, optional
+        Frame rate (Hz); overrides the sidecar.
+    m_per_px : float, optional
+        Calibration (m per px); overrides the sidecar.
+    origin_px : (float, float), optional
+        (column, row) of x = z = 0 (px); overrides the sidecar.
+    intruder_radius : float, optional
+        Intruder radius (m); overrides the sidecar's ``intruder_radius_m``.  When known the
+        intruder is tracked, masked, and pairs before impact / after rest are skipped.
+    mask : path, polygon or bool array, optional
+        Static mask: an image (nonzero = masked) or polygon (JSON file or list of (x, z) in m).
+    roi : {None, "intruder"}
+        Correlate only the paper's box about the intruder (+-3R across, -1.5R..4R along z).
+    workers : int
+        Processes correlating pairs (>= 1; 1 runs in this process).
+    resume : bool
+        Continue an interrupted run in ``output`` (same configuration) instead of starting over.
+    progress : bool
+        tqdm bars (tracking, pairs/s).
+    skip_bad_frames : bool
+        Flag pairs using an unreadable frame as outside and go on (default: stop, keeping the
+        pairs already written).
+    all_frames : bool
+        Process every pair, also before impact and after rest.
+    chunk_pairs : int
+        Pairs per append to ``output`` (the work lost at most by an interruption).
+    intruder_margin_px : float
+        Margin (px) added to the intruder radius in its mask.
+
+    Returns
+    -------
+    Path of the FlowField file.
+    """
+    from tqdm import tqdm
+
+    if int(workers) != workers or workers < 1:
+        raise ValueError(f"workers={workers!r} must be a whole number >= 1 (processes).")
+    if int(chunk_pairs) != chunk_pairs or chunk_pairs < 1:
+        raise ValueError(f"chunk_pairs={chunk_pairs!r} must be a whole number >= 1.")
+    output = Path(output)
+    plan = prepare(input, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
+                   intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
+                   intruder_margin_px=intruder_margin_px, progress=progress)
+    src = plan.source
+    input_name = str(src.path)
+    pairs = plan.pairs
+    fresh = True
+    if resume and output.exists():
+        done = _done_pairs(output, plan)
+        if done:
+            last = max(done)
+            pairs = [k for k in pairs if k > last]
+            fresh = False
+            log.info("resuming %s: %d pairs on disk, %d to go", output, len(done), len(pairs))
+    if not pairs:
+        log.info("%s: nothing left to do", output)
+        return output
+    written = [0]
+    buffer: list[PairOutput] = []
+
+    def flush():
+        nonlocal fresh
+        if not buffer:
+            return
+        ds = _dataset(plan, buffer, with_track=fresh, input_name=input_name)
+        (write_flowfield if fresh else append_flowfield)(ds, output)
+        fresh = False
+        written[0] += len(buffer)
+        buffer.clear()
+
+    def emit(out: PairOutput):
+        buffer.append(out)
+        bar.update(1)
+        if len(buffer) >= chunk_pairs:
+            flush()
+
+    cache: dict[int, np.ndarray] = {}
+
+    def frame(j):
+        if j not in cache:
+            if len(cache) >= 2:
+                cache.pop(min(cache))
+            cache[j] = src[j]
+        return cache[j]
+
+    pool = None
+    if workers > 1:
+        pool = ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("fork"))
+    inflight: deque = deque()
+    bar = tqdm(total=len(pairs), desc="piv", unit="pair", disable=not progress)
+    try:
+        for k in pairs:
+            try:
+                a, b = frame(k), frame(k + 1)
+            except FrameError as exc:
+                if not skip_bad_frames:
+                    while inflight:  # everything before the bad pair reaches the file
+                        emit(inflight.popleft().result())
+                    flush()
+                    raise FrameError(
+                        f"{exc} -- stopped at pair ({k}, {k + 1}); {written[0]} finished pairs are in {output}. "
+                        "Fix or replace the frame and rerun with --resume, or pass --skip-bad-frames to flag "
+                        "the pairs that use it invalid and go on.", index=exc.index, name=exc.name) from exc
+                log.warning("skipping pair (%d, %d): %s", k, k + 1, exc)
+                inflight.append(_Ready(_bad_output(plan, k)))
+            else:
+                job = _make_job(plan, k, a, b)
+                inflight.append(pool.submit(process_pair, job) if pool else _Ready(process_pair(job)))
+            while inflight and (inflight[0].done() if pool else True) or len(inflight) > 2 * workers:
+                emit(inflight.popleft().result())
+        while inflight:
+            emit(inflight.popleft().result())
+        flush()
+    except BaseException:
+        # keep what is finished: completed results in order, then the file is consistent
+        try:
+            while inflight and inflight[0].done():
+                res = inflight.popleft()
+                if res.exception() is None:
+                    buffer.append(res.result())
+            flush()
+        except Exception:  # a secondary failure must not hide the first one
+            log.exception("could not save the finished pairs")
+        raise
+    finally:
+        bar.close()
+        if pool is not None:
+            pool.shutdown(wait=True, cancel_futures=True)
+        src.close()
+    return output
+
+
+class _Ready:
+    """A finished result with the Future interface the ordered queue uses."""
+
+    def __init__(self, value):
+        self._value = value
+
+    def done(self):
+        return True
+
+    def result(self):
+        return self._value
+
+    def exception(self):
+        return None
+
+
+# ------------------------------------------------------------------------------ try
+def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, origin_px=None,
+             intruder_radius=None, mask=None, roi=None, intruder_margin_px: float = 2.0,
+             n_planes: int = 4) -> dict:
+    """Process pair (k, k+1) alone and write diagnostic PNGs into ``outdir``.
+
+    Returns a summary dict: counts of ok/replaced/masked/outside vectors, windows correlated,
+    seconds, median displacement (px/frame), and the list of files written.
+    """
+    from piv.diagnostics import write_diagnostics
+
+    plan = prepare(input, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
+                   intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=True,
+                   intruder_margin_px=intruder_margin_px)
+    n = len(plan.source)
+    if not 0 <= int(k) < n - 1:
+        raise ValueError(f"--try {k}: pair index must be in 0..{n - 2} (pair k uses frames k and k+1).")
+    k = int(k)
+    a, b = plan.source[k], plan.source[k + 1]
+    job = _make_job(plan, k, a, b)
+    out = process_pair(job)
+    full_mask = plan.static_mask
+    if plan.track is not None:
+        intr = disk_mask(a.shape, _centres(plan, k), plan.radius_px, margin_px=plan.margin_px)
+        full_mask = intr if full_mask is None else full_mask | intr
+    files = write_diagnostics(a, b, out.dcol, out.drow, out.flag, cols=plan.cols, rows=plan.rows,
+                              settings=plan.settings, mask=full_mask, outdir=outdir, n_planes=n_planes,
+                              title=f"{plan.source.path.name} pair ({k}, {k + 1})")
+    counts = {name: int((out.flag == v).sum()) for v, name in enumerate(("ok", "replaced", "masked", "outside"))}
+    ok = out.flag <= 1
+    summary = {"pair": k, **counts, "n_correlated": out.n_correlated, "seconds": out.seconds,
+               "median_dcol_px": float(np.nanmedian(out.dcol[ok])) if ok.any() else float("nan"),
+               "median_drow_px": float(np.nanmedian(out.drow[ok])) if ok.any() else float("nan"),
+               "files": [str(f) for f in files]}
+    plan.source.close()
+    return summary

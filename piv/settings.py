@@ -1,0 +1,154 @@
+"""PIV options: one frozen, validated value object shared by the correlation and the batch runner.
+
+Defaults follow docs/INTERFACES.md and common practice for deforming-window PIV
+(Scarano 2002; Westerweel & Scarano 2005 for the median test). Every option is
+keyword-only and every error message says how to fix the call.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "FFT_BACKENDS", "INTERPOLATIONS"]
+
+SUBPIXEL_METHODS = ("gauss3", "parabolic", "centroid")
+FFT_BACKENDS = ("auto", "scipy", "matmul")
+INTERPOLATIONS = ("bspline", "cubic", "linear")
+
+
+def _tuple_of_ints(name, value):
+    if isinstance(value, (int,)) and not isinstance(value, bool):
+        value = (value,)
+    try:
+        out = tuple(int(v) for v in value)
+    except TypeError as exc:
+        raise ValueError(f"{name}={value!r} must be a sequence of integers, e.g. {name}=(64, 32, 16).") from exc
+    if any(float(v) != int(v) for v in value):
+        raise ValueError(f"{name}={value!r} must hold whole numbers.")
+    return out
+
+
+@dataclass(frozen=True, kw_only=True)
+class PIVSettings:
+    """Options of the multipass correlation.
+
+    Parameters
+    ----------
+    windows : tuple of int
+        Interrogation window sizes (px) of the successive passes, non-increasing, each even
+        and >= 8 (e.g. ``(64, 32, 16)``). The last one is centred on the output nodes.
+    overlap : float
+        Window overlap of the intermediate passes (dimensionless, 0 <= overlap < 1);
+        the grid step of pass k is ``windows[k] * (1 - overlap)`` px. The final pass is
+        evaluated at the caller's window centres.
+    iterations : tuple of int
+        Correlations per pass (>= 1 each), one entry per window size; later iterations of a
+        pass re-deform the images with the refined predictor.
+    subpixel : {"gauss3", "parabolic", "centroid"}
+        Sub-pixel peak estimator: 3-point Gaussian, 3-point parabola or 3x3 centroid.
+    median_threshold : float
+        Normalised median test threshold (dimensionless, Westerweel & Scarano 2005: ~2).
+    median_eps : float
+        Noise floor of the normalised median test (px, ~0.1).
+    min_peak_ratio : float
+        Vectors whose first/second correlation peak ratio is below this (dimensionless,
+        >= 1; 1 disables the test) are rejected.
+    replace : bool
+        Replace rejected vectors of the final pass by the mean of valid neighbours (flag
+        REPLACED); otherwise they are NaN and flagged OUTSIDE.
+    smooth : bool
+        Smooth the final field with a normalised Gaussian of ``smooth_sigma`` nodes.
+    smooth_sigma : float
+        Smoothing width (grid nodes) when ``smooth`` is set.
+    mask_fraction : float
+        A window whose masked fraction exceeds this (dimensionless, in [0, 1]) is not
+        correlated at all (flag MASKED).
+    deform : bool
+        Deform both images symmetrically by the predictor (central difference) before each
+        correlation after the first; otherwise windows are only offset by the rounded
+        predictor.
+    interpolation : {"bspline", "cubic", "linear"}
+        Image resampling for the deformation: cubic B-spline (prefiltered, the most accurate),
+        Keys cubic convolution, or bilinear (fastest; biased by up to ~0.05 px at
+        quarter-pixel shifts, see benchmarks/piv_tradeoff.py).
+    fft : {"auto", "scipy", "matmul"}
+        How the batched FFTs are computed; "auto" picks the faster per window size
+        (see benchmarks/piv_tradeoff.py).
+    """
+
+    windows: tuple = (64, 32, 16)
+    overlap: float = 0.5
+    iterations: tuple = (1, 1, 2)
+    subpixel: str = "gauss3"
+    median_threshold: float = 2.0
+    median_eps: float = 0.1
+    min_peak_ratio: float = 1.2
+    replace: bool = True
+    smooth: bool = False
+    smooth_sigma: float = 1.0
+    mask_fraction: float = 0.5
+    deform: bool = True
+    interpolation: str = "bspline"
+    fft: str = "auto"
+
+    def __post_init__(self):
+        windows = _tuple_of_ints("windows", self.windows)
+        if not windows:
+            raise ValueError("windows must name at least one window size (px), e.g. windows=(64, 32, 16).")
+        for w in windows:
+            if w < 8 or w % 2:
+                raise ValueError(
+                    f"windows={windows}: every window size must be an even number of pixels >= 8; "
+                    "use e.g. windows=(64, 32, 16)."
+                )
+        if any(b > a for a, b in zip(windows, windows[1:])):
+            raise ValueError(
+                f"windows={windows} must not increase from one pass to the next; "
+                "sort them from large to small, e.g. windows=(64, 32, 16)."
+            )
+        iterations = _tuple_of_ints("iterations", self.iterations)
+        if len(iterations) == 1 and len(windows) > 1:
+            iterations = iterations * len(windows)
+        if len(iterations) != len(windows) or any(k < 1 for k in iterations):
+            raise ValueError(
+                f"iterations={self.iterations} must give one count >= 1 per window size "
+                f"({len(windows)} for windows={windows}), e.g. iterations={(1,) * (len(windows) - 1) + (2,)}."
+            )
+        object.__setattr__(self, "windows", windows)
+        object.__setattr__(self, "iterations", iterations)
+        overlap = float(self.overlap)
+        if not (0.0 <= overlap < 1.0):
+            raise ValueError(f"overlap={self.overlap!r} must be in [0, 1), e.g. overlap=0.5 for 50 %.")
+        object.__setattr__(self, "overlap", overlap)
+        if self.subpixel not in SUBPIXEL_METHODS:
+            raise ValueError(f"subpixel={self.subpixel!r}: choose one of {SUBPIXEL_METHODS}.")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f"interpolation={self.interpolation!r}: choose one of {INTERPOLATIONS}.")
+        if self.fft not in FFT_BACKENDS:
+            raise ValueError(f"fft={self.fft!r}: choose one of {FFT_BACKENDS}.")
+        for name, lo in (("median_threshold", 0.0), ("median_eps", 0.0), ("smooth_sigma", 0.0)):
+            v = float(getattr(self, name))
+            if not v > lo and not (name == "median_eps" and v == 0.0):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be a positive number.")
+            object.__setattr__(self, name, v)
+        ratio = float(self.min_peak_ratio)
+        if not ratio >= 1.0:
+            raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
+        object.__setattr__(self, "min_peak_ratio", ratio)
+        frac = float(self.mask_fraction)
+        if not (0.0 <= frac <= 1.0):
+            raise ValueError(f"mask_fraction={self.mask_fraction!r} must be in [0, 1], e.g. 0.5.")
+        object.__setattr__(self, "mask_fraction", frac)
+        for name in ("replace", "smooth", "deform"):
+            object.__setattr__(self, name, bool(getattr(self, name)))
+
+    def step(self, k: int) -> int:
+        """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1."""
+        return max(1, int(round(self.windows[k] * (1.0 - self.overlap))))
+
+    def to_dict(self) -> dict:
+        """JSON-able options (provenance, config hashes)."""
+        d = asdict(self)
+        d["windows"] = list(self.windows)
+        d["iterations"] = list(self.iterations)
+        return d

@@ -1,0 +1,153 @@
+"""Correlation-peak location: integer peak, sub-pixel refinement and the peak ratio.
+
+Planes are *circular* correlations as returned by an inverse FFT: the zero displacement
+is at index (0, 0) and index ``k`` stands for the displacement ``k`` if ``k < w/2`` else
+``k - w``. Neighbours of a peak wrap around, so no peak is ever "on the edge".
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["find_peaks", "METHOD_CODES"]
+
+METHOD_CODES = {"gauss3": 0, "parabolic": 1, "centroid": 2}
+# Second peak: the highest value outside this (2r+1)^2 neighbourhood of the first peak (px).
+_EXCLUDE_RADIUS = 2
+
+
+@njit(cache=True, inline="always")
+def _offset3(cm, c0, cp, method):
+    """Sub-pixel offset (px) of the peak of three samples at -1, 0, +1."""
+    if method == 0:
+        # Gaussian fit needs positive samples; clamp to a small fraction of the peak.
+        tiny = 1e-6 * c0
+        lm = np.log(max(cm, tiny))
+        l0 = np.log(c0)
+        lp = np.log(max(cp, tiny))
+        den = 2.0 * lm - 4.0 * l0 + 2.0 * lp
+        if den < 0.0:
+            return (lm - lp) / den
+        method = 1
+    if method == 1:
+        den = 2.0 * cm - 4.0 * c0 + 2.0 * cp
+        if den < 0.0:
+            return (cm - cp) / den
+        return 0.0
+    # centroid of the positive part of the three samples
+    wm = max(cm, 0.0)
+    wp = max(cp, 0.0)
+    s = wm + c0 + wp
+    return (wp - wm) / s if s > 0.0 else 0.0
+
+
+def _argmax_planes(planes):
+    """Flat index of each plane's maximum (numpy's vectorised argmax)."""
+    n = planes.shape[0]
+    return np.argmax(planes.reshape(n, -1), axis=1)
+
+
+@njit(cache=True, fastmath=True)
+def _row_max(planes, k, i, j0, j1, sec):
+    for j in range(j0, j1):
+        sec = max(sec, planes[k, i, j])
+    return sec
+
+
+@njit(cache=True)
+def _find_peaks_kernel(planes, argmax, method, drow, dcol, peak, second):
+    n, h, w = planes.shape
+    r = _EXCLUDE_RADIUS
+    for k in range(n):
+        bi = argmax[k] // w
+        bj = argmax[k] % w
+        best = planes[k, bi, bj]
+        sec = -np.inf
+        for i in range(h):
+            di = abs(i - bi)
+            di = min(di, h - di)
+            if di > r:
+                sec = _row_max(planes, k, i, 0, w, sec)
+            elif 2 * r + 1 < w:
+                # rows through the first peak: skip its neighbourhood, wrapping around
+                lo = bj - r
+                hi = bj + r + 1
+                if lo >= 0 and hi <= w:
+                    sec = _row_max(planes, k, i, 0, lo, sec)
+                    sec = _row_max(planes, k, i, hi, w, sec)
+                elif lo < 0:
+                    sec = _row_max(planes, k, i, hi, w + lo, sec)
+                else:
+                    sec = _row_max(planes, k, i, hi - w, lo, sec)
+        peak[k] = best
+        second[k] = sec
+        if not best > 0.0:
+            drow[k] = np.nan
+            dcol[k] = np.nan
+            continue
+        im = (bi - 1) % h
+        ip = (bi + 1) % h
+        jm = (bj - 1) % w
+        jp = (bj + 1) % w
+        if method == 2:
+            # 3x3 centroid of the positive part
+            s = 0.0
+            sr = 0.0
+            sc = 0.0
+            for a in range(-1, 2):
+                for b in range(-1, 2):
+                    v = planes[k, (bi + a) % h, (bj + b) % w]
+                    if v > 0.0:
+                        s += v
+                        sr += a * v
+                        sc += b * v
+            orow = sr / s
+            ocol = sc / s
+        else:
+            orow = _offset3(planes[k, im, bj], best, planes[k, ip, bj], method)
+            ocol = _offset3(planes[k, bi, jm], best, planes[k, bi, jp], method)
+        ri = bi if bi < h // 2 else bi - h
+        rj = bj if bj < w // 2 else bj - w
+        drow[k] = ri + orow
+        dcol[k] = rj + ocol
+
+
+def find_peaks(planes, *, method: str = "gauss3"):
+    """Locate the correlation peak of each plane to sub-pixel precision.
+
+    Parameters
+    ----------
+    planes : array (n, h, w) or (h, w)
+        Circular correlation planes (zero displacement at index (0, 0)); any real units.
+    method : {"gauss3", "parabolic", "centroid"}
+        3-point Gaussian (default), 3-point parabola, or 3x3 centroid. The Gaussian falls
+        back to the parabola where a neighbour is not positive enough for a log fit.
+
+    Returns
+    -------
+    drow, dcol : arrays (n,)
+        Peak position (px) as a displacement; NaN where the plane has no positive peak.
+    peak, second : arrays (n,)
+        Height of the highest value and of the highest value outside the 5x5
+        neighbourhood of the first peak (plane units); their ratio is the peak ratio.
+    """
+    if method not in METHOD_CODES:
+        raise ValueError(f"method={method!r}: choose one of {tuple(METHOD_CODES)}.")
+    planes = np.asarray(planes)
+    squeeze = planes.ndim == 2
+    if squeeze:
+        planes = planes[None]
+    if planes.ndim != 3 or planes.shape[1] < 3 or planes.shape[2] < 3:
+        raise ValueError(f"planes must have shape (n, h, w) with h, w >= 3, got {planes.shape}.")
+    if planes.dtype not in (np.float32, np.float64):
+        planes = planes.astype(np.float64)
+    n = planes.shape[0]
+    drow = np.empty(n)
+    dcol = np.empty(n)
+    peak = np.empty(n)
+    second = np.empty(n)
+    _find_peaks_kernel(planes, _argmax_planes(planes), METHOD_CODES[method], drow, dcol, peak, second)
+    if squeeze:
+        return drow[0], dcol[0], peak[0], second[0]
+    return drow, dcol, peak, second

@@ -1,0 +1,201 @@
+"""Vector validation on a lattice: normalised median test, replacement, smoothing.
+
+Fields are 2D arrays (rows, cols) of displacements in px; NaN marks "no vector here"
+(masked, or not measured) and such nodes are never used as neighbours.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+__all__ = ["normalized_median_test", "replace_invalid", "smooth_field"]
+
+
+@njit(cache=True, inline="always")
+def _median_small(x, m):
+    """Median of x[:m] (m <= 8), insertion sort in place."""
+    for i in range(1, m):
+        v = x[i]
+        j = i - 1
+        while j >= 0 and x[j] > v:
+            x[j + 1] = x[j]
+            j -= 1
+        x[j + 1] = v
+    if m % 2:
+        return x[m // 2]
+    return 0.5 * (x[m // 2 - 1] + x[m // 2])
+
+
+@njit(cache=True)
+def _median_kernel(u, v, threshold, eps, out):
+    ny, nx = u.shape
+    bu = np.empty(8)
+    bv = np.empty(8)
+    tu = np.empty(8)
+    tv = np.empty(8)
+    for i in range(ny):
+        for j in range(nx):
+            out[i, j] = False
+            if not (np.isfinite(u[i, j]) and np.isfinite(v[i, j])):
+                continue
+            m = 0
+            for a in range(max(i - 1, 0), min(i + 2, ny)):
+                for b in range(max(j - 1, 0), min(j + 2, nx)):
+                    if (a != i or b != j) and np.isfinite(u[a, b]) and np.isfinite(v[a, b]):
+                        bu[m] = u[a, b]
+                        bv[m] = v[a, b]
+                        m += 1
+            if m < 3:
+                # too few neighbours to judge: keep (an isolated vector is flagged by its peak ratio)
+                continue
+            mu = _median_small(bu, m)
+            mv = _median_small(bv, m)
+            for q in range(m):
+                tu[q] = abs(bu[q] - mu)
+                tv[q] = abs(bv[q] - mv)
+            ru = _median_small(tu, m)
+            rv = _median_small(tv, m)
+            eu = abs(u[i, j] - mu) / (ru + eps)
+            ev = abs(v[i, j] - mv) / (rv + eps)
+            out[i, j] = eu * eu + ev * ev > threshold * threshold
+
+
+def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1):
+    """Normalised median test of Westerweel & Scarano (2005) on the 3x3 neighbourhood.
+
+    Each component's residual ``|u0 - median(u_i)| / (median(|u_i - median(u_i)|) + eps)``
+    is taken over the valid (finite) neighbours; a vector is rejected when the norm of the
+    two residuals exceeds ``threshold``. Nodes with fewer than 3 valid neighbours are kept.
+
+    Parameters
+    ----------
+    u, v : 2D arrays
+        Displacement components (px) on a lattice; NaN = no vector.
+    threshold : float
+        Rejection threshold (dimensionless), ~2.
+    eps : float
+        Noise floor (px), ~0.1, that keeps a uniform field from rejecting its own noise.
+
+    Returns
+    -------
+    outlier : bool 2D array, True where the vector fails the test (never at NaN nodes).
+    """
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    if u.ndim != 2 or u.shape != v.shape:
+        raise ValueError(f"u and v must be 2D arrays of the same shape, got {u.shape} and {v.shape}.")
+    if not threshold > 0:
+        raise ValueError(f"threshold={threshold!r} must be positive (typically 2).")
+    if not eps >= 0:
+        raise ValueError(f"eps={eps!r} px must be >= 0 (typically 0.1).")
+    out = np.zeros(u.shape, dtype=np.bool_)
+    _median_kernel(u, v, float(threshold), float(eps), out)
+    return out
+
+
+@njit(cache=True)
+def _replace_kernel(u, v, todo, max_iter):
+    ny, nx = u.shape
+    nu = u.copy()
+    nv = v.copy()
+    left = todo.copy()
+    for _ in range(max_iter):
+        changed = 0
+        remaining = 0
+        for i in range(ny):
+            for j in range(nx):
+                if not left[i, j]:
+                    continue
+                su = 0.0
+                sv = 0.0
+                m = 0
+                for a in range(max(i - 1, 0), min(i + 2, ny)):
+                    for b in range(max(j - 1, 0), min(j + 2, nx)):
+                        if (a != i or b != j) and not left[a, b] and np.isfinite(u[a, b]):
+                            su += u[a, b]
+                            sv += v[a, b]
+                            m += 1
+                if m > 0:
+                    nu[i, j] = su / m
+                    nv[i, j] = sv / m
+                    changed += 1
+                else:
+                    remaining += 1
+        # commit this sweep's fills together so the result does not depend on scan order
+        for i in range(ny):
+            for j in range(nx):
+                if left[i, j] and np.isfinite(nu[i, j]):
+                    u[i, j] = nu[i, j]
+                    v[i, j] = nv[i, j]
+                    left[i, j] = False
+        if changed == 0 or remaining == 0:
+            break
+    return left
+
+
+def replace_invalid(u, v, invalid, *, max_iter: int = 50):
+    """Fill ``invalid`` nodes with the mean of their valid 3x3 neighbours, growing inwards.
+
+    Parameters
+    ----------
+    u, v : 2D arrays
+        Displacement components (px); NaN nodes that are not ``invalid`` are never used
+        and stay NaN (e.g. masked windows).
+    invalid : bool 2D array
+        Nodes to replace.
+    max_iter : int
+        Sweeps at most; each sweep fills the nodes touching already valid ones.
+
+    Returns
+    -------
+    u, v : new arrays with the replacements; ``unfilled`` bool array of invalid nodes
+        that had no valid node within ``max_iter`` steps (NaN there).
+    """
+    u = np.array(u, dtype=np.float64, copy=True)
+    v = np.array(v, dtype=np.float64, copy=True)
+    invalid = np.asarray(invalid, dtype=np.bool_)
+    if u.ndim != 2 or u.shape != v.shape or invalid.shape != u.shape:
+        raise ValueError(
+            f"u, v and invalid must be 2D arrays of one shape, got {u.shape}, {v.shape}, {invalid.shape}."
+        )
+    if int(max_iter) < 1:
+        raise ValueError(f"max_iter={max_iter!r} must be >= 1.")
+    u[invalid] = np.nan
+    v[invalid] = np.nan
+    left = _replace_kernel(u, v, invalid.copy(), int(max_iter))
+    return u, v, left
+
+
+def smooth_field(u, v, *, sigma: float = 1.0):
+    """Normalised Gaussian smoothing of a field with holes (NaN nodes stay NaN).
+
+    Parameters
+    ----------
+    u, v : 2D arrays
+        Displacement components (px).
+    sigma : float
+        Gaussian width (grid nodes).
+
+    Returns
+    -------
+    u, v : smoothed copies; each node is the Gaussian-weighted mean of the finite nodes
+        within 3 sigma.
+    """
+    import cv2
+
+    u = np.asarray(u, dtype=np.float64)
+    v = np.asarray(v, dtype=np.float64)
+    if u.ndim != 2 or u.shape != v.shape:
+        raise ValueError(f"u and v must be 2D arrays of the same shape, got {u.shape} and {v.shape}.")
+    if not sigma > 0:
+        raise ValueError(f"sigma={sigma!r} (grid nodes) must be positive.")
+    good = np.isfinite(u) & np.isfinite(v)
+    k = 2 * int(np.ceil(3 * sigma)) + 1
+    w = cv2.GaussianBlur(good.astype(np.float64), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+    out = []
+    for f in (u, v):
+        s = cv2.GaussianBlur(np.where(good, f, 0.0), (k, k), sigma, borderType=cv2.BORDER_CONSTANT)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out.append(np.where(good, s / w, np.nan))
+    return out[0], out[1]

@@ -1,0 +1,429 @@
+"""Image pairs and sequences with a known displacement at every point, rendered exactly.
+
+Two kinds of images, both drawn from particle states (never warped):
+
+- classic PIV images of Gaussian particles whose pixel intensities are the exact integral of
+  the Gaussian over each pixel (products of erf differences);
+- photoelastic disk images (a random dense packing rendered by
+  :func:`synthetic_data.render.render_pixels`), each disk moved by the flow at its centre and
+  rotated by the flow's local rotation there, so the truth at a point is the rigid motion of
+  the disk that covers it.
+
+Positions follow :mod:`synthetic_data.flows`: states are defined at the middle of the pair and
+placed in frames a and b with :meth:`Flow.positions`.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from numba import njit
+
+from .flows import CylinderFlow, Flow
+from .packing import random_packing
+from .render import DiskStyle, render_pixels, to_bit_depth
+
+__all__ = ["particle_image_pair", "disk_image_pair", "sequence", "render_particles",
+           "ParticleTruth", "DiskTruth"]
+
+log = logging.getLogger(__name__)
+
+
+# --------------------------------------------------------------------------- Gaussian particles
+@njit(cache=True)
+def _draw_particles(img, cols, rows, sigma, peak):
+    """Add Gaussian particles with exact pixel integrals (erf differences, separable)."""
+    nr, nc = img.shape
+    s2 = math.sqrt(2.0) * sigma
+    ex = np.empty(64)
+    ez = np.empty(64)
+    for p in range(cols.size):
+        cx, cz = cols[p], rows[p]
+        sg = s2[p]
+        half = min(int(math.ceil(3.0 * sigma[p] + 1.0)), 31)
+        norm = peak[p] / (math.erf(0.5 / sg) ** 2)
+        j0 = max(int(math.floor(cx)) - half, 0)
+        j1 = min(int(math.floor(cx)) + half, nc - 1)
+        i0 = max(int(math.floor(cz)) - half, 0)
+        i1 = min(int(math.floor(cz)) + half, nr - 1)
+        if j0 > j1 or i0 > i1:
+            continue
+        for j in range(j0, j1 + 1):
+            ex[j - j0] = 0.5 * (math.erf((j + 0.5 - cx) / sg) - math.erf((j - 0.5 - cx) / sg))
+        for i in range(i0, i1 + 1):
+            ez[i - i0] = 0.5 * (math.erf((i + 0.5 - cz) / sg) - math.erf((i - 0.5 - cz) / sg))
+        for i in range(i0, i1 + 1):
+            wz = norm * ez[i - i0]
+            for j in range(j0, j1 + 1):
+                img[i, j] += wz * ex[j - j0]
+
+
+def render_particles(cols, rows, *, shape, diameter=3.0, peak=None):
+    """Float image (fraction of full scale) of Gaussian particles, exactly integrated over pixels.
+
+    Parameters
+    ----------
+    cols, rows : arrays (n,)
+        Particle centres (px).
+    shape : (int, int)
+        Image (rows, columns) px.
+    diameter : float or array (n,)
+        Particle image diameter (px) at the e^-2 intensity level: sigma = diameter / 4.
+    peak : float or array (n,), optional
+        Peak intensity of a particle centred on a pixel (fraction of full scale); default 0.8.
+    """
+    cols = np.ascontiguousarray(cols, dtype=np.float64)
+    rows = np.ascontiguousarray(rows, dtype=np.float64)
+    if cols.ndim != 1 or cols.shape != rows.shape:
+        raise ValueError(f"cols and rows must be 1D arrays of equal length, got {cols.shape} and {rows.shape}.")
+    if not (np.isfinite(cols).all() and np.isfinite(rows).all()):
+        raise ValueError("particle positions contain NaN/inf: drop those particles first.")
+    n = cols.size
+    d = np.broadcast_to(np.asarray(diameter, float), (n,)).astype(np.float64)
+    if not (np.isfinite(d).all() and (d > 0).all() and (d <= 40).all()):
+        raise ValueError("particle diameter must be in (0, 40] px.")
+    pk = np.broadcast_to(np.asarray(0.8 if peak is None else peak, float), (n,)).astype(np.float64)
+    img = np.zeros(tuple(int(v) for v in shape), np.float32)
+    _draw_particles(img, cols, rows, d / 4.0, pk)
+    return img
+
+
+@dataclass
+class ParticleTruth:
+    """Ground truth of a Gaussian-particle pair: the flow itself, plus the particle states (px)."""
+
+    flow: Flow
+    cols_mid: np.ndarray
+    rows_mid: np.ndarray
+
+    def displacement(self, col, row):
+        """Exact (dcol, drow) px from frame a to frame b of the material point at (col, row) at mid-pair."""
+        return self.flow.displacement(col, row)
+
+    def mask(self, shape):
+        return self.flow.mask(shape)
+
+
+def _check_flow(flow):
+    if not isinstance(flow, Flow):
+        raise ValueError("flow must be one of synthetic_data.flows (Uniform, SimpleShear, SolidRotation, CylinderFlow).")
+
+
+def _check_shape(shape):
+    try:
+        nr, nc = (int(v) for v in shape)
+    except (TypeError, ValueError):
+        raise ValueError(f"shape={shape!r} must be (rows, columns) in px.") from None
+    if nr < 8 or nc < 8:
+        raise ValueError(f"shape={shape!r}: images must be at least 8 x 8 px.")
+    return nr, nc
+
+
+def _exposed(img, *, noise, bit_depth, seed):
+    """Additive Gaussian noise (std ``noise``, fraction of full scale) then optional quantisation."""
+    if noise:
+        img = img + np.random.default_rng(seed).normal(0.0, noise, img.shape).astype(np.float32)
+    if bit_depth is None:
+        return img.astype(np.float32, copy=False)
+    return to_bit_depth(np.clip(img, 0, 1), bit_depth=bit_depth, noise=False)
+
+
+def particle_image_pair(flow, shape=(1024, 1024), *, seed, density=0.05, diameter=3.0, diameter_std=0.0,
+                        peak_range=(0.5, 1.0), noise=0.0, bit_depth=None, return_truth=False):
+    """A classic PIV image pair of Gaussian particles moved exactly by ``flow``.
+
+    Parameters
+    ----------
+    flow : Flow
+        Known displacement field (px per pair).
+    shape : (int, int)
+        Image (rows, columns) px.
+    seed : int
+        Seed of particle positions, sizes, brightness and noise.
+    density : float
+        Particles per pixel (ppp), typically 0.01-0.1.
+    diameter, diameter_std : float
+        Mean and standard deviation of the particle image diameter (px, e^-2 level).
+    peak_range : (float, float)
+        Uniform range of particle peak intensities (fraction of full scale).
+    noise : float
+        Standard deviation of additive Gaussian noise (fraction of full scale); 0 for none.
+    bit_depth : {8, 12, 16} or None
+        Quantise to counts, or None for float32.
+    return_truth : bool
+        Also return a :class:`ParticleTruth`.
+
+    Returns
+    -------
+    (a, b) or (a, b, truth)
+    """
+    _check_flow(flow)
+    nr, nc = _check_shape(shape)
+    if not (np.isfinite(density) and 0 < density <= 1):
+        raise ValueError(f"density={density!r} particles per pixel must be in (0, 1].")
+    if not (np.isfinite(diameter) and diameter > 0) or diameter_std < 0:
+        raise ValueError(f"diameter={diameter!r} px must be > 0 and diameter_std >= 0.")
+    if noise < 0:
+        raise ValueError(f"noise={noise!r} must be >= 0 (standard deviation, fraction of full scale).")
+    rng = np.random.default_rng(seed)
+    margin = flow.max_displacement((nr, nc)) + 2.0 * diameter + 4.0
+    area = (nr + 2 * margin) * (nc + 2 * margin)
+    n = rng.poisson(density * area)
+    cm = rng.uniform(-margin, nc - 1 + margin, n)
+    rm = rng.uniform(-margin, nr - 1 + margin, n)
+    ca, ra, cb, rb = flow.positions(cm, rm)
+    keep = np.isfinite(ca) & np.isfinite(ra) & np.isfinite(cb) & np.isfinite(rb)
+    if isinstance(flow, CylinderFlow):
+        # no particle may sit inside the cylinder in either frame
+        (c0, r0), (c1, r1) = flow.cylinder_positions()
+        keep &= (np.hypot(ca - c0, ra - r0) >= flow.radius) & (np.hypot(cb - c1, rb - r1) >= flow.radius)
+    cm, rm, ca, ra, cb, rb = (v[keep] for v in (cm, rm, ca, ra, cb, rb))
+    n = cm.size
+    d = np.clip(diameter + diameter_std * rng.standard_normal(n), 0.5, 40.0)
+    pk = rng.uniform(peak_range[0], peak_range[1], n)
+    a = render_particles(ca, ra, shape=(nr, nc), diameter=d, peak=pk)
+    b = render_particles(cb, rb, shape=(nr, nc), diameter=d, peak=pk)
+    noise_seeds = rng.integers(0, 2 ** 31, 2)
+    a = _exposed(a, noise=noise, bit_depth=bit_depth, seed=int(noise_seeds[0]))
+    b = _exposed(b, noise=noise, bit_depth=bit_depth, seed=int(noise_seeds[1]))
+    if return_truth:
+        return a, b, ParticleTruth(flow, cm, rm)
+    return a, b
+
+
+# --------------------------------------------------------------------------- disks
+def _rot(dc, dr, angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return dc * c + dr * s, -dc * s + dr * c
+
+
+@dataclass
+class DiskTruth:
+    """Ground truth of a disk pair: every disk's state at mid-pair and its rigid motion (px, rad).
+
+    ``displacement(col, row)`` is the displacement from frame a to frame b of the material point at
+    (col, row) at mid-pair: the rigid motion of the top-most disk covering it (NaN in the gaps and
+    inside a cylinder).
+    """
+
+    cols_mid: np.ndarray
+    rows_mid: np.ndarray
+    radius: np.ndarray
+    angle_mid: np.ndarray
+    cols_a: np.ndarray
+    rows_a: np.ndarray
+    cols_b: np.ndarray
+    rows_b: np.ndarray
+    turn: np.ndarray                     # rotation from a to b (rad, counterclockwise as viewed)
+    flow: Flow
+    _tree: object = field(default=None, repr=False)
+
+    def owner(self, col, row):
+        """Index of the top-most (last drawn) disk covering each point at mid-pair, -1 in gaps."""
+        from scipy.spatial import cKDTree
+
+        if self._tree is None:
+            self._tree = cKDTree(np.column_stack([self.cols_mid, self.rows_mid]))
+        col, row = np.broadcast_arrays(np.asarray(col, float), np.asarray(row, float))
+        pts = np.column_stack([col.ravel(), row.ravel()])
+        k = min(8, self.cols_mid.size)
+        dist, idx = self._tree.query(pts, k=k)
+        dist, idx = dist.reshape(len(pts), k), idx.reshape(len(pts), k)
+        inside = dist < self.radius[np.minimum(idx, self.radius.size - 1)]
+        cand = np.where(inside, idx, -1)
+        return cand.max(axis=1).reshape(col.shape)
+
+    def displacement(self, col, row):
+        col, row = np.broadcast_arrays(np.asarray(col, float), np.asarray(row, float))
+        i = self.owner(col, row)
+        ok = i >= 0
+        j = np.where(ok, i, 0)
+        qc, qr = col - self.cols_mid[j], row - self.rows_mid[j]
+        ac, ar = _rot(qc, qr, -0.5 * self.turn[j])
+        bc, br = _rot(qc, qr, 0.5 * self.turn[j])
+        dc = (self.cols_b[j] + bc) - (self.cols_a[j] + ac)
+        dr = (self.rows_b[j] + br) - (self.rows_a[j] + ar)
+        return np.where(ok, dc, np.nan), np.where(ok, dr, np.nan)
+
+    def mask(self, shape):
+        return self.flow.mask(shape)
+
+
+def _disk_states(flow, nr, nc, *, seed, disk_diameter_px, size_ratio, packing_fraction):
+    rng = np.random.default_rng(seed)
+    margin = flow.max_displacement((nr, nc)) + disk_diameter_px * 1.5
+    w, h = nc + 2 * margin, nr + 2 * margin
+    x, y, rad = random_packing(w, h, mean_diameter=disk_diameter_px, seed=int(rng.integers(2 ** 31)),
+                               size_ratio=size_ratio, packing_fraction=packing_fraction)
+    cm, rm = x - margin, y - margin
+    if isinstance(flow, CylinderFlow):
+        keep = np.hypot(cm - flow.center[0], rm - flow.center[1]) >= flow.radius + rad
+        cm, rm, rad = cm[keep], rm[keep], rad[keep]
+    ang = rng.uniform(-np.pi, np.pi, cm.size)
+    return cm, rm, rad, ang, rng
+
+
+def _intruders(flow, f):
+    """Intruder dicts (px) of a CylinderFlow in frames a and b, as bronze disks (f: the frames' fractions)."""
+    if not isinstance(flow, CylinderFlow):
+        return [None for _ in f]
+    (c0, r0), (c1, r1) = flow.cylinder_positions()
+    return [{"col": c0 + t * (c1 - c0), "row": r0 + t * (r1 - r0), "radius": flow.radius} for t in f]
+
+
+def disk_image_pair(flow, shape=(1024, 1024), *, seed, disk_diameter_px=20.0, size_ratio=1.4,
+                    packing_fraction=0.8, fringe_order=0.0, style=None, noise=True, bit_depth=None,
+                    draw_intruder=True, return_truth=False):
+    """A photoelastic-disk image pair: a random dense packing moved rigidly, disk by disk, by ``flow``.
+
+    Parameters
+    ----------
+    flow : Flow
+        Known displacement field (px per pair); each disk follows the flow at its centre and turns by
+        ``flow.rotation`` there.
+    shape : (int, int)
+        Image (rows, columns) px.
+    seed : int
+        Seed of the packing, the disk orientations, the textures and the sensor noise.
+    disk_diameter_px : float
+        Mean disk diameter (px); half the disks are ``size_ratio`` times larger than the other half.
+    size_ratio : float
+        Large-to-small diameter ratio (1).
+    packing_fraction : float
+        Area fraction of the packing (1).
+    fringe_order : float, array (n,) or (value_a, value_b)
+        Isochromatic fringe order at the disk centres (1) in both frames, or a pair of them for frames
+        a and b (loads that change between the frames change the texture, as in experiments).
+    style : DiskStyle, optional
+    noise : bool
+        Sensor shot and read noise.
+    bit_depth : {8, 12, 16} or None
+        Quantise to counts, or None for float32.
+    draw_intruder : bool
+        With a :class:`CylinderFlow`, draw the cylinder as the bronze intruder in both frames.
+    return_truth : bool
+        Also return a :class:`DiskTruth`.
+
+    Returns
+    -------
+    (a, b) or (a, b, truth)
+    """
+    _check_flow(flow)
+    nr, nc = _check_shape(shape)
+    if not (np.isfinite(disk_diameter_px) and 2 <= disk_diameter_px <= min(nr, nc) / 2):
+        raise ValueError(f"disk_diameter_px={disk_diameter_px!r} must be between 2 px and half the image.")
+    style = style or DiskStyle(texture_seed=int(seed))
+    cm, rm, rad, ang, rng = _disk_states(flow, nr, nc, seed=seed, disk_diameter_px=disk_diameter_px,
+                                         size_ratio=size_ratio, packing_fraction=packing_fraction)
+    n = cm.size
+    fo = fringe_order
+    if isinstance(fo, tuple):
+        if len(fo) != 2:
+            raise ValueError("fringe_order as a tuple must be (frame a, frame b).")
+        fo_a, fo_b = fo
+    else:
+        fo_a = fo_b = fo
+    ca, ra, cb, rb = flow.positions(cm, rm)
+    turn = np.asarray(flow.rotation(cm, rm), float)
+    intr = _intruders(flow, (0.0, 1.0)) if draw_intruder else [None, None]
+    seeds = rng.integers(0, 2 ** 31, 2)
+    ids = np.arange(n)
+    a = render_pixels(ca, ra, rad, shape=(nr, nc), angle=ang - 0.5 * turn, fringe_order=fo_a, ids=ids,
+                      intruder=intr[0], style=style, seed=int(seeds[0]), noise=noise, bit_depth=bit_depth)
+    b = render_pixels(cb, rb, rad, shape=(nr, nc), angle=ang + 0.5 * turn, fringe_order=fo_b, ids=ids,
+                      intruder=intr[1], style=style, seed=int(seeds[1]), noise=noise, bit_depth=bit_depth)
+    if return_truth:
+        return a, b, DiskTruth(cm, rm, rad, ang, ca, ra, cb, rb, turn, flow)
+    return a, b
+
+
+def sequence(flow, n_frames, shape=(512, 512), *, seed, kind="disks", disk_diameter_px=20.0, size_ratio=1.4,
+             packing_fraction=0.8, density=0.05, diameter=3.0, style=None, noise=True, bit_depth=None):
+    """``n_frames`` frames of a steady flow (Uniform, SimpleShear, SolidRotation), exactly advected.
+
+    Frame k shows the states advanced by ``k`` frames with the flow's exact flow map; the truth of
+    every consecutive pair (k, k+1) is ``flow.displacement`` (particles) or the disks' rigid motion.
+
+    Parameters
+    ----------
+    flow : Flow
+        A flow with an exact flow map.
+    n_frames : int
+        Number of frames (>= 2).
+    shape : (int, int)
+        Image (rows, columns) px.
+    seed : int
+        Seed of states, textures and noise.
+    kind : {"disks", "particles"}
+        Photoelastic disks or Gaussian particles.
+    disk_diameter_px, size_ratio, packing_fraction :
+        As in :func:`disk_image_pair` (px, 1, 1).
+    density, diameter :
+        As in :func:`particle_image_pair` (particles per px, px).
+    style : DiskStyle, optional
+    noise : bool
+        Sensor noise on disk frames (particles: additive noise of 0.01 of full scale when True).
+    bit_depth : {8, 12, 16} or None
+
+    Returns
+    -------
+    frames : list of 2D arrays
+    truth : callable ``truth(k)`` giving the truth object of pair (k, k+1)
+    """
+    _check_flow(flow)
+    if not flow.steady:
+        raise ValueError(f"{type(flow).__name__} is unsteady: sequences need Uniform, SimpleShear or "
+                         "SolidRotation; use disk_image_pair/particle_image_pair for one pair.")
+    if int(n_frames) != n_frames or n_frames < 2:
+        raise ValueError(f"n_frames={n_frames!r} must be a whole number >= 2.")
+    if kind not in ("disks", "particles"):
+        raise ValueError(f"kind={kind!r}: use 'disks' or 'particles'.")
+    nr, nc = _check_shape(shape)
+    n_frames = int(n_frames)
+    span = n_frames - 1
+    reach = max(flow.max_displacement((nr, nc)) * span, 0.0)
+    frames = []
+    if kind == "particles":
+        rng = np.random.default_rng(seed)
+        margin = reach + 2 * diameter + 4
+        n = rng.poisson(density * (nr + 2 * margin) * (nc + 2 * margin))
+        c0 = rng.uniform(-margin, nc - 1 + margin, n)
+        r0 = rng.uniform(-margin, nr - 1 + margin, n)
+        pk = rng.uniform(0.5, 1.0, n)
+        for k in range(n_frames):
+            ck, rk = flow.advance(c0, r0, k)
+            img = render_particles(ck, rk, shape=(nr, nc), diameter=diameter, peak=pk)
+            frames.append(_exposed(img, noise=0.01 if noise else 0.0, bit_depth=bit_depth, seed=int(seed) + 7919 * k))
+
+        def truth(k):
+            return ParticleTruth(flow, *flow.advance(c0, r0, k + 0.5))
+
+        return frames, truth
+
+    style = style or DiskStyle(texture_seed=int(seed))
+    rng = np.random.default_rng(seed)
+    margin = reach + disk_diameter_px * 1.5
+    x, y, rad = random_packing(nc + 2 * margin, nr + 2 * margin, mean_diameter=disk_diameter_px,
+                               seed=int(rng.integers(2 ** 31)), size_ratio=size_ratio,
+                               packing_fraction=packing_fraction)
+    c0, r0 = x - margin, y - margin
+    ang0 = rng.uniform(-np.pi, np.pi, c0.size)
+    turn = np.asarray(flow.rotation(c0, r0), float)   # per frame; constant for the steady flows
+    ids = np.arange(c0.size)
+    for k in range(n_frames):
+        ck, rk = flow.advance(c0, r0, k)
+        frames.append(render_pixels(ck, rk, rad, shape=(nr, nc), angle=ang0 + k * turn, ids=ids, style=style,
+                                    seed=int(seed) + 7919 * k, noise=noise, bit_depth=bit_depth))
+
+    def truth(k):
+        if not 0 <= k < span:
+            raise ValueError(f"pair index k={k} must be in [0, {span - 1}].")
+        cm, rm = flow.advance(c0, r0, k + 0.5)
+        ca, ra = flow.advance(c0, r0, k)
+        cb, rb = flow.advance(c0, r0, k + 1)
+        return DiskTruth(cm, rm, rad, ang0 + (k + 0.5) * turn, ca, ra, cb, rb, turn, flow)
+
+    return frames, truth

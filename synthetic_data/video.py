@@ -1,0 +1,340 @@
+"""Video folders: numbered frames plus the ``granflow.json`` sidecar that ``piv`` reads.
+
+Layout (docs/INTERFACES.md): ``frame_00000.tif`` ... (16-bit TIFF, or PNG) and
+``granflow.json`` with ``fps`` (Hz), ``m_per_px`` (m), ``origin_px`` (px, column and row),
+optional ``intruder_radius_m`` (m) and ``truth`` (relative path of the ground truth),
+``bit_depth``, ``n_frames``, ``frame_pattern`` and ``generator``.
+
+Every file is written atomically (a temporary beside the target, then a rename), and the
+sidecar is written last, so a folder with a sidecar is complete.  :func:`render_trajectory`
+resumes by skipping frames already on disk when asked.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+from pathlib import Path
+
+import numpy as np
+
+from compare.field import atomic_path
+
+from .camera import Camera
+from .render import BIT_DEPTHS, DiskStyle, render_frame
+
+__all__ = ["write_video_folder", "render_trajectory", "read_sidecar", "SIDECAR", "FORMATS", "frame_pattern"]
+
+log = logging.getLogger(__name__)
+
+SIDECAR = "granflow.json"
+FORMATS = ("tif", "png")
+GENERATOR = "granflow synthetic_data"
+
+
+def frame_pattern(fmt="tif") -> str:
+    """File name pattern of the frames, e.g. ``frame_{:05d}.tif``."""
+    if fmt not in FORMATS:
+        raise ValueError(f"fmt={fmt!r}: use 'tif' (16-bit TIFF) or 'png'.")
+    return "frame_{:05d}." + fmt
+
+
+def _check_frame(frame, k, camera, bit_depth):
+    frame = np.asarray(frame)
+    if frame.ndim != 2:
+        raise ValueError(f"frame {k} has shape {frame.shape}: frames must be 2D grey images (rows, columns).")
+    if frame.shape != camera.shape:
+        raise ValueError(f"frame {k} has shape {frame.shape} but the camera is {camera.shape} (rows, columns): "
+                         "render with the same Camera or pass the matching one.")
+    want = np.uint8 if bit_depth == 8 else np.uint16
+    if frame.dtype != want:
+        raise ValueError(f"frame {k} is {frame.dtype}; bit_depth={bit_depth} needs {np.dtype(want).name} "
+                         "(render with bit_depth=..., or convert with synthetic_data.render.to_bit_depth).")
+    if bit_depth == 12 and frame.max(initial=0) > 4095:
+        raise ValueError(f"frame {k} has values above 4095, impossible at bit_depth=12.")
+    return frame
+
+
+def _write_frame(path: Path, frame):
+    import cv2
+
+    # cv2 picks the format from the extension, so the temporary keeps it
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    try:
+        if not cv2.imwrite(str(tmp), frame):
+            raise OSError(f"{path}: OpenCV could not write the frame (disk full or bad folder?).")
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def _write_sidecar(folder: Path, meta: dict):
+    with atomic_path(folder / SIDECAR) as tmp:
+        tmp.write_text(json.dumps(meta, indent=1))
+
+
+def _sidecar(camera, *, n_frames, bit_depth, fmt, intruder_radius=None, truth=None) -> dict:
+    meta = camera.to_sidecar()
+    if intruder_radius is not None:
+        if not (np.isfinite(intruder_radius) and intruder_radius > 0):
+            raise ValueError(f"intruder_radius={intruder_radius!r} must be a positive radius in metres.")
+        meta["intruder_radius_m"] = float(intruder_radius)
+    if truth is not None:
+        meta["truth"] = str(truth)
+    meta.update({"bit_depth": int(bit_depth), "n_frames": int(n_frames), "frame_pattern": frame_pattern(fmt),
+                 "generator": GENERATOR})
+    return meta
+
+
+def _write_truth(folder: Path, truth) -> str | None:
+    """Record the ground truth: a Dataset is written to ``truth.nc``; a path is kept relative to ``folder``."""
+    if truth is None:
+        return None
+    import xarray as xr
+
+    if isinstance(truth, xr.Dataset):
+        with atomic_path(folder / "truth.nc") as tmp:
+            truth.to_netcdf(tmp, engine="netcdf4")
+        return "truth.nc"
+    p = Path(truth)
+    if p.is_absolute():
+        try:
+            return str(p.relative_to(folder.resolve()))
+        except ValueError:
+            raise ValueError(f"truth={truth!s} must lie inside the video folder {folder} (or pass a Dataset).") from None
+    return str(p)
+
+
+def write_video_folder(folder, frames, *, camera, truth=None, intruder_radius=None, bit_depth=16, fmt="tif",
+                       progress=False):
+    """Write frames and the ``granflow.json`` sidecar into ``folder`` (created if needed).
+
+    Parameters
+    ----------
+    folder : path
+        Target folder.
+    frames : iterable of 2D arrays, or a 3D array (frame, row, column)
+        uint8 frames for ``bit_depth=8``, uint16 for 12 (values <= 4095) and 16, of shape ``camera.shape``.
+    camera : Camera
+        Supplies fps (Hz), m_per_px (m), origin_px (px).
+    truth : xarray.Dataset or path, optional
+        Ground truth: a Dataset is written to ``truth.nc`` in the folder; a path is recorded relative to it.
+    intruder_radius : float, optional
+        The intruder's known radius (m), recorded as ``intruder_radius_m``.
+    bit_depth : {8, 12, 16}
+        Bits per pixel of the frames.
+    fmt : {"tif", "png"}
+        Frame file format.
+    progress : bool
+        Show a tqdm bar.
+
+    Returns
+    -------
+    Path of the folder.
+    """
+    from tqdm import tqdm
+
+    if not isinstance(camera, Camera):
+        raise ValueError("camera must be a synthetic_data.camera.Camera (it supplies fps, m_per_px, origin_px).")
+    if bit_depth not in BIT_DEPTHS:
+        raise ValueError(f"bit_depth={bit_depth!r}: use 8, 12 or 16.")
+    pattern = frame_pattern(fmt)
+    if fmt == "png" and bit_depth not in (8, 16, 12):
+        raise ValueError("PNG holds 8- or 16-bit frames.")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    n = 0
+    for k, frame in enumerate(tqdm(frames, desc="frames", unit="frame", disable=not progress)):
+        _write_frame(folder / pattern.format(k), _check_frame(frame, k, camera, bit_depth))
+        n += 1
+    if n == 0:
+        raise ValueError("no frames given: pass a non-empty sequence of 2D images.")
+    rel = _write_truth(folder, truth)
+    _write_sidecar(folder, _sidecar(camera, n_frames=n, bit_depth=bit_depth, fmt=fmt,
+                                    intruder_radius=intruder_radius, truth=rel))
+    return folder
+
+
+def read_sidecar(folder) -> dict:
+    """The ``granflow.json`` of a video folder, checked for the keys piv needs."""
+    path = Path(folder) / SIDECAR
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no sidecar; write the folder with synthetic_data.video.write_video_folder.")
+    try:
+        meta = json.loads(path.read_text())
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{path}: not valid JSON ({exc}).") from exc
+    missing = [k for k in ("fps", "m_per_px", "origin_px", "n_frames", "frame_pattern", "bit_depth") if k not in meta]
+    if missing:
+        raise ValueError(f"{path}: missing keys {missing}.")
+    return meta
+
+
+# --------------------------------------------------------------------------- trajectories
+def _frame_indices(frames, nt):
+    if frames is None:
+        return np.arange(nt)
+    if np.isscalar(frames):
+        if int(frames) != frames or frames < 1:
+            raise ValueError(f"frames={frames!r}: give a positive number of frames or a list of indices.")
+        return np.arange(min(int(frames), nt))
+    idx = np.asarray(frames, dtype=int).ravel()
+    if idx.size == 0 or idx.min() < 0 or idx.max() >= nt:
+        raise ValueError(f"frames must be indices in [0, {nt - 1}] of the trajectory's time axis.")
+    if idx.size > 1 and not np.all(np.diff(idx) > 0):
+        raise ValueError("frame indices must increase strictly.")
+    return idx
+
+
+def _truth_dataset(traj, idx, camera):
+    """Ground truth beside the frames: the states (and the intruder track) of every rendered frame."""
+    import xarray as xr
+
+    keep = [v for v in ("x", "z", "v_x", "v_z", "omega", "angle", "force", "radius", "kind",
+                        "intruder_x", "intruder_z", "intruder_v_x", "intruder_v_z", "intruder_angle")
+            if v in traj.variables]
+    ds = traj[keep].isel(time=idx).load()
+    for v in ("x", "z", "v_x", "v_z", "omega", "angle", "force"):
+        if v in ds:
+            ds[v] = ds[v].astype(np.float32)
+    ds = ds.assign_coords(frame=("time", np.arange(idx.size, dtype=np.int32)))
+    ds["frame"].attrs.update(units="1", long_name="frame number in the video folder")
+    ds.attrs = {k: v for k, v in traj.attrs.items() if isinstance(v, (str, int, float, np.number))}
+    ds.attrs.update(truth_of="video frames rendered by granflow synthetic_data", fps=camera.fps,
+                    m_per_px=camera.m_per_px, origin_px=np.asarray(camera.origin_px, float))
+    for v in ds.data_vars:
+        ds[v].encoding = {}
+    return ds
+
+
+def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_depth=16, fmt="tif", seed=0,
+                      style=None, exposure=None, blur_samples=5, noise=True, resume=False, truth=True,
+                      margin_px=40.0):
+    """Render a ``dem.trajectory`` dataset frame by frame into a video folder.
+
+    Parameters
+    ----------
+    traj : xarray.Dataset or path
+        A trajectory (dem/trajectory.py schema); ``force`` (N) becomes the fringe load, ``kind`` 1 (wall
+        particles) are drawn too, the intruder from ``intruder_x/z/angle`` and the ``intruder_radius``,
+        ``intruder_shape`` attributes (rows with NaN intruder position draw none).
+    camera : Camera
+        Its ``fps`` must match the spacing of the rendered frames' times.
+    folder : path
+        Output video folder.
+    frames : int or sequence of int, optional
+        The first N frames, or explicit time indices (increasing); default all.
+    progress : bool
+        tqdm progress bar.
+    bit_depth : {8, 12, 16}
+    fmt : {"tif", "png"}
+    seed : int
+        Sensor-noise seed (frame k uses a seed derived from it and k).
+    style : DiskStyle, optional
+    exposure : float, optional
+        Exposure time (s) for motion blur: each frame averages ``blur_samples`` renders along
+        ``x + v_x t``, ``angle + omega t`` for t in [0, exposure]. Default: no blur.
+    blur_samples : int
+    noise : bool
+    resume : bool
+        Keep frames already in the folder (same names) and render only the missing ones.
+    truth : bool
+        Write the rendered frames' states and intruder track to ``truth.nc`` beside the frames.
+    margin_px : float
+        Particles farther than this outside the frame are skipped (px).
+
+    Returns
+    -------
+    Path of the folder.
+    """
+    from tqdm import tqdm
+
+    from dem.trajectory import open_trajectory, validate_trajectory
+
+    if not isinstance(camera, Camera):
+        raise ValueError("camera must be a synthetic_data.camera.Camera.")
+    if bit_depth not in BIT_DEPTHS:
+        raise ValueError(f"bit_depth={bit_depth!r}: use 8, 12 or 16.")
+    if exposure is not None and not (np.isfinite(exposure) and 0 < exposure <= 1.0 / camera.fps):
+        raise ValueError(f"exposure={exposure!r} s must be positive and at most one frame interval "
+                         f"({1.0 / camera.fps:.3g} s).")
+    if int(seed) != seed or seed < 0:
+        raise ValueError(f"seed={seed!r} must be a whole number >= 0.")
+    if not isinstance(traj, (str, os.PathLike)):
+        traj = validate_trajectory(traj)
+    else:
+        traj = open_trajectory(traj)
+    style = style or DiskStyle()
+    nt = traj.sizes["time"]
+    idx = _frame_indices(frames, nt)
+    times = np.asarray(traj["time"].values, float)[idx]
+    if idx.size > 1:
+        dt = np.diff(times)
+        if not np.allclose(dt, dt[0], rtol=1e-3, atol=0):
+            raise ValueError("the frames to render are not evenly spaced in time; pick evenly spaced indices.")
+        if not np.isclose(1.0 / dt[0], camera.fps, rtol=1e-3):
+            raise ValueError(f"the trajectory frames are {dt[0]:.6g} s apart ({1 / dt[0]:.6g} Hz) but the camera "
+                             f"runs at {camera.fps} Hz: pass Camera(fps={1 / dt[0]:.6g}) or pick other frames.")
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    pattern = frame_pattern(fmt)
+    radius = np.asarray(traj["radius"].values, float)
+    ids_all = np.arange(radius.size)
+    r_int = float(traj.attrs["intruder_radius"])
+    shape = str(traj.attrs.get("intruder_shape", "disk"))
+    tail = traj.attrs.get("intruder_tail_length")
+    x_lo, z_lo = camera.m_from_px(-margin_px, -margin_px)
+    x_hi, z_hi = camera.m_from_px(camera.width_px - 1 + margin_px, camera.height_px - 1 + margin_px)
+
+    def intruder_at(k, t_off=0.0):
+        ix, iz = float(traj["intruder_x"].values[k]), float(traj["intruder_z"].values[k])
+        if not (np.isfinite(ix) and np.isfinite(iz)):
+            return None
+        ia = float(np.nan_to_num(traj["intruder_angle"].values[k]))
+        if t_off:
+            ix += t_off * float(np.nan_to_num(traj["intruder_v_x"].values[k]))
+            iz += t_off * float(np.nan_to_num(traj["intruder_v_z"].values[k]))
+        d = {"x": ix, "z": iz, "radius": r_int, "angle": ia, "shape": shape}
+        if tail is not None:
+            d["tail"] = float(tail)
+        return d
+
+    written = skipped = 0
+    for n, k in enumerate(tqdm(idx, desc="render", unit="frame", disable=not progress)):
+        path = folder / pattern.format(n)
+        if resume and path.exists():
+            skipped += 1
+            continue
+        x = np.asarray(traj["x"].values[k], float)
+        z = np.asarray(traj["z"].values[k], float)
+        vis = (np.isfinite(x) & np.isfinite(z) & (x + radius > x_lo) & (x - radius < x_hi)
+               & (z + radius > z_lo) & (z - radius < z_hi))
+        if not np.isfinite(x[vis]).all():
+            raise ValueError(f"trajectory frame {k}: non-finite particle positions.")
+        ang = np.nan_to_num(np.asarray(traj["angle"].values[k], float))[vis]
+        load = np.maximum(np.nan_to_num(np.asarray(traj["force"].values[k], float)), 0.0)[vis]
+        end = None
+        if exposure is not None:
+            vx = np.nan_to_num(np.asarray(traj["v_x"].values[k], float))[vis]
+            vz = np.nan_to_num(np.asarray(traj["v_z"].values[k], float))[vis]
+            om = np.nan_to_num(np.asarray(traj["omega"].values[k], float))[vis]
+            end = {"x": x[vis] + exposure * vx, "z": z[vis] + exposure * vz, "angle": ang + exposure * om,
+                   "intruder": intruder_at(k, exposure)}
+        try:
+            img = render_frame(x[vis], z[vis], radius[vis], camera=camera, angle=ang, load=load,
+                               intruder=intruder_at(k), seed=int(seed) * 1_000_003 + int(k), bit_depth=bit_depth,
+                               ids=ids_all[vis], end_state=end, blur_samples=blur_samples, style=style,
+                               noise=noise)
+        except ValueError as exc:
+            raise ValueError(f"trajectory frame {k} (time {times[n]:.6g} s): {exc}") from exc
+        _write_frame(path, img)
+        written += 1
+    log.info("rendered %d frames into %s (%d already there)", written, folder, skipped)
+    rel = None
+    if truth:
+        rel = _write_truth(folder, _truth_dataset(traj, idx, camera))
+    _write_sidecar(folder, _sidecar(camera, n_frames=idx.size, bit_depth=bit_depth, fmt=fmt,
+                                    intruder_radius=r_int, truth=rel))
+    return folder

@@ -1,0 +1,291 @@
+"""Multipass correlation on image pairs with a known displacement (synthetic_data.pairs)."""
+
+import pickle
+
+import numpy as np
+import pytest
+
+from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
+from piv.correlate import PairResult, correlate_pair
+from piv.settings import PIVSettings
+from piv.subpixel import find_peaks
+from synthetic_data.flows import SimpleShear, Uniform
+from synthetic_data.pairs import disk_image_pair, particle_image_pair
+
+N = 256
+
+
+def _nodes(start=16.0, stop=240.0, step=8.0):
+    r = np.arange(start, stop + 1e-9, step)
+    rows, cols = np.meshgrid(r, r, indexing="ij")
+    return cols, rows
+
+
+def _errors(res, flow, cols, rows):
+    tc, tr = flow.displacement(cols, rows)
+    return res.dcol - tc, res.drow - tr
+
+
+@pytest.mark.parametrize("dcol, drow", [(0.37, -1.62), (-2.81, 0.5), (5.25, 3.9)])
+def test_uniform_subpixel_shift_particles(dcol, drow):
+    flow = Uniform(dcol=dcol, drow=drow)
+    a, b = particle_image_pair(flow, (N, N), seed=11)
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    ec, er = _errors(res, flow, cols, rows)
+    rms = np.sqrt(np.mean(ec ** 2 + er ** 2))
+    assert rms < 0.05, rms
+    assert abs(np.mean(ec)) < 0.02 and abs(np.mean(er)) < 0.02
+    assert np.mean(res.flag == FLAG_OK) > 0.99
+    assert np.all(res.peak_ratio[res.flag == FLAG_OK] >= 1.2)
+
+
+def test_uniform_shift_disks():
+    flow = Uniform(dcol=1.3, drow=-0.6)
+    a, b = disk_image_pair(flow, (N, N), seed=5)
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.sqrt(np.mean(ec ** 2 + er ** 2)) < 0.05
+
+
+def test_simple_shear():
+    flow = SimpleShear(rate=0.02, center_row=127.5)
+    a, b = particle_image_pair(flow, (N, N), seed=2)
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.sqrt(np.mean(ec ** 2 + er ** 2)) < 0.05
+    # the gradient itself: fitted slope of dcol against row
+    slope = np.polyfit(rows.ravel(), res.dcol.ravel(), 1)[0]
+    assert slope == pytest.approx(0.02, abs=5e-4)
+
+
+def test_deformation_beats_single_pass_in_shear():
+    """Multipass with deformation is more accurate than one pass of the final window size."""
+    flow = SimpleShear(rate=0.08, center_row=127.5)
+    a, b = particle_image_pair(flow, (N, N), seed=4)
+    cols, rows = _nodes()
+    multi = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    single = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(windows=(16,), iterations=(1,)))
+    e_multi = np.sqrt(np.nanmean(np.sum(np.square(_errors(multi, flow, cols, rows)), axis=0)))
+    e_single = np.sqrt(np.nanmean(np.sum(np.square(_errors(single, flow, cols, rows)), axis=0)))
+    assert e_multi < 0.5 * e_single
+
+
+@pytest.mark.parametrize("origin, step", [((16.3, 17.7), 8.0), ((16.25, 16.6), 7.5)])
+def test_fractional_centres_are_honoured(origin, step):
+    """Windows sit exactly at fractional centres (whole and fractional lattice steps)."""
+    flow = SimpleShear(rate=0.1, center_row=127.5)
+    a, b = particle_image_pair(flow, (N, N), seed=8)
+    c = origin[0] + step * np.arange(26)
+    r = origin[1] + step * np.arange(26)
+    rows, cols = np.meshgrid(r, c, indexing="ij")
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    ec, _ = _errors(res, flow, cols, rows)
+    exact = np.sqrt(np.mean(ec ** 2))
+    ec_rounded = res.dcol - flow.displacement(np.round(cols), np.round(rows))[0]
+    rounded = np.sqrt(np.mean(ec_rounded ** 2))
+    assert exact < 0.05
+    assert exact < 0.6 * rounded
+
+
+def test_masked_windows_are_not_correlated():
+    flow = Uniform(dcol=1.2, drow=0.7)
+    a, b = particle_image_pair(flow, (N, N), seed=3)
+    cols, rows = _nodes()
+    mask = np.zeros((N, N), bool)
+    mask[:, :128] = True                                 # left half
+    single = PIVSettings(windows=(16,), iterations=(1,))
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=single, mask=mask)
+    # a 16 px window at column c covers c-7.5 .. c+7.5: masked fraction > 0.5 iff c < 128
+    expected_masked = cols < 128
+    assert np.array_equal(res.flag == FLAG_MASKED, expected_masked)
+    assert res.n_correlated == int((~expected_masked).sum())
+    assert np.all(np.isnan(res.dcol[expected_masked])) and np.all(np.isnan(res.peak_ratio[expected_masked]))
+    # multipass: every pass skips its masked windows
+    full = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    half = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
+    assert half.n_correlated < 0.6 * full.n_correlated
+    ok = half.flag == FLAG_OK
+    ec, er = _errors(half, flow, cols, rows)
+    assert ok.sum() > 0.4 * ok.size
+    assert np.sqrt(np.mean(ec[ok] ** 2 + er[ok] ** 2)) < 0.08
+
+
+def test_masked_pixels_are_ignored_inside_windows():
+    """A bright static object under the mask does not pull the vectors of partly masked windows."""
+    flow = Uniform(dcol=2.4, drow=-1.1)
+    a, b = particle_image_pair(flow, (N, N), seed=6)
+    mask = np.zeros((N, N), bool)
+    mask[100:156, 100:156] = True
+    a = a.copy()
+    b = b.copy()
+    a[mask] = 5.0                                         # a static bright block, not moving
+    b[mask] = 5.0
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
+    measured = res.flag != FLAG_MASKED
+    near = measured & (np.abs(cols - 128) < 40) & (np.abs(rows - 128) < 40)
+    assert near.sum() > 10
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.sqrt(np.mean(ec[near] ** 2 + er[near] ** 2)) < 0.15
+
+
+def test_decorrelated_patch_is_flagged_and_replaced():
+    flow = Uniform(dcol=1.5, drow=2.0)
+    a, b = particle_image_pair(flow, (N, N), seed=9)
+    rng = np.random.default_rng(0)
+    b = b.copy()
+    b[120:136, 120:136] = rng.uniform(0, float(b.max()), (16, 16))  # noise: no match in a
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    centre = (cols == 128) & (rows == 128)
+    assert res.flag[centre][0] == FLAG_REPLACED
+    assert res.n_rejected >= 1
+    # replaced by interpolation of valid neighbours: close to the truth
+    assert abs(res.dcol[centre][0] - 1.5) < 0.2 and abs(res.drow[centre][0] - 2.0) < 0.2
+    off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(replace=False))
+    assert off.flag[centre][0] == FLAG_OUTSIDE and np.isnan(off.dcol[centre][0])
+
+
+def test_blank_images_do_not_crash():
+    a = np.zeros((128, 128), np.float32)
+    cols, rows = _nodes(16, 112, 16)
+    res = correlate_pair(a, a, cols=cols, rows=rows, settings=PIVSettings())
+    assert np.all(res.flag == FLAG_OUTSIDE)
+    assert np.all(np.isnan(res.dcol))
+
+
+def test_pure_and_picklable():
+    flow = Uniform(dcol=0.8, drow=0.3)
+    a, b = particle_image_pair(flow, (128, 128), seed=1)
+    a0, b0 = a.copy(), b.copy()
+    cols, rows = _nodes(16, 112, 8)
+    s = PIVSettings()
+    r1 = correlate_pair(a, b, cols=cols, rows=rows, settings=s)
+    r2 = correlate_pair(a, b, cols=cols, rows=rows, settings=pickle.loads(pickle.dumps(s)))
+    assert np.array_equal(a, a0) and np.array_equal(b, b0)
+    assert np.array_equal(r1.dcol, r2.dcol, equal_nan=True) and r1.n_correlated == r2.n_correlated
+    r3 = pickle.loads(pickle.dumps(r1))
+    assert isinstance(r3, PairResult) and np.array_equal(r3.flag, r1.flag)
+    assert r1.dcol.shape == cols.shape and r1.flag.dtype == np.int8
+
+
+def test_no_deformation_mode_runs_and_is_less_accurate():
+    flow = SimpleShear(rate=0.05, center_row=127.5)
+    a, b = particle_image_pair(flow, (N, N), seed=12)
+    cols, rows = _nodes()
+    e = {}
+    for deform in (True, False):
+        res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(deform=deform))
+        ec, er = _errors(res, flow, cols, rows)
+        e[deform] = np.sqrt(np.nanmean(ec ** 2 + er ** 2))
+    assert e[True] < e[False]
+
+
+# ------------------------------------------------------------------ sub-pixel estimators
+def _circular_gaussian(w, drow, dcol, sigma=1.2, height=1.0):
+    k = np.arange(w)
+    k = np.where(k < w // 2, k, k - w)
+    r, c = np.meshgrid(k, k, indexing="ij")
+    return height * np.exp(-((r - drow) ** 2 + (c - dcol) ** 2) / (2 * sigma ** 2))
+
+
+@pytest.mark.parametrize("drow, dcol", [(0.3, -0.45), (-3.2, 2.49), (0.0, 0.0)])
+def test_gauss3_is_exact_on_gaussian_peaks(drow, dcol):
+    plane = _circular_gaussian(32, drow, dcol)
+    r, c, p1, _ = find_peaks(plane, method="gauss3")
+    assert r == pytest.approx(drow, abs=1e-6) and c == pytest.approx(dcol, abs=1e-6)
+    assert p1 == pytest.approx(plane.max())
+
+
+def test_parabolic_is_exact_on_parabolas_and_biased_on_gaussians():
+    k = np.arange(16)
+    k = np.where(k < 8, k, k - 16).astype(float)
+    r, c = np.meshgrid(k, k, indexing="ij")
+    plane = 100.0 - (r - 0.3) ** 2 - (c + 0.2) ** 2
+    dr, dc, _, _ = find_peaks(plane, method="parabolic")
+    assert dr == pytest.approx(0.3, abs=1e-9) and dc == pytest.approx(-0.2, abs=1e-9)
+    g = _circular_gaussian(16, 0.3, 0.0, sigma=0.8)
+    dr_p = find_peaks(g, method="parabolic")[0]
+    assert abs(dr_p - 0.3) > 1e-3  # the parabola does not fit a narrow Gaussian exactly
+
+
+def test_centroid_symmetric_and_signed():
+    g = _circular_gaussian(16, 0.0, 0.0)
+    assert find_peaks(g, method="centroid")[0] == pytest.approx(0.0, abs=1e-12)
+    g = _circular_gaussian(16, 0.25, -0.25)
+    dr, dc, _, _ = find_peaks(g, method="centroid")
+    assert 0.0 < dr < 0.5 and -0.5 < dc < 0.0
+
+
+def test_peak_ratio_and_wraparound():
+    plane = _circular_gaussian(32, 2.0, 3.0, height=1.0) + _circular_gaussian(32, -9.0, -10.0, height=0.5)
+    dr, dc, p1, p2 = find_peaks(plane)
+    assert (dr, dc) == (pytest.approx(2.0, abs=1e-6), pytest.approx(3.0, abs=1e-6))
+    assert p1 / p2 == pytest.approx(2.0, rel=1e-3)
+    # a peak at the wrap-around (displacement -1 in both) is found across the edge
+    plane = _circular_gaussian(16, -0.6, -0.8)
+    dr, dc, _, _ = find_peaks(plane)
+    assert dr == pytest.approx(-0.6, abs=1e-6) and dc == pytest.approx(-0.8, abs=1e-6)
+
+
+def test_find_peaks_batched_matches_single():
+    planes = np.stack([_circular_gaussian(16, 0.1 * k, -0.2 * k) for k in range(5)])
+    dr, dc, _, _ = find_peaks(planes)
+    assert np.allclose(dr, 0.1 * np.arange(5), atol=1e-6) and np.allclose(dc, -0.2 * np.arange(5), atol=1e-6)
+
+
+# ------------------------------------------------------------------ bad input
+@pytest.mark.parametrize("kwargs, words", [
+    (dict(windows=(32, 64)), "must not increase"),
+    (dict(windows=(64, 31)), "even number"),
+    (dict(windows=(4,)), ">= 8"),
+    (dict(overlap=1.0), "[0, 1)"),
+    (dict(overlap=-0.1), "[0, 1)"),
+    (dict(iterations=(1, 2)), "one count >= 1 per window size"),
+    (dict(iterations=(1, 0, 1)), "one count >= 1 per window size"),
+    (dict(subpixel="spline"), "choose one of"),
+    (dict(min_peak_ratio=0.5), ">= 1"),
+    (dict(mask_fraction=1.5), "[0, 1]"),
+    (dict(interpolation="sinc"), "choose one of"),
+])
+def test_bad_settings_say_how_to_fix(kwargs, words):
+    with pytest.raises(ValueError, match=None) as err:
+        PIVSettings(**kwargs)
+    assert words in str(err.value)
+
+
+def test_settings_to_dict_round_trip():
+    s = PIVSettings(windows=[48, 24], iterations=[1, 3], overlap=0.75)
+    d = s.to_dict()
+    assert d["windows"] == [48, 24] and d["iterations"] == [1, 3]
+    assert PIVSettings(**d) == s
+    assert s.step(0) == 12 and s.step(1) == 6
+
+
+def test_bad_correlate_inputs_say_how_to_fix():
+    a = np.zeros((64, 64), np.float32)
+    cols, rows = _nodes(16, 48, 8)
+    s = PIVSettings(windows=(16,), iterations=(1,))
+    cases = [
+        (dict(a=a, b=np.zeros((64, 65), np.float32)), "same shape"),
+        (dict(a=np.zeros((64, 64, 3)), b=np.zeros((64, 64, 3))), "2D grey"),
+        (dict(cols=cols + 100), "inside the 64x64 image"),
+        (dict(cols=cols[:, :3]), "same shape"),
+        (dict(cols=cols + np.random.default_rng(0).uniform(0, 1, cols.shape)), "regular lattice"),
+        (dict(mask=np.zeros((32, 32), bool)), "mask has shape"),
+        (dict(settings={"windows": (16,)}), "PIVSettings"),
+        (dict(a=np.full((64, 64), np.nan)), "NaN"),
+    ]
+    for override, words in cases:
+        kw = dict(a=a, b=a, cols=cols, rows=rows, settings=s, mask=None)
+        kw.update(override)
+        if "cols" in override and override["cols"].shape != rows.shape:
+            words = "one shape"
+        with pytest.raises(ValueError) as err:
+            correlate_pair(kw.pop("a"), kw.pop("b"), **kw)
+        assert words in str(err.value), (override.keys(), str(err.value))
+    with pytest.raises(ValueError, match="exceeds"):
+        correlate_pair(a, a, cols=cols, rows=rows, settings=PIVSettings(windows=(128, 16), iterations=(1, 1)))
