@@ -8,6 +8,7 @@ and sets ``func`` to a ``_run_<name>(args)`` that imports its package lazily (so
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 
@@ -180,8 +181,9 @@ def _run_piv(args) -> int:
         windows = tuple(int(w) for w in str(args.windows).split(","))
     except ValueError:
         raise ValueError(f"--windows {args.windows!r}: give comma-separated whole pixels, e.g. 64,32,16.") from None
-    settings = PIVSettings(windows=windows, overlap=args.overlap,
-                           iterations=(1,) * (len(windows) - 1) + (2,))
+    default = PIVSettings()
+    iterations = default.iterations if len(windows) == len(default.windows) else (1,) * len(windows)
+    settings = PIVSettings(windows=windows, overlap=args.overlap, iterations=iterations)
     common = dict(settings=settings, fps=args.fps, m_per_px=args.m_per_px, origin_px=args.origin_px,
                   intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi)
     out = Path(args.output)
@@ -196,6 +198,150 @@ def _run_piv(args) -> int:
     path = run_piv(args.input, out, workers=args.workers, resume=args.resume, progress=show_progress(args),
                    skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, **common)
     logging.getLogger("granflow.piv").info("wrote %s", path)
+    return 0
+
+
+def _add_dem(sub) -> None:
+    p = sub.add_parser("dem", help="DEM simulations of the impact (scenes in dem/scenes)")
+    dsub = p.add_subparsers(dest="dem_command", metavar="DEM_COMMAND")
+    pp = dsub.add_parser("prepare", help="prepare (or find in the cache) the settled bed of a scene")
+    pp.add_argument("scene", help="scene TOML file, or the name of a shipped scene (e.g. demo)")
+    pp.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
+    pp.add_argument("--force", action="store_true", help="prepare again even if a cached packing exists")
+    _common(pp)
+    pr = dsub.add_parser("run", help="run the impact and write its trajectory netCDF")
+    pr.add_argument("scene", help="scene TOML file, or the name of a shipped scene (e.g. demo)")
+    pr.add_argument("-o", "--output", required=True, help="trajectory netCDF to write")
+    pr.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
+    pr.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
+    _common(pr)
+    pm = dsub.add_parser("match", help="write a scene matched to a processed experiment (PIV FlowField)")
+    pm.add_argument("experiment", help="PIV FlowField netCDF (from `granflow piv`, intruder tracked)")
+    pm.add_argument("-o", "--output", required=True, help="scene TOML file to write")
+    _common(pm)
+    p.set_defaults(func=_run_dem, _dem_parser=p)
+    _common(p)
+
+
+def _run_dem(args) -> int:
+    from dem.scene import load_scene
+
+    cmd = getattr(args, "dem_command", None)
+    if cmd is None:
+        args._dem_parser.print_help()
+        return 0
+    if cmd == "match":
+        return _run_dem_match(args)
+    scene = load_scene(args.scene)
+    if cmd == "prepare":
+        from dem.prepare import prepare
+
+        pk = prepare(scene, cache_dir=args.cache_dir, progress=show_progress(args), force=args.force)
+        where = pk.attrs.get("path", "cache")
+        logging.getLogger("granflow").info(
+            "%s: %d grains, depth %.4g m, packing fraction %.3f (%s)", scene.name, pk.n_grains,
+            float(pk.attrs["bed_depth"]), float(pk.attrs["packing_fraction"]),
+            "cached" if pk.attrs.get("cache_hit") else f"prepared, saved to {where}")
+        return 0
+    if cmd == "run":
+        from dem.run import run_impact
+
+        out = run_impact(scene, args.output, resume=args.resume, progress=show_progress(args),
+                         cache_dir=args.cache_dir)
+        logging.getLogger("granflow").info("trajectory written to %s", out)
+        return 0
+    raise ValueError(f"unknown dem command {cmd!r}; use prepare or run.")
+
+
+def _run_dem_match(args) -> int:
+    from pathlib import Path
+
+    from compare.field import atomic_path, open_flowfield
+    from dem.match import match_scene, scene_toml
+
+    exp = open_flowfield(args.experiment)
+    scene, notes = match_scene(exp, name=Path(args.output).stem)
+    text = scene_toml(scene, notes, header=f"DEM scene matched to {args.experiment} by granflow dem match.\n"
+                      "Matched keys say where they came from; the rest are PHYSICS.md defaults.")
+    with atomic_path(args.output) as tmp:
+        tmp.write_text(text)
+    logging.getLogger("granflow").info("wrote %s (R = %.4g m, v0 = %.4g m/s)", args.output,
+                                       scene.intruder.radius, scene.intruder.v0)
+    return 0
+
+
+def _add_demo(sub) -> None:
+    p = sub.add_parser("demo", help="the whole pipeline on the shipped demo scene: DEM -> video -> PIV -> compare")
+    p.add_argument("-o", "--output", required=True, help="folder for everything the demo writes")
+    p.add_argument("--scene", default="demo", help="scene to run (default the shipped demo, packing included)")
+    p.add_argument("--workers", type=int, default=2, help="PIV worker processes (default 2)")
+    p.add_argument("--resume", action="store_true", help="keep the stages already finished in OUTPUT")
+    _common(p)
+    p.set_defaults(func=_run_demo)
+
+
+def demo_camera(traj, *, m_per_px: float = 4e-4, above: float = 0.02):
+    """A camera that sees the whole bed of a trajectory at 2.5 px/mm (PHYSICS.md 1), and ``above`` (m) of air."""
+    from synthetic_data.camera import Camera
+
+    x_min, x_max = float(traj.attrs["bed_x_min"]), float(traj.attrs["bed_x_max"])
+    depth = float(traj.attrs["bed_depth"])
+    width = -(-int(round((x_max - x_min) / m_per_px)) // 16) * 16
+    height = -(-int(round((depth + above) / m_per_px)) // 16) * 16
+    origin = ((0.0 - x_min) / m_per_px, above / m_per_px)
+    return Camera(width_px=width, height_px=height, m_per_px=m_per_px, origin_px=origin,
+                  fps=float(traj.attrs.get("output_fps", 2333.0)))
+
+
+def _run_demo(args) -> int:
+    """DEM run -> photoelastic video -> PIV (tracking included) -> coarse-graining on the PIV grid -> report."""
+    import time
+    from pathlib import Path
+
+    from compare.field import open_flowfield, write_flowfield
+    from compare.report import write_report
+    from dem.coarse_grain import coarse_grain
+    from dem.run import run_impact
+    from dem.scene import load_scene
+    from dem.trajectory import open_trajectory
+    from piv.run import run_piv
+    from synthetic_data.video import render_trajectory
+
+    log = logging.getLogger("granflow.demo")
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    progress = show_progress(args)
+    timings = {}
+    scene = load_scene(args.scene)
+    paths = {"traj": out / "dem_trajectory.nc", "video": out / "video", "piv": out / "piv.nc",
+             "dem": out / "dem.nc", "report": out / "report"}
+
+    def stage(name, done, work):
+        t0 = time.perf_counter()
+        if args.resume and done():
+            log.info("%s: already done, kept", name)
+        else:
+            work()
+        timings[name] = time.perf_counter() - t0
+        log.info("%s: %.1f s", name, timings[name])
+
+    stage("dem run", paths["traj"].exists,
+          lambda: run_impact(scene, paths["traj"], progress=progress))
+    traj = open_trajectory(paths["traj"])
+    camera = demo_camera(traj)
+    stage("render", lambda: (paths["video"] / "granflow.json").exists(),
+          lambda: render_trajectory(traj, camera, paths["video"], progress=progress, seed=scene.preparation.seed))
+    stage("piv", paths["piv"].exists,
+          lambda: run_piv(paths["video"], paths["piv"], workers=args.workers, progress=progress))
+    piv = open_flowfield(paths["piv"])
+    stage("coarse-grain", paths["dem"].exists,
+          lambda: write_flowfield(coarse_grain(traj, like=piv, progress=progress), paths["dem"]))
+    dem = open_flowfield(paths["dem"])
+    stage("compare", lambda: False,
+          lambda: write_report([piv, dem], paths["report"], labels=["piv", "dem"], progress=progress))
+    (out / "timings.json").write_text(json.dumps(timings, indent=1))
+    print(f"granflow demo: report written to {paths['report'] / 'report.html'} "
+          f"({sum(timings.values()):.0f} s: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ")")
     return 0
 
 

@@ -71,8 +71,15 @@ def _model(kind, p, theta):
     return p[0] * (np.cos(p[1] * theta) if kind == "cos" else np.sin(p[1] * theta))
 
 
+def _jac(kind, p, th, w):
+    a, b = p
+    if kind == "cos":
+        return np.stack([np.cos(b * th) * w, -a * th * np.sin(b * th) * w], axis=1)
+    return np.stack([np.sin(b * th) * w, a * th * np.cos(b * th) * w], axis=1)
+
+
 def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float = 0.6,
-                f_scale: float | None = None, sigma=None):
+                f_scale: float | None = None, sigma=None, p0=None):
     """Fit ``f = a cos(b theta)`` (kind "cos") or ``a sin(b theta)`` (kind "sin") robustly.
 
     Parameters
@@ -88,12 +95,15 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
         Soft-L1 scale (default from the residual spread of a first plain fit).
     sigma : array, optional
         Per-sample standard errors of ``f`` (used as weights when given).
+    p0 : (a, b), optional
+        Start of the robust fit (skips the search over b and the plain first fit; used by the
+        jackknife replicates, with ``f_scale`` of the full fit).
 
     Returns
     -------
     dict
         ``a, b, a_err, b_err`` (NaN when not determined), ``n`` samples used, ``rms`` residual.
-        When ``a`` is consistent with zero ``b`` is not identifiable: ``b`` is NaN and ``a`` is
+        When ``a`` is consistent with zero (|a| <= 3 a_err) ``b`` is not identifiable: ``b`` is NaN and ``a`` is
         refitted with ``b = 1``.
     """
     if kind not in ("cos", "sin"):
@@ -117,42 +127,50 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
     def resid(p):
         return (_model(kind, p, th) - y) * w
 
-    # start from a grid over b (the cos/sin fits have local minima), a by linear least squares
-    best = None
-    for b0 in (0.5, 0.8, 1.0, 1.2, 1.5, 2.0):
-        basis = np.cos(b0 * th) if kind == "cos" else np.sin(b0 * th)
-        den = np.sum((basis * w) ** 2)
-        a0 = np.sum(basis * y * w * w) / den if den > 0 else 0.0
-        cost = np.sum(resid([a0, b0]) ** 2)
-        if best is None or cost < best[0]:
-            best = (cost, a0, b0)
-    p0 = np.array([best[1], best[2]])
-    bounds = ([-5.0, 0.0], [5.0, 4.0])
-    p0 = np.clip(p0, [b + 1e-9 for b in bounds[0]], [b - 1e-9 for b in bounds[1]])
+    def jac(p):
+        return _jac(kind, p, th, w)
+
+    bounds = ([-5.0, 0.2], [5.0, 4.0])  # b in [0.2, 4]: wider than any flow here
+    lo, hi = [b + 1e-9 for b in bounds[0]], [b - 1e-9 for b in bounds[1]]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        first = least_squares(resid, p0, bounds=bounds, method="trf")
-        scale = f_scale
-        if scale is None:
-            r0 = first.fun
-            mad = 1.4826 * np.median(np.abs(r0 - np.median(r0)))
-            scale = max(mad, 1e-6 * max(1.0, float(np.max(np.abs(y * w)))))
-        sol = least_squares(resid, first.x, bounds=bounds, method="trf", loss="soft_l1", f_scale=scale)
-    J = sol.jac
+        if p0 is None or not np.all(np.isfinite(p0)) or f_scale is None:
+            # start from a grid over b (the cos/sin fits have local minima), a by linear least squares
+            best = None
+            for b0 in (0.5, 0.8, 1.0, 1.2, 1.5, 2.0, 3.0):
+                basis = np.cos(b0 * th) if kind == "cos" else np.sin(b0 * th)
+                den = np.sum((basis * w) ** 2)
+                a0 = np.sum(basis * y * w * w) / den if den > 0 else 0.0
+                cost = np.sum(resid([a0, b0]) ** 2)
+                if best is None or cost < best[0]:
+                    best = (cost, a0, b0)
+            start = np.clip([best[1], best[2]], lo, hi)
+            first = least_squares(resid, start, jac=jac, bounds=bounds, method="trf")
+            start = first.x
+            scale = f_scale
+            if scale is None:
+                r0 = first.fun
+                mad = 1.4826 * np.median(np.abs(r0 - np.median(r0)))
+                scale = max(mad, 1e-6 * max(1.0, float(np.max(np.abs(y * w)))))
+        else:
+            start, scale = np.clip(np.asarray(p0, float), lo, hi), f_scale
+        sol = least_squares(resid, start, jac=jac, bounds=bounds, method="trf", loss="soft_l1", f_scale=scale)
+    J = jac(sol.x)  # the plain Jacobian (least_squares returns the loss-scaled one)
     n, p = th.size, 2
     res = resid(sol.x)
     s2 = np.sum(res**2) / max(n - p, 1)
     if sigma is not None:
         s2 = max(s2, 1.0)  # given errors: never shrink them, inflate when the fit is poorer
-    try:
-        cov = np.linalg.pinv(J.T @ J) * s2
-        err = np.sqrt(np.clip(np.diag(cov), 0, None))
-    except np.linalg.LinAlgError:
-        err = np.array([np.nan, np.nan])
+    JTJ = J.T @ J
+    if not np.all(np.isfinite(JTJ)) or np.linalg.cond(JTJ) > 1e10:
+        err = np.array([np.inf, np.inf])  # a and b degenerate (e.g. b -> 0, a b fixed): not determined
+    else:
+        err = np.sqrt(np.clip(np.diag(np.linalg.inv(JTJ) * s2), 0, None))
     a, b = float(sol.x[0]), float(sol.x[1])
     out = {"a": a, "b": b, "a_err": float(err[0]), "b_err": float(err[1]), "n": int(n),
-           "rms": float(np.sqrt(np.mean((_model(kind, sol.x, th) - y) ** 2)))}
-    if not abs(a) > max(2.0 * out["a_err"], 1e-3):
+           "rms": float(np.sqrt(np.mean((_model(kind, sol.x, th) - y) ** 2))), "f_scale": float(scale),
+           "p": (a, b)}
+    if not abs(a) > max(3.0 * out["a_err"], 1e-3):
         # nothing to shape: b is not identifiable; a is refitted with b = 1 (linear least squares)
         basis = (np.cos(th) if kind == "cos" else np.sin(th)) * w
         den = float(np.sum(basis**2))
@@ -161,7 +179,7 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
         s21 = np.sum(r1**2) / max(n - 1, 1)
         if sigma is not None:
             s21 = max(s21, 1.0)
-        out.update(a=a1, a_err=float(np.sqrt(s21 / den)), b=np.nan, b_err=np.nan,
+        out.update(a=a1, a_err=float(np.sqrt(s21 / den)), b=np.nan, b_err=np.nan, p=(a, b),
                    rms=float(np.sqrt(np.mean((a1 * (basis / w) - y) ** 2))))
     return out
 
@@ -181,7 +199,8 @@ def decay_length(r_over_R, y, y_err=None, *, min_points: int = 4):
     Returns
     -------
     dict
-        ``xi`` (R), ``xi_ci`` (low, high) in R, ``C``, ``C_err``, ``n``; NaN when fewer than
+        ``xi`` (R), ``xi_err`` (R, standard error), ``xi_ci`` (low, high) in R (95 %, symmetric in
+        log xi), ``C``, ``C_err``, ``n``; NaN when fewer than
         ``min_points`` values, when ``C`` is consistent with zero (nothing decays), or when the
         fit does not converge.
     """
@@ -191,7 +210,8 @@ def decay_length(r_over_R, y, y_err=None, *, min_points: int = 4):
     if y_err is not None:
         e = np.asarray(y_err, float)
         ok &= np.isfinite(e) & (e > 0)
-    nan = {"xi": np.nan, "xi_ci": (np.nan, np.nan), "C": np.nan, "C_err": np.nan, "n": int(ok.sum())}
+    nan = {"xi": np.nan, "xi_err": np.nan, "xi_ci": (np.nan, np.nan), "C": np.nan, "C_err": np.nan,
+           "n": int(ok.sum())}
     if ok.sum() < min_points:
         return nan
     x = r[ok] - 1.0
@@ -211,9 +231,10 @@ def decay_length(r_over_R, y, y_err=None, *, min_points: int = 4):
     else:
         xi0, C0 = 1.0, float(np.max(yy)) if yy.size else 0.0
     xi0 = float(np.clip(xi0, 0.02, 50.0))
+    C0 = float(np.clip(C0, -99.0, 99.0)) if np.isfinite(C0) else 0.0
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        sol = least_squares(resid, [C0, xi0], bounds=([-10.0, 0.01], [10.0, 100.0]), method="trf")
+        sol = least_squares(resid, [C0, xi0], bounds=([-100.0, 0.01], [100.0, 100.0]), method="trf")
     if not sol.success:
         return nan
     n = x.size
@@ -223,15 +244,63 @@ def decay_length(r_over_R, y, y_err=None, *, min_points: int = 4):
     cov = np.linalg.pinv(sol.jac.T @ sol.jac) * s2
     err = np.sqrt(np.clip(np.diag(cov), 0, None))
     C, xi = float(sol.x[0]), float(sol.x[1])
-    out = {"xi": xi, "xi_ci": (xi - _Z95 * err[1], xi + _Z95 * err[1]), "C": C, "C_err": float(err[0]),
+    # a decay length is positive: the interval is symmetric in log(xi) (equal to the Wald one when narrow)
+    f = np.exp(_Z95 * err[1] / xi)
+    out = {"xi": xi, "xi_ci": (xi / f, xi * f), "xi_err": float(err[1]), "C": C, "C_err": float(err[0]),
            "n": int(n)}
     if abs(C) <= 2.0 * err[0] or abs(C) < 1e-6 or xi >= 99.0:
         out["xi"], out["xi_ci"] = np.nan, (np.nan, np.nan)
     return out
 
 
+def _fit_radii(A_x, A_z, err_x, err_z, x_rel, z_rel, radii, *, min_points, min_coverage, starts=None):
+    """The four parameters and their fit errors at each radius (m); errors of A optional (None).
+
+    ``starts`` (from a previous call's third return value) restarts each fit where it ended.
+    """
+    names = ("a_r", "b_r", "a_theta", "b_theta")
+    vals = {k: np.full(len(radii), np.nan) for k in names + tuple(k + "_err" for k in names)}
+    n_used = {"n_r": np.zeros(len(radii), int), "n_theta": np.zeros(len(radii), int)}
+    ends = []
+    for k, r in enumerate(radii):
+        th, A_r, A_t = polar_components(A_x, A_z, x_rel, z_rel, r=r)
+        s_r = s_t = None
+        if err_x is not None:
+            _, xr_, xt_ = polar_components(err_x, np.zeros_like(err_z), x_rel, z_rel, r=r)
+            _, zr_, zt_ = polar_components(np.zeros_like(err_x), err_z, x_rel, z_rel, r=r)
+            # independent component errors projected on r_hat and theta_hat
+            s_r = np.sqrt(xr_**2 + zr_**2)
+            s_t = np.sqrt(xt_**2 + zt_**2)
+            if not np.isfinite(s_r).any() or np.nanmax(s_r) <= 0:
+                s_r = s_t = None
+        st_r, st_t = starts[k] if starts is not None else ({}, {})
+        fit_r = fit_profile(th, np.cos(th) - A_r, kind="cos", min_points=min_points, min_coverage=min_coverage,
+                            sigma=s_r, **st_r)
+        fit_t = fit_profile(th, A_t + np.sin(th), kind="sin", min_points=min_points, min_coverage=min_coverage,
+                            sigma=s_t, **st_t)
+        ends.append(tuple({"p0": f["p"], "f_scale": f["f_scale"]} if "p" in f else {} for f in (fit_r, fit_t)))
+        for pre, fit in (("_r", fit_r), ("_theta", fit_t)):
+            vals["a" + pre][k] = fit["a"]
+            vals["b" + pre][k] = fit["b"]
+            vals["a" + pre + "_err"][k] = fit["a_err"]
+            vals["b" + pre + "_err"][k] = fit["b_err"]
+        n_used["n_r"][k] = fit_r["n"]
+        n_used["n_theta"][k] = fit_t["n"]
+    return vals, n_used, ends
+
+
+def _jackknife_sd(samples):
+    """Delete-one jackknife standard deviation along axis 0 (NaN where any replicate is NaN)."""
+    s = np.asarray(samples, float)
+    K = s.shape[0]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        m = s.mean(axis=0)
+        return np.sqrt((K - 1) / K * np.sum((s - m) ** 2, axis=0))
+
+
 def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_coverage: float = 0.6,
-              use_errors: bool = True) -> xr.Dataset:
+              use_errors: bool = True, jackknife: bool = True) -> xr.Dataset:
     """Per-radius fits of ``a_r, b_r, a_theta, b_theta`` and the decay lengths ``xi_ar``, ``xi_br``.
 
     Parameters
@@ -244,13 +313,18 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
     min_points, min_coverage : see :func:`fit_profile`.
     use_errors : bool
         Weight the samples by the standard errors of A when the steady state has them.
+    jackknife : bool
+        When the steady state carries time blocks (``A_block_*``), refit with each block left
+        out and take each uncertainty as the larger of the fit's and the delete-one jackknife's
+        (the jackknife sees what the fit cannot: correlations between radii and frames).
 
     Returns
     -------
     xarray.Dataset
         On dim ``r`` (m; coordinate ``r_over_R``): ``a_r, b_r, a_theta, b_theta`` and ``*_err``
         (dimensionless), ``n_r``, ``n_theta`` samples used; on ``(r, theta)``: ``f_r``, ``f_theta``
-        data for plots; attributes ``xi_ar_over_R``, ``xi_br_over_R`` with ``*_ci_low/high``.
+        data for plots; attributes ``xi_ar_over_R``, ``xi_br_over_R`` with ``*_ci_low/high``
+        (95 %, units of R) and ``jackknife_blocks``.
     """
     R = float(steady.attrs["intruder_radius"])
     rr = DEFAULT_R_OVER_R if r_over_R is None else np.asarray(r_over_R, float)
@@ -261,42 +335,49 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
     A_x = steady["A_x"].values
     A_z = steady["A_z"].values
     have_err = use_errors and "A_x_err" in steady and np.isfinite(steady["A_x_err"].values).any()
+    ex = steady["A_x_err"].values if have_err else None
+    ez = steady["A_z_err"].values if have_err else None
+    kw = {"min_points": min_points, "min_coverage": min_coverage}
+    vals, n_used, ends = _fit_radii(A_x, A_z, ex, ez, x_rel, z_rel, rr * R, **kw)
+    dar = decay_length(rr, 1.0 - vals["a_r"], vals["a_r_err"])
+    dbr = decay_length(rr, vals["b_r"] - 1.0, vals["b_r_err"])
+    n_blocks = 0
+    if jackknife and "A_block_x" in steady and steady.sizes.get("block", 0) >= 3:
+        bx, bz = steady["A_block_x"].values, steady["A_block_z"].values
+        bn = steady["block_n"].values.astype(float)
+        sx = np.nansum(np.where(bn > 0, bx * bn, 0), axis=0)
+        sz = np.nansum(np.where(bn > 0, bz * bn, 0), axis=0)
+        ntot = bn.sum(axis=0)
+        keep = np.isfinite(A_x)
+        reps = {k: [] for k in ("a_r", "b_r", "a_theta", "b_theta")}
+        xi_reps = {"ar": [], "br": []}
+        for k in range(bn.shape[0]):
+            n = ntot - bn[k]
+            with np.errstate(invalid="ignore", divide="ignore"):
+                jx = np.where(keep & (n > 0), (sx - np.where(bn[k] > 0, bx[k] * bn[k], 0)) / n, np.nan)
+                jz = np.where(keep & (n > 0), (sz - np.where(bn[k] > 0, bz[k] * bn[k], 0)) / n, np.nan)
+            v, _, _ = _fit_radii(jx, jz, ex, ez, x_rel, z_rel, rr * R, starts=ends, **kw)
+            for p in reps:
+                reps[p].append(v[p])
+            xi_reps["ar"].append(decay_length(rr, 1.0 - v["a_r"], v["a_r_err"])["xi"])
+            xi_reps["br"].append(decay_length(rr, v["b_r"] - 1.0, v["b_r_err"])["xi"])
+        n_blocks = bn.shape[0]
+        for p in reps:
+            jk = _jackknife_sd(reps[p])
+            vals[p + "_err"] = np.where(np.isfinite(jk), np.fmax(vals[p + "_err"], jk), vals[p + "_err"])
+        for key, d in (("ar", dar), ("br", dbr)):
+            jk = float(_jackknife_sd(xi_reps[key]))
+            if np.isfinite(d["xi"]) and np.isfinite(jk):
+                f = np.exp(_Z95 * max(d["xi_err"], jk) / d["xi"])
+                d["xi_ci"] = (d["xi"] / f, d["xi"] * f)
     n_theta_plot = 61
     theta_plot = np.linspace(-np.pi / 2, np.pi / 2, n_theta_plot)
-    names = ("a_r", "b_r", "a_theta", "b_theta")
-    vals = {k: np.full(rr.size, np.nan) for k in names + tuple(k + "_err" for k in names)}
-    n_used = {"n_r": np.zeros(rr.size, int), "n_theta": np.zeros(rr.size, int)}
     fr_plot = np.full((rr.size, n_theta_plot), np.nan)
     ft_plot = np.full((rr.size, n_theta_plot), np.nan)
     for k, q in enumerate(rr):
-        r = q * R
-        th, A_r, A_t = polar_components(A_x, A_z, x_rel, z_rel, r=r)
-        s_r = s_t = None
-        if have_err:
-            ex, ez = steady["A_x_err"].values, steady["A_z_err"].values
-            _, xr_, xt_ = polar_components(ex, np.zeros_like(ez), x_rel, z_rel, r=r)
-            _, zr_, zt_ = polar_components(np.zeros_like(ex), ez, x_rel, z_rel, r=r)
-            # independent component errors projected on r_hat and theta_hat
-            s_r = np.sqrt(xr_**2 + zr_**2)
-            s_t = np.sqrt(xt_**2 + zt_**2)
-            if not np.isfinite(s_r).any() or np.nanmax(s_r) <= 0:
-                s_r = s_t = None
-        f_r = np.cos(th) - A_r
-        f_t = A_t + np.sin(th)
-        fit_r = fit_profile(th, f_r, kind="cos", min_points=min_points, min_coverage=min_coverage, sigma=s_r)
-        fit_t = fit_profile(th, f_t, kind="sin", min_points=min_points, min_coverage=min_coverage, sigma=s_t)
-        for pre, fit in (("_r", fit_r), ("_theta", fit_t)):
-            vals["a" + pre][k] = fit["a"]
-            vals["b" + pre][k] = fit["b"]
-            vals["a" + pre + "_err"][k] = fit["a_err"]
-            vals["b" + pre + "_err"][k] = fit["b_err"]
-        n_used["n_r"][k] = fit_r["n"]
-        n_used["n_theta"][k] = fit_t["n"]
-        thp, A_rp, A_tp = polar_components(A_x, A_z, x_rel, z_rel, r=r, n_theta=n_theta_plot)
+        thp, A_rp, A_tp = polar_components(A_x, A_z, x_rel, z_rel, r=q * R, n_theta=n_theta_plot)
         fr_plot[k] = np.cos(thp) - A_rp
         ft_plot[k] = A_tp + np.sin(thp)
-    dar = decay_length(rr, 1.0 - vals["a_r"], vals["a_r_err"])
-    dbr = decay_length(rr, vals["b_r"] - 1.0, vals["b_r_err"])
     units = {"units": "1"}
     ds = xr.Dataset(
         {k: ("r", v, dict(units, long_name=k.replace("_err", " standard error"))) for k, v in vals.items()},
@@ -313,6 +394,6 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
         "intruder_radius": R,
         "xi_ar_over_R": dar["xi"], "xi_ar_ci_low": dar["xi_ci"][0], "xi_ar_ci_high": dar["xi_ci"][1],
         "xi_br_over_R": dbr["xi"], "xi_br_ci_low": dbr["xi_ci"][0], "xi_br_ci_high": dbr["xi_ci"][1],
-        "C_ar": dar["C"], "C_br": dbr["C"],
+        "C_ar": dar["C"], "C_br": dbr["C"], "jackknife_blocks": n_blocks,
     })
     return ds

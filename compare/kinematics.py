@@ -104,7 +104,18 @@ def _divergence_noise(err_x, err_z, dx):
     return np.sqrt(var)
 
 
-def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0.0) -> xr.Dataset:
+def _block_mean(f, block):
+    """Means of non-overlapping block x block tiles (NaN-aware; a tile needs half its nodes)."""
+    nz, nx = f.shape
+    nbz, nbx = nz // block, nx // block
+    t = f[: nbz * block, : nbx * block].reshape(nbz, block, nbx, block)
+    good = np.isfinite(t).sum(axis=(1, 3))
+    with np.errstate(invalid="ignore"):
+        m = np.where(np.isfinite(t), t, 0).sum(axis=(1, 3)) / np.maximum(good, 1)
+    return np.where(good >= block * block / 2, m, np.nan)
+
+
+def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0.0, block: int = 4) -> xr.Dataset:
     """Strain rate of the steady field ``A`` and a computed verdict on its divergence.
 
     Parameters
@@ -116,6 +127,9 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
         intruder only (default True).
     margin : float
         Exclude nodes closer than ``(1 + margin) R`` to the centre from the summaries.
+    block : int
+        Tile size (nodes) of the "divergence zero within noise" test: it holds when the RMS of
+        the tile means of the divergence is at most twice their noise (default 4, *chosen*).
 
     Returns
     -------
@@ -124,7 +138,8 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
         ``divergence_noise`` (1/m, propagated), and attributes ``shear_rms``, ``divergence_rms``,
         ``divergence_noise_rms`` (max of the propagated and split-half estimates),
         ``divergence_rms_over_shear_rms``, ``max_shear_rate_over_v`` (1/m),
-        ``divergence_zero_within_noise`` (1 or 0).
+        ``divergence_zero_within_noise`` (1 or 0, NaN without a noise estimate),
+        ``divergence_block_rms`` and ``divergence_block_noise_rms`` (1/m) behind it.
     """
     dx = float(steady.attrs["grid_spacing"])
     R = float(steady.attrs["intruder_radius"])
@@ -142,6 +157,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
     okn = ok & np.isfinite(noise)
     prop_rms = float(np.sqrt(np.mean(noise[okn] ** 2))) if okn.any() else nan
     split_rms = nan
+    d0 = d1 = None
     if "A_half_x" in steady:
         d0 = strain_rate(steady["A_half_x"].values[0], steady["A_half_z"].values[0], dx=dx)["divergence"]
         d1 = strain_rate(steady["A_half_x"].values[1], steady["A_half_z"].values[1], dx=dx)["divergence"]
@@ -151,8 +167,22 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
             split_rms = float(np.sqrt(np.mean((d0 - d1)[oks] ** 2)) / 2.0)
     noise_rms = np.nanmax([prop_rms, split_rms]) if np.isfinite([prop_rms, split_rms]).any() else nan
     ratio = div_rms / shear_rms if shear_rms > 0 else nan
-    # zero within noise: the RMS divergence is no more than twice its noise RMS
-    within = float(div_rms <= 2.0 * noise_rms) if np.isfinite(div_rms) and np.isfinite(noise_rms) else nan
+    # "zero within noise" is judged on block means (block x block nodes), where a coherent
+    # divergence stands out of the node noise; the block noise comes from the split halves
+    # (model-free), or from the propagated node noise when the halves are missing
+    blk_rms = blk_noise = nan
+    within = nan
+    bdiv = _block_mean(np.where(ok, div, np.nan), block)
+    if np.isfinite(bdiv).any():
+        blk_rms = float(np.sqrt(np.nanmean(bdiv**2)))
+        if "A_half_x" in steady:
+            bd = _block_mean(np.where(ok, d0 - d1, np.nan), block)
+            if np.isfinite(bd).any():
+                blk_noise = float(np.sqrt(np.nanmean(bd**2)) / 2.0)
+        if not np.isfinite(blk_noise) and np.isfinite(prop_rms):
+            blk_noise = prop_rms / block  # independent-node bound
+        if np.isfinite(blk_noise):
+            within = float(blk_rms <= 2.0 * blk_noise)
     max_shear = float(np.max(k["shear_rate"][ok])) if ok.any() else nan
     d2 = ("z_rel", "x_rel")
     inv_m = {"units": "m-1"}
@@ -167,6 +197,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
         "divergence_noise_rms_propagated": prop_rms, "divergence_noise_rms_split_half": split_rms,
         "divergence_noise_rms": noise_rms, "divergence_rms_over_shear_rms": ratio,
         "max_shear_rate_over_v": max_shear, "divergence_zero_within_noise": within,
+        "divergence_block_rms": blk_rms, "divergence_block_noise_rms": blk_noise, "block_nodes": block,
     })
     return out
 

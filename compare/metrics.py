@@ -171,6 +171,7 @@ def _scalar_verdict(vals, cis, ref):
         if ca is None or cb is None or None in ca or None in cb:
             out.append({"difference": d, "verdict": NOT_JUDGED})
             continue
+        # standard deviations from the 95 % intervals (exact for symmetric ones, a fair width otherwise)
         sa = (ca[1] - ca[0]) / (2 * 1.959963984540054)
         sb = (cb[1] - cb[0]) / (2 * 1.959963984540054)
         sig = np.hypot(sa, sb)

@@ -31,7 +31,7 @@ import numpy as np
 import xarray as xr
 
 from compare.field import atomic_path
-from compare.metrics import AGREE, DIFFER, PARAMETERS, SUMMARY_KEYS, SUMMARY_UNITS, analyse, compare
+from compare.metrics import DIFFER, PARAMETERS, SUMMARY_KEYS, SUMMARY_UNITS, analyse, compare
 
 __all__ = ["write_report", "write_fits", "write_summary", "FIGURE_NAMES"]
 
@@ -244,8 +244,10 @@ def _plot_params(axs, analyses, *, with_decay=True):
     if not with_decay:
         return
     # semi-log insets of 1 - a_r and b_r - 1 with the decay fits
-    for ax, p, sign, key in ((axs[0], "a_r", -1, "ar"), (axs[1], "b_r", 1, "br")):
-        ins = ax.inset_axes([0.5, 0.08, 0.45, 0.42])
+    # a_r usually rises and b_r falls with r: their empty corners are lower and upper right
+    for ax, p, sign, key, box in ((axs[0], "a_r", -1, "ar", [0.52, 0.07, 0.45, 0.4]),
+                                  (axs[1], "b_r", 1, "br", [0.52, 0.55, 0.45, 0.4])):
+        ins = ax.inset_axes(box)
         for n, a in enumerate(analyses):
             dec = a.decomposition
             q = dec["r_over_R"].values
@@ -255,7 +257,8 @@ def _plot_params(axs, analyses, *, with_decay=True):
             xi, C = dec.attrs[f"xi_{key}_over_R"], dec.attrs[f"C_{key}"]
             if np.isfinite(xi) and np.isfinite(C) and C > 0:
                 ins.semilogy(q, C * np.exp(-(q - 1) / xi), "k-", lw=0.7)
-        ins.set_title("1 - a_r" if p == "a_r" else "b_r - 1", fontsize=7)
+        ins.set_title("1 - a_r (log)" if p == "a_r" else "b_r - 1 (log)", fontsize=7)
+        ins.set_xlabel("r / R", fontsize=6)
         ins.tick_params(labelsize=6)
 
 
@@ -290,6 +293,7 @@ def _fig_thirds(a):
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
+    fig.set_layout_engine("none")  # keep the solved layout for the PDF page: no second solve
     return buf.getvalue()
 
 

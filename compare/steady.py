@@ -11,6 +11,7 @@ field came from a camera or a simulation.
 from __future__ import annotations
 
 import logging
+import warnings
 
 import numpy as np
 import xarray as xr
@@ -270,12 +271,6 @@ def efolding_time(c, dt: float) -> tuple[float, float]:
     return out[0], out[1]
 
 
-def _mean_over(arr, mask, axis_keep_time=True):
-    sel = arr[:, mask] if axis_keep_time else arr[mask]
-    with np.errstate(invalid="ignore"):
-        return np.nanmean(sel, axis=-1) if np.isfinite(sel).any() else np.full(sel.shape[0], np.nan)
-
-
 def steady_state(
     ds: xr.Dataset,
     *,
@@ -289,6 +284,7 @@ def steady_state(
     beneath: tuple[float, float] = (1.0, 2.5),
     beneath_half_width: float = 1.0,
     probe_depths: tuple[float, ...] = (1.25, 1.5, 2.0),
+    jackknife_blocks: int = 8,
     name: str | None = None,
 ) -> xr.Dataset:
     """The steady field ``A``, the fluctuations ``A'`` and the steady-state diagnostics of one FlowField.
@@ -315,6 +311,9 @@ def steady_state(
     probe_depths : tuple of float
         Depths below the centre (R) on the axis of the probe points whose A'_z series and
         correlation times are reported (the paper's three points beneath the intruder).
+    jackknife_blocks : int
+        Number of contiguous time blocks whose means are kept (``A_block_*``) for jackknife
+        uncertainties downstream (default 8; none with fewer than 6 frames).
     name : str, optional
         Name of the field in error messages (default its file or source).
 
@@ -369,8 +368,6 @@ def steady_state(
     Ap_z = np.where(both & enough, uz - A_z, np.nan)
     with np.errstate(invalid="ignore"):
         mag = np.sqrt(Ap_x**2 + Ap_z**2)
-    import warnings
-
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
         Ap_rms = np.sqrt(np.nanmean(mag**2, axis=0))
@@ -455,12 +452,27 @@ def steady_state(
     half = np.zeros(nsel, int)
     half[order[nsel // 2:]] = 1
     halves = [_subset_mean(half == h) for h in range(2)]
+    # contiguous time blocks for delete-one jackknife errors downstream (decompose)
+    n_blocks = int(min(jackknife_blocks, nsel // 2))
+    block_of = np.zeros(nsel, int)
+    if n_blocks >= 3:
+        block_of[order] = np.arange(nsel) * n_blocks // nsel
+    blocks = [_subset_mean(block_of == b) for b in range(max(n_blocks, 0))] if n_blocks >= 3 else []
 
     d3 = ("time", "z_rel", "x_rel")
     d2 = ("z_rel", "x_rel")
     one = {"units": "1"}
+    if blocks:
+        extra_blocks = {
+            "A_block_x": (("block",) + d2, np.stack([b[0] for b in blocks]), one),
+            "A_block_z": (("block",) + d2, np.stack([b[1] for b in blocks]), one),
+            "block_n": (("block",) + d2, np.stack([b[2] for b in blocks]).astype(np.int32), one),
+        }
+    else:
+        extra_blocks = {}
     out = xr.Dataset(
         {
+            **extra_blocks,
             "A_x": (d2, A_x, {"units": "1", "long_name": "steady field A, x component (u_x / v)"}),
             "A_z": (d2, A_z, {"units": "1", "long_name": "steady field A, z component (u_z / v, downward)"}),
             "A_x_err": (d2, A_x_err, {"units": "1", "long_name": "standard error of A_x"}),

@@ -214,7 +214,8 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool):
         ovl_max = prm[P_OVLMAX]
         gx = prm[P_GX]
         drag = prm[P_DRAG]
-        active = ip[I_ACTIVE] > 0.0
+        active = ip[I_ACTIVE] > 0.0  # 1: free intruder, 2: fixed obstacle (tests: a flat floor)
+        moving = ip[I_ACTIVE] == 1.0
         chmax = np.zeros(nch)
         chwho = np.zeros(nch, np.int64)
         for step in range(nsteps):
@@ -238,7 +239,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool):
                         ez = pos[i, 1] - pos0[i, 1]
                         dmax = max(dmax, ex * ex + ez * ez)
                     chmax[c] = dmax
-                if active:
+                if moving:
                     u[0] += 0.5 * dt * (ifrc[0] * ip[I_MINV] + gx)
                     u[1] += 0.5 * dt * (ifrc[1] * ip[I_MINV] + gz)
                     u[2] += 0.5 * dt * ifrc[2] * ip[I_IINV]
@@ -248,7 +249,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool):
                 t = t + dt
                 if chmax.max() > prm[P_HALFSKIN2]:
                     return REBUILD, step, 0, 0.0
-                if active:
+                if moving:
                     ex, ez = q[0] - q0[0], q[1] - q0[1]
                     if math.sqrt(ex * ex + ez * ez) + abs(q[2] - q0[2]) * ip[I_RB] > prm[P_IHALFSKIN]:
                         return REBUILD_INTRUDER, step, 0, 0.0
@@ -412,7 +413,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool):
                 vel[i, 1] += 0.5 * dt * (fz * minv[i] + gz - drag * vel[i, 1])
                 if FRICTION:
                     w[i] += 0.5 * dt * (tq * iinv[i] - drag * w[i])
-            if active and kick:
+            if moving and kick:
                 u[0] += 0.5 * dt * (ifx * ip[I_MINV] + gx)
                 u[1] += 0.5 * dt * (ifz * ip[I_MINV] + gz)
                 u[2] += 0.5 * dt * itq * ip[I_IINV]
@@ -542,8 +543,12 @@ class Engine:
 
     # ---- intruder ------------------------------------------------------------------------
     def set_intruder(self, *, x, z, v_x=0.0, v_z=0.0, radius, mass, inertia=None, shape="disk",
-                     tail_length=0.0, angle=0.0, omega=0.0):
-        """Place the free intruder (SI units); ``shape`` "disk" or "ogive" (nose disk + rectangular tail)."""
+                     tail_length=0.0, angle=0.0, omega=0.0, fixed=False):
+        """Place the free intruder (SI units); ``shape`` "disk" or "ogive" (nose disk + rectangular tail).
+
+        ``fixed=True`` makes it an immovable obstacle (contacts take the grains' e_n and mu and a
+        grain's own mass as the reduced mass): a flat floor for tests when the radius is large.
+        """
         if shape not in ("disk", "ogive"):
             raise ValueError(f"intruder shape={shape!r}; use 'disk' or 'ogive'.")
         if not (radius > 0 and mass > 0):
@@ -557,7 +562,11 @@ class Engine:
         self.q[:] = (x, z, angle)
         self.u[:] = (v_x, v_z, omega if self.friction else 0.0)
         rb = math.hypot(radius, tail_length) if shape == "ogive" else radius
-        self.ip[:] = (radius, 1.0 / mass, 1.0 / inertia if self.friction else 0.0, tail_length, rb, 1.0)
+        if fixed:
+            self.ip[:] = (radius, 0.0, 0.0, tail_length, rb, 2.0)
+            self.u[:] = 0.0
+        else:
+            self.ip[:] = (radius, 1.0 / mass, 1.0 / inertia if self.friction else 0.0, tail_length, rb, 1.0)
         self.intruder_mass = float(mass)
         self.intruder_inertia = float(inertia)
         self.ifrc[:] = 0.0

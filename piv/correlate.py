@@ -8,7 +8,11 @@ Each pass k correlates windows ``windows[k]`` on a lattice of step ``windows[k] 
 covering the requested nodes; the last pass uses the caller's nodes. From the second
 correlation on, both images are resampled at ``q -/+ u(q)/2`` (central difference, Wereley &
 Meinhart 2001), ``u`` the previous pass's validated field interpolated bilinearly, so the
-measured displacement belongs to the window centre at the pair's mid-time.
+measured displacement belongs to the window centre at the pair's mid-time. The final pass
+resamples with a quintic B-spline by default (Unser 1999; prefiltered once per pair): on
+3 px particles its resampling bias is ~3x below the cubic B-spline's and ~15x below bilinear's.
+Whole-pixel lattice steps deform the covered region once and cut the overlapping windows out of
+it; other lattices resample window by window. Masked windows are never correlated.
 """
 
 from __future__ import annotations
@@ -225,8 +229,8 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
                     ac = qc + off_ac
                     br = qr + off_br
                     bc = qc + off_bc
-                va, ina = _sample_img(a, ar, ac, kind)
-                vb, inb = _sample_img(b, br, bc, kind)
+                va, ina = _sample_any(a, ar, ac, kind)
+                vb, inb = _sample_any(b, br, bc, kind)
                 ok = ina and inb
                 if ok and use_mask:
                     ia = int(ar + 0.5)
@@ -292,10 +296,97 @@ def _spline_fast(img, r, c):
 
 
 @njit(cache=True, inline="always")
+def _b5(x):
+    """Quintic B-spline at |x| (< 3)."""
+    x = abs(x)
+    if x < 1.0:
+        x2 = x * x
+        return 0.55 - 0.5 * x2 + 0.25 * x2 * x2 - x2 * x2 * x / 12.0
+    if x < 2.0:
+        x2 = x * x
+        return (0.425 + 0.625 * x - 1.75 * x2 + 1.25 * x2 * x - 0.375 * x2 * x2 + x2 * x2 * x / 24.0)
+    if x < 3.0:
+        y = 3.0 - x
+        return y * y * y * y * y / 120.0
+    return 0.0
+
+
+@njit(cache=True, inline="always")
+def _b5_inner(x):
+    """beta5 on [0, 1)."""
+    x2 = x * x
+    return 0.55 - 0.5 * x2 + 0.25 * x2 * x2 - x2 * x2 * x / 12.0
+
+
+@njit(cache=True, inline="always")
+def _b5_mid(x):
+    """beta5 on [1, 2)."""
+    x2 = x * x
+    return 0.425 + 0.625 * x - 1.75 * x2 + 1.25 * x2 * x - 0.375 * x2 * x2 + x2 * x2 * x / 24.0
+
+
+@njit(cache=True, inline="always")
+def _quintic_weights(t):
+    """Weights of the taps at -2 .. 3 for a fraction t in [0, 1) (they sum to 1)."""
+    s = 1.0 - t
+    s2 = s * s
+    t2 = t * t
+    w0 = s2 * s2 * s / 120.0
+    w5 = t2 * t2 * t / 120.0
+    w1 = _b5_mid(1.0 + t)
+    w4 = _b5_mid(2.0 - t)
+    w2 = _b5_inner(t)
+    w3 = 1.0 - w0 - w1 - w2 - w4 - w5
+    return w0, w1, w2, w3, w4, w5
+
+
+@njit(cache=True, inline="always")
+def _spline5_fast(img, r, c):
+    """Quintic B-spline value of coefficient image ``img`` at (r, c), 6x6 stencil inside the image."""
+    i = int(r)
+    j = int(c)
+    r0, r1, r2, r3, r4, r5 = _quintic_weights(r - i)
+    c0, c1, c2, c3, c4, c5 = _quintic_weights(c - j)
+    return (r0 * _row6(img, i - 2, j, c0, c1, c2, c3, c4, c5) + r1 * _row6(img, i - 1, j, c0, c1, c2, c3, c4, c5)
+            + r2 * _row6(img, i, j, c0, c1, c2, c3, c4, c5) + r3 * _row6(img, i + 1, j, c0, c1, c2, c3, c4, c5)
+            + r4 * _row6(img, i + 2, j, c0, c1, c2, c3, c4, c5) + r5 * _row6(img, i + 3, j, c0, c1, c2, c3, c4, c5))
+
+
+@njit(cache=True, inline="always")
+def _row6(img, ii, j, c0, c1, c2, c3, c4, c5):
+    return (c0 * img[ii, j - 2] + c1 * img[ii, j - 1] + c2 * img[ii, j] + c3 * img[ii, j + 1]
+            + c4 * img[ii, j + 2] + c5 * img[ii, j + 3])
+
+
+@njit(cache=True, inline="always")
+def _spline5_clamped(img, r, c):
+    h, w = img.shape
+    i = int(r)
+    j = int(c)
+    rw = _quintic_weights(r - i)
+    cw = _quintic_weights(c - j)
+    acc = 0.0
+    for di in range(6):
+        ii = min(max(i - 2 + di, 0), h - 1)
+        row = 0.0
+        for dj in range(6):
+            jj = min(max(j - 2 + dj, 0), w - 1)
+            row += cw[dj] * img[ii, jj]
+        acc += rw[di] * row
+    return acc
+
+
+@njit(cache=True, inline="always")
 def _sample_any(img, r, c, kind):
     h, w = img.shape
     if kind == 1 and r >= 1.0 and c >= 1.0 and r < h - 3 and c < w - 3:
         return _spline_fast(img, r, c), True
+    if kind == 3:
+        if r < 0.0 or c < 0.0 or r > h - 1 or c > w - 1:
+            return 0.0, False
+        if r >= 2.0 and c >= 2.0 and r < h - 4 and c < w - 4:
+            return _spline5_fast(img, r, c), True
+        return _spline5_clamped(img, r, c), True
     return _sample_img(img, r, c, kind)
 
 
@@ -450,68 +541,71 @@ def _masked_fraction(bad_cum, rows, cols, w, out):
         out[k] = (w * w - inside + masked) / (w * w)
 
 
-_INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2}
+_INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2, "bspline5": 3}
 
 
-_POLE = np.sqrt(3.0) - 2.0  # pole of the cubic B-spline prefilter (Unser 1999)
+# B-spline prefilter poles and gains (Unser 1999; Thevenaz, Blu & Unser 2000)
+_POLES = {3: (np.sqrt(3.0) - 2.0,), 5: (-0.43057534709997379, -0.043096288203264652)}
+_GAIN = {3: 6.0, 5: 120.0}
 
 
 @njit(cache=True)
-def _prefilter_rows(x, out):
-    """Cubic B-spline coefficients along axis 1 (mirror boundary), causal + anticausal IIR."""
-    z = _POLE
+def _prefilter_rows(x, out, poles, gain):
+    """B-spline coefficients along axis 1 (mirror boundary): causal + anticausal IIR per pole."""
     ny, nx = x.shape
-    horizon = min(nx, 30)  # z^30 ~ 1e-17
     for i in range(ny):
-        s = 0.0
+        for k in range(nx):
+            out[i, k] = gain * x[i, k]
+        for z in poles:
+            horizon = min(nx, int(np.ceil(np.log(1e-10) / np.log(abs(z)))))
+            s = 0.0
+            zk = 1.0
+            for k in range(horizon):
+                s += zk * out[i, k]
+                zk *= z
+            out[i, 0] = s
+            for k in range(1, nx):
+                out[i, k] = out[i, k] + z * out[i, k - 1]
+            out[i, nx - 1] = (z / (z * z - 1.0)) * (out[i, nx - 1] + z * out[i, nx - 2])
+            for k in range(nx - 2, -1, -1):
+                out[i, k] = z * (out[i, k + 1] - out[i, k])
+
+
+@njit(cache=True)
+def _prefilter_cols(x, poles, gain):
+    """The same filter along axis 0, in place, sweeping whole rows (cache friendly)."""
+    ny, nx = x.shape
+    for i in range(ny):
+        for j in range(nx):
+            x[i, j] *= gain
+    for z in poles:
+        horizon = min(ny, int(np.ceil(np.log(1e-10) / np.log(abs(z)))))
+        first = np.zeros(nx)
         zk = 1.0
         for k in range(horizon):
-            s += zk * x[i, k]
+            for j in range(nx):
+                first[j] += zk * x[k, j]
             zk *= z
-        out[i, 0] = s
-        for k in range(1, nx):
-            out[i, k] = x[i, k] + z * out[i, k - 1]
-        out[i, nx - 1] = (z / (z * z - 1.0)) * (out[i, nx - 1] + z * out[i, nx - 2])
-        for k in range(nx - 2, -1, -1):
-            out[i, k] = z * (out[i, k + 1] - out[i, k])
-        for k in range(nx):
-            out[i, k] *= 6.0
+        for j in range(nx):
+            x[0, j] = first[j]
+        for i in range(1, ny):
+            for j in range(nx):
+                x[i, j] = x[i, j] + z * x[i - 1, j]
+        for j in range(nx):
+            x[ny - 1, j] = (z / (z * z - 1.0)) * (x[ny - 1, j] + z * x[ny - 2, j])
+        for i in range(ny - 2, -1, -1):
+            for j in range(nx):
+                x[i, j] = z * (x[i + 1, j] - x[i, j])
 
 
-@njit(cache=True)
-def _prefilter_cols(x):
-    """The same filter along axis 0, in place, sweeping whole rows (cache friendly)."""
-    z = _POLE
-    ny, nx = x.shape
-    horizon = min(ny, 30)
-    first = np.zeros(nx)
-    zk = 1.0
-    for k in range(horizon):
-        for j in range(nx):
-            first[j] += zk * x[k, j]
-        zk *= z
-    for j in range(nx):
-        x[0, j] = first[j]
-    for i in range(1, ny):
-        for j in range(nx):
-            x[i, j] = x[i, j] + z * x[i - 1, j]
-    for j in range(nx):
-        x[ny - 1, j] = (z / (z * z - 1.0)) * (x[ny - 1, j] + z * x[ny - 2, j])
-    for i in range(ny - 2, -1, -1):
-        for j in range(nx):
-            x[i, j] = z * (x[i + 1, j] - x[i, j])
-    for i in range(ny):
-        for j in range(nx):
-            x[i, j] *= 6.0
-
-
-def _spline_coefficients(img):
-    """Cubic B-spline coefficients of an image (so that the spline interpolates the pixels)."""
-    if min(img.shape) < 2:
+def _spline_coefficients(img, order=3):
+    """B-spline coefficients (order 3 or 5) of an image, so that the spline interpolates the pixels."""
+    if min(img.shape) < 4:
         return np.ascontiguousarray(img, dtype=np.float32)
+    poles = np.array(_POLES[order])
     tmp = np.empty(img.shape, dtype=np.float64)
-    _prefilter_rows(img, tmp)
-    _prefilter_cols(tmp)
+    _prefilter_rows(img, tmp, poles, _GAIN[order])
+    _prefilter_cols(tmp, poles, _GAIN[order])
     return tmp.astype(np.float32)
 
 
@@ -527,7 +621,28 @@ def _fft_scipy(wa, wb):
     return sfft.irfft2(fa, s=(w, w), axes=(1, 2), workers=1)
 
 
-_FFT = {"scipy": _fft_scipy}
+def _fft_numpy(wa, wb):
+    w = wa.shape[-1]
+    fa = np.fft.rfft2(wa)
+    fa = np.conjugate(fa) * np.fft.rfft2(wb)
+    return np.fft.irfft2(fa, s=(w, w)).astype(np.float32)
+
+
+def _fft_cv2(wa, wb):
+    """One cv2.dft / mulSpectrums / idft per window (OpenCV has no batched 2D DFT)."""
+    import cv2
+
+    out = np.empty_like(wa)
+    for k in range(wa.shape[0]):
+        fa = cv2.dft(wa[k], flags=cv2.DFT_COMPLEX_OUTPUT)
+        fb = cv2.dft(wb[k], flags=cv2.DFT_COMPLEX_OUTPUT)
+        out[k] = cv2.idft(cv2.mulSpectrums(fb, fa, 0, conjB=True), flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
+    return out
+
+
+# "auto" = scipy: batched scipy.fft was the fastest for 16-64 px windows on one core
+# (benchmarks/results/piv_tradeoff.md, FFT backends table).
+_FFT = {"scipy": _fft_scipy, "numpy": _fft_numpy, "cv2": _fft_cv2}
 
 
 def correlate_windows(wa, wb, *, fft: str = "auto"):
@@ -537,8 +652,8 @@ def correlate_windows(wa, wb, *, fft: str = "auto"):
     ----------
     wa, wb : float32 arrays (n, w, w)
         Mean-subtracted windows (image intensity units).
-    fft : {"auto", "scipy", "matmul"}
-        Implementation of the batched FFTs.
+    fft : {"auto", "scipy", "numpy", "cv2"}
+        Implementation of the FFTs ("auto" = batched scipy.fft, the fastest measured).
 
     Returns
     -------
@@ -645,6 +760,17 @@ def _region(lat, active, w):
     return (float(R0), float(C0), int(nr), int(nc)), r_start, c_start
 
 
+def _whole_pixel_region(reg, shape):
+    """(row, col) of the region's first pixel if it starts on whole pixels and lies inside the image."""
+    R0, C0, nr, nc = reg
+    i0, j0 = int(round(R0)), int(round(C0))
+    if abs(R0 - i0) > 1e-9 or abs(C0 - j0) > 1e-9:
+        return None
+    if i0 < 0 or j0 < 0 or i0 + nr > shape[0] or j0 + nc > shape[1]:
+        return None
+    return i0, j0
+
+
 def _check_images(a, b, mask):
     a = np.asarray(a)
     b = np.asarray(b)
@@ -713,7 +839,9 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         bad[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1)
     method = METHOD_CODES[settings.subpixel]
     kind = _INTERP_CODES[settings.interpolation]
-    a_s = b_s = None  # B-spline coefficients, computed once when the final pass needs them
+    kind_pred = _INTERP_CODES[settings.predictor_interpolation]
+    coeffs = {}  # B-spline coefficients per order, computed once per pair when first needed
+    a_s = b_s = None
     npass = len(settings.windows)
     # predictor on its lattice: (dcol, drow) arrays and the lattice
     pu = np.zeros((1, 1))
@@ -748,13 +876,34 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             pc = np.empty(n)
             if mode == 1 and aligned:
                 _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rflat[active], cflat[active], pr, pc)
-            # intermediate passes only feed the predictor: bilinear is enough there; the final
-            # pass uses the chosen (default B-spline) interpolation, whose bias is ~4x smaller
-            kk = kind if (mode == 1 and last_pass) else 2
-            if kk == 1 and a_s is None:
-                a_s, b_s = _spline_coefficients(a), _spline_coefficients(b)
-            ia, ib = (a_s, b_s) if kk == 1 else (a, b)
-            if aligned and mode != 2:
+            # the last pass resamples with settings.interpolation, earlier ones (which only feed
+            # the predictor) with settings.predictor_interpolation; mode 0/2 read whole pixels
+            if mode != 1:
+                kk = 2
+            else:
+                kk = kind if last_pass else kind_pred
+            if kk in (1, 3):
+                order = 3 if kk == 1 else 5
+                if order not in coeffs:
+                    coeffs[order] = (_spline_coefficients(a, order), _spline_coefficients(b, order))
+                a_s, b_s = coeffs[order]
+            ia, ib = (a_s, b_s) if kk in (1, 3) else (a, b)
+            direct = None
+            if aligned and mode == 0:
+                direct = _whole_pixel_region(reg, shape)
+            if direct is not None:
+                # no predictor and whole-pixel windows inside the image: cut them straight out
+                i0, j0 = direct
+                va = a[i0:i0 + reg[2], j0:j0 + reg[3]]
+                vb = b[i0:i0 + reg[2], j0:j0 + reg[3]]
+                if use_mask and mask[i0:i0 + reg[2], j0:j0 + reg[3]].any():
+                    g = (~mask[i0:i0 + reg[2], j0:j0 + reg[3]]).astype(np.float32)
+                    _extract_windows(va, vb, g, r_start, c_start, w, wa, wb, energy)
+                else:
+                    _extract_windows_all_good(va, vb, r_start, c_start, w, wa, wb, energy)
+                pr[:] = 0.0
+                pc[:] = 0.0
+            elif aligned and mode != 2:
                 # deform the region once, then cut the (overlapping) windows out of it
                 _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
                               pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
@@ -769,12 +918,13 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                 _sample_windows(ia, ib, mask_arr, use_mask, rflat[active], cflat[active], w,
                                 pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, energy, pr, pc)
             n_correlated += n
-            planes = correlate_windows(wa, wb, fft=settings.fft)
             ddr = np.empty(n)
             ddc = np.empty(n)
             p1 = np.empty(n)
             p2 = np.empty(n)
-            _find_peaks_kernel(planes, _argmax_planes(planes), method, ddr, ddc, p1, p2)
+            if n:
+                planes = correlate_windows(wa, wb, fft=settings.fft)
+                _find_peaks_kernel(planes, _argmax_planes(planes), method, ddr, ddc, p1, p2)
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)
@@ -790,6 +940,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             ratio = ratio.reshape(lat.ny, lat.nx)
             rejected = _validate_pass(du, dv, ratio, skip, settings)
             if last:
+                log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
+                          n_correlated, int(rejected.sum()), rejected.size, int(skip.sum()))
                 return _finish(du, dv, ratio, rejected, skip, settings, n_correlated)
             # predictor for the next correlation: every node filled (masked ones too)
             fu, fv, left = replace_invalid(du, dv, rejected | skip)

@@ -185,11 +185,12 @@ class FolderSource(FrameSource):
             raise FileNotFoundError(f"{self.path}: no such folder of frames.")
         files = sorted((p for p in self.path.iterdir() if p.is_file() and not p.name.startswith(".")),
                        key=lambda p: _natural_key(p.name))
-        frames = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
-        if not frames:
+        images = [p for p in files if p.suffix.lower() in IMAGE_SUFFIXES]
+        if not images:
             raise FrameError(
                 f"{self.path}: no image frames ({', '.join(IMAGE_SUFFIXES)}) in this folder; point INPUT "
                 "at the folder that holds the frames, or at a video / multi-page TIFF file.")
+        frames = self._select(images)
         prefixes = {re.sub(r"\d+$", "", p.stem) for p in frames}
         for p in files:
             if p.suffix.lower() in IMAGE_SUFFIXES or p.name == SIDECAR:
@@ -202,6 +203,32 @@ class FolderSource(FrameSource):
                     f"{self.path}.", name=p.name)
             log.debug("ignoring %s (not a frame)", p)
         self._files = frames
+
+    def _select(self, images):
+        """The frames among the folder's images: the sidecar's ``frame_pattern``, else the largest
+        family of numbered names sharing a prefix (a mask.png left beside the frames is not a frame)."""
+        pattern = self.meta.get("frame_pattern")
+        if pattern:
+            rx = re.compile("^" + re.sub(r"\\\{[^}]*\\\}", r"\\d+", re.escape(pattern)) + "$")
+            chosen = [p for p in images if rx.match(p.name)]
+            if chosen:
+                others = len(images) - len(chosen)
+                if others:
+                    log.warning("%s: ignoring %d image(s) not matching frame_pattern %r (e.g. %s)", self.path,
+                                others, pattern, next(p.name for p in images if not rx.match(p.name)))
+                return chosen
+            log.warning("%s: no file matches the sidecar's frame_pattern %r; using the numbered images",
+                        self.path, pattern)
+        families: dict[str, list] = {}
+        for p in images:
+            families.setdefault(re.sub(r"\d+$", "", p.stem) if re.search(r"\d+$", p.stem) else p.stem, []).append(p)
+        best = max(families.values(), key=len)
+        if len(best) < len(images) and len(best) > 1:
+            skipped = [p.name for p in images if p not in best]
+            log.warning("%s: ignoring %d image(s) not named like the frames: %s", self.path, len(skipped),
+                        ", ".join(skipped[:3]) + (" ..." if len(skipped) > 3 else ""))
+            return best
+        return images
 
     def _count(self):
         return len(self._files)

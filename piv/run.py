@@ -291,8 +291,9 @@ def _make_job(plan: _Plan, k: int, a, b) -> PairJob:
         i0, i1, j0, j1 = int(ii[0]), int(ii[-1]) + 1, int(jj[0]), int(jj[-1]) + 1
         cols = plan.cols[i0:i1, j0:j1]
         rows = plan.rows[i0:i1, j0:j1]
-        # crop so the coarse passes still see whole windows about the box (plus a displacement margin)
-        pad = settings.windows[0] + 8
+        # crop so the coarse passes still see whole windows about the box, plus a displacement
+        # margin: correlate_pair's deformation and prefiltering cost scales with the crop's area
+        pad = settings.windows[0] // 2 + 16
         r0 = max(int(np.floor(rows.min())) - pad, 0)
         r1 = min(int(np.ceil(rows.max())) + pad + 1, shape[0])
         c0 = max(int(np.floor(cols.min())) - pad, 0)
@@ -351,7 +352,12 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
 def _done_pairs(output: Path, plan: _Plan) -> set:
     import xarray as xr
 
-    with xr.open_dataset(output, engine="netcdf4", decode_times=False, decode_timedelta=False) as old:
+    try:
+        old = xr.open_dataset(output, engine="netcdf4", decode_times=False, decode_timedelta=False)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"cannot resume from {output}: not a readable FlowField ({exc}); delete it or drop "
+                         "--resume to start over.") from exc
+    with old:
         old_hash = old.attrs.get("config_hash")
         if old_hash != plan.hash:
             raise ValueError(
@@ -403,7 +409,9 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     all_frames : bool
         Process every pair, also before impact and after rest.
     chunk_pairs : int
-        Pairs per append to ``output`` (the work lost at most by an interruption).
+        Pairs per append to ``output`` at the start; later chunks grow to a quarter of the pairs
+        already written (at most 256), since each append rewrites the file.  An interruption
+        loses at most one chunk.
     intruder_margin_px : float
         Margin (px) added to the intruder radius in its mask.
 
@@ -435,6 +443,10 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     if not pairs:
         log.info("%s: nothing left to do", output)
         return output
+    tr = plan.track
+    log.info("%s: %d frames %dx%d px, grid %dx%d nodes (%.4g m), %d pairs to correlate%s", input_name, len(src),
+             src.shape[1], src.shape[0], plan.grid.nx, plan.grid.nz, plan.grid.dx, len(pairs),
+             "" if tr is None else f", impact at frame {tr.impact_frame}, rest at frame {tr.rest_frame}")
     written = [0]
     buffer: list[PairOutput] = []
 
@@ -451,7 +463,9 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     def emit(out: PairOutput):
         buffer.append(out)
         bar.update(1)
-        if len(buffer) >= chunk_pairs:
+        # append_flowfield rewrites the file on each append: let chunks grow with the file
+        # (a quarter of what is written, at most 256 pairs) so long runs do not copy O(n^2)
+        if len(buffer) >= max(chunk_pairs, min(written[0] // 4, 256)):
             flush()
 
     cache: dict[int, np.ndarray] = {}
@@ -496,8 +510,9 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         try:
             while inflight and inflight[0].done():
                 res = inflight.popleft()
-                if res.exception() is None:
-                    buffer.append(res.result())
+                if getattr(res, "cancelled", lambda: False)() or res.exception() is not None:
+                    break  # results must stay contiguous in time
+                buffer.append(res.result())
             flush()
         except Exception:  # a secondary failure must not hide the first one
             log.exception("could not save the finished pairs")

@@ -12,8 +12,8 @@ from dataclasses import asdict, dataclass
 __all__ = ["PIVSettings", "SUBPIXEL_METHODS", "FFT_BACKENDS", "INTERPOLATIONS"]
 
 SUBPIXEL_METHODS = ("gauss3", "parabolic", "centroid")
-FFT_BACKENDS = ("auto", "scipy", "matmul")
-INTERPOLATIONS = ("bspline", "cubic", "linear")
+FFT_BACKENDS = ("auto", "scipy", "numpy", "cv2")
+INTERPOLATIONS = ("bspline5", "bspline", "cubic", "linear")
 
 
 def _tuple_of_ints(name, value):
@@ -43,7 +43,9 @@ class PIVSettings:
         evaluated at the caller's window centres.
     iterations : tuple of int
         Correlations per pass (>= 1 each), one entry per window size; later iterations of a
-        pass re-deform the images with the refined predictor.
+        pass re-deform the images with the refined predictor. Default one each: a second
+        final iteration feeds the final vectors' noise back and was no more accurate on
+        particles and less accurate on disks (benchmarks/results/piv_tradeoff.md).
     subpixel : {"gauss3", "parabolic", "centroid"}
         Sub-pixel peak estimator: 3-point Gaussian, 3-point parabola or 3x3 centroid.
     median_threshold : float
@@ -67,18 +69,21 @@ class PIVSettings:
         Deform both images symmetrically by the predictor (central difference) before each
         correlation after the first; otherwise windows are only offset by the rounded
         predictor.
-    interpolation : {"bspline", "cubic", "linear"}
-        Image resampling for the deformation: cubic B-spline (prefiltered, the most accurate),
-        Keys cubic convolution, or bilinear (fastest; biased by up to ~0.05 px at
-        quarter-pixel shifts, see benchmarks/piv_tradeoff.py).
-    fft : {"auto", "scipy", "matmul"}
-        How the batched FFTs are computed; "auto" picks the faster per window size
-        (see benchmarks/piv_tradeoff.py).
+    interpolation : {"bspline5", "bspline", "cubic", "linear"}
+        Image resampling of the final pass's deformation: quintic B-spline (prefiltered; the
+        most accurate), cubic B-spline, Keys cubic convolution, or bilinear (fastest). On
+        3 px particles the resampling bias of a uniform shift is ~0.003, 0.010, 0.05 and
+        0.045 px (benchmarks/piv_tradeoff.py).
+    predictor_interpolation : {"bspline5", "bspline", "cubic", "linear"}
+        The same for the earlier passes, which only feed the predictor.
+    fft : {"auto", "scipy", "numpy", "cv2"}
+        How the FFTs are computed: batched scipy.fft ("auto", the fastest measured on one
+        core, see benchmarks/piv_tradeoff.py), batched numpy.fft, or cv2.dft per window.
     """
 
     windows: tuple = (64, 32, 16)
     overlap: float = 0.5
-    iterations: tuple = (1, 1, 2)
+    iterations: tuple = (1, 1, 1)
     subpixel: str = "gauss3"
     median_threshold: float = 2.0
     median_eps: float = 0.1
@@ -88,7 +93,8 @@ class PIVSettings:
     smooth_sigma: float = 1.0
     mask_fraction: float = 0.5
     deform: bool = True
-    interpolation: str = "bspline"
+    interpolation: str = "bspline5"
+    predictor_interpolation: str = "bspline"
     fft: str = "auto"
 
     def __post_init__(self):
@@ -122,8 +128,9 @@ class PIVSettings:
         object.__setattr__(self, "overlap", overlap)
         if self.subpixel not in SUBPIXEL_METHODS:
             raise ValueError(f"subpixel={self.subpixel!r}: choose one of {SUBPIXEL_METHODS}.")
-        if self.interpolation not in INTERPOLATIONS:
-            raise ValueError(f"interpolation={self.interpolation!r}: choose one of {INTERPOLATIONS}.")
+        for name in ("interpolation", "predictor_interpolation"):
+            if getattr(self, name) not in INTERPOLATIONS:
+                raise ValueError(f"{name}={getattr(self, name)!r}: choose one of {INTERPOLATIONS}.")
         if self.fft not in FFT_BACKENDS:
             raise ValueError(f"fft={self.fft!r}: choose one of {FFT_BACKENDS}.")
         for name, lo in (("median_threshold", 0.0), ("median_eps", 0.0), ("smooth_sigma", 0.0)):

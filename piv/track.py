@@ -24,8 +24,8 @@ from scipy.signal import savgol_filter
 
 from piv.frames import FrameError
 
-__all__ = ["Track", "track_intruder", "locate_disk", "disk_edge_score", "detect_disk", "smooth_velocity",
-           "impact_and_rest"]
+__all__ = ["Track", "track_intruder", "locate_disk", "disk_edge_score", "edge_support", "detect_disk",
+           "smooth_velocity", "impact_and_rest"]
 
 log = logging.getLogger(__name__)
 
@@ -41,14 +41,18 @@ class Track:
     v_col, v_row : arrays (n_frames,)
         Velocity (px/frame), ``v_row > 0`` downward; NaN outside the tracked span.
     score : array (n_frames,)
-        Edge support of each detection (dimensionless, ~1 for a clean edge, 0 for none).
+        Edge support of each detection (fraction of the circle, see :func:`edge_support`).
     radius_px : float
         Intruder radius (px).
     impact_frame, rest_frame : int or None
         First frame whose lowest point reaches the free surface; first frame from which the
         intruder stays at rest (None if never found / never at rest).
     bad_frames : list of int
-        Frames that could not be read (their centre is interpolated when possible).
+        Frames that could not be read.
+    found : bool array (n_frames,)
+        Frames where the intruder was detected; short gaps between detections (unreadable
+        frames, missed detections, at most ``max_gap`` frames) are filled by linear
+        interpolation in ``col``/``row``.
     """
 
     col: np.ndarray
@@ -60,6 +64,7 @@ class Track:
     impact_frame: int | None
     rest_frame: int | None
     bad_frames: list = field(default_factory=list)
+    found: np.ndarray | None = None
 
     @property
     def n_frames(self) -> int:
@@ -161,7 +166,7 @@ def _inner_radius(radius_px: float) -> float:
     return max(radius_px - 4.0, 0.75 * radius_px)
 
 
-def detect_disk(image, radius_px: float, *, reduce: int = 1, sigma: float = 1.0, min_visible: float = 0.3):
+def detect_disk(image, radius_px: float, *, reduce: int = 1, sigma: float = 1.0, min_visible: float = 0.2):
     """Global search for a disk of known radius: a Hough transform of edge coherence.
 
     The transform at ``c`` is the mean edge coherence on the circle of radius R about ``c``
@@ -228,19 +233,6 @@ def detect_disk(image, radius_px: float, *, reduce: int = 1, sigma: float = 1.0,
     return float(col), float(row), float(vmax)
 
 
-def _inner_magnitude(gx, gz, centre, radius: float) -> float:
-    angles = _ring_angles(radius)
-    xs = (centre[0] + radius * np.cos(angles)).astype(np.float32)
-    ys = (centre[1] + radius * np.sin(angles)).astype(np.float32)
-    h, w = gx.shape
-    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    if not inside.any():
-        return 0.0
-    sx = cv2.remap(gx, xs[inside][None, :], ys[inside][None, :], cv2.INTER_LINEAR)[0]
-    sz = cv2.remap(gz, xs[inside][None, :], ys[inside][None, :], cv2.INTER_LINEAR)[0]
-    return float(np.hypot(sx, sz).mean())
-
-
 def locate_disk(image, radius_px: float, *, seed, sigma: float = 0.5, search_px: float = 3.0,
                 gradients=None) -> tuple[float, float, float]:
     """Sub-pixel centre of a disk of known radius near ``seed``.
@@ -262,9 +254,8 @@ def locate_disk(image, radius_px: float, *, seed, sigma: float = 0.5, search_px:
 
     Returns
     -------
-    (col, row, score) : centre (px) and support: the mean edge coherence on the circle minus
-    the mean gradient magnitude a few px inside it, divided by the mean gradient magnitude
-    of the frame (dimensionless; <= 0 for no disk).
+    (col, row, support) : centre (px) and the fraction of the visible circle along which an
+    edge runs (:func:`edge_support`, dimensionless 0..1).
     """
     gx, gz = gradients if gradients is not None else _gradients(np.asarray(image), sigma=sigma)
     angles = _ring_angles(radius_px)
@@ -294,15 +285,38 @@ def locate_disk(image, radius_px: float, *, seed, sigma: float = 0.5, search_px:
             return -s * vis
 
         c = _polish(neg_clean, c, neg_clean(c))
-    s, vis = disk_edge_score(gx, gz, c, radius_px, angles=angles)
+    return float(c[0]), float(c[1]), edge_support(gx, gz, c, radius_px, angles=angles)
+
+
+def edge_support(gx, gz, centre, radius_px: float, *, angles=None, level: float = 0.5) -> float:
+    """Fraction of the visible circle along which an edge runs (dimensionless, 0..1).
+
+    A sample supports the circle when its edge coherence exceeds ``level`` times the frame's
+    mean gradient magnitude.  The intruder scores 0.65-1 on rendered impacts (in air, in the
+    bed, cut by the frame edge); the best circle through a bed without intruder 0.1-0.25.
+    """
+    if angles is None:
+        angles = _ring_angles(radius_px)
+    ca, sa = np.cos(angles), np.sin(angles)
+    xs = (centre[0] + radius_px * ca).astype(np.float32)
+    ys = (centre[1] + radius_px * sa).astype(np.float32)
+    h, w = gx.shape
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    if not inside.any():
+        return 0.0
+    mx, my = xs[inside][None, :], ys[inside][None, :]
+    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
+    sz = cv2.remap(gz, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
+    c2 = ca[inside] ** 2 - sa[inside] ** 2
+    s2 = 2.0 * ca[inside] * sa[inside]
+    coh = ((sx * sx - sz * sz) * c2 + 2.0 * sx * sz * s2) / (np.hypot(sx, sz) + 1e-12)
     typical = float(np.mean(np.hypot(gx, gz))) + 1e-12
-    s -= _inner_magnitude(gx, gz, c, _inner_radius(radius_px))
-    return float(c[0]), float(c[1]), float(s / typical) if vis > 0 else 0.0
+    return float(np.mean(coh > level * typical))
 
 
 def _polish(fun, start, start_value):
     res = minimize(fun, start, method="Nelder-Mead",
-                   options={"xatol": 1e-3, "fatol": 1e-12,
+                   options={"xatol": 2e-3, "fatol": 1e-12,
                             "initial_simplex": start + np.array([[0, 0], [0.5, 0], [0, 0.5]])})
     return res.x if res.fun <= start_value else np.asarray(start, float)
 
@@ -344,46 +358,49 @@ def smooth_velocity(pos, *, window: int = 11, polyorder: int = 3) -> np.ndarray:
     return out
 
 
-def impact_and_rest(row, v_row, *, radius_px: float, surface_row: float, rest_fraction: float = 0.01,
+def impact_and_rest(col, row, *, radius_px: float, surface_row: float, rest_px: float = 0.25,
                     rest_frames: int = 5):
     """Impact frame (lowest point of the disk reaches the free surface) and rest frame.
 
     Parameters
     ----------
-    row, v_row : arrays (n_frames,)
-        Centre row (px) and downward velocity (px/frame).
+    col, row : arrays (n_frames,)
+        Centre (px), NaN where not found.
     radius_px : float
         Disk radius (px).
     surface_row : float
         Row of the free surface z = 0 (px), the origin's row.
-    rest_fraction : float
-        At rest when the speed stays below this fraction of the peak speed after impact
-        (dimensionless; *chosen* 1 %).
+    rest_px : float
+        At rest from the first frame after which every centre stays within this distance
+        of the final position (px; *chosen* 0.25 px, ~8x the tracking noise on rendered frames).
+        Positions, not the smoothed v(t), so the filter's half-window does not delay it.
     rest_frames : int
-        ...for at least this many frames and to the end of the record.
+        ...and at least this many frames follow (fewer: not known to be at rest, None).
     """
+    col = np.asarray(col, float)
     row = np.asarray(row, float)
     below = np.flatnonzero(np.isfinite(row) & (row + radius_px >= surface_row))
     if below.size == 0:
         return None, None
     impact = int(below[0])
-    speed = np.abs(np.asarray(v_row, float))
-    after = speed[impact:]
-    if not np.isfinite(after).any():
+    found = np.flatnonzero(np.isfinite(row))
+    tail = found[-rest_frames:]
+    if tail.size < rest_frames:
         return impact, None
-    vmax = np.nanmax(after)
-    moving = np.flatnonzero(~(after < rest_fraction * vmax))  # NaN counts as moving
-    last_moving = int(moving[-1]) + impact if moving.size else impact
-    rest = last_moving + 1
+    final = np.array([np.median(col[tail]), np.median(row[tail])])
+    dist = np.hypot(col - final[0], row - final[1])
+    moving = np.flatnonzero(~(dist <= rest_px) & np.isfinite(dist))
+    rest = int(moving[-1]) + 1 if moving.size else impact
+    rest = max(rest, impact)
     if rest > row.size - rest_frames:
         return impact, None
     return impact, rest
 
 
 # ----------------------------------------------------------------------- driver
-def track_intruder(source, *, radius_px: float, surface_row: float, sigma: float = 0.5,
-                   min_score: float = 0.7, sg_window: int = 11, sg_polyorder: int = 3,
-                   rest_fraction: float = 0.01, frames=None, progress: bool = False) -> Track:
+def track_intruder(source, *, radius_px: float, surface_row: float | None = None, sigma: float = 0.5,
+                   min_score: float = 0.4, sg_window: int = 21, sg_polyorder: int = 3,
+                   rest_px: float = 0.25, max_gap: int = 5, frames=None, progress: bool = False) -> Track:
     """Track a disk of known radius through a frame source.
 
     Parameters
@@ -392,16 +409,24 @@ def track_intruder(source, *, radius_px: float, surface_row: float, sigma: float
         The frames.
     radius_px : float
         Intruder radius (px).
-    surface_row : float
-        Row of the free surface z = 0 (px).
+    surface_row : float, optional
+        Row of the free surface z = 0 (px); default the origin's row from the source's
+        sidecar (``meta["origin_px"][1]``).
     sigma : float
         Gradient smoothing (px).
     min_score : float
-        Weakest edge support accepted as a detection (dimensionless, see :func:`locate_disk`).
+        Smallest edge support accepted as a detection (fraction of the circle, see
+        :func:`edge_support`; *chosen* 0.4 between the 0.1-0.25 of no intruder and the
+        0.65-1 of the intruder on rendered frames).
     sg_window, sg_polyorder : int
-        Savitzky-Golay window (frames, odd) and polynomial order of the velocity.
-    rest_fraction : float
-        See :func:`impact_and_rest`.
+        Savitzky-Golay window (frames, odd) and polynomial order of the velocity.  *Chosen*
+        default 21 frames (9 ms at 2333 Hz), cubic: on rendered impacts it keeps v(t) within
+        1 % of the truth (benchmarks/results/piv_tracking.md; 11 frames did not), while the
+        impact's deceleration changes over tens of ms.
+    rest_px : float
+        See :func:`impact_and_rest` (px).
+    max_gap : int
+        Longest run of missing frames bridged by interpolation (frames).
     frames : iterable of int, optional
         Frames to track (default all); others are NaN.
     progress : bool
@@ -412,6 +437,12 @@ def track_intruder(source, *, radius_px: float, surface_row: float, sigma: float
     if not radius_px > 2:
         raise ValueError(f"radius_px={radius_px!r}: the intruder must span more than 2 px; check "
                          "--intruder-radius (m) and --m-per-px.")
+    if surface_row is None:
+        origin = getattr(source, "meta", {}).get("origin_px")
+        if origin is None:
+            raise ValueError("surface_row (px) is needed to find the impact: pass surface_row=, or give the "
+                             "source a granflow.json sidecar with origin_px.")
+        surface_row = float(origin[1])
     n = len(source)
     col = np.full(n, np.nan)
     row = np.full(n, np.nan)
@@ -442,7 +473,7 @@ def track_intruder(source, *, radius_px: float, surface_row: float, sigma: float
                 search = 3.0
             else:
                 seed = seeds[0]
-                search = 2.0
+                search = 1.0  # the constant-velocity prediction is within a fraction of a px
             c, r, s = locate_disk(img, radius_px, seed=seed, sigma=sigma, search_px=search,
                                   gradients=grads)
             if s >= min_score:
@@ -453,16 +484,22 @@ def track_intruder(source, *, radius_px: float, surface_row: float, sigma: float
         col[k], row[k], score[k] = c, r, s
         prev.append((k, c, r))
         prev = prev[-2:]
-    # bridge unreadable frames inside the tracked span so v(t) stays continuous
-    for k in bad:
-        if 0 < k < n - 1 and np.isfinite(row[k - 1]) and np.isfinite(row[k + 1]):
-            col[k] = 0.5 * (col[k - 1] + col[k + 1])
-            row[k] = 0.5 * (row[k - 1] + row[k + 1])
+    # bridge short gaps (unreadable frames, missed detections) inside the tracked span so
+    # v(t) stays continuous and the intruder stays masked; longer gaps stay NaN
+    found = np.isfinite(row)
+    idx = np.flatnonzero(found)
+    if idx.size >= 2:
+        gap = ~found & (np.arange(n) > idx[0]) & (np.arange(n) < idx[-1])
+        short = gap.copy()
+        edges = np.flatnonzero(np.diff(np.r_[0, gap.astype(int), 0]))
+        for a, b in zip(edges[::2], edges[1::2]):
+            short[a:b] = (b - a) <= max_gap
+        col[short] = np.interp(np.flatnonzero(short), idx, col[idx])
+        row[short] = np.interp(np.flatnonzero(short), idx, row[idx])
     v_col = smooth_velocity(col, window=sg_window, polyorder=sg_polyorder)
     v_row = smooth_velocity(row, window=sg_window, polyorder=sg_polyorder)
-    impact, rest = impact_and_rest(row, v_row, radius_px=radius_px, surface_row=surface_row,
-                                   rest_fraction=rest_fraction)
+    impact, rest = impact_and_rest(col, row, radius_px=radius_px, surface_row=surface_row, rest_px=rest_px)
     if not np.isfinite(row).any():
         log.warning("the intruder (radius %.1f px) was found in no frame", radius_px)
     return Track(col=col, row=row, v_col=v_col, v_row=v_row, score=score, radius_px=float(radius_px),
-                 impact_frame=impact, rest_frame=rest, bad_frames=bad)
+                 impact_frame=impact, rest_frame=rest, bad_frames=bad, found=found)

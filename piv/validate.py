@@ -40,8 +40,12 @@ def _median_kernel(u, v, threshold, eps, out):
             if not (np.isfinite(u[i, j]) and np.isfinite(v[i, j])):
                 continue
             m = 0
-            for a in range(max(i - 1, 0), min(i + 2, ny)):
-                for b in range(max(j - 1, 0), min(j + 2, nx)):
+            # 3x3 block shifted inwards at the borders, so edge nodes keep 8 neighbours and a
+            # strong gradient is not mistaken for an outlier there
+            a0 = min(max(i - 1, 0), max(ny - 3, 0))
+            b0 = min(max(j - 1, 0), max(nx - 3, 0))
+            for a in range(a0, min(a0 + 3, ny)):
+                for b in range(b0, min(b0 + 3, nx)):
                     if (a != i or b != j) and np.isfinite(u[a, b]) and np.isfinite(v[a, b]):
                         bu[m] = u[a, b]
                         bv[m] = v[a, b]
@@ -67,6 +71,8 @@ def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1):
     Each component's residual ``|u0 - median(u_i)| / (median(|u_i - median(u_i)|) + eps)``
     is taken over the valid (finite) neighbours; a vector is rejected when the norm of the
     two residuals exceeds ``threshold``. Nodes with fewer than 3 valid neighbours are kept.
+    At the lattice borders the 3x3 block is shifted inwards (8 neighbours, not 3 or 5), so
+    a steep gradient at an edge is not taken for an outlier.
 
     Parameters
     ----------

@@ -51,10 +51,17 @@ def _draw_particles(img, cols, rows, sigma, peak):
         i1 = min(int(math.floor(cz)) + half, nr - 1)
         if j0 > j1 or i0 > i1:
             continue
+        # pixel integrals are differences of erf at the pixel edges: one erf per edge
+        lo = math.erf((j0 - 0.5 - cx) / sg)
         for j in range(j0, j1 + 1):
-            ex[j - j0] = 0.5 * (math.erf((j + 0.5 - cx) / sg) - math.erf((j - 0.5 - cx) / sg))
+            hi = math.erf((j + 0.5 - cx) / sg)
+            ex[j - j0] = 0.5 * (hi - lo)
+            lo = hi
+        lo = math.erf((i0 - 0.5 - cz) / sg)
         for i in range(i0, i1 + 1):
-            ez[i - i0] = 0.5 * (math.erf((i + 0.5 - cz) / sg) - math.erf((i - 0.5 - cz) / sg))
+            hi = math.erf((i + 0.5 - cz) / sg)
+            ez[i - i0] = 0.5 * (hi - lo)
+            lo = hi
         for i in range(i0, i1 + 1):
             wz = norm * ez[i - i0]
             for j in range(j0, j1 + 1):
@@ -168,6 +175,9 @@ def particle_image_pair(flow, shape=(1024, 1024), *, seed, density=0.05, diamete
         raise ValueError(f"diameter={diameter!r} px must be > 0 and diameter_std >= 0.")
     if noise < 0:
         raise ValueError(f"noise={noise!r} must be >= 0 (standard deviation, fraction of full scale).")
+    lo, hi = (float(v) for v in peak_range)
+    if not (0 < lo <= hi):
+        raise ValueError(f"peak_range={peak_range!r} must be (low, high) with 0 < low <= high (fraction of full scale).")
     rng = np.random.default_rng(seed)
     margin = flow.max_displacement((nr, nc)) + 2.0 * diameter + 4.0
     area = (nr + 2 * margin) * (nc + 2 * margin)
@@ -183,7 +193,7 @@ def particle_image_pair(flow, shape=(1024, 1024), *, seed, density=0.05, diamete
     cm, rm, ca, ra, cb, rb = (v[keep] for v in (cm, rm, ca, ra, cb, rb))
     n = cm.size
     d = np.clip(diameter + diameter_std * rng.standard_normal(n), 0.5, 40.0)
-    pk = rng.uniform(peak_range[0], peak_range[1], n)
+    pk = rng.uniform(lo, hi, n)
     a = render_particles(ca, ra, shape=(nr, nc), diameter=d, peak=pk)
     b = render_particles(cb, rb, shape=(nr, nc), diameter=d, peak=pk)
     noise_seeds = rng.integers(0, 2 ** 31, 2)

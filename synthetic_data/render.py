@@ -1,10 +1,14 @@
 """Photoelastic-like frames rendered exactly from particle states.
 
-Every disk is drawn from its analytic geometry: coverage of each pixel by the disk's edge is
-the analytic signed-distance ramp (anti-aliased, one pixel wide), and everything inside the
-disk -- the dark rim, a speckle texture fixed in the disk's body frame, isochromatic fringes
-whose order grows with the disk's load -- is a smooth function evaluated at the pixel centre.
-Nothing is ever warped, so the displacement of every material point is known exactly.
+Every disk is drawn from its analytic geometry.  A pixel on a disk's edge gets the exact area
+fraction of the pixel square on the inner side of the edge's tangent line at that pixel
+(anti-aliasing by analytic coverage; it keeps the centroid of a rendered disk within 0.008 px
+of its centre for radii of 3-15 px).  Everything inside the disk is a smooth function
+evaluated at the pixel centre: a dark rim, a speckle texture fixed in the disk's body frame
+(compact polynomial bumps ``(1 - q)^3`` placed by a hash of the particle id, so it translates
+and rotates with the disk), and isochromatic fringes ``1 - c sin^2(pi N)`` with the fringe order
+``N = N0 (1 + 3 rho^2)`` growing with the load (``N0`` from :func:`fringe_order`).  Nothing is
+ever warped, so the displacement of every material point is known exactly.
 
 Two layers: :func:`render_pixels` works in pixels (used by :mod:`synthetic_data.pairs`, whose
 flows are defined in pixels); :func:`render_frame` takes lab states in metres and newtons and
@@ -28,7 +32,8 @@ log = logging.getLogger(__name__)
 
 BIT_DEPTHS = (8, 12, 16)
 INTRUDER_SHAPES = {"disk": 0, "ogive": 1}
-# PSM-1 material fringe value, about 40 lb/in (Vishay data sheet), in N/m: *chosen* default.
+# PSM-1 material fringe value f_sigma ~ 40 lb/in ~ 7 kN/m per fringe (recalled from the Vishay data
+# sheet, not checked here): a *chosen*, overridable default (DiskStyle.fringe_value).
 PSM1_FRINGE_VALUE = 7.0e3
 
 
@@ -159,6 +164,10 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
     bz = np.empty(n_blobs)
     bs2 = np.empty(n_blobs)
     ba = np.empty(n_blobs)
+    rmax = 0.0
+    for i in range(radii.size):
+        rmax = max(rmax, radii[i])
+    rowtex = np.empty(min(int(2.0 * rmax + 4.0), nc + 2))
     for i in range(cols.size):
         cx = cols[i]
         cz = rows[i]
@@ -187,34 +196,55 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
             ba[k] = tex_contrast * (2.0 * _u01(tex_seed, pid, 4 * k + 3) - 1.0)
         n0 = orders[i]
         reach2 = reach * reach
+        inner = max(r - max(rim_width, 0.7072), 0.0)
+        inner2 = inner * inner
         inv_r2 = 1.0 / (r * r)
         for ii in range(i0, i1 + 1):
             dz = ii - cz
-            for jj in range(j0, j1 + 1):
+            h2 = reach2 - dz * dz
+            if h2 <= 0.0:
+                continue
+            h = np.sqrt(h2)
+            ja = max(j0, int(np.ceil(cx - h)))
+            jb = min(j1, int(np.floor(cx + h)))
+            if jb < ja:
+                continue
+            # speckle texture of this row, accumulated blob by blob over each blob's own chord only
+            for jj in range(ja, jb + 1):
+                rowtex[jj - ja] = 1.0
+            for k in range(n_blobs):
+                ez = ii - bz[k]
+                hb2 = bs2[k] - ez * ez
+                if hb2 <= 0.0:
+                    continue
+                hb = np.sqrt(hb2)
+                ka = max(ja, int(np.ceil(bx[k] - hb)))
+                kb = min(jb, int(np.floor(bx[k] + hb)))
+                inv = 1.0 / bs2[k]
+                for jj in range(ka, kb + 1):
+                    ex = jj - bx[k]
+                    w = 1.0 - (ex * ex + ez * ez) * inv
+                    if w > 0.0:
+                        rowtex[jj - ja] += ba[k] * w * w * w
+            for jj in range(ja, jb + 1):
                 dx = jj - cx
                 d2 = dx * dx + dz * dz
                 if d2 >= reach2:
                     continue
-                d = np.sqrt(d2)
-                if d < r - 0.7072:
-                    cov = 1.0
-                else:
-                    inv = 1.0 / max(d, 1e-12)
-                    cov = _edge_coverage(r - d, dx * inv, dz * inv)
-                    if cov <= 0.0:
-                        continue
-                tex = 1.0
-                for k in range(n_blobs):
-                    ex = jj - bx[k]
-                    ez = ii - bz[k]
-                    q = (ex * ex + ez * ez) / bs2[k]
-                    if q < 1.0:
-                        w = 1.0 - q
-                        tex += ba[k] * w * w * w
-                t = (r - d) / rim_width
-                if t < 1.0:
-                    t = max(t, 0.0)
-                    tex *= 1.0 - rim_depth * (1.0 - t) * (1.0 - t)
+                rimf = 1.0
+                cov = 1.0
+                if d2 > inner2:
+                    # only the outer ring needs the distance itself (edge coverage and rim)
+                    d = np.sqrt(d2)
+                    if d > r - 0.7072:
+                        inv = 1.0 / max(d, 1e-12)
+                        cov = _edge_coverage(r - d, dx * inv, dz * inv)
+                        if cov <= 0.0:
+                            continue
+                    t = max((r - d) / rim_width, 0.0)
+                    if t < 1.0:
+                        rimf = 1.0 - rim_depth * (1.0 - t) * (1.0 - t)
+                tex = rowtex[jj - ja] * rimf
                 if n0 > 0.0:
                     # sin^2(pi N) by Bhaskara's rational form (error < 0.2 %): no libm call per pixel
                     f = n0 * (1.0 + 3.0 * d2 * inv_r2)
@@ -222,7 +252,7 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
                     p = f * (1.0 - f)
                     sn = 16.0 * p / (5.0 - 4.0 * p)
                     tex *= 1.0 - fringe_contrast * sn * sn
-                val = level * tex
+                val = level * max(tex, 0.0)     # overlapping dark speckles never go below black
                 if cov >= 1.0:
                     img[ii, jj] = val
                 else:
@@ -321,9 +351,10 @@ def _expose(img, vignetting, tilt, noise_seed, full_well, read_noise, scale, out
 def _vector(name, a, n, *, default=None, positive=False, nonneg=False):
     if a is None:
         return np.full(n, default, dtype=np.float64)
-    arr = np.asarray(a, dtype=np.float64)
-    if arr.ndim == 0:
-        arr = np.full(n, float(arr))
+    if np.ndim(a) == 0:
+        arr = np.full(n, float(a))
+    else:
+        arr = np.ascontiguousarray(a, dtype=np.float64)   # one compiled kernel signature, C layout
     if arr.shape != (n,):
         raise ValueError(f"{name} has shape {arr.shape}; give one value per disk, shape ({n},).")
     bad = ~np.isfinite(arr)
@@ -425,7 +456,8 @@ def render_pixels(cols, rows, radius_px, *, shape, angle=None, fringe_order=None
     end_state : dict, optional
         Motion blur: the state at the end of the exposure, keys ``cols``, ``rows`` and optional ``angle``,
         ``intruder``; the frame is the mean of ``blur_samples`` renders at states linearly interpolated
-        between (given state) and ``end_state`` at the sub-exposure midpoints.
+        between (given state) and ``end_state`` at the sub-exposure midpoints (with one sample: the
+        state half-way through the exposure).
     blur_samples : int
         Sub-exposures of the motion blur (>= 1).
     style : DiskStyle, optional
@@ -464,7 +496,7 @@ def render_pixels(cols, rows, radius_px, *, shape, angle=None, fringe_order=None
     if ids is None:
         ids = np.arange(n, dtype=np.int64)
     else:
-        ids = np.asarray(ids, dtype=np.int64)
+        ids = np.ascontiguousarray(ids, dtype=np.int64)
         if ids.shape != (n,):
             raise ValueError(f"ids has shape {ids.shape}; give one particle id per disk, shape ({n},).")
     intr = _intruder_px(intruder) if intruder is not None else None
@@ -472,10 +504,12 @@ def render_pixels(cols, rows, radius_px, *, shape, angle=None, fringe_order=None
         raise ValueError(f"blur_samples={blur_samples!r} must be a whole number >= 1.")
 
     states = [(cols, rows, ang, intr)]
-    if end_state is not None and blur_samples > 1:
-        cols1 = _vector("end_state cols", end_state.get("cols"), n)
-        rows1 = _vector("end_state rows", end_state.get("rows"), n)
-        ang1 = _vector("end_state angle", end_state.get("angle"), n, default=0.0) if "angle" in end_state else ang
+    if end_state is not None:
+        if not isinstance(end_state, dict) or end_state.get("cols") is None or end_state.get("rows") is None:
+            raise ValueError("end_state must be a dict with the end-of-exposure 'cols' and 'rows' (px).")
+        cols1 = _vector("end_state cols", end_state["cols"], n)
+        rows1 = _vector("end_state rows", end_state["rows"], n)
+        ang1 = _vector("end_state angle", end_state["angle"], n) if end_state.get("angle") is not None else ang
         intr1 = end_state.get("intruder")
         intr1 = _intruder_px(intr1, "end_state intruder") if intr1 is not None else intr
         if (intr is None) != (intr1 is None):

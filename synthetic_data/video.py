@@ -217,7 +217,8 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
     Parameters
     ----------
     traj : xarray.Dataset or path
-        A trajectory (dem/trajectory.py schema); ``force`` (N) becomes the fringe load, ``kind`` 1 (wall
+        A trajectory (dem/trajectory.py schema); half of ``force`` (N, the summed contact-force magnitudes)
+        is the diametral load that sets the fringes (two opposite contacts), ``kind`` 1 (wall
         particles) are drawn too, the intruder from ``intruder_x/z/angle`` and the ``intruder_radius``,
         ``intruder_shape`` attributes (rows with NaN intruder position draw none).
     camera : Camera
@@ -288,14 +289,18 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
     x_lo, z_lo = camera.m_from_px(-margin_px, -margin_px)
     x_hi, z_hi = camera.m_from_px(camera.width_px - 1 + margin_px, camera.height_px - 1 + margin_px)
 
+    # per-time intruder variables are small: read once (per-particle states are read frame by frame)
+    track = {v: np.asarray(traj[v].values, float) for v in
+             ("intruder_x", "intruder_z", "intruder_angle", "intruder_v_x", "intruder_v_z")}
+
     def intruder_at(k, t_off=0.0):
-        ix, iz = float(traj["intruder_x"].values[k]), float(traj["intruder_z"].values[k])
+        ix, iz = float(track["intruder_x"][k]), float(track["intruder_z"][k])
         if not (np.isfinite(ix) and np.isfinite(iz)):
             return None
-        ia = float(np.nan_to_num(traj["intruder_angle"].values[k]))
+        ia = float(np.nan_to_num(track["intruder_angle"][k]))
         if t_off:
-            ix += t_off * float(np.nan_to_num(traj["intruder_v_x"].values[k]))
-            iz += t_off * float(np.nan_to_num(traj["intruder_v_z"].values[k]))
+            ix += t_off * float(np.nan_to_num(track["intruder_v_x"][k]))
+            iz += t_off * float(np.nan_to_num(track["intruder_v_z"][k]))
         d = {"x": ix, "z": iz, "radius": r_int, "angle": ia, "shape": shape}
         if tail is not None:
             d["tail"] = float(tail)
@@ -307,19 +312,22 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
         if resume and path.exists():
             skipped += 1
             continue
-        x = np.asarray(traj["x"].values[k], float)
-        z = np.asarray(traj["z"].values[k], float)
+        state = traj.isel(time=int(k))         # lazy files read one frame, not the whole variable
+        x = np.asarray(state["x"].values, float)
+        z = np.asarray(state["z"].values, float)
         vis = (np.isfinite(x) & np.isfinite(z) & (x + radius > x_lo) & (x - radius < x_hi)
                & (z + radius > z_lo) & (z - radius < z_hi))
         if not np.isfinite(x[vis]).all():
             raise ValueError(f"trajectory frame {k}: non-finite particle positions.")
-        ang = np.nan_to_num(np.asarray(traj["angle"].values[k], float))[vis]
-        load = np.maximum(np.nan_to_num(np.asarray(traj["force"].values[k], float)), 0.0)[vis]
+        ang = np.nan_to_num(np.asarray(state["angle"].values, float))[vis]
+        # `force` sums the contact-force magnitudes; a disk held by two opposite contacts carries half of
+        # that as its diametral load, which is what fringe_order takes
+        load = 0.5 * np.maximum(np.nan_to_num(np.asarray(state["force"].values, float)), 0.0)[vis]
         end = None
         if exposure is not None:
-            vx = np.nan_to_num(np.asarray(traj["v_x"].values[k], float))[vis]
-            vz = np.nan_to_num(np.asarray(traj["v_z"].values[k], float))[vis]
-            om = np.nan_to_num(np.asarray(traj["omega"].values[k], float))[vis]
+            vx = np.nan_to_num(np.asarray(state["v_x"].values, float))[vis]
+            vz = np.nan_to_num(np.asarray(state["v_z"].values, float))[vis]
+            om = np.nan_to_num(np.asarray(state["omega"].values, float))[vis]
             end = {"x": x[vis] + exposure * vx, "z": z[vis] + exposure * vz, "angle": ang + exposure * om,
                    "intruder": intruder_at(k, exposure)}
         try:

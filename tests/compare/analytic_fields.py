@@ -59,7 +59,7 @@ def potential_params(r_over_R):
 
 
 def potential_shear(x, z, R):
-    return 2 * R**2 / np.hypot(x, z) ** 3
+    return 2 * R**2 / np.maximum(np.hypot(x, z), 1e-12) ** 3
 
 
 class StreamField:

@@ -73,21 +73,24 @@ def test_deformation_beats_single_pass_in_shear():
     assert e_multi < 0.5 * e_single
 
 
-@pytest.mark.parametrize("origin, step", [((16.3, 17.7), 8.0), ((16.25, 16.6), 7.5)])
+@pytest.mark.parametrize("origin, step", [((16.3, 17.5), 8.0), ((16.25, 16.6), 7.5)])
 def test_fractional_centres_are_honoured(origin, step):
-    """Windows sit exactly at fractional centres (whole and fractional lattice steps)."""
+    """Vectors belong to the exact fractional centres (whole and fractional lattice steps).
+
+    In a shear dcol = rate (row - 127.5) the fitted zero crossing locates the windows: a
+    half-pixel misplacement would move it by 0.5 px.
+    """
     flow = SimpleShear(rate=0.1, center_row=127.5)
     a, b = particle_image_pair(flow, (N, N), seed=8)
     c = origin[0] + step * np.arange(26)
     r = origin[1] + step * np.arange(26)
     rows, cols = np.meshgrid(r, c, indexing="ij")
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
-    ec, _ = _errors(res, flow, cols, rows)
-    exact = np.sqrt(np.mean(ec ** 2))
-    ec_rounded = res.dcol - flow.displacement(np.round(cols), np.round(rows))[0]
-    rounded = np.sqrt(np.mean(ec_rounded ** 2))
-    assert exact < 0.05
-    assert exact < 0.6 * rounded
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.sqrt(np.mean(ec ** 2 + er ** 2)) < 0.05
+    slope, intercept = np.polyfit(rows.ravel(), res.dcol.ravel(), 1)
+    assert slope == pytest.approx(0.1, abs=1e-3)
+    assert -intercept / slope == pytest.approx(127.5, abs=0.1)
 
 
 def test_masked_windows_are_not_correlated():
@@ -147,6 +150,13 @@ def test_decorrelated_patch_is_flagged_and_replaced():
     assert abs(res.dcol[centre][0] - 1.5) < 0.2 and abs(res.drow[centre][0] - 2.0) < 0.2
     off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(replace=False))
     assert off.flag[centre][0] == FLAG_OUTSIDE and np.isnan(off.dcol[centre][0])
+
+
+def test_fully_masked_pair_correlates_nothing():
+    a, b = particle_image_pair(Uniform(dcol=1.0), (128, 128), seed=2)
+    cols, rows = _nodes(16, 112, 8)
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=np.ones((128, 128), bool))
+    assert res.n_correlated == 0 and np.all(res.flag == FLAG_MASKED) and np.all(np.isnan(res.drow))
 
 
 def test_blank_images_do_not_crash():
@@ -252,7 +262,7 @@ def test_find_peaks_batched_matches_single():
     (dict(interpolation="sinc"), "choose one of"),
 ])
 def test_bad_settings_say_how_to_fix(kwargs, words):
-    with pytest.raises(ValueError, match=None) as err:
+    with pytest.raises(ValueError) as err:
         PIVSettings(**kwargs)
     assert words in str(err.value)
 

@@ -101,3 +101,15 @@ def test_registry_and_optional_camera_readers(tmp_path):
     (tmp_path / "x.xyz").write_bytes(b"\0")
     with pytest.raises(ValueError, match="no frame reader"):
         open_frames(tmp_path / "x.xyz")
+
+
+def test_folder_picks_the_frames_not_a_mask_beside_them(tmp_path):
+    imgs = _frames(4, dtype=np.uint8, seed=3)
+    for k, img in enumerate(imgs):
+        cv2.imwrite(str(tmp_path / f"frame_{k:05d}.png"), img)
+    cv2.imwrite(str(tmp_path / "mask.png"), np.ones((24, 32), np.uint8))  # same size: must not become a frame
+    src = open_frames(tmp_path)
+    assert src.names == [f"frame_{k:05d}.png" for k in range(4)]
+    cv2.imwrite(str(tmp_path / "img_7.png"), imgs[0])
+    (tmp_path / "granflow.json").write_text(json.dumps({"frame_pattern": "frame_{:05d}.png"}))
+    assert len(open_frames(tmp_path)) == 4

@@ -17,7 +17,7 @@ RADIUS = 0.012  # m, 30 px
 def rendered(tmp_path_factory):
     folder = tmp_path_factory.mktemp("impact")
     # 2 m/s decelerated at 150 m/s^2: stops after ~31 frames, then rests
-    traj = demo_trajectory(44, seed=3, camera=CAM, v0=2.0, intruder_radius=RADIUS, deceleration=150.0)
+    traj = demo_trajectory(48, seed=3, camera=CAM, v0=2.0, intruder_radius=RADIUS, deceleration=150.0)
     render_trajectory(traj, CAM, folder, seed=5)
     col = traj["intruder_x"].values / CAM.m_per_px + CAM.origin_px[0]
     row = traj["intruder_z"].values / CAM.m_per_px + CAM.origin_px[1]
@@ -32,12 +32,13 @@ def test_track_centre_and_velocity_on_rendered_frames(rendered):
     assert np.all(np.isfinite(tr.row))
     err = np.hypot(tr.col - col, tr.row - row)
     assert err.max() <= 0.1, f"centre error up to {err.max():.3f} px"
-    # v(t) within 1 % of the truth away from the ends (SG half-window) and while moving
-    inner = slice(6, 26)
+    # v(t) within 1 % of the truth away from the ends (the 21-frame filter's half-window) and while moving
+    stop = int(np.flatnonzero(v <= 0)[0])
+    inner = slice(10, stop - 10)
+    assert stop - 20 >= 8
     rel = np.abs(tr.v_row[inner] - v[inner]) / v[inner]
     assert rel.max() <= 0.01, f"v(t) off by up to {100 * rel.max():.2f} %"
     assert tr.impact_frame == 0  # the intruder starts touching the surface
-    stop = int(np.flatnonzero(v <= 0)[0])
     assert tr.rest_frame is not None and abs(tr.rest_frame - stop) <= 3
     pairs = tr.pair_range()
     assert pairs.start == 0 and pairs.stop == tr.rest_frame
@@ -56,10 +57,10 @@ def test_detect_finds_a_half_visible_disk_and_rejects_its_absence():
     c0, r0, s = detect_disk(img, R)
     assert s > 0 and np.hypot(c0 - tc, r0 - tr) < 2.0
     c, rr, score = locate_disk(img, R, seed=(c0, r0))
-    assert np.hypot(c - tc, rr - tr) < 0.1 and score > 0.7
+    assert np.hypot(c - tc, rr - tr) < 0.1 and score > 0.6
     empty = render_pixels(cols, rows, r, shape=(160, 180), seed=2, bit_depth=16)
     c0, r0, s = detect_disk(empty, R)
-    assert locate_disk(empty, R, seed=(c0, r0))[2] < 0.7  # below track_intruder's min_score
+    assert locate_disk(empty, R, seed=(c0, r0))[2] < 0.4  # below track_intruder's min_score
 
 
 def test_smooth_velocity_is_exact_on_a_cubic_and_keeps_gaps():
@@ -76,9 +77,10 @@ def test_smooth_velocity_is_exact_on_a_cubic_and_keeps_gaps():
 
 
 def test_impact_and_rest_frames():
-    row = np.array([0.0, 5, 10, 15, 18, 20, 21, 21, 21, 21, 21, 21, 21, 21])
-    v = np.gradient(row)
-    impact, rest = impact_and_rest(row, v, radius_px=10.0, surface_row=24.0)
+    row = np.array([0.0, 5, 10, 15, 18, 20, 20.6, 21, 21.05, 20.98, 21, 21.02, 21, 21])
+    col = np.full_like(row, 7.0)
+    impact, rest = impact_and_rest(col, row, radius_px=10.0, surface_row=24.0)
     assert impact == 3  # 15 + 10 >= 24 first
-    assert rest == 7  # the speed is 0 from frame 7 to the end
-    assert impact_and_rest(row, v, radius_px=1.0, surface_row=100.0) == (None, None)
+    assert rest == 7  # within 0.25 px of the final position from frame 7 on
+    assert impact_and_rest(col, row, radius_px=1.0, surface_row=100.0) == (None, None)
+    assert impact_and_rest(col[:10], row[:10], radius_px=10.0, surface_row=24.0) == (3, None)  # too short to tell

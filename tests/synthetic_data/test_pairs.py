@@ -111,10 +111,11 @@ def test_sequence_advects_exactly_and_reproduces():
     for f, g in zip(frames, frames2):
         np.testing.assert_array_equal(f, g)
     t1 = truth(1)
-    dc, dr = t1.displacement(60.0, 50.0)
-    if np.isfinite(dc):
-        fc, fr = flow.displacement(60.0, 50.0)
-        assert dc == pytest.approx(fc, abs=1e-9) and dr == pytest.approx(fr, abs=1e-9)
+    i = int(np.argmin(np.hypot(t1.cols_mid - 60.0, t1.rows_mid - 50.0)))
+    p = (t1.cols_mid[i] + 0.3 * t1.radius[i], t1.rows_mid[i])     # a material point of that disk at t = 1.5
+    dc, dr = t1.displacement(*p)
+    fc, fr = flow.displacement(*p)                  # a rigid rotation moves every disk rigidly with it
+    assert dc == pytest.approx(fc, abs=1e-9) and dr == pytest.approx(fr, abs=1e-9)
     pf, ptruth = sequence(Uniform(1.0, 0.5), 3, (64, 64), seed=9, kind="particles", noise=False)
     dc, dr = _xcorr_shift(pf[0], pf[2])
     assert dc == pytest.approx(2.0, abs=0.05) and dr == pytest.approx(1.0, abs=0.05)

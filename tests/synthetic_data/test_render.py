@@ -2,6 +2,8 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from scipy import ndimage
 
 from synthetic_data.camera import Camera
@@ -176,3 +178,12 @@ def test_bad_input_says_what_to_fix(kw, words):
     x, z, r = args.pop("x"), args.pop("z"), args.pop("radius")
     with pytest.raises(ValueError, match=words):
         render_frame(x, z, r, **args)
+
+
+@settings(max_examples=25, deadline=None)
+@given(radius=st.floats(3.0, 14.0), dc=st.floats(0.0, 1.0), dr=st.floats(0.0, 1.0))
+def test_centroid_property(radius, dc, dr):
+    c0, r0 = 20.0 + dc, 21.0 + dr
+    img = render_pixels([c0], [r0], radius, shape=(44, 44), style=FLAT, noise=False, bit_depth=None)
+    cx, cy = _centroid(img)
+    assert abs(cx - c0) <= 0.01 and abs(cy - r0) <= 0.01

@@ -75,7 +75,7 @@ def test_render_trajectory_writes_frames_truth_and_resumes(tmp_path):
     f0 = cv2.imread(str(out / "frame_00000.tif"), cv2.IMREAD_UNCHANGED)
     # identical to rendering the state directly (the wall particle, kind 1, is drawn too)
     direct = render_frame(traj["x"].values[0], traj["z"].values[0], traj["radius"].values, camera=CAM,
-                          angle=traj["angle"].values[0], load=traj["force"].values[0], seed=2 * 1_000_003,
+                          angle=traj["angle"].values[0], load=0.5 * traj["force"].values[0], seed=2 * 1_000_003,
                           intruder={"x": 0.0, "z": -0.004, "radius": 0.008})
     np.testing.assert_array_equal(f0, direct)
     # resume keeps what is there
@@ -96,7 +96,14 @@ def test_motion_blur_smears_along_the_velocity(tmp_path):
     # grains move 4 mm (4 px) right during the exposure: horizontal gradients soften, vertical ones do not
     gx = lambda im: np.abs(np.diff(im, axis=1)).sum()
     gz = lambda im: np.abs(np.diff(im, axis=0)).sum()
-    assert gx(b) < 0.8 * gx(a) and gz(b) > 0.9 * gz(a)
+    assert gx(b) / gx(a) < gz(b) / gz(a) - 0.1 and gx(b) < 0.9 * gx(a)
+    # and it is the exposure-averaged render of the states moving with their velocities
+    x, z = traj["x"].values[0], traj["z"].values[0]
+    want = render_frame(x, z, traj["radius"].values, camera=CAM, angle=traj["angle"].values[0],
+                        load=0.5 * traj["force"].values[0], noise=False, blur_samples=4,
+                        intruder={"x": 0.0, "z": -0.004, "radius": 0.008},
+                        end_state={"x": x + 4e-3, "z": z, "intruder": {"x": 0.0, "z": -0.002, "radius": 0.008}})
+    np.testing.assert_array_equal(b, want)
 
 
 def test_demo_scene_through_the_cli(tmp_path):
@@ -113,3 +120,15 @@ def test_demo_scene_through_the_cli(tmp_path):
     dz = float(truth["intruder_z"][1] - truth["intruder_z"][0])
     assert dz == pytest.approx(4.0 / 2333.0, rel=0.02)
     assert main(["render", "no-such-scene", "-o", str(tmp_path / "x"), "--quiet"]) == 2
+
+
+def test_cli_renders_a_trajectory_file_at_its_own_frame_rate(tmp_path):
+    from compare.cli import main
+
+    path = write_trajectory(_tiny_traj(2), tmp_path / "traj.nc")
+    assert main(["render", str(path), "-o", str(tmp_path / "v"), "--quiet", "--format", "png"]) == 0
+    meta = read_sidecar(tmp_path / "v")
+    # fps from the trajectory's frame spacing (1 ms), the default synthetic camera otherwise
+    assert meta["fps"] == pytest.approx(1000.0) and meta["m_per_px"] == 4e-4 and meta["n_frames"] == 2
+    assert (tmp_path / "v" / "frame_00001.png").exists()
+    assert main(["render", str(tmp_path / "missing.nc"), "-o", str(tmp_path / "w"), "--quiet"]) == 2

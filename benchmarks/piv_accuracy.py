@@ -1,0 +1,193 @@
+"""PIV accuracy on ground truth: 1024 x 1024 pairs, particles and photoelastic disks.
+
+Run: ``python benchmarks/piv_accuracy.py [--size 1024] [--seeds 1]``. Cases: uniform sub-pixel
+shift, simple shear 0.02 px/px, potential flow around a cylinder (radius 80 px, 8 px at its
+surface, masked). Error = measured - flow at the window centre (px), over vectors flagged ok or
+replaced. Writes ``benchmarks/results/piv_accuracy.md`` and ``piv_accuracy.json``.
+
+The helpers here (cases, nodes, error statistics) are shared by the other piv_* benchmarks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+RESULTS = ROOT / "benchmarks" / "results"
+CASES = ("uniform", "shear", "cylinder")
+KINDS = ("particles", "disks")
+
+
+def pin_one_core():
+    """Pin to CPU 0 (like ``taskset -c 0``) and keep numba/BLAS single-threaded."""
+    for k in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
+              "RAYON_NUM_THREADS"):
+        os.environ.setdefault(k, "1")
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {0})
+        except OSError:
+            pass
+    try:
+        import cv2
+
+        cv2.setNumThreads(1)
+    except ImportError:
+        pass
+
+
+def make_flow(case, shape):
+    from synthetic_data.flows import CylinderFlow, SimpleShear, Uniform
+
+    nr, nc = shape
+    centre = ((nc - 1) / 2.0, (nr - 1) / 2.0)
+    if case == "uniform":
+        return Uniform(dcol=2.37, drow=-1.62)
+    if case == "shear":
+        return SimpleShear(rate=0.02, center_row=centre[1])
+    if case == "cylinder":
+        return CylinderFlow(radius=80.0 * nr / 1024, speed=8.0, center=centre)
+    if case.startswith("uniform:"):
+        d = float(case.split(":")[1])
+        return Uniform(dcol=d, drow=0.6 * d)
+    raise ValueError(case)
+
+
+def make_pair(kind, flow, shape, seed, **kw):
+    """(a, b, mask) for one case; the mask covers the cylinder in both frames (+1 px)."""
+    from synthetic_data.flows import CylinderFlow
+    from synthetic_data.pairs import disk_image_pair, particle_image_pair
+
+    if kind == "particles":
+        a, b = particle_image_pair(flow, shape, seed=seed, **kw)
+    else:
+        a, b = disk_image_pair(flow, shape, seed=seed, **kw)
+    mask = None
+    if isinstance(flow, CylinderFlow):
+        r, c = np.indices(shape)
+        (c0, r0), (c1, r1) = flow.cylinder_positions()
+        mask = (np.hypot(c - c0, r - r0) < flow.radius + 1) | (np.hypot(c - c1, r - r1) < flow.radius + 1)
+    return np.asarray(a, np.float32), np.asarray(b, np.float32), mask
+
+
+def nodes(shape, window=16, step=8):
+    """Window centres of OpenPIV's final pass (window 16, step 8): 7.5 + 8k px (pixel-centre convention)."""
+    nr, nc = shape
+    r = (window - 1) / 2.0 + step * np.arange((nr - window) // step + 1)
+    c = (window - 1) / 2.0 + step * np.arange((nc - window) // step + 1)
+    rows, cols = np.meshgrid(r, c, indexing="ij")
+    return cols, rows
+
+
+def error_stats(dcol, drow, flow, cols, rows, use=None, mask_clear=None):
+    """RMS |error|, bias per component, outlier fraction (|error| > 0.5 px), over ``use`` nodes."""
+    tc, tr = flow.displacement(cols, rows)
+    ec, er = dcol - tc, drow - tr
+    sel = np.isfinite(ec) & np.isfinite(er) & np.isfinite(tc)
+    if use is not None:
+        sel &= use
+    if mask_clear is not None:
+        sel &= mask_clear
+    e = np.hypot(ec[sel], er[sel])
+    return {
+        "n": int(sel.sum()),
+        "rms_px": float(np.sqrt(np.mean(e ** 2))) if e.size else float("nan"),
+        "bias_col_px": float(np.mean(ec[sel])) if e.size else float("nan"),
+        "bias_row_px": float(np.mean(er[sel])) if e.size else float("nan"),
+        "outliers_pct": float(100.0 * np.mean(e > 0.5)) if e.size else float("nan"),
+        "max_px": float(e.max()) if e.size else float("nan"),
+    }
+
+
+def clear_of_mask(flow, cols, rows, window=16):
+    """Nodes whose final window does not touch the cylinder (for the 'clear' statistics)."""
+    from synthetic_data.flows import CylinderFlow
+
+    if not isinstance(flow, CylinderFlow):
+        return np.ones(cols.shape, bool)
+    d = np.hypot(cols - flow.center[0], rows - flow.center[1])
+    return d > flow.radius + 0.5 * flow.speed + window / np.sqrt(2)
+
+
+def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
+    from piv.correlate import correlate_pair
+
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)  # warm
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)
+        ts.append(time.perf_counter() - t)
+    return res, float(np.median(ts))
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=1024, help="image side (px)")
+    ap.add_argument("--seeds", type=int, default=1, help="image pairs per case")
+    ap.add_argument("--repeats", type=int, default=3, help="timed repeats per pair")
+    args = ap.parse_args(argv)
+    pin_one_core()
+    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
+    from piv.settings import PIVSettings
+
+    shape = (args.size, args.size)
+    cols, rows = nodes(shape)
+    configs = {"default": PIVSettings(), "iterations (1,1,2)": PIVSettings(iterations=(1, 1, 2))}
+    out = {"shape": shape, "load_before": os.getloadavg(), "rows": []}
+    for kind in KINDS:
+        for case in CASES:
+            flow = make_flow(case, shape)
+            for seed in range(args.seeds):
+                a, b, mask = make_pair(kind, flow, shape, seed=100 + seed)
+                for name, s in configs.items():
+                    res, t = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
+                    use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+                    row = {"kind": kind, "case": case, "seed": seed, "config": name, "seconds": t,
+                           "n_correlated": res.n_correlated,
+                           "n_ok": int((res.flag == FLAG_OK).sum()), "n_replaced": int((res.flag == FLAG_REPLACED).sum()),
+                           "n_masked": int((res.flag == FLAG_MASKED).sum()), "n_nodes": int(res.flag.size),
+                           "all": error_stats(res.dcol, res.drow, flow, cols, rows, use),
+                           "clear": error_stats(res.dcol, res.drow, flow, cols, rows, use,
+                                                clear_of_mask(flow, cols, rows))}
+                    out["rows"].append(row)
+                    print(f"{kind:9s} {case:8s} {name:15s} rms {row['all']['rms_px']:.4f} px  "
+                          f"out {row['all']['outliers_pct']:.2f} %  {t * 1e3:.0f} ms", flush=True)
+    out["load_after"] = os.getloadavg()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "piv_accuracy.json").write_text(json.dumps(out, indent=1))
+    lines = [
+        "# PIV accuracy on ground truth",
+        "",
+        f"`python benchmarks/piv_accuracy.py --size {args.size} --seeds {args.seeds}`; images {shape[0]}x{shape[1]} px, "
+        "final windows 16 px every 8 px (64->32->16, 50 % overlap), one core.",
+        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
+        f"{tuple(round(x, 2) for x in out['load_after'])}.",
+        "Error = measured - flow at the window centre; statistics over vectors flagged ok or replaced. "
+        "'clear' = cylinder case without the windows that touch the intruder (centre farther than "
+        "R + 4 px + 11.3 px from its axis).",
+        "",
+        "| images | case | settings | RMS px | bias col px | bias row px | outliers % | RMS clear px | outliers clear % "
+        "| replaced | masked | ms/pair |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in out["rows"]:
+        A, C = r["all"], r["clear"]
+        lines.append(f"| {r['kind']} | {r['case']} | {r['config']} | {A['rms_px']:.4f} | {A['bias_col_px']:+.4f} | "
+                     f"{A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | {C['rms_px']:.4f} | {C['outliers_pct']:.2f} | "
+                     f"{r['n_replaced']} | {r['n_masked']} | {r['seconds'] * 1e3:.0f} |")
+    (RESULTS / "piv_accuracy.md").write_text("\n".join(lines) + "\n")
+    return out
+
+
+if __name__ == "__main__":
+    main()

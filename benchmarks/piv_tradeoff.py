@@ -1,0 +1,180 @@
+"""Run time against error: window sequences, overlaps, iterations, sub-pixel estimators, interpolation.
+
+Run: ``python benchmarks/piv_tradeoff.py [--size 1024] [--repeats 2]``. One factor at a time
+around the default PIVSettings, on a particle pair (uniform 2.37, -1.62 px) and a disk pair (shear
+0.02 px/px); final nodes every ``windows[-1] (1 - overlap)`` px. Also times the FFT backends
+(batched scipy.fft, batched numpy.fft, cv2.dft per window) on the window stacks of a 1024^2 pass.
+Pinned to CPU 0, one thread. Writes ``benchmarks/results/piv_tradeoff.md``, ``piv_tradeoff.json``
+and ``piv_tradeoff.png`` (ms per pair against RMS error).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+import numpy as np  # noqa: E402
+
+from piv_accuracy import RESULTS, error_stats, make_flow, make_pair, pin_one_core  # noqa: E402
+
+
+def variants():
+    from piv.settings import PIVSettings
+
+    base = PIVSettings()
+    out = [("default", base)]
+    for w in ((32, 16), (64, 32), (128, 64, 32), (64, 32, 16, 16), (48, 24, 12)):
+        out.append((f"windows={w}", replace(base, windows=w, iterations=(1,) * len(w))))
+    for ov in (0.25, 0.75):
+        out.append((f"overlap={ov}", replace(base, overlap=ov)))
+    for it in ((1, 1, 2), (1, 1, 3), (2, 2, 2)):
+        out.append((f"iterations={it}", replace(base, iterations=it)))
+    for sp in ("parabolic", "centroid"):
+        out.append((f"subpixel={sp}", replace(base, subpixel=sp)))
+    for ip in ("bspline", "cubic", "linear"):
+        out.append((f"interpolation={ip}", replace(base, interpolation=ip)))
+    for ip in ("linear", "bspline5"):
+        out.append((f"predictor_interpolation={ip}", replace(base, predictor_interpolation=ip)))
+    out.append(("fast: bspline/linear", replace(base, interpolation="bspline", predictor_interpolation="linear")))
+    out.append(("deform=False", replace(base, deform=False)))
+    out.append(("smooth=True", replace(base, smooth=True)))
+    return out
+
+
+def lattice(shape, window, step):
+    nr, nc = shape
+    r = (window - 1) / 2.0 + step * np.arange(int((nr - window) // step) + 1)
+    c = (window - 1) / 2.0 + step * np.arange(int((nc - window) // step) + 1)
+    rows, cols = np.meshgrid(r, c, indexing="ij")
+    return cols, rows
+
+
+def fft_backends(shape, repeats):
+    from piv.correlate import correlate_windows
+
+    rows = []
+    for w in (64, 32, 16):
+        step = w // 2
+        n = ((shape[0] - w) // step + 1) * ((shape[1] - w) // step + 1)
+        rng = np.random.default_rng(w)
+        wa = rng.standard_normal((n, w, w)).astype(np.float32)
+        wb = np.roll(wa, (1, 2), axis=(1, 2))
+        row = {"window": w, "n_windows": n}
+        for fft in ("scipy", "numpy", "cv2"):
+            correlate_windows(wa[:64], wb[:64], fft=fft)
+            ts = []
+            for _ in range(repeats):
+                t = time.perf_counter()
+                correlate_windows(wa, wb, fft=fft)
+                ts.append(time.perf_counter() - t)
+            row[fft] = float(np.median(ts))
+        rows.append(row)
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=1024)
+    ap.add_argument("--repeats", type=int, default=2)
+    args = ap.parse_args(argv)
+    pin_one_core()
+    from compare.field import FLAG_OK, FLAG_REPLACED
+    from piv.correlate import correlate_pair
+
+    shape = (args.size, args.size)
+    images = []
+    for kind, case in (("particles", "uniform"), ("disks", "shear")):
+        flow = make_flow(case, shape)
+        a, b, mask = make_pair(kind, flow, shape, seed=300)
+        images.append((f"{kind} {case}", flow, a, b, mask))
+    out = {"shape": shape, "load_before": os.getloadavg(), "rows": []}
+    for name, s in variants():
+        step = max(1, int(round(s.windows[-1] * (1 - s.overlap))))
+        cols, rows = lattice(shape, s.windows[-1], step)
+        rec = {"variant": name, "settings": s.to_dict(), "node_step_px": step, "images": {}}
+        for label, flow, a, b, mask in images:
+            res = correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
+            ts, cpu = [], []
+            for _ in range(args.repeats):
+                t, c = time.perf_counter(), time.process_time()
+                res = correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
+                ts.append(time.perf_counter() - t)
+                cpu.append(time.process_time() - c)
+            use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+            st = error_stats(res.dcol, res.drow, flow, cols, rows, use)
+            st.update(seconds=float(np.median(ts)), cpu_seconds=float(np.median(cpu)), n_correlated=res.n_correlated,
+                      n_nodes=int(cols.size), replaced_pct=float(100 * np.mean(res.flag == FLAG_REPLACED)))
+            rec["images"][label] = st
+            print(f"{name:34s} {label:16s} rms {st['rms_px']:.4f} px  {st['seconds'] * 1e3:6.0f} ms "
+                  f"(cpu {st['cpu_seconds'] * 1e3:.0f})", flush=True)
+        out["rows"].append(rec)
+    out["fft_backends"] = fft_backends(shape, args.repeats)
+    out["load_after"] = os.getloadavg()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "piv_tradeoff.json").write_text(json.dumps(out, indent=1))
+    labels = [lab for lab, *_ in images]
+    lines = [
+        "# PIV run time against error",
+        "",
+        f"`python benchmarks/piv_tradeoff.py --size {args.size} --repeats {args.repeats}`: {shape[0]}x{shape[1]} px, "
+        "one core; one factor varied at a time from the default PIVSettings (windows 64-32-16, overlap 0.5, "
+        "iterations 1-1-1, gauss3, final-pass quintic B-spline, predictor cubic B-spline). Final nodes every "
+        "windows[-1] (1 - overlap) px.",
+        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
+        f"{tuple(round(x, 2) for x in out['load_after'])} (shared machine: compare times within this table; "
+        "CPU time beside wall time).",
+        "",
+        "| variant | nodes | " + " | ".join(f"{l} RMS px | {l} ms (CPU ms)" for l in labels) + " | windows correlated |",
+        "|---|---|" + "---|---|" * len(labels) + "---|",
+    ]
+    for rec in out["rows"]:
+        cells = []
+        for l in labels:
+            st = rec["images"][l]
+            cells.append(f"{st['rms_px']:.4f} | {st['seconds'] * 1e3:.0f} ({st['cpu_seconds'] * 1e3:.0f})")
+        n = rec["images"][labels[0]]
+        lines.append(f"| {rec['variant']} | {n['n_nodes']} | " + " | ".join(cells) + f" | {n['n_correlated']} |")
+    lines += ["", "## FFT backends (correlation of one pass's window stack, 50 % overlap, one core)", "",
+              "| window px | windows | scipy.fft batched ms | numpy.fft batched ms | cv2.dft per window ms |",
+              "|---|---|---|---|---|"]
+    for r in out["fft_backends"]:
+        lines.append(f"| {r['window']} | {r['n_windows']} | {r['scipy'] * 1e3:.1f} | {r['numpy'] * 1e3:.1f} | "
+                     f"{r['cv2'] * 1e3:.1f} |")
+    lines += ["", "![ms per pair against RMS error](piv_tradeoff.png)"]
+    (RESULTS / "piv_tradeoff.md").write_text("\n".join(lines) + "\n")
+    plot(out, labels)
+    return out
+
+
+def plot(out, labels):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(9, 4.5))
+    for k, l in enumerate(labels):
+        ax = fig.add_subplot(1, len(labels), k + 1)
+        for rec in out["rows"]:
+            st = rec["images"][l]
+            ax.plot(st["seconds"] * 1e3, st["rms_px"], "o", ms=4)
+            ax.annotate(rec["variant"], (st["seconds"] * 1e3, st["rms_px"]), fontsize=5)
+        ax.set_xlabel("ms per pair (one core)")
+        ax.set_ylabel("RMS error (px)")
+        ax.set_yscale("log")
+        ax.set_title(l)
+    fig.tight_layout()
+    fig.savefig(RESULTS / "piv_tradeoff.png", dpi=150)
+
+
+if __name__ == "__main__":
+    main()

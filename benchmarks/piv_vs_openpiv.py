@@ -1,0 +1,259 @@
+"""granflow PIV side by side with OpenPIV 0.26.1 windef: same images, same windows, one process.
+
+Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3]``. Creates
+``benchmarks/_venv_openpiv`` (``pip install "openpiv[rust]==0.26.1"``) on first use, pins every
+process to CPU 0 with one thread, and runs OpenPIV's ``windef.simple_multipass`` with windows
+64->32->16, overlap 32/16/8 px (50 %), ``num_iterations=3``, pure NumPy (``HAS_RUST=False``,
+``backend="scipy"``) and Rust (``backend="rust"``); granflow with the same final windows
+(centres 7.5 + 8k px, OpenPIV's 8 + 8k on its pixel-edge convention). Times are the median
+wall time of ``--repeats`` warm calls, with CPU time beside them; the FFT-only floor is the
+batched rfft2 / product / irfft2 of the very windows granflow correlates.
+Writes ``benchmarks/results/piv_vs_openpiv.md`` and ``piv_vs_openpiv.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE))
+sys.path.insert(0, str(HERE.parent))
+
+import numpy as np  # noqa: E402
+
+from piv_accuracy import (CASES, KINDS, RESULTS, clear_of_mask, error_stats, make_flow, make_pair,  # noqa: E402
+                          nodes, pin_one_core)
+
+VENV = HERE / "_venv_openpiv"
+OPENPIV_SPEC = "openpiv[rust]==0.26.1"
+
+_DRIVER = r"""
+import json, sys, time, numpy as np
+from openpiv import pyprocess, validation, windef
+from openpiv.settings import PIVSettings
+folder, backend, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
+if backend == "pure":
+    pyprocess.HAS_RUST = validation.HAS_RUST = False
+a = np.load(folder + "/a.npy"); b = np.load(folder + "/b.npy")
+try:
+    mask = np.load(folder + "/mask.npy")
+except FileNotFoundError:
+    mask = None
+s = PIVSettings(windowsizes=(64, 32, 16), overlap=(32, 16, 8), num_iterations=3,
+                backend="scipy" if backend == "pure" else "rust", static_mask=mask,
+                show_plot=False, save_plot=False)
+out = windef.simple_multipass(a, b, s)
+ts, cpu = [], []
+for _ in range(repeats):
+    t, c = time.perf_counter(), time.process_time()
+    out = windef.simple_multipass(a, b, s)
+    ts.append(time.perf_counter() - t); cpu.append(time.process_time() - c)
+x, y, u, v, flags = out
+np.savez(folder + "/out_" + backend + ".npz", u=np.asarray(u), v=np.asarray(v), flags=np.asarray(flags))
+print(json.dumps({"seconds": float(np.median(ts)), "cpu_seconds": float(np.median(cpu)), "shape": list(np.shape(u))}))
+"""
+
+
+def ensure_venv():
+    py = VENV / "bin" / "python"
+    if not py.exists():
+        subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
+    ok = subprocess.run([str(py), "-c", "import openpiv, openpiv_rust"], capture_output=True)
+    if ok.returncode:
+        subprocess.run([str(py), "-m", "pip", "install", "-q", OPENPIV_SPEC], check=True)
+    ver = subprocess.run([str(py), "-c", "import importlib.metadata as m; print(m.version('openpiv'))"],
+                         capture_output=True, text=True, check=True).stdout.strip()
+    return py, ver
+
+
+def run_openpiv(py, folder, backend, repeats):
+    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
+               RAYON_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
+    p = subprocess.run([str(py), "-c", _DRIVER, str(folder), backend, str(repeats)], env=env, capture_output=True,
+                       text=True, preexec_fn=lambda: os.sched_setaffinity(0, {0}))
+    if p.returncode:
+        raise RuntimeError(f"OpenPIV ({backend}) failed:\n{p.stderr[-3000:]}")
+    info = json.loads(p.stdout.strip().splitlines()[-1])
+    out = np.load(Path(folder) / f"out_{backend}.npz")
+    # OpenPIV returns y up (rows reversed in y only) and v = -drow; u, v rows are the image rows top-down
+    return info, np.asarray(out["u"], float), -np.asarray(out["v"], float), np.asarray(out["flags"])
+
+
+def fft_floor(a, b, cols, rows, settings, mask, repeats):
+    """Time of only the batched FFT correlations granflow performs for these windows (same counts, sizes)."""
+    from piv.correlate import _coarse_lattice, _final_lattice, correlate_windows
+
+    final = _final_lattice(cols, rows, a.shape)
+    stacks = []
+    for k, w in enumerate(settings.windows):
+        lat = final if k == len(settings.windows) - 1 else _coarse_lattice(final, w, settings.step(k), a.shape)
+        n = lat.ny * lat.nx
+        rng = np.random.default_rng(k)
+        wa = rng.standard_normal((n, w, w)).astype(np.float32)
+        stacks += [(wa, wa.copy())] * settings.iterations[k]
+    for wa, wb in stacks:
+        correlate_windows(wa, wb)
+    ts = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        for wa, wb in stacks:
+            correlate_windows(wa, wb)
+        ts.append(time.perf_counter() - t)
+    return float(np.median(ts)), sum(s[0].shape[0] for s in stacks)
+
+
+_COLD = r"""
+import time, numpy as np, sys
+sys.path.insert(0, sys.argv[1]); sys.path.insert(0, sys.argv[1] + "/benchmarks")
+t0 = time.perf_counter()
+from piv.correlate import correlate_pair
+from piv.settings import PIVSettings
+from piv_accuracy import make_flow, make_pair, nodes
+a, b, m = make_pair("particles", make_flow("uniform", (256, 256)), (256, 256), seed=1)
+cols, rows = nodes((256, 256))
+t1 = time.perf_counter()
+correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=m)
+t2 = time.perf_counter()
+correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=m)
+t3 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2)
+"""
+
+
+def jit_times():
+    """(first call s, second call s) on a 256^2 pair with an empty numba cache, then with a warm cache."""
+    out = {}
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache, NUMBA_NUM_THREADS="1")
+        for label in ("cold_cache", "warm_cache"):
+            p = subprocess.run([sys.executable, "-c", _COLD, str(HERE.parent)], env=env, capture_output=True,
+                               text=True, check=True, preexec_fn=lambda: os.sched_setaffinity(0, {0}))
+            _, first, second = (float(v) for v in p.stdout.split())
+            out[label] = {"first_call_s": first, "second_call_s": second}
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--size", type=int, default=1024)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--cases", default=",".join(CASES))
+    ap.add_argument("--kinds", default=",".join(KINDS))
+    args = ap.parse_args(argv)
+    pin_one_core()
+    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
+    from piv.correlate import correlate_pair
+    from piv.settings import PIVSettings
+
+    py, version = ensure_venv()
+    shape = (args.size, args.size)
+    cols, rows = nodes(shape)
+    configs = {"granflow default": PIVSettings(),
+               "granflow fast (bspline / linear predictor)": PIVSettings(interpolation="bspline",
+                                                                         predictor_interpolation="linear")}
+    out = {"openpiv_version": version, "shape": shape, "load_before": os.getloadavg(), "jit": jit_times(),
+           "rows": []}
+    for kind in args.kinds.split(","):
+        for case in args.cases.split(","):
+            flow = make_flow(case, shape)
+            a, b, mask = make_pair(kind, flow, shape, seed=200)
+            clear = clear_of_mask(flow, cols, rows)
+            with tempfile.TemporaryDirectory() as folder:
+                np.save(Path(folder) / "a.npy", a)
+                np.save(Path(folder) / "b.npy", b)
+                if mask is not None:
+                    np.save(Path(folder) / "mask.npy", mask)
+                peers = {}
+                for backend in ("pure", "rust"):
+                    info, dc, dr, flags = run_openpiv(py, folder, backend, args.repeats)
+                    if dc.shape != cols.shape:
+                        raise RuntimeError(f"OpenPIV grid {dc.shape} differs from granflow's {cols.shape}")
+                    peers[backend] = (info, dc, dr, flags)
+            gran = {}
+            for name, s in configs.items():
+                correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
+                ts, cpu = [], []
+                for _ in range(args.repeats):
+                    t, c = time.perf_counter(), time.process_time()
+                    res = correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
+                    ts.append(time.perf_counter() - t)
+                    cpu.append(time.process_time() - c)
+                gran[name] = (res, float(np.median(ts)), float(np.median(cpu)))
+            floor, nwin = fft_floor(a, b, cols, rows, configs["granflow default"], mask, args.repeats)
+            # common node set: measured by granflow (not masked) and finite in OpenPIV
+            common = np.ones(cols.shape, bool)
+            for res, _, _ in gran.values():
+                common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+            for _, dc, dr, _ in peers.values():
+                common &= np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
+            row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_windows": nwin, "tools": {}}
+            for backend, (info, dc, dr, flags) in peers.items():
+                row["tools"][f"openpiv windef {backend}"] = {
+                    "seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"],
+                    "all": error_stats(dc, dr, flow, cols, rows, common),
+                    "clear": error_stats(dc, dr, flow, cols, rows, common, clear),
+                    "n_invalid_flagged": int(np.sum(flags != 0))}
+            for name, (res, t, c) in gran.items():
+                row["tools"][name] = {
+                    "seconds": t, "cpu_seconds": c, "n_correlated": res.n_correlated,
+                    "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
+                    "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
+                    "n_invalid_flagged": int(np.sum(res.flag != FLAG_OK) - np.sum(res.flag == FLAG_MASKED))}
+            out["rows"].append(row)
+            for name, r in row["tools"].items():
+                print(f"{kind:9s} {case:8s} {name:44s} rms {r['all']['rms_px']:.4f} clear {r['clear']['rms_px']:.4f} "
+                      f"out {r['all']['outliers_pct']:.2f}%  {r['seconds'] * 1e3:.0f} ms (cpu {r['cpu_seconds'] * 1e3:.0f})",
+                      flush=True)
+            print(f"{'':19s}FFT-only floor {floor * 1e3:.0f} ms ({nwin} windows)", flush=True)
+    out["load_after"] = os.getloadavg()
+    RESULTS.mkdir(parents=True, exist_ok=True)
+    (RESULTS / "piv_vs_openpiv.json").write_text(json.dumps(out, indent=1))
+    write_table(out, args)
+    return out
+
+
+def write_table(out, args):
+    jit = out["jit"]
+    lines = [
+        f"# granflow vs OpenPIV {out['openpiv_version']} windef",
+        "",
+        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats}`: {out['shape'][0]}x{out['shape'][1]} px, "
+        "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread.",
+        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
+        f"{tuple(round(x, 2) for x in out['load_after'])} (2 cores shared with other jobs: wall times are "
+        "inflated; CPU time is given beside them).",
+        f"Numba JIT (256^2 pair, fresh process): empty cache first call {jit['cold_cache']['first_call_s']:.1f} s "
+        f"(second {jit['cold_cache']['second_call_s'] * 1e3:.0f} ms); warm cache first call "
+        f"{jit['warm_cache']['first_call_s']:.2f} s. Not included in the times below.",
+        "Errors over the nodes every tool measured (granflow ok/replaced, OpenPIV finite); 'clear' drops the windows "
+        "touching the cylinder. Ratios: granflow / OpenPIV.",
+        "",
+        "| images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | wall ms | CPU ms | "
+        "RMS ratio vs pure | time ratio vs pure | time ratio vs Rust |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for row in out["rows"]:
+        pure = row["tools"]["openpiv windef pure"]
+        rust = row["tools"]["openpiv windef rust"]
+        for name, r in row["tools"].items():
+            A = r["all"]
+            ratio = A["rms_px"] / pure["all"]["rms_px"]
+            tp = r["seconds"] / pure["seconds"]
+            tr = r["seconds"] / rust["seconds"]
+            lines.append(f"| {row['kind']} | {row['case']} | {name} | {A['rms_px']:.4f} | {r['clear']['rms_px']:.4f} | "
+                         f"{A['bias_col_px']:+.4f}, {A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | "
+                         f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {tp:.2f} | {tr:.2f} |")
+        lines.append(f"| {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
+                     f"granflow default) | | | | | {row['fft_floor_s'] * 1e3:.0f} | | | | |")
+    (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
+
+
+if __name__ == "__main__":
+    main()

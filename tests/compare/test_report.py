@@ -1,0 +1,117 @@
+"""The report directory: files, fits.nc and summary.json layout, determinism, headless browser, CLI."""
+
+import json
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+import xarray as xr
+
+import analytic_fields as af
+from compare.cli import main
+from compare.field import write_flowfield
+from compare.metrics import SUMMARY_KEYS
+
+R = af.R_DEFAULT
+SF = af.StreamField(R, xi_a=0.5, xi_b=1.85, beta=0.3)
+SMALL = {"dx": 0.005, "nt": 12, "noise": 0.03}
+
+
+def _partly_empty(ds, *, beyond=2.45):
+    """The field lost (flagged outside) farther than ``beyond`` R from the intruder: the outer fits fail."""
+    X, Z = np.meshgrid(ds.x.values, ds.z.values)
+    lost = np.hypot(X[None] - ds.intruder_x.values[:, None, None],
+                    Z[None] - ds.intruder_z.values[:, None, None]) > beyond * R
+    out = ds.copy(deep=True)
+    out["flag"] = out.flag.where(~lost, 3).astype(np.int8)
+    out["valid"] = out.flag == 0
+    out["u_x"] = out.u_x.where(~lost)
+    out["u_z"] = out.u_z.where(~lost)
+    return out
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    d = tmp_path_factory.mktemp("report")
+    exp = _partly_empty(af.make_field(SF, seed=1, **SMALL))
+    sim = af.make_field(SF, seed=2, source="dem", **SMALL)
+    sim.attrs["penetration_depth_m"] = 0.42
+    write_flowfield(exp, d / "exp.nc")
+    write_flowfield(sim, d / "sim_linear.nc")
+    rc = main(["compare", str(d / "exp.nc"), str(d / "sim_linear.nc"), "-o", str(d / "out"), "--pdf", "-q"])
+    assert rc == 0
+    return d
+
+
+def test_report_files_and_interfaces(report):
+    out = report / "out"
+    for name in ("report.html", "fits.nc", "summary.json", "comparison.json", "report.pdf"):
+        assert (out / name).stat().st_size > 0, name
+    pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
+    assert len(pngs) == 2 * 8 + 1 and "overlay_parameters.png" in pngs
+    summary = json.loads((out / "summary.json").read_text())
+    assert list(summary) == ["exp", "sim_linear"]  # labels default to the file stems
+    for lab, s in summary.items():
+        assert set(SUMMARY_KEYS) <= set(s)
+        assert all(v is None or isinstance(v, (int, float, list)) for v in s.values())
+    assert summary["sim_linear"]["penetration_depth_m"] == 0.42 and summary["exp"]["penetration_depth_m"] is None
+    lo, hi = summary["exp"]["xi_ar_over_R_ci"]
+    assert lo < summary["exp"]["xi_ar_over_R"] < hi
+    fits = xr.open_dataset(out / "fits.nc")
+    assert fits["a_r"].dims == ("source", "r") and fits["r"].attrs["units"] == "m"
+    assert list(fits["source"].values) == ["exp", "sim_linear"]
+    assert fits.attrs["intruder_radius"] == pytest.approx(R)
+    for v in ("a_r", "b_r", "a_theta", "b_theta", "a_r_err", "b_r_err", "a_theta_err", "b_theta_err"):
+        assert v in fits and "units" in fits[v].attrs
+    np.testing.assert_allclose(fits["r"].values / R, fits["r_over_R"].values)
+    page = (out / "report.html").read_text()
+    imgs = re.findall(r"<img [^>]*src='([^']*)'", page)
+    assert len(imgs) == len(pngs) and all(s.startswith("data:image/png;base64,") for s in imgs)
+    assert "http://" not in page and "https://" not in page  # readable offline
+    assert "What could not be computed" in page and "penetration depth" in page
+    assert re.search(r"too little valid data at r/R = [0-9., ]*2\.9", page)  # the partly empty field says what it lacks
+    assert np.isnan(fits["a_r"].sel(source="exp").values[-1])
+    assert np.isfinite(fits["a_r"].sel(source="sim_linear").values[-1])
+    fits.close()
+
+
+def test_pdf_is_deterministic(report):
+    again = report / "again"
+    assert main(["compare", str(report / "exp.nc"), str(report / "sim_linear.nc"), "-o", str(again), "--pdf",
+                 "-q"]) == 0
+    first = (report / "out" / "report.pdf").read_bytes()
+    assert first == (again / "report.pdf").read_bytes()
+    assert b"CreationDate" not in first
+
+
+def test_cli_errors(report, tmp_path):
+    other = af.make_field(SF, seed=3, dx=0.006, nt=6)
+    write_flowfield(other, tmp_path / "coarse.nc")
+    assert main(["compare", str(report / "exp.nc"), str(tmp_path / "coarse.nc"), "-o", str(tmp_path / "x"), "-q"]) == 2
+    assert not (tmp_path / "x" / "report.html").exists()
+    assert main(["compare", str(report / "exp.nc"), "-o", str(tmp_path / "y"), "--label", "a", "--label", "b",
+                 "-q"]) == 2
+    bare = af.make_field(SF, nt=4).drop_vars(["intruder_x", "intruder_z", "intruder_v"])
+    write_flowfield(bare, tmp_path / "bare.nc")
+    assert main(["compare", str(tmp_path / "bare.nc"), "-o", str(tmp_path / "z"), "-q"]) == 2
+
+
+def _chromium():
+    for name in ("chromium", "chromium-browser", "google-chrome", "google-chrome-stable"):
+        if shutil.which(name):
+            return shutil.which(name)
+    return None
+
+
+@pytest.mark.skipif(_chromium() is None, reason="headless Chromium is not installed")
+def test_report_renders_in_headless_chromium(report):
+    page = report / "out" / "report.html"
+    res = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--allow-file-access-from-files",
+                          "--virtual-time-budget=5000", "--dump-dom", page.as_uri()],
+                         capture_output=True, text=True, timeout=120)
+    m = re.search(r'id="selfcheck" data-loaded="(\d+)" data-total="(\d+)"', res.stdout)
+    assert m, res.stdout[-2000:] + res.stderr[-2000:]
+    loaded, total = int(m.group(1)), int(m.group(2))
+    assert total == 17 and loaded == total  # every figure decoded with naturalWidth > 0
