@@ -122,12 +122,13 @@ def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
     from piv.correlate import correlate_pair
 
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)  # warm
-    ts = []
+    ts, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)
         ts.append(time.perf_counter() - t)
-    return res, float(np.median(ts))
+        cpu.append(time.process_time() - c)
+    return res, float(np.median(ts)), float(np.median(cpu))
 
 
 def main(argv=None):
@@ -150,9 +151,9 @@ def main(argv=None):
             for seed in range(args.seeds):
                 a, b, mask = make_pair(kind, flow, shape, seed=100 + seed)
                 for name, s in configs.items():
-                    res, t = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
+                    res, t, tc = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
                     use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
-                    row = {"kind": kind, "case": case, "seed": seed, "config": name, "seconds": t,
+                    row = {"kind": kind, "case": case, "seed": seed, "config": name, "seconds": t, "cpu_seconds": tc,
                            "n_correlated": res.n_correlated,
                            "n_ok": int((res.flag == FLAG_OK).sum()), "n_replaced": int((res.flag == FLAG_REPLACED).sum()),
                            "n_masked": int((res.flag == FLAG_MASKED).sum()), "n_nodes": int(res.flag.size),
@@ -177,14 +178,15 @@ def main(argv=None):
         "R + 4 px + 11.3 px from its axis).",
         "",
         "| images | case | settings | RMS px | bias col px | bias row px | outliers % | RMS clear px | outliers clear % "
-        "| replaced | masked | ms/pair |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| replaced | masked | windows correlated | ms/pair (CPU ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in out["rows"]:
         A, C = r["all"], r["clear"]
         lines.append(f"| {r['kind']} | {r['case']} | {r['config']} | {A['rms_px']:.4f} | {A['bias_col_px']:+.4f} | "
                      f"{A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | {C['rms_px']:.4f} | {C['outliers_pct']:.2f} | "
-                     f"{r['n_replaced']} | {r['n_masked']} | {r['seconds'] * 1e3:.0f} |")
+                     f"{r['n_replaced']} | {r['n_masked']} | {r['n_correlated']} | {r['seconds'] * 1e3:.0f} "
+                     f"({r['cpu_seconds'] * 1e3:.0f}) |")
     (RESULTS / "piv_accuracy.md").write_text("\n".join(lines) + "\n")
     return out
 

@@ -100,13 +100,14 @@ def fft_floor(a, b, cols, rows, settings, mask, repeats):
         stacks += [(wa, wa.copy())] * settings.iterations[k]
     for wa, wb in stacks:
         correlate_windows(wa, wb)
-    ts = []
+    ts, cpu = [], []
     for _ in range(repeats):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         for wa, wb in stacks:
             correlate_windows(wa, wb)
         ts.append(time.perf_counter() - t)
-    return float(np.median(ts)), sum(s[0].shape[0] for s in stacks)
+        cpu.append(time.process_time() - c)
+    return float(np.median(ts)), float(np.median(cpu)), sum(s[0].shape[0] for s in stacks)
 
 
 _COLD = r"""
@@ -146,7 +147,12 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--kinds", default=",".join(KINDS))
+    ap.add_argument("--table-only", action="store_true", help="rewrite the markdown table from the JSON")
     args = ap.parse_args(argv)
+    if args.table_only:
+        out = json.loads((RESULTS / "piv_vs_openpiv.json").read_text())
+        write_table(out, args)
+        return out
     pin_one_core()
     from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
     from piv.correlate import correlate_pair
@@ -186,14 +192,15 @@ def main(argv=None):
                     ts.append(time.perf_counter() - t)
                     cpu.append(time.process_time() - c)
                 gran[name] = (res, float(np.median(ts)), float(np.median(cpu)))
-            floor, nwin = fft_floor(a, b, cols, rows, configs["granflow default"], mask, args.repeats)
+            floor, floor_cpu, nwin = fft_floor(a, b, cols, rows, configs["granflow default"], mask, args.repeats)
             # common node set: measured by granflow (not masked) and finite in OpenPIV
             common = np.ones(cols.shape, bool)
             for res, _, _ in gran.values():
                 common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
             for _, dc, dr, _ in peers.values():
                 common &= np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
-            row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_windows": nwin, "tools": {}}
+            row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
+                   "fft_floor_windows": nwin, "tools": {}}
             for backend, (info, dc, dr, flags) in peers.items():
                 row["tools"][f"openpiv windef {backend}"] = {
                     "seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"],
@@ -211,7 +218,7 @@ def main(argv=None):
                 print(f"{kind:9s} {case:8s} {name:44s} rms {r['all']['rms_px']:.4f} clear {r['clear']['rms_px']:.4f} "
                       f"out {r['all']['outliers_pct']:.2f}%  {r['seconds'] * 1e3:.0f} ms (cpu {r['cpu_seconds'] * 1e3:.0f})",
                       flush=True)
-            print(f"{'':19s}FFT-only floor {floor * 1e3:.0f} ms ({nwin} windows)", flush=True)
+            print(f"{'':19s}FFT-only floor {floor * 1e3:.0f} ms (cpu {floor_cpu * 1e3:.0f}, {nwin} windows)", flush=True)
     out["load_after"] = os.getloadavg()
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "piv_vs_openpiv.json").write_text(json.dumps(out, indent=1))
@@ -236,8 +243,8 @@ def write_table(out, args):
         "touching the cylinder. Ratios: granflow / OpenPIV.",
         "",
         "| images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | wall ms | CPU ms | "
-        "RMS ratio vs pure | time ratio vs pure | time ratio vs Rust |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "RMS ratio vs OpenPIV | wall ratio vs pure | wall ratio vs Rust | CPU ratio vs pure | CPU ratio vs Rust |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in out["rows"]:
         pure = row["tools"]["openpiv windef pure"]
@@ -247,11 +254,15 @@ def write_table(out, args):
             ratio = A["rms_px"] / pure["all"]["rms_px"]
             tp = r["seconds"] / pure["seconds"]
             tr = r["seconds"] / rust["seconds"]
+            cp = r["cpu_seconds"] / pure["cpu_seconds"]
+            cr = r["cpu_seconds"] / rust["cpu_seconds"]
             lines.append(f"| {row['kind']} | {row['case']} | {name} | {A['rms_px']:.4f} | {r['clear']['rms_px']:.4f} | "
                          f"{A['bias_col_px']:+.4f}, {A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | "
-                         f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {tp:.2f} | {tr:.2f} |")
+                         f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {tp:.2f} | {tr:.2f} | "
+                         f"{cp:.2f} | {cr:.2f} |")
         lines.append(f"| {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
-                     f"granflow default) | | | | | {row['fft_floor_s'] * 1e3:.0f} | | | | |")
+                     f"granflow default) | | | | | {row['fft_floor_s'] * 1e3:.0f} | "
+                     f"{row.get('fft_floor_cpu_s', float('nan')) * 1e3:.0f} | | | | | |")
     (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
 
 

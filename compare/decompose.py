@@ -248,7 +248,10 @@ def decay_length(r_over_R, y, y_err=None, *, min_points: int = 4):
     f = np.exp(_Z95 * err[1] / xi)
     out = {"xi": xi, "xi_ci": (xi / f, xi * f), "xi_err": float(err[1]), "C": C, "C_err": float(err[0]),
            "n": int(n)}
-    if abs(C) <= 2.0 * err[0] or abs(C) < 1e-6 or xi >= 99.0:
+    # no decay measured: an amplitude consistent with zero, or a length at a bound or shorter than
+    # the spacing of the radii (then it only describes the first point)
+    step = float(np.min(np.diff(np.unique(x)))) if x.size > 1 else 0.0
+    if abs(C) <= 2.0 * err[0] or abs(C) < 1e-6 or xi >= 99.0 or xi < max(0.02, 0.5 * step):
         out["xi"], out["xi_ci"] = np.nan, (np.nan, np.nan)
     return out
 

@@ -43,10 +43,17 @@ def kernel_normalisation(width: float, cutoff: float) -> float:
 
 @njit(cache=True)
 def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, pz, count):
-    """Add every particle's mass and momentum to the nodes within its cutoff (in place)."""
+    """Add every particle's mass and momentum to the nodes within its cutoff (in place).
+
+    The Gaussian is separable: per particle, one row and one column of 1D weights, then a
+    product per node (no exp in the inner loop); the circular cutoff is kept exactly.
+    """
     rc = cutoff * width
     rc2 = rc * rc
     inv2w2 = 0.5 / (width * width)
+    nmax = int(2.0 * rc / dx) + 3
+    wxs = np.empty(nmax)
+    dx2s = np.empty(nmax)
     for k in range(x.size):
         xk = x[k]
         zk = z[k]
@@ -56,6 +63,12 @@ def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, 
         j1 = min(nx - 1, int(np.floor((xk + rc - x0) / dx)))
         i0 = max(0, int(np.ceil((zk - rc - z0) / dx)))
         i1 = min(nz - 1, int(np.floor((zk + rc - z0) / dx)))
+        if j1 < j0 or i1 < i0:
+            continue
+        for j in range(j0, j1 + 1):
+            ddx = x0 + j * dx - xk
+            dx2s[j - j0] = ddx * ddx
+            wxs[j - j0] = np.exp(-ddx * ddx * inv2w2)
         mk = m[k]
         mvx = mk * vx[k]
         mvz = mk * vz[k]
@@ -64,12 +77,11 @@ def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, 
             dz2 = dz * dz
             if dz2 > rc2:
                 continue
+            wz = norm * np.exp(-dz2 * inv2w2)
             for j in range(j0, j1 + 1):
-                ddx = x0 + j * dx - xk
-                d2 = ddx * ddx + dz2
-                if d2 > rc2:
+                if dx2s[j - j0] + dz2 > rc2:
                     continue
-                w = norm * np.exp(-d2 * inv2w2)
+                w = wz * wxs[j - j0]
                 rho[i, j] += mk * w
                 px[i, j] += mvx * w
                 pz[i, j] += mvz * w
@@ -160,13 +172,30 @@ def _frame_indices(frames, nt: int) -> np.ndarray:
     return idx
 
 
-def _intruder_mask(grid: Grid, xc: float, zc: float, radius: float, shape: str) -> np.ndarray:
-    """Nodes covered by the intruder: the disk, plus for an ogive the tail above the centre."""
-    X, Z = np.meshgrid(grid.x, grid.z)
+def _mask_intruder(flag, grid: Grid, xc: float, zc: float, radius: float, shape: str,
+                   tail_length: float | None = None) -> None:
+    """Flag the nodes covered by the intruder masked (in place): the disk, and an ogive's tail.
+
+    Only the bounding box of the intruder is touched.  The ogive's rectangular tail (the nose's
+    width, trailing upward from the centre) has length ``tail_length`` (m); unknown (None) masks
+    it up to the grid's top.
+    """
+    ogive = shape == "ogive"
+    top = zc - radius
+    if ogive:
+        top = grid.z0 if tail_length is None or not np.isfinite(tail_length) else min(top, zc - tail_length)
+    j0 = max(0, int(np.floor((xc - radius - grid.x0) / grid.dx)))
+    j1 = min(grid.nx, int(np.ceil((xc + radius - grid.x0) / grid.dx)) + 1)
+    i1 = min(grid.nz, int(np.ceil((zc + radius - grid.z0) / grid.dx)) + 1)
+    i0 = max(0, int(np.floor((top - grid.z0) / grid.dx)))
+    if j1 <= j0 or i1 <= i0:
+        return
+    X = grid.x[None, j0:j1]
+    Z = grid.z[i0:i1, None]
     inside = (X - xc) ** 2 + (Z - zc) ** 2 < radius**2
-    if shape == "ogive":  # rectangular tail of the nose's width, trailing upward (tail length unknown)
-        inside |= (np.abs(X - xc) < radius) & (Z <= zc)
-    return inside
+    if ogive:
+        inside = inside | ((np.abs(X - xc) < radius) & (Z <= zc) & (Z >= top))
+    flag[i0:i1, j0:j1][inside] = FLAG_MASKED
 
 
 def coarse_grain(
@@ -247,6 +276,7 @@ def coarse_grain(
     mass = np.asarray(traj["mass"].values, float)[grains]
     radius = float(traj.attrs["intruder_radius"])
     shape = str(traj.attrs.get("intruder_shape", "disk"))
+    tail = float(traj.attrs["intruder_tail_length"]) if "intruder_tail_length" in traj.attrs else None
     t_all = np.asarray(traj["time"].values, float)
     ix_all = np.asarray(traj["intruder_x"].values, float)
     iz_all = np.asarray(traj["intruder_z"].values, float)
@@ -264,24 +294,25 @@ def coarse_grain(
 
         it = tqdm(idx, desc="coarse-grain", unit="frame")
     for n, k in enumerate(it):
-        fr = traj.isel(time=int(k))
+        k = int(k)
         rho, px, pz, count = deposit_frame(
-            np.asarray(fr["x"].values)[grains], np.asarray(fr["z"].values)[grains],
-            np.asarray(fr["v_x"].values)[grains], np.asarray(fr["v_z"].values)[grains],
+            np.asarray(traj["x"][k].values)[grains], np.asarray(traj["z"][k].values)[grains],
+            np.asarray(traj["v_x"][k].values)[grains], np.asarray(traj["v_z"][k].values)[grains],
             mass, grid, width=width, cutoff=cutoff)
         have = count > 0
-        if normalise == "rho_bar":
-            denom = np.full(grid.shape, rho_bar)
-        else:
+        if normalise == "local":
             have &= rho >= 0.01 * rho_bar
-            denom = np.where(have, rho, np.nan)
-        f = np.where(have, FLAG_OK, FLAG_OUTSIDE).astype(np.int8)
+        f = flag[n]
+        f[have] = FLAG_OK
         if np.isfinite(ix_all[k]) and np.isfinite(iz_all[k]):
-            f[_intruder_mask(grid, ix_all[k], iz_all[k], radius, shape)] = FLAG_MASKED
+            _mask_intruder(f, grid, ix_all[k], iz_all[k], radius, shape, tail)
         ok = f == FLAG_OK
-        u_x[n][ok] = (px / denom)[ok]
-        u_z[n][ok] = (pz / denom)[ok]
-        flag[n] = f
+        if normalise == "rho_bar":
+            u_x[n][ok] = px[ok] / rho_bar
+            u_z[n][ok] = pz[ok] / rho_bar
+        else:
+            u_x[n][ok] = px[ok] / rho[ok]
+            u_z[n][ok] = pz[ok] / rho[ok]
         if local_density:
             rho_out[n][have] = rho[have]
 

@@ -36,6 +36,9 @@ OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4
 I_R, I_MINV, I_IINV, I_TAIL, I_RB, I_ACTIVE = range(6)
 
 
+PARALLEL_MIN = 4000  # particles: below this the serial stepper is faster (unless threads is given)
+
+
 class BlowUpError(RuntimeError):
     """The integration went unstable; the message names the time, the particle and the cause."""
 
@@ -62,7 +65,7 @@ def _cell_sort(pos, cell, ncx, ncz, x0, z0):
     return perm, start
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True)
 def _half_list(pos, rad, minv, start, ncx, ncz, cell, x0, z0, skin):
     """Half Verlet list (j > i) of pairs closer than r_i + r_j + skin; wall–wall pairs skipped."""
     n = pos.shape[0]
@@ -152,17 +155,19 @@ def _intruder_list(pos, rad, minv, q, rbound, skin, perm, old_nbr, old_s, nold_s
 _STEPPERS = {}
 
 
-def make_stepper(*, hertz: bool, friction: bool, ogive: bool):
+def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True):
     """Compose the contact laws into one compiled stepper (cached per combination).
 
     ``hertz`` multiplies the linear law by the Hertz factor, ``friction`` adds the tangential
     spring, its history and the rotations, ``ogive`` gives the intruder its rectangular tail.
     The flags are compile-time constants: code for what the scene does not use is not compiled.
+    ``parallel=False`` compiles a serial stepper: small systems (tests, a few hundred grains) lose
+    more to waking threads every step than they gain, above all on a busy machine.
     """
-    key = (bool(hertz), bool(friction), bool(ogive))
+    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel))
     if key in _STEPPERS:
         return _STEPPERS[key]
-    HERTZ, FRICTION, OGIVE = key
+    HERTZ, FRICTION, OGIVE, PARALLEL = key
 
     @njit(cache=True, inline="always")
     def intruder_geometry(px, pz, q, ip):
@@ -198,13 +203,15 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool):
         nx, nz = ex / r, ez / r
         return nx, nz, r - R, R * nx, R * nz
 
-    @njit(cache=True, parallel=True, error_model="numpy")
+    @njit(cache=True, parallel=PARALLEL, error_model="numpy")
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
                 start, nbr, hist, bounds, buf,
                 q, u, ip, ifrc, q0, inbr, ihist,
                 prm, gn_tab, mu_tab, t0, nsteps, mode, record):
         n = pos.shape[0]
         nch = bounds.size - 1
+        if PARALLEL:  # (keeps PARALLEL in the closure, so the two variants cache apart)
+            nch = bounds.size - 1
         dt = prm[P_DT]
         k = prm[P_K]
         kt = prm[P_KT] * k
@@ -530,8 +537,10 @@ class Engine:
         if intruder is not None:
             self.set_intruder(**intruder)
         self.threads = int(threads or numba.get_num_threads())
+        if threads is None and n < PARALLEL_MIN:
+            self.threads = 1
         self.box = box
-        self._advance = make_stepper(hertz=self.hertz, friction=self.friction, ogive=self.intruder_shape == "ogive")
+        self._advance = self._stepper()
         self.start = np.zeros(n + 1, np.int64)
         self.nbr = np.zeros(0, np.int64)
         self.hist = np.zeros(0)
@@ -555,9 +564,10 @@ class Engine:
             raise ValueError("intruder radius (m) and mass (kg) must be positive.")
         if shape == "ogive" and not tail_length > 0:
             raise ValueError("an ogive intruder needs tail_length > 0 (m).")
-        if getattr(self, "_advance", None) is not None and shape != self.intruder_shape:
-            self._advance = make_stepper(hertz=self.hertz, friction=self.friction, ogive=shape == "ogive")
+        changed = shape != self.intruder_shape
         self.intruder_shape = shape
+        if getattr(self, "_advance", None) is not None and changed:
+            self._advance = self._stepper()
         inertia = inertia if inertia is not None else 0.5 * mass * radius ** 2
         self.q[:] = (x, z, angle)
         self.u[:] = (v_x, v_z, omega if self.friction else 0.0)
@@ -573,6 +583,10 @@ class Engine:
         if getattr(self, "nbr", None) is not None and hasattr(self, "start"):
             self._rebuild_intruder()
             self._need_forces = True
+
+    def _stepper(self):
+        return make_stepper(hertz=self.hertz, friction=self.friction, ogive=self.intruder_shape == "ogive",
+                            parallel=self.threads > 1)
 
     @property
     def has_intruder(self) -> bool:

@@ -21,16 +21,30 @@ __all__ = ["match_scene", "scene_toml"]
 
 
 def _impact_speed(exp: xr.Dataset) -> tuple[float, str]:
-    """Downward speed at impact (m/s) and where it came from."""
-    if "frame_intruder_v" in exp:
-        v = exp["frame_intruder_v"].values
+    """Downward speed at impact (m/s) and where it came from.
+
+    Before contact the intruder is in free fall, so its tracked centre obeys
+    z = z0 + v t + g t^2 / 2 exactly: a least-squares fit of the pre-contact frames gives the
+    impact speed without the end effects of the smoothed per-frame speed, which also smears
+    the sharp deceleration at first contact.
+    """
+    g = 9.81
+    R = float(exp.attrs["intruder_radius"])
+    if "frame_intruder_z" in exp:
+        t = exp["frame_time"].values
         z = exp["frame_intruder_z"].values
-        R = float(exp.attrs["intruder_radius"])
-        ok = np.isfinite(v) & np.isfinite(z)
-        if ok.any():
-            touching = ok & (z + R >= 0)
-            k = int(np.argmax(touching)) if touching.any() else int(np.flatnonzero(ok)[0])
-            return float(v[k]), f"tracked speed at impact (frame time {float(exp['frame_time'][k]):.6g} s)"
+        ok = np.isfinite(z)
+        before = ok & (z + R < 0)
+        if before.sum() >= 3:
+            tb, zb = t[before], z[before] - 0.5 * g * t[before] ** 2
+            slope, _ = np.polyfit(tb - tb[-1], zb, 1)
+            return float(slope + g * tb[-1]), (f"free-fall fit of the {int(before.sum())} tracked frames before "
+                                               f"contact (last at {tb[-1]:.6g} s)")
+        v = exp["frame_intruder_v"].values
+        touching = ok & np.isfinite(v) & (z + R >= 0)
+        if touching.any():
+            k = int(np.argmax(touching))
+            return float(v[k]), f"tracked speed at first contact (frame time {float(t[k]):.6g} s)"
     v = exp["intruder_v"].values
     if np.isfinite(v).any():
         return float(np.nanmax(v)), "largest tracked speed over the field's pairs"

@@ -109,7 +109,7 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
     lo, hi = np.percentile(img, [1, 99.5])
 
     # 1. vector field
-    fig = Figure(figsize=(8, 8))
+    fig = Figure(figsize=(8, 8), layout="constrained")
     ax = fig.add_subplot(1, 1, 1)
     ax.imshow(img, cmap="gray", vmin=lo, vmax=hi, interpolation="nearest")
     if mask is not None:
@@ -146,7 +146,7 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
             picks.append(tuple(ok_idx[q]))
     picks = picks[:max(n_planes, 1)]
     if picks:
-        fig = Figure(figsize=(3.2 * len(picks), 3.4))
+        fig = Figure(figsize=(3.2 * len(picks), 3.6), layout="constrained")
         for p, (i, j) in enumerate(picks):
             ax = fig.add_subplot(1, len(picks), p + 1)
             plane, (oc, orow) = correlation_plane(a, b, col=cols[i, j], row=rows[i, j], window=w,
@@ -162,7 +162,7 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
         files.append(_save(fig, outdir / "planes.png"))
 
     # 3. displacement distribution and peak locking
-    fig = Figure(figsize=(9, 3.6))
+    fig = Figure(figsize=(10, 3.8), layout="constrained")
     measured = flag <= FLAG_REPLACED
     for p, (name, d) in enumerate((("dcol", dcol), ("drow", drow))):
         ax = fig.add_subplot(1, 3, p + 1)
@@ -176,7 +176,7 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
     vals = vals[np.isfinite(vals)]
     if vals.size:
         ax.hist(vals - np.floor(vals), bins=20, range=(0, 1), color="gray")
-    ax.set_xlabel("fractional part (px): flat = no peak locking")
+    ax.set_xlabel("fractional part (px); a pile-up at 0 and 1 = peak locking")
     fig.suptitle(f"{title}: displacements", fontsize=9)
     files.append(_save(fig, outdir / "peaks.png"))
     return files

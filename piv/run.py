@@ -13,6 +13,8 @@ Pixels and frames stay in here: the file holds metres, seconds and m/s only.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import logging
 import os
 import time as _time
@@ -201,12 +203,8 @@ def _mask_digest(mask) -> str | None:
         return None
     if isinstance(mask, (str, os.PathLike)):
         p = Path(mask)
-        import hashlib
-
         return f"{p.name}:{hashlib.sha256(p.read_bytes()).hexdigest()[:16]}" if p.is_file() else str(p)
     arr = np.asarray(mask)
-    import hashlib
-
     return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:16]
 
 
@@ -338,14 +336,14 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
     ds = make_flowfield(
         plan.grid, times, u_x, u_z, flag=flag, source="piv", time_bnds=np.stack([t0, t0 + 1.0 / fps], axis=1),
         input=input_name, fps=fps, m_per_px=mpp, origin_px=np.asarray(cal["origin_px"], float),
-        config_hash=plan.hash, settings_json=__import__("json").dumps(plan.settings.to_dict()),
+        config_hash=plan.hash, settings_json=json.dumps(plan.settings.to_dict()),
         roi=plan.roi or "none", **kw)
     if tr is not None:
         if tr.impact_frame is not None:
             ds.attrs["impact_time"] = tr.impact_frame / fps
         if tr.rest_frame is not None:
             ds.attrs["rest_time"] = tr.rest_frame / fps
-    ds.attrs["attribute_units"] = __import__("json").dumps(RUN_ATTRIBUTE_UNITS)
+    ds.attrs["attribute_units"] = json.dumps(RUN_ATTRIBUTE_UNITS)
     return ds
 
 

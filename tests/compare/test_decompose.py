@@ -50,10 +50,11 @@ def test_polar_projection_convention():
 
 @pytest.mark.parametrize("noisy", [False, True])
 def test_no_motion_and_rigid_co_motion(noisy):
-    q = None
     dec = _dec(af.no_motion, noisy)
     q = dec.r_over_R.values
     _check(dec, {k: np.ones_like(q) for k in ("a_r", "b_r", "a_theta", "b_theta")}, noisy)
+    # nothing decays: no decay length is claimed from noise
+    assert np.isnan(dec.attrs["xi_ar_over_R"]) and np.isnan(dec.attrs["xi_br_over_R"])
     co = _dec(af.co_motion, noisy)
     for k in ("a_r", "a_theta"):
         assert np.max(np.abs(co[k].values)) < TOL[noisy][k]

@@ -153,3 +153,16 @@ def test_cli_coarse_grain(tmp_path):
     assert ff.sizes["time"] == 2 and Grid.from_dataset(ff) == piv_grid
     assert main(["coarse-grain", str(tmp_path / "missing.nc"), "-o", str(tmp_path / "g.nc"), "-q"]) == 2
     assert not (tmp_path / "g.nc").exists()
+
+
+def test_ogive_tail_is_masked_to_its_length():
+    traj = _traj(n=800, nt=1)
+    traj.attrs.update(intruder_shape="ogive", intruder_tail_length=0.03)
+    g = Grid.covering(x_min=-0.1, x_max=0.1, z_min=-0.05, z_max=0.15, dx=D / 2)
+    ff = coarse_grain(traj, g)
+    X, Z = np.meshgrid(g.x, g.z)
+    zc = float(traj.intruder_z.values[0])
+    tail = (np.abs(X) < 0.018) & (Z < zc - 0.002) & (Z > zc - 0.028)
+    above = (np.abs(X) < 0.018) & (Z < zc - 0.032)
+    assert np.all(ff.flag.values[0][tail] == FLAG_MASKED)
+    assert not np.any(ff.flag.values[0][above] == FLAG_MASKED)

@@ -112,7 +112,7 @@ def test_fringes_increase_with_load():
         prof = img[50, 50:94].astype(float)    # centre to just inside the rim (45 px radius)
         minima = np.sum((prof[1:-1] < prof[:-2]) & (prof[1:-1] < prof[2:]) & (prof[1:-1] < 0.5 * style.disk_level))
         n0 = float(fringe_order(load, 4.5e-3))
-        expected = np.floor(4 * n0 * (43 / 45) ** 2 / 1 + n0 * (1 - (43 / 45) ** 2)) - np.floor(n0)
+        expected = np.floor(n0 * (1 + 3 * (43 / 45) ** 2)) - np.floor(n0)    # integers of N(rho) crossed
         counts.append(minima)
         # dark fringes between centre and rim: where N(rho) = N0 (1 + 3 rho^2) passes an integer
         assert abs(minima - expected) <= 1

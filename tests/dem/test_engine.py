@@ -1,0 +1,98 @@
+"""Engine internals with physical consequences: neighbour lists, history across rebuilds, threads, blow-up."""
+
+import math
+
+import numpy as np
+import pytest
+
+from dem.contact import pair_tables
+from dem.engine import BlowUpError, Engine
+
+D, M, G, KN = 0.005, 1.0e-4, 9.81, 1.0e5
+K = KN * M * G / D
+TAU = math.pi * math.sqrt(D / (2 * G * KN))
+
+
+def _pile(n=200, *, seed=0, friction=True, threads=None, skin=None, speed=0.2, implode=0.0):
+    rng = np.random.default_rng(seed)
+    side = int(math.ceil(math.sqrt(n)))
+    idx = np.arange(n)
+    pos = np.column_stack([idx % side, idx // side]) * 1.02 * D + rng.uniform(-0.01, 0.01, (n, 2)) * D
+    rad = rng.choice([0.43 * D, 0.5 * D], size=n)
+    gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.8 if friction else 0.0, wall_e_n=0.1, wall_mu=0.9)
+    vel = rng.normal(scale=speed, size=(n, 2)) - implode * (pos - pos.mean(axis=0))  # implode: 1/s
+    return Engine(pos, vel, rad, M * (2 * rad / D) ** 2, np.zeros(n, int),
+                  k=K, dt=TAU / 50, gamma_n=gn, mu=mu, d_mean=D, friction=friction, gravity=(0.0, 0.0),
+                  threads=threads, skin=skin)
+
+
+def _listed(eng):
+    n = eng.pos.shape[0]
+    return {(min(i, int(j)), max(i, int(j))) for i in range(n) for j in eng.nbr[eng.start[i]:eng.start[i + 1]]}
+
+
+def _pairs_within(eng, extra):
+    n = eng.pos.shape[0]
+    d = np.linalg.norm(eng.pos[:, None] - eng.pos[None], axis=2)
+    close = (d < eng.rad[:, None] + eng.rad[None] + extra) & ~np.eye(n, dtype=bool)
+    return {(int(min(i, j)), int(max(i, j))) for i, j in zip(*np.nonzero(close))}
+
+
+def test_neighbour_list_has_every_contact():
+    eng = _pile(300, seed=1, speed=1.0)
+    eng.step(500)
+    assert eng.nrebuild > 1
+    contacts = _pairs_within(eng, 0.0)
+    assert len(contacts) > 10 and contacts <= _listed(eng)  # every current contact, between rebuilds
+    eng.rebuild()
+    assert _pairs_within(eng, eng.skin) == _listed(eng)  # exactly the pairs within the skin
+
+
+def test_history_survives_rebuilds_and_sorting():
+    """The same run with a 4x smaller skin rebuilds (and re-sorts) far more often; the tangential
+    history is carried over, so the trajectories agree to round-off for a short time."""
+    a = _pile(150, seed=2, skin=0.4 * D, implode=20.0)
+    b = _pile(150, seed=2, skin=0.1 * D, implode=20.0)
+    a.step(400)
+    b.step(400)
+    assert b.nrebuild > 3 * a.nrebuild
+    assert np.count_nonzero(b.hist) > 50  # frictional contacts with history exist
+    np.testing.assert_allclose(a.ordered("pos"), b.ordered("pos"), rtol=0, atol=1e-9 * D)
+    np.testing.assert_allclose(a.ordered("w"), b.ordered("w"), rtol=1e-6, atol=1e-6)
+
+
+def test_two_threads_agree_with_one():
+    """Half-list forces accumulated per thread block, then summed: no races."""
+    one = _pile(400, seed=3, threads=1)
+    two = _pile(400, seed=3, threads=2)
+    assert two.bounds.size == 3
+    one.step(300)
+    two.step(300)
+    np.testing.assert_allclose(one.ordered("pos"), two.ordered("pos"), rtol=0, atol=1e-10 * D)
+
+
+def test_frictionless_scene_carries_no_history():
+    eng = _pile(100, friction=False)
+    eng.step(200)
+    assert eng.hist.size == 0 and np.all(eng.w == 0)
+
+
+def test_blow_up_names_time_and_particle():
+    gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
+    # a time step of half the collision time and a head-on collision at 10 m/s (v_f ~ 30 m/s)
+    eng = Engine([[0, 0], [D * 1.01, 0]], [[5.0, 0], [-5.0, 0]], [D / 2, D / 2], [M, M], [0, 0], k=K,
+                 dt=TAU / 2, gamma_n=gn, mu=mu, d_mean=D, friction=False, gravity=(0, 0))
+    with pytest.raises(BlowUpError, match=r"t = .* s: overlap .* particle [01]"):
+        eng.step(100)
+
+
+def test_checkpoint_restores_bit_for_bit():
+    a = _pile(120, seed=4)
+    a.step(100)
+    st = a.state_dict()
+    a.step(300)
+    b = _pile(120, seed=4)
+    b.load_state(st)
+    b.step(300)
+    assert np.array_equal(a.ordered("pos"), b.ordered("pos"))
+    assert np.array_equal(a.ordered("w"), b.ordered("w"))
