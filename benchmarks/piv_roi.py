@@ -80,6 +80,20 @@ def measure(folder: Path) -> dict:
     return out
 
 
+def _settings_dict() -> dict:
+    from piv.settings import PIVSettings
+
+    return PIVSettings().to_dict()
+
+
+def _settings_text() -> str:
+    from piv.settings import PIVSettings
+
+    st = PIVSettings()
+    return (f"windows {' -> '.join(map(str, st.windows))}, {100 * st.overlap:.0f} % overlap, "
+            f"iterations {', '.join(map(str, st.iterations))}")
+
+
 def main():
     if "--child" in sys.argv:
         res = measure(make_video())
@@ -104,14 +118,14 @@ def main():
     pixel_ratio = roi["pixels_processed_per_pair"] / full["pixels_processed_per_pair"]
     out = {"full": full, "roi": roi, "window_ratio": window_ratio, "time_ratio": time_ratio, "pixel_ratio": pixel_ratio,
            "end_to_end_ratio": e2e_ratio, "loadavg_start": load0, "loadavg_end": load1,
-           "intruder_radius_m": RADIUS, "intruder_radius_px": RADIUS / 4e-4}
+           "intruder_radius_m": RADIUS, "intruder_radius_px": RADIUS / 4e-4, "settings": _settings_dict()}
     (RESULTS / "piv_roi.json").write_text(json.dumps(out, indent=2))
     lines = [
         "# ROI: correlate only the paper's box about the intruder",
         "",
         "`python benchmarks/piv_roi.py` — 1024x1024 rendered impact, intruder diameter = 1/5 of the frame width "
         f"(R = {RADIUS / 4e-4:.1f} px), frames {FRAMES[0]}..{FRAMES[-1]} (intruder fully in the bed), PIVSettings() "
-        "defaults (64 -> 32 -> 16, 50 % overlap, iterations 1, 1, 2), intruder tracked and masked in both runs; "
+        f"defaults ({_settings_text()}), intruder tracked and masked in both runs; "
         "one core (`taskset -c 0`), median over the pairs after a warm-up pair.",
         "",
         f"Load average (1, 5, 15 min): start {tuple(round(x, 2) for x in load0)}, end {tuple(round(x, 2) for x in load1)}.",

@@ -88,7 +88,7 @@ def one(folder: str, workers: int, out_json: str) -> None:
     child_kb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     Path(out_json).write_text(json.dumps({
         "folder": folder, "workers": workers, "frames": n_frames, "pairs": n_pairs, "wall_s": wall,
-        "pairs_per_s": n_pairs / wall, "jit_or_cache_load_s": jit,
+        "pairs_per_s": n_pairs / wall, "jit_or_cache_load_s": jit, "settings": settings.to_dict(),
         "peak_rss_main_MB": self_kb / 1024, "peak_rss_worker_MB": child_kb / 1024 if workers > 1 else None,
     }))
 
@@ -97,10 +97,14 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--frames", type=int, nargs="+", default=[100, 500])
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the saved .json")
     ap.add_argument("--one", nargs=3, metavar=("FOLDER", "WORKERS", "OUT_JSON"), help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.one:
         one(args.one[0], int(args.one[1]), args.one[2])
+        return
+    if args.markdown_only:
+        write_markdown(json.loads((RESULTS / "piv_throughput.json").read_text()))
         return
     WORK.mkdir(parents=True, exist_ok=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -122,12 +126,19 @@ def main(argv=None):
             rows.append(r)
             tmp.unlink()
     (RESULTS / "piv_throughput.json").write_text(json.dumps(rows, indent=2))
+    write_markdown(rows)
+
+
+def write_markdown(rows) -> None:
+    settings = rows[0].get("settings") if rows else None
+    text = (f"windows {' -> '.join(map(str, settings['windows']))}, {100 * settings['overlap']:.0f} % overlap, "
+            f"iterations {', '.join(map(str, settings['iterations']))}") if settings else "not recorded"
     lines = [
         "# PIV throughput, end to end (read, track, correlate, write)",
         "",
         "`python benchmarks/piv_throughput.py` — 1024x1024 16-bit TIFF frames of a rendered impact "
-        "(R = 6.35 cm, tracked and masked), PIVSettings() defaults (64 -> 32 -> 16, 50 % overlap, "
-        "iterations 1, 1, 2), output every 32 pairs. One worker runs pinned to core 0 (`taskset -c 0`). "
+        f"(R = 6.35 cm, tracked and masked), PIVSettings() defaults ({text}), appended to the .nc "
+        "in chunks (32 pairs, growing to a quarter of what is written). One worker runs pinned to core 0 (`taskset -c 0`). "
         "Each row is a fresh process; the JIT / cache load is timed before the run and not included.",
         "",
         "| frames | pairs | workers | wall (s) | pairs/s | JIT or cache load (s) | peak RSS main (MB) | "
@@ -139,6 +150,8 @@ def main(argv=None):
         lines.append(f"| {r['frames']} | {r['pairs']} | {r['workers']} | {r['wall_s']:.1f} | {r['pairs_per_s']:.2f} | "
                      f"{r['jit_or_cache_load_s']:.2f} | {r['peak_rss_main_MB']:.0f} | {worker} | "
                      f"{r['loadavg_before'][0]:.2f} -> {r['loadavg_after'][0]:.2f} |")
+    lines += ["", "Peak RSS is the process's maximum resident set (`getrusage`), main process and largest worker; "
+              "flat from 100 to 500 frames means frames are read one pair at a time.", ""]
     (RESULTS / "piv_throughput.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
 

@@ -129,6 +129,7 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
         frame = 0
         meta = {"frame": 0, "e0": _energy(eng), "ke0": eng.kinetic_energy(), "rest_frames": 0, "chunks": 0,
                 "touched": False}
+        _atomic_npz(ckpt, meta=np.array(json.dumps(meta)), **eng.state_dict())  # the initial state is good
     duration = scene.run.duration
     n_total = int(math.floor(duration * scene.run.output_fps + 1e-9)) + 1
     escale = meta["ke0"] + abs(G * float(pk.mass[mobile].sum()) * scene.d_mean)
@@ -138,7 +139,7 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
     stop_reason = "duration"
     try:
         while frame < n_total:
-            if frame > 0 or resume:
+            if frame > 0:
                 eng.step(nper, record=True)
                 steps_done += nper
             else:

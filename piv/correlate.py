@@ -49,6 +49,10 @@ class PairResult:
         Windows actually correlated, summed over all passes and iterations.
     n_rejected : int
         Final vectors that failed validation (replaced or dropped).
+    peak_height : float array or None
+        Correlation peak of the last correlation normalised by the windows' energies,
+        ``max corr / sqrt(sum a'^2 sum b'^2)`` (dimensionless, <= 1; 1 = identical windows), NaN
+        where masked: comparable between windows and pairs.
     """
 
     dcol: np.ndarray
@@ -57,6 +61,7 @@ class PairResult:
     peak_ratio: np.ndarray
     n_correlated: int
     n_rejected: int = 0
+    peak_height: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -932,9 +937,13 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             du = np.full(lat.ny * lat.nx, np.nan)
             dv = np.full(lat.ny * lat.nx, np.nan)
             ratio = np.full(lat.ny * lat.nx, np.nan)
+            height = np.full(lat.ny * lat.nx, np.nan)
             du[active] = np.where(ok, pc + ddc, np.nan)
             dv[active] = np.where(ok, pr + ddr, np.nan)
             ratio[active] = ratio_a
+            with np.errstate(invalid="ignore", divide="ignore"):
+                # energy normalisation: peak heights comparable between windows and pairs
+                height[active] = np.where(energy > 0, p1 / energy, 0.0)
             du = du.reshape(lat.ny, lat.nx)
             dv = dv.reshape(lat.ny, lat.nx)
             ratio = ratio.reshape(lat.ny, lat.nx)
@@ -942,7 +951,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           n_correlated, int(rejected.sum()), rejected.size, int(skip.sum()))
-                return _finish(du, dv, ratio, rejected, skip, settings, n_correlated)
+                return _finish(du, dv, ratio, rejected, skip, settings, n_correlated,
+                               height.reshape(lat.ny, lat.nx))
             # predictor for the next correlation: every node filled (masked ones too)
             fu, fv, left = replace_invalid(du, dv, rejected | skip)
             if left.all():
@@ -955,7 +965,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     raise AssertionError("unreachable: the last pass returns")
 
 
-def _finish(du, dv, ratio, rejected, skip, settings, n_correlated):
+def _finish(du, dv, ratio, rejected, skip, settings, n_correlated, height):
     flag = np.full(du.shape, FLAG_OK, dtype=np.int8)
     n_rejected = int(rejected.sum())
     if settings.replace and n_rejected:
@@ -974,4 +984,4 @@ def _finish(du, dv, ratio, rejected, skip, settings, n_correlated):
     dv = np.where(hidden, np.nan, dv)
     ratio = np.where(skip, np.nan, ratio)
     return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(n_correlated),
-                      n_rejected=n_rejected)
+                      n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height))

@@ -49,16 +49,24 @@ def test_neighbour_list_has_every_contact():
 
 
 def test_history_survives_rebuilds_and_sorting():
-    """The same run with a 4x smaller skin rebuilds (and re-sorts) far more often; the tangential
-    history is carried over, so the trajectories agree to round-off for a short time."""
-    a = _pile(150, seed=2, skin=0.4 * D, implode=20.0)
-    b = _pile(150, seed=2, skin=0.1 * D, implode=20.0)
+    """The same run with a rebuild (and re-sort) forced every 10 steps: the tangential history is
+    carried over, so the trajectories agree to round-off."""
+    a = _pile(150, seed=2, implode=20.0)
+    b = _pile(150, seed=2, implode=20.0)
     a.step(400)
-    b.step(400)
-    assert b.nrebuild > 3 * a.nrebuild
-    assert np.count_nonzero(b.hist) > 50  # frictional contacts with history exist
+    for _ in range(40):
+        b.step(10)
+        b.rebuild()
+    assert b.nrebuild > 10 * a.nrebuild
+    assert np.count_nonzero(b.hist) > 10  # frictional contacts with history exist
     np.testing.assert_allclose(a.ordered("pos"), b.ordered("pos"), rtol=0, atol=1e-9 * D)
     np.testing.assert_allclose(a.ordered("w"), b.ordered("w"), rtol=1e-6, atol=1e-6)
+    # and forgetting the history changes the result: the test can fail
+    c = _pile(150, seed=2, implode=20.0)
+    for _ in range(40):
+        c.step(10)
+        c.hist[:] = 0.0
+    assert np.max(np.abs(c.ordered("w") - a.ordered("w"))) > 1e-3
 
 
 def test_two_threads_agree_with_one():

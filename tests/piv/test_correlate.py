@@ -159,6 +159,19 @@ def test_fully_masked_pair_correlates_nothing():
     assert res.n_correlated == 0 and np.all(res.flag == FLAG_MASKED) and np.all(np.isnan(res.drow))
 
 
+def test_peak_height_is_energy_normalised():
+    flow = Uniform(dcol=1.7, drow=-0.4)
+    a, b = particle_image_pair(flow, (128, 128), seed=13)
+    cols, rows = _nodes(16, 112, 8)
+    same = correlate_pair(a, a, cols=cols, rows=rows, settings=PIVSettings())
+    assert np.allclose(same.peak_height, 1.0, atol=1e-4)
+    moved = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    assert np.all((moved.peak_height > 0.5) & (moved.peak_height <= 1.0 + 1e-6))
+    noisy = correlate_pair(a, a + np.random.default_rng(0).normal(0, a.std(), a.shape).astype(np.float32),
+                           cols=cols, rows=rows, settings=PIVSettings())
+    assert np.nanmedian(noisy.peak_height) < np.nanmedian(moved.peak_height)
+
+
 def test_blank_images_do_not_crash():
     a = np.zeros((128, 128), np.float32)
     cols, rows = _nodes(16, 112, 16)

@@ -1,0 +1,103 @@
+"""Preparation (packing, cache) and the impact run (trajectory, resume, blow-up) on small scenes."""
+
+import numpy as np
+import pytest
+
+import dem.prepare as prep
+from dem.engine import BlowUpError
+from dem.run import run_impact
+from dem.scene import load_scene
+from dem.trajectory import open_trajectory
+
+
+@pytest.fixture(scope="module")
+def cache(tmp_path_factory):
+    return tmp_path_factory.mktemp("packings")
+
+
+@pytest.fixture(scope="module")
+def small(cache):
+    sc = load_scene("test_small")
+    return sc, prep.prepare(sc, cache_dir=cache)
+
+
+def test_settled_packing_is_random_close(small):
+    sc, pk = small
+    assert pk.attrs["cache_hit"] == 0
+    phi = pk.attrs["packing_fraction"]
+    assert 0.78 < phi < 0.86  # 2D random packing of bidisperse disks (~0.80-0.84; a small bed is noisy)
+    g = pk.kind == 0
+    # inside the walls (a grain may sit up to ~0.15 d deep in the dimple between two wall particles)
+    assert np.all(np.abs(pk.pos[g, 0]) + pk.radius[g] < 0.5 * sc.bed.width + 0.2 * sc.d_mean)
+    assert pk.attrs["bed_depth"] == pytest.approx(sc.bed.depth, rel=0.15)
+    top = pk.pos[g, 1] - pk.radius[g]
+    assert abs(top[np.abs(pk.pos[g, 0]) < 0.02].min()) < 1.5 * sc.d_mean  # z = 0 at the free surface
+    assert np.sqrt(np.mean(np.sum(pk.vel[g] ** 2, axis=1))) < sc.preparation.settle_speed
+    rho = pk.mass.sum() / (sc.bed.width * pk.attrs["bed_depth"])
+    assert pk.attrs["rho_bar"] == pytest.approx(rho)
+
+
+def test_second_prepare_uses_the_cache(small, cache, monkeypatch):
+    sc, pk = small
+    monkeypatch.setattr(prep, "build_packing", lambda *a, **k: pytest.fail("prepared again"))
+    again = prep.prepare(sc, cache_dir=cache)
+    assert again.attrs["cache_hit"] == 1
+    np.testing.assert_array_equal(again.pos, pk.pos)
+    # a different preparation (seed) is a different hash, so it is not taken from the cache
+    assert prep.packing_hash(sc.replace(preparation={"seed": 4})) != prep.packing_hash(sc)
+    assert prep.cached_packing_path(sc.replace(preparation={"seed": 4}), cache_dir=cache) is None
+
+
+def test_shipped_demo_packing_matches_its_scene():
+    sc = load_scene("demo")
+    path = prep.cached_packing_path(sc, cache_dir="/nonexistent")
+    assert path is not None and path.parent == prep.PACKING_DIR
+
+
+def test_impact_run_writes_a_valid_trajectory(small, cache, tmp_path):
+    sc, pk = small
+    out = run_impact(sc, tmp_path / "traj.nc", cache_dir=cache)
+    ds = open_trajectory(out, load=True)
+    assert not (tmp_path / "traj.nc.parts").exists()
+    assert ds.attrs["rho_bar"] == pytest.approx(pk.attrs["rho_bar"])
+    assert np.allclose(np.diff(ds["time"].values), 1 / 2333.0, rtol=1e-9)  # the output frame rate
+    v = ds["intruder_v_z"].values
+    assert v[0] == pytest.approx(sc.intruder.v0, rel=1e-6)
+    assert v[-1] < 0.2 * sc.intruder.v0  # the bed stopped it
+    depth = ds.attrs["penetration_depth_m"]
+    assert 0.2 * sc.intruder.radius < depth < sc.bed.depth
+    assert depth == pytest.approx(ds["intruder_z"].values[-1] + sc.intruder.radius)
+    f = ds["force"].values
+    assert np.all(f >= 0) and f[-1].max() > 0  # contact forces recorded (fringes for the renderer)
+    assert np.max(np.abs(ds["intruder_force_z"].values)) > sc.intruder_mass * 9.81  # it was decelerated
+    walls = ds["kind"].values == 1
+    assert np.all(ds["v_x"].values[:, walls] == 0)
+
+
+def test_resume_continues_bit_for_bit(small, cache, tmp_path):
+    sc, _ = small
+    sc = sc.replace(run={"stop": "duration", "duration": 0.012, "frames_per_chunk": 5})
+    full = open_trajectory(run_impact(sc, tmp_path / "full.nc", cache_dir=cache), load=True)
+    parts = run_impact(sc, tmp_path / "cut.nc", cache_dir=cache, max_frames=12)  # "interrupted"
+    assert parts.exists() and not (tmp_path / "cut.nc").exists()
+    cut = open_trajectory(run_impact(sc, tmp_path / "cut.nc", cache_dir=cache, resume=True), load=True)
+    assert cut.sizes["time"] == full.sizes["time"]
+    for name in ("x", "z", "omega", "force", "intruder_z"):
+        np.testing.assert_array_equal(cut[name].values, full[name].values)
+
+
+def test_blow_up_keeps_the_last_good_state(small, cache, tmp_path):
+    sc, _ = small
+    fast = sc.replace(intruder={"v0": 40.0}, run={"frames_per_chunk": 2})  # v0 > v_f = 30 m/s
+    with pytest.raises(BlowUpError, match=r"blow-up at t = .*particle.*checkpoint\.npz"):
+        run_impact(fast, tmp_path / "boom.nc", cache_dir=cache)
+    assert (tmp_path / "boom.nc.parts" / "checkpoint.npz").exists()
+    assert not (tmp_path / "boom.nc").exists()
+
+
+@pytest.mark.parametrize("name", ["test_small_ogive", "test_small_frictionless", "test_small_hertz"])
+def test_other_models_run(name, cache, tmp_path):
+    sc = load_scene(name).replace(run={"stop": "duration", "duration": 0.01})
+    ds = open_trajectory(run_impact(sc, tmp_path / "t.nc", cache_dir=cache), load=True)
+    assert ds.attrs["intruder_shape"] == sc.intruder.shape
+    assert ds["intruder_v_z"].values[-1] < sc.intruder.v0  # slowed by the bed
