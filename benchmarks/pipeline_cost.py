@@ -55,9 +55,14 @@ CASES = {  # name: (series, scene changes)
     "v_f=80": ("stiffness", {"contact": {"v_f": 80.0}}),
     "dt=1/25": ("time step", {"run": {"dt_fraction": 1 / 25}}),
     "dt=1/100": ("time step", {"run": {"dt_fraction": 1 / 100}}),
+    # a 1 % change of stiffness changes nothing physical: the difference is the chaotic run-to-run
+    # scatter of one realisation, the floor below which no difference above means anything
+    "v_f=40.4 (1 %)": ("chaos floor", {"contact": {"v_f": 40.4}}),
+    "v_f=39.6 (-1 %)": ("chaos floor", {"contact": {"v_f": 39.6}}),
 }
-REFERENCE = {"stiffness": "v_f=80", "time step": "dt=1/100"}
-ORDER = ["v_f=40 (demo)", "v_f=20", "dt=1/25", "v_f=80", "dt=1/100"]  # cheapest first after the demo
+REFERENCE = {"stiffness": "v_f=80", "time step": "dt=1/100", "chaos floor": "v_f=40 (demo)"}
+ORDER = ["v_f=40 (demo)", "v_f=20", "dt=1/25", "v_f=80", "dt=1/100", "v_f=40.4 (1 %)",
+         "v_f=39.6 (-1 %)"]  # cheapest first after the demo
 QUICK = ["v_f=40 (demo)", "v_f=20", "v_f=80"]
 
 
@@ -66,7 +71,7 @@ def _load():
 
 
 def _slug(name):
-    return name.split(" ")[0].replace("=", "").replace("/", "_")
+    return name.split(" ")[0].replace("=", "").replace("/", "_").replace(".", "p")
 
 
 def _times(work):
@@ -143,7 +148,7 @@ def demo_stages(traj_path, work, times, *, workers, progress):
     stage("coarse-grain", dem_path.exists,
           lambda: write_flowfield(coarse_grain(traj, like=piv, progress=progress), dem_path))
     dem = open_flowfield(dem_path)
-    stage("compare", lambda: False,
+    stage("compare", (work / "report" / "report.html").exists,
           lambda: write_report([piv, dem], work / "report", labels=["piv", "dem"], progress=progress))
 
 
@@ -173,8 +178,9 @@ def write_tables(rows, times, stages_done, argv, load_start):
              "## DEM stiffness and time step", "",
              "| run | series | dt (us) | DEM wall s (load) | engine s | particle-steps/s | frames | "
              "penetration (cm) | xi_ar/R | " +
-             " | ".join(f"d {p}@{q:g}R" for q in RADII_AT for p in PARAMETERS) + " | d xi_ar/R |",
-             "|---|---|---|---|---|---|---|---|---|" + "---|" * (len(RADII_AT) * len(PARAMETERS) + 1)]
+             " | ".join(f"d {p}@{q:g}R" for q in RADII_AT for p in PARAMETERS) + " | max abs d | d xi_ar/R |",
+             "|---|---|---|---|---|---|---|---|---|" + "---|" * (len(RADII_AT) * len(PARAMETERS) + 2)]
+    maxd = {}
     for name in ORDER:
         if name not in rows:
             continue
@@ -186,13 +192,15 @@ def write_tables(rows, times, stages_done, argv, load_start):
             if ref not in rows:
                 continue
             rf = rows[ref]
-            diffs = []
+            diffs, absd = [], []
             for q in RADII_AT:
                 for p in PARAMETERS:
                     a, b = r.get(f"{p}@{q:g}R"), rf.get(f"{p}@{q:g}R")
                     diffs.append("-" if a is None or b is None else
                                  ("ref ±" + _fmt(rf.get(f"{p}_err@{q:g}R"), "{:.3f}")) if name == ref else
                                  f"{a - b:+.3f}")
+                    if a is not None and b is not None and name != ref:
+                        absd.append(abs(a - b))
             dxi = ("ref" if name == ref else
                    _fmt(None if r["xi_ar_over_R"] is None or rf["xi_ar_over_R"] is None
                         else r["xi_ar_over_R"] - rf["xi_ar_over_R"], "{:+.2f}"))
@@ -200,7 +208,18 @@ def write_tables(rows, times, stages_done, argv, load_start):
                          f"{_fmt(t.get('wall_s'), '{:.0f}')} ({_fmt((t.get('load_before') or [None])[0], '{:.1f}')}) | "
                          f"{r['engine_wall_s']:.0f} | {r['particle_steps_per_s']:.3g} | {r['frames']} | "
                          f"{_fmt(r['penetration_depth_m'] and r['penetration_depth_m'] * 100, '{:.2f}')} | "
-                         f"{_fmt(r['xi_ar_over_R'], '{:.2f}')} | " + " | ".join(diffs) + f" | {dxi} |")
+                         f"{_fmt(r['xi_ar_over_R'], '{:.2f}')} | " + " | ".join(diffs) +
+                         f" | {'ref' if name == ref else _fmt(max(absd) if absd else None)} | {dxi} |")
+            if name != ref and absd:
+                maxd[(name, ref)] = max(absd)
+    floor = [v for (n, _), v in maxd.items() if CASES[n][0] == "chaos floor"]
+    if floor:
+        fl = max(floor)
+        lines += ["", f"Reading: two runs that differ by 1 % in stiffness (nothing physical) differ by up to "
+                  f"{fl:.3f} in a fit parameter: that is the run-to-run (chaotic) scatter of one realisation at "
+                  "this size. " + "; ".join(
+                      f"{n} vs {ref}: max |d| {v:.3f} ({'above' if v > fl else 'within'} that floor)"
+                      for (n, ref), v in maxd.items() if CASES[n][0] != "chaos floor") + "."]
     if demo is not None:
         lines += ["", "Absolute values of the demo run (v_f = 40 m/s, dt = 1/50): " + ", ".join(
             f"{p}@{q:g}R = {_fmt(demo[f'{p}@{q:g}R'])} ± {_fmt(demo[f'{p}_err@{q:g}R'])}"

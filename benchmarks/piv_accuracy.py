@@ -108,6 +108,38 @@ def error_stats(dcol, drow, flow, cols, rows, use=None, mask_clear=None):
     }
 
 
+def disk_window_truth(flow, shape, seed, cols, rows, window=16):
+    """What a window on disk images can measure: the mean rigid displacement of the disk pixels
+    inside its window (DiskTruth, gaps excluded), per node (px; NaN where no disk). Near the
+    intruder the disks, 20 px across, move rigidly with the flow at their own centres, so the
+    continuum flow at the window centre is not what the window holds."""
+    from synthetic_data.pairs import disk_image_pair
+
+    _, _, truth = disk_image_pair(flow, shape, seed=seed, return_truth=True)
+    k = np.arange(window) - (window - 1) / 2.0
+    tc = np.full(cols.shape, np.nan)
+    tr = np.full(cols.shape, np.nan)
+    for i in range(cols.shape[0]):  # one lattice row at a time: bounded memory
+        R = rows[i][:, None, None] + k[None, :, None] + 0 * k[None, None, :]
+        C = cols[i][:, None, None] + 0 * k[None, :, None] + k[None, None, :]
+        dc, dr = truth.displacement(C, R)
+        with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
+            __import__("warnings").simplefilter("ignore", RuntimeWarning)
+            tc[i] = np.nanmean(dc.reshape(cols.shape[1], -1), axis=1)
+            tr[i] = np.nanmean(dr.reshape(cols.shape[1], -1), axis=1)
+    return tc, tr
+
+
+class FixedTruth:
+    """A 'flow' whose displacement is a precomputed per-node field (for error_stats)."""
+
+    def __init__(self, tc, tr):
+        self.tc, self.tr = tc, tr
+
+    def displacement(self, cols, rows):
+        return self.tc, self.tr
+
+
 def clear_of_mask(flow, cols, rows, window=16):
     """Nodes whose final window does not touch the cylinder (for the 'clear' statistics)."""
     from synthetic_data.flows import CylinderFlow
@@ -138,18 +170,20 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per pair")
     args = ap.parse_args(argv)
     pin_one_core()
-    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
+    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
     from piv.settings import PIVSettings
 
     shape = (args.size, args.size)
     cols, rows = nodes(shape)
-    configs = {"default": PIVSettings(), "iterations (1,1,2)": PIVSettings(iterations=(1, 1, 2))}
+    configs = {"default": PIVSettings(), "first pass 0 % overlap": PIVSettings(first_overlap=0.0),
+               "no peak-height tests": PIVSettings(min_peak_height=0.0, peak_height_drop=0.0)}
     out = {"shape": shape, "load_before": os.getloadavg(), "rows": []}
     for kind in KINDS:
         for case in CASES:
             flow = make_flow(case, shape)
             for seed in range(args.seeds):
                 a, b, mask = make_pair(kind, flow, shape, seed=100 + seed)
+                dtruth = None
                 for name, s in configs.items():
                     res, t, tc = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
                     use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
@@ -160,6 +194,11 @@ def main(argv=None):
                            "all": error_stats(res.dcol, res.drow, flow, cols, rows, use),
                            "clear": error_stats(res.dcol, res.drow, flow, cols, rows, use,
                                                 clear_of_mask(flow, cols, rows))}
+                    row["n_dropped"] = int((res.flag == FLAG_OUTSIDE).sum())
+                    if kind == "disks":
+                        if dtruth is None:
+                            dtruth = FixedTruth(*disk_window_truth(flow, shape, 100 + seed, cols, rows))
+                        row["disk_truth"] = error_stats(res.dcol, res.drow, dtruth, cols, rows, use)
                     out["rows"].append(row)
                     print(f"{kind:9s} {case:8s} {name:15s} rms {row['all']['rms_px']:.4f} px  "
                           f"out {row['all']['outliers_pct']:.2f} %  {t * 1e3:.0f} ms", flush=True)
@@ -175,17 +214,22 @@ def main(argv=None):
         f"{tuple(round(x, 2) for x in out['load_after'])}.",
         "Error = measured - flow at the window centre; statistics over vectors flagged ok or replaced. "
         "'clear' = cylinder case without the windows that touch the intruder (centre farther than "
-        "R + 4 px + 11.3 px from its axis).",
+        "R + 4 px + 11.3 px from its axis). 'disk truth' (disks only) = error against the mean rigid displacement "
+        "of the disk pixels inside each window (synthetic_data DiskTruth), what a window on 20 px disks can "
+        "measure. 'dropped' = vectors flagged OUTSIDE by validation (weak-peak clusters, no texture); "
+        f"there are {cols.size} nodes.",
         "",
         "| images | case | settings | RMS px | bias col px | bias row px | outliers % | RMS clear px | outliers clear % "
-        "| replaced | masked | windows correlated | ms/pair (CPU ms) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| RMS disk truth px | outliers disk truth % | replaced | dropped | masked | windows correlated | ms/pair (CPU ms) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in out["rows"]:
         A, C = r["all"], r["clear"]
         lines.append(f"| {r['kind']} | {r['case']} | {r['config']} | {A['rms_px']:.4f} | {A['bias_col_px']:+.4f} | "
                      f"{A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | {C['rms_px']:.4f} | {C['outliers_pct']:.2f} | "
-                     f"{r['n_replaced']} | {r['n_masked']} | {r['n_correlated']} | {r['seconds'] * 1e3:.0f} "
+                     + (f"{r['disk_truth']['rms_px']:.4f} | {r['disk_truth']['outliers_pct']:.2f} | " if "disk_truth" in r
+                        else "| | ")
+                     + f"{r['n_replaced']} | {r.get('n_dropped', 0)} | {r['n_masked']} | {r['n_correlated']} | {r['seconds'] * 1e3:.0f} "
                      f"({r['cpu_seconds'] * 1e3:.0f}) |")
     (RESULTS / "piv_accuracy.md").write_text("\n".join(lines) + "\n")
     return out

@@ -51,17 +51,20 @@ def series():
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=512)
+    ap.add_argument("--settings", default="{}", help='PIVSettings overrides as JSON, e.g. \'{"min_peak_height": 0.5}\'')
+    ap.add_argument("--out", default="piv_stress", help="results file stem under benchmarks/results")
     args = ap.parse_args(argv)
     pin_one_core()
-    from compare.field import FLAG_OK, FLAG_REPLACED
+    from compare.field import FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
     from piv.correlate import correlate_pair
     from piv.settings import PIVSettings
     from synthetic_data.pairs import disk_image_pair, particle_image_pair
 
     shape = (args.size, args.size)
     cols, rows = nodes(shape)
-    s = PIVSettings()
-    out = {"shape": shape, "load_before": os.getloadavg(), "rows": []}
+    overrides = json.loads(args.settings)
+    s = PIVSettings(**overrides)
+    out = {"shape": shape, "settings": s.to_dict(), "load_before": os.getloadavg(), "rows": []}
     for name, value, kind, flow, kw in series():
         rec = {"series": name, "value": value, "kind": kind}
         try:
@@ -73,6 +76,12 @@ def main(argv=None):
             rec["all"] = error_stats(res.dcol, res.drow, flow, cols, rows, ok | rep)
             rec["ok"] = error_stats(res.dcol, res.drow, flow, cols, rows, ok)
             rec["rejected_pct"] = float(100 * np.mean(~ok))
+            rec["dropped_pct"] = float(100 * np.mean(res.flag == FLAG_OUTSIDE))
+            # failures validation let through: reported (ok/replaced) vectors off by > 0.5 px, per node
+            tc, tr = flow.displacement(cols, rows)
+            err = np.hypot(res.dcol - tc, res.drow - tr)
+            rec["unflagged_failures_pct"] = float(100 * np.mean((ok | rep) & (err > 0.5)))
+            rec["median_peak_height"] = float(np.nanmedian(res.peak_height))
             rec["error"] = None
         except Exception as exc:  # recorded, never hidden: a crash is a finding
             rec["error"] = f"{type(exc).__name__}: {exc}"
@@ -85,25 +94,33 @@ def main(argv=None):
                   f"out {rec['all']['outliers_pct']:.2f}% rejected {rec['rejected_pct']:.1f}%", flush=True)
     out["load_after"] = os.getloadavg()
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "piv_stress.json").write_text(json.dumps(out, indent=1))
+    (RESULTS / f"{args.out}.json").write_text(json.dumps(out, indent=1))
+    cmd = f"python benchmarks/piv_stress.py --size {args.size}" + (f" --settings '{args.settings}'" if overrides else "")
     lines = [
         "# PIV stress",
         "",
-        f"`python benchmarks/piv_stress.py --size {args.size}`: {shape[0]}x{shape[1]} px, default PIVSettings "
+        f"`{cmd}`: {shape[0]}x{shape[1]} px, PIVSettings {overrides or 'defaults'} "
         "(64-32-16, 50 % overlap), nodes every 8 px; flow = uniform along (0.8, 0.6) with |d| = 2.5 px unless "
-        "the series varies it. 'rejected' = vectors that failed validation (replaced or dropped).",
+        "the series varies it. 'rejected' = vectors that failed validation (replaced or dropped); 'dropped' = "
+        "flagged OUTSIDE (NaN); 'outliers %' = share of the reported (ok + replaced) vectors off by > 0.5 px; "
+        "'unflagged failures %' = reported vectors off by > 0.5 px per node (what validation let through); "
+        "'peak h' = median energy-normalised peak height.",
+        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
+        f"{tuple(round(x, 2) for x in out['load_after'])}.",
         "",
-        "| series | value | images | RMS all px | RMS ok-only px | outliers % | rejected % | max error px | error |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| series | value | images | RMS all px | RMS ok-only px | outliers % | rejected % | dropped % | "
+        "unflagged failures % | peak h | max error px | error |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in out["rows"]:
         if r["error"]:
-            lines.append(f"| {r['series']} | {r['value']} | {r['kind']} | | | | | | {r['error']} |")
+            lines.append(f"| {r['series']} | {r['value']} | {r['kind']} | | | | | | | | | {r['error']} |")
         else:
             lines.append(f"| {r['series']} | {r['value']} | {r['kind']} | {r['all']['rms_px']:.4f} | "
                          f"{r['ok']['rms_px']:.4f} | {r['all']['outliers_pct']:.2f} | {r['rejected_pct']:.1f} | "
+                         f"{r['dropped_pct']:.1f} | {r['unflagged_failures_pct']:.2f} | {r['median_peak_height']:.2f} | "
                          f"{r['all']['max_px']:.2f} | none |")
-    (RESULTS / "piv_stress.md").write_text("\n".join(lines) + "\n")
+    (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
     return out
 
 

@@ -84,7 +84,11 @@ def run_case(radius, *, n_frames, v0, deceleration, seed, sg_window=21):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="one radius, 40 frames")
+    ap.add_argument("--markdown-only", action="store_true", help="rewrite the .md from the saved .json")
     args = ap.parse_args(argv)
+    if args.markdown_only:
+        write_markdown(json.loads((RESULTS / "piv_tracking.json").read_text()))
+        return
     WORK.mkdir(parents=True, exist_ok=True)
     RESULTS.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
@@ -98,12 +102,18 @@ def main(argv=None):
     load1 = os.getloadavg()
     out = {"cases": rows, "loadavg_start": load0, "loadavg_end": load1, "camera": "1024x1024, 4e-4 m/px, 2333 Hz"}
     (RESULTS / "piv_tracking.json").write_text(json.dumps(out, indent=2))
+    write_markdown(out)
+
+
+def write_markdown(out) -> None:
+    rows, load0, load1 = out["cases"], out["loadavg_start"], out["loadavg_end"]
     lines = [
         "# Intruder tracking on rendered impacts",
         "",
         "`python benchmarks/piv_tracking.py` — demo_trajectory + render_trajectory (photoelastic-like disks, bronze "
         "intruder, sensor noise), default camera 1024x1024 px, 2.5 px/mm, 2333 Hz, v0 = 4 m/s; "
-        "v(t) (Savitzky-Golay, 21 frames, cubic) compared at least one half-window (10 frames) from the start and the stop, where v >= 0.15 v0.",
+        "v(t) (Savitzky-Golay, 21 frames, cubic) compared at least one half-window (10 frames) from the start and "
+        "the stop, where v >= 0.15 v0.",
         "",
         f"Load average (1, 5, 15 min): start {tuple(round(x, 2) for x in load0)}, end {tuple(round(x, 2) for x in load1)}.",
         "",
@@ -119,7 +129,11 @@ def main(argv=None):
             f"{100 * r['v_rel_err_max']:.2f} % | {100 * r['v_rel_err_rms']:.2f} % | "
             f"{r['impact_frame']}/{r['impact_frame_true']} | {r['rest_frame']}/{r['rest_frame_true']} | "
             f"{r['seconds_per_frame']:.3f} |")
-    lines += ["", "Acceptance (issue 3): centre error <= 0.1 px, v(t) within 1 % of truth away from the ends.", ""]
+    lines += ["", "Impact: first frame whose lowest point reaches z = 0 (the intruder starts touching the surface). "
+              "Rest, estimated: first frame after which the centre stays within 0.25 px of its final position "
+              "(the last few frames of a constant deceleration move less than that); true: first frame with v = 0. "
+              "s/frame: reading, detection and sub-pixel fit, one process, on a shared machine.", "",
+              "Acceptance (issue 3): centre error <= 0.1 px, v(t) within 1 % of truth away from the ends.", ""]
     ok = all(r["centre_max_px"] <= 0.1 and r["v_rel_err_max"] <= 0.01 for r in rows)
     lines.append(f"Met on every case: **{'yes' if ok else 'no'}**.")
     (RESULTS / "piv_tracking.md").write_text("\n".join(lines) + "\n")

@@ -167,6 +167,9 @@ def _add_piv(sub) -> None:
     p.add_argument("--skip-bad-frames", action="store_true",
                    help="flag pairs using unreadable frames invalid and go on (default: stop)")
     p.add_argument("--all-frames", action="store_true", help="also process pairs before impact and after rest")
+    p.add_argument("--preprocess", metavar="STEPS", default=None,
+                   help="comma-separated, in order: background (sequence minimum), background-median, highpass, "
+                        "clahe, normalize")
     _common(p)
     p.set_defaults(func=_run_piv)
 
@@ -185,7 +188,7 @@ def _run_piv(args) -> int:
     iterations = default.iterations if len(windows) == len(default.windows) else (1,) * len(windows)
     settings = PIVSettings(windows=windows, overlap=args.overlap, iterations=iterations)
     common = dict(settings=settings, fps=args.fps, m_per_px=args.m_per_px, origin_px=args.origin_px,
-                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi)
+                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi, preprocess=args.preprocess)
     out = Path(args.output)
     if args.try_pair is not None:
         folder = out.with_name(f"{out.stem}_try{args.try_pair}")

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 
 import numba
 import numpy as np
@@ -25,6 +26,12 @@ from numba import njit, prange
 from dem.contact import KIND_INTRUDER, hertz_factor, normal_linear, tangential
 
 logger = logging.getLogger(__name__)
+
+# OpenMP threads spin while waiting at the three barriers of every step; on a shared, busy
+# machine that made 2 threads 10x slower than 1 (benchmarks/dem_speed.py).  numba's own
+# workqueue layer sleeps instead.  The user's NUMBA_THREADING_LAYER still wins.
+if "NUMBA_THREADING_LAYER" not in os.environ:
+    numba.config.THREADING_LAYER = "workqueue"
 
 # status codes returned by the stepper
 OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4
@@ -152,6 +159,52 @@ def _intruder_list(pos, rad, minv, q, rbound, skin, perm, old_nbr, old_s, nold_s
 
 
 # ---------------------------------------------------------------------------------- stepper
+@njit(cache=True, inline="always")
+def _geometry_disk(px, pz, q, ip):
+    """Normal (from the intruder to the point), signed distance of the point to the disk's
+    surface (m) and the surface point relative to the intruder centre (m)."""
+    ex = px - q[0]
+    ez = pz - q[1]
+    R = ip[I_R]
+    r = math.sqrt(ex * ex + ez * ez)
+    nx, nz = ex / r, ez / r
+    return nx, nz, r - R, R * nx, R * nz
+
+
+@njit(cache=True, inline="always")
+def _geometry_ogive(px, pz, q, ip):
+    """As :func:`_geometry_disk` for the ogive: a nose disk of radius R and a rectangular tail
+    of width 2R and length L behind it (towards -z in the body frame)."""
+    ex = px - q[0]
+    ez = pz - q[1]
+    R = ip[I_R]
+    c, s = math.cos(q[2]), math.sin(q[2])
+    bx = c * ex + s * ez  # body frame: tail towards -z
+    bz = -s * ex + c * ez
+    if bz < 0.0:
+        L = ip[I_TAIL]
+        qx = min(max(bx, -R), R)
+        qz = min(max(bz, -L), 0.0)
+        dxb, dzb = bx - qx, bz - qz
+        dist = math.sqrt(dxb * dxb + dzb * dzb)
+        if dist > 0.0:
+            nbx, nbz = dxb / dist, dzb / dist
+        else:  # inside the tail: leave through the nearest face
+            dl, dr, dt = bx + R, R - bx, bz + L
+            if dl <= dr and dl <= dt:
+                nbx, nbz, dist, qx = -1.0, 0.0, -dl, -R
+            elif dr <= dt:
+                nbx, nbz, dist, qx = 1.0, 0.0, -dr, R
+            else:
+                nbx, nbz, dist, qz = 0.0, -1.0, -dt, -L
+        nx = c * nbx - s * nbz
+        nz = s * nbx + c * nbz
+        return nx, nz, dist, c * qx - s * qz, s * qx + c * qz
+    r = math.sqrt(ex * ex + ez * ez)
+    nx, nz = ex / r, ez / r
+    return nx, nz, r - R, R * nx, R * nz
+
+
 _STEPPERS = {}
 
 
@@ -168,40 +221,6 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     if key in _STEPPERS:
         return _STEPPERS[key]
     HERTZ, FRICTION, OGIVE, PARALLEL = key
-
-    @njit(cache=True, inline="always")
-    def intruder_geometry(px, pz, q, ip):
-        """Normal (from the intruder to the point), signed distance of the point to the body
-        surface (m) and the surface point relative to the intruder centre (m)."""
-        ex = px - q[0]
-        ez = pz - q[1]
-        R = ip[I_R]
-        if OGIVE:
-            c, s = math.cos(q[2]), math.sin(q[2])
-            bx = c * ex + s * ez  # body frame: tail towards -z
-            bz = -s * ex + c * ez
-            if bz < 0.0:
-                L = ip[I_TAIL]
-                qx = min(max(bx, -R), R)
-                qz = min(max(bz, -L), 0.0)
-                dxb, dzb = bx - qx, bz - qz
-                dist = math.sqrt(dxb * dxb + dzb * dzb)
-                if dist > 0.0:
-                    nbx, nbz = dxb / dist, dzb / dist
-                else:  # inside the tail: leave through the nearest face
-                    dl, dr, dt = bx + R, R - bx, bz + L
-                    if dl <= dr and dl <= dt:
-                        nbx, nbz, dist, qx = -1.0, 0.0, -dl, -R
-                    elif dr <= dt:
-                        nbx, nbz, dist, qx = 1.0, 0.0, -dr, R
-                    else:
-                        nbx, nbz, dist, qz = 0.0, -1.0, -dt, -L
-                nx = c * nbx - s * nbz
-                nz = s * nbx + c * nbz
-                return nx, nz, dist, c * qx - s * qz, s * qx + c * qz
-        r = math.sqrt(ex * ex + ez * ez)
-        nx, nz = ex / r, ez / r
-        return nx, nz, r - R, R * nx, R * nz
 
     @njit(cache=True, parallel=PARALLEL, error_model="numpy")
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
@@ -339,7 +358,10 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
             if active:
                 for m in range(inbr.size):
                     i = inbr[m]
-                    nx, nz, dist, lx, lz = intruder_geometry(pos[i, 0], pos[i, 1], q, ip)
+                    if OGIVE:
+                        nx, nz, dist, lx, lz = _geometry_ogive(pos[i, 0], pos[i, 1], q, ip)
+                    else:
+                        nx, nz, dist, lx, lz = _geometry_disk(pos[i, 0], pos[i, 1], q, ip)
                     ri = rad[i]
                     x = ri - dist
                     if x <= 0.0:
@@ -680,8 +702,8 @@ class Engine:
             raise BlowUpError(
                 f"DEM blow-up at t = {t:.6g} s: overlap of {ovl:.3g} x the pair diameter (bound "
                 f"{self.prm[P_OVLMAX]:.3g}) at particle {int(self.pid[slot])} (x = {self.pos[slot, 0]:.4g} m, "
-                f"z = {self.pos[slot, 1]:.4g} m); the time step {self.dt:.3g} s is too large for this "
-                "stiffness and speed: lower dt_fraction or raise k_n.")
+                f"z = {self.pos[slot, 1]:.4g} m): the grains are too soft for this impact (raise k_n or v_f "
+                f"well above the impact speed) or the time step {self.dt:.3g} s is too large (lower dt_fraction).")
         return status, done
 
     # ---- checkpoints ---------------------------------------------------------------------

@@ -19,7 +19,7 @@ import math
 logger = logging.getLogger(__name__)
 
 WARN_FRACTION = 0.1
-REFUSE_MARGIN = 0.9
+REFUSE_MARGIN = 0.75  # measured: 0.35 of the stiffest time (0.88 of the bound) blew up, 0.3 did not
 HERTZ_REF_OVERLAP = 0.01  # of d: where the Hertz tangent stiffness is evaluated
 
 

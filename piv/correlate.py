@@ -53,6 +53,8 @@ class PairResult:
         Correlation peak of the last correlation normalised by the windows' energies,
         ``max corr / sqrt(sum a'^2 sum b'^2)`` (dimensionless, <= 1; 1 = identical windows), NaN
         where masked: comparable between windows and pairs.
+    n_blank : int
+        Final windows without texture (``settings.min_texture``): not correlated, flagged OUTSIDE.
     """
 
     dcol: np.ndarray
@@ -62,6 +64,7 @@ class PairResult:
     n_correlated: int
     n_rejected: int = 0
     peak_height: np.ndarray | None = None
+    n_blank: int = 0
 
 
 @dataclass(frozen=True)
@@ -504,6 +507,17 @@ def _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy):
         mb = np.float32(sb / ng) if ng > 0 else np.float32(0.0)
         ea = np.float32(0.0)
         eb = np.float32(0.0)
+        if ng == w * w:  # all good (most windows): the loop without the weights vectorises
+            for i in range(w):
+                for j in range(w):
+                    x = da[i0 + i, j0 + j] - ma
+                    y = db[i0 + i, j0 + j] - mb
+                    wa[k, i, j] = x
+                    wb[k, i, j] = y
+                    ea += x * x
+                    eb += y * y
+            energy[k] = np.sqrt(np.float64(ea) * np.float64(eb))
+            continue
         for i in range(w):
             for j in range(w):
                 g = good[i0 + i, j0 + j]
@@ -544,6 +558,59 @@ def _masked_fraction(bad_cum, rows, cols, w, out):
         inside = (ci1 - ci0) * (cj1 - cj0)
         masked = bad_cum[ci1, cj1] - bad_cum[ci0, cj1] - bad_cum[ci1, cj0] + bad_cum[ci0, cj0]
         out[k] = (w * w - inside + masked) / (w * w)
+
+
+@njit(cache=True)
+def _integral_moments(a, b, out):
+    """Summed-area tables (H+1, W+1) of a, a^2, b, b^2 in out[0..3] (float64)."""
+    H, W = a.shape
+    for q in range(4):
+        for j in range(W + 1):
+            out[q, 0, j] = 0.0
+    for i in range(H):
+        ra = 0.0
+        ra2 = 0.0
+        rb = 0.0
+        rb2 = 0.0
+        out[0, i + 1, 0] = 0.0
+        out[1, i + 1, 0] = 0.0
+        out[2, i + 1, 0] = 0.0
+        out[3, i + 1, 0] = 0.0
+        for j in range(W):
+            x = np.float64(a[i, j])
+            y = np.float64(b[i, j])
+            ra += x
+            ra2 += x * x
+            rb += y
+            rb2 += y * y
+            out[0, i + 1, j + 1] = out[0, i, j + 1] + ra
+            out[1, i + 1, j + 1] = out[1, i, j + 1] + ra2
+            out[2, i + 1, j + 1] = out[2, i, j + 1] + rb
+            out[3, i + 1, j + 1] = out[3, i, j + 1] + rb2
+
+
+@njit(cache=True)
+def _window_std(sat, rows, cols, w, out):
+    """Smaller of the two frames' intensity std over each window's whole-pixel box (clipped to
+    the image), from the summed-area tables of :func:`_integral_moments`."""
+    H = sat.shape[1] - 1
+    W = sat.shape[2] - 1
+    h = 0.5 * (w - 1)
+    for k in range(rows.shape[0]):
+        i0 = min(max(int(np.floor(rows[k] - h + 0.5)), 0), H)
+        j0 = min(max(int(np.floor(cols[k] - h + 0.5)), 0), W)
+        i1 = min(i0 + w, H)
+        j1 = min(j0 + w, W)
+        n = (i1 - i0) * (j1 - j0)
+        if n == 0:
+            out[k] = 0.0
+            continue
+        s = np.empty(4)
+        for q in range(4):
+            s[q] = sat[q, i1, j1] - sat[q, i0, j1] - sat[q, i1, j0] + sat[q, i0, j0]
+        va = max(s[1] / n - (s[0] / n) ** 2, 0.0)
+        vb = max(s[3] / n - (s[2] / n) ** 2, 0.0)
+        out[k] = np.sqrt(min(va, vb))
 
 
 _INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2, "bspline5": 3}
@@ -615,15 +682,24 @@ def _spline_coefficients(img, order=3):
 
 
 # ----------------------------------------------------------------------------- FFT
+@njit(cache=True, fastmath=True)
+def _conj_mul(fa, fb):
+    """fa <- conj(fa) * fb in place (one pass over the spectra instead of numpy's two)."""
+    n, p, q = fa.shape
+    for k in range(n):
+        for i in range(p):
+            for j in range(q):
+                fa[k, i, j] = fa[k, i, j].conjugate() * fb[k, i, j]
+
+
 def _fft_scipy(wa, wb):
     import scipy.fft as sfft
 
     w = wa.shape[-1]
     fa = sfft.rfft2(wa, axes=(1, 2), workers=1)
     fb = sfft.rfft2(wb, axes=(1, 2), workers=1)
-    np.conjugate(fa, out=fa)
-    fa *= fb
-    return sfft.irfft2(fa, s=(w, w), axes=(1, 2), workers=1)
+    _conj_mul(fa, fb)
+    return sfft.irfft2(fa, s=(w, w), axes=(1, 2), workers=1, overwrite_x=True)
 
 
 def _fft_numpy(wa, wb):
@@ -797,16 +873,32 @@ def _check_images(a, b, mask):
     return a, b, mask
 
 
-def _validate_pass(du, dv, ratio, skip, settings):
-    """Rejected vectors of one pass: no peak, low peak ratio, or the normalised median test."""
+def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
+    """Rejected vectors of one pass: no peak, low peak ratio, the normalised median test, and
+    on the final pass a low normalised peak (absolute, or relative to the pass's median).
+    The peak-height tests stay off on the predictor passes: large windows in a strong gradient
+    correlate worse yet still give the right mean, and a hole there spoils the next pass's
+    predictor (measured: 3 % outliers around the cylinder with them on every pass)."""
     bad = ~np.isfinite(du) | ~np.isfinite(dv)
     if settings.min_peak_ratio > 1.0:
         bad |= ~(ratio >= settings.min_peak_ratio)
+    weak = np.zeros_like(bad)
+    if final and settings.min_peak_height > 0.0:
+        weak |= ~(height >= settings.min_peak_height)
+    if final and settings.peak_height_drop > 0.0:
+        hs = height[~skip & np.isfinite(height)]
+        if hs.size:
+            # a partly masked window loses the grains cut by the mask edge: its share of
+            # unmasked pixels lowers the bar in proportion
+            bar = settings.peak_height_drop * float(np.median(hs)) * (1.0 - masked)
+            weak |= ~(height >= bar)
+    weak &= ~skip
+    bad |= weak
     bad &= ~skip
     u = np.where(bad | skip, np.nan, du)
     v = np.where(bad | skip, np.nan, dv)
     bad |= normalized_median_test(u, v, threshold=settings.median_threshold, eps=settings.median_eps)
-    return bad
+    return bad, weak
 
 
 def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> PairResult:
@@ -845,6 +937,11 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     method = METHOD_CODES[settings.subpixel]
     kind = _INTERP_CODES[settings.interpolation]
     kind_pred = _INTERP_CODES[settings.predictor_interpolation]
+    sat = None
+    if settings.min_texture > 0.0:
+        sat = np.empty((4, shape[0] + 1, shape[1] + 1))
+        _integral_moments(a, b, sat)
+        ref_std = _image_std(a, b, mask)
     coeffs = {}  # B-spline coefficients per order, computed once per pair when first needed
     a_s = b_s = None
     npass = len(settings.windows)
@@ -863,6 +960,13 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         frac = np.empty(rflat.size)
         _masked_fraction(bad, rflat, cflat, w, frac)
         skip = (frac > settings.mask_fraction).reshape(lat.ny, lat.nx)
+        blank = np.zeros_like(skip)
+        if sat is not None:
+            sd = np.empty(rflat.size)
+            _window_std(sat, rflat, cflat, w, sd)
+            # windows without texture: not correlated, OUTSIDE in the result (MASKED wins)
+            blank = (sd < settings.min_texture * ref_std).reshape(lat.ny, lat.nx) & ~skip
+            skip = skip | blank
         active = np.flatnonzero(~skip.ravel())
         aligned = _is_whole(lat.sr) and _is_whole(lat.sc) and active.size > 0
         if aligned:
@@ -947,12 +1051,12 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             du = du.reshape(lat.ny, lat.nx)
             dv = dv.reshape(lat.ny, lat.nx)
             ratio = ratio.reshape(lat.ny, lat.nx)
-            rejected = _validate_pass(du, dv, ratio, skip, settings)
+            height = height.reshape(lat.ny, lat.nx)
+            rejected, weak = _validate_pass(du, dv, ratio, height, skip, frac.reshape(lat.ny, lat.nx), settings, last)
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           n_correlated, int(rejected.sum()), rejected.size, int(skip.sum()))
-                return _finish(du, dv, ratio, rejected, skip, settings, n_correlated,
-                               height.reshape(lat.ny, lat.nx))
+                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height)
             # predictor for the next correlation: every node filled (masked ones too)
             fu, fv, left = replace_invalid(du, dv, rejected | skip)
             if left.all():
@@ -965,18 +1069,51 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     raise AssertionError("unreachable: the last pass returns")
 
 
-def _finish(du, dv, ratio, rejected, skip, settings, n_correlated, height):
+def _image_std(a, b, mask):
+    """Reference texture (image intensity units): the smaller of the two frames' std over the
+    unmasked pixels, on a 4x subsample (plenty for a scale)."""
+    sa = a[::4, ::4]
+    sb = b[::4, ::4]
+    if mask is not None:
+        keep = ~mask[::4, ::4]
+        if keep.any():
+            sa = sa[keep]
+            sb = sb[keep]
+    return float(min(np.std(sa, dtype=np.float64), np.std(sb, dtype=np.float64)))
+
+
+def _good_neighbours(good):
+    """Number of True among the 8 neighbours of each node (off-lattice counts as False)."""
+    g = np.pad(good.astype(np.int16), 1)
+    n = np.zeros(good.shape, dtype=np.int16)
+    ny, nx = good.shape
+    for di in (0, 1, 2):
+        for dj in (0, 1, 2):
+            if di != 1 or dj != 1:
+                n += g[di:di + ny, dj:dj + nx]
+    return n
+
+
+def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height):
     flag = np.full(du.shape, FLAG_OK, dtype=np.int8)
     n_rejected = int(rejected.sum())
     if settings.replace and n_rejected:
-        du, dv, left = replace_invalid(du, dv, rejected)
+        # weak peaks come in clusters (next to the intruder, under changing fringes) where the
+        # neighbours' mean is no better: those are dropped (OUTSIDE). A weak vector with at
+        # least 5 of 8 good neighbours (a spot that spoils the 2 x 2 windows sharing its pixels
+        # at 50 % overlap) is an isolated failure and is replaced like the others
+        weak = weak & (_good_neighbours(~rejected & ~skip & np.isfinite(du)) < 5)
+        du = np.where(weak, np.nan, du)
+        dv = np.where(weak, np.nan, dv)
+        du, dv, left = replace_invalid(du, dv, rejected & ~weak)
         flag[rejected] = FLAG_REPLACED
-        flag[left] = FLAG_OUTSIDE
+        flag[left | weak] = FLAG_OUTSIDE
     else:
         du = np.where(rejected, np.nan, du)
         dv = np.where(rejected, np.nan, dv)
         flag[rejected] = FLAG_OUTSIDE
     flag[skip] = FLAG_MASKED
+    flag[blank] = FLAG_OUTSIDE
     if settings.smooth:
         du, dv = smooth_field(du, dv, sigma=settings.smooth_sigma)
     hidden = (flag == FLAG_MASKED) | (flag == FLAG_OUTSIDE)
@@ -984,4 +1121,5 @@ def _finish(du, dv, ratio, rejected, skip, settings, n_correlated, height):
     dv = np.where(hidden, np.nan, dv)
     ratio = np.where(skip, np.nan, ratio)
     return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(n_correlated),
-                      n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height))
+                      n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height),
+                      n_blank=int(blank.sum()))

@@ -177,6 +177,8 @@ def roi_nodes(cols, rows, centre_px, radius_px: float, *, box=ROI_BOX) -> np.nda
     box : dict
         Box edges in units of R (x_min, x_max across; z_min, z_max along z, downward).
     """
+    if not radius_px > 0:
+        raise ValueError(f"radius_px={radius_px!r} must be > 0 (px): the intruder radius sets the box.")
     col, row = float(centre_px[0]), float(centre_px[1])
     if not (np.isfinite(col) and np.isfinite(row)):
         return np.zeros(np.shape(cols), bool)

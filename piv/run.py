@@ -32,7 +32,7 @@ from piv.frames import FrameError, FrameSource, open_frames
 from piv.masks import disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
 
 __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
-           "prepare"]
+           "prepare", "apply_preprocess", "PREPROCESS_STEPS"]
 
 log = logging.getLogger(__name__)
 
@@ -59,6 +59,8 @@ class PairJob:
     grid_shape: tuple
     outside: np.ndarray
     settings: object
+    preprocess: tuple = ()
+    background: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -84,7 +86,11 @@ def process_pair(job: PairJob) -> PairOutput:
     flag = np.full((nz, nx), FLAG_OUTSIDE, np.int8)
     n_corr = 0
     if job.a is not None:
-        res = correlate_pair(job.a, job.b, cols=job.cols, rows=job.rows, settings=job.settings, mask=job.mask)
+        a, b = job.a, job.b
+        if job.preprocess:
+            a = apply_preprocess(a, job.preprocess, background=job.background)
+            b = apply_preprocess(b, job.preprocess, background=job.background)
+        res = correlate_pair(a, b, cols=job.cols, rows=job.rows, settings=job.settings, mask=job.mask)
         i0, i1, j0, j1 = job.nodes
         dcol[i0:i1, j0:j1] = res.dcol
         drow[i0:i1, j0:j1] = res.drow
@@ -95,6 +101,41 @@ def process_pair(job: PairJob) -> PairOutput:
     dcol[hidden] = np.nan
     drow[hidden] = np.nan
     return PairOutput(job.k, dcol, drow, flag, n_corr, _time.perf_counter() - t0)
+
+
+PREPROCESS_STEPS = ("background", "background-median", "highpass", "clahe", "normalize")
+
+
+def apply_preprocess(img, steps, *, background=None) -> np.ndarray:
+    """Apply piv.preprocess steps in order (names of :data:`PREPROCESS_STEPS`) to one frame (float32 out)."""
+    from piv import preprocess as pre
+
+    out = np.asarray(img, np.float32)
+    for step in steps:
+        if step in ("background", "background-median"):
+            out = pre.subtract_background(out, background)
+        elif step == "highpass":
+            out = pre.highpass(out)
+        elif step == "clahe":
+            out = pre.clahe(out)
+        elif step == "normalize":
+            out = pre.normalize_intensity(out)
+    return out
+
+
+def _check_preprocess(steps) -> tuple:
+    if steps is None:
+        return ()
+    if isinstance(steps, str):
+        steps = [s for s in steps.split(",") if s]
+    steps = tuple(str(s).strip() for s in steps)
+    bad = [s for s in steps if s not in PREPROCESS_STEPS]
+    if bad:
+        raise ValueError(f"preprocess step(s) {bad} unknown: choose from {', '.join(PREPROCESS_STEPS)} "
+                         "(comma-separated, applied in order, e.g. background,highpass).")
+    if sum(s.startswith("background") for s in steps) > 1:
+        raise ValueError("give one background step: 'background' (sequence minimum) or 'background-median'.")
+    return steps
 
 
 # ---------------------------------------------------------------------- calibration
@@ -183,6 +224,8 @@ class _Plan:
     pairs: list
     hash: str
     margin_px: float
+    preprocess: tuple = ()
+    background: np.ndarray | None = None
 
 
 def _settings(settings):
@@ -209,8 +252,12 @@ def _mask_digest(mask) -> str | None:
 
 
 def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None, mask=None,
-            roi=None, all_frames: bool = False, intruder_margin_px: float = 2.0, progress: bool = False) -> _Plan:
-    """Open, calibrate, track and plan the pairs (shared by :func:`run_piv` and :func:`try_pair`)."""
+            roi=None, all_frames: bool = False, intruder_margin_px: float = 2.0, progress: bool = False,
+            track_frames=None, preprocess=None, background_frames: int = 50) -> _Plan:
+    """Open, calibrate, track and plan the pairs (shared by :func:`run_piv` and :func:`try_pair`).
+
+    ``track_frames`` restricts tracking to those frames (``try_pair`` tracks only about its pair).
+    """
     from piv.track import track_intruder
 
     settings = _settings(settings)
@@ -245,7 +292,8 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     n = len(source)
     if cal["intruder_radius"] is not None:
         radius_px = cal["intruder_radius"] / cal["m_per_px"]
-        track = track_intruder(source, radius_px=radius_px, surface_row=cal["origin_px"][1], progress=progress)
+        track = track_intruder(source, radius_px=radius_px, surface_row=cal["origin_px"][1], progress=progress,
+                               frames=track_frames)
         if not np.isfinite(track.row).any():
             raise ValueError(
                 f"{where}: no intruder of radius {cal['intruder_radius']} m ({radius_px:.1f} px) found in any frame; "
@@ -256,14 +304,32 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
                              "in these frames; check --origin-px, or pass --all-frames to process every pair.")
     else:
         pairs = list(range(n - 1))
+    steps = _check_preprocess(preprocess)
+    bg = None
+    if any(st.startswith("background") for st in steps):
+        from piv.preprocess import background
+
+        # a sample of the processed span is enough for the sequence minimum / median
+        span = pairs if pairs else list(range(n - 1))
+        lo, hi = span[0], span[-1] + 1
+        pick = np.unique(np.linspace(lo, hi, min(background_frames, hi - lo + 1)).round().astype(int))
+        sample = []
+        for j in pick:
+            try:
+                sample.append(source[int(j)])
+            except FrameError as exc:
+                log.warning("background: %s", exc)
+        if len(sample) < 2:
+            raise ValueError(f"{where}: fewer than two readable frames to estimate the background from.")
+        bg = background(sample, method="median" if "background-median" in steps else "min")
     cfg = {
-        "settings": settings.to_dict(), "fps": cal["fps"], "m_per_px": cal["m_per_px"],
+        "settings": settings.to_dict(), "preprocess": list(steps), "fps": cal["fps"], "m_per_px": cal["m_per_px"],
         "origin_px": list(cal["origin_px"]), "intruder_radius": cal["intruder_radius"], "roi": roi,
         "mask": _mask_digest(mask), "all_frames": bool(all_frames), "n_frames": n, "shape": list(shape),
         "intruder_margin_px": float(intruder_margin_px),
     }
     return _Plan(source, cal, settings, grid, cols, rows, outside, static, track, radius_px, roi, pairs,
-                 config_hash(cfg), float(intruder_margin_px))
+                 config_hash(cfg), float(intruder_margin_px), steps, bg)
 
 
 def _centres(plan: _Plan, k: int) -> np.ndarray:
@@ -298,8 +364,11 @@ def _make_job(plan: _Plan, k: int, a, b) -> PairJob:
         c1 = min(int(np.ceil(cols.max())) + pad + 1, shape[1])
         a, b = a[r0:r1, c0:c1], b[r0:r1, c0:c1]
         mask = None if mask is None else mask[r0:r1, c0:c1]
-        return PairJob(k, a, b, cols - c0, rows - r0, mask, (i0, i1, j0, j1), (nz, nx), plan.outside, settings)
-    return PairJob(k, a, b, plan.cols, plan.rows, mask, nodes, (nz, nx), plan.outside, settings)
+        bg = None if plan.background is None else plan.background[r0:r1, c0:c1]
+        return PairJob(k, a, b, cols - c0, rows - r0, mask, (i0, i1, j0, j1), (nz, nx), plan.outside, settings,
+                       plan.preprocess, bg)
+    return PairJob(k, a, b, plan.cols, plan.rows, mask, nodes, (nz, nx), plan.outside, settings,
+                   plan.preprocess, plan.background)
 
 
 def _bad_output(plan: _Plan, k: int) -> PairOutput:
@@ -371,7 +440,7 @@ def _done_pairs(output: Path, plan: _Plan) -> set:
 def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
             mask=None, roi=None, workers: int = 1, resume: bool = False, progress: bool = False,
             skip_bad_frames: bool = False, all_frames: bool = False, chunk_pairs: int = 32,
-            intruder_margin_px: float = 2.0) -> Path:
+            intruder_margin_px: float = 2.0, preprocess=None) -> Path:
     """Turn a frame sequence into a FlowField file (source="piv").
 
     Parameters
@@ -412,6 +481,10 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         loses at most one chunk.
     intruder_margin_px : float
         Margin (px) added to the intruder radius in its mask.
+    preprocess : sequence of str or comma-separated str, optional
+        ``piv.preprocess`` steps applied to both frames of every pair, in order: "background"
+        (subtract the sequence minimum of 50 frames sampled over the processed span),
+        "background-median", "highpass", "clahe", "normalize".  Default none.
 
     Returns
     -------
@@ -426,7 +499,7 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     output = Path(output)
     plan = prepare(input, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
                    intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
-                   intruder_margin_px=intruder_margin_px, progress=progress)
+                   intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
     src = plan.source
     input_name = str(src.path)
     pairs = plan.pairs
@@ -542,7 +615,7 @@ class _Ready:
 # ------------------------------------------------------------------------------ try
 def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, origin_px=None,
              intruder_radius=None, mask=None, roi=None, intruder_margin_px: float = 2.0,
-             n_planes: int = 4) -> dict:
+             n_planes: int = 4, preprocess=None) -> dict:
     """Process pair (k, k+1) alone and write diagnostic PNGs into ``outdir``.
 
     Returns a summary dict: counts of ok/replaced/masked/outside vectors, windows correlated,
@@ -550,13 +623,15 @@ def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, o
     """
     from piv.diagnostics import write_diagnostics
 
-    plan = prepare(input, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
-                   intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=True,
-                   intruder_margin_px=intruder_margin_px)
-    n = len(plan.source)
+    source = input if isinstance(input, FrameSource) else open_frames(input)
+    n = len(source)
     if not 0 <= int(k) < n - 1:
         raise ValueError(f"--try {k}: pair index must be in 0..{n - 2} (pair k uses frames k and k+1).")
     k = int(k)
+    plan = prepare(source, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
+                   intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=True,
+                   intruder_margin_px=intruder_margin_px, track_frames=range(max(k - 2, 0), min(k + 2, n)),
+                   preprocess=preprocess)
     a, b = plan.source[k], plan.source[k + 1]
     job = _make_job(plan, k, a, b)
     out = process_pair(job)
@@ -564,6 +639,9 @@ def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, o
     if plan.track is not None:
         intr = disk_mask(a.shape, _centres(plan, k), plan.radius_px, margin_px=plan.margin_px)
         full_mask = intr if full_mask is None else full_mask | intr
+    if plan.preprocess:  # show the planes of the images actually correlated
+        a = apply_preprocess(a, plan.preprocess, background=plan.background)
+        b = apply_preprocess(b, plan.preprocess, background=plan.background)
     files = write_diagnostics(a, b, out.dcol, out.drow, out.flag, cols=plan.cols, rows=plan.rows,
                               settings=plan.settings, mask=full_mask, outdir=outdir, n_planes=n_planes,
                               title=f"{plan.source.path.name} pair ({k}, {k + 1})")

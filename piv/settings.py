@@ -9,6 +9,8 @@ from __future__ import annotations
 
 from dataclasses import asdict, dataclass
 
+import numpy as np
+
 __all__ = ["PIVSettings", "SUBPIXEL_METHODS", "FFT_BACKENDS", "INTERPOLATIONS"]
 
 SUBPIXEL_METHODS = ("gauss3", "parabolic", "centroid")
@@ -41,6 +43,11 @@ class PIVSettings:
         Window overlap of the intermediate passes (dimensionless, 0 <= overlap < 1);
         the grid step of pass k is ``windows[k] * (1 - overlap)`` px. The final pass is
         evaluated at the caller's window centres.
+    first_overlap : float or None
+        Overlap of the first pass (dimensionless, in [0, 1)) when there are several passes;
+        None = ``overlap``. It only seeds the predictor: 0 (step = window) correlates a quarter
+        of the 50 % lattice's windows (~10 % faster per 1024^2 pair, as accurate on the
+        benchmark cases) but loses edge vectors in shears of ~0.1 px/px on small images.
     iterations : tuple of int
         Correlations per pass (>= 1 each), one entry per window size; later iterations of a
         pass re-deform the images with the refined predictor. Default one each: a second
@@ -55,6 +62,19 @@ class PIVSettings:
     min_peak_ratio : float
         Vectors whose first/second correlation peak ratio is below this (dimensionless,
         >= 1; 1 disables the test) are rejected.
+    min_peak_height : float
+        Vectors whose energy-normalised correlation peak (``PairResult.peak_height``, the
+        correlation coefficient at the peak, dimensionless in [0, 1]) is below this are
+        rejected: a texture that changes between the frames (photoelastic fringes) lowers it
+        for every window at once, which the median test cannot see. 0 disables.
+    peak_height_drop : float
+        Vectors whose normalised peak is below this fraction (dimensionless, in [0, 1)) of the
+        pass's median are rejected: windows that see several grains moving differently (next to
+        the intruder) correlate worse than their neighbours. 0 disables.
+    min_texture : float
+        Windows whose intensity standard deviation (the smaller of the two frames', whole-pixel
+        box) is below this fraction (dimensionless) of the image's are not correlated and are
+        flagged OUTSIDE: air above the free surface, the crater behind the intruder. 0 disables.
     replace : bool
         Replace rejected vectors of the final pass by the mean of valid neighbours (flag
         REPLACED); otherwise they are NaN and flagged OUTSIDE.
@@ -83,11 +103,15 @@ class PIVSettings:
 
     windows: tuple = (64, 32, 16)
     overlap: float = 0.5
+    first_overlap: float | None = None
     iterations: tuple = (1, 1, 1)
     subpixel: str = "gauss3"
     median_threshold: float = 2.0
     median_eps: float = 0.1
     min_peak_ratio: float = 1.2
+    min_peak_height: float = 0.3
+    peak_height_drop: float = 0.9
+    min_texture: float = 0.1
     replace: bool = True
     smooth: bool = False
     smooth_sigma: float = 1.0
@@ -125,6 +149,11 @@ class PIVSettings:
         overlap = float(self.overlap)
         if not (0.0 <= overlap < 1.0):
             raise ValueError(f"overlap={self.overlap!r} must be in [0, 1), e.g. overlap=0.5 for 50 %.")
+        if self.first_overlap is not None:
+            fo = float(self.first_overlap)
+            if not (0.0 <= fo < 1.0):
+                raise ValueError(f"first_overlap={self.first_overlap!r} must be in [0, 1) or None (= overlap).")
+            object.__setattr__(self, "first_overlap", fo)
         object.__setattr__(self, "overlap", overlap)
         if self.subpixel not in SUBPIXEL_METHODS:
             raise ValueError(f"subpixel={self.subpixel!r}: choose one of {SUBPIXEL_METHODS}.")
@@ -142,6 +171,13 @@ class PIVSettings:
         if not ratio >= 1.0:
             raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
         object.__setattr__(self, "min_peak_ratio", ratio)
+        for name in ("min_peak_height", "peak_height_drop", "min_texture"):
+            v = float(getattr(self, name))
+            hi_ok = v < 1.0 if name != "min_texture" else np.isfinite(v)
+            if not (v >= 0.0 and hi_ok):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0 (0 disables the test)"
+                                 + (" and < 1." if name != "min_texture" else "."))
+            object.__setattr__(self, name, v)
         frac = float(self.mask_fraction)
         if not (0.0 <= frac <= 1.0):
             raise ValueError(f"mask_fraction={self.mask_fraction!r} must be in [0, 1], e.g. 0.5.")
@@ -150,8 +186,12 @@ class PIVSettings:
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     def step(self, k: int) -> int:
-        """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1."""
-        return max(1, int(round(self.windows[k] * (1.0 - self.overlap))))
+        """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1
+        (``first_overlap`` for the first of several passes)."""
+        ov = self.overlap
+        if k == 0 and len(self.windows) > 1 and self.first_overlap is not None:
+            ov = self.first_overlap
+        return max(1, int(round(self.windows[k] * (1.0 - ov))))
 
     def to_dict(self) -> dict:
         """JSON-able options (provenance, config hashes)."""

@@ -135,21 +135,47 @@ def test_masked_pixels_are_ignored_inside_windows():
     assert np.sqrt(np.mean(ec[near] ** 2 + er[near] ** 2)) < 0.15
 
 
-def test_decorrelated_patch_is_flagged_and_replaced():
+def test_decorrelated_spot_is_flagged_and_replaced():
+    """A noise spot spoils the 3 x 3 windows around it: all are rejected; the rim (>= 5 good
+    neighbours) is replaced by interpolation close to the truth, the centre, whose neighbours
+    are rejected too, is dropped (OUTSIDE, NaN) rather than invented; without replacement all
+    of them are dropped."""
     flow = Uniform(dcol=1.5, drow=2.0)
     a, b = particle_image_pair(flow, (N, N), seed=9)
     rng = np.random.default_rng(0)
     b = b.copy()
-    b[120:136, 120:136] = rng.uniform(0, float(b.max()), (16, 16))  # noise: no match in a
+    b[120:128, 120:128] = rng.uniform(0, float(b.max()), (8, 8))  # noise: no match in a
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    centre = (cols == 120) & (rows == 120)
+    corner = (cols == 112) & (rows == 112)
+    assert res.flag[centre][0] == FLAG_OUTSIDE and np.isnan(res.dcol[centre][0])
+    assert res.flag[corner][0] == FLAG_REPLACED
+    assert res.n_rejected >= 9
+    # replaced by interpolation of valid neighbours: close to the truth
+    assert abs(res.dcol[corner][0] - 1.5) < 0.2 and abs(res.drow[corner][0] - 2.0) < 0.2
+    assert np.sum(res.flag != FLAG_OK) <= 9
+    off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(replace=False))
+    assert off.flag[corner][0] == FLAG_OUTSIDE and np.isnan(off.dcol[corner][0])
+
+
+def test_decorrelated_patch_is_dropped_not_invented():
+    """A noise patch spoiling a 4 x 4 block of windows: their normalised peaks fall below the
+    pass's median and the block's inside has no good neighbours, so those vectors are dropped
+    (OUTSIDE, NaN) rather than interpolated; the windows clear of the patch stay OK."""
+    flow = Uniform(dcol=1.5, drow=2.0)
+    a, b = particle_image_pair(flow, (N, N), seed=9)
+    rng = np.random.default_rng(0)
+    b = b.copy()
+    b[120:136, 120:136] = rng.uniform(0, float(b.max()), (16, 16))
     cols, rows = _nodes()
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
     centre = (cols == 128) & (rows == 128)
-    assert res.flag[centre][0] == FLAG_REPLACED
-    assert res.n_rejected >= 1
-    # replaced by interpolation of valid neighbours: close to the truth
-    assert abs(res.dcol[centre][0] - 1.5) < 0.2 and abs(res.drow[centre][0] - 2.0) < 0.2
-    off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(replace=False))
-    assert off.flag[centre][0] == FLAG_OUTSIDE and np.isnan(off.dcol[centre][0])
+    assert res.flag[centre][0] == FLAG_OUTSIDE and np.isnan(res.dcol[centre][0])
+    clear = (np.abs(cols - 128) > 24) | (np.abs(rows - 128) > 24)
+    assert np.all(res.flag[clear] == FLAG_OK)
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.nanmax(np.hypot(ec, er)) < 0.3  # what is reported is right
 
 
 def test_fully_masked_pair_correlates_nothing():

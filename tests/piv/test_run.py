@@ -190,3 +190,42 @@ def test_static_polygon_mask_in_metres(particles, tmp_path):
     assert np.all(flag[:, :, cols > 103] == FLAG_OUTSIDE)  # the window leaves the image: outside wins
     assert (flag[:, 1:-1, (cols >= 16) & (cols <= 56)] == FLAG_OK).mean() > 0.8
     assert np.isnan(ds["u_x"].values[flag == FLAG_MASKED]).all()
+
+
+def test_background_removal_recovers_the_flow_under_a_static_pattern(tmp_path):
+    # particles over a bright static texture (a scratched window, a fixed reflection): correlating
+    # the raw frames pulls the displacement towards 0; subtracting the sequence minimum removes it
+    frames, _ = sequence(Uniform(*SHIFT), 9, (96, 112), seed=4, kind="particles", bit_depth=16)
+    rng = np.random.default_rng(9)
+    static = cv2.GaussianBlur(rng.random((96, 112)).astype(np.float32), (0, 0), 1.0)
+    static = (static - static.min()) / np.ptp(static) * 30000
+    for k, f in enumerate(frames):
+        img = np.clip(f.astype(np.float32) * 0.5 + static, 0, 65535).astype(np.uint16)
+        cv2.imwrite(str(tmp_path / f"frame_{k:05d}.tif"), img)
+    (tmp_path / "granflow.json").write_text(json.dumps({"fps": FPS, "m_per_px": MPP, "origin_px": list(ORIGIN)}))
+    err = {}
+    for pre in (None, "background"):
+        ds = open_flowfield(run_piv(tmp_path, tmp_path / f"{pre}.nc", settings=SETTINGS, preprocess=pre))
+        ok = ds["flag"].values == FLAG_OK
+        err[pre] = abs(np.median(ds["u_x"].values[ok]) / (MPP * FPS) - SHIFT[0])  # px/frame
+    assert err["background"] < 0.03 < 0.1 < err[None]
+    with pytest.raises(ValueError, match="unknown: choose from background"):
+        run_piv(tmp_path, tmp_path / "x.nc", settings=SETTINGS, preprocess="sharpen")
+
+
+def test_mask_kernels_geometry():
+    from piv.masks import disk_mask, roi_nodes, window_outside
+
+    m = disk_mask((200, 300), [(150.3, 90.7), (np.nan, 0.0)], 40.0, margin_px=2.0)
+    assert abs(m.sum() - np.pi * 42.0 ** 2) < 0.01 * np.pi * 42.0 ** 2  # NaN centre ignored
+    assert m[91, 150] and not m[91, 150 + 44]
+    cols, rows = np.meshgrid(np.arange(0.0, 300.0, 10.0), np.arange(0.0, 200.0, 10.0))
+    inside = roi_nodes(cols, rows, (150.0, 50.0), 10.0)  # box: cols 120..180, rows 35..90
+    assert inside.sum() == 7 * 6
+    assert cols[inside].min() == 120 and cols[inside].max() == 180
+    assert rows[inside].min() == 40 and rows[inside].max() == 90
+    out = window_outside(cols, rows, window=16, shape=(200, 300))
+    assert out[:, 0].all() and out[0, :].all()  # centres on the edge: the window leaves the image
+    assert not out[1:, 1:].any()  # centres >= 10 px from the edges (col 290 of 300) keep a 16 px window inside
+    with pytest.raises(ValueError, match="radius_px"):
+        roi_nodes(cols, rows, (1.0, 1.0), 0.0)
