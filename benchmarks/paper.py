@@ -13,6 +13,9 @@ shipped one (dem/scenes/paper_*.toml) with ``Scene.replace``:
 * softer grains, ``contact.v_f`` = 40 m/s instead of 300 m/s (v_f / v0 = 10; the paper: the flow
   field does not depend on the force law while v_f >> v0); the Hertz scene gets the same force at
   1 % compression as that linear one (dem.scene.stiffness_k_n);
+* a lower impact speed, v0 = 2 m/s instead of 4 m/s: at 4 m/s on these soft grains (v0 / v_f = 1/10)
+  the grains under the intruder overlapped by 10 % of a diameter and the engine stopped the run as a
+  blow-up; v0 / v_f = 1/20 is the demo's ratio (A = u / v is normalised by the speed);
 * a shorter preparation: 2 vibration cycles (0.067 s at 30 Hz, Gamma = 2) instead of 0.3 s, a
   settling criterion of 0.01 m/s instead of 0.005 m/s, and a softer preparation stiffness
   (k_n = 2e4; the bed is re-stiffened to the run's k_n in stages by dem.prepare).
@@ -47,13 +50,21 @@ from dem.coarse_grain import coarse_grain  # noqa: E402
 from dem.prepare import prepare  # noqa: E402
 from dem.run import run_impact  # noqa: E402
 from dem.scene import load_scene  # noqa: E402
-from dem.trajectory import open_trajectory  # noqa: E402
+from dem.engine import BlowUpError  # noqa: E402
+from dem.trajectory import open_trajectory, write_trajectory  # noqa: E402
 
 V_F = 40.0  # m/s, softened contact (shipped: 300)
+V0 = 2.0  # m/s, impact speed (shipped: 4): keeps v0 / v_f = 1/20; at 4 m/s these soft grains overlap by > 10 % of d
 PREP = {"gamma": 2.0, "frequency": 30.0, "vibration_time": 2 / 30.0, "settle_speed": 0.01,
         "max_settle_time": 0.6, "k_n": 2.0e4}
-BEDS = {"small": {"width": 0.40, "depth": 0.45}, "large": {"width": 0.60, "depth": 0.70}}
-DURATION = 0.35  # s: cap of a run that stops when the intruder is at rest
+BEDS = {"small": {"width": 0.40, "depth": 0.45}, "large": {"width": 0.60, "depth": 0.70},
+        # R = 3.18 cm in a bed as narrow in units of R as the small bed is for R = 6.35 cm (+-3.15 R):
+        # separates the collapse with R from the confinement by the walls
+        "narrow318": {"width": 0.20, "depth": 0.45}}
+DURATION = 0.30  # s: cap of a run that stops when the intruder is at rest
+LARGE_DURATION = 0.80  # s: the large bed is deep enough for the frictional intruder to stop
+# runs of other sizes shown as extra columns of the small table: column name -> (size, run)
+EXTRA = {"R318_linear_narrow": ("narrow318", "R318_linear"), "R635_linear_large": ("large", "R635_linear")}
 # (name, shipped scene, model label); the first of a size prepares the shared packing
 RUNS = {
     "small": [("R635_linear", "paper_R635_linear", "linear, mu = 0.8"),
@@ -61,6 +72,7 @@ RUNS = {
               ("R635_frictionless", "paper_R635_frictionless", "linear, mu = 0"),
               ("R318_linear", "paper_R318_linear", "linear, mu = 0.8"),
               ("R318_frictionless", "paper_R318_frictionless", "linear, mu = 0")],
+    "narrow318": [("R318_linear", "paper_R318_linear", "linear, mu = 0.8")],
     "large": [("R635_linear", "paper_R635_linear", "linear, mu = 0.8"),
               ("R635_hertz", "paper_R635_hertz", "Hertz, mu = 0.8"),
               ("R635_frictionless", "paper_R635_frictionless", "linear, mu = 0"),
@@ -77,6 +89,22 @@ PAPER = {  # PHYSICS.md section 6 / the paper
     "xi_ar_over_R": ("0.25-0.7 (exp.); sims 0.45-1.3", None),
     "xi_br_over_R": ("~1.85 (exp.)", 1.85),
 }
+
+
+def agrees(key, value, row):
+    """The paper's statement for ``key`` holds for ``value`` (approximate values: within a factor 1.5)."""
+    if key == "divergence_rms_over_shear_rms":
+        return row["divergence_zero_within_noise"]
+    if value is None:
+        return None
+    if key == "A_prime_rms_max":
+        return value < 0.2
+    if key == "xi_ar_over_R":
+        return 0.25 <= value <= 1.3  # experiments 0.25-0.7, the paper's simulations 0.45-1.3
+    ref = PAPER[key][1]
+    return ref / 1.5 <= value <= ref * 1.5
+
+
 FIT_R = np.round(np.arange(1.25, 3.01, 0.25), 3)  # r / R of the collapse
 
 
@@ -88,6 +116,13 @@ def _read_json(path):
     return json.loads(path.read_text()) if path.exists() else {}
 
 
+def _log_entry(work, log, key, entry):
+    """Add one entry to the work folder's log, merging with what parallel invocations wrote."""
+    log.update(_read_json(work / "log.json"))
+    log[key] = entry
+    _write_json(work / "log.json", log)
+
+
 def _write_json(path, data):
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(data, indent=1, default=float))
@@ -97,8 +132,27 @@ def _write_json(path, data):
 def derived_scene(shipped: str, size: str):
     """The shipped paper scene with the reductions of this benchmark applied (see the module doc)."""
     sc = load_scene(shipped)
-    return sc.replace(bed=BEDS[size], contact={"v_f": V_F}, preparation=PREP,
-                      run={"stop": "rest", "duration": DURATION})
+    return sc.replace(bed=BEDS[size], contact={"v_f": V_F}, preparation=PREP, intruder={"v0": V0},
+                      run={"stop": "rest", "duration": DURATION if size != "large" else LARGE_DURATION})
+
+
+def salvage_parts(out, *, stop, wall):
+    """Join the good part files of a run the engine stopped into ``out`` (final depth = last frame's)."""
+    import shutil
+
+    import xarray as xr
+
+    parts = out.with_name(out.name + ".parts")
+    files = sorted(parts.glob("part_*.nc"))
+    if not files:
+        raise RuntimeError(f"{out}: the run stopped ({stop}) before its first chunk was written.")
+    dss = [xr.open_dataset(f).load() for f in files]
+    ds = xr.concat(dss, dim="time", data_vars="minimal", coords="minimal", compat="override",
+                   combine_attrs="override")
+    ds.attrs.update(penetration_depth_m=float(ds["intruder_z"].values[-1] + ds.attrs["intruder_radius"]),
+                    stop_reason=f"engine stop: {stop}", wall_time_s=float(wall))
+    write_trajectory(ds, out)
+    shutil.rmtree(parts)
 
 
 def _locked(out):
@@ -121,10 +175,10 @@ def run_all(size, names, work, log, *, progress):
     load0, t0 = _load(), time.perf_counter()
     pk = prepare(base, cache_dir=work / "packings", progress=progress)
     if not pk.attrs.get("cache_hit"):
-        log[key] = {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": _load(),
-                    "n_grains": int((pk.kind == 0).sum()), "packing_fraction": float(pk.attrs["packing_fraction"]),
-                    "bed_depth_m": float(pk.attrs["bed_depth"])}
-        _write_json(work / "log.json", log)
+        _log_entry(work, log, key, {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": _load(),
+                                    "n_grains": int((pk.kind == 0).sum()),
+                                    "packing_fraction": float(pk.attrs["packing_fraction"]),
+                                    "bed_depth_m": float(pk.attrs["bed_depth"])})
     paths = {}
     for name, shipped, _ in runs:
         out = work / size / f"{name}.nc"
@@ -134,16 +188,24 @@ def run_all(size, names, work, log, *, progress):
             continue
         scene = derived_scene(shipped, size)
         resume = (out.with_name(out.name + ".parts") / "checkpoint.npz").exists()
+        if resume and f"{size}/{name}" in log and log[f"{size}/{name}"].get("stopped_by"):
+            salvage_parts(out, stop=log[f"{size}/{name}"]["stopped_by"], wall=log[f"{size}/{name}"]["wall_s"])
+            continue
         load0, t0 = _load(), time.perf_counter()
         lock = out.with_name(out.name + ".lock")
         lock.write_text(str(os.getpid()))
+        stop = None
         try:
             run_impact(scene, out, packing=pk, progress=progress, resume=resume)
+        except BlowUpError as exc:
+            # e.g. an intruder that reaches the bottom of the reduced bed at speed: keep the frames
+            # before it (they are good, the engine checked them) and say so in the table
+            stop = str(exc).split(":", 2)[-1].split(" The last good state")[0].strip()
+            salvage_parts(out, stop=stop, wall=time.perf_counter() - t0)
         finally:
             lock.unlink(missing_ok=True)
-        log[f"{size}/{name}"] = {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": _load(),
-                                 "resumed": resume}
-        _write_json(work / "log.json", log)
+        _log_entry(work, log, f"{size}/{name}", {"wall_s": time.perf_counter() - t0, "load_before": load0,
+                                                 "load_after": _load(), "resumed": resume, "stopped_by": stop})
     return paths
 
 
@@ -183,7 +245,10 @@ def analyse_run(traj_path, field_path):
            "particle_steps_per_s": float(traj.attrs.get("particle_steps_per_s", np.nan)),
            "coarse_grain_s": t_cg, "analyse_s": t_an, "grid_spacing_m": float(field.attrs["grid_spacing"]),
            "depth_at_50ms_m": float(np.interp(0.05, t - t[0], z_low)),
-           "depth_at_100ms_m": float(np.interp(0.10, t - t[0], z_low))}
+           "depth_at_100ms_m": float(np.interp(0.10, t - t[0], z_low)),
+           "depth_at_200ms_m": float(np.interp(0.20, t - t[0], z_low)) if t[-1] - t[0] >= 0.2 else None,
+           "v_at_100ms": float(np.interp(0.10, t - t[0], vz)),
+           "v_at_200ms": float(np.interp(0.20, t - t[0], vz)) if t[-1] - t[0] >= 0.2 else None}
     # shear rate against A'_rms (the paper: well correlated), over the nodes where both exist
     try:
         sh = an.kinematics["shear_rate"].values
@@ -193,6 +258,17 @@ def analyse_run(traj_path, field_path):
     except (KeyError, ValueError):
         row["corr_shear_Ap_rms"] = None
     row["divergence_zero_within_noise"] = bool(an.kinematics.attrs.get("divergence_zero_within_noise", False))
+    # the same run normalised by the local density instead of rho_bar: isolates the divergence that
+    # d rho/dt puts into p / rho_bar (see the notes); a diagnostic, not the paper's definition
+    local_path = field_path.with_name(field_path.stem + "_local.nc")
+    if local_path.exists():
+        fl = open_flowfield(local_path)
+    else:
+        fl = coarse_grain(traj, dx=0.5 * d, frames=frames, normalise="local")
+        write_flowfield(fl, local_path)
+    al = analyse(fl, label=traj_path.stem + "_local", r_over_R=FIT_R)
+    row["local"] = {k: al.summary[k] for k in ("divergence_rms_over_shear_rms", "max_shear_rate_over_v",
+                                               "inertial_number", "A_prime_rms_beneath", "xi_ar_over_R")}
     dec = an.decomposition
     row["fits"] = {"r_over_R": [float(q) for q in dec["r_over_R"].values]}
     for p in PARAMETERS:
@@ -207,9 +283,9 @@ def _f(x, fmt="{:.3g}"):
     return fmt.format(x)
 
 
-def collapse(rows):
-    """Max spread over radii (linear frictional runs) of each parameter at each r / R."""
-    lin = {k: v for k, v in rows.items() if k.endswith("_linear")}
+def collapse(rows, names):
+    """Max spread over the runs ``names`` (different radii) of each parameter at each r / R."""
+    lin = {k: rows[k] for k in names if k in rows}
     if len(lin) < 2:
         return None
     out = {}
@@ -221,16 +297,39 @@ def collapse(rows):
             errs = [r["fits"][p + "_err"][i] for r in lin.values() if r["fits"][p + "_err"][i] is not None]
             spread.append((max(vals) - min(vals), max(errs) if errs else None) if len(vals) == len(lin) else None)
         out[p] = spread
-    return {"radii": sorted(lin), "r_over_R": rr, "spread": out}
+    return {"radii": list(lin), "r_over_R": rr, "spread": out}
+
+
+COLLAPSES = {  # title: runs compared
+    "same bed (0.40 m: +-3.15 R for R = 6.35 cm, +-6.3 R for R = 3.18 cm)": ["R635_linear", "R318_linear"],
+    "same confinement in R (+-3.15 R: R = 3.18 cm in a 0.20 m bed)": ["R635_linear", "R318_linear_narrow"],
+}
+
+
+def _stop_label(row):
+    """Why the run ended, in a few words."""
+    import re
+
+    stop = row["stop_reason"]
+    if stop == "rest":
+        return "at rest: final"
+    if stop == "duration":
+        return f"cap of {row['time_end_s'] * 1e3:.0f} ms, still at {row['v_end']:.2f} m/s: not final"
+    m = re.search(r"t = ([0-9.eE+-]+) s.*z = ([0-9.eE+-]+) m", stop)
+    if m and abs(float(m.group(2)) - row["bed_depth_m"]) < 2 * row["d_mean"]:
+        return (f"reached the bottom at {float(m.group(1)) * 1e3:.0f} ms, engine stop; last saved frame at "
+                f"{row['time_end_s'] * 1e3:.0f} ms, {row['v_end']:.2f} m/s: not final")
+    return f"{stop[:80]}: not final"
 
 
 def write_table(size, rows, log, argv, load_start, order):
     res = HERE / "results"
     res.mkdir(exist_ok=True)
     cmd = "python benchmarks/paper.py " + " ".join(argv)
-    col = collapse(rows)
+    cols = {title: collapse(rows, names) for title, names in COLLAPSES.items()}
+    cols = {k: v for k, v in cols.items() if v}
     _write_json(res / "paper.json", {"command": cmd, "size": size, "bed": BEDS[size], "v_f": V_F,
-                                     "preparation": PREP, "runs": rows, "log": log, "collapse": col,
+                                     "preparation": PREP, "v0": V0, "runs": rows, "log": log, "collapse": cols,
                                      "load_at_start": load_start, "load_at_end": _load()})
     names = [n for n in order if n in rows]
     any_row = rows[names[0]]
@@ -244,12 +343,15 @@ def write_table(size, rows, log, argv, load_start, order):
          f"paper's condition v_f >> v0), collision time d / v_f = {any_row['d_mean'] / V_F * 1e6:.0f} us, "
          f"dt = {any_row['dt_s'] * 1e6:.2f} us. Shorter preparation: 2 vibration cycles (Gamma = 2, 30 Hz) "
          f"instead of 0.3 s, settled at 0.01 m/s instead of 0.005 m/s, prepared at k_n = 2e4 and re-stiffened. "
-         f"Runs stop when the intruder is at rest (or after {DURATION} s). v0 = {any_row['v0']} m/s, "
-         f"intruder bronze disks as shipped. Fields: `coarse_grain(traj, dx = d/2 = "
+         f"Runs stop when the intruder is at rest or after {DURATION} s. **v0 = {any_row['v0']} m/s instead of 4 m/s**: "
+         f"at 4 m/s (v0 / v_f = 1/10) the grains under the intruder overlapped by 10 % of d at 17 ms and the "
+         f"engine stopped the run as a blow-up; v0 / v_f = 1/20 is the demo's ratio. A = u/v is normalised by the "
+         f"intruder speed, so the steady field is comparable; penetration depths are not (and see below). "
+         f"Intruders: bronze disks as shipped. Fields: `coarse_grain(traj, dx = d/2 = "
          f"{any_row['grid_spacing_m'] * 1e3:.2f} mm)`, kernel width d, frames with v > 0.1 v0; "
          f"`analyse` defaults (box -1.5R..+4R, +-3R; frames with v > 0.15 v0, intruder submerged).", "",
-         "| quantity | paper | " + " | ".join(n.replace("_", " ") for n in names) + " |",
-         "|---|---|" + "---|" * len(names)]
+         "| quantity | paper | " + " | ".join(n.replace("_", " ") for n in names) + " | agrees (runs) |",
+         "|---|---|" + "---|" * (len(names) + 1)]
     for key, (ptxt, _) in PAPER.items():
         cells = []
         for n in names:
@@ -262,24 +364,39 @@ def write_table(size, rows, log, argv, load_start, order):
                 cells.append(f"{v:.2f} [{_f(ci[0], '{:.2f}')}, {_f(ci[1], '{:.2f}')}]")
             else:
                 cells.append(_f(v))
-        L.append(f"| {key} | {ptxt} | " + " | ".join(cells) + " |")
+        ok = [agrees(key, rows[n]["summary"].get(key), rows[n]) for n in names]
+        L.append(f"| {key} | {ptxt} | " + " | ".join(cells) +
+                 f" | {sum(bool(o) for o in ok)}/{sum(o is not None for o in ok)} |")
+    for key in ("divergence_rms_over_shear_rms", "max_shear_rate_over_v", "inertial_number", "A_prime_rms_beneath"):
+        L.append(f"| {key}, u = p / rho_local (diagnostic) | {PAPER[key][0]} | " +
+                 " | ".join(_f(rows[n].get("local", {}).get(key)) for n in names) + " | |")
     L.append("| divergence zero within noise (computed) | yes | " +
-             " | ".join("yes" if rows[n]["divergence_zero_within_noise"] else "no" for n in names) + " |")
+             " | ".join("yes" if rows[n]["divergence_zero_within_noise"] else "no" for n in names) + " | |")
     L.append("| corr(shear rate, A'_rms) over the box | 'well correlated' | " +
-             " | ".join(_f(rows[n]["corr_shear_Ap_rms"], "{:.2f}") for n in names) + " |")
-    L.append("| final penetration (lowest point, cm) | 42 (mu=0.8), 60 (mu=0), R = 6.35 cm | " +
-             " | ".join(_f(rows[n]["final_depth_m"] * 100, "{:.1f}") +
-                        ("" if rows[n]["stop_reason"] == "rest" else f" (not at rest: {rows[n]['stop_reason']})") +
-                        (" BOTTOMED" if rows[n]["bottomed"] else "") for n in names) + " |")
-    L.append("| depth at 50 ms / 100 ms after the start (cm) | - | " +
-             " | ".join(f"{rows[n]['depth_at_50ms_m'] * 100:.1f} / {rows[n]['depth_at_100ms_m'] * 100:.1f}"
-                        for n in names) + " |")
-    L.append("| frames selected for A | - | " + " | ".join(str(rows[n]["n_selected"]) for n in names) + " |")
+             " | ".join(_f(rows[n]["corr_shear_Ap_rms"], "{:.2f}") for n in names) + " | |")
+    L.append("| depth of the lowest point at the end (cm) | final: 42 (mu=0.8), 60 (mu=0), R = 6.35 cm, 4 m/s | " +
+             " | ".join(_f(rows[n]["final_depth_m"] * 100, "{:.1f}") + f" ({_stop_label(rows[n])})"
+                        for n in names) + " | |")
+    L.append("| depth at 50 / 100 / 200 ms after the start (cm) | - | " +
+             " | ".join(f"{rows[n]['depth_at_50ms_m'] * 100:.1f} / {rows[n]['depth_at_100ms_m'] * 100:.1f} / "
+                        f"{_f(rows[n]['depth_at_200ms_m'] and rows[n]['depth_at_200ms_m'] * 100, '{:.1f}')}"
+                        for n in names) + " | |")
+    L.append("| intruder speed at 100 / 200 ms (m/s); at the end of the run | - | " +
+             " | ".join(f"{rows[n]['v_at_100ms']:.2f} / {_f(rows[n]['v_at_200ms'], '{:.2f}')}; "
+                        f"{rows[n]['v_end']:.2f} at {rows[n]['time_end_s'] * 1e3:.0f} ms" for n in names) + " | |")
+    L.append("| frames selected for A | - | " + " | ".join(str(rows[n]["n_selected"]) for n in names) + " | |")
+    def lk(n):
+        return f"{EXTRA[n][0]}/{EXTRA[n][1]}" if n in EXTRA else f"{size}/{n}"
+
     L.append("| DEM wall time, s (load avg 1 min before) | - | " +
-             " | ".join(_f(log.get(f"{size}/{n}", {}).get("wall_s"), "{:.0f}") +
-                        f" ({_f((log.get(f'{size}/{n}', {}).get('load_before') or [None])[0], '{:.1f}')})"
-                        for n in names) + " |")
-    L.append("| engine particle-steps/s | - | " + " | ".join(_f(rows[n]["particle_steps_per_s"]) for n in names) + " |")
+             " | ".join(_f(log.get(lk(n), {}).get("wall_s"), "{:.0f}") +
+                        f" ({_f((log.get(lk(n), {}).get('load_before') or [None])[0], '{:.1f}')})"
+                        for n in names) + " | |")
+    L.append("| bed width (m), grains | 0.90, ~24,000 | " +
+             " | ".join(f"{BEDS[EXTRA[n][0] if n in EXTRA else size]['width']:.2f} x "
+                        f"{BEDS[EXTRA[n][0] if n in EXTRA else size]['depth']:.2f}, {rows[n]['n_grains']}"
+                        for n in names) + " | |")
+    L.append("| engine particle-steps/s | - | " + " | ".join(_f(rows[n]["particle_steps_per_s"]) for n in names) + " | |")
     L += ["", f"Packing: {_f(pk.get('wall_s'), '{:.0f}')} s wall (load {pk.get('load_before')}), "
           f"packing fraction {_f(pk.get('packing_fraction'), '{:.3f}')}, settled depth "
           f"{_f(pk.get('bed_depth_m'), '{:.3f}')} m (reused from the work folder when no time is given)."]
@@ -287,15 +404,16 @@ def write_table(size, rows, log, argv, load_start, order):
     for R in ("R635", "R318"):
         a, b = pen.get(f"{R}_linear"), pen.get(f"{R}_frictionless")
         if a and b:
+            final = a["stop_reason"] == "rest" and b["stop_reason"] == "rest"
             L.append(f"Penetration with / without friction, {R}: {a['final_depth_m'] * 100:.1f} / "
                      f"{b['final_depth_m'] * 100:.1f} cm, ratio {b['final_depth_m'] / a['final_depth_m']:.2f} "
-                     f"(paper, R = 6.35 cm, full scale: 60 / 42 = 1.43)" +
-                     ("; at least one of the two is not a final depth (see the table)" if
-                      a["bottomed"] or b["bottomed"] or a["stop_reason"] != "rest" or b["stop_reason"] != "rest"
-                      else "") + ".")
-    if col:
-        L += ["", f"**Collapse with R** (linear frictional runs {', '.join(col['radii'])}): largest difference "
-              "between radii of each parameter at the same r/R (in brackets the larger fit uncertainty there).", "",
+                     f"(paper, R = 6.35 cm, v0 = 4 m/s, full bed: 60 / 42 = 1.43)" +
+                     ("" if final else " -- NOT final depths: depths reached when the runs ended (see the table), "
+                      "so the ratio is not the paper's quantity") + ".")
+    for title, col in cols.items():
+        L += ["", f"**Collapse with R, {title}** (linear frictional runs {', '.join(col['radii'])}): largest "
+              "difference between radii of each parameter at the same r/R (in brackets the larger fit "
+              "uncertainty there).", "",
               "| r/R | " + " | ".join(PARAMETERS) + " |", "|---|" + "---|" * len(PARAMETERS)]
         for i, q in enumerate(col["r_over_R"]):
             L.append(f"| {q:g} | " + " | ".join(
@@ -312,14 +430,57 @@ def write_table(size, rows, log, argv, load_start, order):
     probs = [(n, p) for n in names for p in rows[n]["problems"]]
     if probs:
         L += ["", "What analyse could not compute:", ""] + [f"- {n}: {p}" for n, p in probs]
-    notes = NOTES_FILE.read_text() if NOTES_FILE.exists() else ""
-    if notes:
-        L += ["", notes.strip()]
+    L += ["", NOTES.strip()]
     (res / "paper.md").write_text("\n".join(L) + "\n")
     return "\n".join(L)
 
 
-NOTES_FILE = HERE / "_work" / "paper" / "notes.md"  # hand-written notes on the disagreements, if any
+NOTES = """
+## Where granflow disagrees with the paper, and why I think it does
+
+Written from the small-size run of 13 Dec 2026 (numbers rounded; a rerun differs by the run-to-run
+scatter, about 0.05-0.08 in a fit parameter, see pipeline_cost.md).
+
+- **Divergence is not zero (div/shear ~ 1 in every run).** This is expected for a coarse-grained DEM field
+  normalised by the *average* density: mass conservation gives div(p / rho_bar) = -(1/rho_bar) d rho/dt, and in
+  the box moving with the intruder the density pattern (the intruder's empty disk, smeared by the kernel of
+  width d, and the dilated shear zone) moves at v, so div u = (v / rho_bar) d rho/dz, large within a kernel
+  width of the intruder's rim. PIV measures grain velocities, not momentum density, so the paper's field has no
+  such term. Checked: the same trajectories coarse-grained with `normalise="local"` (u = p / rho_local, the
+  "diagnostic" rows) bring div/shear down from ~1 to ~0.2 and the maximum shear rate towards the paper's 20 /m.
+  The paper's definition (rho_bar) is kept for the main rows; the comparison layer could exclude a rim of a
+  kernel width or two around the intruder from the kinematics of DEM fields.
+- **|A'| beneath the intruder ~0.2 with friction (paper ~0.1), ~0.13 without; its maximum 0.2-0.6 (paper < 0.2).**
+  The DEM field keeps grain-scale fluctuations that PIV windows of several grains average out (kernel width d,
+  grid d/2); the maxima sit at the intruder's rim where the kernel straddles the intruder. Frictionless beds
+  fluctuate less (no stick-slip of force chains). The closure benchmark (benchmarks/closure.py) measures how
+  much PIV windows reduce A' on the same grains.
+- **Max shear rate / v ~31 /m for R = 6.35 cm (paper ~20 /m)**, hence I ~0.12 (paper 0.09; I is proportional to it):
+  most of the excess is the rim density artefact above (~23 /m with the local density); the rest, the d/2 grid
+  resolving the rim gradient more sharply than the paper's PIV. For R = 3.18 cm, 23 /m.
+- **xi_br/R ~0.5 for R = 6.35 cm (paper 1.85; none fitted for the linear run), 1.4-1.7 for R = 3.18 cm.**
+  In the 0.40 m bed the walls are at +-3.15 R for the large intruder: b_r - 1 falls to ~0 (even below) by 3R,
+  so its fitted decay is short. The R = 3.18 cm runs (walls at +-6.3 R) are close to the paper.
+- **The collapse with R fails in a_theta** (up to ~0.3-0.46 apart between R = 3.18 and 6.35 cm at the same r/R;
+  a_theta(1.5R) ~1.75 vs ~1.36): the grains displaced by the large intruder must pass between it and walls 3R
+  away, a strong tangential flow; a_r and b_r agree better (0.02-0.16). The confinement-matched column
+  (R = 3.18 cm in a 0.20 m bed, walls at +-3.15 R) tests this explanation when present.
+- **Force models: agreement.** Linear and Hertz frictional fields agree within the scatter (fit parameters
+  within ~0.02-0.05, xi_ar/R 0.44 vs 0.48); without friction the radial parameters near the intruder change most
+  (a_r(1.5R), b_r(1.5R) up), as the paper says friction mainly changes the radial decay.
+- **Without friction the intruder does not stop: it sinks at a nearly constant ~2 m/s** (drag ~ weight, like a
+  heavy body in a fluid) until it meets the bottom, where the paper reports a final depth of ~60 cm in a 0.70 m bed.
+  Whether the paper's frictionless intruder was stopped by its bed's bottom (60 cm + R is within ~1 R of it) I
+  cannot tell from here; at our v0 = 2 m/s the speed-squared drag that stops a 4 m/s impact is 4x weaker.
+- **Penetration depths are not final at this size.** The frictional R = 6.35 cm intruders still move at ~0.9 m/s
+  after the 0.3 s cap (depth ~39-40 cm of a 0.46 m bed); both frictionless intruders reached the bottom at ~2 m/s
+  (barely decelerated) and the engine stopped them (overlap with the bottom wall > 0.1 d); their frames before that
+  are used. At equal times the frictionless intruder is deeper and faster (R = 6.35 cm: 21 vs 17 cm at 100 ms,
+  2.2 vs 1.4 m/s), the paper's ordering. R = 3.18 cm: 26.6 cm (frictional, 0.06 m/s: essentially at rest) vs
+  >= 42 cm (frictionless, bottomed): ratio >= 1.6 (paper, R = 6.35 cm: 60/42 = 1.43). The paper's numbers need the
+  0.70 m bed, v0 = 4 m/s and grains stiff enough for it (v_f >= 80 m/s): 2-4x the cost of these runs and a
+  larger packing (this one, 6,900 grains, took 23 min to prepare under load ~6).
+"""
 
 
 def main(argv=None):
@@ -330,8 +491,16 @@ def main(argv=None):
     ap.add_argument("--only", nargs="*", help="run names to do (default all of the size)")
     ap.add_argument("--work", default=str(HERE / "_work" / "paper"))
     ap.add_argument("--progress", action="store_true", help="tqdm bars")
-    ap.add_argument("--runs-only", action="store_true", help="DEM runs only, no analysis or table")
+    ap.add_argument("--runs-only", action="store_true", help="DEM runs only, no analysis or table (use it for "
+                    "the sizes other than small: their runs appear as extra columns of the small table)")
+    ap.add_argument("--table-only", action="store_true", help="rewrite paper.md from results/paper.json")
     args = ap.parse_args(argv)
+    if args.table_only:
+        data = json.loads((HERE / "results" / "paper.json").read_text())
+        rows = data["runs"]
+        order = [r[0] for r in RUNS[data["size"]]] + [n for n in EXTRA if n in rows]
+        print(write_table(data["size"], rows, data["log"], data["command"].split()[2:], data["load_at_start"], order))
+        return
     size = "small" if args.quick else args.size
     names = ["R635_linear"] if args.quick else args.only
     work = Path(args.work)
@@ -348,6 +517,11 @@ def main(argv=None):
             continue  # not run (--only) or being run by another invocation
         rows[name] = analyse_run(paths[name], work / size / f"{name}_field.nc")
         print(json.dumps({name: rows[name]["summary"]}, default=float), flush=True)
+    for col, (sz, run) in EXTRA.items():  # e.g. the confinement-matched R = 3.18 cm run
+        extra = work / sz / f"{run}.nc"
+        if size == "small" and names is None and extra.exists():
+            rows[col] = analyse_run(extra, work / sz / f"{run}_field.nc")
+            order.append(col)
     print(write_table(size, rows, log, argv, load_start, order))
 
 

@@ -156,12 +156,13 @@ def _fmt(x, f="{:.3f}"):
     return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
 
 
-def write_tables(rows, times, stages_done, argv, load_start):
+def write_tables(rows, times, stages_done, argv, load_start, load_end=None):
     results = HERE / "results"
     results.mkdir(exist_ok=True)
     (results / "pipeline_cost.json").write_text(json.dumps({"command": "python benchmarks/pipeline_cost.py " +
                                                             " ".join(argv), "rows": rows, "times": times,
-                                                            "load_at_start": load_start, "load_at_end": _load()},
+                                                            "load_at_start": load_start,
+                                                            "load_at_end": load_end or _load()},
                                                            indent=1))
     demo = rows.get("v_f=40 (demo)")
     lines = ["# Pipeline cost: run time against error, demo scene", "",
@@ -175,12 +176,15 @@ def write_tables(rows, times, stages_done, argv, load_start):
              "stiffness series (v_f = 80 m/s, dt = 1/50 tau_c) and the finest run of the time-step series "
              "(dt = 1/100 tau_c, v_f = 40 m/s); +- is the reference's own fit uncertainty, the scale below "
              "which a difference is noise.", "",
+             "PIV windows and the coarse-graining kernel width, the other accuracy settings, are measured by "
+             "benchmarks/closure.py (results/closure.md) and not repeated here. The JIT compile time is not in "
+             "these figures: the numba cache was warm (wall - engine s = set-up, cache load and packing I/O).", "",
              "## DEM stiffness and time step", "",
              "| run | series | dt (us) | DEM wall s (load) | engine s | particle-steps/s | frames | "
              "penetration (cm) | xi_ar/R | " +
-             " | ".join(f"d {p}@{q:g}R" for q in RADII_AT for p in PARAMETERS) + " | max abs d | d xi_ar/R |",
-             "|---|---|---|---|---|---|---|---|---|" + "---|" * (len(RADII_AT) * len(PARAMETERS) + 2)]
-    maxd = {}
+             " | ".join(f"d {p}@{q:g}R" for q in RADII_AT for p in PARAMETERS) + " | max abs d | max abs d / sigma | d xi_ar/R |",
+             "|---|---|---|---|---|---|---|---|---|" + "---|" * (len(RADII_AT) * len(PARAMETERS) + 3)]
+    maxd, maxz = {}, {}
     for name in ORDER:
         if name not in rows:
             continue
@@ -192,7 +196,7 @@ def write_tables(rows, times, stages_done, argv, load_start):
             if ref not in rows:
                 continue
             rf = rows[ref]
-            diffs, absd = [], []
+            diffs, absd, zsc = [], [], []
             for q in RADII_AT:
                 for p in PARAMETERS:
                     a, b = r.get(f"{p}@{q:g}R"), rf.get(f"{p}@{q:g}R")
@@ -201,6 +205,9 @@ def write_tables(rows, times, stages_done, argv, load_start):
                                  f"{a - b:+.3f}")
                     if a is not None and b is not None and name != ref:
                         absd.append(abs(a - b))
+                        ea, eb = r.get(f"{p}_err@{q:g}R"), rf.get(f"{p}_err@{q:g}R")
+                        if ea and eb:
+                            zsc.append(abs(a - b) / np.hypot(ea, eb))
             dxi = ("ref" if name == ref else
                    _fmt(None if r["xi_ar_over_R"] is None or rf["xi_ar_over_R"] is None
                         else r["xi_ar_over_R"] - rf["xi_ar_over_R"], "{:+.2f}"))
@@ -209,17 +216,23 @@ def write_tables(rows, times, stages_done, argv, load_start):
                          f"{r['engine_wall_s']:.0f} | {r['particle_steps_per_s']:.3g} | {r['frames']} | "
                          f"{_fmt(r['penetration_depth_m'] and r['penetration_depth_m'] * 100, '{:.2f}')} | "
                          f"{_fmt(r['xi_ar_over_R'], '{:.2f}')} | " + " | ".join(diffs) +
-                         f" | {'ref' if name == ref else _fmt(max(absd) if absd else None)} | {dxi} |")
+                         f" | {'ref' if name == ref else _fmt(max(absd) if absd else None)} | "
+                         f"{'ref' if name == ref else _fmt(max(zsc) if zsc else None, '{:.1f}')} | {dxi} |")
             if name != ref and absd:
                 maxd[(name, ref)] = max(absd)
+                maxz[(name, ref)] = max(zsc) if zsc else float("nan")
     floor = [v for (n, _), v in maxd.items() if CASES[n][0] == "chaos floor"]
     if floor:
         fl = max(floor)
-        lines += ["", f"Reading: two runs that differ by 1 % in stiffness (nothing physical) differ by up to "
-                  f"{fl:.3f} in a fit parameter: that is the run-to-run (chaotic) scatter of one realisation at "
-                  "this size. " + "; ".join(
-                      f"{n} vs {ref}: max |d| {v:.3f} ({'above' if v > fl else 'within'} that floor)"
-                      for (n, ref), v in maxd.items() if CASES[n][0] != "chaos floor") + "."]
+        flz = max(v for (n, _), v in maxz.items() if CASES[n][0] == "chaos floor")
+        lines += ["", f"Reading: runs that differ by 1 % in stiffness (nothing physical) differ by up to "
+                  f"{fl:.3f} in a fit parameter ({flz:.1f} sigma, sigma = the two fits' standard errors in "
+                  "quadrature): that is the run-to-run (chaotic) scatter of one realisation at this size, "
+                  f"estimated from {len(floor)} pairs only. " + "; ".join(
+                      f"{n} vs {ref}: max |d| {v:.3f}, {maxz[(n, ref)]:.1f} sigma "
+                      f"({'a real change' if maxz[(n, ref)] > 2.5 else 'not distinguishable from noise'})"
+                      for (n, ref), v in maxd.items() if CASES[n][0] != "chaos floor") +
+                  ". (The largest of 12 |d|/sigma is about 2 from noise alone; above 2.5 is read as a real change.)"]
     if demo is not None:
         lines += ["", "Absolute values of the demo run (v_f = 40 m/s, dt = 1/50): " + ", ".join(
             f"{p}@{q:g}R = {_fmt(demo[f'{p}@{q:g}R'])} ± {_fmt(demo[f'{p}_err@{q:g}R'])}"
@@ -246,7 +259,15 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="the stiffness series only, no stage timing")
     ap.add_argument("--no-stages", action="store_true", help="skip the render/PIV/report stage timing")
     ap.add_argument("--progress", action="store_true", help="tqdm bars")
+    ap.add_argument("--table-only", action="store_true",
+                    help="rewrite the markdown table from results/pipeline_cost.json (no runs)")
     args = ap.parse_args(argv)
+    if args.table_only:
+        data = json.loads((HERE / "results" / "pipeline_cost.json").read_text())
+        old_argv = data["command"].split()[2:]
+        print(write_tables(data["rows"], data["times"], "piv" in data["times"], old_argv, data["load_at_start"],
+                           data.get("load_at_end")))
+        return
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
     load_start = _load()

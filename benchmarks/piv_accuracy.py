@@ -15,6 +15,7 @@ import json
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -123,8 +124,8 @@ def disk_window_truth(flow, shape, seed, cols, rows, window=16):
         R = rows[i][:, None, None] + k[None, :, None] + 0 * k[None, None, :]
         C = cols[i][:, None, None] + 0 * k[None, :, None] + k[None, None, :]
         dc, dr = truth.displacement(C, R)
-        with np.errstate(invalid="ignore"), __import__("warnings").catch_warnings():
-            __import__("warnings").simplefilter("ignore", RuntimeWarning)
+        with np.errstate(invalid="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # windows over gaps only: NaN
             tc[i] = np.nanmean(dc.reshape(cols.shape[1], -1), axis=1)
             tr[i] = np.nanmean(dr.reshape(cols.shape[1], -1), axis=1)
     return tc, tr

@@ -36,6 +36,8 @@ def variants():
         out.append((f"windows={w}", replace(base, windows=w, iterations=(1,) * len(w))))
     for ov in (0.25, 0.75):
         out.append((f"overlap={ov}", replace(base, overlap=ov)))
+    out.append(("first_overlap=0", replace(base, first_overlap=0.0)))
+    out.append(("no peak-height tests", replace(base, min_peak_height=0.0, peak_height_drop=0.0)))
     for it in ((1, 1, 2), (1, 1, 3), (2, 2, 2)):
         out.append((f"iterations={it}", replace(base, iterations=it)))
     for sp in ("parabolic", "centroid"):

@@ -162,8 +162,7 @@ def main(argv=None):
     shape = (args.size, args.size)
     cols, rows = nodes(shape)
     configs = {"granflow default": PIVSettings(),
-               "granflow fast (bspline / linear predictor)": PIVSettings(interpolation="bspline",
-                                                                         predictor_interpolation="linear")}
+               "granflow fast (first pass 0 % overlap)": PIVSettings(first_overlap=0.0)}
     out = {"openpiv_version": version, "shape": shape, "load_before": os.getloadavg(), "jit": jit_times(),
            "rows": []}
     for kind in args.kinds.split(","):
@@ -201,15 +200,24 @@ def main(argv=None):
                 common &= np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
             row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
                    "fft_floor_windows": nwin, "tools": {}}
+            unmasked = gran["granflow default"][0].flag != FLAG_MASKED
+            row["n_unmasked"] = int(unmasked.sum())
+            row["n_common"] = int(common.sum())
             for backend, (info, dc, dr, flags) in peers.items():
+                own = np.isfinite(dc) & np.isfinite(dr) & unmasked
                 row["tools"][f"openpiv windef {backend}"] = {
                     "seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"],
+                    "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
+                    "own": error_stats(dc, dr, flow, cols, rows, own),
                     "all": error_stats(dc, dr, flow, cols, rows, common),
                     "clear": error_stats(dc, dr, flow, cols, rows, common, clear),
                     "n_invalid_flagged": int(np.sum(flags != 0))}
             for name, (res, t, c) in gran.items():
+                own = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
                 row["tools"][name] = {
                     "seconds": t, "cpu_seconds": c, "n_correlated": res.n_correlated,
+                    "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
+                    "own": error_stats(res.dcol, res.drow, flow, cols, rows, own),
                     "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
                     "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
                     "n_invalid_flagged": int(np.sum(res.flag != FLAG_OK) - np.sum(res.flag == FLAG_MASKED))}
@@ -240,11 +248,14 @@ def write_table(out, args):
         f"(second {jit['cold_cache']['second_call_s'] * 1e3:.0f} ms); warm cache first call "
         f"{jit['warm_cache']['first_call_s']:.2f} s. Not included in the times below.",
         "Errors over the nodes every tool measured (granflow ok/replaced, OpenPIV finite); 'clear' drops the windows "
-        "touching the cylinder. Ratios: granflow / OpenPIV.",
+        "touching the cylinder. Ratios: granflow / OpenPIV. 'reported %' = share of the unmasked nodes a tool "
+        "reports (granflow drops weak-peak clusters and texture-less windows as OUTSIDE); 'RMS own' / "
+        "'outliers own' = the same statistics over every vector the tool reports (not only the common nodes).",
         "",
-        "| images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | wall ms | CPU ms | "
+        "| images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | reported % | RMS own px | "
+        "outliers own % | wall ms | CPU ms | "
         "RMS ratio vs OpenPIV | wall ratio vs pure | wall ratio vs Rust | CPU ratio vs pure | CPU ratio vs Rust |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in out["rows"]:
         pure = row["tools"]["openpiv windef pure"]
@@ -258,10 +269,12 @@ def write_table(out, args):
             cr = r["cpu_seconds"] / rust["cpu_seconds"]
             lines.append(f"| {row['kind']} | {row['case']} | {name} | {A['rms_px']:.4f} | {r['clear']['rms_px']:.4f} | "
                          f"{A['bias_col_px']:+.4f}, {A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | "
+                         f"{r.get('reported_pct', float('nan')):.1f} | {r.get('own', A)['rms_px']:.4f} | "
+                         f"{r.get('own', A)['outliers_pct']:.2f} | "
                          f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {tp:.2f} | {tr:.2f} | "
                          f"{cp:.2f} | {cr:.2f} |")
         lines.append(f"| {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
-                     f"granflow default) | | | | | {row['fft_floor_s'] * 1e3:.0f} | "
+                     f"granflow default) | | | | | | | | {row['fft_floor_s'] * 1e3:.0f} | "
                      f"{row.get('fft_floor_cpu_s', float('nan')) * 1e3:.0f} | | | | | |")
     (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
 

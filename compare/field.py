@@ -39,7 +39,7 @@ FRAME_INTRUDER_VARS = ("frame_intruder_x", "frame_intruder_z", "frame_intruder_v
 # Attributes that are numbers carry their unit here (netCDF attributes cannot have attributes).
 ATTRIBUTE_UNITS = {
     "intruder_radius": "m", "grid_spacing": "m", "fps": "Hz", "m_per_px": "m",
-    "origin_px": "px (column, row)",
+    "origin_px": "px (column, row)", "smoothing_length": "m",
 }
 
 
@@ -222,7 +222,10 @@ def make_flowfield(
     extra_vars : dict, optional
         Further ``name -> DataArray`` (each must carry ``units``).
     **provenance
-        ``input``, ``fps`` (Hz), ``m_per_px`` (m), ``origin_px`` (px), ``config_hash`` ...
+        ``input``, ``fps`` (Hz), ``m_per_px`` (m), ``origin_px`` (px), ``config_hash`` ...;
+        ``smoothing_length`` (m): how far from a node the flow still enters its value (PIV: half
+        the final window; DEM: two kernel widths), so the analysis can leave out the boundary
+        layer where a node also averages the empty intruder.
     """
     if source not in SOURCES:
         raise FlowFieldError(f"source={source!r}: must be one of {SOURCES}.")

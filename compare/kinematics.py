@@ -115,7 +115,8 @@ def _block_mean(f, block):
     return np.where(good >= block * block / 2, m, np.nan)
 
 
-def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0.0, block: int = 4) -> xr.Dataset:
+def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | None = None,
+               block: int = 4) -> xr.Dataset:
     """Strain rate of the steady field ``A`` and a computed verdict on its divergence.
 
     Parameters
@@ -125,8 +126,11 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
     front_only : bool
         Summaries over the front half-space (at and below the centre, ``z_rel >= 0``) outside the
         intruder only (default True).
-    margin : float
-        Exclude nodes closer than ``(1 + margin) R`` to the centre from the summaries.
+    margin : float, optional
+        Exclude nodes closer than ``(1 + margin) R`` to the centre from the summaries.  Default:
+        (the field's ``smoothing_length`` + one node) / R (0 if absent): within one smoothing length of the
+        surface a node averages grains with the empty intruder, so ``u = p / rho_bar`` (DEM) or the
+        window (PIV) sees a density step that reads as divergence.
     block : int
         Tile size (nodes) of the "divergence zero within noise" test: it holds when the RMS of
         the tile means of the divergence is at most twice their noise (default 4, *chosen*).
@@ -143,6 +147,9 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
     """
     dx = float(steady.attrs["grid_spacing"])
     R = float(steady.attrs["intruder_radius"])
+    if margin is None:  # the smoothing layer, widened by the one node the difference stencil reaches
+        smooth = float(steady.attrs.get("smoothing_length", 0.0))
+        margin = (smooth + dx) / R if smooth > 0 else 0.0
     k = strain_rate(steady["A_x"].values, steady["A_z"].values, dx=dx)
     noise = _divergence_noise(steady["A_x_err"].values, steady["A_z_err"].values, dx)
     X, Z = np.meshgrid(steady["x_rel"].values, steady["z_rel"].values)
@@ -193,6 +200,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float = 0
     out["divergence_noise"] = (d2, noise, dict(inv_m, long_name="standard deviation of the divergence from noise"))
     out["summary_region"] = (d2, ok, {"long_name": "nodes used in the summaries"})
     out.attrs.update({
+        "summary_margin_over_R": float(margin),
         "intruder_radius": R, "grid_spacing": dx, "shear_rms": shear_rms, "divergence_rms": div_rms,
         "divergence_noise_rms_propagated": prop_rms, "divergence_noise_rms_split_half": split_rms,
         "divergence_noise_rms": noise_rms, "divergence_rms_over_shear_rms": ratio,

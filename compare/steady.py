@@ -514,6 +514,7 @@ def steady_state(
             "n_frames_total": info["n_frames"], "dt": dt, "correlation_time_s": tau,
             "zero_crossing_time_s": zero,
             "correlation_time_resolved": resolved, "source": ds.attrs.get("source", ""), "name": name,
+            "smoothing_length": float(ds.attrs.get("smoothing_length", 0.0)),
             "min_count": need,
         },
     )

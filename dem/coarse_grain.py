@@ -28,7 +28,7 @@ __all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame"]
 
 log = logging.getLogger(__name__)
 
-CG_ATTRIBUTE_UNITS = {"grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)", "rho_bar": "kg m-2",
+CG_ATTRIBUTE_UNITS = {"smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)", "rho_bar": "kg m-2",
                       "penetration_depth_m": "m", "thickness": "m"}
 
 
@@ -339,6 +339,7 @@ def coarse_grain(
                                  "grid": grid.to_attrs(), "normalise": normalise}),
         grain_mass=float(np.mean(mass)) if mass.size else None,
         cg_width=width, cg_cutoff=float(cutoff), cg_normalise=normalise, rho_bar=rho_bar,
+        smoothing_length=2.0 * width,
         **attrs,
     )
     units = json.loads(ff.attrs["attribute_units"])

@@ -60,6 +60,9 @@ ATTRIBUTE_UNITS = {
     "intruder_radius": "m", "intruder_mass": "kg", "thickness": "m", "rho_bar": "kg m-2",
     "bed_width": "m", "bed_depth": "m", "bed_x_min": "m", "bed_x_max": "m",
     "penetration_depth_m": "m", "dt": "s", "output_fps": "Hz",
+    # optional, written by dem.run
+    "v0": "m s-1", "intruder_tail_length": "m", "k_n": "1", "mu": "1", "e_n": "1", "packing_fraction": "1",
+    "wall_time_s": "s", "particle_steps_per_s": "s-1",
 }
 REQUIRED_ATTRS = ("intruder_radius", "rho_bar", "thickness")
 

@@ -12,7 +12,11 @@ measured displacement belongs to the window centre at the pair's mid-time. The f
 resamples with a quintic B-spline by default (Unser 1999; prefiltered once per pair): on
 3 px particles its resampling bias is ~3x below the cubic B-spline's and ~15x below bilinear's.
 Whole-pixel lattice steps deform the covered region once and cut the overlapping windows out of
-it; other lattices resample window by window. Masked windows are never correlated.
+it; other lattices resample window by window. Masked windows are never correlated, nor are
+windows without texture (intensity std below ``settings.min_texture`` of the image's, from
+summed-area tables: air, the crater), which come out OUTSIDE. Final vectors with a weak
+energy-normalised peak (absolute floor, or far below the pass's median) are rejected; where
+they cluster they are dropped (OUTSIDE) rather than interpolated from neighbours as unreliable.
 """
 
 from __future__ import annotations
@@ -459,6 +463,145 @@ def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, p
             good[i, j] = 1.0 if ok else 0.0
 
 
+@njit(cache=True, inline="always")
+def _cubic_weights(t):
+    """Cubic B-spline weights of the taps at -1 .. 2 for a fraction t in [0, 1) (as _spline_fast)."""
+    s = 1.0 - t
+    w0 = s * s * s * (1.0 / 6.0)
+    w3 = t * t * t * (1.0 / 6.0)
+    w1 = (4.0 - 6.0 * t * t + 3.0 * t * t * t) * (1.0 / 6.0)
+    w2 = 1.0 - w0 - w1 - w3
+    return w0, w1, w2, w3
+
+
+@njit(cache=True, inline="always")
+def _row4(img, ii, j, c0, c1, c2, c3):
+    return c0 * img[ii, j - 1] + c1 * img[ii, j] + c2 * img[ii, j + 1] + c3 * img[ii, j + 2]
+
+
+@njit(cache=True, fastmath=True)
+def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
+    """:func:`_deform_dense5` for the cubic B-spline (kind 1): b's weights are a's reversed."""
+    py, px = pu.shape
+    iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
+    ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
+    mh, mw = mask.shape
+    h, w = a.shape
+    for i in range(nr):
+        qr = R0 + i
+        y0 = iy[i]
+        y1 = min(y0 + 1, py - 1)
+        wy = fy[i]
+        for j in range(nc):
+            qc = C0 + j
+            x0 = ix[j]
+            x1 = min(x0 + 1, px - 1)
+            wx = fx[j]
+            t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
+            u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
+            dr = 0.5 * (t + wy * (u - t))
+            t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
+            u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
+            dc = 0.5 * (t + wy * (u - t))
+            ar = qr - dr
+            ac = qc - dc
+            br = qr + dr
+            bc = qc + dc
+            if min(ar, br) >= 1.0 and min(ac, bc) >= 1.0 and max(ar, br) < h - 3 and max(ac, bc) < w - 3:
+                ia = int(ar)
+                ja = int(ac)
+                r0, r1, r2, r3 = _cubic_weights(ar - ia)
+                c0, c1, c2, c3 = _cubic_weights(ac - ja)
+                va = (r0 * _row4(a, ia - 1, ja, c0, c1, c2, c3) + r1 * _row4(a, ia, ja, c0, c1, c2, c3)
+                      + r2 * _row4(a, ia + 1, ja, c0, c1, c2, c3) + r3 * _row4(a, ia + 2, ja, c0, c1, c2, c3))
+                ib = int(2.0 * qr) - ia - 1
+                jb = int(2.0 * qc) - ja - 1
+                vb = (r3 * _row4(b, ib - 1, jb, c3, c2, c1, c0) + r2 * _row4(b, ib, jb, c3, c2, c1, c0)
+                      + r1 * _row4(b, ib + 1, jb, c3, c2, c1, c0) + r0 * _row4(b, ib + 2, jb, c3, c2, c1, c0))
+                ok = True
+            else:
+                va, ina = _sample_any(a, ar, ac, 1)
+                vb, inb = _sample_any(b, br, bc, 1)
+                ok = ina and inb
+            if ok and use_mask:
+                ma = min(int(ar + 0.5), mh - 1)
+                na = min(int(ac + 0.5), mw - 1)
+                mb = min(int(br + 0.5), mh - 1)
+                nb = min(int(bc + 0.5), mw - 1)
+                ok = not (mask[ma, na] or mask[mb, nb])
+            da[i, j] = va
+            db[i, j] = vb
+            good[i, j] = 1.0 if ok else 0.0
+
+
+@njit(cache=True, fastmath=True)
+def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
+    """:func:`_deform_dense` for the quintic B-spline (kind 3) on a whole-pixel region.
+
+    Symmetric deformation samples a at q - d and b at q + d with q on whole pixels, so b's
+    fraction is 1 minus a's and its six weights are a's reversed (the B-spline is even): one
+    weight evaluation per axis and pixel instead of two. Samples near the border take the
+    clamped general path.
+    """
+    py, px = pu.shape
+    iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
+    ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
+    mh, mw = mask.shape
+    h, w = a.shape
+    for i in range(nr):
+        qr = R0 + i
+        y0 = iy[i]
+        y1 = min(y0 + 1, py - 1)
+        wy = fy[i]
+        for j in range(nc):
+            qc = C0 + j
+            x0 = ix[j]
+            x1 = min(x0 + 1, px - 1)
+            wx = fx[j]
+            t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
+            u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
+            dr = 0.5 * (t + wy * (u - t))
+            t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
+            u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
+            dc = 0.5 * (t + wy * (u - t))
+            ar = qr - dr
+            ac = qc - dc
+            br = qr + dr
+            bc = qc + dc
+            lo_r = min(ar, br)
+            lo_c = min(ac, bc)
+            hi_r = max(ar, br)
+            hi_c = max(ac, bc)
+            if lo_r >= 2.0 and lo_c >= 2.0 and hi_r < h - 4 and hi_c < w - 4:
+                ia = int(ar)
+                ja = int(ac)
+                r0, r1, r2, r3, r4, r5 = _quintic_weights(ar - ia)
+                c0, c1, c2, c3, c4, c5 = _quintic_weights(ac - ja)
+                va = (r0 * _row6(a, ia - 2, ja, c0, c1, c2, c3, c4, c5) + r1 * _row6(a, ia - 1, ja, c0, c1, c2, c3, c4, c5)
+                      + r2 * _row6(a, ia, ja, c0, c1, c2, c3, c4, c5) + r3 * _row6(a, ia + 1, ja, c0, c1, c2, c3, c4, c5)
+                      + r4 * _row6(a, ia + 2, ja, c0, c1, c2, c3, c4, c5) + r5 * _row6(a, ia + 3, ja, c0, c1, c2, c3, c4, c5))
+                # b: integer part 2q - floor(a) - 1, fraction 1 - frac(a): weights reversed
+                ib = int(2.0 * qr) - ia - 1
+                jb = int(2.0 * qc) - ja - 1
+                vb = (r5 * _row6(b, ib - 2, jb, c5, c4, c3, c2, c1, c0) + r4 * _row6(b, ib - 1, jb, c5, c4, c3, c2, c1, c0)
+                      + r3 * _row6(b, ib, jb, c5, c4, c3, c2, c1, c0) + r2 * _row6(b, ib + 1, jb, c5, c4, c3, c2, c1, c0)
+                      + r1 * _row6(b, ib + 2, jb, c5, c4, c3, c2, c1, c0) + r0 * _row6(b, ib + 3, jb, c5, c4, c3, c2, c1, c0))
+                ok = True
+            else:
+                va, ina = _sample_any(a, ar, ac, 3)
+                vb, inb = _sample_any(b, br, bc, 3)
+                ok = ina and inb
+            if ok and use_mask:
+                ma = min(int(ar + 0.5), mh - 1)
+                na = min(int(ac + 0.5), mw - 1)
+                mb = min(int(br + 0.5), mh - 1)
+                nb = min(int(bc + 0.5), mw - 1)
+                ok = not (mask[ma, na] or mask[mb, nb])
+            da[i, j] = va
+            db[i, j] = vb
+            good[i, j] = 1.0 if ok else 0.0
+
+
 @njit(cache=True, fastmath=True)
 def _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy):
     """As _extract_windows when every sample of the region is good (no mask, inside the image)."""
@@ -889,8 +1032,13 @@ def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
         hs = height[~skip & np.isfinite(height)]
         if hs.size:
             # a partly masked window loses the grains cut by the mask edge: its share of
-            # unmasked pixels lowers the bar in proportion
-            bar = settings.peak_height_drop * float(np.median(hs)) * (1.0 - masked)
+            # unmasked pixels lowers the bar in proportion. In noisy images the heights spread
+            # widely without the vectors being wrong: the bar never rises above 4 robust
+            # standard deviations under the median (measured: 26 % of good vectors lost at
+            # noise 0.2 of full scale without this guard)
+            med = float(np.median(hs))
+            spread = 1.4826 * float(np.median(np.abs(hs - med)))
+            bar = min(settings.peak_height_drop * med, med - 4.0 * spread) * (1.0 - masked)
             weak |= ~(height >= bar)
     weak &= ~skip
     bad |= weak
@@ -922,7 +1070,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     -------
     PairResult
         ``dcol, drow`` (px per frame pair, NaN where not measured), ``flag``, ``peak_ratio``,
-        ``n_correlated``, ``n_rejected``.
+        ``n_correlated``, ``n_rejected``, ``peak_height``, ``n_blank``.
     """
     if not isinstance(settings, PIVSettings):
         raise ValueError(f"settings must be a piv.settings.PIVSettings, got {type(settings).__name__}.")
@@ -1014,8 +1162,15 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                 pc[:] = 0.0
             elif aligned and mode != 2:
                 # deform the region once, then cut the (overlapping) windows out of it
-                _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
-                              pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
+                if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+                    _deform_dense3(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                                   pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
+                elif kk == 3 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+                    _deform_dense5(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                                   pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
+                else:
+                    _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                                  pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
                 if good.min() > 0.0:
                     _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy)
                 else:

@@ -406,7 +406,7 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
         plan.grid, times, u_x, u_z, flag=flag, source="piv", time_bnds=np.stack([t0, t0 + 1.0 / fps], axis=1),
         input=input_name, fps=fps, m_per_px=mpp, origin_px=np.asarray(cal["origin_px"], float),
         config_hash=plan.hash, settings_json=json.dumps(plan.settings.to_dict()),
-        roi=plan.roi or "none", **kw)
+        roi=plan.roi or "none", smoothing_length=0.5 * plan.settings.windows[-1] * mpp, **kw)
     if tr is not None:
         if tr.impact_frame is not None:
             ds.attrs["impact_time"] = tr.impact_frame / fps

@@ -69,8 +69,11 @@ class PIVSettings:
         for every window at once, which the median test cannot see. 0 disables.
     peak_height_drop : float
         Vectors whose normalised peak is below this fraction (dimensionless, in [0, 1)) of the
-        pass's median are rejected: windows that see several grains moving differently (next to
-        the intruder) correlate worse than their neighbours. 0 disables.
+        final pass's median, and more than 4 robust standard deviations below it, are rejected
+        (the bar scales with the window's unmasked share): windows that see several grains
+        moving differently (next to the intruder) correlate worse than their neighbours.
+        Rejected vectors with fewer than 5 of 8 good neighbours are dropped (OUTSIDE), not
+        replaced. 0 disables.
     min_texture : float
         Windows whose intensity standard deviation (the smaller of the two frames', whole-pixel
         box) is below this fraction (dimensionless) of the image's are not correlated and are

@@ -88,3 +88,24 @@ def test_inertial_number_of_the_paper():
     assert inertial_number(20.0, grain_mass=1e-4, h0_over_D=5.0) == pytest.approx(0.0894, abs=5e-4)
     with pytest.raises(ValueError):
         inertial_number(20.0, grain_mass=-1.0)
+
+
+def test_summaries_leave_out_the_smoothing_layer_next_to_the_intruder():
+    # Potential flow plus a radial source confined to a layer 0.3 R thick on the surface: what a kernel
+    # or window that straddles the intruder edge produces.  With the field's smoothing_length = 0.3 R
+    # the summaries skip that layer and see the divergence-free flow; with margin=0 they see the source.
+    def layered(x, z, R):
+        ax, az = af.potential(x, z, R)
+        r = np.hypot(x, z)
+        src = np.where(r < 1.3 * R, 0.8 * (1.3 * R - r) / (0.3 * R), 0.0)
+        return ax + src * x / np.maximum(r, 1e-12), az + src * z / np.maximum(r, 1e-12)
+
+    ds = af.make_field(layered, nt=12)
+    ds.attrs["smoothing_length"] = 0.3 * R
+    st = steady_state(ds)
+    assert st.attrs["smoothing_length"] == pytest.approx(0.3 * R)
+    skip = kinematics(st)
+    keep = kinematics(st, margin=0.0)
+    assert skip.attrs["summary_margin_over_R"] == pytest.approx(0.3 + st.attrs["grid_spacing"] / R)
+    assert skip.attrs["divergence_rms_over_shear_rms"] < 0.05
+    assert keep.attrs["divergence_rms_over_shear_rms"] > 0.5

@@ -338,3 +338,80 @@ def test_bad_correlate_inputs_say_how_to_fix():
         assert words in str(err.value), (override.keys(), str(err.value))
     with pytest.raises(ValueError, match="exceeds"):
         correlate_pair(a, a, cols=cols, rows=rows, settings=PIVSettings(windows=(128, 16), iterations=(1, 1)))
+
+
+def test_windows_without_texture_are_outside_and_not_correlated():
+    """Air above a packing (dark, sensor noise only): those windows are flagged OUTSIDE (NaN)
+    before any correlation, so fewer windows are correlated; the grains keep their accuracy."""
+    flow = Uniform(dcol=1.2, drow=0.8)
+    a, b = disk_image_pair(flow, (N, N), seed=3)
+    a, b = a.copy(), b.copy()
+    rng = np.random.default_rng(1)
+    a[:96] = 0.02 + rng.normal(0, 0.005, (96, N))
+    b[:96] = 0.02 + rng.normal(0, 0.005, (96, N))
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_texture=0.0))
+    air = rows + 12 < 96                       # windows (and their displaced samples) in the air
+    assert air.sum() > 150
+    assert np.all(res.flag[air] == FLAG_OUTSIDE) and np.all(np.isnan(res.dcol[air]))
+    assert res.n_blank >= air.sum() and off.n_blank == 0
+    assert res.n_correlated < off.n_correlated - air.sum()    # the air is not correlated in any pass
+    grains = rows - 7.5 > 96 + 8
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.mean(res.flag[grains] == FLAG_OK) > 0.9
+    assert np.sqrt(np.nanmean(ec[grains] ** 2 + er[grains] ** 2)) < 0.05
+
+
+def test_low_peak_height_is_rejected():
+    """Frames whose texture changed (photoelastic fringes, 0.2 orders): no vector whose
+    normalised peak is below min_peak_height is reported OK, and raising the bar drops more."""
+    flow = Uniform(dcol=1.6, drow=1.2)
+    a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.7))
+    cols, rows = _nodes()
+    lo = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.0, peak_height_drop=0.0))
+    hi = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.5, peak_height_drop=0.0))
+    assert np.all(hi.peak_height[hi.flag == FLAG_OK] >= 0.5)
+    assert np.sum(hi.flag == FLAG_OK) < np.sum(lo.flag == FLAG_OK)
+    assert np.sum(lo.flag[lo.peak_height < 0.5] == FLAG_OK) > 0   # the test had something to catch
+
+
+@pytest.mark.parametrize("kw", [{"min_peak_height": 1.0}, {"peak_height_drop": -0.1}, {"min_texture": -1.0},
+                                {"first_overlap": 1.0}])
+def test_new_settings_are_validated(kw):
+    with pytest.raises(ValueError):
+        PIVSettings(**kw)
+
+
+def test_first_overlap_sets_the_first_step_only():
+    s = PIVSettings(first_overlap=0.0)
+    assert (s.step(0), s.step(1)) == (64, 16)
+    assert PIVSettings().step(0) == 32
+
+
+@pytest.mark.parametrize("order, kind", [(3, 1), (5, 3)])
+def test_symmetric_spline_deformation_matches_the_general_sampler(order, kind):
+    """The fast symmetric kernels (b's weights = a's reversed) give the general sampler's
+    values, including clamped border samples and masked pixels."""
+    from piv.correlate import _deform_dense, _deform_dense3, _deform_dense5, _spline_coefficients
+
+    rng = np.random.default_rng(21)
+    a = rng.random((96, 80)).astype(np.float32)
+    b = rng.random((96, 80)).astype(np.float32)
+    ca, cb = _spline_coefficients(a, order), _spline_coefficients(b, order)
+    pu = 1.3 + rng.normal(0, 1.5, (6, 5))
+    pv = -0.7 + rng.normal(0, 1.5, (6, 5))
+    mask = np.zeros(a.shape, bool)
+    mask[40:50, 30:45] = True
+    fast = _deform_dense3 if order == 3 else _deform_dense5
+    out = []
+    for f in ("general", "fast"):
+        da = np.empty(a.shape, np.float32)
+        db, good = np.empty_like(da), np.empty_like(da)
+        if f == "general":
+            _deform_dense(ca, cb, mask, True, 0.0, 0.0, 96, 80, pu, pv, 7.5, 7.5, 16.0, 16.0, True, kind, da, db, good)
+        else:
+            fast(ca, cb, mask, True, 0.0, 0.0, 96, 80, pu, pv, 7.5, 7.5, 16.0, 16.0, da, db, good)
+        out.append((da, db, good))
+    assert np.allclose(out[0][0], out[1][0], atol=1e-5) and np.allclose(out[0][1], out[1][1], atol=1e-5)
+    assert np.array_equal(out[0][2], out[1][2]) and 0 < out[0][2].sum() < out[0][2].size
