@@ -27,7 +27,7 @@ benchmarks/results/paper.md (the table, the command at its top, what was reduced
 granflow disagrees with the paper) and paper.json (raw summaries, fits, wall times, load
 averages).  Resumable: packings, trajectories (and interrupted runs, from their checkpoints) and
 fields already in the work folder are reused.  ``--quick``: the linear R = 6.35 cm run only, on the
-small bed (a smoke run).
+small bed (a smoke run; its table goes to the work folder, not to results/).
 """
 
 from __future__ import annotations
@@ -322,8 +322,8 @@ def _stop_label(row):
     return f"{stop[:80]}: not final"
 
 
-def write_table(size, rows, log, argv, load_start, order):
-    res = HERE / "results"
+def write_table(size, rows, log, argv, load_start, order, *, res=None):
+    res = HERE / "results" if res is None else res
     res.mkdir(exist_ok=True)
     cmd = "python benchmarks/paper.py " + " ".join(argv)
     cols = {title: collapse(rows, names) for title, names in COLLAPSES.items()}
@@ -338,7 +338,9 @@ def write_table(size, rows, log, argv, load_start, order):
          f"Made by `{cmd}`.", "",
          f"**Reduced size (say so):** bed {BEDS[size]['width']:.2f} m wide x {BEDS[size]['depth']:.2f} m deep "
          f"(paper 0.90 x 0.70 m) to fit the machine's time: {any_row['n_grains']} grains (full size ~24,000); "
-         f"all runs of this table share one packing (linear frictional preparation, passed with `packing=`). "
+         f"all runs of this table share one packing (linear frictional preparation, passed with `packing=`); the "
+         f"extra columns `*_narrow` and `*_large` are the same protocol in the bed given in the 'bed' row, their own "
+         f"packing (`--size narrow318` / `--size large --runs-only` first). "
          f"Softer grains: v_f = {V_F:.0f} m/s instead of 300 m/s (v_f / v0 = {V_F / any_row['v0']:.0f}, the "
          f"paper's condition v_f >> v0), collision time d / v_f = {any_row['d_mean'] / V_F * 1e6:.0f} us, "
          f"dt = {any_row['dt_s'] * 1e6:.2f} us. Shorter preparation: 2 vibration cycles (Gamma = 2, 30 Hz) "
@@ -441,30 +443,35 @@ NOTES = """
 Written from the small-size run of 13 Dec 2026 (numbers rounded; a rerun differs by the run-to-run
 scatter, about 0.05-0.08 in a fit parameter, see pipeline_cost.md).
 
-- **Divergence is not zero (div/shear ~ 1 in every run).** This is expected for a coarse-grained DEM field
+- **Divergence is not zero (div/shear ~ 1 in every run of the 0.40 m bed; 0.17 in the narrow-bed run, which I
+  cannot explain yet).** This is expected for a coarse-grained DEM field
   normalised by the *average* density: mass conservation gives div(p / rho_bar) = -(1/rho_bar) d rho/dt, and in
   the box moving with the intruder the density pattern (the intruder's empty disk, smeared by the kernel of
   width d, and the dilated shear zone) moves at v, so div u = (v / rho_bar) d rho/dz, large within a kernel
   width of the intruder's rim. PIV measures grain velocities, not momentum density, so the paper's field has no
   such term. Checked: the same trajectories coarse-grained with `normalise="local"` (u = p / rho_local, the
-  "diagnostic" rows) bring div/shear down from ~1 to ~0.2 and the maximum shear rate towards the paper's 20 /m.
+  "diagnostic" rows) bring div/shear down from ~1 to ~0.1 in every run and the maximum shear rate of the
+  R = 6.35 cm frictional runs from ~31 to ~20 /m, the paper's value.
   The paper's definition (rho_bar) is kept for the main rows; the comparison layer could exclude a rim of a
   kernel width or two around the intruder from the kinematics of DEM fields.
 - **|A'| beneath the intruder ~0.2 with friction (paper ~0.1), ~0.13 without; its maximum 0.2-0.6 (paper < 0.2).**
   The DEM field keeps grain-scale fluctuations that PIV windows of several grains average out (kernel width d,
   grid d/2); the maxima sit at the intruder's rim where the kernel straddles the intruder. Frictionless beds
-  fluctuate less (no stick-slip of force chains). The closure benchmark (benchmarks/closure.py) measures how
-  much PIV windows reduce A' on the same grains.
+  fluctuate less (no stick-slip of force chains; a guess). benchmarks/closure.py compares the PIV and the
+  coarse-grained fields of the same grains, the place to measure how much the windows average out.
 - **Max shear rate / v ~31 /m for R = 6.35 cm (paper ~20 /m)**, hence I ~0.12 (paper 0.09; I is proportional to it):
-  most of the excess is the rim density artefact above (~23 /m with the local density); the rest, the d/2 grid
-  resolving the rim gradient more sharply than the paper's PIV. For R = 3.18 cm, 23 /m.
+  the excess is the rim density artefact above (20-21 /m with the local density for the frictional runs,
+  I = 0.08). For R = 3.18 cm, 23 /m (28 /m with the local density: in units of 1/m a smaller intruder shears more).
 - **xi_br/R ~0.5 for R = 6.35 cm (paper 1.85; none fitted for the linear run), 1.4-1.7 for R = 3.18 cm.**
   In the 0.40 m bed the walls are at +-3.15 R for the large intruder: b_r - 1 falls to ~0 (even below) by 3R,
-  so its fitted decay is short. The R = 3.18 cm runs (walls at +-6.3 R) are close to the paper.
-- **The collapse with R fails in a_theta** (up to ~0.3-0.46 apart between R = 3.18 and 6.35 cm at the same r/R;
-  a_theta(1.5R) ~1.75 vs ~1.36): the grains displaced by the large intruder must pass between it and walls 3R
-  away, a strong tangential flow; a_r and b_r agree better (0.02-0.16). The confinement-matched column
-  (R = 3.18 cm in a 0.20 m bed, walls at +-3.15 R) tests this explanation when present.
+  so its fitted decay is short. The R = 3.18 cm runs (walls at +-6.3 R) are close to the paper, and the same
+  radius in the narrow bed (walls at +-3.15 R) gives no fit either, as for R = 6.35 cm: confinement again.
+- **The collapse with R holds once the walls are as far in units of R; in the same bed it fails in a_theta.**
+  In the 0.40 m bed, R = 3.18 and 6.35 cm differ by up to ~0.3-0.46 in a_theta at the same r/R
+  (a_theta(1.5R) ~1.36 vs ~1.75): the grains displaced by the large intruder must pass between it and walls 3R
+  away, a strong tangential flow. With R = 3.18 cm in a 0.20 m bed (walls at +-3.15 R, like R = 6.35 cm in the
+  0.40 m bed), the four parameters agree within ~0.01-0.09 over 1.5-3 R, mostly within the fit uncertainties:
+  the paper's collapse, and a warning that a narrow bed changes the field's angular part.
 - **Force models: agreement.** Linear and Hertz frictional fields agree within the scatter (fit parameters
   within ~0.02-0.05, xi_ar/R 0.44 vs 0.48); without friction the radial parameters near the intruder change most
   (a_r(1.5R), b_r(1.5R) up), as the paper says friction mainly changes the radial decay.
@@ -522,7 +529,11 @@ def main(argv=None):
         if size == "small" and names is None and extra.exists():
             rows[col] = analyse_run(extra, work / sz / f"{run}_field.nc")
             order.append(col)
-    print(write_table(size, rows, log, argv, load_start, order))
+    # a smoke run or a partial set must not overwrite the full table
+    partial = args.quick or names is not None
+    print(write_table(size, rows, log, argv, load_start, order, res=work if partial else None))
+    if partial:
+        print(f"(partial run: table written to {work}/paper.md, not to benchmarks/results/)")
 
 
 if __name__ == "__main__":

@@ -10,7 +10,10 @@ Two questions, one table (benchmarks/results/pipeline_cost.md, raw numbers in pi
    coarse-grained on one bed grid (spacing half a mean diameter, default kernel width = one
    diameter) and reduced by ``compare.metrics.analyse``; the fit parameters a_r, b_r, a_theta,
    b_theta at r = 1.5, 2, 3 R and xi_ar/R are compared with the stiffest run of the stiffness
-   series (v_f = 80 m/s) and the finest run of the time-step series (dt_fraction = 1/100).
+   series (v_f = 80 m/s) and the finest run of the time-step series (dt_fraction = 1/100).  Two
+   runs at v_f = 40.4 and 39.6 m/s (1 %: nothing physical) measure the run-to-run scatter of one
+   chaotic realisation, the floor below which a difference means nothing; differences are also
+   given in units of the two fits' standard errors (``max abs d / sigma``).
    Every run starts from the shipped, pre-settled demo packing (dem/packings/demo.nc), passed
    as ``run_impact(..., packing=...)``: the packing's cache hash includes the contact and the
    time step, so without it each variant would be prepared from scratch (minutes).  That
@@ -232,7 +235,10 @@ def write_tables(rows, times, stages_done, argv, load_start, load_end=None):
                       f"{n} vs {ref}: max |d| {v:.3f}, {maxz[(n, ref)]:.1f} sigma "
                       f"({'a real change' if maxz[(n, ref)] > 2.5 else 'not distinguishable from noise'})"
                       for (n, ref), v in maxd.items() if CASES[n][0] != "chaos floor") +
-                  ". (The largest of 12 |d|/sigma is about 2 from noise alone; above 2.5 is read as a real change.)"]
+                  ". (The largest of 12 |d|/sigma is about 2 from noise alone; above 2.5 is read as a real change.) "
+                  "Cost: the number of steps is proportional to 1/dt (dt column); wall times also carry the load of "
+                  "the shared machine (compare the particle-steps/s column: the 1 % runs ran beside another "
+                  "engineer's jobs), so read the cost from dt and particle-steps/s, the wall time as measured."]
     if demo is not None:
         lines += ["", "Absolute values of the demo run (v_f = 40 m/s, dt = 1/50): " + ", ".join(
             f"{p}@{q:g}R = {_fmt(demo[f'{p}@{q:g}R'])} ± {_fmt(demo[f'{p}_err@{q:g}R'])}"

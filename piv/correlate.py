@@ -192,7 +192,6 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
     n = rows.shape[0]
     h = 0.5 * (w - 1)
     good = np.empty((w, w), dtype=np.bool_)
-    mh, mw = mask.shape
     for k in range(n):
         rc = rows[k]
         cc = cols[k]
@@ -245,19 +244,7 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
                 vb, inb = _sample_any(b, br, bc, kind)
                 ok = ina and inb
                 if ok and use_mask:
-                    ia = int(ar + 0.5)
-                    ja = int(ac + 0.5)
-                    ib = int(br + 0.5)
-                    jb = int(bc + 0.5)
-                    if ia >= mh:
-                        ia = mh - 1
-                    if ja >= mw:
-                        ja = mw - 1
-                    if ib >= mh:
-                        ib = mh - 1
-                    if jb >= mw:
-                        jb = mw - 1
-                    ok = not (mask[ia, ja] or mask[ib, jb])
+                    ok = _unmasked_pair(mask, ar, ac, br, bc)
                 good[i, j] = ok
                 if ok:
                     sa += va
@@ -414,6 +401,25 @@ def _lattice_weights(q0, n, p0, ps, np_):
     return idx, wt
 
 
+@njit(cache=True, inline="always")
+def _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx):
+    """Half the predictor (drow, dcol) at a pixel, bilinear between its four lattice nodes (px)."""
+    t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
+    u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
+    dr = 0.5 * (t + wy * (u - t))
+    t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
+    u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
+    return dr, 0.5 * (t + wy * (u - t))
+
+
+@njit(cache=True, inline="always")
+def _unmasked_pair(mask, ar, ac, br, bc):
+    """True when neither sample position (nearest pixel) of the pair is masked."""
+    mh, mw = mask.shape
+    return not (mask[min(int(ar + 0.5), mh - 1), min(int(ac + 0.5), mw - 1)]
+                or mask[min(int(br + 0.5), mh - 1), min(int(bc + 0.5), mw - 1)])
+
+
 @njit(cache=True, fastmath=True)
 def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, use_pred, kind,
                   da, db, good):
@@ -425,7 +431,6 @@ def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, p
     py, px = pu.shape
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
-    mh, mw = mask.shape
     for i in range(nr):
         qr = R0 + i
         y0 = iy[i]
@@ -439,12 +444,7 @@ def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, p
                 x0 = ix[j]
                 x1 = min(x0 + 1, px - 1)
                 wx = fx[j]
-                t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
-                u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
-                dr = 0.5 * (t + wy * (u - t))
-                t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
-                u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
-                dc = 0.5 * (t + wy * (u - t))
+                dr, dc = _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx)
             ar = qr - dr
             ac = qc - dc
             br = qr + dr
@@ -453,11 +453,7 @@ def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, p
             vb, inb = _sample_any(b, br, bc, kind)
             ok = ina and inb
             if ok and use_mask:
-                ia = min(int(ar + 0.5), mh - 1)
-                ja = min(int(ac + 0.5), mw - 1)
-                ib = min(int(br + 0.5), mh - 1)
-                jb = min(int(bc + 0.5), mw - 1)
-                ok = not (mask[ia, ja] or mask[ib, jb])
+                ok = _unmasked_pair(mask, ar, ac, br, bc)
             da[i, j] = va
             db[i, j] = vb
             good[i, j] = 1.0 if ok else 0.0
@@ -485,7 +481,6 @@ def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
     py, px = pu.shape
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
-    mh, mw = mask.shape
     h, w = a.shape
     for i in range(nr):
         qr = R0 + i
@@ -497,12 +492,7 @@ def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
             x0 = ix[j]
             x1 = min(x0 + 1, px - 1)
             wx = fx[j]
-            t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
-            u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
-            dr = 0.5 * (t + wy * (u - t))
-            t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
-            u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
-            dc = 0.5 * (t + wy * (u - t))
+            dr, dc = _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx)
             ar = qr - dr
             ac = qc - dc
             br = qr + dr
@@ -524,11 +514,7 @@ def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
                 vb, inb = _sample_any(b, br, bc, 1)
                 ok = ina and inb
             if ok and use_mask:
-                ma = min(int(ar + 0.5), mh - 1)
-                na = min(int(ac + 0.5), mw - 1)
-                mb = min(int(br + 0.5), mh - 1)
-                nb = min(int(bc + 0.5), mw - 1)
-                ok = not (mask[ma, na] or mask[mb, nb])
+                ok = _unmasked_pair(mask, ar, ac, br, bc)
             da[i, j] = va
             db[i, j] = vb
             good[i, j] = 1.0 if ok else 0.0
@@ -546,7 +532,6 @@ def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
     py, px = pu.shape
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
-    mh, mw = mask.shape
     h, w = a.shape
     for i in range(nr):
         qr = R0 + i
@@ -558,12 +543,7 @@ def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
             x0 = ix[j]
             x1 = min(x0 + 1, px - 1)
             wx = fx[j]
-            t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
-            u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
-            dr = 0.5 * (t + wy * (u - t))
-            t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
-            u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
-            dc = 0.5 * (t + wy * (u - t))
+            dr, dc = _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx)
             ar = qr - dr
             ac = qc - dc
             br = qr + dr
@@ -592,11 +572,7 @@ def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
                 vb, inb = _sample_any(b, br, bc, 3)
                 ok = ina and inb
             if ok and use_mask:
-                ma = min(int(ar + 0.5), mh - 1)
-                na = min(int(ac + 0.5), mw - 1)
-                mb = min(int(br + 0.5), mh - 1)
-                nb = min(int(bc + 0.5), mw - 1)
-                ok = not (mask[ma, na] or mask[mb, nb])
+                ok = _unmasked_pair(mask, ar, ac, br, bc)
             da[i, j] = va
             db[i, j] = vb
             good[i, j] = 1.0 if ok else 0.0
