@@ -25,7 +25,7 @@ import numpy as np
 
 from compare.field import open_flowfield, write_flowfield
 from compare.metrics import PARAMETERS, analyse, compare
-from dem.coarse_grain import coarse_grain
+from dem.coarse_grain import coarse_grain, matched_width
 from dem.run import run_impact
 from dem.scene import load_scene
 from dem.trajectory import open_trajectory
@@ -93,10 +93,10 @@ def main(argv=None):
         t_piv = time.perf_counter() - t0
         piv = open_flowfield(out)
         final = st.windows[-1]
-        widths = {"matched box (W/sqrt12)": final * cam.m_per_px / np.sqrt(12), "0.5 d": 0.5 * d, "1 d (default)": d}
+        widths = {"matched box (W/sqrt12)": matched_width(piv), "0.5 d": 0.5 * d, "1 d (default)": d}
         if not args.quick:
             widths["0.25 d"] = 0.25 * d
-            widths["2 x matched"] = 2 * final * cam.m_per_px / np.sqrt(12)
+            widths["2 x matched"] = 2 * matched_width(piv)
         for wname, w in widths.items():
             t0 = time.perf_counter()
             dem = coarse_grain(traj, like=piv, width=w)

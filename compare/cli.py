@@ -32,7 +32,8 @@ def _add_coarse_grain(sub) -> None:
     p.add_argument("trajectory", help="trajectory .nc written by `granflow dem run`")
     p.add_argument("-o", "--output", required=True, help="FlowField .nc to write (atomically)")
     p.add_argument("--like", metavar="PIV.nc", help="use this FlowField's grid (default: a grid over the bed)")
-    p.add_argument("--width", type=float, metavar="M", help="kernel width (m); default the mean grain diameter")
+    p.add_argument("--width", metavar="M|matched", help="kernel width (m), or 'matched' to the --like field's final "
+                   "PIV window (W/sqrt(12)); default the mean grain diameter")
     p.add_argument("--cutoff", type=float, default=3.0, help="kernel truncation in widths (default 3)")
     p.add_argument("--dx", type=float, metavar="M", help="node spacing (m) of the bed grid (without --like)")
     p.add_argument("--frames", metavar="START:STOP[:STEP]", help="trajectory frames to coarse-grain (default all)")
@@ -45,7 +46,7 @@ def _add_coarse_grain(sub) -> None:
 
 def _run_coarse_grain(args) -> int:
     from compare.field import open_flowfield, write_flowfield
-    from dem.coarse_grain import coarse_grain
+    from dem.coarse_grain import coarse_grain, matched_width
     from dem.trajectory import open_trajectory
 
     frames = None
@@ -56,7 +57,17 @@ def _run_coarse_grain(args) -> int:
             raise ValueError(f"--frames {args.frames!r}: write START:STOP[:STEP] with integers, e.g. 0:100:2") from exc
     traj = open_trajectory(args.trajectory)
     like = open_flowfield(args.like) if args.like else None
-    ff = coarse_grain(traj, like=like, width=args.width, cutoff=args.cutoff, frames=frames, dx=args.dx,
+    width = args.width
+    if width == "matched":
+        if like is None:
+            raise ValueError("--width matched needs --like PIV.nc (the window to match).")
+        width = matched_width(like)
+    elif width is not None:
+        try:
+            width = float(width)
+        except ValueError:
+            raise ValueError(f"--width {width!r}: give metres (e.g. 0.0025) or 'matched'.") from None
+    ff = coarse_grain(traj, like=like, width=width, cutoff=args.cutoff, frames=frames, dx=args.dx,
                       local_density=args.local_density, normalise=args.normalise, progress=show_progress(args))
     ff.attrs["input"] = str(args.trajectory)
     write_flowfield(ff, args.output)
@@ -303,7 +314,7 @@ def _run_demo(args) -> int:
 
     from compare.field import open_flowfield, write_flowfield
     from compare.report import write_report
-    from dem.coarse_grain import coarse_grain
+    from dem.coarse_grain import coarse_grain, matched_width
     from dem.run import run_impact
     from dem.scene import load_scene
     from dem.trajectory import open_trajectory
@@ -338,7 +349,8 @@ def _run_demo(args) -> int:
           lambda: run_piv(paths["video"], paths["piv"], workers=args.workers, progress=progress))
     piv = open_flowfield(paths["piv"])
     stage("coarse-grain", paths["dem"].exists,
-          lambda: write_flowfield(coarse_grain(traj, like=piv, progress=progress), paths["dem"]))
+          lambda: write_flowfield(coarse_grain(traj, like=piv, width=matched_width(piv), progress=progress),
+                                  paths["dem"]))
     dem = open_flowfield(paths["dem"])
     stage("compare", lambda: False,
           lambda: write_report([piv, dem], paths["report"], labels=["piv", "dem"], progress=progress))

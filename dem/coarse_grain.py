@@ -198,6 +198,21 @@ def _mask_intruder(flag, grid: Grid, xc: float, zc: float, radius: float, shape:
     flag[i0:i1, j0:j1][inside] = FLAG_MASKED
 
 
+def matched_width(like: xr.Dataset) -> float:
+    """Kernel width (m) matched to a PIV field's final window: the Gaussian with a square window's variance.
+
+    A window of side W averages with the variance of a uniform box, W^2 / 12 per axis, so
+    sigma = W / sqrt(12).  benchmarks/closure.py measures that this (or 0.5 d) brings the
+    coarse-grained field closest to the PIV of the same grains; the PHYSICS.md default (one
+    grain diameter) smooths about three times more than a 16 px window at 2.5 px/mm.
+    """
+    half = float(like.attrs.get("smoothing_length", 0.0))
+    if not half > 0:
+        raise ValueError("the field has no smoothing_length attribute (half its final PIV window, m): "
+                         "give the kernel width in metres instead of 'matched'.")
+    return 2.0 * half / np.sqrt(12.0)
+
+
 def coarse_grain(
     traj: xr.Dataset,
     grid: Grid | None = None,
