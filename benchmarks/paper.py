@@ -64,7 +64,8 @@ BEDS = {"small": {"width": 0.40, "depth": 0.45}, "large": {"width": 0.60, "depth
 DURATION = 0.30  # s: cap of a run that stops when the intruder is at rest
 LARGE_DURATION = 0.80  # s: the large bed is deep enough for the frictional intruder to stop
 # runs of other sizes shown as extra columns of the small table: column name -> (size, run)
-EXTRA = {"R318_linear_narrow": ("narrow318", "R318_linear"), "R635_linear_large": ("large", "R635_linear")}
+EXTRA = {"R318_linear_narrow": ("narrow318", "R318_linear"), "R635_linear_large": ("large", "R635_linear"),
+         "R635_frictionless_large": ("large", "R635_frictionless")}
 # (name, shipped scene, model label); the first of a size prepares the shared packing
 RUNS = {
     "small": [("R635_linear", "paper_R635_linear", "linear, mu = 0.8"),
@@ -440,32 +441,25 @@ def write_table(size, rows, log, argv, load_start, order, *, res=None):
 NOTES = """
 ## Where granflow disagrees with the paper, and why I think it does
 
-Written from the small-size run of 13 Dec 2026 (numbers rounded; a rerun differs by the run-to-run
-scatter, about 0.05-0.08 in a fit parameter, see pipeline_cost.md).
+Written from the runs of 13 Dec 2026 (numbers rounded; a rerun differs by the run-to-run scatter, about
+0.05-0.08 in a fit parameter, see pipeline_cost.md).
 
-- **Divergence is not zero (div/shear ~ 1 in every run of the 0.40 m bed; 0.17 in the narrow-bed run, which I
-  cannot explain yet).** This is expected for a coarse-grained DEM field
-  normalised by the *average* density: mass conservation gives div(p / rho_bar) = -(1/rho_bar) d rho/dt, and in
-  the box moving with the intruder the density pattern (the intruder's empty disk, smeared by the kernel of
-  width d, and the dilated shear zone) moves at v, so div u = (v / rho_bar) d rho/dz, large within a kernel
-  width of the intruder's rim. PIV measures grain velocities, not momentum density, so the paper's field has no
-  such term. Checked: the same trajectories coarse-grained with `normalise="local"` (u = p / rho_local, the
-  "diagnostic" rows) bring div/shear down from ~1 to ~0.1 in every run and the maximum shear rate of the
-  R = 6.35 cm frictional runs from ~31 to ~20 /m, the paper's value.
-  The paper's definition (rho_bar) is kept for the main rows; the comparison layer could exclude a rim of a
-  kernel width or two around the intruder from the kinematics of DEM fields.
-- **|A'| beneath the intruder ~0.2 with friction (paper ~0.1), ~0.13 without; its maximum 0.2-0.6 (paper < 0.2).**
+- **Divergence, shear rate and I agree** once the kinematics leave out the layer next to the intruder
+  (compare.kinematics, since 13 Dec 15:32: a smoothing length of the coarse-graining plus one node): div/shear
+  ~0.1-0.15, zero within noise in all runs but one; max shear rate / v 18-30 /m (paper ~20); I 0.075-0.12
+  (paper 0.09). Within a kernel width of the rim, u = p / rho_bar is not divergence-free: mass conservation
+  gives div(p / rho_bar) = (v / rho_bar) d rho/dz in the frame of the intruder, and the kernel smears the
+  intruder's empty disk into a density step. Before that exclusion the ratio was ~1 and the maximum shear rate
+  ~31 /m; the diagnostic rows (u = p / rho_local) show the same cure from the other side.
+- **|A'| beneath the intruder ~0.2 with friction (paper ~0.1), ~0.13 without; its maximum 0.17-1 (paper < 0.2).**
   The DEM field keeps grain-scale fluctuations that PIV windows of several grains average out (kernel width d,
-  grid d/2); the maxima sit at the intruder's rim where the kernel straddles the intruder. Frictionless beds
-  fluctuate less (no stick-slip of force chains; a guess). benchmarks/closure.py compares the PIV and the
-  coarse-grained fields of the same grains, the place to measure how much the windows average out.
-- **Max shear rate / v ~31 /m for R = 6.35 cm (paper ~20 /m)**, hence I ~0.12 (paper 0.09; I is proportional to it):
-  the excess is the rim density artefact above (20-21 /m with the local density for the frictional runs,
-  I = 0.08). For R = 3.18 cm, 23 /m (28 /m with the local density: in units of 1/m a smaller intruder shears more).
-- **xi_br/R ~0.5 for R = 6.35 cm (paper 1.85; none fitted for the linear run), 1.4-1.7 for R = 3.18 cm.**
-  In the 0.40 m bed the walls are at +-3.15 R for the large intruder: b_r - 1 falls to ~0 (even below) by 3R,
-  so its fitted decay is short. The R = 3.18 cm runs (walls at +-6.3 R) are close to the paper, and the same
-  radius in the narrow bed (walls at +-3.15 R) gives no fit either, as for R = 6.35 cm: confinement again.
+  grid d/2); the largest values sit at the rim and, in the large bed's late frames, near the free surface, where
+  few grains fill a kernel. Frictionless beds fluctuate less (no stick-slip of force chains; a guess).
+  benchmarks/closure.py compares the PIV and the coarse-grained fields of the same grains, the place to measure
+  how much the windows average out.
+- **xi_br/R ~0.5 for R = 6.35 cm in the 0.40 m bed (paper 1.85; none fitted for the linear run), 1.1 in the
+  0.60 m bed, 1.4-1.7 for R = 3.18 cm.** With walls at +-3.15 R, b_r - 1 falls to ~0 (even below) by 3R, so its
+  fitted decay is short; R = 3.18 cm in a bed as narrow in R gives no fit either. Confinement, not R.
 - **The collapse with R holds once the walls are as far in units of R; in the same bed it fails in a_theta.**
   In the 0.40 m bed, R = 3.18 and 6.35 cm differ by up to ~0.3-0.46 in a_theta at the same r/R
   (a_theta(1.5R) ~1.36 vs ~1.75): the grains displaced by the large intruder must pass between it and walls 3R
@@ -475,18 +469,21 @@ scatter, about 0.05-0.08 in a fit parameter, see pipeline_cost.md).
 - **Force models: agreement.** Linear and Hertz frictional fields agree within the scatter (fit parameters
   within ~0.02-0.05, xi_ar/R 0.44 vs 0.48); without friction the radial parameters near the intruder change most
   (a_r(1.5R), b_r(1.5R) up), as the paper says friction mainly changes the radial decay.
-- **Without friction the intruder does not stop: it sinks at a nearly constant ~2 m/s** (drag ~ weight, like a
-  heavy body in a fluid) until it meets the bottom, where the paper reports a final depth of ~60 cm in a 0.70 m bed.
-  Whether the paper's frictionless intruder was stopped by its bed's bottom (60 cm + R is within ~1 R of it) I
-  cannot tell from here; at our v0 = 2 m/s the speed-squared drag that stops a 4 m/s impact is 4x weaker.
-- **Penetration depths are not final at this size.** The frictional R = 6.35 cm intruders still move at ~0.9 m/s
-  after the 0.3 s cap (depth ~39-40 cm of a 0.46 m bed); both frictionless intruders reached the bottom at ~2 m/s
-  (barely decelerated) and the engine stopped them (overlap with the bottom wall > 0.1 d); their frames before that
-  are used. At equal times the frictionless intruder is deeper and faster (R = 6.35 cm: 21 vs 17 cm at 100 ms,
-  2.2 vs 1.4 m/s), the paper's ordering. R = 3.18 cm: 26.6 cm (frictional, 0.06 m/s: essentially at rest) vs
-  >= 42 cm (frictionless, bottomed): ratio >= 1.6 (paper, R = 6.35 cm: 60/42 = 1.43). The paper's numbers need the
-  0.70 m bed, v0 = 4 m/s and grains stiff enough for it (v_f >= 80 m/s): 2-4x the cost of these runs and a
-  larger packing (this one, 6,900 grains, took 23 min to prepare under load ~6).
+- **Penetration.** The one final depth: R = 6.35 cm, frictional, 0.60 m x 0.70 m bed: at rest at ~53 cm after
+  0.43 s (v0 = 2 m/s; the paper: 42 cm at 4 m/s in the 0.90 m bed). Deeper at half the speed: the softer grains
+  (v_f = 40 m/s), the shorter preparation (packing fraction 0.81-0.82) and the closer walls all plausibly weaken
+  the static resistance that stops the intruder; which one dominates is not measured. In the 0.40 m x 0.45 m bed
+  no depth is final: the frictional R = 6.35 cm runs still move at ~0.9 m/s at the 0.3 s cap (~39-40 cm), and
+  without friction the intruder hardly decelerates (~2 m/s, drag ~ weight, like a heavy body in a fluid) until it
+  meets the bottom, where the engine stops the run (overlap with the bottom wall > 0.1 d); the frames before are
+  used. At equal times the frictionless intruder is deeper and faster (R = 6.35 cm: 21 vs 17 cm at 100 ms, 2.2 vs
+  1.4 m/s), the paper's ordering. R = 3.18 cm: 26.6 cm (frictional, 0.06 m/s, essentially at rest) vs >= 42 cm
+  (frictionless, bottomed): ratio >= 1.6 (paper, R = 6.35 cm: 60/42 = 1.43). Whether the paper's frictionless
+  intruder was stopped by its bed's bottom (60 cm + R is within ~1 R of it) I cannot tell from here.
+- **v0 = 2 m/s, not 4.** At 4 m/s on v_f = 40 m/s grains the engine stopped the run (overlap 0.1 d under the
+  intruder at 17 ms); the paper's speed needs v_f >= 80 m/s, twice the steps, and the 0.70 m bed: ~10-20 min a run
+  on this machine when it is quiet (the 16,000-grain packing took 5.6 min at load ~3; the 6,900-grain one 23 min
+  at load ~6).
 """
 
 
