@@ -201,7 +201,7 @@ def run_all(size, names, work, log, *, progress):
         except BlowUpError as exc:
             # e.g. an intruder that reaches the bottom of the reduced bed at speed: keep the frames
             # before it (they are good, the engine checked them) and say so in the table
-            stop = str(exc).split(":", 2)[-1].split(" The last good state")[0].strip()
+            stop = str(exc).split(": ", 1)[-1].split(" The last good state")[0].strip()
             salvage_parts(out, stop=stop, wall=time.perf_counter() - t0)
         finally:
             lock.unlink(missing_ok=True)
@@ -316,9 +316,11 @@ def _stop_label(row):
         return "at rest: final"
     if stop == "duration":
         return f"cap of {row['time_end_s'] * 1e3:.0f} ms, still at {row['v_end']:.2f} m/s: not final"
-    m = re.search(r"t = ([0-9.eE+-]+) s.*z = ([0-9.eE+-]+) m", stop)
-    if m and abs(float(m.group(2)) - row["bed_depth_m"]) < 2 * row["d_mean"]:
-        return (f"reached the bottom at {float(m.group(1)) * 1e3:.0f} ms, engine stop; last saved frame at "
+    mt = re.search(r"at t = ([0-9.eE+-]+) s", stop)
+    mz = re.search(r"z = ([0-9.eE+-]+) m", stop)
+    if mz and abs(float(mz.group(1)) - row["bed_depth_m"]) < 2 * row["d_mean"]:
+        when = f" at {float(mt.group(1)) * 1e3:.0f} ms" if mt else ""
+        return (f"reached the bottom{when}, engine stop; last saved frame at "
                 f"{row['time_end_s'] * 1e3:.0f} ms, {row['v_end']:.2f} m/s: not final")
     return f"{stop[:80]}: not final"
 
@@ -404,8 +406,9 @@ def write_table(size, rows, log, argv, load_start, order, *, res=None):
           f"packing fraction {_f(pk.get('packing_fraction'), '{:.3f}')}, settled depth "
           f"{_f(pk.get('bed_depth_m'), '{:.3f}')} m (reused from the work folder when no time is given)."]
     pen = {n: rows[n] for n in names}
-    for R in ("R635", "R318"):
-        a, b = pen.get(f"{R}_linear"), pen.get(f"{R}_frictionless")
+    for ka, kb in (("R635_linear", "R635_frictionless"), ("R318_linear", "R318_frictionless"),
+                   ("R635_linear_large", "R635_frictionless_large")):
+        a, b, R = pen.get(ka), pen.get(kb), ka.replace("_linear", "")
         if a and b:
             final = a["stop_reason"] == "rest" and b["stop_reason"] == "rest"
             L.append(f"Penetration with / without friction, {R}: {a['final_depth_m'] * 100:.1f} / "
@@ -479,7 +482,9 @@ Written from the runs of 13 Dec 2026 (numbers rounded; a rerun differs by the ru
   used. At equal times the frictionless intruder is deeper and faster (R = 6.35 cm: 21 vs 17 cm at 100 ms, 2.2 vs
   1.4 m/s), the paper's ordering. R = 3.18 cm: 26.6 cm (frictional, 0.06 m/s, essentially at rest) vs >= 42 cm
   (frictionless, bottomed): ratio >= 1.6 (paper, R = 6.35 cm: 60/42 = 1.43). Whether the paper's frictionless
-  intruder was stopped by its bed's bottom (60 cm + R is within ~1 R of it) I cannot tell from here.
+  intruder was stopped by its bed's bottom (60 cm + R is within ~1 R of it) I cannot tell from here; in our
+  0.60 m x 0.70 m bed the frictionless R = 6.35 cm intruder speeds up to ~2.5 m/s and reaches the bottom (~70 cm)
+  while the frictional one stops at ~53 cm: ratio >= 1.3.
 - **v0 = 2 m/s, not 4.** At 4 m/s on v_f = 40 m/s grains the engine stopped the run (overlap 0.1 d under the
   intruder at 17 ms); the paper's speed needs v_f >= 80 m/s, twice the steps, and the 0.70 m bed: ~10-20 min a run
   on this machine when it is quiet (the 16,000-grain packing took 5.6 min at load ~3; the 6,900-grain one 23 min

@@ -64,24 +64,28 @@ def penetration_depth(ds: xr.Dataset, *, stop_fraction: float = 0.05):
     """Final depth (m) of the intruder's lowest point below z = 0, or (None, reason).
 
     Taken from the attribute ``penetration_depth_m`` when a producer gives it (DEM), else from
-    the track when the intruder has come to rest (last speed below ``stop_fraction`` v0).
+    the track when the intruder has come to rest: its mean speed over the last 5 tracked positions
+    is below ``stop_fraction`` v0.  Positions, not the tracked speed, decide: a smoothing
+    derivative overshoots at the end of a record that stops abruptly.
     """
     if "penetration_depth_m" in ds.attrs:
         return _f(ds.attrs["penetration_depth_m"]), None
     if "intruder_z" not in ds.variables:
         return None, "no intruder track"
     if "frame_intruder_z" in ds.variables:
-        z, v = ds["frame_intruder_z"].values, ds["frame_intruder_v"].values
+        t, z, v = ds["frame_time"].values, ds["frame_intruder_z"].values, ds["frame_intruder_v"].values
     else:
-        z, v = ds["intruder_z"].values, ds["intruder_v"].values
+        t, z, v = ds["time"].values, ds["intruder_z"].values, ds["intruder_v"].values
     ok = np.isfinite(z) & np.isfinite(v)
-    if not ok.any():
-        return None, "no finite intruder position"
+    if ok.sum() < 5:
+        return None, "fewer than 5 tracked intruder positions"
     v0 = np.nanmax(v[ok])
-    if not abs(v[ok][-1]) <= stop_fraction * v0:
-        return None, (f"the intruder is still moving at the end of the record ({v[ok][-1]:.3g} m/s, "
-                      f"v0 = {v0:.3g} m/s): the final depth is not in the data")
-    return float(z[ok][-1] + float(ds.attrs["intruder_radius"])), None
+    t, z = t[ok][-5:], z[ok][-5:]
+    v_end = abs(z[-1] - z[0]) / (t[-1] - t[0])
+    if not v_end <= stop_fraction * v0:
+        return None, (f"the intruder is still moving at the end of the record ({v_end:.3g} m/s over its last "
+                      f"5 positions, v0 = {v0:.3g} m/s): the final depth is not in the data")
+    return float(z[-1] + float(ds.attrs["intruder_radius"])), None
 
 
 def analyse(ds: xr.Dataset, *, label: str, grain_mass: float | None = None, h0_over_D: float = 5.0,

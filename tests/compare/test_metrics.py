@@ -71,6 +71,10 @@ def test_penetration_depth_from_attribute_or_a_stopped_track():
     assert penetration_depth(ds)[0] is None
     ds.attrs["penetration_depth_m"] = 0.42
     assert penetration_depth(ds) == (0.42, None)
-    ds2 = af.make_field(af.potential, nt=6, v_scale=[4, 3, 2, 1, 0.1, 0.0])
+    # rest is judged from the last 5 positions (a smoothed speed overshoots at an abrupt stop)
+    ds2 = af.make_field(af.potential, nt=9, v_scale=[4, 3, 2, 1, 0.0, 0.0, 0.0, 0.0, 0.0])
     depth, why = penetration_depth(ds2)
     assert why is None and depth == pytest.approx(float(ds2.intruder_z.values[-1]) + R)
+    ds3 = af.make_field(af.potential, nt=9, v_scale=[4, 3, 2, 1, 0.5, 0.3, 0.2, 0.1, -0.05])
+    depth, why = penetration_depth(ds3)
+    assert depth is None and "still moving" in why
