@@ -449,7 +449,7 @@ Written from the runs of 13 Dec 2026 (numbers rounded; a rerun differs by the ru
 
 - **Divergence, shear rate and I agree** once the kinematics leave out the layer next to the intruder
   (compare.kinematics, since 13 Dec 15:32: a smoothing length of the coarse-graining plus one node): div/shear
-  ~0.1-0.15, zero within noise in all runs but one; max shear rate / v 18-30 /m (paper ~20); I 0.075-0.12
+  ~0.1-0.15, zero within noise in 6 of 8 runs; max shear rate / v 18-30 /m (paper ~20); I 0.075-0.12
   (paper 0.09). Within a kernel width of the rim, u = p / rho_bar is not divergence-free: mass conservation
   gives div(p / rho_bar) = (v / rho_bar) d rho/dz in the frame of the intruder, and the kernel smears the
   intruder's empty disk into a density step. Before that exclusion the ratio was ~1 and the maximum shear rate
@@ -460,7 +460,7 @@ Written from the runs of 13 Dec 2026 (numbers rounded; a rerun differs by the ru
   few grains fill a kernel. Frictionless beds fluctuate less (no stick-slip of force chains; a guess).
   benchmarks/closure.py compares the PIV and the coarse-grained fields of the same grains, the place to measure
   how much the windows average out.
-- **xi_br/R ~0.5 for R = 6.35 cm in the 0.40 m bed (paper 1.85; none fitted for the linear run), 1.1 in the
+- **xi_br/R ~0.5 for R = 6.35 cm in the 0.40 m bed (paper 1.85; none fitted for the linear run), 1.0-1.1 in the
   0.60 m bed, 1.4-1.7 for R = 3.18 cm.** With walls at +-3.15 R, b_r - 1 falls to ~0 (even below) by 3R, so its
   fitted decay is short; R = 3.18 cm in a bed as narrow in R gives no fit either. Confinement, not R.
 - **The collapse with R holds once the walls are as far in units of R; in the same bed it fails in a_theta.**
@@ -483,8 +483,8 @@ Written from the runs of 13 Dec 2026 (numbers rounded; a rerun differs by the ru
   1.4 m/s), the paper's ordering. R = 3.18 cm: 26.6 cm (frictional, 0.06 m/s, essentially at rest) vs >= 42 cm
   (frictionless, bottomed): ratio >= 1.6 (paper, R = 6.35 cm: 60/42 = 1.43). Whether the paper's frictionless
   intruder was stopped by its bed's bottom (60 cm + R is within ~1 R of it) I cannot tell from here; in our
-  0.60 m x 0.70 m bed the frictionless R = 6.35 cm intruder speeds up to ~2.5 m/s and reaches the bottom (~70 cm)
-  while the frictional one stops at ~53 cm: ratio >= 1.3.
+  0.60 m x 0.70 m bed the frictionless R = 6.35 cm intruder speeds up to ~2.5 m/s and reaches the bottom (67 cm
+  at its last saved frame) while the frictional one stops at ~53 cm: ratio >= 1.26.
 - **v0 = 2 m/s, not 4.** At 4 m/s on v_f = 40 m/s grains the engine stopped the run (overlap 0.1 d under the
   intruder at 17 ms); the paper's speed needs v_f >= 80 m/s, twice the steps, and the 0.70 m bed: ~10-20 min a run
   on this machine when it is quiet (the 16,000-grain packing took 5.6 min at load ~3; the 6,900-grain one 23 min

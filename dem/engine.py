@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 
 import numba
 import numpy as np
@@ -27,11 +26,11 @@ from dem.contact import KIND_INTRUDER, hertz_factor, normal_linear, tangential
 
 logger = logging.getLogger(__name__)
 
-# OpenMP threads spin while waiting at the three barriers of every step; on a shared, busy
-# machine that made 2 threads 10x slower than 1 (benchmarks/dem_speed.py).  numba's own
-# workqueue layer sleeps instead.  The user's NUMBA_THREADING_LAYER still wins.
-if "NUMBA_THREADING_LAYER" not in os.environ:
-    numba.config.THREADING_LAYER = "workqueue"
+# Threading layer: numba's default (OpenMP where present).  On a free 2-core machine OpenMP
+# gives 1.9x on two threads and workqueue 0.94x (benchmarks/dem_speed.py, load < 1); but
+# OpenMP threads spin at the three barriers of every step, so on a machine shared with other
+# busy jobs two threads ran up to 10x slower than one: there, set NUMBA_THREADING_LAYER=workqueue
+# or NUMBA_NUM_THREADS=1.  The user's environment always wins.
 
 # status codes returned by the stepper
 OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4
