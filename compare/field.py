@@ -26,7 +26,7 @@ import xarray as xr
 __all__ = [
     "FLAG_OK", "FLAG_REPLACED", "FLAG_MASKED", "FLAG_OUTSIDE", "FLAG_MEANINGS",
     "FlowFieldError", "Grid", "make_flowfield", "validate", "check_same_grid",
-    "write_flowfield", "append_flowfield", "open_flowfield", "atomic_path",
+    "write_flowfield", "append_flowfield", "open_flowfield", "open_netcdf", "atomic_path",
     "config_hash", "granflow_version", "to_pivpy", "from_openpiv",
 ]
 
@@ -483,21 +483,30 @@ def append_flowfield(ds: xr.Dataset, path) -> Path:
     return path
 
 
+def open_netcdf(path, *, what: str, hint: str = "", load: bool = True) -> xr.Dataset:
+    """Open a granflow netCDF file (no CF time decoding: times are seconds), naming it on failure.
+
+    ``what`` names the kind of file in the messages; ``hint`` says how to make one.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such {what} file{' (' + hint + ')' if hint else ''}.")
+    try:
+        ds = xr.open_dataset(path, engine="netcdf4", decode_times=False, decode_timedelta=False)
+    except OSError as exc:
+        raise FlowFieldError(f"{path}: not a readable netCDF {what} ({exc}).") from exc
+    if load:
+        ds = ds.load()
+        ds.close()
+    return ds
+
+
 def open_flowfield(path, *, load: bool = True) -> xr.Dataset:
     """Open and validate a FlowField file.
 
     Raises FileNotFoundError or FlowFieldError naming the file and what is wrong.
     """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such FlowField file.")
-    try:
-        ds = xr.open_dataset(path, engine="netcdf4", decode_times=False, decode_timedelta=False)
-    except OSError as exc:
-        raise FlowFieldError(f"{path}: not a readable netCDF file ({exc}).") from exc
-    if load:
-        ds = ds.load()
-        ds.close()
+    ds = open_netcdf(path, what="FlowField", load=load)
     if "valid" in ds and ds["valid"].dtype != bool:
         ds["valid"] = ds["valid"].astype(bool)
     if "flag" in ds and ds["flag"].dtype != np.int8:

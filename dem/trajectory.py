@@ -30,7 +30,7 @@ import json
 import numpy as np
 import xarray as xr
 
-from compare.field import FlowFieldError, atomic_path, granflow_version
+from compare.field import FlowFieldError, atomic_path, granflow_version, open_netcdf
 
 KIND_GRAIN, KIND_WALL = 0, 1
 PER_PARTICLE_TIME = {
@@ -155,18 +155,7 @@ def write_trajectory(ds: xr.Dataset, path):
 
 def open_trajectory(path, *, load: bool = False) -> xr.Dataset:
     """Open a trajectory file lazily (frames are read on demand) and validate it."""
-    from pathlib import Path
-
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such trajectory file (make one with `granflow dem run`).")
-    try:
-        ds = xr.open_dataset(path, engine="netcdf4", decode_times=False, decode_timedelta=False)
-    except OSError as exc:
-        raise FlowFieldError(f"{path}: not a readable netCDF trajectory ({exc}).") from exc
-    if load:
-        ds = ds.load()
-        ds.close()
+    ds = open_netcdf(path, what="trajectory", hint="make one with `granflow dem run`", load=load)
     try:
         return validate_trajectory(ds)
     except FlowFieldError as exc:
