@@ -100,6 +100,26 @@ def _ring_angles(radius_px: float) -> np.ndarray:
     return np.linspace(0.0, 2 * np.pi, n, endpoint=False)
 
 
+def _ring_coherence(gx, gz, centre, radius_px: float, angles=None):
+    """Edge coherence (intensity per px) at the circle samples inside the image, and their fraction (1)."""
+    if angles is None:
+        angles = _ring_angles(radius_px)
+    ca, sa = np.cos(angles), np.sin(angles)
+    xs = (centre[0] + radius_px * ca).astype(np.float32)
+    ys = (centre[1] + radius_px * sa).astype(np.float32)
+    h, w = gx.shape
+    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
+    if not inside.any():
+        return np.zeros(0), 0.0
+    mx, my = xs[inside][None, :], ys[inside][None, :]
+    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
+    sz = cv2.remap(gz, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
+    c2 = ca[inside] ** 2 - sa[inside] ** 2
+    s2 = 2.0 * ca[inside] * sa[inside]
+    coh = ((sx * sx - sz * sz) * c2 + 2.0 * sx * sz * s2) / (np.hypot(sx, sz) + 1e-12)
+    return coh, float(inside.mean())
+
+
 def disk_edge_score(gx, gz, centre, radius_px: float, *, angles=None) -> tuple[float, float]:
     """Edge coherence on the circle about ``centre`` and the fraction of the circle inside the image.
 
@@ -124,23 +144,10 @@ def disk_edge_score(gx, gz, centre, radius_px: float, *, angles=None) -> tuple[f
     (score, visible) : mean coherence over the visible samples (intensity per px) and the
     visible fraction (1).
     """
-    if angles is None:
-        angles = _ring_angles(radius_px)
-    ca, sa = np.cos(angles), np.sin(angles)
-    xs = (centre[0] + radius_px * ca).astype(np.float32)
-    ys = (centre[1] + radius_px * sa).astype(np.float32)
-    h, w = gx.shape
-    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    if not inside.any():
+    coh, visible = _ring_coherence(gx, gz, centre, radius_px, angles)
+    if not coh.size:
         return 0.0, 0.0
-    mx, my = xs[inside][None, :], ys[inside][None, :]
-    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
-    sz = cv2.remap(gz, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
-    c2 = ca[inside] ** 2 - sa[inside] ** 2
-    s2 = 2.0 * ca[inside] * sa[inside]
-    mag = np.hypot(sx, sz) + 1e-12
-    coh = ((sx * sx - sz * sz) * c2 + 2.0 * sx * sz * s2) / mag
-    return float(coh.mean()), float(inside.mean())
+    return float(coh.mean()), visible
 
 
 def _ring(radius: float, r: int) -> np.ndarray:
@@ -295,21 +302,9 @@ def edge_support(gx, gz, centre, radius_px: float, *, angles=None, level: float 
     mean gradient magnitude.  The intruder scores 0.65-1 on rendered impacts (in air, in the
     bed, cut by the frame edge); the best circle through a bed without intruder 0.1-0.25.
     """
-    if angles is None:
-        angles = _ring_angles(radius_px)
-    ca, sa = np.cos(angles), np.sin(angles)
-    xs = (centre[0] + radius_px * ca).astype(np.float32)
-    ys = (centre[1] + radius_px * sa).astype(np.float32)
-    h, w = gx.shape
-    inside = (xs >= 0) & (xs <= w - 1) & (ys >= 0) & (ys <= h - 1)
-    if not inside.any():
+    coh, _ = _ring_coherence(gx, gz, centre, radius_px, angles)
+    if not coh.size:
         return 0.0
-    mx, my = xs[inside][None, :], ys[inside][None, :]
-    sx = cv2.remap(gx, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
-    sz = cv2.remap(gz, mx, my, cv2.INTER_LINEAR)[0].astype(np.float64)
-    c2 = ca[inside] ** 2 - sa[inside] ** 2
-    s2 = 2.0 * ca[inside] * sa[inside]
-    coh = ((sx * sx - sz * sz) * c2 + 2.0 * sx * sz * s2) / (np.hypot(sx, sz) + 1e-12)
     typical = float(np.mean(np.hypot(gx, gz))) + 1e-12
     return float(np.mean(coh > level * typical))
 
