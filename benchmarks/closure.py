@@ -23,7 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import open_flowfield, write_flowfield
+from compare.cli import demo_camera
+from compare.field import open_flowfield
 from compare.metrics import PARAMETERS, analyse, compare
 from dem.coarse_grain import coarse_grain, matched_width
 from dem.run import run_impact
@@ -35,12 +36,6 @@ from synthetic_data.video import render_trajectory
 
 HERE = Path(__file__).parent
 RADII = np.round(np.arange(1.5, 3.01, 0.25), 3)
-
-
-def demo_camera(traj):
-    from compare.cli import demo_camera as cam
-
-    return cam(traj)
 
 
 def closure_row(piv, dem, *, label):
