@@ -7,7 +7,8 @@ comparison is
 
     python benchmarks/dem_penetration.py --scene paper_R635_linear --twin paper_R635_frictionless
 
-(~25,000 grains at v_f = 300 m/s: tens of minutes of preparation and about an hour of run on 2 cores).
+(~24,000 grains at v_f = 300 m/s; add --parallel to run both models at once, one core each).  Runs
+live in benchmarks/_work/penetration/<scene>/: a finished run is reused, an interrupted one resumes.
 Writes benchmarks/results/dem_penetration_<scene>.md and .json.
 """
 
@@ -17,7 +18,6 @@ import argparse
 import json
 import os
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -26,44 +26,70 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results"
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--scene", default="demo")
-    ap.add_argument("--twin", default=None, help="frictionless scene (default: the scene with contact mu = 0)")
-    ap.add_argument("--progress", action="store_true")
-    a = ap.parse_args(argv)
+def one_model(label, scene_ref, contact_override, workdir, progress):
+    """Prepare (or reuse) the bed of one model and run its impact to the stop rule; resumable."""
     from dem.prepare import prepare
     from dem.run import run_impact
     from dem.scene import load_scene
     from dem.trajectory import open_trajectory
 
+    s = load_scene(scene_ref)
+    if contact_override:
+        s = s.replace(contact=contact_override)
+    t0 = time.perf_counter()
+    pk = prepare(s, progress=progress)
+    t_prep = time.perf_counter() - t0
+    out = Path(workdir) / f"{label}.nc"
+    if not out.exists():  # a finished run is kept; an interrupted one resumes from its checkpoint
+        ckpt = out.with_name(out.name + ".parts") / "checkpoint.npz"
+        run_impact(s, out, packing=pk, progress=progress, resume=ckpt.exists())
+    ds = open_trajectory(out)
+    row = {"label": label, "mu": s.contact.mu, "depth_m": float(ds.attrs["penetration_depth_m"]),
+           "sim_time_s": float(ds["time"].values[-1]), "run_wall_s": float(ds.attrs["wall_time_s"]),
+           "prep_wall_s": t_prep, "prep_cached": bool(pk.attrs.get("cache_hit")),
+           "particle_steps_per_s": float(ds.attrs["particle_steps_per_s"]),
+           "stop": str(ds.attrs["stop_reason"]), "n_grains": pk.n_grains, "load": os.getloadavg()[0],
+           "threads": os.environ.get("NUMBA_NUM_THREADS", "all")}
+    ds.close()
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--scene", default="demo")
+    ap.add_argument("--twin", default=None, help="frictionless scene (default: the scene with contact mu = 0)")
+    ap.add_argument("--parallel", action="store_true",
+                    help="run the two models at once, one core each (NUMBA_NUM_THREADS=1 in each)")
+    ap.add_argument("--progress", action="store_true")
+    a = ap.parse_args(argv)
+    from dem.scene import load_scene
+
     sc = load_scene(a.scene)
-    twin = load_scene(a.twin) if a.twin else sc.replace(contact={"mu": 0.0})
-    rows = []
-    tmp = Path(tempfile.mkdtemp(prefix="penetration_"))
-    for label, s in (("frictional", sc), ("frictionless", twin)):
-        t0 = time.perf_counter()
-        pk = prepare(s, progress=a.progress)
-        t_prep = time.perf_counter() - t0
-        out = run_impact(s, tmp / f"{label}.nc", packing=pk, progress=a.progress)
-        ds = open_trajectory(out)
-        rows.append({"label": label, "mu": s.contact.mu, "depth_m": float(ds.attrs["penetration_depth_m"]),
-                     "sim_time_s": float(ds["time"].values[-1]), "run_wall_s": float(ds.attrs["wall_time_s"]),
-                     "prep_wall_s": t_prep, "prep_cached": bool(pk.attrs.get("cache_hit")),
-                     "particle_steps_per_s": float(ds.attrs["particle_steps_per_s"]),
-                     "stop": str(ds.attrs["stop_reason"]), "n_grains": pk.n_grains, "load": os.getloadavg()[0]})
-        ds.close()
+    jobs = [("frictional", a.scene, None),
+            ("frictionless", a.twin, None) if a.twin else ("frictionless", a.scene, {"mu": 0.0})]
+    workdir = ROOT / "benchmarks" / "_work" / "penetration" / sc.name
+    workdir.mkdir(parents=True, exist_ok=True)
+    if a.parallel:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor
+
+        os.environ["NUMBA_NUM_THREADS"] = "1"  # inherited by the spawned workers before numba loads
+        with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
+            futs = [ex.submit(one_model, *j, workdir, a.progress) for j in jobs]
+            rows = [f.result() for f in futs]
+    else:
+        rows = [one_model(*j, workdir, a.progress) for j in jobs]
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / f"dem_penetration_{sc.name}.json").write_text(json.dumps(rows, indent=2))
     md = [f"# Penetration with and without friction: {sc.name}", "",
           f"{rows[0]['n_grains']} grains, intruder R = {sc.intruder.radius} m at v0 = {sc.intruder.v0} m/s, "
-          f"model {sc.contact.model}. Command: `python benchmarks/dem_penetration.py --scene {sc.name}`.", "",
-          "| grains | mu | final depth (m) | simulated (s) | stop | run wall (s) | particle-steps/s | prep wall (s) | load |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          f"model {sc.contact.model}. Command: `python benchmarks/dem_penetration.py {' '.join(sys.argv[1:]) or '--scene demo'}`.", "",
+          "| grains | mu | final depth (m) | simulated (s) | stop | run wall (s) | particle-steps/s | prep wall (s) | threads | load |",
+          "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['label']} | {r['mu']:g} | {r['depth_m']:.4g} | {r['sim_time_s']:.3g} | {r['stop']} | "
                   f"{r['run_wall_s']:.3g} | {r['particle_steps_per_s']:.3g} | {r['prep_wall_s']:.3g}"
-                  f"{' (cached)' if r['prep_cached'] else ''} | {r['load']:.2f} |")
+                  f"{' (cached)' if r['prep_cached'] else ''} | {r['threads']} | {r['load']:.2f} |")
     md += ["", f"frictionless / frictional depth: {rows[1]['depth_m'] / rows[0]['depth_m']:.2f} "
            "(paper, R = 6.35 cm: ~60 / ~42 = 1.43)"]
     (RESULTS / f"dem_penetration_{sc.name}.md").write_text("\n".join(md) + "\n")

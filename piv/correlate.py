@@ -29,7 +29,7 @@ from numba import njit
 
 from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
 from piv.settings import PIVSettings
-from piv.subpixel import METHOD_CODES, _argmax_planes, _find_peaks_kernel
+from piv.subpixel import METHOD_CODES, _find_peaks_kernel
 from piv.validate import normalized_median_test, replace_invalid, smooth_field
 
 __all__ = ["PairResult", "correlate_pair", "correlate_windows", "pass_lattices"]
@@ -401,15 +401,22 @@ def _lattice_weights(q0, n, p0, ps, np_):
     return idx, wt
 
 
-@njit(cache=True, inline="always")
-def _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx):
-    """Half the predictor (drow, dcol) at a pixel, bilinear between its four lattice nodes (px)."""
-    t = pv[y0, x0] + wx * (pv[y0, x1] - pv[y0, x0])
-    u = pv[y1, x0] + wx * (pv[y1, x1] - pv[y1, x0])
-    dr = 0.5 * (t + wy * (u - t))
-    t = pu[y0, x0] + wx * (pu[y0, x1] - pu[y0, x0])
-    u = pu[y1, x0] + wx * (pu[y1, x1] - pu[y1, x0])
-    return dr, 0.5 * (t + wy * (u - t))
+@njit(cache=True)
+def _row_half_predictor(pu, pv, y0, y1, wy, ix, fx, hr, hc):
+    """Half the predictor (drow in hr, dcol in hc, px) along one region row: the lattice rows
+    y0, y1 are blended once (weight wy), then each pixel interpolates between lattice columns
+    ix[j], ix[j] + 1 (weight fx[j]). Bilinear, as per pixel, at a fraction of the work."""
+    px = pu.shape[1]
+    rv = np.empty(px)
+    ru = np.empty(px)
+    for x in range(px):
+        rv[x] = pv[y0, x] + wy * (pv[y1, x] - pv[y0, x])
+        ru[x] = pu[y0, x] + wy * (pu[y1, x] - pu[y0, x])
+    for j in range(ix.shape[0]):
+        x0 = ix[j]
+        x1 = min(x0 + 1, px - 1)
+        hr[j] = 0.5 * (rv[x0] + fx[j] * (rv[x1] - rv[x0]))
+        hc[j] = 0.5 * (ru[x0] + fx[j] * (ru[x1] - ru[x0]))
 
 
 @njit(cache=True, inline="always")
@@ -431,20 +438,16 @@ def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, p
     py, px = pu.shape
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
+    hr = np.zeros(nc)
+    hc = np.zeros(nc)
     for i in range(nr):
         qr = R0 + i
-        y0 = iy[i]
-        y1 = min(y0 + 1, py - 1)
-        wy = fy[i]
+        if use_pred:
+            _row_half_predictor(pu, pv, iy[i], min(iy[i] + 1, py - 1), fy[i], ix, fx, hr, hc)
         for j in range(nc):
             qc = C0 + j
-            dr = 0.0
-            dc = 0.0
-            if use_pred:
-                x0 = ix[j]
-                x1 = min(x0 + 1, px - 1)
-                wx = fx[j]
-                dr, dc = _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx)
+            dr = hr[j]
+            dc = hc[j]
             ar = qr - dr
             ac = qc - dc
             br = qr + dr
@@ -482,17 +485,15 @@ def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
     h, w = a.shape
+    hr = np.empty(nc)
+    hc = np.empty(nc)
     for i in range(nr):
         qr = R0 + i
-        y0 = iy[i]
-        y1 = min(y0 + 1, py - 1)
-        wy = fy[i]
+        _row_half_predictor(pu, pv, iy[i], min(iy[i] + 1, py - 1), fy[i], ix, fx, hr, hc)
         for j in range(nc):
             qc = C0 + j
-            x0 = ix[j]
-            x1 = min(x0 + 1, px - 1)
-            wx = fx[j]
-            dr, dc = _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx)
+            dr = hr[j]
+            dc = hc[j]
             ar = qr - dr
             ac = qc - dc
             br = qr + dr
@@ -533,17 +534,15 @@ def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
     h, w = a.shape
+    hr = np.empty(nc)
+    hc = np.empty(nc)
     for i in range(nr):
         qr = R0 + i
-        y0 = iy[i]
-        y1 = min(y0 + 1, py - 1)
-        wy = fy[i]
+        _row_half_predictor(pu, pv, iy[i], min(iy[i] + 1, py - 1), fy[i], ix, fx, hr, hc)
         for j in range(nc):
             qc = C0 + j
-            x0 = ix[j]
-            x1 = min(x0 + 1, px - 1)
-            wx = fx[j]
-            dr, dc = _half_predictor(pu, pv, y0, y1, wy, x0, x1, wx)
+            dr = hr[j]
+            dc = hc[j]
             ar = qr - dr
             ac = qc - dc
             br = qr + dr
@@ -738,28 +737,7 @@ _INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2, "bspline5": 3}
 # B-spline prefilter poles and gains (Unser 1999; Thevenaz, Blu & Unser 2000)
 _POLES = {3: (np.sqrt(3.0) - 2.0,), 5: (-0.43057534709997379, -0.043096288203264652)}
 _GAIN = {3: 6.0, 5: 120.0}
-
-
-@njit(cache=True)
-def _prefilter_rows(x, out, poles, gain):
-    """B-spline coefficients along axis 1 (mirror boundary): causal + anticausal IIR per pole."""
-    ny, nx = x.shape
-    for i in range(ny):
-        for k in range(nx):
-            out[i, k] = gain * x[i, k]
-        for z in poles:
-            horizon = min(nx, int(np.ceil(np.log(1e-10) / np.log(abs(z)))))
-            s = 0.0
-            zk = 1.0
-            for k in range(horizon):
-                s += zk * out[i, k]
-                zk *= z
-            out[i, 0] = s
-            for k in range(1, nx):
-                out[i, k] = out[i, k] + z * out[i, k - 1]
-            out[i, nx - 1] = (z / (z * z - 1.0)) * (out[i, nx - 1] + z * out[i, nx - 2])
-            for k in range(nx - 2, -1, -1):
-                out[i, k] = z * (out[i, k + 1] - out[i, k])
+_ROW_BLOCK = 16  # rows per block in _prefilter_rows (measured fastest of 4-64)
 
 
 @njit(cache=True)
@@ -787,6 +765,26 @@ def _prefilter_cols(x, poles, gain):
         for i in range(ny - 2, -1, -1):
             for j in range(nx):
                 x[i, j] = z * (x[i + 1, j] - x[i, j])
+
+
+@njit(cache=True)
+def _prefilter_rows(x, out, poles, gain):
+    """B-spline coefficients along axis 1 (mirror boundary). The recursion is sequential along
+    the contiguous axis and does not vectorise: blocks of rows go transposed through
+    :func:`_prefilter_cols` (the same arithmetic, bit for bit; ~3x faster)."""
+    ny, nx = x.shape
+    buf = np.empty((nx, _ROW_BLOCK))
+    for i0 in range(0, ny, _ROW_BLOCK):
+        nb = min(_ROW_BLOCK, ny - i0)
+        if nb < _ROW_BLOCK:
+            buf = np.empty((nx, nb))
+        for k in range(nx):
+            for r in range(nb):
+                buf[k, r] = x[i0 + r, k]
+        _prefilter_cols(buf, poles, gain)
+        for r in range(nb):
+            for k in range(nx):
+                out[i0 + r, k] = buf[k, r]
 
 
 def _spline_coefficients(img, order=3):
@@ -1164,7 +1162,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             p2 = np.empty(n)
             if n:
                 planes = correlate_windows(wa, wb, fft=settings.fft)
-                _find_peaks_kernel(planes, _argmax_planes(planes), method, ddr, ddc, p1, p2)
+                _find_peaks_kernel(planes, method, ddr, ddc, p1, p2)
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)

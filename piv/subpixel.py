@@ -42,12 +42,6 @@ def _offset3(cm, c0, cp, method):
     return (wp - wm) / s if s > 0.0 else 0.0
 
 
-def _argmax_planes(planes):
-    """Flat index of each plane's maximum (numpy's vectorised argmax)."""
-    n = planes.shape[0]
-    return np.argmax(planes.reshape(n, -1), axis=1)
-
-
 @njit(cache=True, fastmath=True)
 def _row_max(planes, k, i, j0, j1, sec):
     for j in range(j0, j1):
@@ -56,19 +50,29 @@ def _row_max(planes, k, i, j0, j1, sec):
 
 
 @njit(cache=True)
-def _find_peaks_kernel(planes, argmax, method, drow, dcol, peak, second):
+def _find_peaks_kernel(planes, method, drow, dcol, peak, second):
+    """One pass of row maxima per plane gives the peak (first flat index of the maximum, as
+    np.argmax) and, with the rows through the peak rescanned, the second peak."""
     n, h, w = planes.shape
     r = _EXCLUDE_RADIUS
+    rmax = np.empty(h, dtype=planes.dtype)
     for k in range(n):
-        bi = argmax[k] // w
-        bj = argmax[k] % w
-        best = planes[k, bi, bj]
+        for i in range(h):
+            rmax[i] = _row_max(planes, k, i, 1, w, planes[k, i, 0])
+        bi = 0
+        for i in range(1, h):
+            if rmax[i] > rmax[bi]:
+                bi = i
+        best = rmax[bi]
+        bj = 0
+        while bj < w - 1 and planes[k, bi, bj] != best:
+            bj += 1
         sec = -np.inf
         for i in range(h):
             di = abs(i - bi)
             di = min(di, h - di)
             if di > r:
-                sec = _row_max(planes, k, i, 0, w, sec)
+                sec = max(sec, rmax[i])
             elif 2 * r + 1 < w:
                 # rows through the first peak: skip its neighbourhood, wrapping around
                 lo = bj - r
@@ -142,12 +146,17 @@ def find_peaks(planes, *, method: str = "gauss3"):
         raise ValueError(f"planes must have shape (n, h, w) with h, w >= 3, got {planes.shape}.")
     if planes.dtype not in (np.float32, np.float64):
         planes = planes.astype(np.float64)
+    planes = np.ascontiguousarray(planes)
     n = planes.shape[0]
     drow = np.empty(n)
     dcol = np.empty(n)
     peak = np.empty(n)
     second = np.empty(n)
-    _find_peaks_kernel(planes, _argmax_planes(planes), METHOD_CODES[method], drow, dcol, peak, second)
+    _find_peaks_kernel(planes, METHOD_CODES[method], drow, dcol, peak, second)
+    # the kernel's max reductions assume finite planes: a NaN anywhere gives no peak
+    nan = np.isnan(planes).any(axis=(1, 2))
+    if nan.any():
+        drow[nan] = dcol[nan] = peak[nan] = second[nan] = np.nan
     if squeeze:
         return drow[0], dcol[0], peak[0], second[0]
     return drow, dcol, peak, second

@@ -415,3 +415,42 @@ def test_symmetric_spline_deformation_matches_the_general_sampler(order, kind):
         out.append((da, db, good))
     assert np.allclose(out[0][0], out[1][0], atol=1e-5) and np.allclose(out[0][1], out[1][1], atol=1e-5)
     assert np.array_equal(out[0][2], out[1][2]) and 0 < out[0][2].sum() < out[0][2].size
+
+
+def test_row_predictor_is_the_bilinear_field():
+    """The per-row predictor equals bilinear interpolation of the lattice at every pixel,
+    including the extrapolated cells past the edge nodes."""
+    from piv.correlate import _bilinear_grid, _lattice_weights, _row_half_predictor
+
+    rng = np.random.default_rng(4)
+    pu, pv = rng.normal(0, 3, (5, 7)), rng.normal(0, 3, (5, 7))
+    r0, c0, s = 9.5, 4.5, 12.0
+    nc = 110
+    ix, fx = _lattice_weights(-3.0, nc, c0, s, 7)
+    hr, hc = np.empty(nc), np.empty(nc)
+    for qr in (-5.0, 0.0, 30.0, 61.0):
+        iy, fy = _lattice_weights(qr, 1, r0, s, 5)
+        _row_half_predictor(pu, pv, iy[0], min(iy[0] + 1, 4), fy[0], ix, fx, hr, hc)
+        for j in range(nc):
+            gr, gc = (qr - r0) / s, (-3.0 + j - c0) / s
+            assert hr[j] == pytest.approx(0.5 * _bilinear_grid(pv, gc, gr), abs=1e-12)
+            assert hc[j] == pytest.approx(0.5 * _bilinear_grid(pu, gc, gr), abs=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(37, 53), (40, 16), (5, 300)])
+def test_row_prefilter_is_the_column_prefilter_transposed(shape):
+    """Blocked row filtering gives the column filter of the transpose bit for bit, and the
+    spline through the coefficients interpolates the pixels."""
+    from piv.correlate import _GAIN, _POLES, _prefilter_cols, _prefilter_rows, _spline_coefficients, _spline5_clamped
+
+    x = np.random.default_rng(8).random(shape).astype(np.float32)
+    for order in (3, 5):
+        poles = np.array(_POLES[order])
+        rows = np.empty(shape)
+        _prefilter_rows(x, rows, poles, _GAIN[order])
+        cols = np.ascontiguousarray(x.T, dtype=np.float64)
+        _prefilter_cols(cols, poles, _GAIN[order])
+        assert np.array_equal(rows, cols.T)
+    c = _spline_coefficients(x, 5)
+    vals = [_spline5_clamped(c, float(i), float(j)) for i in range(4, shape[0] - 4) for j in range(4, shape[1] - 4)]
+    assert np.allclose(vals, x[4:-4, 4:-4].ravel(), atol=1e-4)
