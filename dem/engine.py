@@ -371,9 +371,10 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                         chmax[0] = x / (2.0 * ri)
                         chwho[0] = i
                     meff = 1.0 / (minv[i] + ip[I_MINV])
-                    # contact point relative to the intruder centre, half way into the overlap
-                    cx = lx + 0.5 * x * nx
-                    cz = lz + 0.5 * x * nz
+                    # contact point relative to the intruder centre, half way into the overlap (inside
+                    # the surface, r - x/2 from the grain's centre as ai: else the torques break L)
+                    cx = lx - 0.5 * x * nx
+                    cz = lz - 0.5 * x * nz
                     dvx = vel[i, 0] - (u[0] - u[2] * cz)
                     dvz = vel[i, 1] - (u[1] + u[2] * cx)
                     vn = dvx * nx + dvz * nz

@@ -1162,7 +1162,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             p2 = np.empty(n)
             if n:
                 planes = correlate_windows(wa, wb, fft=settings.fft)
-                _find_peaks_kernel(planes, method, ddr, ddc, p1, p2)
+                _find_peaks_kernel(planes, method, ddr, ddc, p1, p2,
+                                   settings.debias == "all" or (settings.debias == "predictor" and not last_pass))
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)

@@ -11,9 +11,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "FFT_BACKENDS", "INTERPOLATIONS"]
+__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "DEBIAS_PASSES", "FFT_BACKENDS", "INTERPOLATIONS"]
 
 SUBPIXEL_METHODS = ("gauss3", "parabolic", "centroid")
+DEBIAS_PASSES = ("predictor", "all", "none")
 FFT_BACKENDS = ("auto", "scipy", "numpy", "cv2")
 INTERPOLATIONS = ("bspline5", "bspline", "cubic", "linear")
 
@@ -55,6 +56,14 @@ class PIVSettings:
         particles and less accurate on disks (benchmarks/results/piv_tradeoff.md).
     subpixel : {"gauss3", "parabolic", "centroid"}
         Sub-pixel peak estimator: 3-point Gaussian, 3-point parabola or 3x3 centroid.
+    debias : {"predictor", "all", "none"}
+        Which passes undo the circular correlation's overlap weighting before the sub-pixel fit
+        (piv.subpixel.find_peaks ``debias``). That weighting shrinks every measured residual
+        towards zero, by ~1/3 on 20 px disks in 16 px windows, and the shrinkage compounds
+        through the passes: on an exact 2 px shift of disk images the final vectors were biased
+        by 0.4 % (−0.008 px). "predictor" (default) corrects the passes that feed the predictor,
+        which removes the bias (disks uniform 0.025 → 0.020 px RMS), and leaves the final pass's
+        shrinkage, which damps its noise ("all": 0.028 px; benchmarks/piv_tradeoff.py).
     median_threshold : float
         Normalised median test threshold (dimensionless, Westerweel & Scarano 2005: ~2).
     median_eps : float
@@ -87,7 +96,10 @@ class PIVSettings:
         Smoothing width (grid nodes) when ``smooth`` is set.
     mask_fraction : float
         A window whose masked fraction exceeds this (dimensionless, in [0, 1]) is not
-        correlated at all (flag MASKED).
+        correlated at all (flag MASKED). Default 0.05: a window that the intruder's outline
+        enters sees grains sliding past the intruder at up to twice its speed, beyond what the
+        window resolves; with 0.5, every one of them on disk images around a moving cylinder was
+        an outlier (> 0.5 px; benchmarks/piv_accuracy.py).
     deform : bool
         Deform both images symmetrically by the predictor (central difference) before each
         correlation after the first; otherwise windows are only offset by the rounded
@@ -109,6 +121,7 @@ class PIVSettings:
     first_overlap: float | None = None
     iterations: tuple = (1, 1, 1)
     subpixel: str = "gauss3"
+    debias: str = "predictor"
     median_threshold: float = 2.0
     median_eps: float = 0.1
     min_peak_ratio: float = 1.2
@@ -118,7 +131,7 @@ class PIVSettings:
     replace: bool = True
     smooth: bool = False
     smooth_sigma: float = 1.0
-    mask_fraction: float = 0.5
+    mask_fraction: float = 0.05
     deform: bool = True
     interpolation: str = "bspline5"
     predictor_interpolation: str = "bspline"
@@ -160,6 +173,8 @@ class PIVSettings:
         object.__setattr__(self, "overlap", overlap)
         if self.subpixel not in SUBPIXEL_METHODS:
             raise ValueError(f"subpixel={self.subpixel!r}: choose one of {SUBPIXEL_METHODS}.")
+        if self.debias not in DEBIAS_PASSES:
+            raise ValueError(f"debias={self.debias!r}: choose one of {DEBIAS_PASSES}.")
         for name in ("interpolation", "predictor_interpolation"):
             if getattr(self, name) not in INTERPOLATIONS:
                 raise ValueError(f"{name}={getattr(self, name)!r}: choose one of {INTERPOLATIONS}.")
@@ -183,7 +198,7 @@ class PIVSettings:
             object.__setattr__(self, name, v)
         frac = float(self.mask_fraction)
         if not (0.0 <= frac <= 1.0):
-            raise ValueError(f"mask_fraction={self.mask_fraction!r} must be in [0, 1], e.g. 0.5.")
+            raise ValueError(f"mask_fraction={self.mask_fraction!r} must be in [0, 1], e.g. 0.05.")
         object.__setattr__(self, "mask_fraction", frac)
         for name in ("replace", "smooth", "deform"):
             object.__setattr__(self, name, bool(getattr(self, name)))

@@ -50,9 +50,10 @@ def _row_max(planes, k, i, j0, j1, sec):
 
 
 @njit(cache=True)
-def _find_peaks_kernel(planes, method, drow, dcol, peak, second):
+def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
     """One pass of row maxima per plane gives the peak (first flat index of the maximum, as
-    np.argmax) and, with the rows through the peak rescanned, the second peak."""
+    np.argmax) and, with the rows through the peak rescanned, the second peak. ``debias``
+    divides the three samples of the fit by their overlap weights (see :func:`find_peaks`)."""
     n, h, w = planes.shape
     r = _EXCLUDE_RADIUS
     rmax = np.empty(h, dtype=planes.dtype)
@@ -108,16 +109,23 @@ def _find_peaks_kernel(planes, method, drow, dcol, peak, second):
                         sc += b * v
             orow = sr / s
             ocol = sc / s
-        else:
-            orow = _offset3(planes[k, im, bj], best, planes[k, ip, bj], method)
-            ocol = _offset3(planes[k, bi, jm], best, planes[k, bi, jp], method)
         ri = bi if bi < h // 2 else bi - h
         rj = bj if bj < w // 2 else bj - w
+        if method != 2:
+            cm, c0, cp = planes[k, im, bj], best, planes[k, ip, bj]
+            dm, d0, dp = planes[k, bi, jm], best, planes[k, bi, jp]
+            if debias:
+                # a circular correlation at shift s overlaps (w - |s|) / w of the window along
+                # each axis (the rest wraps round): the triangle that pulls peaks towards 0
+                cm, c0, cp = cm / (h - abs(ri - 1)), c0 / (h - abs(ri)), cp / (h - abs(ri + 1))
+                dm, d0, dp = dm / (w - abs(rj - 1)), d0 / (w - abs(rj)), dp / (w - abs(rj + 1))
+            orow = _offset3(cm, c0, cp, method)
+            ocol = _offset3(dm, d0, dp, method)
         drow[k] = ri + orow
         dcol[k] = rj + ocol
 
 
-def find_peaks(planes, *, method: str = "gauss3"):
+def find_peaks(planes, *, method: str = "gauss3", debias: bool = False):
     """Locate the correlation peak of each plane to sub-pixel precision.
 
     Parameters
@@ -127,6 +135,11 @@ def find_peaks(planes, *, method: str = "gauss3"):
     method : {"gauss3", "parabolic", "centroid"}
         3-point Gaussian (default), 3-point parabola, or 3x3 centroid. The Gaussian falls
         back to the parabola where a neighbour is not positive enough for a log fit.
+    debias : bool
+        Divide the fitted samples by the overlap of the circular correlation at their shift,
+        ``(w - |s|) / w`` per axis, before the 3-point fit: without it a peak at s is pulled
+        towards zero by ~1 / (1 + 2 sigma^2 / w) (sigma the peak's width, px), a bias of a few %
+        of the displacement on 20 px disks in 16 px windows. (Centroid: ignored.)
 
     Returns
     -------
@@ -152,7 +165,7 @@ def find_peaks(planes, *, method: str = "gauss3"):
     dcol = np.empty(n)
     peak = np.empty(n)
     second = np.empty(n)
-    _find_peaks_kernel(planes, METHOD_CODES[method], drow, dcol, peak, second)
+    _find_peaks_kernel(planes, METHOD_CODES[method], drow, dcol, peak, second, bool(debias))
     # the kernel's max reductions assume finite planes: a NaN anywhere gives no peak
     nan = np.isnan(planes).any(axis=(1, 2))
     if nan.any():

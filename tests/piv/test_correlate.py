@@ -99,13 +99,17 @@ def test_masked_windows_are_not_correlated():
     cols, rows = _nodes()
     mask = np.zeros((N, N), bool)
     mask[:, :128] = True                                 # left half
-    single = PIVSettings(windows=(16,), iterations=(1,))
+    single = PIVSettings(windows=(16,), iterations=(1,), mask_fraction=0.5)
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=single, mask=mask)
     # a 16 px window at column c covers c-7.5 .. c+7.5: masked fraction > 0.5 iff c < 128
     expected_masked = cols < 128
     assert np.array_equal(res.flag == FLAG_MASKED, expected_masked)
     assert res.n_correlated == int((~expected_masked).sum())
     assert np.all(np.isnan(res.dcol[expected_masked])) and np.all(np.isnan(res.peak_ratio[expected_masked]))
+    # the default (0.05) also skips the windows the mask enters by one column (fraction 1/16)
+    strict = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(windows=(16,), iterations=(1,)),
+                            mask=mask)
+    assert np.array_equal(strict.flag == FLAG_MASKED, cols < 128 + 7)
     # multipass: every pass skips its masked windows
     full = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
     half = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
@@ -127,7 +131,7 @@ def test_masked_pixels_are_ignored_inside_windows():
     a[mask] = 5.0                                         # a static bright block, not moving
     b[mask] = 5.0
     cols, rows = _nodes()
-    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(mask_fraction=0.5), mask=mask)
     measured = res.flag != FLAG_MASKED
     near = measured & (np.abs(cols - 128) < 40) & (np.abs(rows - 128) < 40)
     assert near.sum() > 10
