@@ -577,41 +577,48 @@ def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
             good[i, j] = 1.0 if ok else 0.0
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _copy_window(src, i0, j0, w, dst, k):
+    """Copy one window out of the region; return its energy about the mean (float64)."""
+    s = 0.0
+    q = 0.0
+    for i in range(w):
+        for j in range(w):
+            x = src[i0 + i, j0 + j]
+            dst[k, i, j] = x
+            s += x
+            q += np.float64(x) * x
+    return max(q - s * s / (w * w), 0.0)
+
+
 @njit(cache=True, fastmath=True)
 def _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy):
-    """As _extract_windows when every sample of the region is good (no mask, inside the image)."""
-    inv = 1.0 / (w * w)
+    """As _extract_windows for windows whose samples are all good, in one pass: the windows keep
+    their means, which the correlation removes by zeroing the DC bin (_conj_mul)."""
     for k in range(r_start.shape[0]):
-        i0 = r_start[k]
-        j0 = c_start[k]
-        sa = np.float32(0.0)
-        sb = np.float32(0.0)
-        for i in range(w):
-            for j in range(w):
-                sa += da[i0 + i, j0 + j]
-                sb += db[i0 + i, j0 + j]
-        ma = np.float32(sa * inv)
-        mb = np.float32(sb * inv)
-        ea = np.float32(0.0)
-        eb = np.float32(0.0)
-        for i in range(w):
-            for j in range(w):
-                x = da[i0 + i, j0 + j] - ma
-                y = db[i0 + i, j0 + j] - mb
-                wa[k, i, j] = x
-                wb[k, i, j] = y
-                ea += x * x
-                eb += y * y
-        energy[k] = np.sqrt(np.float64(ea) * np.float64(eb))
+        ea = _copy_window(da, r_start[k], c_start[k], w, wa, k)
+        eb = _copy_window(db, r_start[k], c_start[k], w, wb, k)
+        energy[k] = np.sqrt(ea * eb)
 
 
 @njit(cache=True, fastmath=True)
 def _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy):
     """Copy windows (start row/col in the region, px) out of the deformed region, subtract the
     mean of the good samples (``good`` = 1.0, else 0.0), zero the others, store sqrt(Ea Eb)."""
+    nr, nc = good.shape
+    nbad = np.zeros((nr + 1, nc + 1), dtype=np.int32)  # summed-area table of the bad samples
+    for i in range(nr):
+        run = 0
+        for j in range(nc):
+            run += good[i, j] == 0.0
+            nbad[i + 1, j + 1] = nbad[i, j + 1] + run
     for k in range(r_start.shape[0]):
         i0 = r_start[k]
         j0 = c_start[k]
+        if nbad[i0 + w, j0 + w] - nbad[i0, j0 + w] - nbad[i0 + w, j0] + nbad[i0, j0] == 0:
+            # all good (most windows): one pass, the mean is removed in _conj_mul
+            energy[k] = np.sqrt(_copy_window(da, i0, j0, w, wa, k) * _copy_window(db, i0, j0, w, wb, k))
+            continue
         sa = np.float32(0.0)
         sb = np.float32(0.0)
         ng = np.float32(0.0)
@@ -625,17 +632,6 @@ def _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy):
         mb = np.float32(sb / ng) if ng > 0 else np.float32(0.0)
         ea = np.float32(0.0)
         eb = np.float32(0.0)
-        if ng == w * w:  # all good (most windows): the loop without the weights vectorises
-            for i in range(w):
-                for j in range(w):
-                    x = da[i0 + i, j0 + j] - ma
-                    y = db[i0 + i, j0 + j] - mb
-                    wa[k, i, j] = x
-                    wb[k, i, j] = y
-                    ea += x * x
-                    eb += y * y
-            energy[k] = np.sqrt(np.float64(ea) * np.float64(eb))
-            continue
         for i in range(w):
             for j in range(w):
                 g = good[i0 + i, j0 + j]
@@ -801,12 +797,14 @@ def _spline_coefficients(img, order=3):
 # ----------------------------------------------------------------------------- FFT
 @njit(cache=True, fastmath=True)
 def _conj_mul(fa, fb):
-    """fa <- conj(fa) * fb in place (one pass over the spectra instead of numpy's two)."""
+    """fa <- conj(fa) * fb in place (one pass over the spectra instead of numpy's two), DC bin
+    zeroed: the correlation of the mean-subtracted windows, whatever their means."""
     n, p, q = fa.shape
     for k in range(n):
         for i in range(p):
             for j in range(q):
                 fa[k, i, j] = fa[k, i, j].conjugate() * fb[k, i, j]
+        fa[k, 0, 0] = 0.0
 
 
 def _fft_scipy(wa, wb):
@@ -823,6 +821,7 @@ def _fft_numpy(wa, wb):
     w = wa.shape[-1]
     fa = np.fft.rfft2(wa)
     fa = np.conjugate(fa) * np.fft.rfft2(wb)
+    fa[:, 0, 0] = 0.0  # as _conj_mul: the windows' means removed
     return np.fft.irfft2(fa, s=(w, w)).astype(np.float32)
 
 
@@ -834,7 +833,9 @@ def _fft_cv2(wa, wb):
     for k in range(wa.shape[0]):
         fa = cv2.dft(wa[k], flags=cv2.DFT_COMPLEX_OUTPUT)
         fb = cv2.dft(wb[k], flags=cv2.DFT_COMPLEX_OUTPUT)
-        out[k] = cv2.idft(cv2.mulSpectrums(fb, fa, 0, conjB=True), flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
+        prod = cv2.mulSpectrums(fb, fa, 0, conjB=True)
+        prod[0, 0] = 0.0  # as _conj_mul: the windows' means removed
+        out[k] = cv2.idft(prod, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
     return out
 
 
@@ -849,13 +850,14 @@ def correlate_windows(wa, wb, *, fft: str = "auto"):
     Parameters
     ----------
     wa, wb : float32 arrays (n, w, w)
-        Mean-subtracted windows (image intensity units).
+        Windows (image intensity units); their means are removed (the DC bin is zeroed).
     fft : {"auto", "scipy", "numpy", "cv2"}
         Implementation of the FFTs ("auto" = batched scipy.fft, the fastest measured).
 
     Returns
     -------
-    planes : float32 array (n, w, w); ``planes[k, i, j] = sum_x wa[k, x] wb[k, x + (i, j)]``.
+    planes : float32 array (n, w, w); ``planes[k, i, j] = sum_x wa'[k, x] wb'[k, x + (i, j)]``
+    (circular), ``'`` the window minus its mean.
     """
     if wa.shape != wb.shape or wa.ndim != 3 or wa.shape[1] != wa.shape[2]:
         raise ValueError(f"wa and wb must be stacks (n, w, w) of one shape, got {wa.shape} and {wb.shape}.")
