@@ -32,7 +32,7 @@ from dem.scene import Scene
 logger = logging.getLogger(__name__)
 
 PACKING_DIR = Path(__file__).parent / "packings"
-PREP_VERSION = "prep-1"  # bump when the protocol changes: invalidates cached packings
+PREP_VERSION = "prep-2"  # bump when the protocol changes: invalidates cached packings
 
 
 def default_cache_dir() -> Path:
@@ -108,9 +108,24 @@ def packing_fraction(pos, radius, kind, *, x_min, x_max, z_min, z_max) -> float:
     return float(np.sum(np.pi * radius[inside] ** 2) / ((x_max - x_min) * (z_max - z_min)))
 
 
+RATTLER_SHARE = 0.002  # fastest share of the grains left out of the settling speed
+
+
 def _rms_speed(eng) -> float:
+    """RMS grain speed (m/s) without the fastest 0.2 % of the grains.
+
+    A handful of rattlers (a grain squeezed out of a gap between wall particles when the bed is
+    stiffened, bouncing in a cage) would otherwise hold a 24,000-grain bed at an RMS of 0.2 m/s for
+    seconds of simulated time; the bed itself is at rest.
+    """
     mob = eng.kind == 0
-    return float(np.sqrt(np.mean(np.sum(eng.vel[mob] ** 2, axis=1)))) if mob.any() else 0.0
+    if not mob.any():
+        return 0.0
+    v2 = np.sum(eng.vel[mob] ** 2, axis=1)
+    keep = v2.size - int(RATTLER_SHARE * v2.size)
+    if keep < v2.size:
+        v2 = np.partition(v2, keep - 1)[:keep]
+    return float(np.sqrt(np.mean(v2)))
 
 
 def _settle(eng, scene, *, max_time, label, bar=None):
@@ -121,7 +136,8 @@ def _settle(eng, scene, *, max_time, label, bar=None):
         eng.step(check)
         v = _rms_speed(eng)
         if bar is not None:
-            bar.set_postfix_str(f"{label}: t={eng.time:.3f} s rms v={v:.2e} m/s")
+            vmax = float(np.sqrt(np.max(np.sum(eng.vel[eng.kind == 0] ** 2, axis=1))))
+            bar.set_postfix_str(f"{label}: t={eng.time:.3f} s rms v={v:.2e} m/s (max {vmax:.2e})")
         if v < scene.preparation.settle_speed and eng.time - t0 > 0.02:
             return eng.time - t0
     logger.warning("%s: %s did not reach rms speed %.3g m/s in %.3g s (now %.3g m/s); continuing",
