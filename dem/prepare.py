@@ -5,7 +5,7 @@ under gravity, the box is vibrated (Γ = a ω² / g in [1, 5]) and the grains se
 vibration is applied in the frame of the box, where it is an oscillating gravity
 ``g (1 + Γ sin ω t)`` (exact for a rigidly shaken box).  Settling uses a temporary viscous drag
 (``[preparation] drag``) that is off during the vibration.  A softer preparation stiffness
-(``[preparation] k_n``) is raised to the run's in geometric stages with drag, because a sudden
+(``[preparation] k_n``) is raised to the run's in geometric stages of 10 % with drag, because a
 stiffening at fixed overlaps injects energy.
 
 The settled packing is stored as netCDF under a cache directory and in ``dem/packings`` for
@@ -32,7 +32,7 @@ from dem.scene import Scene
 logger = logging.getLogger(__name__)
 
 PACKING_DIR = Path(__file__).parent / "packings"
-PREP_VERSION = "prep-2"  # bump when the protocol changes: invalidates cached packings
+PREP_VERSION = "prep-3"  # bump when the protocol changes: invalidates cached packings
 
 
 def default_cache_dir() -> Path:
@@ -108,6 +108,7 @@ def packing_fraction(pos, radius, kind, *, x_min, x_max, z_min, z_max) -> float:
     return float(np.sum(np.pi * radius[inside] ** 2) / ((x_max - x_min) * (z_max - z_min)))
 
 
+STIFFEN_FACTOR = 1.1  # stiffness ratio of one preparation stage
 RATTLER_SHARE = 0.002  # fastest share of the grains left out of the settling speed
 
 
@@ -177,9 +178,12 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
     bar.update()
     t_settle2 = _settle(eng, scene, max_time=p.max_settle_time, label="settle again", bar=bar)
     bar.update()
-    # stiffen to the run's k_n in geometric stages, with drag, then settle at the run stiffness
+    # stiffen to the run's k_n in small geometric stages, with drag, then settle at the run
+    # stiffness. Each stage raises the elastic energy at fixed overlaps by its factor; with a
+    # factor 2 a 0.7 m bed blew up into a fluidised column (2,900 of 3,800 grains above 0.1 m/s)
+    # that took longer to resettle than the whole preparation
     if not math.isclose(k_prep, scene.k_n):
-        stages = max(1, int(math.ceil(abs(math.log(scene.k_n / k_prep)) / math.log(2.0))))
+        stages = max(1, int(math.ceil(abs(math.log(scene.k_n / k_prep)) / math.log(STIFFEN_FACTOR))))
         st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
         for s in range(1, stages + 1):
             k_s = k_prep * (scene.k_n / k_prep) ** (s / stages)
