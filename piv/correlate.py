@@ -1235,6 +1235,9 @@ def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, 
         # least 5 of 8 good neighbours (a spot that spoils the 2 x 2 windows sharing its pixels
         # at 50 % overlap) is an isolated failure and is replaced like the others
         weak = weak & (_good_neighbours(~rejected & ~skip & np.isfinite(du)) < 5)
+        # next to the mask a replacement extrapolates from one side, in the steepest gradient
+        # of the flow round the intruder: dropped too
+        weak = weak | (rejected & (_good_neighbours(skip & ~blank) > 0))
         du = np.where(weak, np.nan, du)
         dv = np.where(weak, np.nan, dv)
         du, dv, left = replace_invalid(du, dv, rejected & ~weak)

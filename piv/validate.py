@@ -50,8 +50,10 @@ def _median_kernel(u, v, threshold, eps, out):
                         bu[m] = u[a, b]
                         bv[m] = v[a, b]
                         m += 1
-            if m < 3:
-                # too few neighbours to judge: keep (an isolated vector is flagged by its peak ratio)
+            if m < 5:
+                # too few neighbours to judge: keep (the peak tests still apply). A one-sided
+                # neighbourhood (the edge of the intruder's mask) in the steep, curved flow round
+                # the intruder rejected right vectors, which were then replaced ~10 % too small
                 continue
             mu = _median_small(bu, m)
             mv = _median_small(bv, m)
@@ -70,7 +72,7 @@ def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1):
 
     Each component's residual ``|u0 - median(u_i)| / (median(|u_i - median(u_i)|) + eps)``
     is taken over the valid (finite) neighbours; a vector is rejected when the norm of the
-    two residuals exceeds ``threshold``. Nodes with fewer than 3 valid neighbours are kept.
+    two residuals exceeds ``threshold``. Nodes with fewer than 5 valid neighbours are kept.
     At the lattice borders the 3x3 block is shifted inwards (8 neighbours, not 3 or 5), so
     a steep gradient at an edge is not taken for an outlier.
 
