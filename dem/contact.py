@@ -20,13 +20,63 @@ KIND_GRAIN, KIND_WALL, KIND_INTRUDER = 0, 1, 2
 
 
 @njit(cache=True, inline="always")
-def normal_linear(x, v_n, k, gamma_m, fn_floor):
-    """Linear spring-dashpot ``k x - gamma_n m_eff v_n`` (N), floored at ``fn_floor`` (0 or -inf).
+def edge_factors(f, hertz):
+    """Factors on the sampled spring and dashpot forces of a contact that began a fraction ``f``
+    (0 < f < 1) of a step before the sample (or ends ``f`` after it, by time reversal).
+
+    Velocity Verlet kicks the sample over the half steps either side of it, so a force that is zero
+    before the contact is under-sampled by its kink: these factors give the kick the exact impulse
+    of the ramp (v s)^p from the contact's start to the next half step, ``(f + 1/2)^(p+1) / ((p+1) f^p)``
+    for the spring (p = 1, Hertz 3/2) and the same with p - 1 for the dashpot.
+    """
+    c = f + 0.5
+    if hertz:
+        r = math.sqrt(c / f)
+        return c * c * r / (2.5 * f), c * r / 1.5
+    return c * c / (2.0 * f), c
+
+
+@njit(cache=True, inline="always")
+def edge_force(x, v_n, fn, k, gamma_m, fn_floor, dt, inv_m, hertz):
+    """The force ``fn`` = k x - gamma_m v_n of :func:`normal_linear` with the impulse of a contact
+    start within the last step or end within the next one (:func:`edge_factors`); else ``fn``.
+
+    Needs no history: the last drift moved the pair by v_n dt, so x < -v_n dt means no contact one
+    step ago; the next sample is predicted with this force alone (its kick changes v_n by a few %).
+    """
+    if x + v_n * dt * (1.0 + 1e-6) < 0.0:  # (1 + 1e-6): a contact begun exactly at a sample
+        a, b = edge_factors(-x / (v_n * dt), hertz)
+        return a * k * x - b * gamma_m * v_n
+    v1 = v_n + fn * inv_m * dt
+    x1 = x - v1 * dt
+    if fn_floor == 0.0 and gamma_m > 0.0:
+        # 'force' ending with damping: fn falls through zero at x > 0, a linear ramp
+        f1 = k * x1 - gamma_m * v1
+        if f1 < 0.0 < fn:
+            c = fn / (fn - f1) + 0.5
+            return 0.5 * (fn - f1) * c * c
+    elif x1 < 0.0:
+        a, b = edge_factors(x / (x - x1), hertz)
+        return a * k * x - b * gamma_m * v_n
+    return fn
+
+
+@njit(cache=True, inline="always")
+def normal_linear(x, v_n, k, gamma_m, fn_floor, dt, inv_m, hertz):
+    """Linear spring-dashpot ``k x - gamma_n m_eff v_n`` (N), floored at ``fn_floor`` (0 or -inf),
+    with a contact start or end between two samples integrated exactly (:func:`edge_force`).
 
     ``x`` overlap (m), ``v_n`` normal relative velocity (m/s, negative approaching), ``k`` (N/m),
-    ``gamma_m`` = gamma_n m_eff (kg/s).
+    ``gamma_m`` = gamma_n m_eff (kg/s), ``dt`` (s), ``inv_m`` = 1 / m_eff (1/kg); for ``hertz``
+    k and gamma_m carry the Hertz factor at ``x``.
     """
-    return max(k * x - gamma_m * v_n, fn_floor)
+    fn = k * x - gamma_m * v_n
+    # one cheap, rarely true test for start and end candidates (1.5: room for this force's kick);
+    # branching on the sign of v_n instead (random in a bed at rest) made a step 1.5x slower
+    s = 1.5 * dt * abs(v_n)
+    if x < s or fn < k * s:
+        fn = edge_force(x, v_n, fn, k, gamma_m, fn_floor, dt, inv_m, hertz)
+    return max(fn, fn_floor)
 
 
 @njit(cache=True, inline="always")

@@ -11,6 +11,9 @@ races.  Tangential history is stored per list entry and carried over at every re
 Contact-ending rule: ``ending = "force"`` (default) floors the normal force at zero, so a
 contact ends in effect when its normal force reaches zero (realised e = 0.54 for e_n = 0.5);
 ``"overlap"`` lets the damped force turn attractive until the overlap is zero (e = 0.49).
+A contact's start and end between two steps get the impulse of the force's ramp (and dashpot jump)
+from dem.contact.edge_force, with no history: sampled as is, those kinks cost ~2e-4 of the energy
+over 1e5 steps and up to 1 % in restitution, depending on where between steps the contact began.
 """
 
 from __future__ import annotations
@@ -23,6 +26,9 @@ import numpy as np
 from numba import njit, prange
 
 from dem.contact import KIND_INTRUDER, hertz_factor, normal_linear, tangential
+
+# numba's cache keys on this file's text alone: edit this line when a dem.contact kernel changes
+# (last: dem.contact.edge_force)
 
 logger = logging.getLogger(__name__)
 
@@ -309,16 +315,17 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                         if x > bmax * rs:
                             bmax = x / rs
                             who = i
-                        meff = 1.0 / (minv[i] + minv[j])
+                        im = minv[i] + minv[j]
+                        meff = 1.0 / im
                         dvx = vxi - vel[j, 0]
                         dvz = vzi - vel[j, 1]
                         vn = dvx * nx + dvz * nz
                         gm = gn_tab[kind[i], kind[j]] * meff
                         if HERTZ:
                             hf = hertz_factor(ri, rad[j], x, inv_d)
-                            fn = normal_linear(x, vn, k * hf, gm * hf, floor)
+                            fn = normal_linear(x, vn, k * hf, gm * hf, floor, dt, im, True)
                         else:
-                            fn = normal_linear(x, vn, k, gm, floor)
+                            fn = normal_linear(x, vn, k, gm, floor, dt, im, False)
                         fx = fn * nx
                         fz = fn * nz
                         if FRICTION:
@@ -370,7 +377,8 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                     if x > chmax[0] * 2.0 * ri:
                         chmax[0] = x / (2.0 * ri)
                         chwho[0] = i
-                    meff = 1.0 / (minv[i] + ip[I_MINV])
+                    im = minv[i] + ip[I_MINV]
+                    meff = 1.0 / im
                     # contact point relative to the intruder centre, half way into the overlap (inside
                     # the surface, r - x/2 from the grain's centre as ai: else the torques break L)
                     cx = lx - 0.5 * x * nx
@@ -381,9 +389,9 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                     gm = gn_tab[kind[i], KIND_INTRUDER] * meff
                     if HERTZ:
                         hf = hertz_factor(ri, ip[I_R], x, inv_d)
-                        fn = normal_linear(x, vn, k * hf, gm * hf, floor)
+                        fn = normal_linear(x, vn, k * hf, gm * hf, floor, dt, im, True)
                     else:
-                        fn = normal_linear(x, vn, k, gm, floor)
+                        fn = normal_linear(x, vn, k, gm, floor, dt, im, False)
                     fx = fn * nx
                     fz = fn * nz
                     if FRICTION:

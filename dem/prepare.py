@@ -32,7 +32,7 @@ from dem.scene import Scene
 logger = logging.getLogger(__name__)
 
 PACKING_DIR = Path(__file__).parent / "packings"
-PREP_VERSION = "prep-3"  # bump when the protocol changes: invalidates cached packings
+PREP_VERSION = "prep-4"  # bump when the protocol changes: invalidates cached packings
 
 
 def default_cache_dir() -> Path:

@@ -60,15 +60,20 @@ PHASES = (0.0, 0.25, 0.5, 0.75)  # where between two steps the contact begins
 
 @pytest.mark.parametrize("ending", ["force", "overlap"])
 def test_restitution_matches_the_contact_ending_rule(ending):
+    """Measured error, force / overlap ending: -0.36 % / -0.51 % at the default step (1/50), -0.09 %
+    / -0.13 % at 1/200, the same wherever the contact begins (spread 0.004 % / 0.02 %).  Without the
+    onset and end correction of dem.contact.edge_force the spread was 2.1 % / 2.9 % (worst 1.1 % /
+    2.1 %).  What is left is first order and phase-free: the dashpot sees the half-step velocity."""
     e_ref, _ = analytic(0.5, ending)
     assert e_ref == pytest.approx(0.54 if ending == "force" else 0.49, abs=0.005)  # PHYSICS.md's values
-    err = {f: [collide(ending=ending, fraction=f, phase=ph)[0] / e_ref - 1 for ph in PHASES] for f in (50, 200)}
-    # default step: within 1 % on average over where the contact begins, never beyond 2.5 %
-    assert abs(np.mean(err[50])) < 0.01
-    assert np.max(np.abs(err[50])) < 0.025
-    # converges as the step shrinks (first order: the damping force jumps at first contact)
-    assert np.max(np.abs(err[200])) < 0.5 * np.max(np.abs(err[50]))
-    assert np.max(np.abs(err[200])) < 0.006
+    err = {f: np.array([collide(ending=ending, fraction=f, phase=ph)[0] / e_ref - 1 for ph in PHASES])
+           for f in (50, 200)}
+    # default step: within 1 % wherever the contact begins
+    assert np.max(np.abs(err[50])) < 0.01
+    assert np.ptp(err[50]) < 0.001
+    # converges as the step shrinks (first order)
+    assert np.max(np.abs(err[200])) < 0.3 * np.max(np.abs(err[50]))
+    assert np.max(np.abs(err[200])) < 0.002
 
 
 @pytest.mark.parametrize("ending", ["force", "overlap"])
@@ -81,9 +86,12 @@ def test_collision_time_matches_analytic(ending):
 
 
 def test_elastic_collision_time_is_tau_c():
-    e, t = collide(e_n=1.0, fraction=50, phase=0.3)
-    assert e == pytest.approx(1.0, abs=2e-3)
-    assert t == pytest.approx(TAU, rel=0.01)
+    """|e - 1| measured at most 7e-7 over the phases at the default step (1.6e-5 before the onset
+    and end correction: the force's kinks, sampled between steps)."""
+    for ph in PHASES:
+        e, t = collide(e_n=1.0, fraction=50, phase=ph)
+        assert e == pytest.approx(1.0, abs=3e-6)
+        assert t == pytest.approx(TAU, rel=1e-3)
 
 
 def test_hertz_collision_time_scales_as_v_to_minus_one_fifth():

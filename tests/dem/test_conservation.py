@@ -37,17 +37,18 @@ def _energy(eng):
     return eng.kinetic_energy() + eng.potential_energy() + eng.elastic_energy()
 
 
-@pytest.mark.parametrize("fraction, tol", [(0.02, 3e-4), (0.01, 1e-4)])
-def test_energy_drift_elastic_frictionless_box(fraction, tol):
+@pytest.mark.parametrize("fraction, seed", [(0.02, 1), (0.02, 2), (0.01, 1)])
+def test_energy_drift_elastic_frictionless_box(fraction, seed):
     """e_n = 1, mu = 0: a gas of 16 grains bouncing under gravity in a closed box of wall particles
     for the simulated time of 1e5 default steps (thousands of collisions).
 
-    Measured: 1.1e-4 and 2.2e-4 (seeds 1, 2) at the default fraction 0.02, ~3e-5 at 0.01: the
-    error is a random walk of the O(dt^3) energy error of each contact onset (the force's kink),
-    so the 1e-4 goal needs dt_fraction 0.01 in such a gas.
+    Measured drift (seeds 1-4) at the default fraction 0.02: at most 7e-7 at the end, 9e-5 at any
+    sample (the shadow energy of the contacts in progress); at 0.01, 5e-8 and 1.5e-5.  Without the
+    onset and end correction of dem.contact.edge_force: 1.1e-4 to 2.6e-4 at the end at 0.02 (a random
+    walk of the energy error of the force's kinks, sampled between steps), 2e-5 to 7e-5 at 0.01.
     """
     ng = 16
-    pos, vel, rad, mass = _grains(ng, seed=1)
+    pos, vel, rad, mass = _grains(ng, seed=seed)
     walls = _box(9 * D, 9 * D, D)
     pos = np.vstack([pos + 0.5 * D, walls])
     n_w = walls.shape[0]
@@ -66,8 +67,8 @@ def test_energy_drift_elastic_frictionless_box(fraction, tol):
         samples.append(_energy(eng) + floor)
     assert eng.nrebuild > 10  # the grains moved: neighbour lists were rebuilt many times
     assert eng.kinetic_energy() > 0.1 * e0  # still a gas, nothing was lost
-    assert abs(samples[-1] - e0) / e0 < tol
-    assert np.max(np.abs(np.array(samples) - e0)) / e0 < 3 * tol
+    assert abs(samples[-1] - e0) / e0 < 1e-5
+    assert np.max(np.abs(np.array(samples) - e0)) / e0 < 1e-4  # the goal, at every sample
 
 
 def _momenta(eng):

@@ -24,7 +24,11 @@ def small(cache):
 def test_settled_packing_is_random_close(small):
     sc, pk = small
     assert pk.attrs["cache_hit"] == 0
-    phi = pk.attrs["packing_fraction"]
+    # over the bed 1.5 d clear of walls, surface and floor: the attribute's window (4 d clear) is
+    # only ~2 d tall in this 0.05 m bed, and a third of the seeds fell outside the band there
+    m = 1.5 * sc.d_mean
+    phi = prep.packing_fraction(pk.pos, pk.radius, pk.kind, x_min=-0.5 * sc.bed.width + m,
+                                x_max=0.5 * sc.bed.width - m, z_min=m, z_max=pk.attrs["bed_depth"] - m)
     assert 0.78 < phi < 0.86  # 2D random packing of bidisperse disks (~0.80-0.84; a small bed is noisy)
     g = pk.kind == 0
     # inside the walls (a grain may sit up to ~0.15 d deep in the dimple between two wall particles)
@@ -32,7 +36,8 @@ def test_settled_packing_is_random_close(small):
     assert pk.attrs["bed_depth"] == pytest.approx(sc.bed.depth, rel=0.15)
     top = pk.pos[g, 1] - pk.radius[g]
     assert abs(top[np.abs(pk.pos[g, 0]) < 0.02].min()) < 1.5 * sc.d_mean  # z = 0 at the free surface
-    assert np.sqrt(np.mean(np.sum(pk.vel[g] ** 2, axis=1))) < sc.preparation.settle_speed
+    speed2 = np.sort(np.sum(pk.vel[g] ** 2, axis=1))  # settled: rattlers aside (prep.RATTLER_SHARE)
+    assert np.sqrt(np.mean(speed2[:g.sum() - int(prep.RATTLER_SHARE * g.sum())])) < sc.preparation.settle_speed
     rho = pk.mass.sum() / (sc.bed.width * pk.attrs["bed_depth"])
     assert pk.attrs["rho_bar"] == pytest.approx(rho)
 
