@@ -40,6 +40,9 @@ def variants():
     out.append(("no peak-height tests", replace(base, min_peak_height=0.0, peak_height_drop=0.0)))
     for it in ((1, 1, 2), (1, 1, 3), (2, 2, 2)):
         out.append((f"iterations={it}", replace(base, iterations=it)))
+    for db in ("all", "none"):
+        out.append((f"debias={db}", replace(base, debias=db)))
+    out.append(("median_threshold=2.0", replace(base, median_threshold=2.0)))
     for sp in ("parabolic", "centroid"):
         out.append((f"subpixel={sp}", replace(base, subpixel=sp)))
     for ip in ("bspline", "cubic", "linear"):
@@ -94,7 +97,7 @@ def main(argv=None):
 
     shape = (args.size, args.size)
     images = []
-    for kind, case in (("particles", "uniform"), ("disks", "shear")):
+    for kind, case in (("particles", "uniform"), ("disks", "shear"), ("disks", "cylinder")):
         flow = make_flow(case, shape)
         a, b, mask = make_pair(kind, flow, shape, seed=300)
         images.append((f"{kind} {case}", flow, a, b, mask))
@@ -129,7 +132,8 @@ def main(argv=None):
         "",
         f"`python benchmarks/piv_tradeoff.py --size {args.size} --repeats {args.repeats}`: {shape[0]}x{shape[1]} px, "
         "one core; one factor varied at a time from the default PIVSettings (windows 64-32-16, overlap 0.5, "
-        "iterations 1-1-1, gauss3, final-pass quintic B-spline, predictor cubic B-spline). Final nodes every "
+        "iterations 1-1-1, gauss3 with the predictor passes debiased, median test 2.5, final-pass quintic B-spline, "
+        "predictor cubic B-spline, mask_fraction 0.05). Final nodes every "
         "windows[-1] (1 - overlap) px.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])} (shared machine: compare times within this table; "
