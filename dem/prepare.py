@@ -115,9 +115,8 @@ RATTLER_SHARE = 0.002  # fastest share of the grains left out of the settling sp
 def _rms_speed(eng) -> float:
     """RMS grain speed (m/s) without the fastest 0.2 % of the grains.
 
-    A handful of rattlers (a grain squeezed out of a gap between wall particles when the bed is
-    stiffened, bouncing in a cage) would otherwise hold a 24,000-grain bed at an RMS of 0.2 m/s for
-    seconds of simulated time; the bed itself is at rest.
+    A few rattlers (a grain caged between wall particles, bouncing) would otherwise decide when a
+    bed of thousands is settled: one grain at 10 m/s holds a 24,000-grain bed at an RMS of 0.06 m/s.
     """
     mob = eng.kind == 0
     if not mob.any():
