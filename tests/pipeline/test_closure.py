@@ -75,7 +75,10 @@ def test_both_recover_the_potential_flow_they_sample(closure):
     c = comp["curves"]
     q = c.r_over_R.values
     for src in ("piv", "dem"):
-        np.testing.assert_allclose(c.a_r.sel(source=src).values, 1 - q ** -2, atol=0.12)  # PIV a_r(1.5 R) = 0.649 vs 0.556
-        np.testing.assert_allclose(c.a_theta.sel(source=src).values, 1 + q ** -2, atol=0.12)
-        np.testing.assert_allclose(c.b_r.sel(source=src).values, 1.0, atol=0.04)
-        np.testing.assert_allclose(c.b_theta.sel(source=src).values, 1.0, atol=0.05)
+        # PIV leaves out the windows the intruder's mask enters (PIVSettings.mask_fraction): with
+        # R = 37.5 px here, the ring at 1.5 R (19 px out, the mask dilated) is within about one window
+        ok = np.isfinite(c.a_r.sel(source=src).values)
+        assert ok[1:].all() and (ok[0] or src == "piv")
+        for name, truth, tol in (("a_r", 1 - q ** -2, 0.12), ("a_theta", 1 + q ** -2, 0.12),
+                                 ("b_r", np.ones_like(q), 0.04), ("b_theta", np.ones_like(q), 0.05)):
+            np.testing.assert_allclose(c[name].sel(source=src).values[ok], truth[ok], atol=tol)
