@@ -26,7 +26,7 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results"
 
 
-def one_model(label, scene_ref, contact_override, workdir, progress):
+def one_model(label, scene_ref, contact_override, workdir, progress, intruder_override=None):
     """Prepare (or reuse) the bed of one model and run its impact to the stop rule; resumable."""
     from dem.prepare import prepare
     from dem.run import run_impact
@@ -36,6 +36,8 @@ def one_model(label, scene_ref, contact_override, workdir, progress):
     s = load_scene(scene_ref)
     if contact_override:
         s = s.replace(contact=contact_override)
+    if intruder_override:
+        s = s.replace(intruder=intruder_override)
     t0 = time.perf_counter()
     pk = prepare(s, progress=progress)
     t_prep = time.perf_counter() - t0
@@ -60,6 +62,8 @@ def main(argv=None):
     ap.add_argument("--twin", default=None, help="frictionless scene (default: the scene with contact mu = 0)")
     ap.add_argument("--parallel", action="store_true",
                     help="run the two models at once, one core each (NUMBA_NUM_THREADS=1 in each)")
+    ap.add_argument("--intruder-thickness", type=float, default=None,
+                    help="override the intruder's thickness (m) in both models (its mass is density x area x thickness)")
     ap.add_argument("--progress", action="store_true")
     a = ap.parse_args(argv)
     from dem.scene import load_scene
@@ -67,7 +71,11 @@ def main(argv=None):
     sc = load_scene(a.scene)
     jobs = [("frictional", a.scene, None),
             ("frictionless", a.twin, None) if a.twin else ("frictionless", a.scene, {"mu": 0.0})]
-    workdir = ROOT / "benchmarks" / "_work" / "penetration" / sc.name
+    io = {"thickness": a.intruder_thickness} if a.intruder_thickness else None
+    if io:
+        sc = sc.replace(intruder=io)
+    tag = sc.name + (f"_thickness{a.intruder_thickness * 1e3:g}mm" if io else "")
+    workdir = ROOT / "benchmarks" / "_work" / "penetration" / tag
     workdir.mkdir(parents=True, exist_ok=True)
     if a.parallel:
         import multiprocessing as mp
@@ -75,14 +83,14 @@ def main(argv=None):
 
         os.environ["NUMBA_NUM_THREADS"] = "1"  # inherited by the spawned workers before numba loads
         with ProcessPoolExecutor(2, mp_context=mp.get_context("spawn")) as ex:
-            futs = [ex.submit(one_model, *j, workdir, a.progress) for j in jobs]
+            futs = [ex.submit(one_model, *j, workdir, a.progress, io) for j in jobs]
             rows = [f.result() for f in futs]
     else:
-        rows = [one_model(*j, workdir, a.progress) for j in jobs]
+        rows = [one_model(*j, workdir, a.progress, io) for j in jobs]
     RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"dem_penetration_{sc.name}.json").write_text(json.dumps(rows, indent=2))
+    (RESULTS / f"dem_penetration_{tag}.json").write_text(json.dumps(rows, indent=2))
     md = [f"# Penetration with and without friction: {sc.name}", "",
-          f"{rows[0]['n_grains']} grains, intruder R = {sc.intruder.radius} m at v0 = {sc.intruder.v0} m/s, "
+          f"{rows[0]['n_grains']} grains, intruder R = {sc.intruder.radius} m, {sc.intruder.thickness} m thick, at v0 = {sc.intruder.v0} m/s, "
           f"model {sc.contact.model}. Command: `python benchmarks/dem_penetration.py {' '.join(sys.argv[1:]) or '--scene demo'}`.", "",
           "| grains | mu | final depth (m) | simulated (s) | stop | run wall (s) | particle-steps/s | prep wall (s) | threads | load |",
           "|---|---|---|---|---|---|---|---|---|---|"]
@@ -90,9 +98,11 @@ def main(argv=None):
         md.append(f"| {r['label']} | {r['mu']:g} | {r['depth_m']:.4g} | {r['sim_time_s']:.3g} | {r['stop']} | "
                   f"{r['run_wall_s']:.3g} | {r['particle_steps_per_s']:.3g} | {r['prep_wall_s']:.3g}"
                   f"{' (cached)' if r['prep_cached'] else ''} | {r['threads']} | {r['load']:.2f} |")
-    md += ["", f"frictionless / frictional depth: {rows[1]['depth_m'] / rows[0]['depth_m']:.2f} "
+    from compare.field import granflow_version
+
+    md += ["", f"granflow {granflow_version()}.", "", f"frictionless / frictional depth: {rows[1]['depth_m'] / rows[0]['depth_m']:.2f} "
            "(paper, R = 6.35 cm: ~60 / ~42 = 1.43)"]
-    (RESULTS / f"dem_penetration_{sc.name}.md").write_text("\n".join(md) + "\n")
+    (RESULTS / f"dem_penetration_{tag}.md").write_text("\n".join(md) + "\n")
     print("\n".join(md))
     return 0
 
