@@ -23,13 +23,16 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 RESULTS = ROOT / "benchmarks" / "results"
 
 
 def one_model(label, scene_ref, contact_override, workdir, progress, intruder_override=None):
     """Prepare (or reuse) the bed of one model and run its impact to the stop rule; resumable."""
+    from dem.engine import BlowUpError
     from dem.prepare import prepare
     from dem.run import run_impact
+    from paper import salvage_parts
     from dem.scene import load_scene
     from dem.trajectory import open_trajectory
 
@@ -44,7 +47,13 @@ def one_model(label, scene_ref, contact_override, workdir, progress, intruder_ov
     out = Path(workdir) / f"{label}.nc"
     if not out.exists():  # a finished run is kept; an interrupted one resumes from its checkpoint
         ckpt = out.with_name(out.name + ".parts") / "checkpoint.npz"
-        run_impact(s, out, packing=pk, progress=progress, resume=ckpt.exists())
+        t0 = time.perf_counter()
+        try:
+            run_impact(s, out, packing=pk, progress=progress, resume=ckpt.exists())
+        except BlowUpError as exc:
+            # an intruder that reaches the bottom at speed: the engine stops; keep the frames before
+            salvage_parts(out, stop=str(exc).split(":")[0] + " (intruder at the bottom)",
+                          wall=time.perf_counter() - t0)
     ds = open_trajectory(out)
     row = {"label": label, "mu": s.contact.mu, "depth_m": float(ds.attrs["penetration_depth_m"]),
            "sim_time_s": float(ds["time"].values[-1]), "run_wall_s": float(ds.attrs["wall_time_s"]),
