@@ -19,6 +19,8 @@ import json
 import os
 import sys
 import time
+
+import numpy as np
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -58,7 +60,7 @@ def one_model(label, scene_ref, contact_override, workdir, progress, intruder_ov
     row = {"label": label, "mu": s.contact.mu, "depth_m": float(ds.attrs["penetration_depth_m"]),
            "sim_time_s": float(ds["time"].values[-1]), "run_wall_s": float(ds.attrs["wall_time_s"]),
            "prep_wall_s": t_prep, "prep_cached": bool(pk.attrs.get("cache_hit")),
-           "particle_steps_per_s": float(ds.attrs["particle_steps_per_s"]),
+           "particle_steps_per_s": float(ds.attrs.get("particle_steps_per_s", np.nan)),
            "stop": str(ds.attrs["stop_reason"]), "n_grains": pk.n_grains, "load": os.getloadavg()[0],
            "threads": os.environ.get("NUMBA_NUM_THREADS", "all")}
     ds.close()
