@@ -42,7 +42,7 @@ def variants():
         out.append((f"iterations={it}", replace(base, iterations=it)))
     for db in ("all", "none"):
         out.append((f"debias={db}", replace(base, debias=db)))
-    out.append(("median_threshold=2.0", replace(base, median_threshold=2.0)))
+    out.append(("median_threshold=2.5", replace(base, median_threshold=2.5)))
     for sp in ("parabolic", "centroid"):
         out.append((f"subpixel={sp}", replace(base, subpixel=sp)))
     for ip in ("bspline", "cubic", "linear"):
@@ -132,7 +132,7 @@ def main(argv=None):
         "",
         f"`python benchmarks/piv_tradeoff.py --size {args.size} --repeats {args.repeats}`: {shape[0]}x{shape[1]} px, "
         "one core; one factor varied at a time from the default PIVSettings (windows 64-32-16, overlap 0.5, "
-        "iterations 1-1-1, gauss3 with the predictor passes debiased, median test 2.5, final-pass quintic B-spline, "
+        "iterations 1-1-1, gauss3 with the predictor passes debiased, median test 2.0, final-pass quintic B-spline, "
         "predictor cubic B-spline, mask_fraction 0.05). Final nodes every "
         "windows[-1] (1 - overlap) px.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "

@@ -20,9 +20,11 @@ scene) and an unknown key is an error naming the key and the file.
     grain diameter).
 ``[intruder]``
     ``shape`` ("disk" | "ogive" = circular nose with a rectangular tail of ``tail_length``),
-    ``radius`` (m, 0.0635), ``density`` (kg m-3, 8800), ``thickness`` (m, 0.00635), ``v0`` (m/s,
-    downward, 4.0), ``tail_length`` (m, ogive only, default 2 radius), ``gap`` (m, initial gap
-    between the intruder's lowest point and the highest grain beneath it, default 0.5 d).
+    ``radius`` (m, 0.0635), ``density`` (kg m-3, 8800), ``thickness`` (m, 0.00318, as the grains:
+    with 6.35 mm the paper-scale frictional intruder stopped 27 cm deeper than the paper's 42 cm,
+    benchmarks/results/dem_penetration_*), ``v0`` (m/s, downward, 4.0), ``tail_length`` (m, ogive
+    only, default 2 radius), ``gap`` (m, initial gap between the intruder's lowest point and the
+    highest grain beneath it, default 0.5 d).
 ``[preparation]``
     ``seed`` (0), ``gamma`` (vibration Γ = a ω² / g, 2.0), ``frequency`` (Hz, 30), ``vibration_time``
     (s, 0.3), ``initial_speed`` (m/s, RMS of the random lattice velocities, 0.1), ``settle_speed``
@@ -99,7 +101,7 @@ class Intruder:
     shape: str = "disk"
     radius: float = 0.0635
     density: float = 8800.0
-    thickness: float = 0.00635
+    thickness: float = 0.00318
     v0: float = 4.0
     tail_length: float | None = None
     gap: float | None = None

@@ -66,10 +66,9 @@ class PIVSettings:
         shrinkage, which damps its noise ("all": 0.028 px; benchmarks/piv_tradeoff.py).
     median_threshold : float
         Normalised median test threshold on the norm of the two components' residuals
-        (dimensionless). Westerweel & Scarano (2005) use ~2 per component, ~2 to 2.8 on the
-        norm; 2.5 kept the outliers below 0.5 % on disks round a moving cylinder while 2.0
-        rejected (and replaced worse) right vectors in its steep, curved flow: particles
-        0.0168 px RMS against 0.0201 (benchmarks/piv_accuracy.py).
+        (dimensionless, Westerweel & Scarano 2005: ~2). Nodes with fewer than 5 valid neighbours
+        are not judged (piv.validate). 2.5 was 9 % better on particles round a moving cylinder
+        and 3-4 % worse on disks there (benchmarks/piv_tradeoff.py): 2 stays.
     median_eps : float
         Noise floor of the normalised median test (px, ~0.1).
     min_peak_ratio : float
@@ -126,7 +125,7 @@ class PIVSettings:
     iterations: tuple = (1, 1, 1)
     subpixel: str = "gauss3"
     debias: str = "predictor"
-    median_threshold: float = 2.5
+    median_threshold: float = 2.0
     median_eps: float = 0.1
     min_peak_ratio: float = 1.2
     min_peak_height: float = 0.3
