@@ -253,6 +253,36 @@ def test_gauss3_is_exact_on_gaussian_peaks(drow, dcol):
     assert p1 == pytest.approx(plane.max())
 
 
+@pytest.mark.parametrize("drow, dcol", [(0.3, -0.45), (-2.2, 1.49)])
+def test_debias_undoes_the_overlap_weighting(drow, dcol):
+    """A circular correlation at shift s overlaps (w - |s|) / w of the window per axis: a Gaussian
+    peak weighted so is pulled towards zero; debias=True recovers it exactly."""
+    w = 16
+    k = np.arange(w)
+    k = np.where(k < w // 2, k, k - w)
+    tri = (w - np.abs(k)) / w
+    plane = _circular_gaussian(w, drow, dcol, sigma=2.0) * tri[:, None] * tri[None, :]
+    r0, c0, _, _ = find_peaks(plane, method="gauss3")
+    r1, c1, _, _ = find_peaks(plane, method="gauss3", debias=True)
+    assert abs(r0) < abs(drow) - 0.01 and abs(c0) < abs(dcol) - 0.01  # pulled towards zero
+    assert r1 == pytest.approx(drow, abs=1e-9) and c1 == pytest.approx(dcol, abs=1e-9)
+
+
+def test_debiased_predictor_removes_the_bias_of_an_exact_shift():
+    """Disk images shifted by exactly (2, -2) px (b = a rolled): with the predictor passes debiased
+    the mean error is ~0 (measured -0.0002 px); without, the passes' shrinkage compounds (-0.008 px)."""
+    a, _ = disk_image_pair(Uniform(dcol=2.0, drow=-2.0), (N, N), seed=200, noise=False)
+    b = np.roll(a, (-2, 2), axis=(0, 1))
+    cols, rows = _nodes(start=40.0, stop=216.0)
+    bias = {}
+    for db in ("predictor", "none"):
+        res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(debias=db))
+        ok = np.isfinite(res.dcol)
+        bias[db] = (np.mean(res.dcol[ok]) - 2.0, np.mean(res.drow[ok]) + 2.0)
+    assert max(abs(x) for x in bias["predictor"]) < 0.003
+    assert bias["none"][0] < -0.004 and bias["none"][1] > 0.004
+
+
 def test_parabolic_is_exact_on_parabolas_and_biased_on_gaussians():
     k = np.arange(16)
     k = np.where(k < 8, k, k - 16).astype(float)
