@@ -583,11 +583,15 @@ def _copy_window(src, i0, j0, w, dst, k):
     s = 0.0
     q = 0.0
     for i in range(w):
+        rs = np.float32(0.0)  # float32 within a row (vectorises), float64 across rows
+        rq = np.float32(0.0)
         for j in range(w):
             x = src[i0 + i, j0 + j]
             dst[k, i, j] = x
-            s += x
-            q += np.float64(x) * x
+            rs += x
+            rq += x * x
+        s += rs
+        q += rq
     return max(q - s * s / (w * w), 0.0)
 
 
