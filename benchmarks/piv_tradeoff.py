@@ -24,7 +24,7 @@ sys.path.insert(0, str(HERE.parent))
 
 import numpy as np  # noqa: E402
 
-from piv_accuracy import RESULTS, error_stats, make_flow, make_pair, pin_one_core  # noqa: E402
+from piv_accuracy import RESULTS, error_stats, make_flow, make_pair, pin_one_core, run_granflow  # noqa: E402
 
 
 def variants():
@@ -93,7 +93,6 @@ def main(argv=None):
     args = ap.parse_args(argv)
     pin_one_core()
     from compare.field import FLAG_OK, FLAG_REPLACED
-    from piv.correlate import correlate_pair
 
     shape = (args.size, args.size)
     images = []
@@ -107,16 +106,10 @@ def main(argv=None):
         cols, rows = lattice(shape, s.windows[-1], step)
         rec = {"variant": name, "settings": s.to_dict(), "node_step_px": step, "images": {}}
         for label, flow, a, b, mask in images:
-            res = correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
-            ts, cpu = [], []
-            for _ in range(args.repeats):
-                t, c = time.perf_counter(), time.process_time()
-                res = correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
-                ts.append(time.perf_counter() - t)
-                cpu.append(time.process_time() - c)
+            res, seconds, cpu_seconds = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
             use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
             st = error_stats(res.dcol, res.drow, flow, cols, rows, use)
-            st.update(seconds=float(np.median(ts)), cpu_seconds=float(np.median(cpu)), n_correlated=res.n_correlated,
+            st.update(seconds=seconds, cpu_seconds=cpu_seconds, n_correlated=res.n_correlated,
                       n_nodes=int(cols.size), replaced_pct=float(100 * np.mean(res.flag == FLAG_REPLACED)))
             rec["images"][label] = st
             print(f"{name:34s} {label:16s} rms {st['rms_px']:.4f} px  {st['seconds'] * 1e3:6.0f} ms "

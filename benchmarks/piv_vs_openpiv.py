@@ -29,7 +29,7 @@ sys.path.insert(0, str(HERE.parent))
 import numpy as np  # noqa: E402
 
 from piv_accuracy import (CASES, KINDS, RESULTS, clear_of_mask, error_stats, make_flow, make_pair,  # noqa: E402
-                          nodes, pin_one_core)
+                          nodes, pin_one_core, run_granflow)
 
 VENV = HERE / "_venv_openpiv"
 OPENPIV_SPEC = "openpiv[rust]==0.26.1"
@@ -155,7 +155,6 @@ def main(argv=None):
         return out
     pin_one_core()
     from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
-    from piv.correlate import correlate_pair
     from piv.settings import PIVSettings
 
     py, version = ensure_venv()
@@ -183,14 +182,7 @@ def main(argv=None):
                     peers[backend] = (info, dc, dr, flags)
             gran = {}
             for name, s in configs.items():
-                correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
-                ts, cpu = [], []
-                for _ in range(args.repeats):
-                    t, c = time.perf_counter(), time.process_time()
-                    res = correlate_pair(a, b, cols=cols, rows=rows, settings=s, mask=mask)
-                    ts.append(time.perf_counter() - t)
-                    cpu.append(time.process_time() - c)
-                gran[name] = (res, float(np.median(ts)), float(np.median(cpu)))
+                gran[name] = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
             floor, floor_cpu, nwin = fft_floor(a, b, cols, rows, configs["granflow default"], mask, args.repeats)
             # common node set: measured by granflow (not masked) and finite in OpenPIV
             common = np.ones(cols.shape, bool)
