@@ -25,7 +25,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "benchmarks"))
 RESULTS = ROOT / "benchmarks" / "results"
 
 
@@ -33,8 +32,7 @@ def one_model(label, scene_ref, contact_override, workdir, progress, intruder_ov
     """Prepare (or reuse) the bed of one model and run its impact to the stop rule; resumable."""
     from dem.engine import BlowUpError
     from dem.prepare import prepare
-    from dem.run import run_impact
-    from paper import salvage_parts
+    from dem.run import run_impact, salvage_parts
     from dem.scene import load_scene
     from dem.trajectory import open_trajectory
 

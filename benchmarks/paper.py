@@ -48,10 +48,10 @@ from compare.field import open_flowfield, write_flowfield  # noqa: E402
 from compare.metrics import PARAMETERS, analyse  # noqa: E402
 from dem.coarse_grain import coarse_grain  # noqa: E402
 from dem.prepare import prepare  # noqa: E402
-from dem.run import run_impact  # noqa: E402
+from dem.run import run_impact, salvage_parts  # noqa: E402
 from dem.scene import load_scene  # noqa: E402
 from dem.engine import BlowUpError  # noqa: E402
-from dem.trajectory import open_trajectory, write_trajectory  # noqa: E402
+from dem.trajectory import open_trajectory  # noqa: E402
 
 V_F = 40.0  # m/s, softened contact (shipped: 300)
 V0 = 2.0  # m/s, impact speed (shipped: 4): keeps v0 / v_f = 1/20; at 4 m/s these soft grains overlap by > 10 % of d
@@ -135,25 +135,6 @@ def derived_scene(shipped: str, size: str):
     sc = load_scene(shipped)
     return sc.replace(bed=BEDS[size], contact={"v_f": V_F}, preparation=PREP, intruder={"v0": V0},
                       run={"stop": "rest", "duration": DURATION if size != "large" else LARGE_DURATION})
-
-
-def salvage_parts(out, *, stop, wall):
-    """Join the good part files of a run the engine stopped into ``out`` (final depth = last frame's)."""
-    import shutil
-
-    import xarray as xr
-
-    parts = out.with_name(out.name + ".parts")
-    files = sorted(parts.glob("part_*.nc"))
-    if not files:
-        raise RuntimeError(f"{out}: the run stopped ({stop}) before its first chunk was written.")
-    dss = [xr.open_dataset(f).load() for f in files]
-    ds = xr.concat(dss, dim="time", data_vars="minimal", coords="minimal", compat="override",
-                   combine_attrs="override")
-    ds.attrs.update(penetration_depth_m=float(ds["intruder_z"].values[-1] + ds.attrs["intruder_radius"]),
-                    stop_reason=f"engine stop: {stop}", wall_time_s=float(wall))
-    write_trajectory(ds, out)
-    shutil.rmtree(parts)
 
 
 def _locked(out):

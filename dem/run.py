@@ -207,8 +207,29 @@ def _write_part(path, buf, scene, pk, eng, dt):
     write_trajectory(ds, path)
 
 
-def _join_parts(paths, output, *, penetration, stop, wall, steps, n):
-    """Concatenate the part files along time into ``output`` (atomic, streaming)."""
+def salvage_parts(output, *, stop: str, wall: float) -> Path:
+    """Join the part files of a run the engine stopped (e.g. an intruder that reached the bottom)
+    into ``output``; the penetration depth is the last saved frame's. The checkpoint is dropped.
+
+    ``stop`` (text) and ``wall`` (s) become the trajectory's ``stop_reason`` and ``wall_time_s``.
+    """
+    import netCDF4
+
+    output = Path(output)
+    parts = output.with_name(output.name + ".parts")
+    paths = sorted(parts.glob("part_*.nc"))
+    if not paths:
+        raise FileNotFoundError(f"{parts}: the run stopped ({stop}) before its first chunk was written.")
+    with netCDF4.Dataset(paths[-1]) as last:
+        penetration = float(last.variables["intruder_z"][-1]) + float(last.getncattr("intruder_radius"))
+    out = _join_parts(paths, output, penetration=penetration, stop=f"engine stop: {stop}", wall=wall)
+    shutil.rmtree(parts)
+    return out
+
+
+def _join_parts(paths, output, *, penetration, stop, wall, steps=None, n=None):
+    """Concatenate the part files along time into ``output`` (atomic, streaming); the run's
+    particle-steps/s when its steps and particle count are known."""
     import netCDF4
 
     with atomic_path(output) as tmp:
@@ -224,5 +245,6 @@ def _join_parts(paths, output, *, penetration, stop, wall, steps, n):
             dst.setncattr("penetration_depth_m", penetration)
             dst.setncattr("stop_reason", stop)
             dst.setncattr("wall_time_s", wall)
-            dst.setncattr("particle_steps_per_s", steps * n / max(wall, 1e-9))
+            if steps is not None:
+                dst.setncattr("particle_steps_per_s", steps * n / max(wall, 1e-9))
     return Path(output)

@@ -2,10 +2,11 @@
 
 import numpy as np
 import pytest
+import xarray as xr
 
 import dem.prepare as prep
 from dem.engine import BlowUpError
-from dem.run import run_impact
+from dem.run import run_impact, salvage_parts
 from dem.scene import load_scene
 from dem.trajectory import open_trajectory
 
@@ -98,6 +99,30 @@ def test_blow_up_keeps_the_last_good_state(small, cache, tmp_path):
         run_impact(fast, tmp_path / "boom.nc", cache_dir=cache)
     assert (tmp_path / "boom.nc.parts" / "checkpoint.npz").exists()
     assert not (tmp_path / "boom.nc").exists()
+    with pytest.raises(FileNotFoundError, match="before its first chunk"):
+        salvage_parts(tmp_path / "boom.nc", stop="blow-up", wall=1.0)  # no frame to keep
+
+
+def test_frames_before_a_blow_up_can_be_salvaged(small, cache, tmp_path):
+    """An engine stop (here v0 = 8 m/s on v_f = 30 m/s grains) keeps its saved frames as a
+    trajectory, its depth the last saved frame's."""
+    sc, _ = small
+    fast = sc.replace(intruder={"v0": 8.0}, run={"frames_per_chunk": 1})
+    with pytest.raises(BlowUpError):
+        run_impact(fast, tmp_path / "boom.nc", cache_dir=cache)
+    parts = sorted((tmp_path / "boom.nc.parts").glob("part_*.nc"))
+    assert len(parts) >= 2
+    n_frames = 0
+    for part in parts:
+        with xr.open_dataset(part) as piece:
+            n_frames += piece.sizes["time"]
+            z_last = float(piece["intruder_z"].values[-1])
+    out = salvage_parts(tmp_path / "boom.nc", stop="blow-up", wall=1.0)
+    assert not (tmp_path / "boom.nc.parts").exists()
+    ds = open_trajectory(out, load=True)
+    assert ds.sizes["time"] == n_frames and np.all(np.diff(ds["time"].values) > 0)
+    assert ds.attrs["penetration_depth_m"] == pytest.approx(z_last + sc.intruder.radius)
+    assert ds.attrs["stop_reason"] == "engine stop: blow-up"
 
 
 @pytest.mark.parametrize("name", ["test_small_ogive", "test_small_frictionless", "test_small_hertz"])
