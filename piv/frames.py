@@ -348,8 +348,38 @@ class VideoSource(FrameSource):
 
 
 # ------------------------------------------------------------------ camera formats
-class MrawSource(FrameSource):
-    """Photron .cih/.cihx + .mraw through the optional ``pyMRAW`` package (memory-mapped)."""
+_EXPORT_HINT = "or export the frames as 16-bit TIFF"
+
+
+def _le(m: np.ndarray, offset: int, dtype: str) -> int:
+    """One little-endian integer at a byte offset of a map."""
+    return int(np.frombuffer(m, dtype, 1, offset)[0])
+
+
+class _MappedSource(FrameSource):
+    """A camera file read through a read-only byte map, so a frame costs only its own bytes."""
+
+    def _map(self, path: Path) -> np.ndarray:
+        # kept on _hmap: dropped on pickle/close and reopened on the next read
+        if getattr(self, "_hmap", None) is None:
+            if path.stat().st_size == 0:
+                raise FrameError(f"{path}: the file is empty; copy it again from the camera, {_EXPORT_HINT}.")
+            self._hmap = np.memmap(path, dtype=np.uint8, mode="r")
+        return self._hmap
+
+    def _name(self, k):
+        return f"{self.path.name} frame {k}"
+
+    def close(self):
+        self._hmap = None
+
+
+class MrawSource(_MappedSource):
+    """Photron .mraw + its .cihx/.cih header, through the optional ``pyMRAW`` package.
+
+    pyMRAW parses the header and unpacks 12-bit frames; the .mraw is memory-mapped and
+    decoded one frame at a time (pyMRAW's own loader reads a whole 12-bit file into RAM).
+    """
 
     kind = "mraw"
 
@@ -358,53 +388,152 @@ class MrawSource(FrameSource):
             import pyMRAW
         except ImportError as exc:
             raise ImportError(f"{path}: reading Photron .mraw needs the optional package pyMRAW: "
-                              "`pip install pyMRAW`, or export the frames as TIFF.") from exc
+                              f"`pip install pyMRAW` (or `pip install 'granflow[camera]'`), {_EXPORT_HINT}.") from exc
         super().__init__(path, meta=meta)
-        cih = self.path if self.path.suffix.lower() in (".cih", ".cihx") else self.path.with_suffix(".cihx")
-        if not cih.exists():
-            cih = self.path.with_suffix(".cih")
-        images, info = pyMRAW.load_video(str(cih))
-        self._images = images
-        if "Record Rate(fps)" in info:
+        self._mraw, cih = self._files()
+        try:
+            info = pyMRAW.get_cih(str(cih))
+            n, h, w = (int(info[k]) for k in ("Total Frame", "Image Height", "Image Width"))
+            self._bits, fmt = int(info["Color Bit"]), str(info["File Format"])
+        except Exception as exc:  # pyMRAW raises KeyError/ExpatError/... on a header it cannot parse
+            raise FrameError(f"{cih}: not a Photron header pyMRAW can read ({exc!r}); save the .cihx "
+                             f"again from PFV, {_EXPORT_HINT}.") from exc
+        colour = str(info.get("Color Type", "Mono")).lower() != "mono"
+        if fmt.lower() != "mraw" or self._bits not in (8, 12, 16) or colour:
+            raise FrameError(f"{cih}: {fmt} {'colour' if colour else 'mono'} {self._bits}-bit; only "
+                             f"monochrome 8/12/16-bit MRAW is read: save it so from PFV, {_EXPORT_HINT}.")
+        if self._bits == 12 and (h * w) % 2:  # 12-bit packs two pixels in three bytes
+            raise FrameError(f"{cih}: {w}x{h} px 12-bit frames do not end on a byte boundary; {_EXPORT_HINT}.")
+        self._n, self._frame_shape = n, (h, w)
+        self._dtype = np.dtype(np.uint8 if self._bits == 8 else "<u2")
+        self._frame_bytes = h * w * self._bits // 8
+        size = self._mraw.stat().st_size
+        if size < n * self._frame_bytes:
+            raise FrameError(f"{self._mraw}: {size} bytes but {cih.name} describes {n} frames of {w}x{h} px "
+                             f"{self._bits}-bit ({n * self._frame_bytes} bytes); the file is truncated: copy it "
+                             "again from the camera, or fix 'Total Frame' in the header.")
+        if float(info.get("Record Rate(fps)", 0) or 0) > 0:
             self.meta.setdefault("camera_fps", float(info["Record Rate(fps)"]))
 
-    def _count(self):
-        return int(self._images.shape[0])
-
-    def _name(self, k):
-        return f"{self.path.name} frame {k}"
-
-    def _read(self, k):
-        return np.array(self._images[k])
-
-
-class CineSource(FrameSource):
-    """Phantom .cine through the optional ``pycine`` package."""
-
-    kind = "cine"
-
-    def __init__(self, path, *, meta=None):
-        try:
-            from pycine.file import read_header
-            from pycine.raw import read_frames  # noqa: F401  (checked here, used per frame)
-        except ImportError as exc:
-            raise ImportError(f"{path}: reading Phantom .cine needs the optional package pycine: "
-                              "`pip install pycine`, or export the frames as TIFF.") from exc
-        super().__init__(path, meta=meta)
-        header = read_header(str(self.path))
-        self._n = int(header["cinefileheader"].ImageCount)
+    def _files(self) -> tuple[Path, Path]:
+        """(.mraw, header) for a path naming either; the header is .cihx (newer PFV) or .cih."""
+        mraw = self.path.with_suffix(".mraw")
+        headers = [self.path] if self.path.suffix.lower() in (".cih", ".cihx") else \
+            [self.path.with_suffix(".cihx"), self.path.with_suffix(".cih")]
+        cih = next((c for c in headers if c.is_file()), None)
+        if cih is None:
+            raise FrameError(f"{self.path}: no Photron header {mraw.stem}.cihx or {mraw.stem}.cih beside it; "
+                             "frame size, count and bit depth are only in that header: copy the .cihx PFV saved "
+                             f"with this .mraw next to it (same name), {_EXPORT_HINT}.")
+        if not mraw.is_file():
+            raise FrameError(f"{cih}: no {mraw.name} beside this header; copy the .mraw PFV saved with it next "
+                             f"to it (same name), {_EXPORT_HINT}.")
+        return mraw, cih
 
     def _count(self):
         return self._n
 
-    def _name(self, k):
-        return f"{self.path.name} frame {k}"
+    def _read(self, k):
+        nb = self._frame_bytes
+        raw = np.asarray(self._map(self._mraw)[k * nb:(k + 1) * nb])
+        if self._bits == 12:
+            from pyMRAW import nb_read_uint12  # two pixels in three big-endian bytes
+
+            return nb_read_uint12(raw).reshape(self._frame_shape)
+        return raw.view(self._dtype).reshape(self._frame_shape).astype(self._dtype.newbyteorder("="))
+
+
+# Phantom .cine layout (Vision Research "Cine file format"): all little-endian.
+_CINEFILEHEADER = np.dtype([
+    ("Type", "S2"), ("Headersize", "<u2"), ("Compression", "<u2"), ("Version", "<u2"),
+    ("FirstMovieImage", "<i4"), ("TotalImageCount", "<u4"), ("FirstImageNo", "<i4"), ("ImageCount", "<u4"),
+    ("OffImageHeader", "<u4"), ("OffSetup", "<u4"), ("OffImageOffsets", "<u4"), ("TriggerTime", "<u8")])
+_BITMAPINFOHEADER = np.dtype([
+    ("biSize", "<u4"), ("biWidth", "<i4"), ("biHeight", "<i4"), ("biPlanes", "<u2"), ("biBitCount", "<u2"),
+    ("biCompression", "<u4"), ("biSizeImage", "<u4"), ("biXPelsPerMeter", "<i4"), ("biYPelsPerMeter", "<i4"),
+    ("biClrUsed", "<u4"), ("biClrImportant", "<u4")])
+# SETUP is packed (1-byte aligned): Mark "ST" and Length at 140, FrameRate (uint32 fps) at 768.
+_SETUP_MARK, _SETUP_FRAMERATE = 140, 768
+_CINE_COMPRESSION = {1: "JPEG-compressed images", 2: "uninterpolated colour (Bayer/CFA raw) images"}
+_CINE_BI_COMPRESSION = {256: "packed 10-bit raw pixels (BI_PACKED)", 1024: "packed 12-bit raw pixels (12L)"}
+
+
+class CineSource(_MappedSource):
+    """Phantom .cine, uncompressed monochrome 8/16-bit, read natively one frame at a time.
+
+    16-bit frames keep the stored values (10/12/14 significant bits are not rescaled); rows are
+    stored bottom-up and returned top-down. ``meta["camera_fps"]`` is the SETUP block's FrameRate.
+    """
+
+    kind = "cine"
+
+    def __init__(self, path, *, meta=None):
+        super().__init__(path, meta=meta)
+        if not self.path.is_file():
+            raise FileNotFoundError(f"{self.path}: no such .cine file.")
+        m = self._map(self.path)
+        if m.size < _CINEFILEHEADER.itemsize or bytes(m[:2]) != b"CI":
+            raise FrameError(f"{self.path}: not a Phantom cine file (starts with {bytes(m[:2])!r}, a cine starts "
+                             f"with b'CI'); check the file, {_EXPORT_HINT}.")
+        head = self._struct(_CINEFILEHEADER, 0, "file header")
+        bmi = self._struct(_BITMAPINFOHEADER, int(head["OffImageHeader"]), "BITMAPINFOHEADER")
+        bits, bi_comp, comp = int(bmi["biBitCount"]), int(bmi["biCompression"]), int(head["Compression"])
+        found = None
+        if int(head["Version"]) != 1:
+            found = f"cine version {int(head['Version'])} (only version 1, 64-bit image offsets, is read)"
+        elif comp:
+            found = _CINE_COMPRESSION.get(comp, f"unknown Compression code {comp}")
+        elif bi_comp:
+            found = _CINE_BI_COMPRESSION.get(bi_comp, f"unknown biCompression code {bi_comp}")
+        elif bits not in (8, 16):
+            found = f"{bits}-bit pixels" + (" (colour)" if bits in (24, 48) else "")
+        if found:
+            raise FrameError(f"{self.path}: {found}; only uncompressed monochrome 8/16-bit cine is read: save it "
+                             "from PCC as a 16-bit uncompressed cine, or export the frames as 16-bit TIFF.")
+        w, h = int(bmi["biWidth"]), int(bmi["biHeight"])
+        if w <= 0 or h == 0:
+            raise FrameError(f"{self.path}: BITMAPINFOHEADER gives a {w}x{h} px image; the header is corrupt.")
+        self._bottom_up = h > 0  # a negative height (BMP convention) means top-down rows
+        self._frame_shape, self._dtype = (abs(h), w), np.dtype(np.uint8 if bits == 8 else "<u2")
+        n, off = int(head["ImageCount"]), int(head["OffImageOffsets"])
+        if off + 8 * n > m.size:
+            raise FrameError(f"{self.path}: {m.size} bytes, too short for the table of {n} image offsets at byte "
+                             f"{off}; the file is truncated: copy it again from the camera or PCC.")
+        self._offsets = np.frombuffer(m, "<i8", n, off).copy()
+        setup = int(head["OffSetup"])
+        if setup + _SETUP_FRAMERATE + 4 <= m.size and bytes(m[setup + _SETUP_MARK:][:2]) == b"ST" \
+                and _le(m, setup + _SETUP_MARK + 2, "<u2") >= _SETUP_FRAMERATE + 4:  # SETUP long enough
+            fps = _le(m, setup + _SETUP_FRAMERATE, "<u4")
+            if fps > 0:
+                self.meta.setdefault("camera_fps", float(fps))
+
+    def _struct(self, dtype: np.dtype, offset: int, what: str):
+        m = self._map(self.path)
+        if offset + dtype.itemsize > m.size:
+            raise FrameError(f"{self.path}: {m.size} bytes, too short for the {what} at byte {offset}; the file "
+                             "is truncated: copy it again from the camera or PCC.")
+        return np.frombuffer(m, dtype, 1, offset)[0]
+
+    def _count(self):
+        return len(self._offsets)
 
     def _read(self, k):
-        from pycine.raw import read_frames
-
-        images, _setup, _bpp = read_frames(str(self.path), start_frame=int(k) + 1, count=1)
-        return np.asarray(next(iter(images)))
+        # each image: uint32 AnnotationSize, annotation, uint32 ImageSize (the annotation's last 4 bytes), pixels
+        m = self._map(self.path)
+        rows, cols = self._frame_shape
+        row_bytes = cols * self._dtype.itemsize
+        p = int(self._offsets[k])
+        ann = _le(m, p, "<u4") if 0 <= p and p + 4 <= m.size else -1
+        size = _le(m, p + ann - 4, "<u4") if ann >= 8 and p + ann <= m.size else -1
+        if size < rows * row_bytes or p + ann + size > m.size:
+            raise FrameError(
+                f"{self._where(k)} of {self.path}: image at byte {p} (annotation {ann}, image {size} bytes, "
+                f"{rows * row_bytes} needed) runs past the {m.size}-byte file or is corrupt; the file is truncated: "
+                "copy it again from the camera or PCC, or pass --skip-bad-frames.", index=k, name=self._name(k))
+        stride = size // rows if size % rows == 0 else row_bytes  # rows may be padded (e.g. to 4 bytes)
+        img = m[p + ann:p + ann + rows * stride].reshape(rows, stride)[:, :row_bytes]
+        img = np.array(img[::-1] if self._bottom_up else img).view(self._dtype)  # a copy: frames outlive the map
+        return img.astype(self._dtype.newbyteorder("="), copy=False)
 
 
 # ------------------------------------------------------------------------ registry

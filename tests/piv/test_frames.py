@@ -93,11 +93,13 @@ def test_registry_and_optional_camera_readers(tmp_path):
     assert {"folder", "multitiff", "video", "mraw", "cine"} <= set(fr.READERS)
     import importlib.util
 
-    for name, package in (("x.mraw", "pyMRAW"), ("x.cine", "pycine")):
-        (tmp_path / name).write_bytes(b"\0" * 64)
-        if importlib.util.find_spec(package) is None:
-            with pytest.raises(ImportError, match=f"pip install {package}"):
-                open_frames(tmp_path / name)
+    (tmp_path / "x.mraw").write_bytes(b"\0" * 64)
+    if importlib.util.find_spec("pyMRAW") is None:
+        with pytest.raises(ImportError, match="pip install pyMRAW"):
+            open_frames(tmp_path / "x.mraw")
+    (tmp_path / "x.cine").write_bytes(b"\0" * 64)  # .cine is read natively: no package, a clear format error
+    with pytest.raises(fr.FrameError, match="x.cine: not a Phantom cine"):
+        open_frames(tmp_path / "x.cine")
     (tmp_path / "x.xyz").write_bytes(b"\0")
     with pytest.raises(ValueError, match="no frame reader"):
         open_frames(tmp_path / "x.xyz")
