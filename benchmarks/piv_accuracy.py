@@ -161,6 +161,8 @@ def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
         res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)
         ts.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
+    if not ts:  # repeats=0: the result only
+        return res, float("nan"), float("nan")
     return res, float(np.median(ts)), float(np.median(cpu))
 
 

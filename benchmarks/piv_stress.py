@@ -82,6 +82,7 @@ def main(argv=None):
             err = np.hypot(res.dcol - tc, res.drow - tr)
             rec["unflagged_failures_pct"] = float(100 * np.mean((ok | rep) & (err > 0.5)))
             rec["median_peak_height"] = float(np.nanmedian(res.peak_height))
+            rec["incoherence_px"] = float(res.incoherence)
             rec["error"] = None
         except Exception as exc:  # recorded, never hidden: a crash is a finding
             rec["error"] = f"{type(exc).__name__}: {exc}"
@@ -104,21 +105,23 @@ def main(argv=None):
         "the series varies it. 'rejected' = vectors that failed validation (replaced or dropped); 'dropped' = "
         "flagged OUTSIDE (NaN); 'outliers %' = share of the reported (ok + replaced) vectors off by > 0.5 px; "
         "'unflagged failures %' = reported vectors off by > 0.5 px per node (what validation let through); "
-        "'peak h' = median energy-normalised peak height.",
+        "'peak h' = median energy-normalised peak height; 'incoherence' = the pair's median neighbour "
+        "spread (PairResult.incoherence): above max_incoherence (0.2 px) the whole pair is flagged OUTSIDE.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])}.",
         "",
         "| series | value | images | RMS all px | RMS ok-only px | outliers % | rejected % | dropped % | "
-        "unflagged failures % | peak h | max error px | error |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "unflagged failures % | peak h | incoherence px | max error px | error |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in out["rows"]:
         if r["error"]:
-            lines.append(f"| {r['series']} | {r['value']} | {r['kind']} | | | | | | | | | {r['error']} |")
+            lines.append(f"| {r['series']} | {r['value']} | {r['kind']} | | | | | | | | | | {r['error']} |")
         else:
             lines.append(f"| {r['series']} | {r['value']} | {r['kind']} | {r['all']['rms_px']:.4f} | "
                          f"{r['ok']['rms_px']:.4f} | {r['all']['outliers_pct']:.2f} | {r['rejected_pct']:.1f} | "
                          f"{r['dropped_pct']:.1f} | {r['unflagged_failures_pct']:.2f} | {r['median_peak_height']:.2f} | "
+                         f"{r.get('incoherence_px', float('nan')):.3f} | "
                          f"{r['all']['max_px']:.2f} | none |")
     (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
     return out

@@ -50,6 +50,7 @@ def variants():
     for ip in ("linear", "bspline5"):
         out.append((f"predictor_interpolation={ip}", replace(base, predictor_interpolation=ip)))
     out.append(("fast: bspline/linear", replace(base, interpolation="bspline", predictor_interpolation="linear")))
+    out.append(("predictor_mask_fraction=0.05", replace(base, predictor_mask_fraction=0.05)))
     out.append(("deform=False", replace(base, deform=False)))
     out.append(("smooth=True", replace(base, smooth=True)))
     return out
@@ -96,7 +97,7 @@ def main(argv=None):
 
     shape = (args.size, args.size)
     images = []
-    for kind, case in (("particles", "uniform"), ("disks", "shear"), ("disks", "cylinder")):
+    for kind, case in (("particles", "uniform"), ("particles", "cylinder"), ("disks", "shear"), ("disks", "cylinder")):
         flow = make_flow(case, shape)
         a, b, mask = make_pair(kind, flow, shape, seed=300)
         images.append((f"{kind} {case}", flow, a, b, mask))
@@ -126,7 +127,8 @@ def main(argv=None):
         f"`python benchmarks/piv_tradeoff.py --size {args.size} --repeats {args.repeats}`: {shape[0]}x{shape[1]} px, "
         "one core; one factor varied at a time from the default PIVSettings (windows 64-32-16, overlap 0.5, "
         "iterations 1-1-1, gauss3 with the predictor passes debiased, median test 2.0, final-pass quintic B-spline, "
-        "predictor cubic B-spline, mask_fraction 0.05). Final nodes every "
+        "predictor cubic B-spline, mask_fraction 0.05 final / 0.5 predictor passes, max_incoherence 0.2 px). "
+        "Final nodes every "
         "windows[-1] (1 - overlap) px.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])} (shared machine: compare times within this table; "

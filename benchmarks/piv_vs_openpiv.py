@@ -1,13 +1,14 @@
 """granflow PIV side by side with OpenPIV 0.26.1 windef: same images, same windows, one process.
 
-Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3]``. Creates
+Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3] [--seeds 3]``. Creates
 ``benchmarks/_venv_openpiv`` (``pip install "openpiv[rust]==0.26.1"``) on first use, pins every
 process to CPU 0 with one thread, and runs OpenPIV's ``windef.simple_multipass`` with windows
 64->32->16, overlap 32/16/8 px (50 %), ``num_iterations=3``, pure NumPy (``HAS_RUST=False``,
 ``backend="scipy"``) and Rust (``backend="rust"``); granflow with the same final windows
 (centres 7.5 + 8k px, OpenPIV's 8 + 8k on its pixel-edge convention). Times are the median
 wall time of ``--repeats`` warm calls, with CPU time beside them; the FFT-only floor is the
-batched rfft2 / product / irfft2 of the very windows granflow correlates.
+batched rfft2 / product / irfft2 of the very windows granflow correlates. The RMS ratio is also
+given per image pair over ``--seeds`` pairs (untimed after the first).
 Writes ``benchmarks/results/piv_vs_openpiv.md`` and ``piv_vs_openpiv.json``.
 """
 
@@ -147,6 +148,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--kinds", default=",".join(KINDS))
+    ap.add_argument("--seeds", type=int, default=3,
+                    help="image pairs per case for the RMS ratio (the first one is also timed)")
     ap.add_argument("--table-only", action="store_true", help="rewrite the markdown table from the JSON")
     args = ap.parse_args(argv)
     if args.table_only:
@@ -213,6 +216,7 @@ def main(argv=None):
                     "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
                     "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
                     "n_invalid_flagged": int(np.sum(res.flag != FLAG_OK) - np.sum(res.flag == FLAG_MASKED))}
+            row["seed_ratios"] = seed_ratios(py, kind, case, flow, shape, cols, rows, configs, args.seeds, row)
             out["rows"].append(row)
             for name, r in row["tools"].items():
                 print(f"{kind:9s} {case:8s} {name:44s} rms {r['all']['rms_px']:.4f} clear {r['clear']['rms_px']:.4f} "
@@ -226,12 +230,44 @@ def main(argv=None):
     return out
 
 
+def common_rms(gran, dc, dr, mask, flow, cols, rows):
+    """RMS error of OpenPIV (dc, dr) and of each granflow result over the nodes all of them measured."""
+    from compare.field import FLAG_OK, FLAG_REPLACED
+
+    common = np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
+    for res in gran.values():
+        common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+    rms = {name: error_stats(res.dcol, res.drow, flow, cols, rows, common)["rms_px"] for name, res in gran.items()}
+    return rms, error_stats(dc, dr, flow, cols, rows, common)["rms_px"]
+
+
+def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row):
+    """granflow / OpenPIV RMS ratio per image pair (seed 200 is the timed pair, then 201, ...): one
+    seed's common nodes near the cylinder are few and dominate its RMS, so one pair can mislead.
+    OpenPIV runs pure NumPy here (the Rust backend returned the same vectors on every timed pair)."""
+    ratios = {name: [row["tools"][name]["all"]["rms_px"] / row["tools"]["openpiv windef pure"]["all"]["rms_px"]]
+              for name in configs}
+    for seed in range(201, 200 + nseeds):
+        a, b, mask = make_pair(kind, flow, shape, seed=seed)
+        with tempfile.TemporaryDirectory() as folder:
+            np.save(Path(folder) / "a.npy", a)
+            np.save(Path(folder) / "b.npy", b)
+            if mask is not None:
+                np.save(Path(folder) / "mask.npy", mask)
+            _, dc, dr, _ = run_openpiv(py, folder, "pure", 1)
+        gran = {name: run_granflow(a, b, cols, rows, s, mask, repeats=0)[0] for name, s in configs.items()}
+        rms, rms_openpiv = common_rms(gran, dc, dr, mask, flow, cols, rows)
+        for name in configs:
+            ratios[name].append(rms[name] / rms_openpiv)
+    return ratios
+
+
 def write_table(out, args):
     jit = out["jit"]
     lines = [
         f"# granflow vs OpenPIV {out['openpiv_version']} windef",
         "",
-        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats}`: {out['shape'][0]}x{out['shape'][1]} px, "
+        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds}`: {out['shape'][0]}x{out['shape'][1]} px, "
         "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])} (2 cores shared with other jobs: wall times are "
@@ -246,8 +282,9 @@ def write_table(out, args):
         "",
         "| images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | reported % | RMS own px | "
         "outliers own % | wall ms | CPU ms | "
-        "RMS ratio vs OpenPIV | wall ratio vs pure | wall ratio vs Rust | CPU ratio vs pure | CPU ratio vs Rust |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "RMS ratio vs OpenPIV | RMS ratio, mean (min-max) over seeds | "
+        "wall ratio vs pure | wall ratio vs Rust | CPU ratio vs pure | CPU ratio vs Rust |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in out["rows"]:
         pure = row["tools"]["openpiv windef pure"]
@@ -263,12 +300,20 @@ def write_table(out, args):
                          f"{A['bias_col_px']:+.4f}, {A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | "
                          f"{r.get('reported_pct', float('nan')):.1f} | {r.get('own', A)['rms_px']:.4f} | "
                          f"{r.get('own', A)['outliers_pct']:.2f} | "
-                         f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {tp:.2f} | {tr:.2f} | "
+                         f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {_seeds(row, name)} | "
+                         f"{tp:.2f} | {tr:.2f} | "
                          f"{cp:.2f} | {cr:.2f} |")
         lines.append(f"| {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
                      f"granflow default) | | | | | | | | {row['fft_floor_s'] * 1e3:.0f} | "
-                     f"{row.get('fft_floor_cpu_s', float('nan')) * 1e3:.0f} | | | | | |")
+                     f"{row.get('fft_floor_cpu_s', float('nan')) * 1e3:.0f} | | | | | | |")
     (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
+
+
+def _seeds(row, name):
+    r = row.get("seed_ratios", {}).get(name)
+    if not r:
+        return ""
+    return f"{np.mean(r):.2f} ({min(r):.2f}-{max(r):.2f}, {len(r)} pairs)"
 
 
 if __name__ == "__main__":

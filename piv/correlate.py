@@ -59,6 +59,10 @@ class PairResult:
         where masked: comparable between windows and pairs.
     n_blank : int
         Final windows without texture (``settings.min_texture``): not correlated, flagged OUTSIDE.
+    incoherence : float
+        Median over the final vectors of their distance from their neighbours' median (px; the
+        normalised median test's residual): zero on a smooth field, ~0.01 px on clean images.
+        Above ``settings.max_incoherence`` every vector of the pair is flagged OUTSIDE.
     """
 
     dcol: np.ndarray
@@ -69,6 +73,7 @@ class PairResult:
     n_rejected: int = 0
     peak_height: np.ndarray | None = None
     n_blank: int = 0
+    incoherence: float = float("nan")
 
 
 @dataclass(frozen=True)
@@ -474,107 +479,187 @@ def _cubic_weights(t):
 
 
 @njit(cache=True, inline="always")
-def _row4(img, ii, j, c0, c1, c2, c3):
-    return c0 * img[ii, j - 1] + c1 * img[ii, j] + c2 * img[ii, j + 1] + c3 * img[ii, j + 2]
+def _dot4(s, t, c0, c1, c2, c3):
+    return c0 * s[t] + c1 * s[t + 1] + c2 * s[t + 2] + c3 * s[t + 3]
+
+
+@njit(cache=True, inline="always")
+def _dot6(s, t, c0, c1, c2, c3, c4, c5):
+    return c0 * s[t] + c1 * s[t + 1] + c2 * s[t + 2] + c3 * s[t + 3] + c4 * s[t + 4] + c5 * s[t + 5]
 
 
 @njit(cache=True, fastmath=True)
-def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
-    """:func:`_deform_dense5` for the cubic B-spline (kind 1): b's weights are a's reversed."""
-    py, px = pu.shape
-    iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
-    ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
-    h, w = a.shape
-    hr = np.empty(nc)
-    hc = np.empty(nc)
-    for i in range(nr):
-        qr = R0 + i
-        _row_half_predictor(pu, pv, iy[i], min(iy[i] + 1, py - 1), fy[i], ix, fx, hr, hc)
-        for j in range(nc):
-            qc = C0 + j
-            dr = hr[j]
-            dc = hc[j]
-            ar = qr - dr
-            ac = qc - dc
-            br = qr + dr
-            bc = qc + dc
-            if min(ar, br) >= 1.0 and min(ac, bc) >= 1.0 and max(ar, br) < h - 3 and max(ac, bc) < w - 3:
-                ia = int(ar)
-                ja = int(ac)
-                r0, r1, r2, r3 = _cubic_weights(ar - ia)
-                c0, c1, c2, c3 = _cubic_weights(ac - ja)
-                va = (r0 * _row4(a, ia - 1, ja, c0, c1, c2, c3) + r1 * _row4(a, ia, ja, c0, c1, c2, c3)
-                      + r2 * _row4(a, ia + 1, ja, c0, c1, c2, c3) + r3 * _row4(a, ia + 2, ja, c0, c1, c2, c3))
-                ib = int(2.0 * qr) - ia - 1
-                jb = int(2.0 * qc) - ja - 1
-                vb = (r3 * _row4(b, ib - 1, jb, c3, c2, c1, c0) + r2 * _row4(b, ib, jb, c3, c2, c1, c0)
-                      + r1 * _row4(b, ib + 1, jb, c3, c2, c1, c0) + r0 * _row4(b, ib + 2, jb, c3, c2, c1, c0))
-                ok = True
-            else:
-                va, ina = _sample_any(a, ar, ac, 1)
-                vb, inb = _sample_any(b, br, bc, 1)
-                ok = ina and inb
-            if ok and use_mask:
-                ok = _unmasked_pair(mask, ar, ac, br, bc)
-            da[i, j] = va
-            db[i, j] = vb
-            good[i, j] = 1.0 if ok else 0.0
+def _run3(a, b, ia, ja, ib, jb, qr, qc, hr, hc, oa, ob):
+    """Cubic B-spline samples of a at (qr - hr[t], qc + t - hc[t]) and of b at q + h along a run of
+    pixels t that share their stencils' offsets: a's 4x4 stencil starts at row ia - 1, column
+    ja - 1 + t, b's at ib - 1, jb - 1 + t, b's weights are a's reversed. Every tap is then a
+    contiguous load in t and the loop vectorises (float32, as the coefficient images)."""
+    n = hr.shape[0]
+    m = n + 3
+    a0 = a[ia - 1, ja - 1:ja - 1 + m]
+    a1 = a[ia, ja - 1:ja - 1 + m]
+    a2 = a[ia + 1, ja - 1:ja - 1 + m]
+    a3 = a[ia + 2, ja - 1:ja - 1 + m]
+    b0 = b[ib - 1, jb - 1:jb - 1 + m]
+    b1 = b[ib, jb - 1:jb - 1 + m]
+    b2 = b[ib + 1, jb - 1:jb - 1 + m]
+    b3 = b[ib + 2, jb - 1:jb - 1 + m]
+    for t in range(n):
+        r0, r1, r2, r3 = _cubic_weights((qr - hr[t]) - ia)
+        c0, c1, c2, c3 = _cubic_weights((qc + t - hc[t]) - (ja + t))
+        r0, r1, r2, r3 = np.float32(r0), np.float32(r1), np.float32(r2), np.float32(r3)
+        c0, c1, c2, c3 = np.float32(c0), np.float32(c1), np.float32(c2), np.float32(c3)
+        oa[t] = (r0 * _dot4(a0, t, c0, c1, c2, c3) + r1 * _dot4(a1, t, c0, c1, c2, c3)
+                 + r2 * _dot4(a2, t, c0, c1, c2, c3) + r3 * _dot4(a3, t, c0, c1, c2, c3))
+        ob[t] = (r3 * _dot4(b0, t, c3, c2, c1, c0) + r2 * _dot4(b1, t, c3, c2, c1, c0)
+                 + r1 * _dot4(b2, t, c3, c2, c1, c0) + r0 * _dot4(b3, t, c3, c2, c1, c0))
 
 
 @njit(cache=True, fastmath=True)
-def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
-    """:func:`_deform_dense` for the quintic B-spline (kind 3) on a whole-pixel region.
+def _run5(a, b, ia, ja, ib, jb, qr, qc, hr, hc, oa, ob):
+    """:func:`_run3` for the quintic B-spline (6x6 stencils from row ia - 2, column ja - 2 + t)."""
+    n = hr.shape[0]
+    m = n + 5
+    a0 = a[ia - 2, ja - 2:ja - 2 + m]
+    a1 = a[ia - 1, ja - 2:ja - 2 + m]
+    a2 = a[ia, ja - 2:ja - 2 + m]
+    a3 = a[ia + 1, ja - 2:ja - 2 + m]
+    a4 = a[ia + 2, ja - 2:ja - 2 + m]
+    a5 = a[ia + 3, ja - 2:ja - 2 + m]
+    b0 = b[ib - 2, jb - 2:jb - 2 + m]
+    b1 = b[ib - 1, jb - 2:jb - 2 + m]
+    b2 = b[ib, jb - 2:jb - 2 + m]
+    b3 = b[ib + 1, jb - 2:jb - 2 + m]
+    b4 = b[ib + 2, jb - 2:jb - 2 + m]
+    b5 = b[ib + 3, jb - 2:jb - 2 + m]
+    for t in range(n):
+        r0, r1, r2, r3, r4, r5 = _quintic_weights((qr - hr[t]) - ia)
+        c0, c1, c2, c3, c4, c5 = _quintic_weights((qc + t - hc[t]) - (ja + t))
+        r0, r1, r2, r3, r4, r5 = (np.float32(r0), np.float32(r1), np.float32(r2), np.float32(r3),
+                                  np.float32(r4), np.float32(r5))
+        c0, c1, c2, c3, c4, c5 = (np.float32(c0), np.float32(c1), np.float32(c2), np.float32(c3),
+                                  np.float32(c4), np.float32(c5))
+        oa[t] = (r0 * _dot6(a0, t, c0, c1, c2, c3, c4, c5) + r1 * _dot6(a1, t, c0, c1, c2, c3, c4, c5)
+                 + r2 * _dot6(a2, t, c0, c1, c2, c3, c4, c5) + r3 * _dot6(a3, t, c0, c1, c2, c3, c4, c5)
+                 + r4 * _dot6(a4, t, c0, c1, c2, c3, c4, c5) + r5 * _dot6(a5, t, c0, c1, c2, c3, c4, c5))
+        ob[t] = (r5 * _dot6(b0, t, c5, c4, c3, c2, c1, c0) + r4 * _dot6(b1, t, c5, c4, c3, c2, c1, c0)
+                 + r3 * _dot6(b2, t, c5, c4, c3, c2, c1, c0) + r2 * _dot6(b3, t, c5, c4, c3, c2, c1, c0)
+                 + r1 * _dot6(b4, t, c5, c4, c3, c2, c1, c0) + r0 * _dot6(b5, t, c5, c4, c3, c2, c1, c0))
+
+
+@njit(cache=True, inline="always")
+def _run_end(hr, hc, qr, C0, j, ia, oc):
+    """First pixel after j of the row whose a sample (qr - hr[e], C0 + e - hc[e]) does not have
+    integer parts (ia, oc + e), i.e. whose stencil is not pixel j's shifted by e - j columns."""
+    e = j + 1
+    while e < hr.shape[0] and np.floor(qr - hr[e]) == ia and np.floor(C0 + e - hc[e]) == oc + e:
+        e += 1
+    return e
+
+
+@njit(cache=True, inline="always")
+def _sample_pair(a, b, mask, use_mask, qr, qc, dr, dc, kind):
+    """General (clamped) samples of a at q - d and b at q + d; ok = both on the image and unmasked."""
+    va, ina = _sample_any(a, qr - dr, qc - dc, kind)
+    vb, inb = _sample_any(b, qr + dr, qc + dc, kind)
+    ok = ina and inb
+    if ok and use_mask:
+        ok = _unmasked_pair(mask, qr - dr, qc - dc, qr + dr, qc + dc)
+    return va, vb, 1.0 if ok else 0.0
+
+
+@njit(cache=True)
+def _sample_span(a, b, mask, use_mask, qr, qc, hr, hc, kind, da, db, good):
+    """:func:`_sample_pair` for the pixels qc + t (t < len(hr)) of row qr, into da, db, good[t]."""
+    for t in range(hr.shape[0]):
+        da[t], db[t], good[t] = _sample_pair(a, b, mask, use_mask, qr, qc + t, hr[t], hc[t], kind)
+
+
+@njit(cache=True)
+def _any_masked(mask, i0, j0, n):
+    """Any masked pixel in rows i0, i0 + 1, columns j0 .. j0 + n: the nearest pixels of a run's
+    samples whose integer parts are (i0, j0 + t), t < n."""
+    hit = False
+    for i in range(i0, i0 + 2):
+        for j in range(j0, j0 + n + 1):
+            hit |= mask[i, j]
+    return hit
+
+
+@njit(cache=True)
+def _mask_run(mask, qr, qc, hr, hc, good):
+    """Zero ``good`` where either sample's nearest pixel is masked (pixels qc + t of row qr)."""
+    for t in range(hr.shape[0]):
+        if not _unmasked_pair(mask, qr - hr[t], qc + t - hc[t], qr + hr[t], qc + t + hc[t]):
+            good[t] = 0.0
+
+
+@njit(cache=True, fastmath=True)
+def _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good, order):
+    """:func:`_deform_dense` for the cubic (order 3, kind 1) or quintic (5, kind 3) B-spline on a
+    whole-pixel region.
 
     Symmetric deformation samples a at q - d and b at q + d with q on whole pixels, so b's
-    fraction is 1 minus a's and its six weights are a's reversed (the B-spline is even): one
-    weight evaluation per axis and pixel instead of two. Samples near the border take the
-    clamped general path.
+    fraction is 1 minus a's and its weights are a's reversed (the B-spline is even). The
+    predictor is smooth, so consecutive pixels of a row mostly share the integer part of d:
+    such runs go through :func:`_run3` / :func:`_run5`, which vectorise. Samples near the
+    border take the clamped general path.
     """
     py, px = pu.shape
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
     h, w = a.shape
+    kind = 1 if order == 3 else 3
+    lo = order // 2  # stencil taps before the sample (lo + 1 after it)
     hr = np.empty(nc)
     hc = np.empty(nc)
     for i in range(nr):
         qr = R0 + i
         _row_half_predictor(pu, pv, iy[i], min(iy[i] + 1, py - 1), fy[i], ix, fx, hr, hc)
-        for j in range(nc):
+        j = 0
+        while j < nc:
             qc = C0 + j
-            dr = hr[j]
-            dc = hc[j]
-            ar = qr - dr
-            ac = qc - dc
-            br = qr + dr
-            bc = qc + dc
-            lo_r = min(ar, br)
-            lo_c = min(ac, bc)
-            hi_r = max(ar, br)
-            hi_c = max(ac, bc)
-            if lo_r >= 2.0 and lo_c >= 2.0 and hi_r < h - 4 and hi_c < w - 4:
-                ia = int(ar)
-                ja = int(ac)
-                r0, r1, r2, r3, r4, r5 = _quintic_weights(ar - ia)
-                c0, c1, c2, c3, c4, c5 = _quintic_weights(ac - ja)
-                va = (r0 * _row6(a, ia - 2, ja, c0, c1, c2, c3, c4, c5) + r1 * _row6(a, ia - 1, ja, c0, c1, c2, c3, c4, c5)
-                      + r2 * _row6(a, ia, ja, c0, c1, c2, c3, c4, c5) + r3 * _row6(a, ia + 1, ja, c0, c1, c2, c3, c4, c5)
-                      + r4 * _row6(a, ia + 2, ja, c0, c1, c2, c3, c4, c5) + r5 * _row6(a, ia + 3, ja, c0, c1, c2, c3, c4, c5))
-                # b: integer part 2q - floor(a) - 1, fraction 1 - frac(a): weights reversed
-                ib = int(2.0 * qr) - ia - 1
-                jb = int(2.0 * qc) - ja - 1
-                vb = (r5 * _row6(b, ib - 2, jb, c5, c4, c3, c2, c1, c0) + r4 * _row6(b, ib - 1, jb, c5, c4, c3, c2, c1, c0)
-                      + r3 * _row6(b, ib, jb, c5, c4, c3, c2, c1, c0) + r2 * _row6(b, ib + 1, jb, c5, c4, c3, c2, c1, c0)
-                      + r1 * _row6(b, ib + 2, jb, c5, c4, c3, c2, c1, c0) + r0 * _row6(b, ib + 3, jb, c5, c4, c3, c2, c1, c0))
-                ok = True
-            else:
-                va, ina = _sample_any(a, ar, ac, 3)
-                vb, inb = _sample_any(b, br, bc, 3)
-                ok = ina and inb
-            if ok and use_mask:
-                ok = _unmasked_pair(mask, ar, ac, br, bc)
-            da[i, j] = va
-            db[i, j] = vb
-            good[i, j] = 1.0 if ok else 0.0
+            ia = int(np.floor(qr - hr[j]))
+            ja = int(np.floor(qc - hc[j]))
+            e = _run_end(hr, hc, qr, C0, j, ia, ja - j)
+            n = e - j
+            # b: integer part 2q - floor(a) - 1 (fraction 1 - a's)
+            ib = int(2.0 * qr) - ia - 1
+            jb = int(2.0 * qc) - ja - 1
+            # pixels t0 <= t < t1 of the run have all taps (lo before, lo + 1 after) inside
+            t0 = n
+            t1 = n
+            if min(ia, ib) >= lo and max(ia, ib) + lo + 1 < h:
+                t0 = min(max(lo - min(ja, jb), 0), n)
+                t1 = max(min(w - 1 - lo - max(ja, jb), n), t0)
+            s0 = j + t0
+            s1 = j + t1
+            _sample_span(a, b, mask, use_mask, qr, qc, hr[j:s0], hc[j:s0], kind,
+                         da[i, j:s0], db[i, j:s0], good[i, j:s0])
+            _sample_span(a, b, mask, use_mask, qr, C0 + s1, hr[s1:e], hc[s1:e], kind,
+                         da[i, s1:e], db[i, s1:e], good[i, s1:e])
+            if t1 > t0:
+                args = (ia, ja + t0, ib, jb + t0, qr, qc + t0, hr[s0:s1], hc[s0:s1], da[i, s0:s1], db[i, s0:s1])
+                if order == 3:
+                    _run3(a, b, *args)
+                else:
+                    _run5(a, b, *args)
+                good[i, s0:s1] = 1.0
+                if use_mask and (_any_masked(mask, ia, ja + t0, t1 - t0) or _any_masked(mask, ib, jb + t0, t1 - t0)):
+                    _mask_run(mask, qr, qc + t0, hr[s0:s1], hc[s0:s1], good[i, s0:s1])
+            j = e
+
+
+@njit(cache=True)
+def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
+    """:func:`_deform_symmetric` with the cubic B-spline (kind 1)."""
+    _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good, 3)
+
+
+@njit(cache=True)
+def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
+    """:func:`_deform_symmetric` with the quintic B-spline (kind 3)."""
+    _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good, 5)
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -606,46 +691,82 @@ def _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy):
 
 
 @njit(cache=True, fastmath=True)
+def _bad_columns(good):
+    """cnt[i, j]: bad samples (good == 0) in column j above row i; column-wise, so it vectorises
+    (a window needs w differences instead of a summed-area table's sequential row sums)."""
+    nr, nc = good.shape
+    cnt = np.zeros((nr + 1, nc), dtype=np.int32)
+    for i in range(nr):
+        for j in range(nc):
+            cnt[i + 1, j] = cnt[i, j] + (good[i, j] == 0.0)
+    return cnt
+
+
+@njit(cache=True, inline="always")
+def _window_bad(cnt, i0, j0, w):
+    """Bad samples in the w x w window starting at (i0, j0), from :func:`_bad_columns`."""
+    n = 0
+    for j in range(j0, j0 + w):
+        n += cnt[i0 + w, j] - cnt[i0, j]
+    return n
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _copy_masked(da, db, good, i0, j0, w, wa, wb, k):
+    """Window k of a and b with the good samples' means subtracted and the others zeroed; returns
+    sqrt(Ea Eb). Copies g * x while summing, then subtracts in the (cache-hot) window copy."""
+    sa = 0.0
+    sb = 0.0
+    ng = 0.0
+    for i in range(w):
+        rsa = np.float32(0.0)  # float32 within a row (vectorises), float64 across rows
+        rsb = np.float32(0.0)
+        rn = np.float32(0.0)
+        for j in range(w):
+            g = good[i0 + i, j0 + j]
+            x = g * da[i0 + i, j0 + j]
+            y = g * db[i0 + i, j0 + j]
+            wa[k, i, j] = x
+            wb[k, i, j] = y
+            rsa += x
+            rsb += y
+            rn += g
+        sa += rsa
+        sb += rsb
+        ng += rn
+    ma = np.float32(sa / ng) if ng > 0 else np.float32(0.0)
+    mb = np.float32(sb / ng) if ng > 0 else np.float32(0.0)
+    ea = 0.0
+    eb = 0.0
+    for i in range(w):
+        rea = np.float32(0.0)
+        reb = np.float32(0.0)
+        for j in range(w):
+            g = good[i0 + i, j0 + j]
+            x = wa[k, i, j] - g * ma
+            y = wb[k, i, j] - g * mb
+            wa[k, i, j] = x
+            wb[k, i, j] = y
+            rea += x * x
+            reb += y * y
+        ea += rea
+        eb += reb
+    return np.sqrt(ea * eb)
+
+
+@njit(cache=True, fastmath=True)
 def _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy):
     """Copy windows (start row/col in the region, px) out of the deformed region, subtract the
     mean of the good samples (``good`` = 1.0, else 0.0), zero the others, store sqrt(Ea Eb)."""
-    nr, nc = good.shape
-    nbad = np.zeros((nr + 1, nc + 1), dtype=np.int32)  # summed-area table of the bad samples
-    for i in range(nr):
-        run = 0
-        for j in range(nc):
-            run += good[i, j] == 0.0
-            nbad[i + 1, j + 1] = nbad[i, j + 1] + run
+    cnt = _bad_columns(good)
     for k in range(r_start.shape[0]):
         i0 = r_start[k]
         j0 = c_start[k]
-        if nbad[i0 + w, j0 + w] - nbad[i0, j0 + w] - nbad[i0 + w, j0] + nbad[i0, j0] == 0:
+        if _window_bad(cnt, i0, j0, w) == 0:
             # all good (most windows): one pass, the mean is removed in _conj_mul
             energy[k] = np.sqrt(_copy_window(da, i0, j0, w, wa, k) * _copy_window(db, i0, j0, w, wb, k))
-            continue
-        sa = np.float32(0.0)
-        sb = np.float32(0.0)
-        ng = np.float32(0.0)
-        for i in range(w):
-            for j in range(w):
-                g = good[i0 + i, j0 + j]
-                sa += g * da[i0 + i, j0 + j]
-                sb += g * db[i0 + i, j0 + j]
-                ng += g
-        ma = np.float32(sa / ng) if ng > 0 else np.float32(0.0)
-        mb = np.float32(sb / ng) if ng > 0 else np.float32(0.0)
-        ea = np.float32(0.0)
-        eb = np.float32(0.0)
-        for i in range(w):
-            for j in range(w):
-                g = good[i0 + i, j0 + j]
-                x = g * (da[i0 + i, j0 + j] - ma)
-                y = g * (db[i0 + i, j0 + j] - mb)
-                wa[k, i, j] = x
-                wb[k, i, j] = y
-                ea += x * x
-                eb += y * y
-        energy[k] = np.sqrt(np.float64(ea) * np.float64(eb))
+        else:
+            energy[k] = _copy_masked(da, db, good, i0, j0, w, wa, wb, k)
 
 
 @njit(cache=True)
@@ -680,31 +801,38 @@ def _masked_fraction(bad_cum, rows, cols, w, out):
 
 @njit(cache=True)
 def _integral_moments(a, b, out):
-    """Summed-area tables (H+1, W+1) of a, a^2, b, b^2 in out[0..3] (float64)."""
+    """Summed-area tables (H+1, W+1) of a, a^2, b, b^2 in out[0..3] (float64).
+
+    Column sums are updated row by row (vectorises), then each table row is the running sum
+    of the column sums: four independent chains in one sweep."""
     H, W = a.shape
     for q in range(4):
         for j in range(W + 1):
             out[q, 0, j] = 0.0
+    col = np.zeros((4, W))
     for i in range(H):
-        ra = 0.0
-        ra2 = 0.0
-        rb = 0.0
-        rb2 = 0.0
-        out[0, i + 1, 0] = 0.0
-        out[1, i + 1, 0] = 0.0
-        out[2, i + 1, 0] = 0.0
-        out[3, i + 1, 0] = 0.0
         for j in range(W):
             x = np.float64(a[i, j])
             y = np.float64(b[i, j])
-            ra += x
-            ra2 += x * x
-            rb += y
-            rb2 += y * y
-            out[0, i + 1, j + 1] = out[0, i, j + 1] + ra
-            out[1, i + 1, j + 1] = out[1, i, j + 1] + ra2
-            out[2, i + 1, j + 1] = out[2, i, j + 1] + rb
-            out[3, i + 1, j + 1] = out[3, i, j + 1] + rb2
+            col[0, j] += x
+            col[1, j] += x * x
+            col[2, j] += y
+            col[3, j] += y * y
+        r0 = 0.0
+        r1 = 0.0
+        r2 = 0.0
+        r3 = 0.0
+        for q in range(4):
+            out[q, i + 1, 0] = 0.0
+        for j in range(W):
+            r0 += col[0, j]
+            r1 += col[1, j]
+            r2 += col[2, j]
+            r3 += col[3, j]
+            out[0, i + 1, j + 1] = r0
+            out[1, i + 1, j + 1] = r1
+            out[2, i + 1, j + 1] = r2
+            out[3, i + 1, j + 1] = r3
 
 
 @njit(cache=True)
@@ -741,12 +869,10 @@ _ROW_BLOCK = 16  # rows per block in _prefilter_rows (measured fastest of 4-64)
 
 
 @njit(cache=True)
-def _prefilter_cols(x, poles, gain):
-    """The same filter along axis 0, in place, sweeping whole rows (cache friendly)."""
+def _iir_cols(x, poles):
+    """The prefilter recursion along axis 0, in place, sweeping whole rows (cache friendly,
+    vectorises). Works in the dtype of x and poles (float32: half the memory traffic)."""
     ny, nx = x.shape
-    for i in range(ny):
-        for j in range(nx):
-            x[i, j] *= gain
     for z in poles:
         horizon = min(ny, int(np.ceil(np.log(1e-10) / np.log(abs(z)))))
         first = np.zeros(nx)
@@ -768,16 +894,26 @@ def _prefilter_cols(x, poles, gain):
 
 
 @njit(cache=True)
-def _prefilter_rows(x, out, poles, gain):
-    """B-spline coefficients along axis 1 (mirror boundary). The recursion is sequential along
-    the contiguous axis and does not vectorise: blocks of rows go transposed through
-    :func:`_prefilter_cols` (the same arithmetic, bit for bit; ~3x faster)."""
+def _prefilter_cols(x, poles, gain):
+    """B-spline coefficients along axis 0 (mirror boundary), in place: gain, then :func:`_iir_cols`."""
     ny, nx = x.shape
-    buf = np.empty((nx, _ROW_BLOCK))
+    for i in range(ny):
+        for j in range(nx):
+            x[i, j] *= gain
+    _iir_cols(x, poles)
+
+
+@njit(cache=True)
+def _prefilter_rows(x, out, poles, gain):
+    """B-spline coefficients along axis 1 (mirror boundary), in out's dtype. The recursion is
+    sequential along the contiguous axis and does not vectorise: blocks of rows go transposed
+    through :func:`_prefilter_cols` (the same arithmetic, bit for bit; ~3x faster)."""
+    ny, nx = x.shape
+    buf = np.empty((nx, _ROW_BLOCK), dtype=out.dtype)
     for i0 in range(0, ny, _ROW_BLOCK):
         nb = min(_ROW_BLOCK, ny - i0)
         if nb < _ROW_BLOCK:
-            buf = np.empty((nx, nb))
+            buf = np.empty((nx, nb), dtype=out.dtype)
         for k in range(nx):
             for r in range(nb):
                 buf[k, r] = x[i0 + r, k]
@@ -788,14 +924,17 @@ def _prefilter_rows(x, out, poles, gain):
 
 
 def _spline_coefficients(img, order=3):
-    """B-spline coefficients (order 3 or 5) of an image, so that the spline interpolates the pixels."""
+    """B-spline coefficients (order 3 or 5) of an image, so that the spline interpolates the pixels.
+
+    Computed in float32 (the precision they are stored in; ~2e-7 relative from float64): both
+    axes' gains are applied in the row pass, so the column pass is the bare recursion."""
     if min(img.shape) < 4:
         return np.ascontiguousarray(img, dtype=np.float32)
-    poles = np.array(_POLES[order])
-    tmp = np.empty(img.shape, dtype=np.float64)
-    _prefilter_rows(img, tmp, poles, _GAIN[order])
-    _prefilter_cols(tmp, poles, _GAIN[order])
-    return tmp.astype(np.float32)
+    poles = np.array(_POLES[order], dtype=np.float32)
+    out = np.empty(img.shape, dtype=np.float32)
+    _prefilter_rows(img, out, poles, _GAIN[order] ** 2)
+    _iir_cols(out, poles)
+    return out
 
 
 # ----------------------------------------------------------------------------- FFT
@@ -1025,8 +1164,9 @@ def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
     bad &= ~skip
     u = np.where(bad | skip, np.nan, du)
     v = np.where(bad | skip, np.nan, dv)
-    bad |= normalized_median_test(u, v, threshold=settings.median_threshold, eps=settings.median_eps)
-    return bad, weak
+    outlier, residual = normalized_median_test(u, v, threshold=settings.median_threshold, eps=settings.median_eps,
+                                               return_residual=True)
+    return bad | outlier, weak, residual
 
 
 def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> PairResult:
@@ -1043,8 +1183,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         Window sequence, overlap, iterations, sub-pixel estimator and validation options.
     mask : bool array (H, W), optional
         True on pixels to ignore (intruder, static mask). Windows whose masked fraction
-        (off-image pixels count as masked) exceeds ``settings.mask_fraction`` are not
-        correlated; masked pixels of the other windows are zeroed after mean subtraction.
+        (off-image pixels count as masked) exceeds ``settings.mask_fraction`` (in the
+        predictor passes ``settings.predictor_mask_fraction``) are not correlated; masked pixels of the other windows are zeroed after mean subtraction.
 
     Returns
     -------
@@ -1087,7 +1227,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         cflat = np.ascontiguousarray(cc.ravel())
         frac = np.empty(rflat.size)
         _masked_fraction(bad, rflat, cflat, w, frac)
-        skip = (frac > settings.mask_fraction).reshape(lat.ny, lat.nx)
+        bar = settings.mask_fraction if last_pass else settings.predictor_mask_fraction
+        skip = (frac > bar).reshape(lat.ny, lat.nx)
         blank = np.zeros_like(skip)
         if sat is not None:
             sd = np.empty(rflat.size)
@@ -1188,11 +1329,12 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             dv = dv.reshape(lat.ny, lat.nx)
             ratio = ratio.reshape(lat.ny, lat.nx)
             height = height.reshape(lat.ny, lat.nx)
-            rejected, weak = _validate_pass(du, dv, ratio, height, skip, frac.reshape(lat.ny, lat.nx), settings, last)
+            rejected, weak, residual = _validate_pass(du, dv, ratio, height, skip, frac.reshape(lat.ny, lat.nx),
+                                                      settings, last)
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           n_correlated, int(rejected.sum()), rejected.size, int(skip.sum()))
-                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height)
+                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height, residual)
             # predictor for the next correlation: every node filled (masked ones too)
             fu, fv, left = replace_invalid(du, dv, rejected | skip)
             if left.all():
@@ -1230,8 +1372,19 @@ def _good_neighbours(good):
     return n
 
 
-def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height):
+def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height, residual):
     flag = np.full(du.shape, FLAG_OK, dtype=np.int8)
+    judged = residual[np.isfinite(residual)]
+    incoherence = float(np.median(judged)) if judged.size else float("nan")
+    if settings.max_incoherence > 0.0 and incoherence > settings.max_incoherence:
+        # most vectors disagree with their neighbours: the pair measures noise (a texture that
+        # changes between the frames, e.g. photoelastic fringes). No local test sees it, since
+        # good and bad vectors then have the same peaks: the whole pair is flagged
+        log.warning("neighbouring vectors disagree by %.2f px (median) > max_incoherence=%.2f px: every vector "
+                    "of this pair flagged OUTSIDE (does the texture change between the frames?)",
+                    incoherence, settings.max_incoherence)
+        rejected = rejected | ~skip
+        weak = weak | ~skip
     n_rejected = int(rejected.sum())
     if settings.replace and n_rejected:
         # weak peaks come in clusters (next to the intruder, under changing fringes) where the
@@ -1261,4 +1414,4 @@ def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, 
     ratio = np.where(skip, np.nan, ratio)
     return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(n_correlated),
                       n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height),
-                      n_blank=int(blank.sum()))
+                      n_blank=int(blank.sum()), incoherence=incoherence)

@@ -86,6 +86,15 @@ class PIVSettings:
         moving differently (next to the intruder) correlate worse than their neighbours.
         Rejected vectors with fewer than 5 of 8 good neighbours are dropped (OUTSIDE), not
         replaced. 0 disables.
+    max_incoherence : float
+        Pair-level test (px; 0 disables): when the median over the final vectors of their
+        distance from their neighbours' median exceeds this, every vector of the pair is
+        flagged OUTSIDE (``PairResult.incoherence``). Gaussian vector noise of sd s per component
+        gives ~1.3 s, so 0.2 px is where > 0.5 % of the vectors would be off by > 0.5 px. Clean
+        images give 0.002-0.007 px, noise of 0.4 of full scale 0.19 px; photoelastic fringes that
+        change by 0.05-1 order between the frames 0.21-2.0 px, and at 0.1 order 78 % of the
+        vectors were off by > 0.5 px with peaks no different from the right ones'
+        (benchmarks/piv_stress.py).
     min_texture : float
         Windows whose intensity standard deviation (the smaller of the two frames', whole-pixel
         box) is below this fraction (dimensionless) of the image's are not correlated and are
@@ -103,6 +112,14 @@ class PIVSettings:
         enters sees grains sliding past the intruder at up to twice its speed, beyond what the
         window resolves; with 0.5, every one of them on disk images around a moving cylinder was
         an outlier (> 0.5 px; benchmarks/piv_accuracy.py).
+    predictor_mask_fraction : float
+        The same bar for the passes before the last (dimensionless, in [0, 1]), which only feed
+        the predictor. Default 0.5 (skip a window whose centre region is masked, as OpenPIV
+        does): a half-masked 64 px window still measures the flow beside the intruder, where
+        filling the predictor from the neighbours' mean underestimated the strongest
+        displacements, so the final pass starts closer to the truth in the first ring round the
+        mask (particles round a moving cylinder: 0.021 -> 0.018 px RMS, no outliers left;
+        benchmarks/piv_tradeoff.py).
     deform : bool
         Deform both images symmetrically by the predictor (central difference) before each
         correlation after the first; otherwise windows are only offset by the rounded
@@ -130,11 +147,13 @@ class PIVSettings:
     min_peak_ratio: float = 1.2
     min_peak_height: float = 0.3
     peak_height_drop: float = 0.9
+    max_incoherence: float = 0.2
     min_texture: float = 0.1
     replace: bool = True
     smooth: bool = False
     smooth_sigma: float = 1.0
     mask_fraction: float = 0.05
+    predictor_mask_fraction: float = 0.5
     deform: bool = True
     interpolation: str = "bspline5"
     predictor_interpolation: str = "bspline"
@@ -192,17 +211,19 @@ class PIVSettings:
         if not ratio >= 1.0:
             raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
         object.__setattr__(self, "min_peak_ratio", ratio)
-        for name in ("min_peak_height", "peak_height_drop", "min_texture"):
+        for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence"):
             v = float(getattr(self, name))
-            hi_ok = v < 1.0 if name != "min_texture" else np.isfinite(v)
+            bounded = name in ("min_peak_height", "peak_height_drop")  # fractions of a peak of 1
+            hi_ok = v < 1.0 if bounded else np.isfinite(v)
             if not (v >= 0.0 and hi_ok):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0 (0 disables the test)"
-                                 + (" and < 1." if name != "min_texture" else "."))
+                                 + (" and < 1." if bounded else "."))
             object.__setattr__(self, name, v)
-        frac = float(self.mask_fraction)
-        if not (0.0 <= frac <= 1.0):
-            raise ValueError(f"mask_fraction={self.mask_fraction!r} must be in [0, 1], e.g. 0.05.")
-        object.__setattr__(self, "mask_fraction", frac)
+        for name, eg in (("mask_fraction", 0.05), ("predictor_mask_fraction", 0.5)):
+            frac = float(getattr(self, name))
+            if not (0.0 <= frac <= 1.0):
+                raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1], e.g. {eg}.")
+            object.__setattr__(self, name, frac)
         for name in ("replace", "smooth", "deform"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 

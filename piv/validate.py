@@ -28,7 +28,7 @@ def _median_small(x, m):
 
 
 @njit(cache=True)
-def _median_kernel(u, v, threshold, eps, out):
+def _median_kernel(u, v, threshold, eps, out, residual):
     ny, nx = u.shape
     bu = np.empty(8)
     bv = np.empty(8)
@@ -37,6 +37,7 @@ def _median_kernel(u, v, threshold, eps, out):
     for i in range(ny):
         for j in range(nx):
             out[i, j] = False
+            residual[i, j] = np.nan
             if not (np.isfinite(u[i, j]) and np.isfinite(v[i, j])):
                 continue
             m = 0
@@ -62,12 +63,15 @@ def _median_kernel(u, v, threshold, eps, out):
                 tv[q] = abs(bv[q] - mv)
             ru = _median_small(tu, m)
             rv = _median_small(tv, m)
-            eu = abs(u[i, j] - mu) / (ru + eps)
-            ev = abs(v[i, j] - mv) / (rv + eps)
+            du = abs(u[i, j] - mu)
+            dv = abs(v[i, j] - mv)
+            residual[i, j] = np.sqrt(du * du + dv * dv)
+            eu = du / (ru + eps)
+            ev = dv / (rv + eps)
             out[i, j] = eu * eu + ev * ev > threshold * threshold
 
 
-def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1):
+def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1, return_residual: bool = False):
     """Normalised median test of Westerweel & Scarano (2005) on the 3x3 neighbourhood.
 
     Each component's residual ``|u0 - median(u_i)| / (median(|u_i - median(u_i)|) + eps)``
@@ -85,9 +89,15 @@ def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1):
     eps : float
         Noise floor (px), ~0.1, that keeps a uniform field from rejecting its own noise.
 
+    return_residual : bool
+        Also return each vector's distance from its neighbours' median, ``hypot(u0 - median(u_i),
+        v0 - median(v_i))`` (px; NaN where not judged): zero on a linear field, the noise where
+        the vectors disagree.
+
     Returns
     -------
-    outlier : bool 2D array, True where the vector fails the test (never at NaN nodes).
+    outlier : bool 2D array, True where the vector fails the test (never at NaN nodes);
+    with ``return_residual``, ``(outlier, residual)``.
     """
     u = np.asarray(u, dtype=np.float64)
     v = np.asarray(v, dtype=np.float64)
@@ -98,8 +108,9 @@ def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1):
     if not eps >= 0:
         raise ValueError(f"eps={eps!r} px must be >= 0 (typically 0.1).")
     out = np.zeros(u.shape, dtype=np.bool_)
-    _median_kernel(u, v, float(threshold), float(eps), out)
-    return out
+    residual = np.empty(u.shape)
+    _median_kernel(u, v, float(threshold), float(eps), out, residual)
+    return (out, residual) if return_residual else out
 
 
 @njit(cache=True)

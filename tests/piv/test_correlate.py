@@ -67,7 +67,10 @@ def test_deformation_beats_single_pass_in_shear():
     a, b = particle_image_pair(flow, (N, N), seed=4)
     cols, rows = _nodes()
     multi = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
-    single = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(windows=(16,), iterations=(1,)))
+    # one 16 px pass in this shear scatters enough that the pair-level test would drop it whole
+    single = correlate_pair(a, b, cols=cols, rows=rows,
+                            settings=PIVSettings(windows=(16,), iterations=(1,), max_incoherence=0.0))
+    assert single.incoherence > multi.incoherence
     e_multi = np.sqrt(np.nanmean(np.sum(np.square(_errors(multi, flow, cols, rows)), axis=0)))
     e_single = np.sqrt(np.nanmean(np.sum(np.square(_errors(single, flow, cols, rows)), axis=0)))
     assert e_multi < 0.5 * e_single
@@ -332,6 +335,7 @@ def test_find_peaks_batched_matches_single():
     (dict(subpixel="spline"), "choose one of"),
     (dict(min_peak_ratio=0.5), ">= 1"),
     (dict(mask_fraction=1.5), "[0, 1]"),
+    (dict(predictor_mask_fraction=-0.1), "predictor_mask_fraction"),
     (dict(interpolation="sinc"), "choose one of"),
 ])
 def test_bad_settings_say_how_to_fix(kwargs, words):
@@ -403,15 +407,38 @@ def test_low_peak_height_is_rejected():
     flow = Uniform(dcol=1.6, drow=1.2)
     a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.7))
     cols, rows = _nodes()
-    lo = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.0, peak_height_drop=0.0))
-    hi = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.5, peak_height_drop=0.0))
+    off = dict(peak_height_drop=0.0, max_incoherence=0.0)  # the peak test alone
+    lo = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.0, **off))
+    hi = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.5, **off))
     assert np.all(hi.peak_height[hi.flag == FLAG_OK] >= 0.5)
     assert np.sum(hi.flag == FLAG_OK) < np.sum(lo.flag == FLAG_OK)
     assert np.sum(lo.flag[lo.peak_height < 0.5] == FLAG_OK) > 0   # the test had something to catch
 
 
+def test_changing_fringes_flag_the_whole_pair():
+    """Fringes that change by 0.1 order between the frames: most vectors are wrong and look like
+    the right ones, so the pair-level incoherence test flags all of them; the same disks with
+    fixed fringes, or particle images under heavy noise, keep their vectors."""
+    flow = Uniform(dcol=1.6, drow=1.2)
+    cols, rows = _nodes()
+    a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.6))
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    assert res.incoherence > 0.2
+    assert np.all(res.flag == FLAG_OUTSIDE) and np.all(np.isnan(res.dcol))
+    raw = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))
+    ec, er = _errors(raw, flow, cols, rows)
+    reported = raw.flag <= FLAG_REPLACED
+    assert np.mean(np.hypot(ec, er)[reported] > 0.5) > 0.3   # what the test catches is real
+    a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.5))
+    still = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    assert still.incoherence < 0.05 and np.mean(still.flag == FLAG_OK) > 0.95
+    a, b = particle_image_pair(flow, (N, N), seed=5, noise=0.2)
+    noisy = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    assert 0.03 < noisy.incoherence < 0.2 and np.mean(noisy.flag == FLAG_OK) > 0.9
+
+
 @pytest.mark.parametrize("kw", [{"min_peak_height": 1.0}, {"peak_height_drop": -0.1}, {"min_texture": -1.0},
-                                {"first_overlap": 1.0}])
+                                {"first_overlap": 1.0}, {"max_incoherence": -0.1}])
 def test_new_settings_are_validated(kw):
     with pytest.raises(ValueError):
         PIVSettings(**kw)

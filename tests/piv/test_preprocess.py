@@ -37,7 +37,10 @@ def test_background_removal_unlocks_the_correlation():
     a, b = frames[0], frames[6]
     rows, cols = np.meshgrid(np.arange(24, 105, 8.0), np.arange(24, 105, 8.0), indexing="ij")
     s = PIVSettings(windows=(32, 16), iterations=(1, 2))
-    raw = correlate_pair(a, b, cols=cols, rows=rows, settings=s)
+    # raw vectors kept (max_incoherence=0), to see the pull; by default the pair is dropped whole
+    raw = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(windows=(32, 16), iterations=(1, 2),
+                                                                          max_incoherence=0.0))
+    assert correlate_pair(a, b, cols=cols, rows=rows, settings=s).incoherence > s.max_incoherence
     bgest = background(frames, method="min")
     clean = correlate_pair(subtract_background(a, bgest), subtract_background(b, bgest), cols=cols, rows=rows,
                            settings=s)

@@ -41,6 +41,25 @@ def test_median_test_ignores_nan_neighbours():
     assert out[10, 10] and not out[9, 9]
 
 
+def test_residual_is_the_distance_from_the_neighbours_median():
+    r, c = np.indices((12, 14)).astype(float)
+    out, res = normalized_median_test(0.3 * c - 0.1 * r, 0.2 * r, return_residual=True)
+    # linear field: none inside; the border's 3x3 block is shifted inwards, off-centre, so there
+    # the residual is one node's change (the test normalises it by the neighbours' spread)
+    assert not out.any() and np.allclose(res[1:-1, 1:-1], 0.0, atol=1e-12)
+    assert np.all(res[0, 1:-1] > 0.1)
+    rng = np.random.default_rng(3)
+    u = 0.3 * c + 0.5 * rng.standard_normal(c.shape)
+    v = 0.5 * rng.standard_normal(c.shape)
+    _, res = normalized_median_test(u, v, return_residual=True)
+    # each component: a normal sample minus the median of 8 others, sd ~1.1 sigma; the norm's
+    # median (Rayleigh) ~1.18 x that: ~0.65 for sigma = 0.5
+    assert 0.45 < np.median(res) < 0.85
+    u[:, :3] = np.nan                                 # nodes beside the hole with < 5 neighbours
+    _, res = normalized_median_test(u, v, return_residual=True)
+    assert np.isnan(res[:, :3]).all() and np.isfinite(res[:, 5:]).all()
+
+
 def test_median_test_on_vector_norm():
     u, v = _smooth_field()
     v[5, 5] += 2.0                                    # outlier in the other component only
