@@ -83,6 +83,8 @@ def main(argv=None):
     for name, st in piv_cases.items():
         out = work / f"piv_{name.replace(' ', '').replace(',', '_').replace('%', '')}.nc"
         t0 = time.perf_counter()
+        if out.exists() and open_flowfield(out).attrs.get("settings_json") != json.dumps(st.to_dict()):
+            out.unlink()  # made with other PIV settings (new defaults): stale
         if not out.exists():
             run_piv(work / "video", out, settings=st, workers=args.workers)
         t_piv = time.perf_counter() - t0

@@ -51,6 +51,7 @@ def variants():
         out.append((f"predictor_interpolation={ip}", replace(base, predictor_interpolation=ip)))
     out.append(("fast: bspline/linear", replace(base, interpolation="bspline", predictor_interpolation="linear")))
     out.append(("predictor_mask_fraction=0.05", replace(base, predictor_mask_fraction=0.05)))
+    out.append(("predictor_field=bicubic", replace(base, predictor_field="bicubic")))
     out.append(("deform=False", replace(base, deform=False)))
     out.append(("smooth=True", replace(base, smooth=True)))
     return out
@@ -93,7 +94,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args(argv)
     pin_one_core()
-    from compare.field import FLAG_OK, FLAG_REPLACED
+    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
 
     shape = (args.size, args.size)
     images = []
@@ -111,7 +112,8 @@ def main(argv=None):
             use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
             st = error_stats(res.dcol, res.drow, flow, cols, rows, use)
             st.update(seconds=seconds, cpu_seconds=cpu_seconds, n_correlated=res.n_correlated,
-                      n_nodes=int(cols.size), replaced_pct=float(100 * np.mean(res.flag == FLAG_REPLACED)))
+                      n_nodes=int(cols.size), replaced_pct=float(100 * np.mean(res.flag == FLAG_REPLACED)),
+                      reported_pct=float(100 * use.sum() / max(1, np.sum(res.flag != FLAG_MASKED))))
             rec["images"][label] = st
             print(f"{name:34s} {label:16s} rms {st['rms_px']:.4f} px  {st['seconds'] * 1e3:6.0f} ms "
                   f"(cpu {st['cpu_seconds'] * 1e3:.0f})", flush=True)
@@ -134,14 +136,20 @@ def main(argv=None):
         f"{tuple(round(x, 2) for x in out['load_after'])} (shared machine: compare times within this table; "
         "CPU time beside wall time).",
         "",
-        "| variant | nodes | " + " | ".join(f"{l} RMS px | {l} ms (CPU ms)" for l in labels) + " | windows correlated |",
+        "RMS over the vectors each variant reports (ok + replaced); beside it, their share of the unmasked "
+        "nodes: a variant that reports more nodes next to the intruder, where the error is largest, can show a "
+        "larger RMS while being more accurate node for node.",
+        "",
+        "| variant | nodes | " + " | ".join(f"{l} RMS px (reported) | {l} ms (CPU ms)" for l in labels)
+        + " | windows correlated |",
         "|---|---|" + "---|---|" * len(labels) + "---|",
     ]
     for rec in out["rows"]:
         cells = []
         for l in labels:
             st = rec["images"][l]
-            cells.append(f"{st['rms_px']:.4f} | {st['seconds'] * 1e3:.0f} ({st['cpu_seconds'] * 1e3:.0f})")
+            cells.append(f"{st['rms_px']:.4f} ({st.get('reported_pct', float('nan')):.1f} %) | "
+                         f"{st['seconds'] * 1e3:.0f} ({st['cpu_seconds'] * 1e3:.0f})")
         n = rec["images"][labels[0]]
         lines.append(f"| {rec['variant']} | {n['n_nodes']} | " + " | ".join(cells) + f" | {n['n_correlated']} |")
     lines += ["", "## FFT backends (correlation of one pass's window stack, 50 % overlap, one core)", "",

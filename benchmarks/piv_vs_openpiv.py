@@ -217,6 +217,10 @@ def main(argv=None):
                     "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
                     "n_invalid_flagged": int(np.sum(res.flag != FLAG_OK) - np.sum(res.flag == FLAG_MASKED))}
             row["seed_ratios"] = seed_ratios(py, kind, case, flow, shape, cols, rows, configs, args.seeds, row)
+            if hasattr(flow, "radius"):  # where round the cylinder the error is
+                res = gran["granflow default"][0]
+                row["bands"] = radial_bands(flow, cols, rows, common, res.dcol, res.drow,
+                                            peers["pure"][1], peers["pure"][2])
             out["rows"].append(row)
             for name, r in row["tools"].items():
                 print(f"{kind:9s} {case:8s} {name:44s} rms {r['all']['rms_px']:.4f} clear {r['clear']['rms_px']:.4f} "
@@ -239,6 +243,27 @@ def common_rms(gran, dc, dr, mask, flow, cols, rows):
         common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
     rms = {name: error_stats(res.dcol, res.drow, flow, cols, rows, common)["rms_px"] for name, res in gran.items()}
     return rms, error_stats(dc, dr, flow, cols, rows, common)["rms_px"]
+
+
+BANDS = (1.0, 1.2, 1.3, 1.4, 1.6, 2.0, 3.0, np.inf)
+
+
+def radial_bands(flow, cols, rows, common, dc, dr, odc, odr):
+    """RMS error of granflow (dc, dr) and OpenPIV (odc, odr) on the common nodes by distance from the
+    cylinder's axis (r/R bands), with each band's share of the tool's summed squared error."""
+    tc, tr = flow.displacement(cols, rows)
+    rr = np.hypot(cols - flow.center[0], rows - flow.center[1]) / flow.radius
+    eg = np.hypot(dc - tc, dr - tr) ** 2
+    eo = np.hypot(odc - tc, odr - tr) ** 2
+    out = []
+    for lo, hi in zip(BANDS, BANDS[1:]):
+        s = common & (rr >= lo) & (rr < hi)
+        if s.any():
+            out.append({"lo": lo, "hi": float(hi), "n": int(s.sum()),
+                        "granflow_rms_px": float(np.sqrt(eg[s].mean())), "openpiv_rms_px": float(np.sqrt(eo[s].mean())),
+                        "granflow_share": float(eg[s].sum() / eg[common].sum()),
+                        "openpiv_share": float(eo[s].sum() / eo[common].sum())})
+    return out
 
 
 def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row):
@@ -306,6 +331,16 @@ def write_table(out, args):
         lines.append(f"| {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
                      f"granflow default) | | | | | | | | {row['fft_floor_s'] * 1e3:.0f} | "
                      f"{row.get('fft_floor_cpu_s', float('nan')) * 1e3:.0f} | | | | | | |")
+    for row in out["rows"]:
+        if row.get("bands"):
+            lines += ["", f"### {row['kind']} round the cylinder, by distance from its axis (timed pair, common nodes, "
+                      "granflow default vs OpenPIV pure)", "",
+                      "| r/R | nodes | granflow RMS px | OpenPIV RMS px | ratio | granflow share of squared error | "
+                      "OpenPIV share |", "|---|---|---|---|---|---|---|"]
+            for b in row["bands"]:
+                lines.append(f"| {b['lo']:.1f}-{b['hi']:.1f} | {b['n']} | {b['granflow_rms_px']:.4f} | "
+                             f"{b['openpiv_rms_px']:.4f} | {b['granflow_rms_px'] / b['openpiv_rms_px']:.2f} | "
+                             f"{b['granflow_share']:.2f} | {b['openpiv_share']:.2f} |")
     (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
 
 

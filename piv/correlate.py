@@ -1343,8 +1343,30 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             else:
                 fu[left] = np.nanmean(fu)
                 fv[left] = np.nanmean(fv)
-            pu, pv, plat, have_pred = fu, fv, lat, True
+            pu, pv, plat = (fu, fv, lat) if settings.predictor_field == "bilinear" else _refined_predictor(fu, fv, lat)
+            have_pred = True
     raise AssertionError("unreachable: the last pass returns")
+
+
+PREDICTOR_REFINE = 4  # predictor lattice subdivisions: bilinear error h^2 u''/8 falls 16 x
+
+
+def _refined_predictor(fu, fv, lat):
+    """The predictor on a lattice PREDICTOR_REFINE times finer, from the bicubic interpolating
+    spline of the coarse one (same first and last nodes), for ``predictor_field="bicubic"``.
+    The deformation interpolates the predictor bilinearly; on the coarse lattice (16 px in the
+    32 px pass) that costs h^2 u''/8 in curved flow, which the final pass does not all win back."""
+    if lat.ny < 4 or lat.nx < 4:
+        return fu, fv, lat
+    from scipy.interpolate import RectBivariateSpline
+
+    k = PREDICTOR_REFINE
+    y = np.arange(lat.ny, dtype=float)
+    x = np.arange(lat.nx, dtype=float)
+    yf = np.arange((lat.ny - 1) * k + 1) / k
+    xf = np.arange((lat.nx - 1) * k + 1) / k
+    fine = [RectBivariateSpline(y, x, f, kx=3, ky=3, s=0)(yf, xf) for f in (fu, fv)]
+    return fine[0], fine[1], _Lattice(lat.r0, lat.c0, lat.sr / k, lat.sc / k, yf.size, xf.size)
 
 
 def _image_std(a, b, mask):

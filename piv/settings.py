@@ -11,12 +11,13 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "DEBIAS_PASSES", "FFT_BACKENDS", "INTERPOLATIONS"]
+__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "DEBIAS_PASSES", "FFT_BACKENDS", "INTERPOLATIONS", "PREDICTOR_FIELDS"]
 
 SUBPIXEL_METHODS = ("gauss3", "parabolic", "centroid")
 DEBIAS_PASSES = ("predictor", "all", "none")
 FFT_BACKENDS = ("auto", "scipy", "numpy", "cv2")
 INTERPOLATIONS = ("bspline5", "bspline", "cubic", "linear")
+PREDICTOR_FIELDS = ("bilinear", "bicubic")
 
 
 def _tuple_of_ints(name, value):
@@ -118,8 +119,10 @@ class PIVSettings:
         does): a half-masked 64 px window still measures the flow beside the intruder, where
         filling the predictor from the neighbours' mean underestimated the strongest
         displacements, so the final pass starts closer to the truth in the first ring round the
-        mask (particles round a moving cylinder: 0.021 -> 0.018 px RMS, no outliers left;
-        benchmarks/piv_tradeoff.py).
+        mask. Particles round a moving cylinder, against OpenPIV on the same nodes: 1.18 x its
+        RMS error with 0.05, 0.69 x with 0.5 (benchmarks/piv_vs_openpiv.py); ~90 more vectors
+        are reported next to the intruder, where the error is largest, which raises the RMS
+        over all reported vectors (piv_tradeoff.py gives the share reported).
     deform : bool
         Deform both images symmetrically by the predictor (central difference) before each
         correlation after the first; otherwise windows are only offset by the rounded
@@ -131,6 +134,12 @@ class PIVSettings:
         0.045 px (benchmarks/piv_tradeoff.py).
     predictor_interpolation : {"bspline5", "bspline", "cubic", "linear"}
         The same for the earlier passes, which only feed the predictor.
+    predictor_field : {"bilinear", "bicubic"}
+        How the predictor is interpolated between its lattice nodes for the deformation:
+        bilinearly, or through the bicubic interpolating spline of the nodes. Bicubic follows
+        curved flow better (particles round a moving cylinder: 0.018 -> 0.013 px RMS) but
+        passes more of the nodes' noise on (particles in shear 0.0061 -> 0.0076 px, disks
+        0.0355 -> 0.0377 px; benchmarks/piv_tradeoff.py), so bilinear stays the default.
     fft : {"auto", "scipy", "numpy", "cv2"}
         How the FFTs are computed: batched scipy.fft ("auto", the fastest measured on one
         core, see benchmarks/piv_tradeoff.py), batched numpy.fft, or cv2.dft per window.
@@ -157,6 +166,7 @@ class PIVSettings:
     deform: bool = True
     interpolation: str = "bspline5"
     predictor_interpolation: str = "bspline"
+    predictor_field: str = "bilinear"
     fft: str = "auto"
 
     def __post_init__(self):
@@ -200,6 +210,8 @@ class PIVSettings:
         for name in ("interpolation", "predictor_interpolation"):
             if getattr(self, name) not in INTERPOLATIONS:
                 raise ValueError(f"{name}={getattr(self, name)!r}: choose one of {INTERPOLATIONS}.")
+        if self.predictor_field not in PREDICTOR_FIELDS:
+            raise ValueError(f"predictor_field={self.predictor_field!r}: choose one of {PREDICTOR_FIELDS}.")
         if self.fft not in FFT_BACKENDS:
             raise ValueError(f"fft={self.fft!r}: choose one of {FFT_BACKENDS}.")
         for name, lo in (("median_threshold", 0.0), ("median_eps", 0.0), ("smooth_sigma", 0.0)):

@@ -415,6 +415,30 @@ def test_low_peak_height_is_rejected():
     assert np.sum(lo.flag[lo.peak_height < 0.5] == FLAG_OK) > 0   # the test had something to catch
 
 
+def test_bicubic_predictor_follows_curved_flow():
+    """Round a moving cylinder (potential flow, 6 px at the surface) the bicubic predictor field
+    is more accurate than the bilinear one on the nodes both measure, and a uniform shift is
+    measured as well either way."""
+    from synthetic_data.flows import CylinderFlow
+
+    flow = CylinderFlow(radius=30.0, speed=6.0, center=(127.5, 127.5))
+    a, b = particle_image_pair(flow, (N, N), seed=3)
+    r, c = np.indices((N, N))
+    mask = np.zeros((N, N), bool)
+    for cc, rc in flow.cylinder_positions():
+        mask |= np.hypot(c - cc, r - rc) < flow.radius + 1
+    cols, rows = _nodes()
+    out = {k: correlate_pair(a, b, cols=cols, rows=rows, mask=mask, settings=PIVSettings(predictor_field=k))
+           for k in ("bilinear", "bicubic")}
+    both = np.isfinite(out["bilinear"].dcol) & np.isfinite(out["bicubic"].dcol)
+    rms = {k: np.sqrt(np.mean(np.sum(np.square(_errors(v, flow, cols, rows)), axis=0)[both])) for k, v in out.items()}
+    assert rms["bicubic"] < 0.95 * rms["bilinear"]   # 0.053 vs 0.059 px (30 % at R = 80 px, 1024²)
+    flow = Uniform(dcol=2.3, drow=-1.4)
+    a, b = particle_image_pair(flow, (N, N), seed=3)
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(predictor_field="bicubic"))
+    assert np.sqrt(np.nanmean(np.sum(np.square(_errors(res, flow, cols, rows)), axis=0))) < 0.03
+
+
 def test_changing_fringes_flag_the_whole_pair():
     """Fringes that change by 0.1 order between the frames: most vectors are wrong and look like
     the right ones, so the pair-level incoherence test flags all of them; the same disks with
@@ -438,7 +462,8 @@ def test_changing_fringes_flag_the_whole_pair():
 
 
 @pytest.mark.parametrize("kw", [{"min_peak_height": 1.0}, {"peak_height_drop": -0.1}, {"min_texture": -1.0},
-                                {"first_overlap": 1.0}, {"max_incoherence": -0.1}])
+                                {"first_overlap": 1.0}, {"max_incoherence": -0.1},
+                                {"predictor_field": "spline"}])
 def test_new_settings_are_validated(kw):
     with pytest.raises(ValueError):
         PIVSettings(**kw)
