@@ -170,15 +170,18 @@ def plot(out, labels):
     matplotlib.use("Agg")
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(9, 4.5))
+    ncol = min(2, len(labels))
+    nrow = -(-len(labels) // ncol)
+    fig = Figure(figsize=(5.5 * ncol, 4.5 * nrow))
     for k, l in enumerate(labels):
-        ax = fig.add_subplot(1, len(labels), k + 1)
+        ax = fig.add_subplot(nrow, ncol, k + 1)
         for rec in out["rows"]:
             st = rec["images"][l]
             ax.plot(st["seconds"] * 1e3, st["rms_px"], "o", ms=4)
             ax.annotate(rec["variant"], (st["seconds"] * 1e3, st["rms_px"]), fontsize=5)
         ax.set_xlabel("ms per pair (one core)")
         ax.set_ylabel("RMS error (px)")
+        ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_title(l)
     fig.tight_layout()

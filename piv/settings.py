@@ -137,9 +137,9 @@ class PIVSettings:
     predictor_field : {"bilinear", "bicubic"}
         How the predictor is interpolated between its lattice nodes for the deformation:
         bilinearly, or through the bicubic interpolating spline of the nodes. Bicubic follows
-        curved flow better (particles round a moving cylinder: 0.018 -> 0.013 px RMS) but
-        passes more of the nodes' noise on (particles in shear 0.0061 -> 0.0076 px, disks
-        0.0355 -> 0.0377 px; benchmarks/piv_tradeoff.py), so bilinear stays the default.
+        curved flow better (round a moving cylinder: particles 0.0202 -> 0.0158 px RMS, disks
+        0.0908 -> 0.0860) but passes more of the nodes' noise on (disks in shear 0.0350 ->
+        0.0371 px; benchmarks/piv_tradeoff.py), so bilinear stays the default.
     fft : {"auto", "scipy", "numpy", "cv2"}
         How the FFTs are computed: batched scipy.fft ("auto", the fastest measured on one
         core, see benchmarks/piv_tradeoff.py), batched numpy.fft, or cv2.dft per window.
