@@ -540,3 +540,53 @@ def test_row_prefilter_is_the_column_prefilter_transposed(shape):
     c = _spline_coefficients(x, 5)
     vals = [_spline5_clamped(c, float(i), float(j)) for i in range(4, shape[0] - 4) for j in range(4, shape[1] - 4)]
     assert np.allclose(vals, x[4:-4, 4:-4].ravel(), atol=1e-4)
+
+
+def test_window_extraction_matches_numpy():
+    """_extract_windows: all-good windows copied as they are (the correlation zeroes their mean),
+    windows with bad samples mean-subtracted over the good ones and zeroed elsewhere; energy =
+    sqrt(Ea Eb) about the good samples' mean. Checked against numpy on random data."""
+    from piv.correlate import _extract_windows
+
+    rng = np.random.default_rng(11)
+    h, wd, w = 70, 90, 16
+    da = rng.random((h, wd), dtype=np.float32) * 100
+    db = rng.random((h, wd), dtype=np.float32) * 100
+    good = np.ones((h, wd), np.float32)
+    good[20:35, 40:52] = 0.0                                     # a masked patch
+    good[rng.random((h, wd)) < 0.01] = 0.0                       # and scattered bad samples
+    r_start = rng.integers(0, h - w, 40)
+    c_start = rng.integers(0, wd - w, 40)
+    wa = np.empty((40, w, w), np.float32)
+    wb = np.empty_like(wa)
+    energy = np.empty(40)
+    _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy)
+    n_masked = 0
+    for k in range(40):
+        sl = np.s_[r_start[k]:r_start[k] + w, c_start[k]:c_start[k] + w]
+        g = good[sl] > 0
+        xa, xb = da[sl].astype(float), db[sl].astype(float)
+        ea = np.sum((xa[g] - xa[g].mean()) ** 2)
+        eb = np.sum((xb[g] - xb[g].mean()) ** 2)
+        assert energy[k] == pytest.approx(np.sqrt(ea * eb), rel=1e-4)
+        if g.all():
+            assert np.array_equal(wa[k], da[sl]) and np.array_equal(wb[k], db[sl])
+        else:
+            n_masked += 1
+            np.testing.assert_allclose(wa[k], np.where(g, xa - xa[g].mean(), 0.0), atol=2e-3)
+            np.testing.assert_allclose(wb[k], np.where(g, xb - xb[g].mean(), 0.0), atol=2e-3)
+    assert 5 < n_masked < 40                                    # both paths were exercised
+
+
+def test_integral_moments_are_summed_area_tables():
+    from piv.correlate import _integral_moments
+
+    rng = np.random.default_rng(12)
+    a = rng.random((37, 53), dtype=np.float32)
+    b = rng.random((37, 53), dtype=np.float32)
+    out = np.empty((4, 38, 54))
+    _integral_moments(a, b, out)
+    for q, x in enumerate((a, a.astype(float) ** 2, b, b.astype(float) ** 2)):
+        ref = np.zeros((38, 54))
+        ref[1:, 1:] = np.cumsum(np.cumsum(np.asarray(x, float), axis=0), axis=1)
+        np.testing.assert_allclose(out[q], ref, rtol=1e-12, atol=1e-9)
