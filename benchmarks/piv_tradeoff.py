@@ -52,6 +52,7 @@ def variants():
     out.append(("fast: bspline/linear", replace(base, interpolation="bspline", predictor_interpolation="linear")))
     out.append(("predictor_mask_fraction=0.05", replace(base, predictor_mask_fraction=0.05)))
     out.append(("predictor_field=bicubic", replace(base, predictor_field="bicubic")))
+    out.append(("predictor_filter=False", replace(base, predictor_filter=False)))
     out.append(("deform=False", replace(base, deform=False)))
     out.append(("smooth=True", replace(base, smooth=True)))
     return out
@@ -129,7 +130,7 @@ def main(argv=None):
         f"`python benchmarks/piv_tradeoff.py --size {args.size} --repeats {args.repeats}`: {shape[0]}x{shape[1]} px, "
         "one core; one factor varied at a time from the default PIVSettings (windows 64-32-16, overlap 0.5, "
         "iterations 1-1-1, gauss3 with the predictor passes debiased, median test 2.0, final-pass quintic B-spline, "
-        "predictor cubic B-spline, mask_fraction 0.05 final / 0.5 predictor passes, max_incoherence 0.2 px). "
+        "predictor cubic B-spline, mask_fraction 0.05 final / 0.5 predictor passes, predictor filtered, max_incoherence 0.2 px). "
         "Final nodes every "
         "windows[-1] (1 - overlap) px.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "

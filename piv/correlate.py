@@ -1336,6 +1336,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                           n_correlated, int(rejected.sum()), rejected.size, int(skip.sum()))
                 return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height, residual)
             # predictor for the next correlation: every node filled (masked ones too)
+            if settings.predictor_filter:
+                du, dv = _box_filter_complete(du, dv, ~(rejected | skip))
             fu, fv, left = replace_invalid(du, dv, rejected | skip)
             if left.all():
                 fu = np.zeros_like(fu)
@@ -1346,6 +1348,35 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             pu, pv, plat = (fu, fv, lat) if settings.predictor_field == "bilinear" else _refined_predictor(fu, fv, lat)
             have_pred = True
     raise AssertionError("unreachable: the last pass returns")
+
+
+def _box_filter_complete(du, dv, good):
+    """3x3 mean of the predictor at the nodes whose eight neighbours are all measured (``good``);
+    the others (edges, next to the mask or a rejected vector) keep their value.
+
+    Fed back unfiltered, the predictor's noise at the grid's shortest wavelengths grows with every
+    deformation (Schrijer & Scarano 2008, Exp. Fluids 45). The symmetric 3x3 mean keeps linear
+    fields, and has no second-order bias on a harmonic one (potential flow round the intruder);
+    one-sided neighbourhoods, where a mean would pull the steep flow at the intruder's edge, are left
+    alone."""
+    ny, nx = du.shape
+    if ny < 3 or nx < 3:
+        return du, dv
+    g = good & np.isfinite(du) & np.isfinite(dv)
+    full = np.ones((ny - 2, nx - 2), dtype=bool)
+    su = np.zeros((ny - 2, nx - 2))
+    sv = np.zeros((ny - 2, nx - 2))
+    for i in range(3):
+        for j in range(3):
+            full &= g[i:i + ny - 2, j:j + nx - 2]
+            su += np.where(g, du, 0.0)[i:i + ny - 2, j:j + nx - 2]
+            sv += np.where(g, dv, 0.0)[i:i + ny - 2, j:j + nx - 2]
+    du = du.copy()
+    dv = dv.copy()
+    inner = (slice(1, ny - 1), slice(1, nx - 1))
+    du[inner] = np.where(full, su / 9.0, du[inner])
+    dv[inner] = np.where(full, sv / 9.0, dv[inner])
+    return du, dv
 
 
 PREDICTOR_REFINE = 4  # predictor lattice subdivisions: bilinear error h^2 u''/8 falls 16 x

@@ -134,6 +134,12 @@ class PIVSettings:
         0.045 px (benchmarks/piv_tradeoff.py).
     predictor_interpolation : {"bspline5", "bspline", "cubic", "linear"}
         The same for the earlier passes, which only feed the predictor.
+    predictor_filter : bool
+        Replace each predictor node whose eight neighbours are all measured by their 3 x 3 mean
+        before it deforms the next pass (Schrijer & Scarano 2008: unfiltered, the deformation
+        feeds the grid-scale noise back and iterations amplify it). Default on: 1-18 % lower RMS
+        error on five of the six benchmark cases, +2 % on disks round a moving cylinder
+        (benchmarks/piv_tradeoff.py, piv_vs_openpiv.py).
     predictor_field : {"bilinear", "bicubic"}
         How the predictor is interpolated between its lattice nodes for the deformation:
         bilinearly, or through the bicubic interpolating spline of the nodes. Bicubic follows
@@ -166,6 +172,7 @@ class PIVSettings:
     deform: bool = True
     interpolation: str = "bspline5"
     predictor_interpolation: str = "bspline"
+    predictor_filter: bool = True
     predictor_field: str = "bilinear"
     fft: str = "auto"
 
@@ -236,7 +243,7 @@ class PIVSettings:
             if not (0.0 <= frac <= 1.0):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1], e.g. {eg}.")
             object.__setattr__(self, name, frac)
-        for name in ("replace", "smooth", "deform"):
+        for name in ("replace", "smooth", "deform", "predictor_filter"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     def step(self, k: int) -> int:

@@ -590,3 +590,23 @@ def test_integral_moments_are_summed_area_tables():
         ref = np.zeros((38, 54))
         ref[1:, 1:] = np.cumsum(np.cumsum(np.asarray(x, float), axis=0), axis=1)
         np.testing.assert_allclose(out[q], ref, rtol=1e-12, atol=1e-9)
+
+
+def test_predictor_filter_keeps_linear_fields_and_damps_grid_noise():
+    from piv.correlate import _box_filter_complete
+
+    r, c = np.indices((20, 24)).astype(float)
+    u, v = 0.3 * c - 0.2 * r + 1.0, 0.1 * c
+    good = np.ones(u.shape, bool)
+    good[8, 10] = False                                          # a rejected vector
+    fu, fv = _box_filter_complete(u, v, good)
+    np.testing.assert_allclose(fu, u, atol=1e-12)               # a linear field passes unchanged
+    np.testing.assert_allclose(fv, v, atol=1e-12)
+    rng = np.random.default_rng(5)
+    nu = rng.standard_normal(u.shape)
+    fu, _ = _box_filter_complete(u + nu, v, good)
+    near = np.zeros(u.shape, bool)
+    near[7:10, 9:12] = True                                      # the rejected node and its neighbours
+    near[0, :] = near[-1, :] = near[:, 0] = near[:, -1] = True  # and the edges
+    assert np.array_equal(fu[near], (u + nu)[near])             # one-sided neighbourhoods left alone
+    assert np.var((fu - u)[~near]) < 0.2 * np.var(nu[~near])    # 3x3 mean: noise variance / 9
