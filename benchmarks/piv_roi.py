@@ -56,12 +56,13 @@ def measure(folder: Path) -> dict:
         plan = prepare(folder, settings=settings, roi=roi, all_frames=True)
         src = plan.source
         nodes_total = int(plan.cols.size)
-        per_pair, n_corr, n_final, n_pix = [], [], [], []
+        per_pair, cpu, n_corr, n_final, n_pix = [], [], [], [], []
         for k in [plan.pairs[0]] + list(plan.pairs):  # the first is a warm-up (JIT / cache load)
             job = _make_job(plan, k, src[k], src[k + 1])
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             res = process_pair(job)
             per_pair.append(time.perf_counter() - t0)
+            cpu.append(time.process_time() - c0)
             n_corr.append(res.n_correlated)
             n_final.append(0 if job.cols is None else int(job.cols.size))
             n_pix.append(0 if job.a is None else int(job.a.size))
@@ -72,6 +73,7 @@ def measure(folder: Path) -> dict:
         nc.unlink()
         out[str(roi)] = {
             "pairs": len(per_pair), "first_pair_s": warm, "correlate_s_per_pair": float(np.median(per_pair)),
+            "correlate_cpu_s_per_pair": float(np.median(cpu[1:])),
             "correlate_s_per_pair_all": per_pair, "windows_correlated_per_pair": float(np.mean(n_corr)),
             "final_nodes_submitted_per_pair": float(np.mean(n_final)), "grid_nodes": nodes_total,
             "pixels_processed_per_pair": float(np.mean(n_pix)),
@@ -114,9 +116,10 @@ def main():
     full, roi = res["None"], res["intruder"]
     window_ratio = roi["windows_correlated_per_pair"] / full["windows_correlated_per_pair"]
     time_ratio = roi["correlate_s_per_pair"] / full["correlate_s_per_pair"]
+    cpu_ratio = roi["correlate_cpu_s_per_pair"] / full["correlate_cpu_s_per_pair"]
     e2e_ratio = roi["end_to_end_s_per_pair"] / full["end_to_end_s_per_pair"]
     pixel_ratio = roi["pixels_processed_per_pair"] / full["pixels_processed_per_pair"]
-    out = {"full": full, "roi": roi, "window_ratio": window_ratio, "time_ratio": time_ratio, "pixel_ratio": pixel_ratio,
+    out = {"full": full, "roi": roi, "window_ratio": window_ratio, "time_ratio": time_ratio, "cpu_ratio": cpu_ratio, "pixel_ratio": pixel_ratio,
            "end_to_end_ratio": e2e_ratio, "loadavg_start": load0, "loadavg_end": load1,
            "intruder_radius_m": RADIUS, "intruder_radius_px": RADIUS / 4e-4, "settings": _settings_dict()}
     (RESULTS / "piv_roi.json").write_text(json.dumps(out, indent=2))
@@ -141,7 +144,7 @@ def main():
                      f"{r['correlate_s_per_pair']:.3f} | "
                      f"{r['end_to_end_s_per_pair']:.3f} | {r['first_pair_s']:.2f} |")
     lines += ["", f"ROI / full: windows correlated **{window_ratio:.3f}**, pixels processed (the crop given to "
-              f"correlate_pair) **{pixel_ratio:.3f}**, correlation time per pair **{time_ratio:.3f}**, end to end "
+              f"correlate_pair) **{pixel_ratio:.3f}**, correlation time per pair **{time_ratio:.3f}** (CPU time {cpu_ratio:.3f}), end to end "
               f"{e2e_ratio:.3f}.", "",
               "correlate_pair's image deformation and prefiltering run over the whole image it is given, so its "
               "time scales between the window count and the pixel count; the ROI crops the frames to the box "
