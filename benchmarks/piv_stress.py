@@ -105,8 +105,8 @@ def main(argv=None):
         "the series varies it. 'rejected' = vectors that failed validation (replaced or dropped); 'dropped' = "
         "flagged OUTSIDE (NaN); 'outliers %' = share of the reported (ok + replaced) vectors off by > 0.5 px; "
         "'unflagged failures %' = reported vectors off by > 0.5 px per node (what validation let through); "
-        "'peak h' = median energy-normalised peak height; 'incoherence' = the pair's median neighbour "
-        "spread (PairResult.incoherence): above max_incoherence (0.2 px) the whole pair is flagged OUTSIDE.",
+        "'peak h' = median energy-normalised peak height; 'incoherence' = the median over the pair's vectors "
+        "of their distance from their neighbours' median (PairResult.incoherence): above max_incoherence (0.2 px) the whole pair is flagged OUTSIDE.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])}.",
         "",

@@ -187,12 +187,8 @@ def main(argv=None):
             for name, s in configs.items():
                 gran[name] = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
             floor, floor_cpu, nwin = fft_floor(a, b, cols, rows, configs["granflow default"], mask, args.repeats)
-            # common node set: measured by granflow (not masked) and finite in OpenPIV
-            common = np.ones(cols.shape, bool)
-            for res, _, _ in gran.values():
-                common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
-            for _, dc, dr, _ in peers.values():
-                common &= np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
+            common = common_nodes([r for r, _, _ in gran.values()], [(dc, dr) for _, dc, dr, _ in peers.values()],
+                                  mask)
             row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
                    "fft_floor_windows": nwin, "tools": {}}
             unmasked = gran["granflow default"][0].flag != FLAG_MASKED
@@ -234,13 +230,22 @@ def main(argv=None):
     return out
 
 
-def common_rms(gran, dc, dr, mask, flow, cols, rows):
-    """RMS error of OpenPIV (dc, dr) and of each granflow result over the nodes all of them measured."""
+def common_nodes(results, openpiv, mask):
+    """Nodes every granflow result reports (ok / replaced) and every OpenPIV (dc, dr) has finite;
+    with a mask, OpenPIV's exact zeros are its masked vectors and are left out too."""
     from compare.field import FLAG_OK, FLAG_REPLACED
 
-    common = np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
-    for res in gran.values():
+    common = np.ones(results[0].flag.shape, bool)
+    for res in results:
         common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+    for dc, dr in openpiv:
+        common &= np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
+    return common
+
+
+def common_rms(gran, dc, dr, mask, flow, cols, rows):
+    """RMS error of OpenPIV (dc, dr) and of each granflow result over the nodes all of them measured."""
+    common = common_nodes(list(gran.values()), [(dc, dr)], mask)
     rms = {name: error_stats(res.dcol, res.drow, flow, cols, rows, common)["rms_px"] for name, res in gran.items()}
     return rms, error_stats(dc, dr, flow, cols, rows, common)["rms_px"]
 

@@ -1184,7 +1184,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     mask : bool array (H, W), optional
         True on pixels to ignore (intruder, static mask). Windows whose masked fraction
         (off-image pixels count as masked) exceeds ``settings.mask_fraction`` (in the
-        predictor passes ``settings.predictor_mask_fraction``) are not correlated; masked pixels of the other windows are zeroed after mean subtraction.
+        predictor passes ``settings.predictor_mask_fraction``) are not correlated; masked
+        pixels of the other windows are zeroed after mean subtraction.
 
     Returns
     -------
@@ -1363,14 +1364,16 @@ def _box_filter_complete(du, dv, good):
     if ny < 3 or nx < 3:
         return du, dv
     g = good & np.isfinite(du) & np.isfinite(dv)
+    gu = np.where(g, du, 0.0)
+    gv = np.where(g, dv, 0.0)
     full = np.ones((ny - 2, nx - 2), dtype=bool)
     su = np.zeros((ny - 2, nx - 2))
     sv = np.zeros((ny - 2, nx - 2))
     for i in range(3):
         for j in range(3):
             full &= g[i:i + ny - 2, j:j + nx - 2]
-            su += np.where(g, du, 0.0)[i:i + ny - 2, j:j + nx - 2]
-            sv += np.where(g, dv, 0.0)[i:i + ny - 2, j:j + nx - 2]
+            su += gu[i:i + ny - 2, j:j + nx - 2]
+            sv += gv[i:i + ny - 2, j:j + nx - 2]
     du = du.copy()
     dv = dv.copy()
     inner = (slice(1, ny - 1), slice(1, nx - 1))
