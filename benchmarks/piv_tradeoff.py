@@ -47,7 +47,7 @@ def variants():
         out.append((f"subpixel={sp}", replace(base, subpixel=sp)))
     for ip in ("bspline", "cubic", "linear"):
         out.append((f"interpolation={ip}", replace(base, interpolation=ip)))
-    for ip in ("linear", "bspline5"):
+    for ip in ("linear", "bspline"):
         out.append((f"predictor_interpolation={ip}", replace(base, predictor_interpolation=ip)))
     out.append(("fast: bspline/linear", replace(base, interpolation="bspline", predictor_interpolation="linear")))
     out.append(("predictor_mask_fraction=0.05", replace(base, predictor_mask_fraction=0.05)))

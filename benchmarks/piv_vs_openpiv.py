@@ -89,7 +89,7 @@ def run_openpiv(py, folder, backend, repeats):
 
 def fft_floor(a, b, cols, rows, settings, mask, repeats):
     """Time of only the batched FFT correlations granflow performs for these windows (same counts, sizes)."""
-    from piv.correlate import _coarse_lattice, _final_lattice, correlate_windows
+    from piv.correlate import _batch_size, _coarse_lattice, _final_lattice, correlate_windows
 
     final = _final_lattice(cols, rows, a.shape)
     stacks = []
@@ -99,13 +99,17 @@ def fft_floor(a, b, cols, rows, settings, mask, repeats):
         rng = np.random.default_rng(k)
         wa = rng.standard_normal((n, w, w)).astype(np.float32)
         stacks += [(wa, wa.copy())] * settings.iterations[k]
-    for wa, wb in stacks:
-        correlate_windows(wa, wb)
+    def run():  # in granflow's batches (correlate_pair's, the fastest way through pocketfft)
+        for wa, wb in stacks:
+            m = _batch_size(wa.shape[1])
+            for s in range(0, wa.shape[0], m):
+                correlate_windows(wa[s:s + m], wb[s:s + m])
+
+    run()
     ts, cpu = [], []
     for _ in range(repeats):
         t, c = time.perf_counter(), time.process_time()
-        for wa, wb in stacks:
-            correlate_windows(wa, wb)
+        run()
         ts.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
     return float(np.median(ts)), float(np.median(cpu)), sum(s[0].shape[0] for s in stacks)

@@ -755,10 +755,10 @@ def _copy_masked(da, db, good, i0, j0, w, wa, wb, k):
 
 
 @njit(cache=True, fastmath=True)
-def _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy):
+def _extract_windows(da, db, good, cnt, r_start, c_start, w, wa, wb, energy):
     """Copy windows (start row/col in the region, px) out of the deformed region, subtract the
-    mean of the good samples (``good`` = 1.0, else 0.0), zero the others, store sqrt(Ea Eb)."""
-    cnt = _bad_columns(good)
+    mean of the good samples (``good`` = 1.0, else 0.0), zero the others, store sqrt(Ea Eb).
+    ``cnt`` = ``_bad_columns(good)``."""
     for k in range(r_start.shape[0]):
         i0 = r_start[k]
         j0 = c_start[k]
@@ -797,6 +797,22 @@ def _masked_fraction(bad_cum, rows, cols, w, out):
         inside = (ci1 - ci0) * (cj1 - cj0)
         masked = bad_cum[ci1, cj1] - bad_cum[ci0, cj1] - bad_cum[ci1, cj0] + bad_cum[ci0, cj0]
         out[k] = (w * w - inside + masked) / (w * w)
+
+
+@njit(cache=True)
+def _mask_counts(mask):
+    """Summed-area table (H+1, W+1) of the masked pixels (numpy's two cumsums cost 8x more)."""
+    H, W = mask.shape
+    out = np.zeros((H + 1, W + 1), dtype=np.int64)
+    col = np.zeros(W, dtype=np.int64)
+    for i in range(H):
+        for j in range(W):
+            col[j] += mask[i, j]
+        r = 0
+        for j in range(W):
+            r += col[j]
+            out[i + 1, j + 1] = r
+    return out
 
 
 @njit(cache=True)
@@ -980,6 +996,16 @@ def _fft_cv2(wa, wb):
         prod[0, 0] = 0.0  # as _conj_mul: the windows' means removed
         out[k] = cv2.idft(prod, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
     return out
+
+
+# Windows per batch: the batch's windows, spectra and planes (about seven times 4 w^2 bytes a
+# window) stay in the L2 cache from extraction to peak search, and fresh arrays are not paged in
+# for every pass (one 16 px pass of a 1024^2 pair is 16,000 windows, 50 MB of buffers).
+_BATCH_BYTES = 1 << 19
+
+
+def _batch_size(w):
+    return max(16, _BATCH_BYTES // (4 * w * w))
 
 
 # "auto" = scipy: batched scipy.fft was the fastest for 16-64 px windows on one core
@@ -1200,9 +1226,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     final = _final_lattice(cols, rows, shape)
     use_mask = mask is not None
     mask_arr = mask if use_mask else np.zeros((1, 1), dtype=np.bool_)
-    bad = np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
-    if use_mask:
-        bad[1:, 1:] = np.cumsum(np.cumsum(mask, axis=0, dtype=np.int64), axis=1)
+    bad = _mask_counts(mask) if use_mask else np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
     method = METHOD_CODES[settings.subpixel]
     kind = _INTERP_CODES[settings.interpolation]
     kind_pred = _INTERP_CODES[settings.predictor_interpolation]
@@ -1248,13 +1272,13 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             last = last_pass and it == settings.iterations[k] - 1
             mode = 0 if not have_pred else (1 if settings.deform else 2)
             n = active.size
-            wa = np.empty((n, w, w), dtype=np.float32)
-            wb = np.empty((n, w, w), dtype=np.float32)
             energy = np.empty(n)
-            pr = np.empty(n)
-            pc = np.empty(n)
+            pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
+            pc = np.zeros(n)
+            rsel = rflat[active]
+            csel = cflat[active]
             if mode == 1 and aligned:
-                _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rflat[active], cflat[active], pr, pc)
+                _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rsel, csel, pr, pc)
             # the last pass resamples with settings.interpolation, earlier ones (which only feed
             # the predictor) with settings.predictor_interpolation; mode 0/2 read whole pixels
             if mode != 1:
@@ -1267,21 +1291,16 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                     coeffs[order] = (_spline_coefficients(a, order), _spline_coefficients(b, order))
                 a_s, b_s = coeffs[order]
             ia, ib = (a_s, b_s) if kk in (1, 3) else (a, b)
-            direct = None
-            if aligned and mode == 0:
-                direct = _whole_pixel_region(reg, shape)
+            # where the windows come from: (region of a, region of b, good samples or None when
+            # all are good), or None to resample each window on its own
+            src = None
+            direct = _whole_pixel_region(reg, shape) if aligned and mode == 0 else None
             if direct is not None:
                 # no predictor and whole-pixel windows inside the image: cut them straight out
                 i0, j0 = direct
-                va = a[i0:i0 + reg[2], j0:j0 + reg[3]]
-                vb = b[i0:i0 + reg[2], j0:j0 + reg[3]]
-                if use_mask and mask[i0:i0 + reg[2], j0:j0 + reg[3]].any():
-                    g = (~mask[i0:i0 + reg[2], j0:j0 + reg[3]]).astype(np.float32)
-                    _extract_windows(va, vb, g, r_start, c_start, w, wa, wb, energy)
-                else:
-                    _extract_windows_all_good(va, vb, r_start, c_start, w, wa, wb, energy)
-                pr[:] = 0.0
-                pc[:] = 0.0
+                cut = (slice(i0, i0 + reg[2]), slice(j0, j0 + reg[3]))
+                g = (~mask[cut]).astype(np.float32) if use_mask and mask[cut].any() else None
+                src = (a[cut], b[cut], g)
             elif aligned and mode != 2:
                 # deform the region once, then cut the (overlapping) windows out of it
                 if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
@@ -1293,25 +1312,34 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                 else:
                     _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
                                   pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
-                if good.min() > 0.0:
-                    _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy)
-                else:
-                    _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy)
-                if mode == 0:
-                    pr[:] = 0.0
-                    pc[:] = 0.0
-            else:
-                _sample_windows(ia, ib, mask_arr, use_mask, rflat[active], cflat[active], w,
-                                pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, energy, pr, pc)
+                src = (da, db, None if good.min() > 0.0 else good)
+            cnt = _bad_columns(src[2]) if src is not None and src[2] is not None else None
             n_correlated += n
             ddr = np.empty(n)
             ddc = np.empty(n)
             p1 = np.empty(n)
             p2 = np.empty(n)
-            if n:
+            debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
+            # windows in batches that stay in cache through extraction, FFTs and peak search
+            chunk = _batch_size(w)
+            wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
+            wb_buf = np.empty_like(wa_buf)
+            for s0 in range(0, n, chunk):
+                s1 = min(s0 + chunk, n)
+                wa = wa_buf[:s1 - s0]
+                wb = wb_buf[:s1 - s0]
+                if src is None:
+                    _sample_windows(ia, ib, mask_arr, use_mask, rsel[s0:s1], csel[s0:s1], w, pu, pv, plat.r0,
+                                    plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, energy[s0:s1], pr[s0:s1],
+                                    pc[s0:s1])
+                elif src[2] is None:
+                    _extract_windows_all_good(src[0], src[1], r_start[s0:s1], c_start[s0:s1], w, wa, wb,
+                                              energy[s0:s1])
+                else:
+                    _extract_windows(src[0], src[1], src[2], cnt, r_start[s0:s1], c_start[s0:s1], w, wa, wb,
+                                     energy[s0:s1])
                 planes = correlate_windows(wa, wb, fft=settings.fft)
-                _find_peaks_kernel(planes, method, ddr, ddc, p1, p2,
-                                   settings.debias == "all" or (settings.debias == "predictor" and not last_pass))
+                _find_peaks_kernel(planes, method, ddr[s0:s1], ddc[s0:s1], p1[s0:s1], p2[s0:s1], debias)
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)

@@ -133,7 +133,10 @@ class PIVSettings:
         3 px particles the resampling bias of a uniform shift is ~0.003, 0.010, 0.05 and
         0.045 px (benchmarks/piv_tradeoff.py).
     predictor_interpolation : {"bspline5", "bspline", "cubic", "linear"}
-        The same for the earlier passes, which only feed the predictor.
+        The same for the earlier passes, which only feed the predictor. The quintic by default:
+        one set of spline coefficients serves every pass, and it is both faster and more
+        accurate than a cubic predictor pass (on particles 0.0079 -> 0.0070 px for a uniform
+        shift: the predictor's resampling bias carries into the final vectors).
     predictor_filter : bool
         Replace each predictor node whose eight neighbours are all measured by their 3 x 3 mean
         before it deforms the next pass (Schrijer & Scarano 2008: unfiltered, the deformation
@@ -171,7 +174,7 @@ class PIVSettings:
     predictor_mask_fraction: float = 0.5
     deform: bool = True
     interpolation: str = "bspline5"
-    predictor_interpolation: str = "bspline"
+    predictor_interpolation: str = "bspline5"
     predictor_filter: bool = True
     predictor_field: str = "bilinear"
     fft: str = "auto"

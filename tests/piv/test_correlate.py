@@ -546,7 +546,7 @@ def test_window_extraction_matches_numpy():
     """_extract_windows: all-good windows copied as they are (the correlation zeroes their mean),
     windows with bad samples mean-subtracted over the good ones and zeroed elsewhere; energy =
     sqrt(Ea Eb) about the good samples' mean. Checked against numpy on random data."""
-    from piv.correlate import _extract_windows
+    from piv.correlate import _bad_columns, _extract_windows
 
     rng = np.random.default_rng(11)
     h, wd, w = 70, 90, 16
@@ -560,7 +560,7 @@ def test_window_extraction_matches_numpy():
     wa = np.empty((40, w, w), np.float32)
     wb = np.empty_like(wa)
     energy = np.empty(40)
-    _extract_windows(da, db, good, r_start, c_start, w, wa, wb, energy)
+    _extract_windows(da, db, good, _bad_columns(good), r_start, c_start, w, wa, wb, energy)
     n_masked = 0
     for k in range(40):
         sl = np.s_[r_start[k]:r_start[k] + w, c_start[k]:c_start[k] + w]
