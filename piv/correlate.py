@@ -185,7 +185,7 @@ def _bilinear_grid(f, x, y):
 
 @njit(cache=True)
 def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, psc, mode, kind,
-                    wa, wb, energy, centre_r, centre_c):
+                    wa, wb, centre_r, centre_c):
     """Resample and normalise the windows of both images.
 
     For window n centred at (rows[n], cols[n]) and predictor (pv = drow, pu = dcol) on the
@@ -259,21 +259,14 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
                 wb[k, i, j] = vb
         ma = sa / ng if ng > 0 else 0.0
         mb = sb / ng if ng > 0 else 0.0
-        ea = 0.0
-        eb = 0.0
         for i in range(w):
             for j in range(w):
                 if good[i, j]:
-                    x = wa[k, i, j] - ma
-                    y = wb[k, i, j] - mb
-                    wa[k, i, j] = x
-                    wb[k, i, j] = y
-                    ea += x * x
-                    eb += y * y
+                    wa[k, i, j] = wa[k, i, j] - ma
+                    wb[k, i, j] = wb[k, i, j] - mb
                 else:
                     wa[k, i, j] = 0.0
                     wb[k, i, j] = 0.0
-        energy[k] = np.sqrt(ea * eb)
 
 
 @njit(cache=True, inline="always")
@@ -664,30 +657,19 @@ def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, 
 
 @njit(cache=True, fastmath=True, inline="always")
 def _copy_window(src, i0, j0, w, dst, k):
-    """Copy one window out of the region; return its energy about the mean (float64)."""
-    s = 0.0
-    q = 0.0
+    """Copy one window out of the region."""
     for i in range(w):
-        rs = np.float32(0.0)  # float32 within a row (vectorises), float64 across rows
-        rq = np.float32(0.0)
         for j in range(w):
-            x = src[i0 + i, j0 + j]
-            dst[k, i, j] = x
-            rs += x
-            rq += x * x
-        s += rs
-        q += rq
-    return max(q - s * s / (w * w), 0.0)
+            dst[k, i, j] = src[i0 + i, j0 + j]
 
 
 @njit(cache=True, fastmath=True)
-def _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb, energy):
-    """As _extract_windows for windows whose samples are all good, in one pass: the windows keep
-    their means, which the correlation removes by zeroing the DC bin (_conj_mul)."""
+def _extract_windows_all_good(da, db, r_start, c_start, w, wa, wb):
+    """As _extract_windows for windows whose samples are all good: plain copies, which keep
+    their means (the correlation removes them by zeroing the DC bin, _conj_mul)."""
     for k in range(r_start.shape[0]):
-        ea = _copy_window(da, r_start[k], c_start[k], w, wa, k)
-        eb = _copy_window(db, r_start[k], c_start[k], w, wb, k)
-        energy[k] = np.sqrt(ea * eb)
+        _copy_window(da, r_start[k], c_start[k], w, wa, k)
+        _copy_window(db, r_start[k], c_start[k], w, wb, k)
 
 
 @njit(cache=True, fastmath=True)
@@ -711,10 +693,17 @@ def _window_bad(cnt, i0, j0, w):
     return n
 
 
+@njit(cache=True)
+def _windows_clean(cnt, r_start, c_start, w, out):
+    """out[k] = window k (start row/col in the region) has no bad sample, from :func:`_bad_columns`."""
+    for k in range(r_start.shape[0]):
+        out[k] = _window_bad(cnt, r_start[k], c_start[k], w) == 0
+
+
 @njit(cache=True, fastmath=True, inline="always")
 def _copy_masked(da, db, good, i0, j0, w, wa, wb, k):
-    """Window k of a and b with the good samples' means subtracted and the others zeroed; returns
-    sqrt(Ea Eb). Copies g * x while summing, then subtracts in the (cache-hot) window copy."""
+    """Window k of a and b with the good samples' means subtracted and the others zeroed.
+    Copies g * x while summing, then subtracts in the (cache-hot) window copy."""
     sa = 0.0
     sb = 0.0
     ng = 0.0
@@ -736,37 +725,27 @@ def _copy_masked(da, db, good, i0, j0, w, wa, wb, k):
         ng += rn
     ma = np.float32(sa / ng) if ng > 0 else np.float32(0.0)
     mb = np.float32(sb / ng) if ng > 0 else np.float32(0.0)
-    ea = 0.0
-    eb = 0.0
     for i in range(w):
-        rea = np.float32(0.0)
-        reb = np.float32(0.0)
         for j in range(w):
             g = good[i0 + i, j0 + j]
-            x = wa[k, i, j] - g * ma
-            y = wb[k, i, j] - g * mb
-            wa[k, i, j] = x
-            wb[k, i, j] = y
-            rea += x * x
-            reb += y * y
-        ea += rea
-        eb += reb
-    return np.sqrt(ea * eb)
+            wa[k, i, j] -= g * ma
+            wb[k, i, j] -= g * mb
 
 
 @njit(cache=True, fastmath=True)
-def _extract_windows(da, db, good, cnt, r_start, c_start, w, wa, wb, energy):
+def _extract_windows(da, db, good, cnt, r_start, c_start, w, wa, wb):
     """Copy windows (start row/col in the region, px) out of the deformed region, subtract the
-    mean of the good samples (``good`` = 1.0, else 0.0), zero the others, store sqrt(Ea Eb).
+    mean of the good samples (``good`` = 1.0, else 0.0) and zero the others.
     ``cnt`` = ``_bad_columns(good)``."""
     for k in range(r_start.shape[0]):
         i0 = r_start[k]
         j0 = c_start[k]
         if _window_bad(cnt, i0, j0, w) == 0:
-            # all good (most windows): one pass, the mean is removed in _conj_mul
-            energy[k] = np.sqrt(_copy_window(da, i0, j0, w, wa, k) * _copy_window(db, i0, j0, w, wb, k))
+            # all good (most windows): a plain copy, the mean is removed in _conj_mul
+            _copy_window(da, i0, j0, w, wa, k)
+            _copy_window(db, i0, j0, w, wb, k)
         else:
-            energy[k] = _copy_masked(da, db, good, i0, j0, w, wa, wb, k)
+            _copy_masked(da, db, good, i0, j0, w, wa, wb, k)
 
 
 @njit(cache=True)
@@ -955,57 +934,81 @@ def _spline_coefficients(img, order=3):
 
 # ----------------------------------------------------------------------------- FFT
 @njit(cache=True, fastmath=True)
-def _conj_mul(fa, fb):
-    """fa <- conj(fa) * fb in place (one pass over the spectra instead of numpy's two), DC bin
-    zeroed: the correlation of the mean-subtracted windows, whatever their means."""
+def _conj_mul(fa, fb, w, energy):
+    """fa <- conj(fa) * fb in place (one pass over the spectra instead of numpy's two), DC bins
+    zeroed first: the correlation of the mean-subtracted windows, whatever their means.
+
+    On the way, energy[k] = sqrt(Ea Eb), the windows' energies about their means (intensity^2),
+    by Parseval from the half spectra (rfft along the last axis, of length w: the bins strictly
+    between 0 and w/2 stand for two). The windows are then copied, never summed."""
     n, p, q = fa.shape
+    g = np.full(q, np.float32(2.0))
+    g[0] = 1.0
+    if w % 2 == 0:
+        g[q - 1] = 1.0
+    norm = 1.0 / (w * w)
     for k in range(n):
-        for i in range(p):
-            for j in range(q):
-                fa[k, i, j] = fa[k, i, j].conjugate() * fb[k, i, j]
         fa[k, 0, 0] = 0.0
+        fb[k, 0, 0] = 0.0
+        ea = 0.0
+        eb = 0.0
+        for i in range(p):
+            ra = np.float32(0.0)  # float32 within a row (vectorises), float64 across rows
+            rb = np.float32(0.0)
+            for j in range(q):
+                x = fa[k, i, j]
+                y = fb[k, i, j]
+                ra += g[j] * (x.real * x.real + x.imag * x.imag)
+                rb += g[j] * (y.real * y.real + y.imag * y.imag)
+                fa[k, i, j] = x.conjugate() * y
+            ea += ra
+            eb += rb
+        energy[k] = np.sqrt(ea * eb) * norm
 
 
-def _fft_scipy(wa, wb):
+def _fft_scipy(wa, wb, energy):
     import scipy.fft as sfft
 
     w = wa.shape[-1]
-    fa = sfft.rfft2(wa, axes=(1, 2), workers=1)
-    fb = sfft.rfft2(wb, axes=(1, 2), workers=1)
-    _conj_mul(fa, fb)
+    fa = sfft.rfft2(wa, axes=(-2, -1), workers=1).reshape(-1, w, w // 2 + 1)
+    fb = sfft.rfft2(wb, axes=(-2, -1), workers=1).reshape(-1, w, w // 2 + 1)
+    _conj_mul(fa, fb, w, energy)
     return sfft.irfft2(fa, s=(w, w), axes=(1, 2), workers=1, overwrite_x=True)
 
 
-def _fft_numpy(wa, wb):
+def _fft_numpy(wa, wb, energy):
     w = wa.shape[-1]
-    fa = np.fft.rfft2(wa)
-    fa = np.conjugate(fa) * np.fft.rfft2(wb)
-    fa[:, 0, 0] = 0.0  # as _conj_mul: the windows' means removed
+    fa = np.fft.rfft2(wa.reshape(-1, w, w)).astype(np.complex64)
+    fb = np.fft.rfft2(wb.reshape(-1, w, w)).astype(np.complex64)
+    _conj_mul(fa, fb, w, energy)
     return np.fft.irfft2(fa, s=(w, w)).astype(np.float32)
 
 
-def _fft_cv2(wa, wb):
+def _fft_cv2(wa, wb, energy):
     """One cv2.dft / mulSpectrums / idft per window (OpenCV has no batched 2D DFT)."""
     import cv2
 
+    w = wa.shape[-1]
+    wa = wa.reshape(-1, w, w)
+    wb = wb.reshape(-1, w, w)
     out = np.empty_like(wa)
     for k in range(wa.shape[0]):
         fa = cv2.dft(wa[k], flags=cv2.DFT_COMPLEX_OUTPUT)
         fb = cv2.dft(wb[k], flags=cv2.DFT_COMPLEX_OUTPUT)
+        fa[0, 0] = fb[0, 0] = 0.0  # as _conj_mul: the windows' means removed
+        energy[k] = np.sqrt(np.sum(fa.astype(np.float64) ** 2) * np.sum(fb.astype(np.float64) ** 2)) / (w * w)
         prod = cv2.mulSpectrums(fb, fa, 0, conjB=True)
-        prod[0, 0] = 0.0  # as _conj_mul: the windows' means removed
         out[k] = cv2.idft(prod, flags=cv2.DFT_REAL_OUTPUT | cv2.DFT_SCALE)
     return out
 
 
-# Windows per batch: the batch's windows, spectra and planes (about seven times 4 w^2 bytes a
-# window) stay in the L2 cache from extraction to peak search, and fresh arrays are not paged in
-# for every pass (one 16 px pass of a 1024^2 pair is 16,000 windows, 50 MB of buffers).
-_BATCH_BYTES = 1 << 19
-
-
+# Windows per batch, so that a batch's windows, spectra and planes go from extraction to peak
+# search in cache and no fresh 50 MB of buffers are paged in per pass. The FFT's working set
+# grows as w^2 and its per-window work as w^2 log w against a fixed cost per call: measured on one
+# core (2 MB L2), batches of 1024 / 64 / 16 windows of 16 / 32 / 64 px were within 5 % of the
+# fastest, whole stacks 30-50 % slower, and 64 px windows fell off a cliff above 16 a batch.
 def _batch_size(w):
-    return max(16, _BATCH_BYTES // (4 * w * w))
+    return max(16, (1 << 26) // w ** 4)
 
 
 # "auto" = scipy: batched scipy.fft was the fastest for 16-64 px windows on one core
@@ -1013,30 +1016,39 @@ def _batch_size(w):
 _FFT = {"scipy": _fft_scipy, "numpy": _fft_numpy, "cv2": _fft_cv2}
 
 
-def correlate_windows(wa, wb, *, fft: str = "auto"):
+def correlate_windows(wa, wb, *, fft: str = "auto", energy=None):
     """Circular cross-correlation planes of two stacks of windows (zero shift at index (0, 0)).
 
     Parameters
     ----------
-    wa, wb : float32 arrays (n, w, w)
-        Windows (image intensity units); their means are removed (the DC bin is zeroed).
+    wa, wb : float32 arrays (..., w, w)
+        Windows (image intensity units), any leading shape (a strided view of an image's
+        windows is read in place by the scipy backend); their means are removed (the DC bin
+        is zeroed).
     fft : {"auto", "scipy", "numpy", "cv2"}
         Implementation of the FFTs ("auto" = batched scipy.fft, the fastest measured).
+    energy : float64 array (n,), optional
+        Filled with sqrt(Ea Eb), the windows' energies about their means (intensity^2).
 
     Returns
     -------
-    planes : float32 array (n, w, w); ``planes[k, i, j] = sum_x wa'[k, x] wb'[k, x + (i, j)]``
-    (circular), ``'`` the window minus its mean.
+    planes : float32 array (n, w, w), n the product of the leading dimensions;
+    ``planes[k, i, j] = sum_x wa'[k, x] wb'[k, x + (i, j)]`` (circular), ``'`` the window minus
+    its mean.
     """
-    if wa.shape != wb.shape or wa.ndim != 3 or wa.shape[1] != wa.shape[2]:
-        raise ValueError(f"wa and wb must be stacks (n, w, w) of one shape, got {wa.shape} and {wb.shape}.")
+    if wa.shape != wb.shape or wa.ndim < 3 or wa.shape[-1] != wa.shape[-2]:
+        raise ValueError(f"wa and wb must be stacks (..., w, w) of one shape, got {wa.shape} and {wb.shape}.")
     name = "scipy" if fft == "auto" else fft
     if name not in _FFT:
         raise ValueError(f"fft={fft!r}: choose one of {tuple(_FFT) + ('auto',)}.")
-    return _FFT[name](wa, wb)
+    n = int(np.prod(wa.shape[:-2]))
+    if energy is None:
+        energy = np.empty(n)
+    elif energy.shape != (n,):
+        raise ValueError(f"energy must have shape ({n},), got {energy.shape}.")
+    return _FFT[name](wa, wb, energy)
 
 
-# ----------------------------------------------------------------------------- lattices
 def _final_lattice(cols, rows, shape):
     cols = np.asarray(cols, dtype=np.float64)
     rows = np.asarray(rows, dtype=np.float64)
@@ -1272,7 +1284,6 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             last = last_pass and it == settings.iterations[k] - 1
             mode = 0 if not have_pred else (1 if settings.deform else 2)
             n = active.size
-            energy = np.empty(n)
             pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
             pc = np.zeros(n)
             rsel = rflat[active]
@@ -1313,33 +1324,50 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                     _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
                                   pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
                 src = (da, db, None if good.min() > 0.0 else good)
-            cnt = _bad_columns(src[2]) if src is not None and src[2] is not None else None
             n_correlated += n
+            energy = np.empty(n)
             ddr = np.empty(n)
             ddc = np.empty(n)
             p1 = np.empty(n)
             p2 = np.empty(n)
             debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
-            # windows in batches that stay in cache through extraction, FFTs and peak search
+            # windows in batches that stay in cache through extraction, FFTs and peak search;
+            # whole lattice rows of all-good windows go to the FFT as strided views of the region
             chunk = _batch_size(w)
+            if src is None:
+                batches = [(np.arange(s0, min(s0 + chunk, n)), None) for s0 in range(0, n, chunk)]
+            else:
+                clean = np.ones(n, dtype=np.bool_)
+                if src[2] is not None:
+                    cnt = _bad_columns(src[2])
+                    _windows_clean(cnt, r_start, c_start, w, clean)
+                batches = _batches(active, lat.nx, clean, chunk)
+                views = [np.lib.stride_tricks.sliding_window_view(x, (w, w)) for x in src[:2]]
+                sr, sc = int(round(lat.sr)), int(round(lat.sc))
             wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
             wb_buf = np.empty_like(wa_buf)
-            for s0 in range(0, n, chunk):
-                s1 = min(s0 + chunk, n)
-                wa = wa_buf[:s1 - s0]
-                wb = wb_buf[:s1 - s0]
-                if src is None:
-                    _sample_windows(ia, ib, mask_arr, use_mask, rsel[s0:s1], csel[s0:s1], w, pu, pv, plat.r0,
-                                    plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, energy[s0:s1], pr[s0:s1],
-                                    pc[s0:s1])
+            for idx, view in batches:
+                m = idx.size
+                wa = wa_buf[:m]
+                wb = wb_buf[:m]
+                if src is None:  # idx is a range here: pr, pc are written through slices
+                    q = slice(idx[0], idx[-1] + 1)
+                    _sample_windows(ia, ib, mask_arr, use_mask, rsel[q], csel[q], w, pu, pv, plat.r0,
+                                    plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, pr[q], pc[q])
+                elif view is not None:
+                    r, c = r_start[idx[0]], c_start[idx[0]]
+                    cut = (slice(r, r + (view[1] - 1) * sr + 1, sr), slice(c, c + (view[3] - 1) * sc + 1, sc))
+                    wa, wb = views[0][cut], views[1][cut]
                 elif src[2] is None:
-                    _extract_windows_all_good(src[0], src[1], r_start[s0:s1], c_start[s0:s1], w, wa, wb,
-                                              energy[s0:s1])
+                    _extract_windows_all_good(src[0], src[1], r_start[idx], c_start[idx], w, wa, wb)
                 else:
-                    _extract_windows(src[0], src[1], src[2], cnt, r_start[s0:s1], c_start[s0:s1], w, wa, wb,
-                                     energy[s0:s1])
-                planes = correlate_windows(wa, wb, fft=settings.fft)
-                _find_peaks_kernel(planes, method, ddr[s0:s1], ddc[s0:s1], p1[s0:s1], p2[s0:s1], debias)
+                    _extract_windows(src[0], src[1], src[2], cnt, r_start[idx], c_start[idx], w, wa, wb)
+                e = np.empty(m)
+                planes = correlate_windows(wa, wb, fft=settings.fft, energy=e)
+                out = np.empty((4, m))
+                _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
+                energy[idx] = e
+                ddr[idx], ddc[idx], p1[idx], p2[idx] = out
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)
@@ -1377,6 +1405,46 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             pu, pv, plat = (fu, fv, lat) if settings.predictor_field == "bilinear" else _refined_predictor(fu, fv, lat)
             have_pred = True
     raise AssertionError("unreachable: the last pass returns")
+
+
+def _batches(active, nx, clean, chunk):
+    """Batches (idx, view) of the active windows (flat lattice indices, row-major; idx indexes
+    ``active``). Consecutive lattice rows whose windows are all active and clean over one common
+    run of columns (the windows at the image edge, whose samples fall outside, are not) give
+    that run as view = (first row, rows, first col, cols): read in place as a strided view, at
+    most ``chunk`` windows. The other windows go in chunks of at most ``chunk`` with view = None
+    (copied)."""
+    if active.size == 0:
+        return []
+    row = active // nx
+    starts = np.concatenate(([0], np.flatnonzero(np.diff(row)) + 1))
+    ends = np.append(starts[1:], active.size)
+    runs = []  # per lattice row: (first, stop) columns of its clean run, or None
+    for s0, s1 in zip(starts, ends):
+        c = np.flatnonzero(clean[s0:s1])
+        ok = s1 - s0 == nx and c.size > 0 and c[-1] - c[0] + 1 == c.size
+        runs.append((int(c[0]), int(c[-1]) + 1) if ok else None)
+    out = []
+    rest = []
+    k = 0
+    while k < len(runs):
+        if runs[k] is None:
+            rest.append(np.arange(starts[k], ends[k]))
+            k += 1
+            continue
+        a, b = runs[k]
+        m = k + 1
+        while (m < len(runs) and runs[m] == runs[k] and row[starts[m]] == row[starts[m - 1]] + 1
+               and (m - k + 1) * (b - a) <= chunk):
+            m += 1
+        idx = np.concatenate([np.arange(starts[q] + a, starts[q] + b) for q in range(k, m)])
+        out.append((idx, (int(row[starts[k]]), m - k, a, b - a)))
+        for q in range(k, m):
+            rest += [np.arange(starts[q], starts[q] + a), np.arange(starts[q] + b, ends[q])]
+        k = m
+    rest = np.concatenate(rest) if rest else np.zeros(0, dtype=np.int64)
+    out += [(rest[s:s + chunk], None) for s in range(0, rest.size, chunk)]
+    return out
 
 
 def _box_filter_complete(du, dv, good):

@@ -542,40 +542,88 @@ def test_row_prefilter_is_the_column_prefilter_transposed(shape):
     assert np.allclose(vals, x[4:-4, 4:-4].ravel(), atol=1e-4)
 
 
-def test_window_extraction_matches_numpy():
+def test_window_extraction_and_energy_match_numpy():
     """_extract_windows: all-good windows copied as they are (the correlation zeroes their mean),
-    windows with bad samples mean-subtracted over the good ones and zeroed elsewhere; energy =
-    sqrt(Ea Eb) about the good samples' mean. Checked against numpy on random data."""
-    from piv.correlate import _bad_columns, _extract_windows
+    windows with bad samples mean-subtracted over the good ones and zeroed elsewhere. The
+    correlation's energies (Parseval on the half spectra) = sqrt(Ea Eb) about the good samples'
+    mean, and its planes the circular correlation of the mean-free windows. Against numpy."""
+    from piv.correlate import _bad_columns, _extract_windows, correlate_windows
 
     rng = np.random.default_rng(11)
-    h, wd, w = 70, 90, 16
-    da = rng.random((h, wd), dtype=np.float32) * 100
-    db = rng.random((h, wd), dtype=np.float32) * 100
-    good = np.ones((h, wd), np.float32)
-    good[20:35, 40:52] = 0.0                                     # a masked patch
-    good[rng.random((h, wd)) < 0.01] = 0.0                       # and scattered bad samples
-    r_start = rng.integers(0, h - w, 40)
-    c_start = rng.integers(0, wd - w, 40)
-    wa = np.empty((40, w, w), np.float32)
-    wb = np.empty_like(wa)
-    energy = np.empty(40)
-    _extract_windows(da, db, good, _bad_columns(good), r_start, c_start, w, wa, wb, energy)
-    n_masked = 0
-    for k in range(40):
-        sl = np.s_[r_start[k]:r_start[k] + w, c_start[k]:c_start[k] + w]
-        g = good[sl] > 0
-        xa, xb = da[sl].astype(float), db[sl].astype(float)
-        ea = np.sum((xa[g] - xa[g].mean()) ** 2)
-        eb = np.sum((xb[g] - xb[g].mean()) ** 2)
-        assert energy[k] == pytest.approx(np.sqrt(ea * eb), rel=1e-4)
-        if g.all():
-            assert np.array_equal(wa[k], da[sl]) and np.array_equal(wb[k], db[sl])
-        else:
-            n_masked += 1
-            np.testing.assert_allclose(wa[k], np.where(g, xa - xa[g].mean(), 0.0), atol=2e-3)
-            np.testing.assert_allclose(wb[k], np.where(g, xb - xb[g].mean(), 0.0), atol=2e-3)
-    assert 5 < n_masked < 40                                    # both paths were exercised
+    h, wd = 70, 90
+    for w in (16, 15):                                           # even and odd half spectra
+        da = rng.random((h, wd), dtype=np.float32) * 100
+        db = rng.random((h, wd), dtype=np.float32) * 100
+        good = np.ones((h, wd), np.float32)
+        good[20:35, 40:52] = 0.0                                 # a masked patch
+        good[rng.random((h, wd)) < 0.01] = 0.0                   # and scattered bad samples
+        r_start = rng.integers(0, h - w, 40)
+        c_start = rng.integers(0, wd - w, 40)
+        wa = np.empty((40, w, w), np.float32)
+        wb = np.empty_like(wa)
+        _extract_windows(da, db, good, _bad_columns(good), r_start, c_start, w, wa, wb)
+        energy = np.empty(40)
+        planes = correlate_windows(wa, wb, energy=energy)
+        n_masked = 0
+        for k in range(40):
+            sl = np.s_[r_start[k]:r_start[k] + w, c_start[k]:c_start[k] + w]
+            g = good[sl] > 0
+            xa, xb = da[sl].astype(float), db[sl].astype(float)
+            za, zb = np.where(g, xa - xa[g].mean(), 0.0), np.where(g, xb - xb[g].mean(), 0.0)
+            assert energy[k] == pytest.approx(np.sqrt(np.sum(za ** 2) * np.sum(zb ** 2)), rel=1e-4)
+            ref = np.real(np.fft.ifft2(np.conj(np.fft.fft2(za)) * np.fft.fft2(zb)))
+            np.testing.assert_allclose(planes[k], ref, atol=2e-4 * np.abs(ref).max())
+            if g.all():
+                assert np.array_equal(wa[k], da[sl]) and np.array_equal(wb[k], db[sl])
+            else:
+                n_masked += 1
+                np.testing.assert_allclose(wa[k], za, atol=2e-3)
+                np.testing.assert_allclose(wb[k], zb, atol=2e-3)
+        assert 5 < n_masked < 40                                # both paths were exercised
+
+
+def test_correlation_reads_strided_window_views_in_place():
+    """A strided view (rows, cols, w, w) of an image's windows gives the planes and energies of
+    the same windows copied into a stack, on every backend."""
+    from piv.correlate import correlate_windows
+
+    rng = np.random.default_rng(13)
+    a = rng.random((80, 96), dtype=np.float32)
+    b = np.roll(a, (1, 2), axis=(0, 1))
+    va = np.lib.stride_tricks.sliding_window_view(a, (16, 16))[8:57:8, 4:77:8]
+    vb = np.lib.stride_tricks.sliding_window_view(b, (16, 16))[8:57:8, 4:77:8]
+    sa, sb = va.reshape(-1, 16, 16).copy(), vb.reshape(-1, 16, 16).copy()
+    e_ref = np.empty(len(sa))
+    p_ref = correlate_windows(sa, sb, energy=e_ref)
+    assert np.unravel_index(np.argmax(p_ref[0]), (16, 16)) == (1, 2)
+    for fft in ("scipy", "numpy", "cv2"):
+        e = np.empty(len(sa))
+        np.testing.assert_allclose(correlate_windows(va, vb, fft=fft, energy=e), p_ref, rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(e, e_ref, rtol=1e-5)
+
+
+def test_batches_cover_every_window_once_and_view_only_clean_runs():
+    from piv.correlate import _batches
+
+    ny, nx = 9, 7
+    skip = np.zeros((ny, nx), bool)
+    skip[3, 2:5] = True                                          # a masked patch in row 3
+    active = np.flatnonzero(~skip.ravel())
+    r, c = active // nx, active % nx
+    clean = (c > 0) & (c < nx - 1)                               # edge windows sample off the image
+    clean[r == 6] &= c[r == 6] != 3                              # row 6: a bad sample mid-row
+    for chunk in (1, 5, 14, 100):
+        seen = np.zeros(active.size, int)
+        for idx, view in _batches(active, nx, clean, chunk):
+            seen[idx] += 1
+            assert idx.size <= max(chunk, nx)
+            if view is not None:
+                r0, nrows, c0, ncols = view
+                assert idx.size == nrows * ncols and clean[idx].all()
+                np.testing.assert_array_equal(r[idx], np.repeat(np.arange(r0, r0 + nrows), ncols))
+                np.testing.assert_array_equal(c[idx], np.tile(np.arange(c0, c0 + ncols), nrows))
+                assert 3 not in r[idx] and 6 not in r[idx]
+        assert np.all(seen == 1)
 
 
 def test_integral_moments_are_summed_area_tables():
