@@ -29,8 +29,8 @@ sys.path.insert(0, str(HERE.parent))
 
 import numpy as np  # noqa: E402
 
-from piv_accuracy import (CASES, KINDS, RESULTS, clear_of_mask, error_stats, make_flow, make_pair,  # noqa: E402
-                          nodes, pin_one_core, run_granflow)
+from piv_accuracy import (CASES, KINDS, RESULTS, FixedTruth, clear_of_mask, disk_window_truth,  # noqa: E402
+                          error_stats, make_flow, make_pair, nodes, pin_one_core, run_granflow)
 
 VENV = HERE / "_venv_openpiv"
 OPENPIV_SPEC = "openpiv[rust]==0.26.1"
@@ -216,6 +216,10 @@ def main(argv=None):
                     "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
                     "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
                     "n_invalid_flagged": int(np.sum(res.flag != FLAG_OK) - np.sum(res.flag == FLAG_MASKED))}
+            row["grain_bound"] = []
+            if kind == "disks":
+                row["grain_bound"].append(grain_bound(flow, shape, 200, cols, rows, common,
+                                                      gran["granflow default"][0], *peers["pure"][1:3]))
             row["seed_ratios"] = seed_ratios(py, kind, case, flow, shape, cols, rows, configs, args.seeds, row)
             if hasattr(flow, "radius"):  # where round the cylinder the error is
                 res = gran["granflow default"][0]
@@ -293,7 +297,26 @@ def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row):
         rms, rms_openpiv = common_rms(gran, dc, dr, mask, flow, cols, rows)
         for name in configs:
             ratios[name].append(rms[name] / rms_openpiv)
+        if kind == "disks":
+            common = common_nodes(list(gran.values()), [(dc, dr)], mask)
+            row["grain_bound"].append(grain_bound(flow, shape, seed, cols, rows, common,
+                                                  gran["granflow default"], dc, dr))
     return ratios
+
+
+def grain_bound(flow, shape, seed, cols, rows, common, res, dc, dr):
+    """What a perfect measurement of the grains would score on disk images: the mean rigid
+    displacement of the disk pixels in each 16 px window (DiskTruth) against the continuum flow,
+    on the common nodes, beside granflow's and OpenPIV's errors against both truths. Near the
+    cylinder the 20 px disks move rigidly with the flow at their own centres, so even this ideal
+    measurement differs from the flow at the window centre."""
+    grains = FixedTruth(*disk_window_truth(flow, shape, seed, cols, rows))
+    use = common & np.isfinite(grains.tc)
+    stats = lambda x, y, truth: error_stats(x, y, truth, cols, rows, use)["rms_px"]  # noqa: E731
+    return {"seed": seed, "n": int(use.sum()),
+            "grains_vs_flow_px": stats(grains.tc, grains.tr, flow),
+            "openpiv_vs_flow_px": stats(dc, dr, flow), "granflow_vs_flow_px": stats(res.dcol, res.drow, flow),
+            "openpiv_vs_grains_px": stats(dc, dr, grains), "granflow_vs_grains_px": stats(res.dcol, res.drow, grains)}
 
 
 def write_table(out, args):
@@ -350,6 +373,21 @@ def write_table(out, args):
                 lines.append(f"| {b['lo']:.1f}-{b['hi']:.1f} | {b['n']} | {b['granflow_rms_px']:.4f} | "
                              f"{b['openpiv_rms_px']:.4f} | {b['granflow_rms_px'] / b['openpiv_rms_px']:.2f} | "
                              f"{b['granflow_share']:.2f} | {b['openpiv_share']:.2f} |")
+    for row in out["rows"]:
+        if row.get("grain_bound"):
+            lines += ["", f"### {row['kind']} {row['case']}: against the grains' own motion (granflow default vs OpenPIV pure, "
+                      "common nodes)", "",
+                      "'grains' = the mean rigid displacement of the disk pixels in each 16 px window, what a perfect "
+                      "measurement of the grains would give. Its error against the flow is the floor for any tool that "
+                      "measures the grains rather than smooths them.", "",
+                      "| seed | nodes | grains vs flow px | = x OpenPIV | granflow vs flow px | OpenPIV vs flow px | "
+                      "granflow vs grains px | OpenPIV vs grains px | ratio vs grains |", "|---|---|---|---|---|---|---|---|---|"]
+            for g in row["grain_bound"]:
+                lines.append(f"| {g['seed']} | {g['n']} | {g['grains_vs_flow_px']:.4f} | "
+                             f"{g['grains_vs_flow_px'] / g['openpiv_vs_flow_px']:.2f} | {g['granflow_vs_flow_px']:.4f} | "
+                             f"{g['openpiv_vs_flow_px']:.4f} | {g['granflow_vs_grains_px']:.4f} | "
+                             f"{g['openpiv_vs_grains_px']:.4f} | "
+                             f"{g['granflow_vs_grains_px'] / g['openpiv_vs_grains_px']:.2f} |")
     (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
 
 
