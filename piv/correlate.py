@@ -795,57 +795,78 @@ def _mask_counts(mask):
 
 
 @njit(cache=True)
-def _integral_moments(a, b, out):
-    """Summed-area tables (H+1, W+1) of a, a^2, b, b^2 in out[0..3] (float64).
-
-    Column sums are updated row by row (vectorises), then each table row is the running sum
-    of the column sums: four independent chains in one sweep."""
+def _block_moments(a, b, gr, gc):
+    """Summed-area tables (4, H/gr + 1, W/gc + 1) of a, a^2, b, b^2 summed over blocks of gr x gc
+    pixels (float64; gr, gc divide H, W)."""
     H, W = a.shape
-    for q in range(4):
-        for j in range(W + 1):
-            out[q, 0, j] = 0.0
-    col = np.zeros((4, W))
+    nr, nc = H // gr, W // gc
+    out = np.zeros((4, nr + 1, nc + 1))
     for i in range(H):
-        for j in range(W):
-            x = np.float64(a[i, j])
-            y = np.float64(b[i, j])
-            col[0, j] += x
-            col[1, j] += x * x
-            col[2, j] += y
-            col[3, j] += y * y
-        r0 = 0.0
-        r1 = 0.0
-        r2 = 0.0
-        r3 = 0.0
-        for q in range(4):
-            out[q, i + 1, 0] = 0.0
-        for j in range(W):
-            r0 += col[0, j]
-            r1 += col[1, j]
-            r2 += col[2, j]
-            r3 += col[3, j]
-            out[0, i + 1, j + 1] = r0
-            out[1, i + 1, j + 1] = r1
-            out[2, i + 1, j + 1] = r2
-            out[3, i + 1, j + 1] = r3
+        bi = i // gr + 1
+        for bj in range(nc):
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            s3 = 0.0
+            for j in range(bj * gc, (bj + 1) * gc):
+                x = np.float64(a[i, j])
+                y = np.float64(b[i, j])
+                s0 += x
+                s1 += x * x
+                s2 += y
+                s3 += y * y
+            out[0, bi, bj + 1] += s0
+            out[1, bi, bj + 1] += s1
+            out[2, bi, bj + 1] += s2
+            out[3, bi, bj + 1] += s3
+    for q in range(4):
+        for i in range(1, nr + 1):
+            for j in range(1, nc + 1):
+                out[q, i, j] += out[q, i - 1, j] + out[q, i, j - 1] - out[q, i - 1, j - 1]
+    return out
+
+
+def _box_edges(centres, w, size):
+    """Whole-pixel box edges (clipped to [0, size]) of the windows of w px at these centres (px)."""
+    start = np.floor(np.asarray(centres) - 0.5 * (w - 1) + 0.5).astype(np.int64)
+    return np.clip(np.concatenate((start, start + w)), 0, size)
+
+
+def _texture_tables(a, b, lats, windows):
+    """(sat, gr, gc): the :func:`_block_moments` of both frames on blocks of gr x gc px, g the
+    greatest common divisor of the image size and of every window box edge of every pass. Every
+    box is then a union of whole blocks, and the tables shrink by gr gc (8 x 8 on the default
+    lattices: 0.5 MB instead of 33 MB to write for a 1024^2 pair)."""
+    H, W = a.shape
+    er = [_box_edges(lt.r0 + lt.sr * np.arange(lt.ny), w, H) for lt, w in zip(lats, windows)]
+    ec = [_box_edges(lt.c0 + lt.sc * np.arange(lt.nx), w, W) for lt, w in zip(lats, windows)]
+    gr = int(np.gcd.reduce(np.concatenate(er + [[H]])))
+    gc = int(np.gcd.reduce(np.concatenate(ec + [[W]])))
+    return _block_moments(a, b, gr, gc), gr, gc
 
 
 @njit(cache=True)
-def _window_std(sat, rows, cols, w, out):
+def _window_std(sat, gr, gc, rows, cols, w, out):
     """Smaller of the two frames' intensity std over each window's whole-pixel box (clipped to
-    the image), from the summed-area tables of :func:`_integral_moments`."""
-    H = sat.shape[1] - 1
-    W = sat.shape[2] - 1
+    the image), from the block tables of :func:`_texture_tables`."""
+    H = (sat.shape[1] - 1) * gr
+    W = (sat.shape[2] - 1) * gc
     h = 0.5 * (w - 1)
     for k in range(rows.shape[0]):
-        i0 = min(max(int(np.floor(rows[k] - h + 0.5)), 0), H)
-        j0 = min(max(int(np.floor(cols[k] - h + 0.5)), 0), W)
-        i1 = min(i0 + w, H)
-        j1 = min(j0 + w, W)
+        r0 = int(np.floor(rows[k] - h + 0.5))
+        c0 = int(np.floor(cols[k] - h + 0.5))
+        i0 = min(max(r0, 0), H)
+        j0 = min(max(c0, 0), W)
+        i1 = min(max(r0 + w, 0), H)
+        j1 = min(max(c0 + w, 0), W)
         n = (i1 - i0) * (j1 - j0)
         if n == 0:
             out[k] = 0.0
             continue
+        i0 //= gr
+        i1 //= gr
+        j0 //= gc
+        j1 //= gc
         s = np.empty(4)
         for q in range(4):
             s[q] = sat[q, i1, j1] - sat[q, i0, j1] - sat[q, i1, j0] + sat[q, i0, j0]
@@ -1242,14 +1263,15 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     method = METHOD_CODES[settings.subpixel]
     kind = _INTERP_CODES[settings.interpolation]
     kind_pred = _INTERP_CODES[settings.predictor_interpolation]
+    npass = len(settings.windows)
+    lats = [final if k == npass - 1 else _coarse_lattice(final, w, settings.step(k), shape)
+            for k, w in enumerate(settings.windows)]
     sat = None
     if settings.min_texture > 0.0:
-        sat = np.empty((4, shape[0] + 1, shape[1] + 1))
-        _integral_moments(a, b, sat)
+        sat, gr, gc = _texture_tables(a, b, lats, settings.windows)
         ref_std = _image_std(a, b, mask)
     coeffs = {}  # B-spline coefficients per order, computed once per pair when first needed
     a_s = b_s = None
-    npass = len(settings.windows)
     # predictor on its lattice: (dcol, drow) arrays and the lattice
     pu = np.zeros((1, 1))
     pv = np.zeros((1, 1))
@@ -1258,7 +1280,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     n_correlated = 0
     for k, w in enumerate(settings.windows):
         last_pass = k == npass - 1
-        lat = final if last_pass else _coarse_lattice(final, w, settings.step(k), shape)
+        lat = lats[k]
         rr, cc = lat.centres()
         rflat = np.ascontiguousarray(rr.ravel())
         cflat = np.ascontiguousarray(cc.ravel())
@@ -1269,7 +1291,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         blank = np.zeros_like(skip)
         if sat is not None:
             sd = np.empty(rflat.size)
-            _window_std(sat, rflat, cflat, w, sd)
+            _window_std(sat, gr, gc, rflat, cflat, w, sd)
             # windows without texture: not correlated, OUTSIDE in the result (MASKED wins)
             blank = (sd < settings.min_texture * ref_std).reshape(lat.ny, lat.nx) & ~skip
             skip = skip | blank

@@ -626,18 +626,32 @@ def test_batches_cover_every_window_once_and_view_only_clean_runs():
         assert np.all(seen == 1)
 
 
-def test_integral_moments_are_summed_area_tables():
-    from piv.correlate import _integral_moments
+def test_texture_tables_give_each_windows_std():
+    """Block summed-area tables on the gcd of the box edges (8 x 8 here) give every window's std
+    of either frame as numpy does, windows cut by the image edge included; a lattice off the
+    8 px blocks falls back to blocks of 1 px with the same answer."""
+    from piv.correlate import _Lattice, _block_moments, _texture_tables, _window_std
 
     rng = np.random.default_rng(12)
-    a = rng.random((37, 53), dtype=np.float32)
-    b = rng.random((37, 53), dtype=np.float32)
-    out = np.empty((4, 38, 54))
-    _integral_moments(a, b, out)
+    a = rng.random((64, 80), dtype=np.float32) * 100
+    b = rng.random((64, 80), dtype=np.float32) * 100
+    sat = _block_moments(a, b, 1, 1)
     for q, x in enumerate((a, a.astype(float) ** 2, b, b.astype(float) ** 2)):
-        ref = np.zeros((38, 54))
+        ref = np.zeros((65, 81))
         ref[1:, 1:] = np.cumsum(np.cumsum(np.asarray(x, float), axis=0), axis=1)
-        np.testing.assert_allclose(out[q], ref, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(sat[q], ref, rtol=1e-12, atol=1e-9)
+    for r0, expect in ((7.5, 8), (6.5, 1)):                      # on and off the 8 px blocks
+        lats = [_Lattice(r0, r0 + 8.0, 8.0, 8.0, 8, 9), _Lattice(15.5, 15.5, 16.0, 16.0, 4, 5)]
+        sat, gr, gc = _texture_tables(a, b, lats, (16, 32))
+        assert (gr, gc) == (expect, expect)
+        for lt, w in zip(lats, (16, 32)):
+            rr, cc = lt.centres()
+            sd = np.empty(rr.size)
+            _window_std(sat, gr, gc, np.ascontiguousarray(rr.ravel()), np.ascontiguousarray(cc.ravel()), w, sd)
+            for k, (r, c) in enumerate(zip(rr.ravel(), cc.ravel())):
+                i0, j0 = int(np.floor(r - (w - 1) / 2 + 0.5)), int(np.floor(c - (w - 1) / 2 + 0.5))
+                box = np.s_[max(i0, 0):i0 + w, max(j0, 0):j0 + w]
+                assert sd[k] == pytest.approx(min(a[box].std(), b[box].std()), rel=1e-6)
 
 
 def test_predictor_filter_keeps_linear_fields_and_damps_grid_noise():
