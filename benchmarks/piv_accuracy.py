@@ -163,7 +163,7 @@ def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
         cpu.append(time.process_time() - c)
     if not ts:  # repeats=0: the result only
         return res, float("nan"), float("nan")
-    return res, float(np.median(ts)), float(np.median(cpu))
+    return res, float(np.min(ts)), float(np.min(cpu))  # fastest call: other tenants only add time
 
 
 def main(argv=None):

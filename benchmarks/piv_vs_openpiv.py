@@ -5,8 +5,9 @@ Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3] [--seeds 
 process to CPU 0 with one thread, and runs OpenPIV's ``windef.simple_multipass`` with windows
 64->32->16, overlap 32/16/8 px (50 %), ``num_iterations=3``, pure NumPy (``HAS_RUST=False``,
 ``backend="scipy"``) and Rust (``backend="rust"``); granflow with the same final windows
-(centres 7.5 + 8k px, OpenPIV's 8 + 8k on its pixel-edge convention). Times are the median
-wall time of ``--repeats`` warm calls, with CPU time beside them; the FFT-only floor is the
+(centres 7.5 + 8k px, OpenPIV's 8 + 8k on its pixel-edge convention). Times are the fastest of
+``--repeats`` warm calls, for every tool (the VM's other tenants only ever add time: one slow
+stretch moved a median by 35 %), with CPU time beside wall time; the FFT-only floor is the
 batched rfft2 / product / irfft2 of the very windows granflow correlates. The RMS ratio is also
 given per image pair over ``--seeds`` pairs (untimed after the first).
 Writes ``benchmarks/results/piv_vs_openpiv.md`` and ``piv_vs_openpiv.json``.
@@ -58,7 +59,7 @@ for _ in range(repeats):
     ts.append(time.perf_counter() - t); cpu.append(time.process_time() - c)
 x, y, u, v, flags = out
 np.savez(folder + "/out_" + backend + ".npz", u=np.asarray(u), v=np.asarray(v), flags=np.asarray(flags))
-print(json.dumps({"seconds": float(np.median(ts)), "cpu_seconds": float(np.median(cpu)), "shape": list(np.shape(u))}))
+print(json.dumps({"seconds": float(np.min(ts)), "cpu_seconds": float(np.min(cpu)), "shape": list(np.shape(u))}))
 """
 
 
@@ -112,7 +113,7 @@ def fft_floor(a, b, cols, rows, settings, mask, repeats):
         run()
         ts.append(time.perf_counter() - t)
         cpu.append(time.process_time() - c)
-    return float(np.median(ts)), float(np.median(cpu)), sum(s[0].shape[0] for s in stacks)
+    return float(np.min(ts)), float(np.min(cpu)), sum(s[0].shape[0] for s in stacks)
 
 
 _COLD = r"""
@@ -325,7 +326,7 @@ def write_table(out, args):
         f"# granflow vs OpenPIV {out['openpiv_version']} windef",
         "",
         f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds}`: {out['shape'][0]}x{out['shape'][1]} px, "
-        "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread.",
+        "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread; times are the fastest of the warm calls, for every tool.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])} (2 cores shared with other jobs: wall times are "
         "inflated; CPU time is given beside them).",
