@@ -306,11 +306,11 @@ def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row):
 
 
 def grain_bound(flow, shape, seed, cols, rows, common, res, dc, dr):
-    """What a perfect measurement of the grains would score on disk images: the mean rigid
-    displacement of the disk pixels in each 16 px window (DiskTruth) against the continuum flow,
-    on the common nodes, beside granflow's and OpenPIV's errors against both truths. Near the
-    cylinder the 20 px disks move rigidly with the flow at their own centres, so even this ideal
-    measurement differs from the flow at the window centre."""
+    """How far the grains' own motion is from the flow on disk images: the mean rigid displacement
+    of the disk pixels in each 16 px window (DiskTruth) against the continuum flow, on the common
+    nodes, beside granflow's and OpenPIV's errors against both. Near the cylinder the 20 px disks
+    move rigidly with the flow at their own centres, so what the images carry differs from the
+    flow at the window centre."""
     grains = FixedTruth(*disk_window_truth(flow, shape, seed, cols, rows))
     use = common & np.isfinite(grains.tc)
     stats = lambda x, y, truth: error_stats(x, y, truth, cols, rows, use)["rms_px"]  # noqa: E731
@@ -378,9 +378,10 @@ def write_table(out, args):
         if row.get("grain_bound"):
             lines += ["", f"### {row['kind']} {row['case']}: against the grains' own motion (granflow default vs OpenPIV pure, "
                       "common nodes)", "",
-                      "'grains' = the mean rigid displacement of the disk pixels in each 16 px window, what a perfect "
-                      "measurement of the grains would give. Its error against the flow is the floor for any tool that "
-                      "measures the grains rather than smooths them.", "",
+                      "'grains' = the mean rigid displacement of the disk pixels in each 16 px window, what the grains "
+                      "themselves carry of the flow at the window centre. Its error against the flow is a reference, not a "
+                      "strict floor: a correlation weights the grains' edges, not their pixels (in shear both tools beat it).",
+                      "",
                       "| seed | nodes | grains vs flow px | = x OpenPIV | granflow vs flow px | OpenPIV vs flow px | "
                       "granflow vs grains px | OpenPIV vs grains px | ratio vs grains |", "|---|---|---|---|---|---|---|---|---|"]
             for g in row["grain_bound"]:
