@@ -961,7 +961,7 @@ def _conj_mul(fa, fb, w, energy):
 
     On the way, energy[k] = sqrt(Ea Eb), the windows' energies about their means (intensity^2),
     by Parseval from the half spectra (rfft along the last axis, of length w: the bins strictly
-    between 0 and w/2 stand for two). The windows are then copied, never summed."""
+    between 0 and w/2 stand for two), so that extracting a window is a plain copy."""
     n, p, q = fa.shape
     g = np.full(q, np.float32(2.0))
     g[0] = 1.0
