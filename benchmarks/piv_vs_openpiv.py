@@ -90,13 +90,11 @@ def run_openpiv(py, folder, backend, repeats):
 
 def fft_floor(a, b, cols, rows, settings, mask, repeats):
     """Time of only the batched FFT correlations granflow performs for these windows (same counts, sizes)."""
-    from piv.correlate import _batch_size, _coarse_lattice, _final_lattice, correlate_windows
+    from piv.correlate import _batch_size, correlate_windows, pass_lattices
 
-    final = _final_lattice(cols, rows, a.shape)
     stacks = []
-    for k, w in enumerate(settings.windows):
-        lat = final if k == len(settings.windows) - 1 else _coarse_lattice(final, w, settings.step(k), a.shape)
-        n = lat.ny * lat.nx
+    for k, (w, r, _) in enumerate(pass_lattices(cols, rows, shape=a.shape, settings=settings)):
+        n = r.size
         rng = np.random.default_rng(k)
         wa = rng.standard_normal((n, w, w)).astype(np.float32)
         stacks += [(wa, wa.copy())] * settings.iterations[k]

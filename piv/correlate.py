@@ -1128,15 +1128,17 @@ def _coarse_lattice(final, w, step, shape):
     return _Lattice(float(r0), float(c0), float(step), float(step), ny, nx)
 
 
+def _lattices(final, settings, shape):
+    """The _Lattice of every pass: the coarse ones, then the final one."""
+    last = len(settings.windows) - 1
+    return [final if k == last else _coarse_lattice(final, w, settings.step(k), shape)
+            for k, w in enumerate(settings.windows)]
+
+
 def pass_lattices(cols, rows, *, shape, settings: PIVSettings):
     """The lattice of window centres of every pass: list of (window px, rows, cols) arrays."""
-    final = _final_lattice(cols, rows, shape)
-    out = []
-    for k, w in enumerate(settings.windows):
-        lat = final if k == len(settings.windows) - 1 else _coarse_lattice(final, w, settings.step(k), shape)
-        r, c = lat.centres()
-        out.append((w, r, c))
-    return out
+    lats = _lattices(_final_lattice(cols, rows, shape), settings, shape)
+    return [(w, *lat.centres()) for w, lat in zip(settings.windows, lats)]
 
 
 # ----------------------------------------------------------------------------- driver
@@ -1264,8 +1266,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     kind = _INTERP_CODES[settings.interpolation]
     kind_pred = _INTERP_CODES[settings.predictor_interpolation]
     npass = len(settings.windows)
-    lats = [final if k == npass - 1 else _coarse_lattice(final, w, settings.step(k), shape)
-            for k, w in enumerate(settings.windows)]
+    lats = _lattices(final, settings, shape)
     sat = None
     if settings.min_texture > 0.0:
         sat, gr, gc = _texture_tables(a, b, lats, settings.windows)
@@ -1354,7 +1355,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             p2 = np.empty(n)
             debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
             # windows in batches that stay in cache through extraction, FFTs and peak search;
-            # whole lattice rows of all-good windows go to the FFT as strided views of the region
+            # runs of clean windows over whole lattice rows go to the FFT as strided views of the region
             chunk = _batch_size(w)
             if src is None:
                 batches = [(np.arange(s0, min(s0 + chunk, n)), None) for s0 in range(0, n, chunk)]
@@ -1378,7 +1379,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                                     plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, pr[q], pc[q])
                 elif view is not None:
                     r, c = r_start[idx[0]], c_start[idx[0]]
-                    cut = (slice(r, r + (view[1] - 1) * sr + 1, sr), slice(c, c + (view[3] - 1) * sc + 1, sc))
+                    cut = (slice(r, r + (view[0] - 1) * sr + 1, sr), slice(c, c + (view[1] - 1) * sc + 1, sc))
                     wa, wb = views[0][cut], views[1][cut]
                 elif src[2] is None:
                     _extract_windows_all_good(src[0], src[1], r_start[idx], c_start[idx], w, wa, wb)
@@ -1433,7 +1434,7 @@ def _batches(active, nx, clean, chunk):
     """Batches (idx, view) of the active windows (flat lattice indices, row-major; idx indexes
     ``active``). Consecutive lattice rows whose windows are all active and clean over one common
     run of columns (the windows at the image edge, whose samples fall outside, are not) give
-    that run as view = (first row, rows, first col, cols): read in place as a strided view, at
+    that run as view = (rows, cols), starting at window idx[0]: read in place as a strided view, at
     most ``chunk`` windows. The other windows go in chunks of at most ``chunk`` with view = None
     (copied)."""
     if active.size == 0:
@@ -1460,7 +1461,7 @@ def _batches(active, nx, clean, chunk):
                and (m - k + 1) * (b - a) <= chunk):
             m += 1
         idx = np.concatenate([np.arange(starts[q] + a, starts[q] + b) for q in range(k, m)])
-        out.append((idx, (int(row[starts[k]]), m - k, a, b - a)))
+        out.append((idx, (m - k, b - a)))
         for q in range(k, m):
             rest += [np.arange(starts[q], starts[q] + a), np.arange(starts[q] + b, ends[q])]
         k = m

@@ -618,7 +618,8 @@ def test_batches_cover_every_window_once_and_view_only_clean_runs():
             seen[idx] += 1
             assert idx.size <= max(chunk, nx)
             if view is not None:
-                r0, nrows, c0, ncols = view
+                nrows, ncols = view
+                r0, c0 = r[idx[0]], c[idx[0]]
                 assert idx.size == nrows * ncols and clean[idx].all()
                 np.testing.assert_array_equal(r[idx], np.repeat(np.arange(r0, r0 + nrows), ncols))
                 np.testing.assert_array_equal(c[idx], np.tile(np.arange(c0, c0 + ncols), nrows))
