@@ -33,13 +33,15 @@ def variants():
     base = PIVSettings()
     out = [("default", base)]
     for w in ((32, 16), (64, 32), (128, 64, 32), (64, 32, 16, 16), (48, 24, 12)):
-        out.append((f"windows={w}", replace(base, windows=w, iterations=(1,) * len(w))))
+        out.append((f"windows={w}", replace(base, windows=w, iterations=None)))
     for ov in (0.25, 0.75):
         out.append((f"overlap={ov}", replace(base, overlap=ov)))
     out.append(("first_overlap=0", replace(base, first_overlap=0.0)))
     out.append(("no peak-height tests", replace(base, min_peak_height=0.0, peak_height_drop=0.0)))
-    for it in ((1, 1, 2), (1, 1, 3), (2, 2, 2)):
+    for it in ((1, 1, 1), (1, 3, 1), (3, 3, 1), (2, 3, 2)):
         out.append((f"iterations={it}", replace(base, iterations=it)))
+    out.append(("refine_threshold=0 (every window)", replace(base, refine_threshold=0.0)))
+    out.append(("bin_first_pass=False", replace(base, bin_first_pass=False)))
     for db in ("all", "none"):
         out.append((f"debias={db}", replace(base, debias=db)))
     out.append(("median_threshold=2.5", replace(base, median_threshold=2.5)))
@@ -53,6 +55,9 @@ def variants():
     out.append(("predictor_mask_fraction=0.05", replace(base, predictor_mask_fraction=0.05)))
     out.append(("predictor_field=bicubic", replace(base, predictor_field="bicubic")))
     out.append(("predictor_filter=False", replace(base, predictor_filter=False)))
+    out.append(("replacement=mean", replace(base, replacement="mean")))
+    out.append(("windows=(64, 32), replacement=mean", replace(base, windows=(64, 32), iterations=None,
+                                                             replacement="mean")))
     out.append(("deform=False", replace(base, deform=False)))
     out.append(("smooth=True", replace(base, smooth=True)))
     return out

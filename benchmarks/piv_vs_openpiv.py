@@ -1,13 +1,14 @@
 """granflow PIV side by side with OpenPIV 0.26.1 windef: same images, same windows, one process.
 
-Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3] [--seeds 3]``. Creates
+Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3] [--seeds 3] [--rounds 2]``. Creates
 ``benchmarks/_venv_openpiv`` (``pip install "openpiv[rust]==0.26.1"``) on first use, pins every
 process to CPU 0 with one thread, and runs OpenPIV's ``windef.simple_multipass`` with windows
 64->32->16, overlap 32/16/8 px (50 %), ``num_iterations=3``, pure NumPy (``HAS_RUST=False``,
 ``backend="scipy"``) and Rust (``backend="rust"``); granflow with the same final windows
 (centres 7.5 + 8k px, OpenPIV's 8 + 8k on its pixel-edge convention). Times are the fastest of
-``--repeats`` warm calls, for every tool (the VM's other tenants only ever add time: one slow
-stretch moved a median by 35 %), with CPU time beside wall time; the FFT-only floor is the
+``--repeats`` warm calls in each of ``--rounds`` rounds over all the cases, for every tool (the
+VM's other tenants only ever add time: one slow stretch moved a median by 35 %, another covered a
+whole case), with CPU time beside wall time; the FFT-only floor is the
 batched rfft2 / product / irfft2 of the very windows granflow correlates. The RMS ratio is also
 given per image pair over ``--seeds`` pairs (untimed after the first).
 Writes ``benchmarks/results/piv_vs_openpiv.md`` and ``piv_vs_openpiv.json``.
@@ -88,16 +89,17 @@ def run_openpiv(py, folder, backend, repeats):
     return info, np.asarray(out["u"], float), -np.asarray(out["v"], float), np.asarray(out["flags"])
 
 
-def fft_floor(a, b, cols, rows, settings, mask, repeats):
-    """Time of only the batched FFT correlations granflow performs for these windows (same counts, sizes)."""
-    from piv.correlate import _batch_size, correlate_windows, pass_lattices
+def fft_floor(res, repeats):
+    """Time of only the batched FFT correlations granflow performed for a pair (``res``, its
+    PairResult): the same windows, size by size (``PairResult.correlated``: masked ones skipped,
+    the binned first pass at half size, refinement iterations included)."""
+    from piv.correlate import _batch_size, correlate_windows
 
     stacks = []
-    for k, (w, r, _) in enumerate(pass_lattices(cols, rows, shape=a.shape, settings=settings)):
-        n = r.size
+    for k, (w, n) in enumerate(res.correlated):
         rng = np.random.default_rng(k)
         wa = rng.standard_normal((n, w, w)).astype(np.float32)
-        stacks += [(wa, wa.copy())] * settings.iterations[k]
+        stacks.append((wa, wa.copy()))
     def run():  # in granflow's batches (correlate_pair's, the fastest way through pocketfft)
         for wa, wb in stacks:
             m = _batch_size(wa.shape[1])
@@ -149,6 +151,8 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--size", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--rounds", type=int, default=2,
+                    help="timing rounds over all the cases (each tool's fastest is kept)")
     ap.add_argument("--cases", default=",".join(CASES))
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--seeds", type=int, default=3,
@@ -166,8 +170,9 @@ def main(argv=None):
     py, version = ensure_venv()
     shape = (args.size, args.size)
     cols, rows = nodes(shape)
-    configs = {"granflow default": PIVSettings(),
-               "granflow fast (first pass 0 % overlap)": PIVSettings(first_overlap=0.0)}
+    # one configuration: the common nodes are those granflow and OpenPIV both report (first_overlap=0,
+    # once 15 % faster, lost its edge when the first pass went binned: piv_tradeoff.py has it)
+    configs = {"granflow default": PIVSettings()}
     out = {"openpiv_version": version, "shape": shape, "load_before": os.getloadavg(), "jit": jit_times(),
            "rows": []}
     for kind in args.kinds.split(","):
@@ -189,7 +194,7 @@ def main(argv=None):
             gran = {}
             for name, s in configs.items():
                 gran[name] = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
-            floor, floor_cpu, nwin = fft_floor(a, b, cols, rows, configs["granflow default"], mask, args.repeats)
+            floor, floor_cpu, nwin = fft_floor(gran["granflow default"][0], args.repeats)
             common = common_nodes([r for r, _, _ in gran.values()], [(dc, dr) for _, dc, dr, _ in peers.values()],
                                   mask)
             row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
@@ -230,11 +235,41 @@ def main(argv=None):
                       f"out {r['all']['outliers_pct']:.2f}%  {r['seconds'] * 1e3:.0f} ms (cpu {r['cpu_seconds'] * 1e3:.0f})",
                       flush=True)
             print(f"{'':19s}FFT-only floor {floor * 1e3:.0f} ms (cpu {floor_cpu * 1e3:.0f}, {nwin} windows)", flush=True)
+    for _ in range(1, args.rounds):
+        retime(py, out, configs, shape, cols, rows, args.repeats)
     out["load_after"] = os.getloadavg()
     RESULTS.mkdir(parents=True, exist_ok=True)
     (RESULTS / "piv_vs_openpiv.json").write_text(json.dumps(out, indent=1))
     write_table(out, args)
     return out
+
+
+def retime(py, out, configs, shape, cols, rows, repeats):
+    """One more timing round over every case, after all of them ran once, keeping each tool's
+    fastest: a slow stretch of the VM lasts seconds to minutes and can cover one case's calls (its
+    FFT floor rose by half in one run), so the rounds are minutes apart."""
+    for row in out["rows"]:
+        flow = make_flow(row["case"], shape)
+        a, b, mask = make_pair(row["kind"], flow, shape, seed=200)
+        times = {}
+        with tempfile.TemporaryDirectory() as folder:
+            np.save(Path(folder) / "a.npy", a)
+            np.save(Path(folder) / "b.npy", b)
+            if mask is not None:
+                np.save(Path(folder) / "mask.npy", mask)
+            for backend in ("pure", "rust"):
+                info = run_openpiv(py, folder, backend, repeats)[0]
+                times[f"openpiv windef {backend}"] = (info["seconds"], info["cpu_seconds"])
+        for name, s in configs.items():
+            res, t, c = run_granflow(a, b, cols, rows, s, mask, repeats=repeats)
+            times[name] = (t, c)
+        for name, (t, c) in times.items():
+            tool = row["tools"][name]
+            tool["seconds"], tool["cpu_seconds"] = min(tool["seconds"], t), min(tool["cpu_seconds"], c)
+        floor, floor_cpu, _ = fft_floor(res, repeats)
+        row["fft_floor_s"], row["fft_floor_cpu_s"] = min(row["fft_floor_s"], floor), min(row["fft_floor_cpu_s"], floor_cpu)
+        print(f"{row['kind']:9s} {row['case']:8s} retimed: " + ", ".join(f"{k} {v[1] * 1e3:.0f} ms" for k, v in times.items()),
+              flush=True)
 
 
 def common_nodes(results, openpiv, mask):
@@ -323,8 +358,8 @@ def write_table(out, args):
     lines = [
         f"# granflow vs OpenPIV {out['openpiv_version']} windef",
         "",
-        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds}`: {out['shape'][0]}x{out['shape'][1]} px, "
-        "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread; times are the fastest of the warm calls, for every tool.",
+        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds} --rounds {args.rounds}`: {out['shape'][0]}x{out['shape'][1]} px, "
+        "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread; times are the fastest of the warm calls over the rounds, for every tool.",
         f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
         f"{tuple(round(x, 2) for x in out['load_after'])} (2 cores shared with other jobs: wall times are "
         "inflated; CPU time is given beside them).",

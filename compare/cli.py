@@ -195,9 +195,7 @@ def _run_piv(args) -> int:
         windows = tuple(int(w) for w in str(args.windows).split(","))
     except ValueError:
         raise ValueError(f"--windows {args.windows!r}: give comma-separated whole pixels, e.g. 64,32,16.") from None
-    default = PIVSettings()
-    iterations = default.iterations if len(windows) == len(default.windows) else (1,) * len(windows)
-    settings = PIVSettings(windows=windows, overlap=args.overlap, iterations=iterations)
+    settings = PIVSettings(windows=windows, overlap=args.overlap)
     common = dict(settings=settings, fps=args.fps, m_per_px=args.m_per_px, origin_px=args.origin_px,
                   intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi, preprocess=args.preprocess)
     out = Path(args.output)

@@ -63,6 +63,9 @@ class PairResult:
         Median over the final vectors of their distance from their neighbours' median (px; the
         normalised median test's residual): zero on a smooth field, ~0.01 px on clean images.
         Above ``settings.max_incoherence`` every vector of the pair is flagged OUTSIDE.
+    correlated : tuple of (int, int)
+        (FFT size px, windows) of every correlation of the pair, pass by pass and iteration by
+        iteration (``n_correlated`` is the sum of the counts; a binned first pass is at half size).
     """
 
     dcol: np.ndarray
@@ -74,6 +77,7 @@ class PairResult:
     peak_height: np.ndarray | None = None
     n_blank: int = 0
     incoherence: float = float("nan")
+    correlated: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -1164,6 +1168,13 @@ def _region(lat, active, w):
     return (float(R0), float(C0), int(nr), int(nc)), r_start, c_start
 
 
+def _region_buffers(lat, active, w):
+    """_region of the active windows and float32 buffers for its deformed a, b and good samples."""
+    reg, r_start, c_start = _region(lat, active, w)
+    da = np.empty((reg[2], reg[3]), dtype=np.float32)
+    return reg, r_start, c_start, da, np.empty_like(da), np.empty_like(da)
+
+
 def _whole_pixel_region(reg, shape):
     """(row, col) of the region's first pixel if it starts on whole pixels and lies inside the image."""
     R0, C0, nr, nc = reg
@@ -1196,6 +1207,77 @@ def _check_images(a, b, mask):
     return a, b, mask
 
 
+@njit(cache=True)
+def _curved(dr, dc, threshold, out):
+    """out[i, j]: the change (dr, dc) (NaN = no window) curves by more than threshold along a line of
+    three nodes through (i, j), or, where an in-lattice neighbour is missing, differs from one."""
+    ny, nx = dr.shape
+    for i in range(ny):
+        for j in range(nx):
+            out[i, j] = False
+            if np.isnan(dr[i, j]):
+                continue
+            curv = 0.0
+            step = 0.0
+            hole = False
+            for q in range(4):
+                di = (0, 1, 1, 1)[q]
+                dj = (1, 0, 1, -1)[q]
+                sr = 0.0  # sum of the two sides' differences from the centre: the second difference
+                sc = 0.0
+                ok = 0
+                for a, b in ((i + di, j + dj), (i - di, j - dj)):
+                    if 0 <= a < ny and 0 <= b < nx:
+                        if np.isnan(dr[a, b]):
+                            hole = True
+                        else:
+                            er = dr[a, b] - dr[i, j]
+                            ec = dc[a, b] - dc[i, j]
+                            step = max(step, np.hypot(er, ec))
+                            sr += er
+                            sc += ec
+                            ok += 1
+                if ok == 2:
+                    curv = max(curv, np.hypot(sr, sc))
+            out[i, j] = curv > threshold or (hole and step > threshold)
+
+
+def _windows_to_refine(pu, pv, plat, lat, rows, cols, active, applied, threshold):
+    """Which ``active`` windows (bool array) to correlate again, from the predictor's change since
+    they were last correlated, at their centre and their 8 neighbours' (with 50 % overlap, on the
+    window's edge). A change that is uniform or linear across a window does not move the
+    correlation's answer at its centre (the peak measures the mean shift over the window), so the
+    test is on its curvature: the second difference along a line of three windows above
+    ``threshold`` px. Where a neighbour is missing (beside the mask) the curvature is unknown and
+    the largest difference from a neighbour is used instead; off the lattice's edge there is only
+    the curvature along the edge."""
+    r = np.empty(active.size)
+    c = np.empty(active.size)
+    _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rows, cols, r, c)
+    dr = np.full(lat.ny * lat.nx, np.nan)
+    dc = np.full(lat.ny * lat.nx, np.nan)
+    dr[active] = r - applied[0]
+    dc[active] = c - applied[1]
+    out = np.empty((lat.ny, lat.nx), dtype=np.bool_)
+    _curved(dr.reshape(lat.ny, lat.nx), dc.reshape(lat.ny, lat.nx), float(threshold), out)
+    return out.ravel()[active]
+
+
+def _beside_mask_holes(holes, masked):
+    """Nodes outside ``holes`` that touch an 8-connected run of holes reaching a ``masked`` node
+    (None without a mask)."""
+    if not masked.any():
+        return None
+    from scipy import ndimage
+
+    eight = np.ones((3, 3), dtype=bool)
+    lab, _ = ndimage.label(holes, structure=eight)
+    reach = np.zeros(lab.max() + 1, dtype=bool)
+    reach[lab[masked]] = True
+    reach[0] = False
+    return ndimage.binary_dilation(reach[lab], structure=eight) & ~holes
+
+
 def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
     """Rejected vectors of one pass: no peak, low peak ratio, the normalised median test, and
     on the final pass a low normalised peak (absolute, or relative to the pass's median).
@@ -1225,8 +1307,14 @@ def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
     bad &= ~skip
     u = np.where(bad | skip, np.nan, du)
     v = np.where(bad | skip, np.nan, dv)
+    # beside the intruder a node's valid neighbours sit on one side, in the steepest gradient of the
+    # flow, and their median lags it: right vectors failed the test there (particles round a 40 px
+    # cylinder: 8 of 9 replaced vectors had been within 0.25 px of the flow). Nodes that border the
+    # holes reaching the mask are judged only with all 8 neighbours valid
+    mask_bar = settings.mask_fraction if final else settings.predictor_mask_fraction
+    balanced = _beside_mask_holes(bad | skip, skip & (masked > mask_bar))
     outlier, residual = normalized_median_test(u, v, threshold=settings.median_threshold, eps=settings.median_eps,
-                                               return_residual=True)
+                                               return_residual=True, balanced=balanced)
     return bad | outlier, weak, residual
 
 
@@ -1278,7 +1366,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     pv = np.zeros((1, 1))
     plat = final
     have_pred = False
-    n_correlated = 0
+    correlated = []  # (FFT size px, windows) of each correlation
     for k, w in enumerate(settings.windows):
         last_pass = k == npass - 1
         lat = lats[k]
@@ -1299,20 +1387,22 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         active = np.flatnonzero(~skip.ravel())
         aligned = _is_whole(lat.sr) and _is_whole(lat.sc) and active.size > 0
         if aligned:
-            reg, r_start, c_start = _region(lat, active, w)
-            da = np.empty((reg[2], reg[3]), dtype=np.float32)
-            db = np.empty_like(da)
-            good = np.empty(da.shape, dtype=np.float32)
+            region = _region_buffers(lat, active, w)
+        applied = None  # (drow, dcol) predictor each active window was last correlated with
+        raw = None  # that correlation's (du, dv, ratio, height) over the lattice, before validation
         for it in range(settings.iterations[k]):
             last = last_pass and it == settings.iterations[k] - 1
             mode = 0 if not have_pred else (1 if settings.deform else 2)
-            n = active.size
-            pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
-            pc = np.zeros(n)
-            rsel = rflat[active]
-            csel = cflat[active]
-            if mode == 1 and aligned:
-                _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rsel, csel, pr, pc)
+            pick = None  # later iterations: only the windows whose predictor has moved
+            if raw is not None and mode == 1 and settings.refine_threshold > 0.0:
+                pick = _windows_to_refine(pu, pv, plat, lat, rflat[active], cflat[active], active, applied,
+                                          settings.refine_threshold * w)
+                if pick.all():
+                    pick = None
+                elif not pick.any() and not last_pass:
+                    break  # nothing moved: the predictor stays as it is
+            sel = active if pick is None else active[pick]
+            n = sel.size
             # the last pass resamples with settings.interpolation, earlier ones (which only feed
             # the predictor) with settings.predictor_interpolation; mode 0/2 read whole pixels
             if mode != 1:
@@ -1325,86 +1415,39 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                     coeffs[order] = (_spline_coefficients(a, order), _spline_coefficients(b, order))
                 a_s, b_s = coeffs[order]
             ia, ib = (a_s, b_s) if kk in (1, 3) else (a, b)
-            # where the windows come from: (region of a, region of b, good samples or None when
-            # all are good), or None to resample each window on its own
-            src = None
-            direct = _whole_pixel_region(reg, shape) if aligned and mode == 0 else None
-            if direct is not None:
-                # no predictor and whole-pixel windows inside the image: cut them straight out
-                i0, j0 = direct
-                cut = (slice(i0, i0 + reg[2]), slice(j0, j0 + reg[3]))
-                g = (~mask[cut]).astype(np.float32) if use_mask and mask[cut].any() else None
-                src = (a[cut], b[cut], g)
-            elif aligned and mode != 2:
-                # deform the region once, then cut the (overlapping) windows out of it
-                if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
-                    _deform_dense3(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
-                                   pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
-                elif kk == 3 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
-                    _deform_dense5(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
-                                   pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
-                else:
-                    _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
-                                  pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
-                src = (da, db, None if good.min() > 0.0 else good)
-            n_correlated += n
-            energy = np.empty(n)
-            ddr = np.empty(n)
-            ddc = np.empty(n)
-            p1 = np.empty(n)
-            p2 = np.empty(n)
             debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
-            # windows in batches that stay in cache through extraction, FFTs and peak search;
-            # runs of clean windows over whole lattice rows go to the FFT as strided views of the region
-            chunk = _batch_size(w)
-            if src is None:
-                batches = [(np.arange(s0, min(s0 + chunk, n)), None) for s0 in range(0, n, chunk)]
-            else:
-                clean = np.ones(n, dtype=np.bool_)
-                if src[2] is not None:
-                    cnt = _bad_columns(src[2])
-                    _windows_clean(cnt, r_start, c_start, w, clean)
-                batches = _batches(active, lat.nx, clean, chunk)
-                views = [np.lib.stride_tricks.sliding_window_view(x, (w, w)) for x in src[:2]]
-                sr, sc = int(round(lat.sr)), int(round(lat.sc))
-            wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
-            wb_buf = np.empty_like(wa_buf)
-            for idx, view in batches:
-                m = idx.size
-                wa = wa_buf[:m]
-                wb = wb_buf[:m]
-                if src is None:  # idx is a range here: pr, pc are written through slices
-                    q = slice(idx[0], idx[-1] + 1)
-                    _sample_windows(ia, ib, mask_arr, use_mask, rsel[q], csel[q], w, pu, pv, plat.r0,
-                                    plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, pr[q], pc[q])
-                elif view is not None:
-                    r, c = r_start[idx[0]], c_start[idx[0]]
-                    cut = (slice(r, r + (view[0] - 1) * sr + 1, sr), slice(c, c + (view[1] - 1) * sc + 1, sc))
-                    wa, wb = views[0][cut], views[1][cut]
-                elif src[2] is None:
-                    _extract_windows_all_good(src[0], src[1], r_start[idx], c_start[idx], w, wa, wb)
-                else:
-                    _extract_windows(src[0], src[1], src[2], cnt, r_start[idx], c_start[idx], w, wa, wb)
-                e = np.empty(m)
-                planes = correlate_windows(wa, wb, fft=settings.fft, energy=e)
-                out = np.empty((4, m))
-                _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
-                energy[idx] = e
-                ddr[idx], ddc[idx], p1[idx], p2[idx] = out
+            pr, pc, energy, ddr, ddc, p1, p2 = (np.empty(n) for _ in range(7))
+            if not aligned or n == 0:
+                groups = [(np.arange(n), None)]
+            elif pick is None:
+                groups = [(np.arange(n), region)]
+            else:  # a few windows: each cluster of them is deformed over its own bounding region
+                groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
+            for pos, where in groups:
+                out = _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel[pos], rflat, cflat,
+                                     where, mode, kk, pu, pv, plat, method, debias, settings.fft,
+                                     binned=settings.bin_first_pass and k == 0 and npass > 1)
+                for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
+                    dst[pos] = x
+            correlated.append((out[7] if n else w, n))
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)
                 ratio_a = np.where(ok & (p2 <= 0), np.inf, ratio_a)
-            du = np.full(lat.ny * lat.nx, np.nan)
-            dv = np.full(lat.ny * lat.nx, np.nan)
-            ratio = np.full(lat.ny * lat.nx, np.nan)
-            height = np.full(lat.ny * lat.nx, np.nan)
-            du[active] = np.where(ok, pc + ddc, np.nan)
-            dv[active] = np.where(ok, pr + ddr, np.nan)
-            ratio[active] = ratio_a
+            if pick is None:
+                du, dv, ratio, height = (np.full(lat.ny * lat.nx, np.nan) for _ in range(4))
+                applied = (pr, pc)
+            else:  # the other windows keep their last correlation
+                du, dv, ratio, height = (x.copy() for x in raw)
+                applied[0][pick] = pr
+                applied[1][pick] = pc
+            du[sel] = np.where(ok, pc + ddc, np.nan)
+            dv[sel] = np.where(ok, pr + ddr, np.nan)
+            ratio[sel] = ratio_a
             with np.errstate(invalid="ignore", divide="ignore"):
                 # energy normalisation: peak heights comparable between windows and pairs
-                height[active] = np.where(energy > 0, p1 / energy, 0.0)
+                height[sel] = np.where(energy > 0, p1 / energy, 0.0)
+            raw = (du.copy(), dv.copy(), ratio.copy(), height.copy())
             du = du.reshape(lat.ny, lat.nx)
             dv = dv.reshape(lat.ny, lat.nx)
             ratio = ratio.reshape(lat.ny, lat.nx)
@@ -1413,8 +1456,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                                                       settings, last)
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
-                          n_correlated, int(rejected.sum()), rejected.size, int(skip.sum()))
-                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height, residual)
+                          sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
+                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual)
             # predictor for the next correlation: every node filled (masked ones too)
             if settings.predictor_filter:
                 du, dv = _box_filter_complete(du, dv, ~(rejected | skip))
@@ -1428,6 +1471,131 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             pu, pv, plat = (fu, fv, lat) if settings.predictor_field == "bilinear" else _refined_predictor(fu, fv, lat)
             have_pred = True
     raise AssertionError("unreachable: the last pass returns")
+
+
+def _clusters(sel, lat):
+    """Positions in ``sel`` (flat lattice indices) of each cluster of windows: windows within two
+    nodes of each other share a cluster, so a scattered few are deformed over small regions and a
+    ring round the intruder over one."""
+    from scipy import ndimage
+
+    on = np.zeros(lat.ny * lat.nx, dtype=bool)
+    on[sel] = True
+    grown = ndimage.binary_dilation(on.reshape(lat.ny, lat.nx), structure=np.ones((3, 3), dtype=bool))
+    lab, _ = ndimage.label(grown, structure=np.ones((3, 3), dtype=bool))
+    ids = lab.ravel()[sel]
+    order = np.argsort(ids, kind="stable")
+    return np.split(order, np.flatnonzero(np.diff(ids[order])) + 1)
+
+
+@njit(cache=True)
+def _bin2(x):
+    """2 x 2 block means of an image region (even sides), float32."""
+    h, w = x.shape
+    out = np.empty((h // 2, w // 2), dtype=np.float32)
+    for i in range(h // 2):
+        for j in range(w // 2):
+            out[i, j] = 0.25 * (x[2 * i, 2 * j] + x[2 * i, 2 * j + 1] + x[2 * i + 1, 2 * j] + x[2 * i + 1, 2 * j + 1])
+    return out
+
+
+def _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel, rflat, cflat, where, mode, kk,
+                   pu, pv, plat, method, debias, fft, binned=False):
+    """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
+
+    ``where`` is ``(reg, r_start, c_start, da, db, good)`` from _region_buffers for the windows
+    to be cut out of one region (deformed once), or None to resample each window on its own.
+    ``binned``: without a predictor, correlate the region's 2 x 2 block means (windows w / 2).
+    ``ia, ib`` are the images or their spline coefficients for resampling kind ``kk``; ``a, b``
+    the images. Returns (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at
+    its centre, the windows' energy, the peak offset (image px) and the first and second peaks;
+    then the FFT size used (px)."""
+    n = sel.size
+    pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
+    pc = np.zeros(n)
+    rsel = rflat[sel]
+    csel = cflat[sel]
+    # where the windows come from: (region of a, region of b, good samples or None when
+    # all are good), or None to resample each window on its own
+    src = None
+    scale = 1  # image pixels per correlated pixel
+    if where is not None:
+        reg, r_start, c_start, da, db, good = where
+        if mode == 1:
+            _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rsel, csel, pr, pc)
+        direct = _whole_pixel_region(reg, shape) if mode == 0 else None
+        if direct is not None:
+            # no predictor and whole-pixel windows inside the image: cut them straight out
+            i0, j0 = direct
+            cut = (slice(i0, i0 + reg[2]), slice(j0, j0 + reg[3]))
+            g = (~mask[cut]).astype(np.float32) if use_mask and mask[cut].any() else None
+            src = (a[cut], b[cut], g)
+            if binned and w % 4 == 0 and int(round(lat.sr)) % 2 == 0 and int(round(lat.sc)) % 2 == 0:
+                # the first correlation only seeds the predictor: on 2 x 2 binned images it costs a
+                # quarter of the FFTs, and the later passes (and iterations) refine at full resolution
+                g2 = None if g is None else (_bin2(g) == 1.0).astype(np.float32)  # a block with a masked pixel is masked
+                src = (_bin2(src[0]), _bin2(src[1]), g2)
+                scale = 2
+        elif mode != 2:
+            # deform the region once, then cut the (overlapping) windows out of it
+            if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+                _deform_dense3(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                               pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
+            elif kk == 3 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+                _deform_dense5(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                               pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
+            else:
+                _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                              pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
+            src = (da, db, None if good.min() > 0.0 else good)
+    energy = np.empty(n)
+    ddr = np.empty(n)
+    ddc = np.empty(n)
+    p1 = np.empty(n)
+    p2 = np.empty(n)
+    if scale == 2:  # the windows, their starts and steps in binned pixels
+        w, r_start, c_start = w // 2, r_start // 2, c_start // 2
+    # windows in batches that stay in cache through extraction, FFTs and peak search;
+    # runs of clean windows over whole lattice rows go to the FFT as strided views of the region
+    chunk = _batch_size(w)
+    if src is None:
+        batches = [(np.arange(s0, min(s0 + chunk, n)), None) for s0 in range(0, n, chunk)]
+    else:
+        clean = np.ones(n, dtype=np.bool_)
+        if src[2] is not None:
+            cnt = _bad_columns(src[2])
+            _windows_clean(cnt, r_start, c_start, w, clean)
+        batches = _batches(sel, lat.nx, clean, chunk)
+        views = [np.lib.stride_tricks.sliding_window_view(x, (w, w)) for x in src[:2]]
+        sr, sc = int(round(lat.sr)) // scale, int(round(lat.sc)) // scale
+    wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
+    wb_buf = np.empty_like(wa_buf)
+    for idx, view in batches:
+        m = idx.size
+        wa = wa_buf[:m]
+        wb = wb_buf[:m]
+        if src is None:  # idx is a range here: pr, pc are written through slices
+            q = slice(idx[0], idx[-1] + 1)
+            _sample_windows(ia, ib, mask_arr, use_mask, rsel[q], csel[q], w, pu, pv, plat.r0,
+                            plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, pr[q], pc[q])
+        elif view is not None:
+            r, c = r_start[idx[0]], c_start[idx[0]]
+            cut = (slice(r, r + (view[0] - 1) * sr + 1, sr), slice(c, c + (view[1] - 1) * sc + 1, sc))
+            wa, wb = views[0][cut], views[1][cut]
+        elif src[2] is None:
+            _extract_windows_all_good(src[0], src[1], r_start[idx], c_start[idx], w, wa, wb)
+        else:
+            _extract_windows(src[0], src[1], src[2], cnt, r_start[idx], c_start[idx], w, wa, wb)
+        e = np.empty(m)
+        planes = correlate_windows(wa, wb, fft=fft, energy=e)
+        out = np.empty((4, m))
+        _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
+        energy[idx] = e
+        ddr[idx], ddc[idx], p1[idx], p2[idx] = out
+    if scale != 1:
+        ddr *= scale
+        ddc *= scale
+    return pr, pc, energy, ddr, ddc, p1, p2, w
 
 
 def _batches(active, nx, clean, chunk):
@@ -1547,7 +1715,7 @@ def _good_neighbours(good):
     return n
 
 
-def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, height, residual):
+def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual):
     flag = np.full(du.shape, FLAG_OK, dtype=np.int8)
     judged = residual[np.isfinite(residual)]
     incoherence = float(np.median(judged)) if judged.size else float("nan")
@@ -1572,7 +1740,7 @@ def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, 
         weak = weak | (rejected & (_good_neighbours(skip & ~blank) > 0))
         du = np.where(weak, np.nan, du)
         dv = np.where(weak, np.nan, dv)
-        du, dv, left = replace_invalid(du, dv, rejected & ~weak)
+        du, dv, left = replace_invalid(du, dv, rejected & ~weak, method=settings.replacement)
         flag[rejected] = FLAG_REPLACED
         flag[left | weak] = FLAG_OUTSIDE
     else:
@@ -1587,6 +1755,6 @@ def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, n_correlated, 
     du = np.where(hidden, np.nan, du)
     dv = np.where(hidden, np.nan, dv)
     ratio = np.where(skip, np.nan, ratio)
-    return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(n_correlated),
+    return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(sum(m for _, m in correlated)),
                       n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height),
-                      n_blank=int(blank.sum()), incoherence=incoherence)
+                      n_blank=int(blank.sum()), incoherence=incoherence, correlated=tuple(correlated))

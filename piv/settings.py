@@ -11,7 +11,10 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "DEBIAS_PASSES", "FFT_BACKENDS", "INTERPOLATIONS", "PREDICTOR_FIELDS"]
+from piv.validate import REPLACEMENTS
+
+__all__ = ["PIVSettings", "SUBPIXEL_METHODS", "DEBIAS_PASSES", "FFT_BACKENDS", "INTERPOLATIONS", "PREDICTOR_FIELDS",
+           "REPLACEMENTS"]
 
 SUBPIXEL_METHODS = ("gauss3", "parabolic", "centroid")
 DEBIAS_PASSES = ("predictor", "all", "none")
@@ -50,11 +53,36 @@ class PIVSettings:
         None = ``overlap``. It only seeds the predictor: 0 (step = window) correlates a quarter
         of the 50 % lattice's windows (~10 % faster per 1024^2 pair, as accurate on the
         benchmark cases) but loses edge vectors in shears of ~0.1 px/px on small images.
-    iterations : tuple of int
-        Correlations per pass (>= 1 each), one entry per window size; later iterations of a
-        pass re-deform the images with the refined predictor. Default one each: a second
-        final iteration feeds the final vectors' noise back and was no more accurate on
-        particles and less accurate on disks (benchmarks/results/piv_tradeoff.md).
+    iterations : tuple of int or None
+        Correlations per pass (>= 1 each), one entry per window size (None: 3 for each pass
+        before the final one, 1 for the final one); later iterations of a pass re-deform the
+        images with the refined predictor (only where it curved, see ``refine_threshold``).
+        Default (3, 3, 1): next to the intruder the predictor passes converge over their
+        iterations, and the final pass follows its predictor. Disks round a moving cylinder,
+        RMS error against the truth 0.083 -> 0.072 px, 40 ms more per pair
+        (benchmarks/piv_tradeoff.py); against OpenPIV on the same nodes 0.88-0.96 x its error
+        with (1, 1, 1), 0.75-0.78 x with (3, 3, 1) (benchmarks/piv_vs_openpiv.py). Elsewhere
+        nothing is correlated twice. A second final iteration feeds the final vectors' noise
+        back: no more accurate on particles, less on disks.
+    refine_threshold : float
+        Later iterations of a pass correlate again only the windows where the predictor's change
+        since they were last correlated curves by more than this fraction of the window
+        (dimensionless: px of distortion per px of window; the second difference along a line
+        of three windows, or beside a hole the difference from a neighbour); the others keep
+        their vectors. A uniform or linear change only shifts a window's peak, which it
+        measures anyway. Default 0.008: 0.26 px for 32 px windows, 0.51 px for 64 px ones;
+        round a moving cylinder the same vectors as correlating every window again (0.0724 vs
+        0.0723 px on disks) for 2 % more windows than one iteration a pass instead of 47 %, at
+        190 ms a pair instead of 580 (benchmarks/piv_tradeoff.py). 0 = every window every
+        iteration.
+    bin_first_pass : bool
+        Correlate the first pass's first iteration (no predictor yet, only seeding it) on 2 x 2
+        binned images: a quarter of its FFT work, 21-35 ms less per 1024^2 pair (one core); the
+        later passes and iterations work at full resolution. RMS error against the truth on
+        the tradeoff's pairs: particles uniform 0.0072 -> 0.0073 px, disks in shear 0.0336 ->
+        0.0340, round the cylinder 0.0726 -> 0.0724 (benchmarks/piv_tradeoff.py); disks uniform
+        0.0177 -> 0.0184 (piv_vs_openpiv.py). Needs windows divisible by 4, an even step (else
+        full resolution) and several passes.
     subpixel : {"gauss3", "parabolic", "centroid"}
         Sub-pixel peak estimator: 3-point Gaussian, 3-point parabola or 3x3 centroid.
     debias : {"predictor", "all", "none"}
@@ -68,8 +96,13 @@ class PIVSettings:
     median_threshold : float
         Normalised median test threshold on the norm of the two components' residuals
         (dimensionless, Westerweel & Scarano 2005: ~2). Nodes with fewer than 5 valid neighbours
-        are not judged (piv.validate). 2.5 was 9 % better on particles round a moving cylinder
-        and 3-4 % worse on disks there (benchmarks/piv_tradeoff.py): 2 stays.
+        are not judged (piv.validate), nor those bordering the mask (or a run of rejected nodes
+        touching it) without all 8: with their neighbours on one side, in the intruder's steep
+        gradient, the test rejected right vectors (one iteration a pass, against OpenPIV on the
+        same nodes: disks round a moving cylinder 0.99 -> 0.92 x its RMS error, mean of 3 pairs;
+        particles round 20-40 px cylinders 1.10 -> 0.89 x, mean of 12). 2.5 was 9 % better on
+        particles round a moving cylinder and 3-4 % worse on disks there
+        (benchmarks/piv_tradeoff.py): 2 stays.
     median_eps : float
         Noise floor of the normalised median test (px, ~0.1).
     min_peak_ratio : float
@@ -101,8 +134,17 @@ class PIVSettings:
         box) is below this fraction (dimensionless) of the image's are not correlated and are
         flagged OUTSIDE: air above the free surface, the crater behind the intruder. 0 disables.
     replace : bool
-        Replace rejected vectors of the final pass by the mean of valid neighbours (flag
-        REPLACED); otherwise they are NaN and flagged OUTSIDE.
+        Replace rejected vectors of the final pass from their valid neighbours (flag REPLACED;
+        see ``replacement``); otherwise they are NaN and flagged OUTSIDE.
+    replacement : {"plane", "mean"}
+        How (piv.validate.replace_invalid): the inverse-distance weighted least-squares plane
+        through the valid nodes of the 5 x 5 neighbourhood, or the mean of the valid 3 x 3
+        neighbours. Round the intruder a rejected vector's neighbours sit on one side, in the
+        steepest gradient, and their mean lags it: with one iteration a pass and the plain
+        median test, particles round a moving cylinder 0.0149 -> 0.0131 px RMS with the plane,
+        disks there with 32 px final windows 0.051 -> 0.046 px. With the defaults few vectors
+        are rejected there and the two agree to 0.4 % (benchmarks/piv_tradeoff.py). The
+        predictor passes fill with the mean (a plane there was no better).
     smooth : bool
         Smooth the final field with a normalised Gaussian of ``smooth_sigma`` nodes.
     smooth_sigma : float
@@ -157,7 +199,9 @@ class PIVSettings:
     windows: tuple = (64, 32, 16)
     overlap: float = 0.5
     first_overlap: float | None = None
-    iterations: tuple = (1, 1, 1)
+    iterations: tuple | None = None
+    refine_threshold: float = 0.008
+    bin_first_pass: bool = True
     subpixel: str = "gauss3"
     debias: str = "predictor"
     median_threshold: float = 2.0
@@ -168,6 +212,7 @@ class PIVSettings:
     max_incoherence: float = 0.2
     min_texture: float = 0.1
     replace: bool = True
+    replacement: str = "plane"
     smooth: bool = False
     smooth_sigma: float = 1.0
     mask_fraction: float = 0.05
@@ -194,6 +239,8 @@ class PIVSettings:
                 f"windows={windows} must not increase from one pass to the next; "
                 "sort them from large to small, e.g. windows=(64, 32, 16)."
             )
+        if self.iterations is None:  # three for each pass before the final one, which has one
+            object.__setattr__(self, "iterations", (3,) * (len(windows) - 1) + (1,))
         iterations = _tuple_of_ints("iterations", self.iterations)
         if len(iterations) == 1 and len(windows) > 1:
             iterations = iterations * len(windows)
@@ -222,6 +269,8 @@ class PIVSettings:
                 raise ValueError(f"{name}={getattr(self, name)!r}: choose one of {INTERPOLATIONS}.")
         if self.predictor_field not in PREDICTOR_FIELDS:
             raise ValueError(f"predictor_field={self.predictor_field!r}: choose one of {PREDICTOR_FIELDS}.")
+        if self.replacement not in REPLACEMENTS:
+            raise ValueError(f"replacement={self.replacement!r}: choose one of {REPLACEMENTS}.")
         if self.fft not in FFT_BACKENDS:
             raise ValueError(f"fft={self.fft!r}: choose one of {FFT_BACKENDS}.")
         for name, lo in (("median_threshold", 0.0), ("median_eps", 0.0), ("smooth_sigma", 0.0)):
@@ -233,7 +282,7 @@ class PIVSettings:
         if not ratio >= 1.0:
             raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
         object.__setattr__(self, "min_peak_ratio", ratio)
-        for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence"):
+        for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence", "refine_threshold"):
             v = float(getattr(self, name))
             bounded = name in ("min_peak_height", "peak_height_drop")  # fractions of a peak of 1
             hi_ok = v < 1.0 if bounded else np.isfinite(v)
@@ -246,7 +295,7 @@ class PIVSettings:
             if not (0.0 <= frac <= 1.0):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1], e.g. {eg}.")
             object.__setattr__(self, name, frac)
-        for name in ("replace", "smooth", "deform", "predictor_filter"):
+        for name in ("replace", "smooth", "deform", "predictor_filter", "bin_first_pass"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     def step(self, k: int) -> int:

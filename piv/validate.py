@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-__all__ = ["normalized_median_test", "replace_invalid", "smooth_field"]
+__all__ = ["normalized_median_test", "replace_invalid", "smooth_field", "REPLACEMENTS"]
 
 
 @njit(cache=True, inline="always")
@@ -28,7 +28,7 @@ def _median_small(x, m):
 
 
 @njit(cache=True)
-def _median_kernel(u, v, threshold, eps, out, residual):
+def _median_kernel(u, v, threshold, eps, balanced, out, residual):
     ny, nx = u.shape
     bu = np.empty(8)
     bv = np.empty(8)
@@ -51,7 +51,7 @@ def _median_kernel(u, v, threshold, eps, out, residual):
                         bu[m] = u[a, b]
                         bv[m] = v[a, b]
                         m += 1
-            if m < 5:
+            if m < (8 if balanced[i, j] else 5):
                 # too few neighbours to judge: keep (the peak tests still apply). A one-sided
                 # neighbourhood (the edge of the intruder's mask) in the steep, curved flow round
                 # the intruder rejected right vectors, which were then replaced ~10 % too small
@@ -71,12 +71,14 @@ def _median_kernel(u, v, threshold, eps, out, residual):
             out[i, j] = eu * eu + ev * ev > threshold * threshold
 
 
-def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1, return_residual: bool = False):
+def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1, return_residual: bool = False,
+                           balanced=None):
     """Normalised median test of Westerweel & Scarano (2005) on the 3x3 neighbourhood.
 
     Each component's residual ``|u0 - median(u_i)| / (median(|u_i - median(u_i)|) + eps)``
     is taken over the valid (finite) neighbours; a vector is rejected when the norm of the
-    two residuals exceeds ``threshold``. Nodes with fewer than 5 valid neighbours are kept.
+    two residuals exceeds ``threshold``. Nodes with fewer than 5 valid neighbours (8 where
+    ``balanced``) are kept.
     At the lattice borders the 3x3 block is shifted inwards (8 neighbours, not 3 or 5), so
     a steep gradient at an edge is not taken for an outlier.
 
@@ -93,6 +95,11 @@ def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1, re
         Also return each vector's distance from its neighbours' median, ``hypot(u0 - median(u_i),
         v0 - median(v_i))`` (px; NaN where not judged): zero on a linear field, the noise where
         the vectors disagree.
+    balanced : bool 2D array, optional
+        Nodes judged only when all 8 neighbours are valid (else kept), e.g. those beside a mask:
+        with the neighbours on one side their median lags a steep gradient by about a node's step
+        of it, which the test takes for an outlier, while the median of a full 3 x 3 block of a
+        linear field is its centre value.
 
     Returns
     -------
@@ -109,7 +116,10 @@ def normalized_median_test(u, v, *, threshold: float = 2.0, eps: float = 0.1, re
         raise ValueError(f"eps={eps!r} px must be >= 0 (typically 0.1).")
     out = np.zeros(u.shape, dtype=np.bool_)
     residual = np.empty(u.shape)
-    _median_kernel(u, v, float(threshold), float(eps), out, residual)
+    balanced = np.zeros(u.shape, dtype=np.bool_) if balanced is None else np.asarray(balanced, dtype=np.bool_)
+    if balanced.shape != u.shape:
+        raise ValueError(f"balanced has shape {balanced.shape}; give one flag per node, shape {u.shape}.")
+    _median_kernel(u, v, float(threshold), float(eps), balanced, out, residual)
     return (out, residual) if return_residual else out
 
 
@@ -153,8 +163,69 @@ def _replace_kernel(u, v, todo, max_iter):
     return left
 
 
-def replace_invalid(u, v, invalid, *, max_iter: int = 50):
-    """Fill ``invalid`` nodes with the mean of their valid 3x3 neighbours, growing inwards.
+@njit(cache=True)
+def _plane_kernel(u, v, todo, radius, min_nodes):
+    """Fill the ``todo`` nodes that have >= min_nodes valid nodes within ``radius`` (Chebyshev)
+    with the inverse-distance weighted least-squares plane through them, evaluated at the node.
+    Only originally valid nodes are used, so the result does not depend on scan order. Returns
+    the nodes left to fill (too few neighbours, or all of them on one line)."""
+    ny, nx = u.shape
+    nu = u.copy()
+    nv = v.copy()
+    left = todo.copy()
+    for i in range(ny):
+        for j in range(nx):
+            if not todo[i, j]:
+                continue
+            # normal equations of the plane f = f0 + fi * di + fj * dj, weights 1/d^2
+            s00 = s01 = s02 = s11 = s12 = s22 = 0.0
+            bu0 = bu1 = bu2 = bv0 = bv1 = bv2 = 0.0
+            m = 0
+            for a in range(max(i - radius, 0), min(i + radius + 1, ny)):
+                for b in range(max(j - radius, 0), min(j + radius + 1, nx)):
+                    if todo[a, b] or not (np.isfinite(u[a, b]) and np.isfinite(v[a, b])):
+                        continue
+                    di = float(a - i)
+                    dj = float(b - j)
+                    w = 1.0 / (di * di + dj * dj)
+                    s00 += w
+                    s01 += w * di
+                    s02 += w * dj
+                    s11 += w * di * di
+                    s12 += w * di * dj
+                    s22 += w * dj * dj
+                    bu0 += w * u[a, b]
+                    bu1 += w * di * u[a, b]
+                    bu2 += w * dj * u[a, b]
+                    bv0 += w * v[a, b]
+                    bv1 += w * di * v[a, b]
+                    bv2 += w * dj * v[a, b]
+                    m += 1
+            if m < min_nodes:
+                continue
+            # f0 by Cramer's rule; a near-singular system (collinear nodes) is left to the mean fill
+            c0 = s11 * s22 - s12 * s12
+            c1 = s01 * s22 - s12 * s02
+            c2 = s01 * s12 - s11 * s02
+            det = s00 * c0 - s01 * c1 + s02 * c2
+            if det <= 1e-9 * s00 * s00 * s00:
+                continue
+            nu[i, j] = (bu0 * c0 - s01 * (bu1 * s22 - s12 * bu2) + s02 * (bu1 * s12 - s11 * bu2)) / det
+            nv[i, j] = (bv0 * c0 - s01 * (bv1 * s22 - s12 * bv2) + s02 * (bv1 * s12 - s11 * bv2)) / det
+            left[i, j] = False
+    for i in range(ny):
+        for j in range(nx):
+            if todo[i, j] and not left[i, j]:
+                u[i, j] = nu[i, j]
+                v[i, j] = nv[i, j]
+    return left
+
+
+REPLACEMENTS = ("plane", "mean")
+
+
+def replace_invalid(u, v, invalid, *, max_iter: int = 50, method: str = "mean"):
+    """Fill ``invalid`` nodes from their valid neighbours.
 
     Parameters
     ----------
@@ -164,7 +235,13 @@ def replace_invalid(u, v, invalid, *, max_iter: int = 50):
     invalid : bool 2D array
         Nodes to replace.
     max_iter : int
-        Sweeps at most; each sweep fills the nodes touching already valid ones.
+        Sweeps at most of the mean fill; each sweep fills the nodes touching already valid ones.
+    method : {"mean", "plane"}
+        "mean": the mean of the valid 3x3 neighbours, growing inwards. "plane": first the
+        inverse-distance weighted least-squares plane through the valid nodes of the 5x5
+        neighbourhood (at least 6 of them), exact on a linear field wherever the neighbours sit
+        (next to a mask they are all on one side, and the mean lags the gradient); the nodes
+        without such support then get the mean fill.
 
     Returns
     -------
@@ -180,9 +257,14 @@ def replace_invalid(u, v, invalid, *, max_iter: int = 50):
         )
     if int(max_iter) < 1:
         raise ValueError(f"max_iter={max_iter!r} must be >= 1.")
+    if method not in REPLACEMENTS:
+        raise ValueError(f"method={method!r} must be one of {REPLACEMENTS}.")
     u[invalid] = np.nan
     v[invalid] = np.nan
-    left = _replace_kernel(u, v, invalid.copy(), int(max_iter))
+    todo = invalid.copy()
+    if method == "plane":
+        todo = _plane_kernel(u, v, todo, 2, 6)
+    left = _replace_kernel(u, v, todo, int(max_iter))
     return u, v, left
 
 

@@ -439,6 +439,94 @@ def test_bicubic_predictor_follows_curved_flow():
     assert np.sqrt(np.nanmean(np.sum(np.square(_errors(res, flow, cols, rows)), axis=0))) < 0.03
 
 
+def _cylinder_case(pair, seed=3):
+    from synthetic_data.flows import CylinderFlow
+
+    flow = CylinderFlow(radius=30.0, speed=6.0, center=(127.5, 127.5))
+    a, b = pair(flow, (N, N), seed=seed)
+    r, c = np.indices((N, N))
+    mask = np.zeros((N, N), bool)
+    for cc, rc in flow.cylinder_positions():
+        mask |= np.hypot(c - cc, r - rc) < flow.radius + 1
+    return flow, a, b, mask
+
+
+def test_refinement_correlates_again_only_where_the_predictor_curves():
+    """Later iterations of a predictor pass re-correlate the windows whose predictor's change curves:
+    on a uniform shift none (the vectors are those of one iteration a pass), round a moving
+    cylinder those near it, with the vectors of re-correlating every window, and on disks there the
+    converged predictor beats a single iteration a pass."""
+    cols, rows = _nodes()
+    flow = Uniform(dcol=2.3, drow=-1.4)
+    a, b = particle_image_pair(flow, (N, N), seed=3)
+    once = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(iterations=(1, 1, 1)))
+    refined = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    assert refined.n_correlated == once.n_correlated
+    assert np.array_equal(refined.dcol, once.dcol, equal_nan=True)
+    flow, a, b, mask = _cylinder_case(disk_image_pair)
+    out = {name: correlate_pair(a, b, cols=cols, rows=rows, mask=mask, settings=PIVSettings(**kw))
+           for name, kw in (("once", dict(iterations=(1, 1, 1))), ("every", dict(refine_threshold=0.0)),
+                            ("refined", dict()))}
+    both = np.all([np.isfinite(r.dcol) for r in out.values()], axis=0)
+    rms = {k: np.sqrt(np.mean(np.sum(np.square(_errors(r, flow, cols, rows)), axis=0)[both])) for k, r in out.items()}
+    assert out["once"].n_correlated < out["refined"].n_correlated < out["every"].n_correlated - 200
+    assert abs(rms["refined"] - rms["every"]) < 0.03 * rms["every"]    # 0.223 vs 0.222 px
+    assert rms["refined"] < 0.92 * rms["once"]                          # vs 0.255 px
+
+
+def test_binned_first_pass_seeds_as_well():
+    """The first correlation on 2 x 2 binned images (block means, a masked pixel masks its block)
+    gives the same final field to a few thousandths of a pixel on a uniform shift and a shear."""
+    from piv.correlate import _bin2
+
+    x = np.random.default_rng(1).random((6, 8)).astype(np.float32)
+    assert np.allclose(_bin2(x), x.reshape(3, 2, 4, 2).mean(axis=(1, 3)), atol=1e-6)
+    cols, rows = _nodes()
+    for flow in (Uniform(dcol=2.3, drow=-1.4), SimpleShear(rate=0.02, center_row=128.0)):
+        a, b = particle_image_pair(flow, (N, N), seed=4)
+        err = {}
+        for binned in (True, False):
+            res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(bin_first_pass=binned))
+            ec, er = _errors(res, flow, cols, rows)
+            err[binned] = np.sqrt(np.mean(ec ** 2 + er ** 2))
+        assert err[True] < 0.03 and abs(err[True] - err[False]) < 0.005, err
+
+
+def test_curvature_test_of_the_predictor_change():
+    """_curved flags a change that curves (second difference) or, beside a hole, steps; a linear
+    change is a shift and a tilt the window's peak measures anyway, also along the lattice edge."""
+    from piv.correlate import _curved
+
+    r, c = np.indices((7, 9)).astype(float)
+    out = np.empty(r.shape, bool)
+    _curved(0.3 * c + 0.2 * r, 0.1 * r, 0.25, out)
+    assert not out.any()
+    bump = np.where((r == 3) & (c == 4), 0.5, 0.0)
+    _curved(bump, 0.0 * bump, 0.25, out)
+    assert out[3, 4] and out[3, 3] and out[2, 4] and not out[0, 0]   # the bump and its neighbours
+    hole = 0.3 * c
+    hole[3, 4] = np.nan
+    _curved(hole, 0.0 * hole, 0.25, out)
+    assert out[3, 3] and out[2, 4] and not out[0, 0] and not out[3, 4]   # steps of 0.3 px beside it
+
+
+def test_nodes_beside_holes_that_reach_the_mask():
+    """The nodes the median test judges only with a full neighbourhood: those bordering the mask or
+    a run of rejected nodes touching it, not those beside an isolated rejected node."""
+    from piv.correlate import _beside_mask_holes
+
+    holes = np.zeros((8, 8), bool)
+    holes[0:3, 0:3] = True                             # the mask and a rejected node touching it
+    holes[2, 3] = True
+    holes[6, 6] = True                                 # an isolated rejected node
+    masked = np.zeros_like(holes)
+    masked[0:3, 0:3] = True
+    beside = _beside_mask_holes(holes, masked)
+    assert beside[3, 3] and beside[1, 4] and beside[3, 0]
+    assert not beside[5, 5] and not beside[holes].any()
+    assert _beside_mask_holes(holes, np.zeros_like(holes)) is None
+
+
 def test_changing_fringes_flag_the_whole_pair():
     """Fringes that change by 0.1 order between the frames: most vectors are wrong and look like
     the right ones, so the pair-level incoherence test flags all of them; the same disks with
@@ -463,7 +551,7 @@ def test_changing_fringes_flag_the_whole_pair():
 
 @pytest.mark.parametrize("kw", [{"min_peak_height": 1.0}, {"peak_height_drop": -0.1}, {"min_texture": -1.0},
                                 {"first_overlap": 1.0}, {"max_incoherence": -0.1},
-                                {"predictor_field": "spline"}])
+                                {"predictor_field": "spline"}, {"replacement": "median"}])
 def test_new_settings_are_validated(kw):
     with pytest.raises(ValueError):
         PIVSettings(**kw)

@@ -60,6 +60,25 @@ def test_residual_is_the_distance_from_the_neighbours_median():
     assert np.isnan(res[:, :3]).all() and np.isfinite(res[:, 5:]).all()
 
 
+def test_balanced_nodes_beside_a_hole_wait_for_a_full_neighbourhood():
+    """A steep linear field (1 px a node) beside a hole: the node on the hole's edge has its
+    neighbours on one side, whose median lags it by a node's step; unbalanced it is rejected
+    (a right vector), balanced it is kept. A real outlier with all 8 neighbours is still caught."""
+    r, c = np.indices((9, 12)).astype(float)
+    u = 1.0 * c
+    v = 0.0 * c
+    u[:, :3] = np.nan                                  # the mask
+    v[:, :3] = np.nan
+    edge = (4, 3)
+    assert normalized_median_test(u, v)[edge]          # the false alarm of the plain test
+    beside = np.zeros(u.shape, bool)
+    beside[:, 3] = True
+    assert not normalized_median_test(u, v, balanced=beside)[edge]
+    u[4, 6] += 3.0
+    beside[:, 5:8] = True
+    assert normalized_median_test(u, v, balanced=beside)[4, 6]
+
+
 def test_median_test_on_vector_norm():
     u, v = _smooth_field()
     v[5, 5] += 2.0                                    # outlier in the other component only
@@ -92,6 +111,38 @@ def test_replace_fills_blocks_and_keeps_masked_nan():
     assert np.array_equal(u_in[~bad & ~masked], ur[~bad & ~masked])
 
 
+def test_plane_replacement_is_exact_beside_a_mask_where_the_mean_lags():
+    """Next to a masked region a rejected node's valid neighbours all sit on one side: on a
+    linear field their plane is exact, their mean is off by half a gradient step."""
+    r, c = np.indices((10, 12)).astype(float)
+    u = 0.4 * c - 0.25 * r + 2.0
+    v = -0.3 * c + 0.1 * r
+    masked = c < 3                                     # the intruder: NaN, never used
+    bad = np.zeros(u.shape, bool)
+    bad[2, 3] = bad[6, 3] = True                       # rejected vectors on the mask's edge
+    bad[8, 9] = True                                   # and one in the open
+    u_in = np.where(masked, np.nan, np.where(bad, 99.0, u))
+    v_in = np.where(masked, np.nan, v)
+    pu, pv, left = replace_invalid(u_in, v_in, bad, method="plane")
+    mu, _, _ = replace_invalid(u_in, v_in, bad, method="mean")
+    assert not left.any()
+    assert np.allclose(pu[bad], u[bad], atol=1e-9) and np.allclose(pv[bad], v[bad], atol=1e-9)
+    assert np.all(np.abs(mu[bad][:2] - u[bad][:2]) > 0.1)   # the mean is off on the edge
+    assert np.all(np.isnan(pu[masked]))
+    assert np.array_equal(pu[~bad & ~masked], u_in[~bad & ~masked])
+
+
+def test_plane_replacement_falls_back_to_the_mean_without_support():
+    """Neighbours on one line (a single lattice row) cannot fix a plane: the mean fill takes over."""
+    u = np.arange(8.0)[None, :] * 0.5
+    bad = np.zeros(u.shape, bool)
+    bad[0, 4] = True
+    pu, _, left = replace_invalid(np.where(bad, 99.0, u), u.copy(), bad, method="plane")
+    assert not left.any() and pu[0, 4] == pytest.approx(2.0)   # mean of 1.5 and 2.5
+    with pytest.raises(ValueError, match="method"):
+        replace_invalid(u, u, bad, method="spline")
+
+
 def test_replace_reports_unreachable_nodes():
     u = np.full((5, 5), np.nan)
     bad = np.ones((5, 5), bool)
@@ -118,6 +169,7 @@ def test_smooth_field_preserves_linear_and_damps_noise():
     (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), threshold=0), "positive"),
     (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), eps=-1), ">= 0"),
     (lambda: replace_invalid(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((2, 2), bool)), "one shape"),
+    (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), balanced=np.zeros((2, 3), bool)), "one flag per node"),
     (lambda: smooth_field(np.zeros((3, 3)), np.zeros((3, 3)), sigma=0), "positive"),
 ])
 def test_bad_inputs(call, words):
