@@ -51,8 +51,10 @@ class PIVSettings:
     first_overlap : float or None
         Overlap of the first pass (dimensionless, in [0, 1)) when there are several passes;
         None = ``overlap``. It only seeds the predictor: 0 (step = window) correlates a quarter
-        of the 50 % lattice's windows (~10 % faster per 1024^2 pair, as accurate on the
-        benchmark cases) but loses edge vectors in shears of ~0.1 px/px on small images.
+        of the 50 % lattice's windows, 5 % faster per 1024^2 pair with the binned first pass,
+        as accurate on particles and disks without an intruder but worse round one (disks
+        0.0724 -> 0.0765 px, benchmarks/piv_tradeoff.py), and it loses edge vectors in shears
+        of ~0.1 px/px on small images.
     iterations : tuple of int or None
         Correlations per pass (>= 1 each), one entry per window size (None: 3 for each pass
         before the final one, 1 for the final one); later iterations of a pass re-deform the
