@@ -1278,12 +1278,14 @@ def _beside_mask_holes(holes, masked):
     return ndimage.binary_dilation(reach[lab], structure=eight) & ~holes
 
 
-def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
+def _validate_pass(du, dv, ratio, height, skip, blank, masked, settings, final):
     """Rejected vectors of one pass: no peak, low peak ratio, the normalised median test, and
     on the final pass a low normalised peak (absolute, or relative to the pass's median).
     The peak-height tests stay off on the predictor passes: large windows in a strong gradient
     correlate worse yet still give the right mean, and a hole there spoils the next pass's
-    predictor (measured: 3 % outliers around the cylinder with them on every pass)."""
+    predictor (measured: 3 % outliers around the cylinder with them on every pass).
+    ``skip``: windows not correlated, of which ``blank`` lacked texture and the rest were masked;
+    ``masked``: each window's masked fraction."""
     bad = ~np.isfinite(du) | ~np.isfinite(dv)
     if settings.min_peak_ratio > 1.0:
         bad |= ~(ratio >= settings.min_peak_ratio)
@@ -1311,8 +1313,7 @@ def _validate_pass(du, dv, ratio, height, skip, masked, settings, final):
     # flow, and their median lags it: right vectors failed the test there (particles round a 40 px
     # cylinder: 8 of 9 replaced vectors had been within 0.25 px of the flow). Nodes that border the
     # holes reaching the mask are judged only with all 8 neighbours valid
-    mask_bar = settings.mask_fraction if final else settings.predictor_mask_fraction
-    balanced = _beside_mask_holes(bad | skip, skip & (masked > mask_bar))
+    balanced = _beside_mask_holes(bad | skip, skip & ~blank)
     outlier, residual = normalized_median_test(u, v, threshold=settings.median_threshold, eps=settings.median_eps,
                                                return_residual=True, balanced=balanced)
     return bad | outlier, weak, residual
@@ -1424,12 +1425,12 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             else:  # a few windows: each cluster of them is deformed over its own bounding region
                 groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
             for pos, where in groups:
-                out = _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel[pos], rflat, cflat,
+                out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1)
                 for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
                     dst[pos] = x
-            correlated.append((out[7] if n else w, n))
+            correlated.append((out[7], n))
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
                 ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)
@@ -1452,8 +1453,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             dv = dv.reshape(lat.ny, lat.nx)
             ratio = ratio.reshape(lat.ny, lat.nx)
             height = height.reshape(lat.ny, lat.nx)
-            rejected, weak, residual = _validate_pass(du, dv, ratio, height, skip, frac.reshape(lat.ny, lat.nx),
-                                                      settings, last)
+            rejected, weak, residual = _validate_pass(du, dv, ratio, height, skip, blank,
+                                                      frac.reshape(lat.ny, lat.nx), settings, last)
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
@@ -1499,7 +1500,7 @@ def _bin2(x):
     return out
 
 
-def _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel, rflat, cflat, where, mode, kk,
+def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
                    pu, pv, plat, method, debias, fft, binned=False):
     """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
 
@@ -1507,9 +1508,10 @@ def _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel, r
     to be cut out of one region (deformed once), or None to resample each window on its own.
     ``binned``: without a predictor, correlate the region's 2 x 2 block means (windows w / 2).
     ``ia, ib`` are the images or their spline coefficients for resampling kind ``kk``; ``a, b``
-    the images. Returns (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at
-    its centre, the windows' energy, the peak offset (image px) and the first and second peaks;
-    then the FFT size used (px)."""
+    the images; ``mask`` the mask, or a 1 x 1 placeholder when ``use_mask`` is False. Returns
+    (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at its centre, the
+    windows' energy, the peak offset (image px) and the first and second peaks; then the FFT
+    size used (px)."""
     n = sel.size
     pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
     pc = np.zeros(n)
@@ -1523,7 +1525,7 @@ def _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel, r
         reg, r_start, c_start, da, db, good = where
         if mode == 1:
             _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rsel, csel, pr, pc)
-        direct = _whole_pixel_region(reg, shape) if mode == 0 else None
+        direct = _whole_pixel_region(reg, a.shape) if mode == 0 else None
         if direct is not None:
             # no predictor and whole-pixel windows inside the image: cut them straight out
             i0, j0 = direct
@@ -1539,13 +1541,13 @@ def _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel, r
         elif mode != 2:
             # deform the region once, then cut the (overlapping) windows out of it
             if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
-                _deform_dense3(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                _deform_dense3(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
                                pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
             elif kk == 3 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
-                _deform_dense5(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                _deform_dense5(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
                                pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
             else:
-                _deform_dense(ia, ib, mask_arr, use_mask, reg[0], reg[1], reg[2], reg[3],
+                _deform_dense(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
                               pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
             src = (da, db, None if good.min() > 0.0 else good)
     energy = np.empty(n)
@@ -1576,7 +1578,7 @@ def _correlate_set(ia, ib, a, b, mask, mask_arr, use_mask, shape, lat, w, sel, r
         wb = wb_buf[:m]
         if src is None:  # idx is a range here: pr, pc are written through slices
             q = slice(idx[0], idx[-1] + 1)
-            _sample_windows(ia, ib, mask_arr, use_mask, rsel[q], csel[q], w, pu, pv, plat.r0,
+            _sample_windows(ia, ib, mask, use_mask, rsel[q], csel[q], w, pu, pv, plat.r0,
                             plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, pr[q], pc[q])
         elif view is not None:
             r, c = r_start[idx[0]], c_start[idx[0]]
