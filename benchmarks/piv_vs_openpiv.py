@@ -17,6 +17,7 @@ Writes ``benchmarks/results/piv_vs_openpiv.md`` and ``piv_vs_openpiv.json``.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import subprocess
@@ -74,6 +75,17 @@ def ensure_venv():
     ver = subprocess.run([str(py), "-c", "import importlib.metadata as m; print(m.version('openpiv'))"],
                          capture_output=True, text=True, check=True).stdout.strip()
     return py, ver
+
+
+@contextlib.contextmanager
+def pair_folder(a, b, mask):
+    """A temporary folder holding a.npy, b.npy (and mask.npy) for the OpenPIV driver."""
+    with tempfile.TemporaryDirectory() as folder:
+        np.save(Path(folder) / "a.npy", a)
+        np.save(Path(folder) / "b.npy", b)
+        if mask is not None:
+            np.save(Path(folder) / "mask.npy", mask)
+        yield folder
 
 
 def run_openpiv(py, folder, backend, repeats):
@@ -180,11 +192,7 @@ def main(argv=None):
             flow = make_flow(case, shape)
             a, b, mask = make_pair(kind, flow, shape, seed=200)
             clear = clear_of_mask(flow, cols, rows)
-            with tempfile.TemporaryDirectory() as folder:
-                np.save(Path(folder) / "a.npy", a)
-                np.save(Path(folder) / "b.npy", b)
-                if mask is not None:
-                    np.save(Path(folder) / "mask.npy", mask)
+            with pair_folder(a, b, mask) as folder:
                 peers = {}
                 for backend in ("pure", "rust"):
                     info, dc, dr, flags = run_openpiv(py, folder, backend, args.repeats)
@@ -252,11 +260,7 @@ def retime(py, out, configs, shape, cols, rows, repeats):
         flow = make_flow(row["case"], shape)
         a, b, mask = make_pair(row["kind"], flow, shape, seed=200)
         times = {}
-        with tempfile.TemporaryDirectory() as folder:
-            np.save(Path(folder) / "a.npy", a)
-            np.save(Path(folder) / "b.npy", b)
-            if mask is not None:
-                np.save(Path(folder) / "mask.npy", mask)
+        with pair_folder(a, b, mask) as folder:
             for backend in ("pure", "rust"):
                 info = run_openpiv(py, folder, backend, repeats)[0]
                 times[f"openpiv windef {backend}"] = (info["seconds"], info["cpu_seconds"])
@@ -321,11 +325,7 @@ def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row):
               for name in configs}
     for seed in range(201, 200 + nseeds):
         a, b, mask = make_pair(kind, flow, shape, seed=seed)
-        with tempfile.TemporaryDirectory() as folder:
-            np.save(Path(folder) / "a.npy", a)
-            np.save(Path(folder) / "b.npy", b)
-            if mask is not None:
-                np.save(Path(folder) / "mask.npy", mask)
+        with pair_folder(a, b, mask) as folder:
             _, dc, dr, _ = run_openpiv(py, folder, "pure", 1)
         gran = {name: run_granflow(a, b, cols, rows, s, mask, repeats=0)[0] for name, s in configs.items()}
         rms, rms_openpiv = common_rms(gran, dc, dr, mask, flow, cols, rows)
