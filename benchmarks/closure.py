@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 
 from compare.cli import demo_camera
-from compare.field import open_flowfield
 from compare.metrics import PARAMETERS, analyse, compare
+from compare.netcdf import open_flowfield
 from dem.coarse_grain import coarse_grain, matched_width
 from dem.run import run_impact
 from dem.scene import load_scene

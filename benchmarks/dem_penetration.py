@@ -107,7 +107,7 @@ def main(argv=None):
         md.append(f"| {r['label']} | {r['mu']:g} | {r['depth_m']:.4g} | {r['sim_time_s']:.3g} | {r['stop']} | "
                   f"{r['run_wall_s']:.3g} | {r['particle_steps_per_s']:.3g} | {r['prep_wall_s']:.3g}"
                   f"{' (cached)' if r['prep_cached'] else ''} | {r['threads']} | {r['load']:.2f} |")
-    from compare.field import granflow_version
+    from compare.provenance import granflow_version
 
     md += ["", f"granflow {granflow_version()}.", "", f"frictionless / frictional depth: {rows[1]['depth_m'] / rows[0]['depth_m']:.2f} "
            "(paper, R = 6.35 cm: ~60 / ~42 = 1.43)"]

@@ -44,8 +44,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
-from compare.field import open_flowfield, write_flowfield  # noqa: E402
 from compare.metrics import PARAMETERS, analyse  # noqa: E402
+from compare.netcdf import open_flowfield, write_flowfield  # noqa: E402
 from dem.coarse_grain import coarse_grain  # noqa: E402
 from dem.prepare import prepare  # noqa: E402
 from dem.run import run_impact, salvage_parts  # noqa: E402

@@ -173,7 +173,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per pair")
     args = ap.parse_args(argv)
     pin_one_core()
-    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
+    from compare.field import Flag
     from piv.settings import PIVSettings
 
     shape = (args.size, args.size)
@@ -189,15 +189,15 @@ def main(argv=None):
                 dtruth = None
                 for name, s in configs.items():
                     res, t, tc = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
-                    use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+                    use = (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
                     row = {"kind": kind, "case": case, "seed": seed, "config": name, "seconds": t, "cpu_seconds": tc,
                            "n_correlated": res.n_correlated,
-                           "n_ok": int((res.flag == FLAG_OK).sum()), "n_replaced": int((res.flag == FLAG_REPLACED).sum()),
-                           "n_masked": int((res.flag == FLAG_MASKED).sum()), "n_nodes": int(res.flag.size),
+                           "n_ok": int((res.flag == Flag.OK).sum()), "n_replaced": int((res.flag == Flag.REPLACED).sum()),
+                           "n_masked": int((res.flag == Flag.MASKED).sum()), "n_nodes": int(res.flag.size),
                            "all": error_stats(res.dcol, res.drow, flow, cols, rows, use),
                            "clear": error_stats(res.dcol, res.drow, flow, cols, rows, use,
                                                 clear_of_mask(flow, cols, rows))}
-                    row["n_dropped"] = int((res.flag == FLAG_OUTSIDE).sum())
+                    row["n_dropped"] = int((res.flag == Flag.OUTSIDE).sum())
                     if kind == "disks":
                         if dtruth is None:
                             dtruth = FixedTruth(*disk_window_truth(flow, shape, 100 + seed, cols, rows))

@@ -55,7 +55,7 @@ def main(argv=None):
     ap.add_argument("--out", default="piv_stress", help="results file stem under benchmarks/results")
     args = ap.parse_args(argv)
     pin_one_core()
-    from compare.field import FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
+    from compare.field import Flag
     from piv.correlate import correlate_pair
     from piv.settings import PIVSettings
     from synthetic_data.pairs import disk_image_pair, particle_image_pair
@@ -71,12 +71,12 @@ def main(argv=None):
             gen = particle_image_pair if kind == "particles" else disk_image_pair
             a, b = gen(flow, shape, seed=400, **kw)
             res = correlate_pair(a, b, cols=cols, rows=rows, settings=s)
-            ok = res.flag == FLAG_OK
-            rep = res.flag == FLAG_REPLACED
+            ok = res.flag == Flag.OK
+            rep = res.flag == Flag.REPLACED
             rec["all"] = error_stats(res.dcol, res.drow, flow, cols, rows, ok | rep)
             rec["ok"] = error_stats(res.dcol, res.drow, flow, cols, rows, ok)
             rec["rejected_pct"] = float(100 * np.mean(~ok))
-            rec["dropped_pct"] = float(100 * np.mean(res.flag == FLAG_OUTSIDE))
+            rec["dropped_pct"] = float(100 * np.mean(res.flag == Flag.OUTSIDE))
             # failures validation let through: reported (ok/replaced) vectors off by > 0.5 px, per node
             tc, tr = flow.displacement(cols, rows)
             err = np.hypot(res.dcol - tc, res.drow - tr)

@@ -100,7 +100,7 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args(argv)
     pin_one_core()
-    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
+    from compare.field import Flag
 
     shape = (args.size, args.size)
     images = []
@@ -115,11 +115,11 @@ def main(argv=None):
         rec = {"variant": name, "settings": s.to_dict(), "node_step_px": step, "images": {}}
         for label, flow, a, b, mask in images:
             res, seconds, cpu_seconds = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
-            use = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+            use = (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
             st = error_stats(res.dcol, res.drow, flow, cols, rows, use)
             st.update(seconds=seconds, cpu_seconds=cpu_seconds, n_correlated=res.n_correlated,
-                      n_nodes=int(cols.size), replaced_pct=float(100 * np.mean(res.flag == FLAG_REPLACED)),
-                      reported_pct=float(100 * use.sum() / max(1, np.sum(res.flag != FLAG_MASKED))))
+                      n_nodes=int(cols.size), replaced_pct=float(100 * np.mean(res.flag == Flag.REPLACED)),
+                      reported_pct=float(100 * use.sum() / max(1, np.sum(res.flag != Flag.MASKED))))
             rec["images"][label] = st
             print(f"{name:34s} {label:16s} rms {st['rms_px']:.4f} px  {st['seconds'] * 1e3:6.0f} ms "
                   f"(cpu {st['cpu_seconds'] * 1e3:.0f})", flush=True)

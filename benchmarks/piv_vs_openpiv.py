@@ -176,7 +176,7 @@ def main(argv=None):
         write_table(out, args)
         return out
     pin_one_core()
-    from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
+    from compare.field import Flag
     from piv.settings import PIVSettings
 
     py, version = ensure_venv()
@@ -207,7 +207,7 @@ def main(argv=None):
                                   mask)
             row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
                    "fft_floor_windows": nwin, "tools": {}}
-            unmasked = gran["granflow default"][0].flag != FLAG_MASKED
+            unmasked = gran["granflow default"][0].flag != Flag.MASKED
             row["n_unmasked"] = int(unmasked.sum())
             row["n_common"] = int(common.sum())
             for backend, (info, dc, dr, flags) in peers.items():
@@ -220,14 +220,14 @@ def main(argv=None):
                     "clear": error_stats(dc, dr, flow, cols, rows, common, clear),
                     "n_invalid_flagged": int(np.sum(flags != 0))}
             for name, (res, t, c) in gran.items():
-                own = (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+                own = (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
                 row["tools"][name] = {
                     "seconds": t, "cpu_seconds": c, "n_correlated": res.n_correlated,
                     "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
                     "own": error_stats(res.dcol, res.drow, flow, cols, rows, own),
                     "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
                     "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
-                    "n_invalid_flagged": int(np.sum(res.flag != FLAG_OK) - np.sum(res.flag == FLAG_MASKED))}
+                    "n_invalid_flagged": int(np.sum(res.flag != Flag.OK) - np.sum(res.flag == Flag.MASKED))}
             row["grain_bound"] = []
             if kind == "disks":
                 row["grain_bound"].append(grain_bound(flow, shape, 200, cols, rows, common,
@@ -279,11 +279,11 @@ def retime(py, out, configs, shape, cols, rows, repeats):
 def common_nodes(results, openpiv, mask):
     """Nodes every granflow result reports (ok / replaced) and every OpenPIV (dc, dr) has finite;
     with a mask, OpenPIV's exact zeros are its masked vectors and are left out too."""
-    from compare.field import FLAG_OK, FLAG_REPLACED
+    from compare.field import Flag
 
     common = np.ones(results[0].flag.shape, bool)
     for res in results:
-        common &= (res.flag == FLAG_OK) | (res.flag == FLAG_REPLACED)
+        common &= (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
     for dc, dr in openpiv:
         common &= np.isfinite(dc) & np.isfinite(dr) & ~((dc == 0) & (dr == 0) & (mask is not None))
     return common

@@ -12,7 +12,7 @@ import json
 import logging
 import sys
 
-from compare.field import granflow_version
+from compare.provenance import granflow_version
 
 
 def show_progress(args) -> bool:
@@ -45,7 +45,7 @@ def _add_coarse_grain(sub) -> None:
 
 
 def _run_coarse_grain(args) -> int:
-    from compare.field import open_flowfield, write_flowfield
+    from compare.netcdf import open_flowfield, write_flowfield
     from dem.coarse_grain import coarse_grain, matched_width
     from dem.trajectory import open_trajectory
 
@@ -93,7 +93,7 @@ def _add_compare(sub) -> None:
 def _run_compare(args) -> int:
     from pathlib import Path
 
-    from compare.field import open_flowfield
+    from compare.netcdf import open_flowfield
     from compare.report import write_report
 
     labels = args.label or [Path(f).stem for f in args.fields]
@@ -268,7 +268,7 @@ def _run_dem(args) -> int:
 def _run_dem_match(args) -> int:
     from pathlib import Path
 
-    from compare.field import atomic_path, open_flowfield
+    from compare.netcdf import atomic_path, open_flowfield
     from dem.match import match_scene, scene_toml
 
     exp = open_flowfield(args.experiment)
@@ -310,7 +310,7 @@ def _run_demo(args) -> int:
     import time
     from pathlib import Path
 
-    from compare.field import open_flowfield, write_flowfield
+    from compare.netcdf import open_flowfield, write_flowfield
     from compare.report import write_report
     from dem.coarse_grain import coarse_grain, matched_width
     from dem.run import run_impact

@@ -1,37 +1,43 @@
-"""The FlowField contract: one grid, one dataset layout, one validator, one netCDF writer.
+"""The FlowField contract: one grid, one dataset layout, one validator.
 
 Every producer (``piv``, ``dem``) builds its output with :func:`make_flowfield` and every
-consumer opens files with :func:`open_flowfield`; nothing else in granflow knows how a
-field is laid out on disk.  See DESIGN.md, "The FlowField contract".
+consumer opens files with :func:`compare.netcdf.open_flowfield`; nothing else in granflow knows
+how a field is laid out on disk.  See DESIGN.md, "The FlowField contract".
 
 Conventions: SI units; ``x`` rightward, ``z`` **downward positive** with ``z = 0`` at the
 initial free surface; dims ``(time, z, x)``; ``flag`` 0 ok, 1 replaced, 2 masked,
-3 outside; masked and outside velocities are NaN.
+3 outside (:class:`Flag`); masked and outside velocities are NaN.
 """
 
 from __future__ import annotations
 
-import contextlib
-import hashlib
+import enum
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import asdict, dataclass
-from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from compare.provenance import granflow_version
+
 __all__ = [
-    "FLAG_OK", "FLAG_REPLACED", "FLAG_MASKED", "FLAG_OUTSIDE", "FLAG_MEANINGS",
-    "FlowFieldError", "Grid", "make_flowfield", "validate", "check_same_grid",
-    "write_flowfield", "append_flowfield", "open_flowfield", "open_netcdf", "atomic_path",
-    "config_hash", "granflow_version", "to_pivpy", "from_openpiv",
+    "Flag", "FLAG_MEANINGS", "FlowFieldError", "Grid", "make_flowfield", "validate", "check_same_grid",
 ]
 
-FLAG_OK, FLAG_REPLACED, FLAG_MASKED, FLAG_OUTSIDE = 0, 1, 2, 3
-FLAG_MEANINGS = "ok replaced masked outside"
+
+class Flag(enum.IntEnum):
+    """Status of one vector (the ``flag`` variable); velocities are NaN where MASKED or OUTSIDE."""
+
+    OK = 0
+    REPLACED = 1
+    MASKED = 2
+    OUTSIDE = 3
+
+
+# TODO(merge): remove once piv.pair uses Flag
+FLAG_OK, FLAG_REPLACED, FLAG_MASKED, FLAG_OUTSIDE = Flag.OK, Flag.REPLACED, Flag.MASKED, Flag.OUTSIDE
+# CF flag_meanings: the members' names in value order ("ok replaced masked outside")
+FLAG_MEANINGS = " ".join(f.name.lower() for f in Flag)
 SOURCES = ("piv", "dem")
 FIELD_VARS = ("u_x", "u_z", "valid", "flag")
 INTRUDER_VARS = ("intruder_x", "intruder_z", "intruder_v")
@@ -45,21 +51,6 @@ ATTRIBUTE_UNITS = {
 
 class FlowFieldError(ValueError):
     """A dataset that breaks the FlowField contract; the message says what to fix."""
-
-
-def granflow_version() -> str:
-    try:
-        from importlib.metadata import version
-
-        return version("granflow")
-    except Exception:  # running from a source tree that was never installed
-        return "0+unknown"
-
-
-def config_hash(config: dict) -> str:
-    """Stable short hash of a JSON-able configuration (provenance and caching keys)."""
-    blob = json.dumps(config, sort_keys=True, default=str).encode()
-    return hashlib.sha256(blob).hexdigest()[:16]
 
 
 # --------------------------------------------------------------------------- grid
@@ -239,11 +230,11 @@ def make_flowfield(
                 f"{name} has shape {arr.shape}, expected (time, z, x) = {shape} for this grid and time."
             )
     if flag is None:
-        flag = np.where(np.isfinite(u_x) & np.isfinite(u_z), FLAG_OK, FLAG_OUTSIDE)
+        flag = np.where(np.isfinite(u_x) & np.isfinite(u_z), Flag.OK, Flag.OUTSIDE)
     flag = np.asarray(flag).astype(np.int8)
     if flag.shape != shape:
         raise FlowFieldError(f"flag has shape {flag.shape}, expected {shape}.")
-    hidden = (flag == FLAG_MASKED) | (flag == FLAG_OUTSIDE)
+    hidden = (flag == Flag.MASKED) | (flag == Flag.OUTSIDE)
     u_x[hidden] = np.nan
     u_z[hidden] = np.nan
     ca = _coord_attrs()
@@ -252,10 +243,10 @@ def make_flowfield(
         {
             "u_x": (dims, u_x, {"units": "m s-1", "long_name": "horizontal grain velocity, rightward"}),
             "u_z": (dims, u_z, {"units": "m s-1", "long_name": "vertical grain velocity, downward"}),
-            "valid": (dims, flag == FLAG_OK, {"units": "1", "long_name": "vector is a measurement"}),
+            "valid": (dims, flag == Flag.OK, {"units": "1", "long_name": "vector is a measurement"}),
             "flag": (dims, flag, {
                 "units": "1", "long_name": "vector status",
-                "flag_values": np.array([0, 1, 2, 3], dtype=np.int8), "flag_meanings": FLAG_MEANINGS,
+                "flag_values": np.array(list(Flag), dtype=np.int8), "flag_meanings": FLAG_MEANINGS,
             }),
         },
         coords={
@@ -359,9 +350,9 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
     if ds["flag"].attrs.get("flag_meanings") != FLAG_MEANINGS:
         raise FlowFieldError(f"flag needs flag_meanings='{FLAG_MEANINGS}' and flag_values=0,1,2,3.")
     valid = np.asarray(ds["valid"].values).astype(bool)
-    if not np.array_equal(valid, flag == FLAG_OK):
+    if not np.array_equal(valid, flag == Flag.OK):
         raise FlowFieldError("valid must be exactly flag == 0 (ok); recompute it from flag.")
-    hidden = (flag == FLAG_MASKED) | (flag == FLAG_OUTSIDE)
+    hidden = (flag == Flag.MASKED) | (flag == Flag.OUTSIDE)
     for v in ("u_x", "u_z"):
         vals = np.asarray(ds[v].values)
         if np.any(np.isfinite(vals[hidden])):
@@ -380,239 +371,3 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
     if "time_bnds" in ds.variables and ds["time_bnds"].dims != ("time", "nv"):
         raise FlowFieldError("time_bnds must have dims ('time', 'nv') with nv = 2.")
     return ds
-
-
-# --------------------------------------------------------------------------- I/O
-@contextlib.contextmanager
-def atomic_path(path, *, copy_existing: bool = False):
-    """Yield a temporary path beside ``path``; rename it over ``path`` on success.
-
-    A crash or exception inside the block leaves ``path`` exactly as it was.  With
-    ``copy_existing`` the temporary starts as a copy of the current file (for appends).
-    """
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    tmp = Path(tmp)
-    try:
-        if copy_existing and path.exists():
-            shutil.copyfile(path, tmp)
-        else:
-            tmp.unlink()
-        yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
-
-
-def _encoding(ds: xr.Dataset) -> dict:
-    enc = {}
-    for name, var in ds.data_vars.items():
-        e = {"zlib": True, "complevel": 1}
-        if var.dtype.kind == "f":
-            e["_FillValue"] = np.nan
-        if var.dims and var.dims[0] in ("time", "frame_time") and var.ndim == 3:
-            e["chunksizes"] = (1,) + var.shape[1:]
-        enc[name] = e
-    for c in ds.coords:
-        enc[c] = {"_FillValue": None}
-    return enc
-
-
-def write_flowfield(ds: xr.Dataset, path) -> Path:
-    """Validate and write a FlowField to netCDF4 atomically (``time`` unlimited)."""
-    validate(ds)
-    path = Path(path)
-    unlimited = [d for d in ("time", "frame_time") if d in ds.dims]
-    with atomic_path(path) as tmp:
-        ds.to_netcdf(tmp, engine="netcdf4", format="NETCDF4", unlimited_dims=unlimited,
-                     encoding=_encoding(ds))
-    return path
-
-
-def append_flowfield(ds: xr.Dataset, path) -> Path:
-    """Append the time slices of ``ds`` to the FlowField at ``path`` (created if absent).
-
-    The new slices must be on the same grid and later in time.  Atomic: the file is
-    copied beside itself, appended, then renamed, so a crash mid-append keeps the old file.
-    Per-frame intruder variables (dim ``frame_time``) are appended too, skipping frames
-    already present.
-    """
-    import netCDF4
-
-    validate(ds)
-    path = Path(path)
-    if not path.exists():
-        return write_flowfield(ds, path)
-    with xr.open_dataset(path, engine="netcdf4", decode_times=False, decode_timedelta=False) as old:
-        check_same_grid(old, ds, names=(str(path), "appended"))
-        last = float(old["time"].values[-1]) if old.sizes.get("time", 0) else -np.inf
-        last_frame = float(old["frame_time"].values[-1]) if old.sizes.get("frame_time", 0) else -np.inf
-        old_vars = set(old.variables)
-    if float(ds["time"].values[0]) <= last:
-        raise FlowFieldError(
-            f"appended slices start at t={float(ds['time'].values[0])} s, not after the last time "
-            f"{last} s already in {path}; resume from the first missing time."
-        )
-    if set(ds.variables) - old_vars:
-        raise FlowFieldError(f"appended slices have variables not in {path}: {sorted(set(ds.variables) - old_vars)}.")
-    with atomic_path(path, copy_existing=True) as tmp:
-        with netCDF4.Dataset(tmp, "a") as nc:
-            n0 = nc.dimensions["time"].size
-            nt = ds.sizes["time"]
-            for name in ds.variables:
-                var = ds[name]
-                if var.dims and var.dims[0] == "time":
-                    data = var.values
-                    if data.dtype == bool:
-                        data = data.astype(np.int8)
-                    nc.variables[name][n0:n0 + nt] = data
-            if "frame_time" in ds.dims and "frame_time" in nc.dimensions:
-                ft = ds["frame_time"].values
-                keep = ft > last_frame
-                f0 = nc.dimensions["frame_time"].size
-                k = int(keep.sum())
-                for name in ds.variables:
-                    var = ds[name]
-                    if var.dims == ("frame_time",) and k:
-                        nc.variables[name][f0:f0 + k] = var.values[keep]
-    return path
-
-
-def open_netcdf(path, *, what: str, hint: str = "", load: bool = True) -> xr.Dataset:
-    """Open a granflow netCDF file (no CF time decoding: times are seconds), naming it on failure.
-
-    ``what`` names the kind of file in the messages; ``hint`` says how to make one.
-    """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such {what} file{' (' + hint + ')' if hint else ''}.")
-    try:
-        ds = xr.open_dataset(path, engine="netcdf4", decode_times=False, decode_timedelta=False)
-    except OSError as exc:
-        raise FlowFieldError(f"{path}: not a readable netCDF {what} ({exc}).") from exc
-    if load:
-        ds = ds.load()
-        ds.close()
-    return ds
-
-
-def open_flowfield(path, *, load: bool = True) -> xr.Dataset:
-    """Open and validate a FlowField file.
-
-    Raises FileNotFoundError or FlowFieldError naming the file and what is wrong.
-    """
-    ds = open_netcdf(path, what="FlowField", load=load)
-    if "valid" in ds and ds["valid"].dtype != bool:
-        ds["valid"] = ds["valid"].astype(bool)
-    if "flag" in ds and ds["flag"].dtype != np.int8:
-        ds["flag"] = ds["flag"].astype(np.int8)
-    bnds = ds["time"].attrs.get("bounds") if "time" in ds.variables else None
-    if bnds in ds.variables:  # CF bounds inherit the parent's units; xarray drops them on write
-        ds[bnds].attrs.setdefault("units", ds["time"].attrs.get("units", "s"))
-    if "origin_px" in ds.attrs:
-        ds.attrs["origin_px"] = np.asarray(ds.attrs["origin_px"], float)
-    try:
-        return validate(ds)
-    except FlowFieldError as exc:
-        raise FlowFieldError(f"{path}: {exc}") from exc
-
-
-# --------------------------------------------------------------------------- converters
-def to_pivpy(ds: xr.Dataset) -> xr.Dataset:
-    """The PIVPy layout: dims (y, x, t), variables u, v, chc (1 = valid), y and v upward.
-
-    Units stay SI (m, m/s); PIVPy's ``units`` attributes say so.
-    """
-    validate(ds)
-    out = xr.Dataset(
-        {
-            "u": (("y", "x", "t"), ds["u_x"].transpose("z", "x", "time").values, {"units": "m/s"}),
-            "v": (("y", "x", "t"), -ds["u_z"].transpose("z", "x", "time").values, {"units": "m/s"}),
-            "chc": (("y", "x", "t"), ds["valid"].transpose("z", "x", "time").values.astype(np.int8),
-                    {"units": "1"}),
-        },
-        coords={
-            "x": ("x", ds["x"].values, {"units": "m"}),
-            "y": ("y", -ds["z"].values, {"units": "m", "positive": "up"}),
-            "t": ("t", ds["time"].values, {"units": "s"}),
-        },
-    )
-    out.attrs.update({"variables": ["x", "y", "u", "v"], "units": ["m", "m", "m/s", "m/s"],
-                      "dt": float(np.median(np.diff(ds["time"].values))) if ds.sizes["time"] > 1 else 0.0,
-                      "files": str(ds.attrs.get("input", ""))})
-    return out
-
-
-def from_openpiv(paths, *, fps: float, m_per_px: float, origin_px, image_height_px: int,
-                 times=None, scaling_factor: float = 1.0) -> xr.Dataset:
-    """A PIV FlowField from OpenPIV text files (``openpiv.tools.save``: x y u v flags mask).
-
-    Parameters
-    ----------
-    paths : path or list of paths
-        One text file per frame pair, in time order.
-    fps : float
-        Camera frame rate (Hz); OpenPIV's displacements are per frame (dt = 1/fps).
-    m_per_px : float
-        Calibration (m per pixel).
-    origin_px : (col, row)
-        Pixel position of x = z = 0.
-    image_height_px : int
-        Height of the frames (px), to undo OpenPIV's y-up convention.
-    times : array, optional
-        Field times (s); default ``(k + 0.5) / fps``.
-    scaling_factor : float
-        The ``scaling_factor`` given to ``openpiv.scaling.uniform`` (px per unit), 1 if none.
-        Displacements are taken as (units)/frame when ``dt`` was 1.
-    """
-    if isinstance(paths, (str, os.PathLike)):
-        paths = [paths]
-    paths = [Path(p) for p in paths]
-    fields = []
-    for p in paths:
-        try:
-            arr = np.loadtxt(p, comments="#")
-        except Exception as exc:
-            raise FlowFieldError(f"{p}: not an OpenPIV text file (x y u v flags mask): {exc}") from exc
-        if arr.ndim != 2 or arr.shape[1] < 4:
-            raise FlowFieldError(f"{p}: expected columns x y u v [flags mask], got shape {arr.shape}.")
-        fields.append(arr)
-    first = fields[0]
-    xs = np.unique(first[:, 0] * scaling_factor)
-    ys = np.unique(first[:, 1] * scaling_factor)
-    # OpenPIV: pixel-edge coordinates (+0.5 px) and y measured upward from the bottom edge.
-    cols = xs - 0.5
-    rows = np.sort(image_height_px - ys) - 0.5
-    if xs.size > 1 and not np.allclose(np.diff(cols), np.diff(cols)[0]):
-        raise FlowFieldError(f"{paths[0]}: OpenPIV x positions are not uniformly spaced.")
-    step = float(np.diff(cols)[0]) if cols.size > 1 else float(np.diff(rows)[0])
-    grid = Grid((cols[0] - origin_px[0]) * m_per_px, (rows[0] - origin_px[1]) * m_per_px,
-                step * m_per_px, cols.size, rows.size)
-    nt = len(fields)
-    u_x = np.full((nt, grid.nz, grid.nx), np.nan)
-    u_z = np.full_like(u_x, np.nan)
-    flag = np.full(u_x.shape, FLAG_OUTSIDE, np.int8)
-    for k, arr in enumerate(fields):
-        j = np.rint((arr[:, 0] * scaling_factor - 0.5 - cols[0]) / step).astype(int)
-        i = np.rint((image_height_px - arr[:, 1] * scaling_factor - 0.5 - rows[0]) / step).astype(int)
-        ok = np.isfinite(arr[:, 2]) & np.isfinite(arr[:, 3])
-        f = np.where(ok, FLAG_OK, FLAG_OUTSIDE)
-        if arr.shape[1] >= 5:
-            f = np.where(ok & (arr[:, 4] != 0), FLAG_REPLACED, f)
-        if arr.shape[1] >= 6:
-            f = np.where(arr[:, 5] != 0, FLAG_MASKED, f)
-        flag[k, i, j] = f
-        u_x[k, i, j] = arr[:, 2] * scaling_factor * m_per_px * fps
-        u_z[k, i, j] = -arr[:, 3] * scaling_factor * m_per_px * fps
-    if times is None:
-        times = (np.arange(nt) + 0.5) / fps
-    times = np.asarray(times, float)
-    return make_flowfield(grid, times, u_x, u_z, flag=flag, source="piv",
-                          time_bnds=np.stack([times - 0.5 / fps, times + 0.5 / fps], axis=1),
-                          input=";".join(str(p) for p in paths), fps=float(fps), m_per_px=float(m_per_px),
-                          origin_px=np.asarray(origin_px, float), converted_from="openpiv")

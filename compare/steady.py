@@ -17,7 +17,7 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
-from compare.field import FLAG_OK, FLAG_REPLACED, FlowFieldError, Grid, INTRUDER_VARS
+from compare.field import INTRUDER_VARS, Flag, FlowFieldError, Grid
 
 __all__ = [
     "box_coordinates", "resample_bilinear", "intruder_frame", "select_frames", "steady_state",
@@ -213,7 +213,7 @@ def intruder_frame(ds: xr.Dataset, *, frames=None, half_width: float = 3.0, abov
     out_z = np.full_like(out_x, np.nan)
     X, Z = np.meshgrid(x_rel, z_rel)
     for n, k in enumerate(idx):
-        good = (flag[k] == FLAG_OK) | ((flag[k] == FLAG_REPLACED) if use_replaced else False)
+        good = (flag[k] == Flag.OK) | ((flag[k] == Flag.REPLACED) if use_replaced else False)
         if not np.isfinite(xc[k]) or not np.isfinite(zc[k]):
             continue
         out_x[n] = resample_bilinear(np.where(good, ux_all[k], np.nan), grid, X + xc[k], Z + zc[k])

@@ -18,9 +18,8 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
-from compare.field import (
-    FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FlowFieldError, Grid, config_hash, make_flowfield,
-)
+from compare.field import Flag, FlowFieldError, Grid, make_flowfield
+from compare.provenance import config_hash
 
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
@@ -195,7 +194,7 @@ def _mask_intruder(flag, grid: Grid, xc: float, zc: float, radius: float, shape:
     inside = (X - xc) ** 2 + (Z - zc) ** 2 < radius**2
     if ogive:
         inside = inside | ((np.abs(X - xc) < radius) & (Z <= zc) & (Z >= top))
-    flag[i0:i1, j0:j1][inside] = FLAG_MASKED
+    flag[i0:i1, j0:j1][inside] = Flag.MASKED
 
 
 def matched_width(like: xr.Dataset) -> float:
@@ -300,7 +299,7 @@ def coarse_grain(
     nt = idx.size
     u_x = np.full((nt,) + grid.shape, np.nan)
     u_z = np.full_like(u_x, np.nan)
-    flag = np.full(u_x.shape, FLAG_OUTSIDE, np.int8)
+    flag = np.full(u_x.shape, Flag.OUTSIDE, np.int8)
     rho_out = np.full_like(u_x, np.nan) if local_density else None
 
     it = idx
@@ -318,10 +317,10 @@ def coarse_grain(
         if normalise == "local":
             have &= rho >= 0.01 * rho_bar
         f = flag[n]
-        f[have] = FLAG_OK
+        f[have] = Flag.OK
         if np.isfinite(ix_all[k]) and np.isfinite(iz_all[k]):
             _mask_intruder(f, grid, ix_all[k], iz_all[k], radius, shape, tail)
-        ok = f == FLAG_OK
+        ok = f == Flag.OK
         if normalise == "rho_bar":
             u_x[n][ok] = px[ok] / rho_bar
             u_z[n][ok] = pz[ok] / rho_bar

@@ -14,7 +14,7 @@ import math
 import numpy as np
 import xarray as xr
 
-from compare.field import FLAG_OK, FlowFieldError, validate
+from compare.field import Flag, FlowFieldError, validate
 from dem.scene import Bed, Contact, Intruder, Preparation, Run, Walls, make_scene
 
 __all__ = ["match_scene", "scene_toml"]
@@ -54,7 +54,7 @@ def _impact_speed(exp: xr.Dataset) -> tuple[float, str]:
 
 def _measured_extent(exp: xr.Dataset) -> tuple[float, float]:
     """Width and depth (m) of the region where any vector was measured: a lower bound on the bed."""
-    ok = (exp["flag"].values == FLAG_OK).any(axis=0)
+    ok = (exp["flag"].values == Flag.OK).any(axis=0)
     if not ok.any():
         return 0.0, 0.0
     xs = exp["x"].values[ok.any(axis=0)]

@@ -24,7 +24,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from compare.field import atomic_path, config_hash, granflow_version
+from compare.netcdf import atomic_path
+from compare.provenance import config_hash, granflow_version
 from dem.engine import P_DRAG, P_VACC, P_VOMEGA
 from dem.build import engine_for, grain_count, grain_mass, lattice, walls
 from dem.scene import Scene

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import atomic_path
+from compare.netcdf import atomic_path
 from dem.build import engine_for
 from dem.engine import BlowUpError
 from dem.prepare import prepare

@@ -54,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import config_hash
+from compare.provenance import config_hash
 
 logger = logging.getLogger(__name__)
 

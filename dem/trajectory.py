@@ -30,7 +30,9 @@ import json
 import numpy as np
 import xarray as xr
 
-from compare.field import FlowFieldError, atomic_path, granflow_version, open_netcdf
+from compare.field import FlowFieldError
+from compare.netcdf import atomic_path, open_netcdf
+from compare.provenance import granflow_version
 
 KIND_GRAIN, KIND_WALL = 0, 1
 PER_PARTICLE_TIME = {

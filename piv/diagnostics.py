@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED, atomic_path
+from compare.field import Flag
+from compare.netcdf import atomic_path
 
 __all__ = ["write_diagnostics", "correlation_plane"]
 
@@ -118,15 +119,15 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
     mag = np.hypot(dcol, drow)
     scale = 0.5 * float(settings.windows[-1]) / max(float(np.nanpercentile(mag, 95)) if np.isfinite(mag).any()
                                                     else 1.0, 1e-3)
-    for value, colour, label in ((FLAG_OK, "lime", "ok"), (FLAG_REPLACED, "red", "rejected, replaced")):
+    for value, colour, label in ((Flag.OK, "lime", "ok"), (Flag.REPLACED, "red", "rejected, replaced")):
         sel = flag == value
         if sel.any():
             ax.quiver(cols[sel], rows[sel], dcol[sel] * scale, drow[sel] * scale, color=colour, angles="xy",
                       scale_units="xy", scale=1.0, width=0.002, label=f"{label} ({int(sel.sum())})")
-    for value, marker, label in ((FLAG_MASKED, "x", "masked"), (FLAG_OUTSIDE, ".", "outside")):
+    for value, marker, label in ((Flag.MASKED, "x", "masked"), (Flag.OUTSIDE, ".", "outside")):
         sel = flag == value
         if sel.any():
-            ax.plot(cols[sel], rows[sel], marker, color="orange" if value == FLAG_MASKED else "cyan",
+            ax.plot(cols[sel], rows[sel], marker, color="orange" if value == Flag.MASKED else "cyan",
                     ms=2, ls="none", label=f"{label} ({int(sel.sum())})")
     ax.set_title(f"{title}: vectors x{scale:.1f} (px/frame)")
     ax.set_xlabel("column (px)")
@@ -136,8 +137,8 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
 
     # 2. correlation planes of a few windows: spread over the valid ones, plus a rejected one
     w = int(settings.windows[-1])
-    ok_idx = np.argwhere(flag == FLAG_OK)
-    bad_idx = np.argwhere(flag == FLAG_REPLACED)
+    ok_idx = np.argwhere(flag == Flag.OK)
+    bad_idx = np.argwhere(flag == Flag.REPLACED)
     picks = []
     if len(bad_idx):
         picks.append(tuple(bad_idx[len(bad_idx) // 2]))
@@ -154,7 +155,7 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
             ext = (oc - w / 2 - 0.5, oc + w / 2 - 0.5, orow + w / 2 - 0.5, orow - w / 2 - 0.5)
             ax.imshow(plane, cmap="viridis", extent=ext, interpolation="nearest")
             ax.plot(dcol[i, j], drow[i, j], "r+", ms=10, mew=1.5)
-            state = "replaced" if flag[i, j] == FLAG_REPLACED else "ok"
+            state = "replaced" if flag[i, j] == Flag.REPLACED else "ok"
             ax.set_title(f"node ({i},{j}) {state}\nd=({dcol[i, j]:.2f}, {drow[i, j]:.2f}) px", fontsize=8)
             ax.set_xlabel("dcol (px)", fontsize=7)
             ax.set_ylabel("drow (px)", fontsize=7)
@@ -163,7 +164,7 @@ def write_diagnostics(a, b, dcol, drow, flag, *, cols, rows, settings, mask=None
 
     # 3. displacement distribution and peak locking
     fig = Figure(figsize=(10, 3.8), layout="constrained")
-    measured = flag <= FLAG_REPLACED
+    measured = flag <= Flag.REPLACED
     for p, (name, d) in enumerate((("dcol", dcol), ("drow", drow))):
         ax = fig.add_subplot(1, 3, p + 1)
         vals = d[measured & np.isfinite(d)]

@@ -26,8 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import (ATTRIBUTE_UNITS, FLAG_OUTSIDE, Grid, append_flowfield, config_hash,
-                           make_flowfield, write_flowfield)
+from compare.field import ATTRIBUTE_UNITS, Flag, Grid, make_flowfield
+from compare.netcdf import append_flowfield, write_flowfield
+from compare.provenance import config_hash
 from piv.frames import FrameError, FrameSource, open_frames
 from piv.masks import disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
 
@@ -83,7 +84,7 @@ def process_pair(job: PairJob) -> PairOutput:
     nz, nx = job.grid_shape
     dcol = np.full((nz, nx), np.nan, np.float32)
     drow = np.full((nz, nx), np.nan, np.float32)
-    flag = np.full((nz, nx), FLAG_OUTSIDE, np.int8)
+    flag = np.full((nz, nx), Flag.OUTSIDE, np.int8)
     n_corr = 0
     if job.a is not None:
         a, b = job.a, job.b
@@ -96,7 +97,7 @@ def process_pair(job: PairJob) -> PairOutput:
         drow[i0:i1, j0:j1] = res.drow
         flag[i0:i1, j0:j1] = res.flag
         n_corr = int(res.n_correlated)
-    flag[job.outside] = FLAG_OUTSIDE
+    flag[job.outside] = Flag.OUTSIDE
     hidden = flag >= 2
     dcol[hidden] = np.nan
     drow[hidden] = np.nan
@@ -374,7 +375,7 @@ def _make_job(plan: _Plan, k: int, a, b) -> PairJob:
 def _bad_output(plan: _Plan, k: int) -> PairOutput:
     nz, nx = plan.grid.shape
     nan = np.full((nz, nx), np.nan, np.float32)
-    return PairOutput(k, nan, nan.copy(), np.full((nz, nx), FLAG_OUTSIDE, np.int8), 0, 0.0)
+    return PairOutput(k, nan, nan.copy(), np.full((nz, nx), Flag.OUTSIDE, np.int8), 0, 0.0)
 
 
 # --------------------------------------------------------------------------- output

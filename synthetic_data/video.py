@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import atomic_path
+from compare.netcdf import atomic_path
 
 from .camera import Camera
 from .render import BIT_DEPTHS, DiskStyle, render_frame

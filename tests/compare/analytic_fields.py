@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, Grid, make_flowfield
+from compare.field import Flag, Grid, make_flowfield
 
 R_DEFAULT = 0.03  # m
 DX_DEFAULT = 0.003  # m  (R / 10)
@@ -142,7 +142,7 @@ def make_field(A, *, R=R_DEFAULT, dx=DX_DEFAULT, nt=40, v0=4.0, tau=0.05, fps=20
     X, Z = np.meshgrid(grid.x, grid.z)
     u_x = np.empty((nt,) + grid.shape)
     u_z = np.empty_like(u_x)
-    flag = np.full(u_x.shape, FLAG_OK, np.int8)
+    flag = np.full(u_x.shape, Flag.OK, np.int8)
     for k in range(nt):
         ax, az = A(X - xc[k], Z - zc[k], R)
         if noise:
@@ -152,9 +152,9 @@ def make_field(A, *, R=R_DEFAULT, dx=DX_DEFAULT, nt=40, v0=4.0, tau=0.05, fps=20
         u_z[k] = v[k] * az
         inside = (X - xc[k]) ** 2 + (Z - zc[k]) ** 2 < R**2
         if free_surface:
-            flag[k][Z < 0] = FLAG_OUTSIDE
+            flag[k][Z < 0] = Flag.OUTSIDE
         if holes:
-            flag[k][rng.random(grid.shape) < holes] = FLAG_OUTSIDE
-        flag[k][inside] = FLAG_MASKED
+            flag[k][rng.random(grid.shape) < holes] = Flag.OUTSIDE
+        flag[k][inside] = Flag.MASKED
     return make_flowfield(grid, t, u_x, u_z, source=source, flag=flag, intruder_x=xc, intruder_z=zc,
                           intruder_v=v, intruder_radius=R, fps=fps)

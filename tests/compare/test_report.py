@@ -11,7 +11,7 @@ import xarray as xr
 
 import analytic_fields as af
 from compare.cli import main
-from compare.field import write_flowfield
+from compare.netcdf import write_flowfield
 from compare.metrics import SUMMARY_KEYS
 
 R = af.R_DEFAULT

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 import analytic_fields as af
-from compare.field import FLAG_OUTSIDE, FlowFieldError, Grid
+from compare.field import Flag, FlowFieldError, Grid
 from compare.steady import autocorrelation, box_coordinates, efolding_time, resample_bilinear, select_frames, \
     steady_state
 
@@ -150,7 +150,7 @@ def test_bad_inputs_are_clear_errors():
     with pytest.raises(FlowFieldError, match="never enters the bed"):
         steady_state(above)
     empty = ds.copy(deep=True)
-    empty["flag"] = empty.flag * 0 + FLAG_OUTSIDE
+    empty["flag"] = empty.flag * 0 + int(Flag.OUTSIDE)  # a plain int keeps the int8 dtype
     empty["valid"] = empty.flag == 0
     empty["u_x"] = empty.u_x * np.nan
     empty["u_z"] = empty.u_z * np.nan

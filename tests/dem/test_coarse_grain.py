@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FlowFieldError, Grid, check_same_grid, \
-    make_flowfield, open_flowfield
+from compare.field import Flag, FlowFieldError, Grid, check_same_grid, make_flowfield
+from compare.netcdf import open_flowfield
 from dem.coarse_grain import coarse_grain, deposit_frame, kernel_normalisation
 from dem.trajectory import KIND_WALL, make_trajectory, write_trajectory
 
@@ -103,11 +103,11 @@ def test_frames_flags_intruder_and_attributes():
     X, Z = np.meshgrid(g.x, g.z)
     for k, t in enumerate([1, 3]):
         inside = X**2 + (Z - traj.intruder_z.values[t]) ** 2 < 0.02**2
-        assert np.all(ff.flag.values[k][inside] == FLAG_MASKED)
+        assert np.all(ff.flag.values[k][inside] == Flag.MASKED)
         far = (np.abs(X) > 0.1 + 3 * D) | (Z > 0.15 + 3 * D) | (Z < -3 * D)
-        assert np.all(ff.flag.values[k][far] == FLAG_OUTSIDE)
+        assert np.all(ff.flag.values[k][far] == Flag.OUTSIDE)
         assert np.all(np.isnan(ff.u_x.values[k][far]))
-    assert (ff.flag.values == FLAG_OK).sum() > 0
+    assert (ff.flag.values == Flag.OK).sum() > 0
     # wall particles (kind 1) carry no mass into the field
     fr = traj.isel(time=1)
     grains = traj.kind.values == 0
@@ -139,7 +139,7 @@ def test_like_aligns_with_a_piv_grid_and_bad_input():
 
 def test_cli_coarse_grain(tmp_path):
     from compare.cli import main
-    from compare.field import write_flowfield
+    from compare.netcdf import write_flowfield
 
     traj = _traj(n=400, nt=3)
     write_trajectory(traj, tmp_path / "traj.nc")
@@ -164,5 +164,5 @@ def test_ogive_tail_is_masked_to_its_length():
     zc = float(traj.intruder_z.values[0])
     tail = (np.abs(X) < 0.018) & (Z < zc - 0.002) & (Z > zc - 0.028)
     above = (np.abs(X) < 0.018) & (Z < zc - 0.032)
-    assert np.all(ff.flag.values[0][tail] == FLAG_MASKED)
-    assert not np.any(ff.flag.values[0][above] == FLAG_MASKED)
+    assert np.all(ff.flag.values[0][tail] == Flag.MASKED)
+    assert not np.any(ff.flag.values[0][above] == Flag.MASKED)

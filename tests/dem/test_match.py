@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from compare.cli import main
-from compare.field import FlowFieldError, Grid, make_flowfield, write_flowfield
+from compare.field import FlowFieldError, Grid, make_flowfield
+from compare.netcdf import write_flowfield
 from dem.match import match_scene
 from dem.scene import load_scene
 

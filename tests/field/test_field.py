@@ -8,6 +8,7 @@ import xarray as xr
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from compare import convert, netcdf
 from compare import field as ff
 from compare.field import FlowFieldError, Grid
 
@@ -34,10 +35,10 @@ def _field(nt=3, nz=6, nx=8, *, seed=0, intruder=True, **kw):
 def test_masked_and_outside_are_nan_and_valid_is_flag_ok():
     ds = _field()
     flag = ds.flag.values
-    hidden = (flag == ff.FLAG_MASKED) | (flag == ff.FLAG_OUTSIDE)
+    hidden = (flag == ff.Flag.MASKED) | (flag == ff.Flag.OUTSIDE)
     assert np.isnan(ds.u_x.values[hidden]).all() and np.isnan(ds.u_z.values[hidden]).all()
     assert np.isfinite(ds.u_x.values[~hidden]).all()
-    np.testing.assert_array_equal(ds.valid.values, flag == ff.FLAG_OK)
+    np.testing.assert_array_equal(ds.valid.values, flag == ff.Flag.OK)
     assert ds.z.attrs["positive"] == "down" and ds.u_x.attrs["units"] == "m s-1"
     assert list(ds.flag.attrs["flag_values"]) == [0, 1, 2, 3]
 
@@ -59,7 +60,7 @@ def test_netcdf_round_trip_is_identical(tmp_path_factory, nt, nz, nx, seed, dtyp
     u = rng.normal(size=(nt, nz, nx)).astype(dtype)
     w = rng.normal(size=(nt, nz, nx)).astype(dtype)
     u[rng.random(u.shape) < 0.1] = np.nan  # NaNs become 'outside' unless flagged otherwise
-    flag = np.where(np.isfinite(u), rng.integers(0, 4, size=u.shape), ff.FLAG_OUTSIDE)
+    flag = np.where(np.isfinite(u), rng.integers(0, 4, size=u.shape), ff.Flag.OUTSIDE)
     t = np.cumsum(rng.uniform(1e-4, 1e-3, nt))
     kw = {}
     if intruder:
@@ -67,16 +68,16 @@ def test_netcdf_round_trip_is_identical(tmp_path_factory, nt, nz, nx, seed, dtyp
                   intruder_radius=0.05)
     ds = ff.make_flowfield(grid, t, u, w, flag=flag, source="dem", **kw)
     path = tmp_path_factory.mktemp("rt") / "f.nc"
-    ff.write_flowfield(ds, path)
-    back = ff.open_flowfield(path)
+    netcdf.write_flowfield(ds, path)
+    back = netcdf.open_flowfield(path)
     assert back.identical(ds)
     assert back.u_x.dtype == ds.u_x.dtype
 
 
 def test_round_trip_with_time_bnds_and_frame_track(tmp_path):
     ds = _field()
-    ff.write_flowfield(ds, tmp_path / "a.nc")
-    back = ff.open_flowfield(tmp_path / "a.nc")
+    netcdf.write_flowfield(ds, tmp_path / "a.nc")
+    back = netcdf.open_flowfield(tmp_path / "a.nc")
     assert back.identical(ds)
     assert back.attrs["origin_px"].tolist() == [100.5, 20.0]
 
@@ -84,7 +85,7 @@ def test_round_trip_with_time_bnds_and_frame_track(tmp_path):
 def test_interrupted_write_keeps_the_previous_file(tmp_path, monkeypatch):
     path = tmp_path / "out.nc"
     good = _field(seed=1)
-    ff.write_flowfield(good, path)
+    netcdf.write_flowfield(good, path)
     before = path.read_bytes()
 
     real = xr.Dataset.to_netcdf
@@ -97,19 +98,19 @@ def test_interrupted_write_keeps_the_previous_file(tmp_path, monkeypatch):
 
     monkeypatch.setattr(xr.Dataset, "to_netcdf", crash_half_way)
     with pytest.raises(KeyboardInterrupt):
-        ff.write_flowfield(_field(seed=2), path)
+        netcdf.write_flowfield(_field(seed=2), path)
     monkeypatch.undo()
     assert path.read_bytes() == before
-    assert ff.open_flowfield(path).identical(good)
+    assert netcdf.open_flowfield(path).identical(good)
     assert [p.name for p in tmp_path.iterdir()] == ["out.nc"]  # no temporary left behind
 
 
 def test_append_time_slices_equals_one_write(tmp_path):
     ds = _field(nt=5)
     path = tmp_path / "long.nc"
-    ff.append_flowfield(ds.isel(time=slice(0, 2), frame_time=slice(0, 3)), path)
-    ff.append_flowfield(ds.isel(time=slice(2, 5), frame_time=slice(2, 6)), path)
-    back = ff.open_flowfield(path)
+    netcdf.append_flowfield(ds.isel(time=slice(0, 2), frame_time=slice(0, 3)), path)
+    netcdf.append_flowfield(ds.isel(time=slice(2, 5), frame_time=slice(2, 6)), path)
+    back = netcdf.open_flowfield(path)
     assert back.sizes["time"] == 5 and back.sizes["frame_time"] == 6
     for v in ds.variables:
         np.testing.assert_array_equal(back[v].values, ds[v].values)
@@ -118,31 +119,31 @@ def test_append_time_slices_equals_one_write(tmp_path):
 def test_append_refuses_overlap_and_other_grids(tmp_path):
     ds = _field(nt=4)
     path = tmp_path / "long.nc"
-    ff.write_flowfield(ds.isel(time=slice(0, 2)), path)
+    netcdf.write_flowfield(ds.isel(time=slice(0, 2)), path)
     with pytest.raises(FlowFieldError, match="resume from the first missing time"):
-        ff.append_flowfield(ds.isel(time=slice(1, 3)), path)
+        netcdf.append_flowfield(ds.isel(time=slice(1, 3)), path)
     other = ds.assign_coords(x=ds.x + 0.001)
     with pytest.raises(FlowFieldError, match="different grids"):
-        ff.append_flowfield(other.isel(time=slice(2, 4)), path)
+        netcdf.append_flowfield(other.isel(time=slice(2, 4)), path)
 
 
 def test_interrupted_append_keeps_the_previous_file(tmp_path, monkeypatch):
     ds = _field(nt=4)
     path = tmp_path / "long.nc"
-    ff.write_flowfield(ds.isel(time=slice(0, 2), frame_time=slice(0, 3)), path)
+    netcdf.write_flowfield(ds.isel(time=slice(0, 2), frame_time=slice(0, 3)), path)
     before = path.read_bytes()
 
     def dies_before_rename(src, dst):  # appended copy complete, the process dies before the rename
         raise KeyboardInterrupt("simulated crash")
 
-    monkeypatch.setattr(ff.os, "replace", dies_before_rename)
+    monkeypatch.setattr(netcdf.os, "replace", dies_before_rename)
     with pytest.raises(KeyboardInterrupt):
-        ff.append_flowfield(ds.isel(time=slice(2, 4), frame_time=slice(3, 5)), path)
+        netcdf.append_flowfield(ds.isel(time=slice(2, 4), frame_time=slice(3, 5)), path)
     monkeypatch.undo()
     assert path.read_bytes() == before
     assert [p.name for p in tmp_path.iterdir()] == ["long.nc"]
-    ff.append_flowfield(ds.isel(time=slice(2, 4), frame_time=slice(3, 5)), path)  # the resume still works
-    assert ff.open_flowfield(path).sizes["time"] == 4
+    netcdf.append_flowfield(ds.isel(time=slice(2, 4), frame_time=slice(3, 5)), path)  # the resume still works
+    assert netcdf.open_flowfield(path).sizes["time"] == 4
 
 
 @pytest.mark.parametrize("breakage, message", [
@@ -174,11 +175,11 @@ def test_mismatched_grids_are_named():
 
 def test_open_names_the_file(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope.nc"):
-        ff.open_flowfield(tmp_path / "nope.nc")
+        netcdf.open_flowfield(tmp_path / "nope.nc")
     bad = tmp_path / "bad.nc"
     bad.write_text("not netcdf")
     with pytest.raises(FlowFieldError, match="bad.nc"):
-        ff.open_flowfield(bad)
+        netcdf.open_flowfield(bad)
 
 
 def test_shape_errors_say_the_expected_shape():
@@ -189,7 +190,7 @@ def test_shape_errors_say_the_expected_shape():
 
 def test_pivpy_layout_flips_to_y_up():
     ds = _field()
-    p = ff.to_pivpy(ds)
+    p = convert.to_pivpy(ds)
     assert p.u.dims == ("y", "x", "t")
     np.testing.assert_array_equal(p.y.values, -ds.z.values)
     np.testing.assert_array_equal(p.v.values, -ds.u_z.transpose("z", "x", "time").values)
@@ -208,7 +209,7 @@ def test_from_openpiv_text_recovers_pixel_centres_and_si(tmp_path):
             lines.append((c + 0.5, H - (r + 0.5), 1.0, -2.0, 0, 0))
     txt = tmp_path / "pair0.txt"
     np.savetxt(txt, np.array(lines), header="x y u v flags mask")
-    ds = ff.from_openpiv([txt], fps=1000.0, m_per_px=1e-4, origin_px=(15.0, 7.0), image_height_px=H)
+    ds = convert.from_openpiv([txt], fps=1000.0, m_per_px=1e-4, origin_px=(15.0, 7.0), image_height_px=H)
     np.testing.assert_allclose(ds.x.values, (cols - 15.0) * 1e-4)
     np.testing.assert_allclose(ds.z.values, (rows - 7.0) * 1e-4)
     np.testing.assert_allclose(ds.u_x.values, 1.0 * 1e-4 * 1000)

@@ -9,8 +9,8 @@ benchmarks/closure.py runs the same closure on the DEM demo scene.
 import numpy as np
 import pytest
 
-from compare.field import open_flowfield, write_flowfield
 from compare.metrics import analyse, compare
+from compare.netcdf import open_flowfield, write_flowfield
 from dem.coarse_grain import coarse_grain, matched_width
 from piv.run import run_piv
 from piv.settings import PIVSettings

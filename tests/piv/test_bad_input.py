@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from compare.field import FLAG_OUTSIDE, open_flowfield
+from compare.field import Flag
+from compare.netcdf import open_flowfield
 from piv.frames import FrameError, open_frames
 from piv.run import run_piv
 from piv.settings import PIVSettings
@@ -129,6 +130,6 @@ def test_corrupt_frame_skipped_with_skip_bad_frames(tmp_path):
     ds = open_flowfield(run_piv(folder, tmp_path / "o.nc", settings=SETTINGS, chunk_pairs=3, skip_bad_frames=True))
     assert ds.sizes["time"] == 7
     flag = ds["flag"].values
-    assert np.all(flag[4] == FLAG_OUTSIDE) and np.all(flag[5] == FLAG_OUTSIDE)  # pairs (4,5), (5,6)
+    assert np.all(flag[4] == Flag.OUTSIDE) and np.all(flag[5] == Flag.OUTSIDE)  # pairs (4,5), (5,6)
     assert (flag[6] == 0).mean() > 0.5 and (flag[3] == 0).mean() > 0.5
     assert np.isnan(ds["u_x"].values[4]).all()

@@ -5,7 +5,7 @@ import pickle
 import numpy as np
 import pytest
 
-from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
+from compare.field import Flag
 from piv.correlate import PairResult, correlate_pair
 from piv.settings import PIVSettings
 from piv.subpixel import find_peaks
@@ -36,8 +36,8 @@ def test_uniform_subpixel_shift_particles(dcol, drow):
     rms = np.sqrt(np.mean(ec ** 2 + er ** 2))
     assert rms < 0.05, rms
     assert abs(np.mean(ec)) < 0.02 and abs(np.mean(er)) < 0.02
-    assert np.mean(res.flag == FLAG_OK) > 0.99
-    assert np.all(res.peak_ratio[res.flag == FLAG_OK] >= 1.2)
+    assert np.mean(res.flag == Flag.OK) > 0.99
+    assert np.all(res.peak_ratio[res.flag == Flag.OK] >= 1.2)
 
 
 def test_uniform_shift_disks():
@@ -106,18 +106,18 @@ def test_masked_windows_are_not_correlated():
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=single, mask=mask)
     # a 16 px window at column c covers c-7.5 .. c+7.5: masked fraction > 0.5 iff c < 128
     expected_masked = cols < 128
-    assert np.array_equal(res.flag == FLAG_MASKED, expected_masked)
+    assert np.array_equal(res.flag == Flag.MASKED, expected_masked)
     assert res.n_correlated == int((~expected_masked).sum())
     assert np.all(np.isnan(res.dcol[expected_masked])) and np.all(np.isnan(res.peak_ratio[expected_masked]))
     # the default (0.05) also skips the windows the mask enters by one column (fraction 1/16)
     strict = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(windows=(16,), iterations=(1,)),
                             mask=mask)
-    assert np.array_equal(strict.flag == FLAG_MASKED, cols < 128 + 7)
+    assert np.array_equal(strict.flag == Flag.MASKED, cols < 128 + 7)
     # multipass: every pass skips its masked windows
     full = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
     half = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
     assert half.n_correlated < 0.6 * full.n_correlated
-    ok = half.flag == FLAG_OK
+    ok = half.flag == Flag.OK
     ec, er = _errors(half, flow, cols, rows)
     assert ok.sum() > 0.4 * ok.size
     assert np.sqrt(np.mean(ec[ok] ** 2 + er[ok] ** 2)) < 0.08
@@ -135,7 +135,7 @@ def test_masked_pixels_are_ignored_inside_windows():
     b[mask] = 5.0
     cols, rows = _nodes()
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(mask_fraction=0.5), mask=mask)
-    measured = res.flag != FLAG_MASKED
+    measured = res.flag != Flag.MASKED
     near = measured & (np.abs(cols - 128) < 40) & (np.abs(rows - 128) < 40)
     assert near.sum() > 10
     ec, er = _errors(res, flow, cols, rows)
@@ -156,14 +156,14 @@ def test_decorrelated_spot_is_flagged_and_replaced():
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
     centre = (cols == 120) & (rows == 120)
     corner = (cols == 112) & (rows == 112)
-    assert res.flag[centre][0] == FLAG_OUTSIDE and np.isnan(res.dcol[centre][0])
-    assert res.flag[corner][0] == FLAG_REPLACED
+    assert res.flag[centre][0] == Flag.OUTSIDE and np.isnan(res.dcol[centre][0])
+    assert res.flag[corner][0] == Flag.REPLACED
     assert res.n_rejected >= 9
     # replaced by interpolation of valid neighbours: close to the truth
     assert abs(res.dcol[corner][0] - 1.5) < 0.2 and abs(res.drow[corner][0] - 2.0) < 0.2
-    assert np.sum(res.flag != FLAG_OK) <= 9
+    assert np.sum(res.flag != Flag.OK) <= 9
     off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(replace=False))
-    assert off.flag[corner][0] == FLAG_OUTSIDE and np.isnan(off.dcol[corner][0])
+    assert off.flag[corner][0] == Flag.OUTSIDE and np.isnan(off.dcol[corner][0])
 
 
 def test_decorrelated_patch_is_dropped_not_invented():
@@ -178,9 +178,9 @@ def test_decorrelated_patch_is_dropped_not_invented():
     cols, rows = _nodes()
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
     centre = (cols == 128) & (rows == 128)
-    assert res.flag[centre][0] == FLAG_OUTSIDE and np.isnan(res.dcol[centre][0])
+    assert res.flag[centre][0] == Flag.OUTSIDE and np.isnan(res.dcol[centre][0])
     clear = (np.abs(cols - 128) > 24) | (np.abs(rows - 128) > 24)
-    assert np.all(res.flag[clear] == FLAG_OK)
+    assert np.all(res.flag[clear] == Flag.OK)
     ec, er = _errors(res, flow, cols, rows)
     assert np.nanmax(np.hypot(ec, er)) < 0.3  # what is reported is right
 
@@ -189,7 +189,7 @@ def test_fully_masked_pair_correlates_nothing():
     a, b = particle_image_pair(Uniform(dcol=1.0), (128, 128), seed=2)
     cols, rows = _nodes(16, 112, 8)
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=np.ones((128, 128), bool))
-    assert res.n_correlated == 0 and np.all(res.flag == FLAG_MASKED) and np.all(np.isnan(res.drow))
+    assert res.n_correlated == 0 and np.all(res.flag == Flag.MASKED) and np.all(np.isnan(res.drow))
 
 
 def test_peak_height_is_energy_normalised():
@@ -209,7 +209,7 @@ def test_blank_images_do_not_crash():
     a = np.zeros((128, 128), np.float32)
     cols, rows = _nodes(16, 112, 16)
     res = correlate_pair(a, a, cols=cols, rows=rows, settings=PIVSettings())
-    assert np.all(res.flag == FLAG_OUTSIDE)
+    assert np.all(res.flag == Flag.OUTSIDE)
     assert np.all(np.isnan(res.dcol))
 
 
@@ -392,12 +392,12 @@ def test_windows_without_texture_are_outside_and_not_correlated():
     off = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_texture=0.0))
     air = rows + 12 < 96                       # windows (and their displaced samples) in the air
     assert air.sum() > 150
-    assert np.all(res.flag[air] == FLAG_OUTSIDE) and np.all(np.isnan(res.dcol[air]))
+    assert np.all(res.flag[air] == Flag.OUTSIDE) and np.all(np.isnan(res.dcol[air]))
     assert res.n_blank >= air.sum() and off.n_blank == 0
     assert res.n_correlated < off.n_correlated - air.sum()    # the air is not correlated in any pass
     grains = rows - 7.5 > 96 + 8
     ec, er = _errors(res, flow, cols, rows)
-    assert np.mean(res.flag[grains] == FLAG_OK) > 0.9
+    assert np.mean(res.flag[grains] == Flag.OK) > 0.9
     assert np.sqrt(np.nanmean(ec[grains] ** 2 + er[grains] ** 2)) < 0.05
 
 
@@ -410,9 +410,9 @@ def test_low_peak_height_is_rejected():
     off = dict(peak_height_drop=0.0, max_incoherence=0.0)  # the peak test alone
     lo = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.0, **off))
     hi = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(min_peak_height=0.5, **off))
-    assert np.all(hi.peak_height[hi.flag == FLAG_OK] >= 0.5)
-    assert np.sum(hi.flag == FLAG_OK) < np.sum(lo.flag == FLAG_OK)
-    assert np.sum(lo.flag[lo.peak_height < 0.5] == FLAG_OK) > 0   # the test had something to catch
+    assert np.all(hi.peak_height[hi.flag == Flag.OK] >= 0.5)
+    assert np.sum(hi.flag == Flag.OK) < np.sum(lo.flag == Flag.OK)
+    assert np.sum(lo.flag[lo.peak_height < 0.5] == Flag.OK) > 0   # the test had something to catch
 
 
 def test_bicubic_predictor_follows_curved_flow():
@@ -536,17 +536,17 @@ def test_changing_fringes_flag_the_whole_pair():
     a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.6))
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
     assert res.incoherence > 0.2
-    assert np.all(res.flag == FLAG_OUTSIDE) and np.all(np.isnan(res.dcol))
+    assert np.all(res.flag == Flag.OUTSIDE) and np.all(np.isnan(res.dcol))
     raw = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))
     ec, er = _errors(raw, flow, cols, rows)
-    reported = raw.flag <= FLAG_REPLACED
+    reported = raw.flag <= Flag.REPLACED
     assert np.mean(np.hypot(ec, er)[reported] > 0.5) > 0.3   # what the test catches is real
     a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.5))
     still = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
-    assert still.incoherence < 0.05 and np.mean(still.flag == FLAG_OK) > 0.95
+    assert still.incoherence < 0.05 and np.mean(still.flag == Flag.OK) > 0.95
     a, b = particle_image_pair(flow, (N, N), seed=5, noise=0.2)
     noisy = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
-    assert 0.03 < noisy.incoherence < 0.2 and np.mean(noisy.flag == FLAG_OK) > 0.9
+    assert 0.03 < noisy.incoherence < 0.2 and np.mean(noisy.flag == Flag.OK) > 0.9
 
 
 @pytest.mark.parametrize("kw", [{"min_peak_height": 1.0}, {"peak_height_drop": -0.1}, {"min_texture": -1.0},

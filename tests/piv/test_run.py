@@ -6,7 +6,8 @@ import cv2
 import numpy as np
 import pytest
 
-from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, open_flowfield, validate
+from compare.field import Flag, validate
+from compare.netcdf import open_flowfield
 from piv.frames import FolderSource, open_frames
 from piv.run import piv_grid, run_piv, try_pair
 from piv.settings import PIVSettings
@@ -46,13 +47,13 @@ def test_flowfield_in_si_on_the_calibrated_grid(particles, tmp_path):
     rows = ds["z"].values / MPP + ORIGIN[1]
     assert cols.min() >= 0 and cols.max() <= 111 and rows.min() >= 0 and rows.max() <= 95
     # px/frame -> m/s with x = column, z = row
-    ok = ds["flag"].values == FLAG_OK
+    ok = ds["flag"].values == Flag.OK
     assert ok.mean() > 0.6
     tol = 0.03 * MPP * FPS  # 0.03 px/frame
     assert np.median(ds["u_x"].values[ok]) == pytest.approx(SHIFT[0] * MPP * FPS, abs=tol)
     assert np.median(ds["u_z"].values[ok]) == pytest.approx(SHIFT[1] * MPP * FPS, abs=tol)
     # windows leaving the image are outside (NaN); the first node column is at col 0
-    assert np.all(ds["flag"].values[:, :, 0] == FLAG_OUTSIDE) and np.isnan(ds["u_x"].values[:, :, 0]).all()
+    assert np.all(ds["flag"].values[:, :, 0] == Flag.OUTSIDE) and np.isnan(ds["u_x"].values[:, :, 0]).all()
     # time at pair midpoints with the two frame times as bounds
     np.testing.assert_allclose(ds["time"].values, (np.arange(8) + 0.5) / FPS)
     np.testing.assert_allclose(ds["time_bnds"].values, np.stack([np.arange(8), np.arange(1, 9)], 1) / FPS)
@@ -70,7 +71,7 @@ def test_cli_overrides_the_sidecar(particles, tmp_path):
     assert rc == 0
     ds = open_flowfield(out)
     assert ds.attrs["fps"] == 2000.0
-    ok = ds["flag"].values == FLAG_OK
+    ok = ds["flag"].values == Flag.OK
     assert np.median(ds["u_x"].values[ok]) == pytest.approx(SHIFT[0] * MPP * 2000.0, abs=0.03 * MPP * 2000.0)
     assert main(["piv", str(tmp_path / "nowhere"), "-o", str(out), "--quiet"]) == 2
 
@@ -149,15 +150,15 @@ def test_intruder_tracked_masked_and_roi_skips_windows(impact, tmp_path):
     for t in range(full.sizes["time"]):
         i = int(np.argmin(np.abs(full["z"].values - full["intruder_z"].values[t])))
         j = int(np.argmin(np.abs(full["x"].values - full["intruder_x"].values[t])))
-        assert full["flag"].values[t, i, j] == FLAG_MASKED
+        assert full["flag"].values[t, i, j] == Flag.MASKED
     # ROI: outside the paper's box nothing is measured; inside it agrees with the full run
     X, Z = np.meshgrid(full["x"].values, full["z"].values)
     for t in range(roi.sizes["time"]):
         dx = (X - roi["intruder_x"].values[t]) / RADIUS
         dz = (Z - roi["intruder_z"].values[t]) / RADIUS
         box = (np.abs(dx) <= 3) & (dz >= -1.5) & (dz <= 4)
-        assert np.all(roi["flag"].values[t][~box] == FLAG_OUTSIDE)
-        both = box & (roi["flag"].values[t] == FLAG_OK) & (full["flag"].values[t] == FLAG_OK)
+        assert np.all(roi["flag"].values[t][~box] == Flag.OUTSIDE)
+        both = box & (roi["flag"].values[t] == Flag.OK) & (full["flag"].values[t] == Flag.OK)
         assert both.sum() > 20
         diff = np.abs(roi["u_z"].values[t][both] - full["u_z"].values[t][both])
         assert np.median(diff) < 0.02 * 3.0  # m/s, against a 3 m/s impact
@@ -186,10 +187,10 @@ def test_static_polygon_mask_in_metres(particles, tmp_path):
     ds = open_flowfield(run_piv(particles, tmp_path / "masked.nc", settings=SETTINGS, mask=path))
     cols = ds["x"].values / MPP + ORIGIN[0]
     flag = ds["flag"].values
-    assert np.all(flag[:, 1:-1, (cols >= 80) & (cols <= 96)] == FLAG_MASKED)  # 16 px windows wholly masked
-    assert np.all(flag[:, :, cols > 103] == FLAG_OUTSIDE)  # the window leaves the image: outside wins
-    assert (flag[:, 1:-1, (cols >= 16) & (cols <= 56)] == FLAG_OK).mean() > 0.8
-    assert np.isnan(ds["u_x"].values[flag == FLAG_MASKED]).all()
+    assert np.all(flag[:, 1:-1, (cols >= 80) & (cols <= 96)] == Flag.MASKED)  # 16 px windows wholly masked
+    assert np.all(flag[:, :, cols > 103] == Flag.OUTSIDE)  # the window leaves the image: outside wins
+    assert (flag[:, 1:-1, (cols >= 16) & (cols <= 56)] == Flag.OK).mean() > 0.8
+    assert np.isnan(ds["u_x"].values[flag == Flag.MASKED]).all()
 
 
 def test_background_removal_recovers_the_flow_under_a_static_pattern(tmp_path):
@@ -206,7 +207,7 @@ def test_background_removal_recovers_the_flow_under_a_static_pattern(tmp_path):
     err = {}
     for pre in (None, "background"):
         ds = open_flowfield(run_piv(tmp_path, tmp_path / f"{pre}.nc", settings=SETTINGS, preprocess=pre))
-        ok = ds["flag"].values == FLAG_OK
+        ok = ds["flag"].values == Flag.OK
         err[pre] = abs(np.median(ds["u_x"].values[ok]) / (MPP * FPS) - SHIFT[0])  # px/frame
     assert err["background"] < 0.03 < 0.1 < err[None]
     with pytest.raises(ValueError, match="unknown: choose from background"):
