@@ -33,6 +33,7 @@ WORK = ROOT / "benchmarks" / "_work" / "piv_throughput"
 
 def make_video(n_frames: int) -> Path:
     """The cached 500-frame video, and a folder of links to its first ``n_frames`` frames."""
+    from piv.sidecar import read_sidecar, write_sidecar
     from synthetic_data.camera import Camera
     from synthetic_data.scenes import demo_trajectory
     from synthetic_data.video import render_trajectory
@@ -48,10 +49,10 @@ def make_video(n_frames: int) -> Path:
         return full
     sub = WORK / f"video{n_frames}"
     sub.mkdir(parents=True, exist_ok=True)
-    meta = json.loads((full / "granflow.json").read_text())
+    meta = read_sidecar(full)
     meta["n_frames"] = n_frames
     meta.pop("truth", None)
-    (sub / "granflow.json").write_text(json.dumps(meta))
+    write_sidecar(sub, meta)
     for p in sorted(full.glob("frame_*.tif"))[:n_frames]:
         link = sub / p.name
         if not link.exists():

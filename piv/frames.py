@@ -11,7 +11,6 @@ read is checked against frame 0 (size and bit depth) and a bad one raises
 
 from __future__ import annotations
 
-import json
 import logging
 import re
 from collections import OrderedDict
@@ -20,16 +19,17 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from piv.sidecar import SIDECAR, SidecarError, read_sidecar
+
 __all__ = [
     "FrameError", "FrameSource", "FolderSource", "MultiTiffSource", "VideoSource",
-    "open_frames", "register_reader", "READERS", "IMAGE_SUFFIXES", "read_sidecar",
+    "open_frames", "register_reader", "READERS", "IMAGE_SUFFIXES",
 ]
 
 log = logging.getLogger(__name__)
 
 IMAGE_SUFFIXES = (".tif", ".tiff", ".png", ".bmp", ".jpg", ".jpeg")
 VIDEO_SUFFIXES = (".avi", ".mp4", ".mov", ".mkv", ".m4v", ".wmv")
-SIDECAR = "granflow.json"
 # Files that live beside frames and are not frames (sidecar, ground truth, notes).
 _COMPANION_SUFFIXES = (".json", ".nc", ".txt", ".md", ".csv", ".toml", ".yaml", ".yml", ".log")
 
@@ -58,20 +58,6 @@ def _to_gray(img: np.ndarray) -> np.ndarray:
         code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
         return cv2.cvtColor(img, code)
     return img
-
-
-def read_sidecar(path) -> dict:
-    """Read a ``granflow.json`` sidecar (raises FrameError naming the file if it is not JSON)."""
-    path = Path(path)
-    try:
-        meta = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise FrameError(f"{path}: sidecar is not valid JSON ({exc}); fix or delete it "
-                         "and give the calibration with --fps/--m-per-px/--origin-px.") from exc
-    if not isinstance(meta, dict):
-        raise FrameError(f"{path}: sidecar must be a JSON object like "
-                         '{"fps": 2333.0, "m_per_px": 0.0004, "origin_px": [512.0, 100.0]}.')
-    return meta
 
 
 class FrameSource:
@@ -593,7 +579,10 @@ def open_frames(path, *, format: str | None = None, min_frames: int = 2) -> Fram
     if format not in READERS:
         raise ValueError(f"format={format!r}: choose one of {sorted(READERS)}.")
     sidecar = _sidecar_for(path)
-    meta = read_sidecar(sidecar) if sidecar else {}
+    try:
+        meta = read_sidecar(sidecar) if sidecar else {}
+    except SidecarError as exc:
+        raise FrameError(str(exc)) from exc
     if sidecar:
         meta["_sidecar"] = str(sidecar)
     source = READERS[format][1](path, meta=meta)

@@ -26,7 +26,7 @@ from numba import njit
 from .camera import Camera
 
 __all__ = ["DiskStyle", "render_frame", "render_pixels", "fringe_order", "to_bit_depth",
-           "BIT_DEPTHS", "INTRUDER_SHAPES", "render_trajectory"]
+           "BIT_DEPTHS", "INTRUDER_SHAPES"]
 
 log = logging.getLogger(__name__)
 
@@ -642,9 +642,3 @@ def _intruder_to_px(intruder, camera, where="intruder"):
         out["tail"] = float(intruder["tail"]) / camera.m_per_px
     return out
 
-
-def render_trajectory(traj, camera, folder, **kwargs):
-    """Render a ``dem.trajectory`` dataset into a video folder; see :func:`synthetic_data.video.render_trajectory`."""
-    from .video import render_trajectory as _render_trajectory
-
-    return _render_trajectory(traj, camera, folder, **kwargs)

@@ -12,7 +12,6 @@ resumes by skipping frames already on disk when asked.
 
 from __future__ import annotations
 
-import json
 import logging
 import os
 from pathlib import Path
@@ -20,15 +19,15 @@ from pathlib import Path
 import numpy as np
 
 from compare.netcdf import atomic_path
+from piv.sidecar import write_sidecar
 
 from .camera import Camera
 from .render import BIT_DEPTHS, DiskStyle, render_frame
 
-__all__ = ["write_video_folder", "render_trajectory", "read_sidecar", "SIDECAR", "FORMATS", "frame_pattern"]
+__all__ = ["write_video_folder", "render_trajectory", "FORMATS", "frame_pattern"]
 
 log = logging.getLogger(__name__)
 
-SIDECAR = "granflow.json"
 FORMATS = ("tif", "png")
 GENERATOR = "granflow synthetic_data"
 
@@ -68,11 +67,6 @@ def _write_frame(path: Path, frame):
     finally:
         if tmp.exists():
             tmp.unlink()
-
-
-def _write_sidecar(folder: Path, meta: dict):
-    with atomic_path(folder / SIDECAR) as tmp:
-        tmp.write_text(json.dumps(meta, indent=1))
 
 
 def _sidecar(camera, *, n_frames, bit_depth, fmt, intruder_radius=None, truth=None) -> dict:
@@ -141,8 +135,6 @@ def write_video_folder(folder, frames, *, camera, truth=None, intruder_radius=No
     if bit_depth not in BIT_DEPTHS:
         raise ValueError(f"bit_depth={bit_depth!r}: use 8, 12 or 16.")
     pattern = frame_pattern(fmt)
-    if fmt == "png" and bit_depth not in (8, 16, 12):
-        raise ValueError("PNG holds 8- or 16-bit frames.")
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
     n = 0
@@ -152,24 +144,9 @@ def write_video_folder(folder, frames, *, camera, truth=None, intruder_radius=No
     if n == 0:
         raise ValueError("no frames given: pass a non-empty sequence of 2D images.")
     rel = _write_truth(folder, truth)
-    _write_sidecar(folder, _sidecar(camera, n_frames=n, bit_depth=bit_depth, fmt=fmt,
-                                    intruder_radius=intruder_radius, truth=rel))
+    write_sidecar(folder, _sidecar(camera, n_frames=n, bit_depth=bit_depth, fmt=fmt,
+                                   intruder_radius=intruder_radius, truth=rel))
     return folder
-
-
-def read_sidecar(folder) -> dict:
-    """The ``granflow.json`` of a video folder, checked for the keys piv needs."""
-    path = Path(folder) / SIDECAR
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no sidecar; write the folder with synthetic_data.video.write_video_folder.")
-    try:
-        meta = json.loads(path.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc}).") from exc
-    missing = [k for k in ("fps", "m_per_px", "origin_px", "n_frames", "frame_pattern", "bit_depth") if k not in meta]
-    if missing:
-        raise ValueError(f"{path}: missing keys {missing}.")
-    return meta
 
 
 # --------------------------------------------------------------------------- trajectories
@@ -343,6 +320,6 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
     rel = None
     if truth:
         rel = _write_truth(folder, _truth_dataset(traj, idx, camera))
-    _write_sidecar(folder, _sidecar(camera, n_frames=idx.size, bit_depth=bit_depth, fmt=fmt,
-                                    intruder_radius=r_int, truth=rel))
+    write_sidecar(folder, _sidecar(camera, n_frames=idx.size, bit_depth=bit_depth, fmt=fmt,
+                                   intruder_radius=r_int, truth=rel))
     return folder

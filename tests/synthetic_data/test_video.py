@@ -8,9 +8,10 @@ import pytest
 import xarray as xr
 
 from dem.trajectory import make_trajectory, write_trajectory
+from piv.sidecar import read_sidecar
 from synthetic_data.camera import Camera
 from synthetic_data.render import render_frame
-from synthetic_data.video import read_sidecar, render_trajectory, write_video_folder
+from synthetic_data.video import render_trajectory, write_video_folder
 
 CAM = Camera(width_px=80, height_px=64, m_per_px=1e-3, origin_px=(40.0, 10.0), fps=1000.0)
 
