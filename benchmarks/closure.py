@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.cli import demo_camera
 from compare.metrics import PARAMETERS, analyse, compare
 from compare.netcdf import open_flowfield
 from dem.coarse_grain import coarse_grain, matched_width
@@ -33,6 +32,7 @@ from dem.trajectory import open_trajectory
 from piv.run import run_piv
 from piv.settings import PIVSettings
 from synthetic_data.video import render_trajectory
+from synthetic_data.workflows.demo import demo_camera
 
 HERE = Path(__file__).parent
 RADII = np.round(np.arange(1.5, 3.01, 0.25), 3)

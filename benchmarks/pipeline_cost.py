@@ -126,10 +126,10 @@ def fit_row(traj_path, dx):
 
 def demo_stages(traj_path, work, times, *, workers, progress):
     """Render, PIV, coarse-grain on the PIV grid, report: the default demo's later stages, each timed."""
-    from compare.cli import demo_camera
     from compare.report import write_report
     from piv.run import run_piv
     from synthetic_data.video import render_trajectory
+    from synthetic_data.workflows.demo import demo_camera
 
     traj = open_trajectory(traj_path)
     video, piv_path, dem_path = work / "video", work / "piv.nc", work / "dem_on_piv.nc"

@@ -138,7 +138,7 @@ def test_like_aligns_with_a_piv_grid_and_bad_input():
 
 
 def test_cli_coarse_grain(tmp_path):
-    from compare.cli import main
+    from synthetic_data.workflows.cli import main
     from compare.netcdf import write_flowfield
 
     traj = _traj(n=400, nt=3)

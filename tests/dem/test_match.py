@@ -3,11 +3,11 @@
 import numpy as np
 import pytest
 
-from compare.cli import main
 from compare.field import FlowFieldError, Grid, make_flowfield
 from compare.netcdf import write_flowfield
 from dem.match import match_scene
 from dem.scene import load_scene
+from synthetic_data.workflows.cli import main
 
 
 def _experiment(*, v0=3.2, R=0.0635, with_track=True, fps=2333.0):

@@ -64,7 +64,7 @@ def test_flowfield_in_si_on_the_calibrated_grid(particles, tmp_path):
 
 
 def test_cli_overrides_the_sidecar(particles, tmp_path):
-    from compare.cli import main
+    from synthetic_data.workflows.cli import main
 
     out = tmp_path / "cli.nc"
     rc = main(["piv", str(particles), "-o", str(out), "--windows", "32,16", "--fps", "2000", "--quiet"])

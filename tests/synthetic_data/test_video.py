@@ -108,7 +108,7 @@ def test_motion_blur_smears_along_the_velocity(tmp_path):
 
 
 def test_demo_scene_through_the_cli(tmp_path):
-    from compare.cli import main
+    from synthetic_data.workflows.cli import main
 
     assert main(["render", "demo-scene", "-o", str(tmp_path / "demo"), "--frames", "2", "--quiet",
                  "--bit-depth", "12"]) == 0
@@ -124,7 +124,7 @@ def test_demo_scene_through_the_cli(tmp_path):
 
 
 def test_cli_renders_a_trajectory_file_at_its_own_frame_rate(tmp_path):
-    from compare.cli import main
+    from synthetic_data.workflows.cli import main
 
     path = write_trajectory(_tiny_traj(2), tmp_path / "traj.nc")
     assert main(["render", str(path), "-o", str(tmp_path / "v"), "--quiet", "--format", "png"]) == 0

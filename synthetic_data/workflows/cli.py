@@ -1,14 +1,14 @@
-"""The ``granflow`` command: thin argument parsing that calls the packages.
+"""The ``granflow`` command: thin argument parsing that calls the packages and the workflows.
 
 Each subcommand is one ``_add_<name>(subparsers)`` function that declares its arguments
 and sets ``func`` to a ``_run_<name>(args)`` that imports its package lazily (so
-``granflow --help`` never pays for numba compilation).
+``granflow --help`` never pays for numba compilation); :data:`SUBCOMMANDS` lists them all.
+Run it as ``granflow`` or ``python -m synthetic_data.workflows.cli``.
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import logging
 import sys
 
@@ -266,17 +266,9 @@ def _run_dem(args) -> int:
 
 
 def _run_dem_match(args) -> int:
-    from pathlib import Path
+    from synthetic_data.workflows.match import match_experiment
 
-    from compare.netcdf import atomic_path, open_flowfield
-    from dem.match import match_scene, scene_toml
-
-    exp = open_flowfield(args.experiment)
-    scene, notes = match_scene(exp, name=Path(args.output).stem)
-    text = scene_toml(scene, notes, header=f"DEM scene matched to {args.experiment} by granflow dem match.\n"
-                      "Matched keys say where they came from; the rest are PHYSICS.md defaults.")
-    with atomic_path(args.output) as tmp:
-        tmp.write_text(text)
+    scene = match_experiment(args.experiment, args.output)
     logging.getLogger("granflow").info("wrote %s (R = %.4g m, v0 = %.4g m/s)", args.output,
                                        scene.intruder.radius, scene.intruder.v0)
     return 0
@@ -292,73 +284,19 @@ def _add_demo(sub) -> None:
     p.set_defaults(func=_run_demo)
 
 
-def demo_camera(traj, *, m_per_px: float = 4e-4, above: float = 0.02):
-    """A camera that sees the whole bed of a trajectory at 2.5 px/mm (PHYSICS.md 1), and ``above`` (m) of air."""
-    from synthetic_data.camera import Camera
-
-    x_min, x_max = float(traj.attrs["bed_x_min"]), float(traj.attrs["bed_x_max"])
-    depth = float(traj.attrs["bed_depth"])
-    width = -(-int(round((x_max - x_min) / m_per_px)) // 16) * 16
-    height = -(-int(round((depth + above) / m_per_px)) // 16) * 16
-    origin = ((0.0 - x_min) / m_per_px, above / m_per_px)
-    return Camera(width_px=width, height_px=height, m_per_px=m_per_px, origin_px=origin,
-                  fps=float(traj.attrs.get("output_fps", 2333.0)))
-
-
 def _run_demo(args) -> int:
     """DEM run -> photoelastic video -> PIV (tracking included) -> coarse-graining on the PIV grid -> report."""
-    import time
-    from pathlib import Path
+    from synthetic_data.workflows.demo import run_demo
 
-    from compare.netcdf import open_flowfield, write_flowfield
-    from compare.report import write_report
-    from dem.coarse_grain import coarse_grain, matched_width
-    from dem.run import run_impact
-    from dem.scene import load_scene
-    from dem.trajectory import open_trajectory
-    from piv.run import run_piv
-    from synthetic_data.video import render_trajectory
-
-    log = logging.getLogger("granflow.demo")
-    out = Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    progress = show_progress(args)
-    timings = {}
-    scene = load_scene(args.scene)
-    paths = {"traj": out / "dem_trajectory.nc", "video": out / "video", "piv": out / "piv.nc",
-             "dem": out / "dem.nc", "report": out / "report"}
-
-    def stage(name, done, work):
-        t0 = time.perf_counter()
-        if args.resume and done():
-            log.info("%s: already done, kept", name)
-        else:
-            work()
-        timings[name] = time.perf_counter() - t0
-        log.info("%s: %.1f s", name, timings[name])
-
-    stage("dem run", paths["traj"].exists,
-          lambda: run_impact(scene, paths["traj"], progress=progress))
-    traj = open_trajectory(paths["traj"])
-    camera = demo_camera(traj)
-    stage("render", lambda: (paths["video"] / "granflow.json").exists(),
-          lambda: render_trajectory(traj, camera, paths["video"], progress=progress, seed=scene.preparation.seed))
-    stage("piv", paths["piv"].exists,
-          lambda: run_piv(paths["video"], paths["piv"], workers=args.workers, progress=progress))
-    piv = open_flowfield(paths["piv"])
-    stage("coarse-grain", paths["dem"].exists,
-          lambda: write_flowfield(coarse_grain(traj, like=piv, width=matched_width(piv), progress=progress),
-                                  paths["dem"]))
-    dem = open_flowfield(paths["dem"])
-    stage("compare", lambda: False,
-          lambda: write_report([piv, dem], paths["report"], labels=["piv", "dem"], progress=progress))
-    (out / "timings.json").write_text(json.dumps(timings, indent=1))
-    print(f"granflow demo: report written to {paths['report'] / 'report.html'} "
+    report, timings = run_demo(args.output, scene=args.scene, workers=args.workers, resume=args.resume,
+                               progress=show_progress(args))
+    print(f"granflow demo: report written to {report / 'report.html'} "
           f"({sum(timings.values()):.0f} s: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ")")
     return 0
 
 
-# @@SUBCOMMANDS@@
+# every subcommand, in the order `granflow --help` lists them
+SUBCOMMANDS = (_add_coarse_grain, _add_compare, _add_dem, _add_demo, _add_piv, _add_render)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -368,9 +306,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--version", action="version", version=f"granflow {granflow_version()}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
-    for name, add in sorted(globals().items()):
-        if name.startswith("_add_") and callable(add):
-            add(sub)
+    for add in SUBCOMMANDS:
+        add(sub)
     return parser
 
 
