@@ -4,5 +4,6 @@ Modules (import the one you need; none is imported here, so ``import synthetic_d
 ``camera`` (calibration, frame rate), ``render`` (frames from particle states), ``flows`` (known
 displacement fields in px), ``pairs`` (image pairs and sequences with their truth), ``packing``
 (random dense disk packings), ``video`` (video folders with the ``granflow.json`` sidecar, trajectory
-rendering), ``scenes`` (built-in test scenes for ``granflow render``).
+rendering), ``scenes`` (built-in test scenes for ``granflow render``), ``analytic_fields`` (steady
+FlowFields in metres with known decomposition parameters, for the compare layer).
 """

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-import analytic_fields as af
 from compare.decompose import decay_length, decompose, fit_profile, polar_components
 from compare.steady import steady_state
+from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT
 NOISY = {"noise": 0.05, "holes": 0.1}

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-import analytic_fields as af
 from compare.kinematics import gradient, inertial_number, kinematics, strain_rate
 from compare.steady import steady_state
+from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT
 

@@ -3,9 +3,9 @@
 import numpy as np
 import pytest
 
-import analytic_fields as af
 from compare.field import FlowFieldError
 from compare.metrics import AGREE, DIFFER, SUMMARY_KEYS, analyse, compare, penetration_depth
+from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT
 SF = af.StreamField(R, xi_a=0.5, xi_b=1.85, beta=0.3)

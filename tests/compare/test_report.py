@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import analytic_fields as af
 from compare.cli import main
 from compare.field import write_flowfield
 from compare.metrics import SUMMARY_KEYS
+from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT
 SF = af.StreamField(R, xi_a=0.5, xi_b=1.85, beta=0.3)

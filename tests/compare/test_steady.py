@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-import analytic_fields as af
 from compare.field import FLAG_OUTSIDE, FlowFieldError, Grid
 from compare.steady import autocorrelation, box_coordinates, efolding_time, resample_bilinear, select_frames, \
     steady_state
+from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT
 
