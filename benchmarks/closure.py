@@ -22,6 +22,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from _common import WORK, load_text, machine_info, write_results
 
 from compare.cli import demo_camera
 from compare.field import open_flowfield
@@ -34,7 +35,6 @@ from piv.run import run_piv
 from piv.settings import PIVSettings
 from synthetic_data.video import render_trajectory
 
-HERE = Path(__file__).parent
 RADII = np.round(np.arange(1.5, 3.01, 0.25), 3)
 
 
@@ -54,7 +54,7 @@ def closure_row(piv, dem, *, label):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", default=str(HERE / "_work" / "closure"))
+    ap.add_argument("--work", default=str(WORK / "closure"))
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--quick", action="store_true", help="one PIV setting, two kernel widths")
     args = ap.parse_args(argv)
@@ -104,15 +104,13 @@ def main(argv=None):
             rows.append(row)
             print(json.dumps(row))
     load1 = os.getloadavg()
-    (HERE / "results").mkdir(exist_ok=True)
-    (HERE / "results" / "closure.json").write_text(json.dumps({"rows": rows, "timing": timing,
-                                                                  "load": [load0, load1]}, indent=1))
+    data = {"rows": rows, "timing": timing, "load": [load0, load1]}
     lines = ["# Closure: PIV of the rendered DEM video vs the coarse-grained DEM (demo scene)", "",
              f"`python benchmarks/closure.py` on the shipped demo scene ({int((traj['kind'].values == 0).sum())} grains, "
              f"R = {traj.attrs['intruder_radius'] * 100:.2f} cm, v0 = {scene.intruder.v0} m/s, {traj.sizes['time']} frames "
              f"at {traj.attrs.get('output_fps', 2333)} Hz); camera {cam.width_px}x{cam.height_px} px at "
              f"{cam.m_per_px * 1e3:.2f} mm/px; fits at r/R = {RADII[0]}..{RADII[-1]}. Machine: 2 cores; load average "
-             f"before/after {tuple(round(x, 2) for x in load0)} / {tuple(round(x, 2) for x in load1)}.", "",
+             f"before/after {load_text(load0)} / {load_text(load1)}.", "",
              "RMS of A_piv - A_dem over the co-moving box (units of v), and the largest |difference| of each fit "
              "parameter over r >= 1.5 R; values at r = 2R beside.", "",
              "| case | RMS A diff | noise RMS | max d a_r | max d b_r | max d a_theta | max d b_theta | "
@@ -127,8 +125,7 @@ def main(argv=None):
     lines += ["", f"Closest: **{best['case']}** (RMS {best['A_rms_diff']:.3f}).", "",
               "Stage times: " + ", ".join(f"{k} {v:.1f}" for k, v in timing.items()) +
               " (0 when reused from the work folder)."]
-    (HERE / "results" / "closure.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    print(write_results("closure", lines, data, machine=machine_info()))
 
 
 if __name__ == "__main__":

@@ -9,24 +9,16 @@ The load average is recorded beside the figures: the machine is shared.
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import subprocess
-import sys
-import tempfile
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from _common import fresh_numba_process, machine_info, time_calls, write_results
 
 from compare.field import Grid  # noqa: E402
 from dem.coarse_grain import coarse_grain, deposit_frame  # noqa: E402
 from dem.trajectory import make_trajectory  # noqa: E402
-
-OUT = ROOT / "benchmarks" / "results"
 
 _COLD = """
 import time
@@ -43,10 +35,7 @@ print(t1 - t0, t2 - t1)
 
 def cold_jit_seconds():
     """Import and first-call time of the kernel in a fresh process with an empty numba cache (s)."""
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache, PYTHONPATH=str(ROOT))
-        out = subprocess.run([sys.executable, "-c", _COLD], env=env, capture_output=True, text=True, check=True)
-    imp, jit = (float(v) for v in out.stdout.split())
+    imp, jit = fresh_numba_process(_COLD)[0]
     return imp, jit
 
 
@@ -86,24 +75,16 @@ def main(argv=None):
     fr = traj.isel(time=0)
     args_k = (fr.x.values, fr.z.values, fr.v_x.values, fr.v_z.values, traj.mass.values, grid)
 
-    t0 = time.perf_counter()
-    deposit_frame(*args_k, width=dmean)
-    first_call = time.perf_counter() - t0  # JIT compile or cache load, plus one run
-
     reps = max(5, args.frames)
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        deposit_frame(*args_k, width=dmean)
-    kernel = (time.perf_counter() - t0) / reps
+    t = time_calls(lambda: deposit_frame(*args_k, width=dmean), reps)
+    first_call = t.first  # JIT compile or cache load, plus one run
+    kernel = float(np.mean(t.wall))
 
     t0 = time.perf_counter()
     ff = coarse_grain(traj, grid, width=dmean)
     full = (time.perf_counter() - t0) / args.frames
     # the cost depends on the kernel footprint: also the half-width kernel
-    t0 = time.perf_counter()
-    for _ in range(reps):
-        deposit_frame(*args_k, width=dmean / 2)
-    kernel_half = (time.perf_counter() - t0) / reps
+    kernel_half = float(np.mean(time_calls(lambda: deposit_frame(*args_k, width=dmean / 2), reps, warm=False).wall))
     load1 = os.getloadavg()
     nodes_per_particle = np.pi * (3 * dmean / grid.dx) ** 2
     res = {
@@ -117,8 +98,6 @@ def main(argv=None):
         "affinity": sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "cold_import_s": import_s, "cold_jit_first_call_s": jit_s,
     }
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "coarse_grain_speed.json").write_text(json.dumps(res, indent=2))
     md = [
         "# Coarse-graining speed", "",
         f"{args.particles} bidisperse grains (4.3/6.0 mm) onto a {grid.nx} x {grid.nz} grid "
@@ -135,8 +114,7 @@ def main(argv=None):
         f"{', '.join(f'{v:.2f}' for v in load1)} |", "",
         "Re-run: `python benchmarks/coarse_grain_speed.py` (one core: `taskset -c 0 python benchmarks/coarse_grain_speed.py`).",
     ]
-    (OUT / "coarse_grain_speed.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results("coarse_grain_speed", md, res, indent=2, machine=machine_info()))
 
 
 if __name__ == "__main__":

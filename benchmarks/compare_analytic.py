@@ -1,7 +1,7 @@
 """Tolerances of the comparison layer on analytic fields (steady state -> kinematics -> decomposition).
 
 Run: ``python benchmarks/compare_analytic.py``.  Writes ``benchmarks/results/compare_analytic.md``
-(the tolerance table) and ``compare_analytic.json`` (raw numbers).  Fields (tests/compare/analytic_fields.py):
+(the tolerance table) and ``compare_analytic.json`` (raw numbers).  Fields (synthetic_data/analytic_fields.py):
 no motion, rigid co-motion, potential flow past the cylinder, and divergence-free stream-function
 fields with exponentially decaying ``1 - a_r`` (b_r(r) decaying, or b constant = 1.3), written as
 FlowFields of a decelerating intruder (40 frames at 2 kHz, v 4 -> 2.7 m/s), with white noise (in
@@ -11,24 +11,18 @@ units of v, per component and frame) and random holes (fraction of nodes flagged
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
 import time
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-sys.path.insert(0, str(ROOT / "tests" / "compare"))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from _common import fmt_value, machine_info, write_results
 
-import analytic_fields as af  # noqa: E402
 from compare.decompose import decompose  # noqa: E402
 from compare.kinematics import kinematics  # noqa: E402
 from compare.steady import steady_state  # noqa: E402
+from synthetic_data import analytic_fields as af
 
-OUT = ROOT / "benchmarks" / "results"
 R = af.R_DEFAULT
 PARAMS = ("a_r", "b_r", "a_theta", "b_theta")
 
@@ -97,9 +91,7 @@ def run_one(A, truth, xi_a, xi_b, shear_fn, rdx, noise, holes, seed=0):
 
 
 def _f(v, fmt="{:.2g}"):
-    if v is None or (isinstance(v, float) and not np.isfinite(v)):
-        return "-"
-    return fmt.format(v)
+    return fmt_value(v, fmt)
 
 
 def main(argv=None):
@@ -131,8 +123,6 @@ def main(argv=None):
     load1 = os.getloadavg()
     res = {"rows": rows, "jit_first_call_s": jit_s, "coverage": cov, "coverage_seeds": args.seeds,
            "xi_over_seeds": xis, "loadavg_before": load0, "loadavg_after": load1}
-    OUT.mkdir(parents=True, exist_ok=True)
-    (OUT / "compare_analytic.json").write_text(json.dumps(res, indent=2, default=float))
 
     md = ["# Comparison layer on analytic fields: tolerances reached", "",
           f"R = {R * 100:.0f} cm, box ±3R x [-1.5R, 4R], fits at r/R = 1.1 ... 3.0 (step 0.1), 40 frames, "
@@ -165,8 +155,7 @@ def main(argv=None):
            f"Numba JIT / first analysis: {jit_s:.2f} s (not in the per-analysis times). Load average before / after: "
            f"{', '.join(f'{v:.2f}' for v in load0)} / {', '.join(f'{v:.2f}' for v in load1)}.", "",
            "Re-run: `python benchmarks/compare_analytic.py`."]
-    (OUT / "compare_analytic.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results("compare_analytic", md, res, indent=2, default=float, machine=machine_info()))
 
 
 if __name__ == "__main__":

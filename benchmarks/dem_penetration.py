@@ -15,17 +15,15 @@ Writes benchmarks/results/dem_penetration_<scene>.md and .json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
-
-import numpy as np
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
+import numpy as np
+
+import _common
+from _common import machine_info, write_results
 
 
 def one_model(label, scene_ref, contact_override, workdir, progress, intruder_override=None):
@@ -84,7 +82,7 @@ def main(argv=None):
     if io:
         sc = sc.replace(intruder=io)
     tag = sc.name + (f"_thickness{a.intruder_thickness * 1e3:g}mm" if io else "")
-    workdir = ROOT / "benchmarks" / "_work" / "penetration" / tag
+    workdir = _common.WORK / "penetration" / tag
     workdir.mkdir(parents=True, exist_ok=True)
     if a.parallel:
         import multiprocessing as mp
@@ -96,8 +94,8 @@ def main(argv=None):
             rows = [f.result() for f in futs]
     else:
         rows = [one_model(*j, workdir, a.progress, io) for j in jobs]
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"dem_penetration_{tag}.json").write_text(json.dumps(rows, indent=2))
+    machine = machine_info()
+    _common.write_json(_common.RESULTS / f"dem_penetration_{tag}.json", rows, indent=2)
     md = [f"# Penetration with and without friction: {sc.name}", "",
           f"{rows[0]['n_grains']} grains, intruder R = {sc.intruder.radius} m, {sc.intruder.thickness} m thick, at v0 = {sc.intruder.v0} m/s, "
           f"model {sc.contact.model}. Command: `python benchmarks/dem_penetration.py {' '.join(sys.argv[1:]) or '--scene demo'}`.", "",
@@ -111,8 +109,7 @@ def main(argv=None):
 
     md += ["", f"granflow {granflow_version()}.", "", f"frictionless / frictional depth: {rows[1]['depth_m'] / rows[0]['depth_m']:.2f} "
            "(paper, R = 6.35 cm: ~60 / ~42 = 1.43)"]
-    (RESULTS / f"dem_penetration_{tag}.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results(f"dem_penetration_{tag}", md, machine=machine))
     return 0
 
 

@@ -14,17 +14,13 @@ Writes benchmarks/results/dem_prepare.md and dem_prepare.json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
+from _common import machine_info, write_results
 
 
 def main(argv=None):
@@ -49,9 +45,7 @@ def main(argv=None):
     phis = {g: np.mean([r["packing_fraction"] for r in rows if r["gamma"] == g]) for g in a.gammas}
     slope = float(np.polyfit(list(phis), list(phis.values()), 1)[0]) if len(phis) > 1 else float("nan")
     spread = float(np.std([r["packing_fraction"] for r in rows]))
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "dem_prepare.json").write_text(json.dumps({"rows": rows, "slope_per_gamma": slope,
-                                                          "std_all": spread, "load": os.getloadavg()[0]}, indent=2))
+    data = {"rows": rows, "slope_per_gamma": slope, "std_all": spread, "load": os.getloadavg()[0]}
     md = ["# Preparation: packing fraction against vibration Γ", "",
           f"Bed {base.bed.width} m x {base.bed.depth} m, {rows[0]['n_grains']} grains (4.3/6.0 mm, equal numbers), "
           f"vibration {base.preparation.frequency} Hz for {base.preparation.vibration_time} s. Load average "
@@ -62,8 +56,7 @@ def main(argv=None):
                   f"{r['wall_s']:.3g}{' (cached)' if r['cached'] else ''} |")
     md += ["", f"Linear trend of the mean packing fraction with Γ: {slope:+.4f} per unit Γ; "
            f"standard deviation over all runs: {spread:.4f}."]
-    (RESULTS / "dem_prepare.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results("dem_prepare", md, data, indent=2, machine=machine_info()))
     return 0
 
 

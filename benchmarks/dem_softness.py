@@ -14,7 +14,6 @@ Writes benchmarks/results/dem_softness_<scene>.md and .json.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import sys
 import tempfile
@@ -23,9 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
+from _common import machine_info, write_results
 
 
 def one_run(scene, pk, out):
@@ -74,10 +71,8 @@ def main(argv=None):
         rows.append({"v_f": r["v_f"], "fraction": r["fraction"], "status": "ok", "wall_s": r["wall_s"],
                      "depth_m": r["depth"], "depth_rel_err": r["depth"] / ref["depth"] - 1, "z_rms_m": rms,
                      "speedup": ref["wall_s"] / r["wall_s"]})
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"dem_softness_{a.scene}.json").write_text(json.dumps({"scene": a.scene, "reference": {"v_f": ref["v_f"],
-                                               "fraction": ref["fraction"]}, "rows": rows,
-                                               "load": os.getloadavg()[0]}, indent=2))
+    data = {"scene": a.scene, "reference": {"v_f": ref["v_f"], "fraction": ref["fraction"]}, "rows": rows,
+            "load": os.getloadavg()[0]}
     md = ["# Run time against error: grain stiffness and time step", "",
           f"Scene {a.scene} (v0 = {base.intruder.v0} m/s, R = {base.intruder.radius} m), reference: "
           f"v_f = {ref['v_f']} m/s, dt_fraction = {ref['fraction']}. {a.duration} s of impact. Load average {os.getloadavg()[0]:.2f}. "
@@ -90,8 +85,7 @@ def main(argv=None):
         else:
             md.append(f"| {r['v_f']:g} | {r['fraction']:g} | ok | {r['wall_s']:.3g} | {r['speedup']:.3g} | "
                       f"{r['depth_m']:.4g} | {100 * r['depth_rel_err']:+.2f} % | {r['z_rms_m']:.2e} |")
-    (RESULTS / f"dem_softness_{a.scene}.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results(f"dem_softness_{a.scene}", md, data, indent=2, machine=machine_info()))
     return 0
 
 

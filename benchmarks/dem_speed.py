@@ -20,7 +20,6 @@ import argparse
 import json
 import os
 import re
-import subprocess
 import sys
 import tempfile
 import time
@@ -28,10 +27,9 @@ from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
-VENV = ROOT / "benchmarks" / "_venv_lammps"
+from _common import BENCH, ROOT, machine_info, run_pinned, write_results
+
+VENV = BENCH / "_venv_lammps"
 
 
 def build_bed(tiles: int):
@@ -80,9 +78,7 @@ def run_granflow(tiles, steps, threads, *, cold=False, pin=None, layer=None):
         tmp = tempfile.mkdtemp(prefix="numba_cold_")
         env["NUMBA_CACHE_DIR"] = tmp
     cmd = [sys.executable, __file__, "--worker", "--tiles", str(tiles), "--steps", str(steps), "--threads", str(threads)]
-    if pin:
-        cmd = ["taskset", "-c", pin] + cmd
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, check=True)
+    out = run_pinned(cmd, pin, env=env, capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -146,9 +142,7 @@ def run_lammps(pos, rad, kind, intr, sc, dt, k, steps, ranks, pin=None):
     if ranks > 1:
         mpirun = VENV / "bin" / "mpirun"
         cmd = [str(mpirun if mpirun.exists() else "mpirun"), "-np", str(ranks)] + cmd
-    if pin:
-        cmd = ["taskset", "-c", pin] + cmd
-    out = subprocess.run(cmd, env=env, capture_output=True, text=True, cwd=work)
+    out = run_pinned(cmd, pin, env=env, capture_output=True, text=True, cwd=work)
     if out.returncode != 0:
         raise RuntimeError(f"LAMMPS failed ({' '.join(cmd)}):\n{out.stdout[-2000:]}\n{out.stderr[-2000:]}")
     loops = re.findall(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", out.stdout)
@@ -171,10 +165,10 @@ def main(argv=None):
         print(json.dumps(granflow_worker(a.tiles, a.steps, a.threads)))
         return 0
     res = {"tiles": a.tiles, "steps": a.steps}
-    res["granflow_cold_1"] = run_granflow(a.tiles, 20, 1, cold=True, pin="0")
-    run_granflow(a.tiles, 20, 1, pin="0")  # fills the normal numba cache if the sources changed
+    res["granflow_cold_1"] = run_granflow(a.tiles, 20, 1, cold=True, pin=0)
+    run_granflow(a.tiles, 20, 1, pin=0)  # fills the normal numba cache if the sources changed
     run_granflow(a.tiles, 20, 2)
-    res["granflow_1"] = run_granflow(a.tiles, a.steps, 1, pin="0")
+    res["granflow_1"] = run_granflow(a.tiles, a.steps, 1, pin=0)
     res["granflow_2"] = run_granflow(a.tiles, a.steps, 2)  # workqueue threading layer (dem.engine default)
     res["granflow_2_omp"] = run_granflow(a.tiles, a.steps, 2, layer="omp")
     warm_first = res["granflow_1"]["first_call_s"]
@@ -184,10 +178,9 @@ def main(argv=None):
 
         sc, pos, rad, kind, intr = build_bed(a.tiles)
         eng = engine_for(sc, pos, np.zeros_like(pos), rad, kind, intruder=intr, threads=1)
-        res["lammps_1"] = run_lammps(pos, rad, kind, intr, sc, eng.dt, eng.k, a.steps, 1, pin="0")
+        res["lammps_1"] = run_lammps(pos, rad, kind, intr, sc, eng.dt, eng.k, a.steps, 1, pin=0)
         res["lammps_2"] = run_lammps(pos, rad, kind, intr, sc, eng.dt, eng.k, a.steps, 2)
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "dem_speed.json").write_text(json.dumps(res, indent=2))
+    machine = machine_info()
     g1, g2 = res["granflow_1"], res["granflow_2"]
     rows = [("granflow, 1 thread (taskset -c 0)", g1), ("granflow, 2 threads (workqueue layer)", g2),
             ("granflow, 2 threads (OpenMP layer)", res["granflow_2_omp"])]
@@ -206,8 +199,7 @@ def main(argv=None):
            f"granflow half-list entries per grain: {g1['half_list_per_grain']:.2f}; rebuilds in the run: {g1['rebuilds']}"]
     if "lammps_1" in res:
         md.append(f"granflow / LAMMPS, one core: {g1['particle_steps_per_s'] / res['lammps_1']['particle_steps_per_s']:.2f}x")
-    (RESULTS / "dem_speed.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results("dem_speed", md, res, indent=2, machine=machine))
     return 0
 
 

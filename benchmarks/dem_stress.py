@@ -13,16 +13,12 @@ Writes benchmarks/results/dem_stress.md and dem_stress.json.
 
 from __future__ import annotations
 
-import json
 import os
 import sys
 import tempfile
 from pathlib import Path
 
-
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
-RESULTS = ROOT / "benchmarks" / "results"
+from _common import machine_info, write_results
 
 
 def case(base, pk, tmp, label, *, contact=None, run=None, intruder=None, force_dt_fraction=None):
@@ -74,16 +70,14 @@ def main():
     rows.append(case(base, pk, tmp, "v0 10 m/s, v_f 300 m/s", intruder={"v0": 10.0}, contact={"v_f": 300.0}))
     for vf in (3.0, 10.0, 1000.0):
         rows.append(case(base, pk, tmp, f"v_f {vf} m/s (v0 1 m/s)", contact={"v_f": vf}))
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "dem_stress.json").write_text(json.dumps({"rows": rows, "load": os.getloadavg()[0]}, indent=2))
+    data = {"rows": rows, "load": os.getloadavg()[0]}
     md = ["# DEM stress cases (scene test_small, 0.05 s of impact)", "",
           f"Load average {os.getloadavg()[0]:.2f}. Command: `python benchmarks/dem_stress.py`.", "",
           "| case | status | depth at 0.05 s (m) | v_z at 0.05 s (m/s) | message |", "|---|---|---|---|---|"]
     for r in rows:
         md.append(f"| {r['case']} | {r['status']} | {r.get('depth_m', float('nan')):.4g} | "
                   f"{r.get('v_end', float('nan')):.3g} | {r.get('message', r.get('note', ''))} |")
-    (RESULTS / "dem_stress.md").write_text("\n".join(md) + "\n")
-    print("\n".join(md))
+    print(write_results("dem_stress", md, data, indent=2, machine=machine_info()))
     return 0
 
 

@@ -41,8 +41,7 @@ from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+from _common import RESULTS, WORK, fmt_value, loadavg, machine_info, read_json, write_json, write_results
 
 from compare.field import open_flowfield, write_flowfield  # noqa: E402
 from compare.metrics import PARAMETERS, analyse  # noqa: E402
@@ -109,25 +108,11 @@ def agrees(key, value, row):
 FIT_R = np.round(np.arange(1.25, 3.01, 0.25), 3)  # r / R of the collapse
 
 
-def _load():
-    return [round(x, 2) for x in os.getloadavg()]
-
-
-def _read_json(path):
-    return json.loads(path.read_text()) if path.exists() else {}
-
-
 def _log_entry(work, log, key, entry):
     """Add one entry to the work folder's log, merging with what parallel invocations wrote."""
-    log.update(_read_json(work / "log.json"))
+    log.update(read_json(work / "log.json"))
     log[key] = entry
-    _write_json(work / "log.json", log)
-
-
-def _write_json(path, data):
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1, default=float))
-    tmp.replace(path)
+    write_json(work / "log.json", log, default=float)
 
 
 def derived_scene(shipped: str, size: str):
@@ -154,10 +139,10 @@ def run_all(size, names, work, log, *, progress):
     runs = [r for r in RUNS[size] if names is None or r[0] in names]
     base = derived_scene(RUNS[size][0][1], size)
     key = f"{size}/packing"
-    load0, t0 = _load(), time.perf_counter()
+    load0, t0 = loadavg(), time.perf_counter()
     pk = prepare(base, cache_dir=work / "packings", progress=progress)
     if not pk.attrs.get("cache_hit"):
-        _log_entry(work, log, key, {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": _load(),
+        _log_entry(work, log, key, {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": loadavg(),
                                     "n_grains": int((pk.kind == 0).sum()),
                                     "packing_fraction": float(pk.attrs["packing_fraction"]),
                                     "bed_depth_m": float(pk.attrs["bed_depth"])})
@@ -173,7 +158,7 @@ def run_all(size, names, work, log, *, progress):
         if resume and f"{size}/{name}" in log and log[f"{size}/{name}"].get("stopped_by"):
             salvage_parts(out, stop=log[f"{size}/{name}"]["stopped_by"], wall=log[f"{size}/{name}"]["wall_s"])
             continue
-        load0, t0 = _load(), time.perf_counter()
+        load0, t0 = loadavg(), time.perf_counter()
         lock = out.with_name(out.name + ".lock")
         lock.write_text(str(os.getpid()))
         stop = None
@@ -187,7 +172,7 @@ def run_all(size, names, work, log, *, progress):
         finally:
             lock.unlink(missing_ok=True)
         _log_entry(work, log, f"{size}/{name}", {"wall_s": time.perf_counter() - t0, "load_before": load0,
-                                                 "load_after": _load(), "resumed": resume, "stopped_by": stop})
+                                                 "load_after": loadavg(), "resumed": resume, "stopped_by": stop})
     return paths
 
 
@@ -260,9 +245,7 @@ def analyse_run(traj_path, field_path):
 
 
 def _f(x, fmt="{:.3g}"):
-    if x is None or (isinstance(x, float) and not np.isfinite(x)):
-        return "-"
-    return fmt.format(x)
+    return fmt_value(x, fmt)
 
 
 def collapse(rows, names):
@@ -306,15 +289,14 @@ def _stop_label(row):
     return f"{stop[:80]}: not final"
 
 
-def write_table(size, rows, log, argv, load_start, order, *, res=None):
-    res = HERE / "results" if res is None else res
-    res.mkdir(exist_ok=True)
+def write_table(size, rows, log, argv, load_start, order, *, res=None, machine=None):
+    """paper.md and paper.json in ``res`` (default benchmarks/results); ``machine``: machine_info() of
+    the runs' machine (the saved one when the table is rewritten), its line goes under the table."""
     cmd = "python benchmarks/paper.py " + " ".join(argv)
     cols = {title: collapse(rows, names) for title, names in COLLAPSES.items()}
     cols = {k: v for k, v in cols.items() if v}
-    _write_json(res / "paper.json", {"command": cmd, "size": size, "bed": BEDS[size], "v_f": V_F,
-                                     "preparation": PREP, "v0": V0, "runs": rows, "log": log, "collapse": cols,
-                                     "load_at_start": load_start, "load_at_end": _load()})
+    data = {"command": cmd, "size": size, "bed": BEDS[size], "v_f": V_F, "preparation": PREP, "v0": V0,
+            "runs": rows, "log": log, "collapse": cols, "load_at_start": load_start, "load_at_end": loadavg()}
     names = [n for n in order if n in rows]
     any_row = rows[names[0]]
     pk = log.get(f"{size}/packing", {})
@@ -418,8 +400,7 @@ def write_table(size, rows, log, argv, load_start, order, *, res=None):
     if probs:
         L += ["", "What analyse could not compute:", ""] + [f"- {n}: {p}" for n, p in probs]
     L += ["", NOTES.strip()]
-    (res / "paper.md").write_text("\n".join(L) + "\n")
-    return "\n".join(L)
+    return write_results("paper", L, data, default=float, machine=machine, results=res)
 
 
 NOTES = """
@@ -479,24 +460,25 @@ def main(argv=None):
     ap.add_argument("--size", choices=sorted(BEDS), default="small")
     ap.add_argument("--quick", action="store_true", help="the linear R = 6.35 cm run only, small bed")
     ap.add_argument("--only", nargs="*", help="run names to do (default all of the size)")
-    ap.add_argument("--work", default=str(HERE / "_work" / "paper"))
+    ap.add_argument("--work", default=str(WORK / "paper"))
     ap.add_argument("--progress", action="store_true", help="tqdm bars")
     ap.add_argument("--runs-only", action="store_true", help="DEM runs only, no analysis or table (use it for "
                     "the sizes other than small: their runs appear as extra columns of the small table)")
     ap.add_argument("--table-only", action="store_true", help="rewrite paper.md from results/paper.json")
     args = ap.parse_args(argv)
     if args.table_only:
-        data = json.loads((HERE / "results" / "paper.json").read_text())
+        data = json.loads((RESULTS / "paper.json").read_text())
         rows = data["runs"]
         order = [r[0] for r in RUNS[data["size"]]] + [n for n in EXTRA if n in rows]
-        print(write_table(data["size"], rows, data["log"], data["command"].split()[2:], data["load_at_start"], order))
+        print(write_table(data["size"], rows, data["log"], data["command"].split()[2:], data["load_at_start"], order,
+                          machine=data.get("machine")))
         return
     size = "small" if args.quick else args.size
     names = ["R635_linear"] if args.quick else args.only
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    load_start = _load()
-    log = _read_json(work / "log.json")
+    load_start = loadavg()
+    log = read_json(work / "log.json")
     paths = run_all(size, names, work, log, progress=args.progress)
     if args.runs_only:
         return
@@ -514,7 +496,7 @@ def main(argv=None):
             order.append(col)
     # a smoke run or a partial set must not overwrite the full table
     partial = args.quick or names is not None
-    print(write_table(size, rows, log, argv, load_start, order, res=work if partial else None))
+    print(write_table(size, rows, log, argv, load_start, order, res=work if partial else None, machine=machine_info()))
     if partial:
         print(f"(partial run: table written to {work}/paper.md, not to benchmarks/results/)")
 

@@ -33,15 +33,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE.parent))
+from _common import RESULTS, WORK, fmt_value, loadavg, machine_info, read_json, write_json, write_results
 
 from compare.field import open_flowfield, write_flowfield  # noqa: E402
 from compare.metrics import PARAMETERS, analyse  # noqa: E402
@@ -69,23 +67,16 @@ ORDER = ["v_f=40 (demo)", "v_f=20", "dt=1/25", "v_f=80", "dt=1/100", "v_f=40.4 (
 QUICK = ["v_f=40 (demo)", "v_f=20", "v_f=80"]
 
 
-def _load():
-    return [round(x, 2) for x in os.getloadavg()]
-
-
 def _slug(name):
     return name.split(" ")[0].replace("=", "").replace("/", "_").replace(".", "p")
 
 
 def _times(work):
-    p = work / "times.json"
-    return json.loads(p.read_text()) if p.exists() else {}
+    return read_json(work / "times.json")
 
 
 def _save_times(work, times):
-    tmp = work / "times.json.tmp"
-    tmp.write_text(json.dumps(times, indent=1))
-    tmp.replace(work / "times.json")
+    write_json(work / "times.json", times)
 
 
 def run_case(name, base, packing, work, times, *, progress):
@@ -94,10 +85,10 @@ def run_case(name, base, packing, work, times, *, progress):
     scene = base.replace(**changes) if changes else base
     out = work / f"traj_{_slug(name)}.nc"
     if not out.exists():
-        load0 = _load()
+        load0 = loadavg()
         t0 = time.perf_counter()
         run_impact(scene, out, packing=packing, progress=progress)
-        times[f"dem {name}"] = {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": _load()}
+        times[f"dem {name}"] = {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": loadavg()}
         _save_times(work, times)
     return out, scene
 
@@ -137,10 +128,10 @@ def demo_stages(traj_path, work, times, *, workers, progress):
     def stage(key, done, fn):
         if key in times and done():
             return
-        load0 = _load()
+        load0 = loadavg()
         t0 = time.perf_counter()
         fn()
-        times[key] = {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": _load()}
+        times[key] = {"wall_s": time.perf_counter() - t0, "load_before": load0, "load_after": loadavg()}
         _save_times(work, times)
 
     scene_seed = load_scene("demo").preparation.seed
@@ -156,17 +147,14 @@ def demo_stages(traj_path, work, times, *, workers, progress):
 
 
 def _fmt(x, f="{:.3f}"):
-    return "-" if x is None or (isinstance(x, float) and not np.isfinite(x)) else f.format(x)
+    return fmt_value(x, f)
 
 
-def write_tables(rows, times, stages_done, argv, load_start, load_end=None):
-    results = HERE / "results"
-    results.mkdir(exist_ok=True)
-    (results / "pipeline_cost.json").write_text(json.dumps({"command": "python benchmarks/pipeline_cost.py " +
-                                                            " ".join(argv), "rows": rows, "times": times,
-                                                            "load_at_start": load_start,
-                                                            "load_at_end": load_end or _load()},
-                                                           indent=1))
+def write_tables(rows, times, stages_done, argv, load_start, load_end=None, machine=None):
+    """pipeline_cost.md and .json in benchmarks/results; ``machine``: machine_info() of the runs'
+    machine (the saved one when the table is rewritten), its line goes under the table."""
+    data = {"command": "python benchmarks/pipeline_cost.py " + " ".join(argv), "rows": rows, "times": times,
+            "load_at_start": load_start, "load_at_end": load_end or loadavg()}
     demo = rows.get("v_f=40 (demo)")
     lines = ["# Pipeline cost: run time against error, demo scene", "",
              "Made by `python benchmarks/pipeline_cost.py " + " ".join(argv) + "`. Machine: 2 cores, shared with "
@@ -253,14 +241,13 @@ def write_tables(rows, times, stages_done, argv, load_start, load_end=None):
                 lines.append(f"| {k.replace('dem v_f=40 (demo)', 'DEM run')} | {times[k]['wall_s']:.1f} | "
                              f"{100 * times[k]['wall_s'] / tot:.0f} % | {times[k]['load_before']} |")
         lines.append(f"| total | {tot:.1f} | 100 % | |")
-    (results / "pipeline_cost.md").write_text("\n".join(lines) + "\n")
-    return "\n".join(lines)
+    return write_results("pipeline_cost", lines, data, machine=machine)
 
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--work", default=str(HERE / "_work" / "paper" / "pipeline_cost"), help="scratch folder (resumable)")
+    ap.add_argument("--work", default=str(WORK / "paper" / "pipeline_cost"), help="scratch folder (resumable)")
     ap.add_argument("--workers", type=int, default=2, help="PIV worker processes of the stage timing")
     ap.add_argument("--quick", action="store_true", help="the stiffness series only, no stage timing")
     ap.add_argument("--no-stages", action="store_true", help="skip the render/PIV/report stage timing")
@@ -269,14 +256,14 @@ def main(argv=None):
                     help="rewrite the markdown table from results/pipeline_cost.json (no runs)")
     args = ap.parse_args(argv)
     if args.table_only:
-        data = json.loads((HERE / "results" / "pipeline_cost.json").read_text())
+        data = json.loads((RESULTS / "pipeline_cost.json").read_text())
         old_argv = data["command"].split()[2:]
         print(write_tables(data["rows"], data["times"], "piv" in data["times"], old_argv, data["load_at_start"],
-                           data.get("load_at_end")))
+                           data.get("load_at_end"), machine=data.get("machine")))
         return
     work = Path(args.work)
     work.mkdir(parents=True, exist_ok=True)
-    load_start = _load()
+    load_start = loadavg()
     times = _times(work)
     base = load_scene("demo")
     packing = Packing.load(PACKING_DIR / "demo.nc")
@@ -287,10 +274,10 @@ def main(argv=None):
         path, _ = run_case(name, base, packing, work, times, progress=args.progress)
         rows[name] = fit_row(path, dx)
         print(json.dumps({name: rows[name]}), flush=True)
-        write_tables(rows, times, False, argv, load_start)
+        write_tables(rows, times, False, argv, load_start, machine=machine_info())
         if name == "v_f=40 (demo)" and not (args.quick or args.no_stages):
             demo_stages(path, work, times, workers=args.workers, progress=args.progress)
-    print(write_tables(rows, times, not (args.quick or args.no_stages), argv, load_start))
+    print(write_tables(rows, times, not (args.quick or args.no_stages), argv, load_start, machine=machine_info()))
 
 
 if __name__ == "__main__":

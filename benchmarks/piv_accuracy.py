@@ -11,39 +11,15 @@ The helpers here (cases, nodes, error statistics) are shared by the other piv_* 
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
-import time
 import warnings
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from _common import load_text, machine_info, pin_to_core, time_calls, write_results
 
-RESULTS = ROOT / "benchmarks" / "results"
 CASES = ("uniform", "shear", "cylinder")
 KINDS = ("particles", "disks")
-
-
-def pin_one_core():
-    """Pin to CPU 0 (like ``taskset -c 0``) and keep numba/BLAS single-threaded."""
-    for k in ("NUMBA_NUM_THREADS", "OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS",
-              "RAYON_NUM_THREADS"):
-        os.environ.setdefault(k, "1")
-    if hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {0})
-        except OSError:
-            pass
-    try:
-        import cv2
-
-        cv2.setNumThreads(1)
-    except ImportError:
-        pass
 
 
 def make_flow(case, shape):
@@ -154,16 +130,10 @@ def clear_of_mask(flow, cols, rows, window=16):
 def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
     from piv.correlate import correlate_pair
 
-    res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)  # warm
-    ts, cpu = [], []
-    for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)
-        ts.append(time.perf_counter() - t)
-        cpu.append(time.process_time() - c)
-    if not ts:  # repeats=0: the result only
-        return res, float("nan"), float("nan")
-    return res, float(np.min(ts)), float(np.min(cpu))  # fastest call: other tenants only add time
+    t = time_calls(lambda: correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask), repeats)
+    if not t.wall.size:  # repeats=0: the result only
+        return t.result, float("nan"), float("nan")
+    return t.result, t.fastest, t.cpu_fastest  # fastest call: other tenants only add time
 
 
 def main(argv=None):
@@ -172,7 +142,7 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=1, help="image pairs per case")
     ap.add_argument("--repeats", type=int, default=3, help="timed repeats per pair")
     args = ap.parse_args(argv)
-    pin_one_core()
+    pin_to_core()
     from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
     from piv.settings import PIVSettings
 
@@ -206,15 +176,12 @@ def main(argv=None):
                     print(f"{kind:9s} {case:8s} {name:15s} rms {row['all']['rms_px']:.4f} px  "
                           f"out {row['all']['outliers_pct']:.2f} %  {t * 1e3:.0f} ms", flush=True)
     out["load_after"] = os.getloadavg()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "piv_accuracy.json").write_text(json.dumps(out, indent=1))
     lines = [
         "# PIV accuracy on ground truth",
         "",
         f"`python benchmarks/piv_accuracy.py --size {args.size} --seeds {args.seeds}`; images {shape[0]}x{shape[1]} px, "
         "final windows 16 px every 8 px (64->32->16, 50 % overlap), one core.",
-        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
-        f"{tuple(round(x, 2) for x in out['load_after'])}.",
+        f"Load average before/after: {load_text(out['load_before'])} / {load_text(out['load_after'])}.",
         "Error = measured - flow at the window centre; statistics over vectors flagged ok or replaced. "
         "'clear' = cylinder case without the windows that touch the intruder (centre farther than "
         "R + 4 px + 11.3 px from its axis). 'disk truth' (disks only) = error against the mean rigid displacement "
@@ -234,7 +201,7 @@ def main(argv=None):
                         else "| | ")
                      + f"{r['n_replaced']} | {r.get('n_dropped', 0)} | {r['n_masked']} | {r['n_correlated']} | {r['seconds'] * 1e3:.0f} "
                      f"({r['cpu_seconds'] * 1e3:.0f}) |")
-    (RESULTS / "piv_accuracy.md").write_text("\n".join(lines) + "\n")
+    write_results("piv_accuracy", lines, out, machine=machine_info())
     return out
 
 

@@ -17,18 +17,16 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 import time
 from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import _common
+from _common import load_text, machine_info, run_pinned, write_results
 
-RESULTS = ROOT / "benchmarks" / "results"
-WORK = ROOT / "benchmarks" / "_work" / "piv_roi"
+WORK = _common.WORK / "piv_roi"
 FRAMES = list(range(100, 109))  # 9 frames, 8 pairs, the intruder well inside the bed
 RADIUS = 0.1 * 1024 * 4e-4  # diameter = 1/5 of the 1024 px frame, in m
 
@@ -102,14 +100,10 @@ def main():
         Path(sys.argv[-1]).write_text(json.dumps(res))
         return
     WORK.mkdir(parents=True, exist_ok=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
     make_video()
     tmp = WORK / "child.json"
     load0 = os.getloadavg()
-    cmd = [sys.executable, __file__, "--child", str(tmp)]
-    if sys.platform.startswith("linux"):
-        cmd = ["taskset", "-c", "0"] + cmd
-    subprocess.run(cmd, check=True)
+    run_pinned([sys.executable, __file__, "--child", tmp], 0, check=True)
     load1 = os.getloadavg()
     res = json.loads(tmp.read_text())
     tmp.unlink()
@@ -122,7 +116,6 @@ def main():
     out = {"full": full, "roi": roi, "window_ratio": window_ratio, "time_ratio": time_ratio, "cpu_ratio": cpu_ratio, "pixel_ratio": pixel_ratio,
            "end_to_end_ratio": e2e_ratio, "loadavg_start": load0, "loadavg_end": load1,
            "intruder_radius_m": RADIUS, "intruder_radius_px": RADIUS / 4e-4, "settings": _settings_dict()}
-    (RESULTS / "piv_roi.json").write_text(json.dumps(out, indent=2))
     lines = [
         "# ROI: correlate only the paper's box about the intruder",
         "",
@@ -131,7 +124,7 @@ def main():
         f"defaults ({_settings_text()}), intruder tracked and masked in both runs; "
         "one core (`taskset -c 0`), median over the pairs after a warm-up pair.",
         "",
-        f"Load average (1, 5, 15 min): start {tuple(round(x, 2) for x in load0)}, end {tuple(round(x, 2) for x in load1)}.",
+        f"Load average (1, 5, 15 min): start {load_text(load0)}, end {load_text(load1)}.",
         "",
         "| run | grid nodes | final nodes submitted / pair | windows correlated / pair (all passes) | "
         "pixels processed / pair | correlation s / pair | end-to-end s / pair (incl. tracking, I/O) | "
@@ -149,8 +142,7 @@ def main():
               "correlate_pair's image deformation and prefiltering run over the whole image it is given, so its "
               "time scales between the window count and the pixel count; the ROI crops the frames to the box "
               "plus half the first window and a 16 px displacement margin.", ""]
-    (RESULTS / "piv_roi.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    print(write_results("piv_roi", lines, out, indent=2, machine=machine_info()))
 
 
 if __name__ == "__main__":

@@ -12,17 +12,12 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import sys
 import traceback
-from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from piv_accuracy import RESULTS, error_stats, nodes, pin_one_core  # noqa: E402
+from _common import load_text, machine_info, pin_to_core, write_results
+from piv_accuracy import error_stats, nodes
 
 
 def series():
@@ -54,7 +49,7 @@ def main(argv=None):
     ap.add_argument("--settings", default="{}", help='PIVSettings overrides as JSON, e.g. \'{"min_peak_height": 0.5}\'')
     ap.add_argument("--out", default="piv_stress", help="results file stem under benchmarks/results")
     args = ap.parse_args(argv)
-    pin_one_core()
+    pin_to_core()
     from compare.field import FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
     from piv.correlate import correlate_pair
     from piv.settings import PIVSettings
@@ -94,8 +89,6 @@ def main(argv=None):
             print(f"{name:38s} {value!s:6s} rms {rec['all']['rms_px']:.4f} ok-only {rec['ok']['rms_px']:.4f} "
                   f"out {rec['all']['outliers_pct']:.2f}% rejected {rec['rejected_pct']:.1f}%", flush=True)
     out["load_after"] = os.getloadavg()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / f"{args.out}.json").write_text(json.dumps(out, indent=1))
     cmd = f"python benchmarks/piv_stress.py --size {args.size}" + (f" --settings '{args.settings}'" if overrides else "")
     lines = [
         "# PIV stress",
@@ -107,8 +100,7 @@ def main(argv=None):
         "'unflagged failures %' = reported vectors off by > 0.5 px per node (what validation let through); "
         "'peak h' = median energy-normalised peak height; 'incoherence' = the median over the pair's vectors "
         "of their distance from their neighbours' median (PairResult.incoherence): above max_incoherence (0.2 px) the whole pair is flagged OUTSIDE.",
-        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
-        f"{tuple(round(x, 2) for x in out['load_after'])}.",
+        f"Load average before/after: {load_text(out['load_before'])} / {load_text(out['load_after'])}.",
         "",
         "| series | value | images | RMS all px | RMS ok-only px | outliers % | rejected % | dropped % | "
         "unflagged failures % | peak h | incoherence px | max error px | error |",
@@ -123,7 +115,7 @@ def main(argv=None):
                          f"{r['dropped_pct']:.1f} | {r['unflagged_failures_pct']:.2f} | {r['median_peak_height']:.2f} | "
                          f"{r.get('incoherence_px', float('nan')):.3f} | "
                          f"{r['all']['max_px']:.2f} | none |")
-    (RESULTS / f"{args.out}.md").write_text("\n".join(lines) + "\n")
+    write_results(args.out, lines, out, machine=machine_info())
     return out
 
 

@@ -19,16 +19,14 @@ import argparse
 import json
 import os
 import resource
-import subprocess
 import sys
 import time
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import _common
+from _common import RESULTS, machine_info, run_pinned, write_json, write_results
 
-RESULTS = ROOT / "benchmarks" / "results"
-WORK = ROOT / "benchmarks" / "_work" / "piv_throughput"
+WORK = _common.WORK / "piv_throughput"
 
 
 def make_video(n_frames: int) -> Path:
@@ -107,7 +105,6 @@ def main(argv=None):
         write_markdown(json.loads((RESULTS / "piv_throughput.json").read_text()))
         return
     WORK.mkdir(parents=True, exist_ok=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
     rows = []
     for n in args.frames:
         folder = make_video(n)
@@ -116,20 +113,18 @@ def main(argv=None):
             load0 = os.getloadavg()
             # one worker: pin to core 0 (the lead reruns on a quiet machine); two workers: both cores
             cmd = [sys.executable, __file__, "--one", str(folder), str(w), str(tmp)]
-            if w == 1 and sys.platform.startswith("linux"):
-                cmd = ["taskset", "-c", "0"] + cmd
             print(f"{n} frames, {w} worker(s) ...", file=sys.stderr)
-            subprocess.run(cmd, check=True)
+            run_pinned(cmd, 0 if w == 1 else None, check=True)
             r = json.loads(tmp.read_text())
             r["loadavg_before"] = load0
             r["loadavg_after"] = os.getloadavg()
             rows.append(r)
             tmp.unlink()
-    (RESULTS / "piv_throughput.json").write_text(json.dumps(rows, indent=2))
-    write_markdown(rows)
+    write_json(RESULTS / "piv_throughput.json", rows, indent=2)
+    write_markdown(rows, machine_info())
 
 
-def write_markdown(rows) -> None:
+def write_markdown(rows, machine=None) -> None:
     settings = rows[0].get("settings") if rows else None
     text = (f"windows {' -> '.join(map(str, settings['windows']))}, {100 * settings['overlap']:.0f} % overlap, "
             f"iterations {', '.join(map(str, settings['iterations']))}") if settings else "not recorded"
@@ -152,8 +147,7 @@ def write_markdown(rows) -> None:
                      f"{r['loadavg_before'][0]:.2f} -> {r['loadavg_after'][0]:.2f} |")
     lines += ["", "Peak RSS is the process's maximum resident set (`getrusage`), main process and largest worker; "
               "flat from 100 to 500 frames means frames are read one pair at a time.", ""]
-    (RESULTS / "piv_throughput.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    print(write_results("piv_throughput", lines, machine=machine))
 
 
 if __name__ == "__main__":

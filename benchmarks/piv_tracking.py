@@ -21,21 +21,18 @@ import json
 import os
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import _common
+from _common import RESULTS, load_text, machine_info, write_json, write_results
+from piv.frames import open_frames
+from piv.track import track_intruder
+from synthetic_data.camera import Camera
+from synthetic_data.scenes import demo_trajectory
+from synthetic_data.video import render_trajectory
 
-from piv.frames import open_frames  # noqa: E402
-from piv.track import track_intruder  # noqa: E402
-from synthetic_data.camera import Camera  # noqa: E402
-from synthetic_data.scenes import demo_trajectory  # noqa: E402
-from synthetic_data.video import render_trajectory  # noqa: E402
-
-RESULTS = ROOT / "benchmarks" / "results"
-WORK = ROOT / "benchmarks" / "_work" / "piv_tracking"
+WORK = _common.WORK / "piv_tracking"
 
 
 def run_case(radius, *, n_frames, v0, deceleration, seed, sg_window=21):
@@ -90,7 +87,6 @@ def main(argv=None):
         write_markdown(json.loads((RESULTS / "piv_tracking.json").read_text()))
         return
     WORK.mkdir(parents=True, exist_ok=True)
-    RESULTS.mkdir(parents=True, exist_ok=True)
     load0 = os.getloadavg()
     # v0 = 4 m/s (PHYSICS default); the deceleration stops each intruder inside the 1024 px frame
     cases = [(0.0635, 40, 4.0, 60.0)] if args.quick else [
@@ -100,8 +96,9 @@ def main(argv=None):
         print(f"R = {radius} m ...", file=sys.stderr)
         rows.append(run_case(radius, n_frames=n, v0=v0, deceleration=dec, seed=7))
     load1 = os.getloadavg()
-    out = {"cases": rows, "loadavg_start": load0, "loadavg_end": load1, "camera": "1024x1024, 4e-4 m/px, 2333 Hz"}
-    (RESULTS / "piv_tracking.json").write_text(json.dumps(out, indent=2))
+    out = {"cases": rows, "loadavg_start": load0, "loadavg_end": load1, "camera": "1024x1024, 4e-4 m/px, 2333 Hz",
+           "machine": machine_info()}
+    write_json(RESULTS / "piv_tracking.json", out, indent=2)
     write_markdown(out)
 
 
@@ -115,7 +112,7 @@ def write_markdown(out) -> None:
         "v(t) (Savitzky-Golay, 21 frames, cubic) compared at least one half-window (10 frames) from the start and "
         "the stop, where v >= 0.15 v0.",
         "",
-        f"Load average (1, 5, 15 min): start {tuple(round(x, 2) for x in load0)}, end {tuple(round(x, 2) for x in load1)}.",
+        f"Load average (1, 5, 15 min): start {load_text(load0)}, end {load_text(load1)}.",
         "",
         "| R (cm) | R (px) | frames | found | centre RMS (px) | centre max (px) | bias col, row (px) | v frames | "
         "v rel. err. max | v rel. err. RMS | impact (est/true) | rest (est/true) | s/frame |",
@@ -136,8 +133,7 @@ def write_markdown(out) -> None:
               "Acceptance (issue 3): centre error <= 0.1 px, v(t) within 1 % of truth away from the ends.", ""]
     ok = all(r["centre_max_px"] <= 0.1 and r["v_rel_err_max"] <= 0.01 for r in rows)
     lines.append(f"Met on every case: **{'yes' if ok else 'no'}**.")
-    (RESULTS / "piv_tracking.md").write_text("\n".join(lines) + "\n")
-    print("\n".join(lines))
+    print(write_results("piv_tracking", lines, machine=out.get("machine")))
 
 
 if __name__ == "__main__":

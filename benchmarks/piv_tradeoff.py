@@ -11,20 +11,13 @@ and ``piv_tradeoff.png`` (ms per pair against RMS error).
 from __future__ import annotations
 
 import argparse
-import json
 import os
-import sys
-import time
 from dataclasses import replace
-from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
-
-from piv_accuracy import RESULTS, error_stats, make_flow, make_pair, pin_one_core, run_granflow  # noqa: E402
+from _common import RESULTS, load_text, machine_info, pin_to_core, time_calls, write_results
+from piv_accuracy import error_stats, make_flow, make_pair, run_granflow
 
 
 def variants():
@@ -84,12 +77,7 @@ def fft_backends(shape, repeats):
         row = {"window": w, "n_windows": n}
         for fft in ("scipy", "numpy", "cv2"):
             correlate_windows(wa[:64], wb[:64], fft=fft)
-            ts = []
-            for _ in range(repeats):
-                t = time.perf_counter()
-                correlate_windows(wa, wb, fft=fft)
-                ts.append(time.perf_counter() - t)
-            row[fft] = float(np.median(ts))
+            row[fft] = time_calls(lambda: correlate_windows(wa, wb, fft=fft), repeats, warm=False).median  # noqa: B023
         rows.append(row)
     return rows
 
@@ -99,7 +87,7 @@ def main(argv=None):
     ap.add_argument("--size", type=int, default=1024)
     ap.add_argument("--repeats", type=int, default=2)
     args = ap.parse_args(argv)
-    pin_one_core()
+    pin_to_core()
     from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
 
     shape = (args.size, args.size)
@@ -126,8 +114,6 @@ def main(argv=None):
         out["rows"].append(rec)
     out["fft_backends"] = fft_backends(shape, args.repeats)
     out["load_after"] = os.getloadavg()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "piv_tradeoff.json").write_text(json.dumps(out, indent=1))
     labels = [lab for lab, *_ in images]
     lines = [
         "# PIV run time against error",
@@ -138,8 +124,8 @@ def main(argv=None):
         "predictor cubic B-spline, mask_fraction 0.05 final / 0.5 predictor passes, predictor filtered, max_incoherence 0.2 px). "
         "Final nodes every "
         "windows[-1] (1 - overlap) px.",
-        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
-        f"{tuple(round(x, 2) for x in out['load_after'])} (shared machine: compare times within this table; "
+        f"Load average before/after: {load_text(out['load_before'])} / "
+        f"{load_text(out['load_after'])} (shared machine: compare times within this table; "
         "CPU time beside wall time).",
         "",
         "RMS over the vectors each variant reports (ok + replaced); beside it, their share of the unmasked "
@@ -165,7 +151,7 @@ def main(argv=None):
         lines.append(f"| {r['window']} | {r['n_windows']} | {r['scipy'] * 1e3:.1f} | {r['numpy'] * 1e3:.1f} | "
                      f"{r['cv2'] * 1e3:.1f} |")
     lines += ["", "![ms per pair against RMS error](piv_tradeoff.png)"]
-    (RESULTS / "piv_tradeoff.md").write_text("\n".join(lines) + "\n")
+    write_results("piv_tradeoff", lines, out, machine=machine_info())
     plot(out, labels)
     return out
 

@@ -23,19 +23,16 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from _common import (BENCH, RESULTS, fresh_numba_process, load_text, machine_info, pin_to_core, run_pinned,
+                     time_calls, write_json, write_results)
+from piv_accuracy import (CASES, KINDS, FixedTruth, clear_of_mask, disk_window_truth, error_stats, make_flow,
+                          make_pair, nodes, run_granflow)
 
-from piv_accuracy import (CASES, KINDS, RESULTS, FixedTruth, clear_of_mask, disk_window_truth,  # noqa: E402
-                          error_stats, make_flow, make_pair, nodes, pin_one_core, run_granflow)
-
-VENV = HERE / "_venv_openpiv"
+VENV = BENCH / "_venv_openpiv"
 OPENPIV_SPEC = "openpiv[rust]==0.26.1"
 
 _DRIVER = r"""
@@ -89,10 +86,7 @@ def pair_folder(a, b, mask):
 
 
 def run_openpiv(py, folder, backend, repeats):
-    env = dict(os.environ, OMP_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1", MKL_NUM_THREADS="1",
-               RAYON_NUM_THREADS="1", NUMBA_NUM_THREADS="1")
-    p = subprocess.run([str(py), "-c", _DRIVER, str(folder), backend, str(repeats)], env=env, capture_output=True,
-                       text=True, preexec_fn=lambda: os.sched_setaffinity(0, {0}))
+    p = run_pinned([py, "-c", _DRIVER, folder, backend, repeats], 0, capture_output=True, text=True)
     if p.returncode:
         raise RuntimeError(f"OpenPIV ({backend}) failed:\n{p.stderr[-3000:]}")
     info = json.loads(p.stdout.strip().splitlines()[-1])
@@ -118,19 +112,12 @@ def fft_floor(res, repeats):
             for s in range(0, wa.shape[0], m):
                 correlate_windows(wa[s:s + m], wb[s:s + m])
 
-    run()
-    ts, cpu = [], []
-    for _ in range(repeats):
-        t, c = time.perf_counter(), time.process_time()
-        run()
-        ts.append(time.perf_counter() - t)
-        cpu.append(time.process_time() - c)
-    return float(np.min(ts)), float(np.min(cpu)), sum(s[0].shape[0] for s in stacks)
+    t = time_calls(run, repeats)
+    return t.fastest, t.cpu_fastest, sum(s[0].shape[0] for s in stacks)
 
 
 _COLD = r"""
-import time, numpy as np, sys
-sys.path.insert(0, sys.argv[1]); sys.path.insert(0, sys.argv[1] + "/benchmarks")
+import time, numpy as np
 t0 = time.perf_counter()
 from piv.correlate import correlate_pair
 from piv.settings import PIVSettings
@@ -148,15 +135,9 @@ print(t1 - t0, t2 - t1, t3 - t2)
 
 def jit_times():
     """(first call s, second call s) on a 256^2 pair with an empty numba cache, then with a warm cache."""
-    out = {}
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache, NUMBA_NUM_THREADS="1")
-        for label in ("cold_cache", "warm_cache"):
-            p = subprocess.run([sys.executable, "-c", _COLD, str(HERE.parent)], env=env, capture_output=True,
-                               text=True, check=True, preexec_fn=lambda: os.sched_setaffinity(0, {0}))
-            _, first, second = (float(v) for v in p.stdout.split())
-            out[label] = {"first_call_s": first, "second_call_s": second}
-    return out
+    runs = fresh_numba_process(_COLD, runs=2, pin=0)  # this tree and benchmarks/ on PYTHONPATH
+    return {label: {"first_call_s": first, "second_call_s": second}
+            for label, (_, first, second) in zip(("cold_cache", "warm_cache"), runs, strict=True)}
 
 
 def main(argv=None):
@@ -175,7 +156,7 @@ def main(argv=None):
         out = json.loads((RESULTS / "piv_vs_openpiv.json").read_text())
         write_table(out, args)
         return out
-    pin_one_core()
+    pin_to_core()
     from compare.field import FLAG_MASKED, FLAG_OK, FLAG_REPLACED
     from piv.settings import PIVSettings
 
@@ -246,8 +227,8 @@ def main(argv=None):
     for _ in range(1, args.rounds):
         retime(py, out, configs, shape, cols, rows, args.repeats)
     out["load_after"] = os.getloadavg()
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "piv_vs_openpiv.json").write_text(json.dumps(out, indent=1))
+    out["machine"] = machine_info()
+    write_json(RESULTS / "piv_vs_openpiv.json", out)
     write_table(out, args)
     return out
 
@@ -360,8 +341,8 @@ def write_table(out, args):
         "",
         f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds} --rounds {args.rounds}`: {out['shape'][0]}x{out['shape'][1]} px, "
         "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread; times are the fastest of the warm calls over the rounds, for every tool.",
-        f"Load average before/after: {tuple(round(x, 2) for x in out['load_before'])} / "
-        f"{tuple(round(x, 2) for x in out['load_after'])} (2 cores shared with other jobs: wall times are "
+        f"Load average before/after: {load_text(out['load_before'])} / "
+        f"{load_text(out['load_after'])} (2 cores shared with other jobs: wall times are "
         "inflated; CPU time is given beside them).",
         f"Numba JIT (256^2 pair, fresh process): empty cache first call {jit['cold_cache']['first_call_s']:.1f} s "
         f"(second {jit['cold_cache']['second_call_s'] * 1e3:.0f} ms); warm cache first call "
@@ -423,7 +404,7 @@ def write_table(out, args):
                              f"{g['openpiv_vs_flow_px']:.4f} | {g['granflow_vs_grains_px']:.4f} | "
                              f"{g['openpiv_vs_grains_px']:.4f} | "
                              f"{g['granflow_vs_grains_px'] / g['openpiv_vs_grains_px']:.2f} |")
-    (RESULTS / "piv_vs_openpiv.md").write_text("\n".join(lines) + "\n")
+    write_results("piv_vs_openpiv", lines, machine=out.get("machine"))
 
 
 def _seeds(row, name):

@@ -9,22 +9,14 @@ each case.  Writes ``benchmarks/results/render_speed.md`` (table) and ``render_s
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import platform
-import subprocess
-import sys
-import tempfile
 import time
-from pathlib import Path
 
-os.environ.setdefault("NUMBA_NUM_THREADS", "1")
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))
+import numpy as np
 
-import numpy as np  # noqa: E402
+from _common import fresh_numba_process, machine_info, pin_to_core, time_calls, write_results
 
-RESULTS = ROOT / "benchmarks" / "results"
 N_DISKS = 5000
 SHAPE = (1024, 1024)
 
@@ -46,25 +38,15 @@ print(t1 - t0, t2 - t1, t3 - t2)
 
 
 def cold_start():
-    """(import s, first call s, second call s) in a fresh process with an empty numba cache."""
-    with tempfile.TemporaryDirectory() as cache:
-        env = dict(os.environ, NUMBA_CACHE_DIR=cache, NUMBA_NUM_THREADS="1", PYTHONPATH=str(ROOT))
-        out = subprocess.run([sys.executable, "-c", _COLD], env=env, capture_output=True, text=True, check=True,
-                             preexec_fn=lambda: os.sched_setaffinity(0, {0}) if hasattr(os, "sched_setaffinity") else None)
-    return [float(v) for v in out.stdout.split()]
+    """(import s, first call s, second call s) in a fresh process with an empty numba cache, on CPU 0."""
+    return fresh_numba_process(_COLD, pin=0)[0]
 
 
 def timeit(fn, repeats):
-    """Wall-clock and CPU (thread) seconds per call; CPU time is what contention for the core does not inflate."""
-    fn()                                    # warm (compiled, caches hot)
-    ts, cs = [], []
-    for _ in range(repeats):
-        c = time.thread_time()
-        t = time.perf_counter()
-        fn()
-        ts.append(time.perf_counter() - t)
-        cs.append(time.thread_time() - c)
-    return np.array(ts), np.array(cs)
+    """Wall-clock and CPU (thread) seconds per call after a warm-up call (compiled, caches hot); CPU
+    time is what contention for the core does not inflate."""
+    t = time_calls(fn, repeats, cpu_clock=time.thread_time)
+    return t.wall, t.cpu
 
 
 def cases():
@@ -115,8 +97,7 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=20, help="timed frames per case (default 20)")
     args = ap.parse_args(argv)
-    if hasattr(os, "sched_setaffinity"):
-        os.sched_setaffinity(0, {0})        # one core, as `taskset -c 0`
+    pin_to_core()  # one core, as `taskset -c 0`, one numba thread
     load_before = os.getloadavg()
     cold = cold_start()
     rows = []
@@ -132,8 +113,6 @@ def main(argv=None):
             "numba_threads": os.environ.get("NUMBA_NUM_THREADS"), "loadavg_before": load_before,
             "loadavg_after": load_after, "cold_import_s": cold[0], "cold_first_call_s": cold[1],
             "warm_second_call_s": cold[2], "jit_s": cold[1] - cold[2], "cases": rows}
-    RESULTS.mkdir(parents=True, exist_ok=True)
-    (RESULTS / "render_speed.json").write_text(json.dumps(info, indent=1))
     lines = [
         "# Renderer speed (1024 x 1024 frames, one core)",
         "",
@@ -155,8 +134,7 @@ def main(argv=None):
         lines.append(f"| {r['case']} | {r['median_s']:.4f} | {r['min_s']:.4f} | {r['max_s']:.4f} | "
                      f"{r['fps_median']:.1f} | {r['cpu_median_s']:.4f} | {r['fps_cpu']:.1f} |")
     lines += ["", "Target (issue 2): >= 20 frames/s for 1024 x 1024 frames with 5,000 disks on one core.", ""]
-    (RESULTS / "render_speed.md").write_text("\n".join(lines))
-    print("\n".join(lines))
+    print(write_results("render_speed", lines, info, machine=machine_info()))
 
 
 if __name__ == "__main__":
