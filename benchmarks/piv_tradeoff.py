@@ -157,14 +157,13 @@ def main(argv=None):
 
 
 def plot(out, labels):
-    import matplotlib
-
-    matplotlib.use("Agg")
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     ncol = min(2, len(labels))
     nrow = -(-len(labels) // ncol)
     fig = Figure(figsize=(5.5 * ncol, 4.5 * nrow))
+    FigureCanvasAgg(fig)  # its own canvas: the caller's backend is left alone
     for k, l in enumerate(labels):
         ax = fig.add_subplot(nrow, ncol, k + 1)
         for rec in out["rows"]:

@@ -44,14 +44,25 @@ FIGURE_NAMES = ("instantaneous", "steady_A", "fluctuation", "A_prime_rms", "kine
                 "steady_thirds")
 
 
-def _mpl():
-    import matplotlib
+# the report's style, in force (``matplotlib.rc_context``) only while write_report draws and saves
+# its figures: the caller's rcParams and backend are left as they were
+_RC = {"figure.dpi": 100, "savefig.dpi": 100, "font.size": 9, "svg.hashsalt": "granflow"}
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    plt.rcParams.update({"figure.dpi": 100, "savefig.dpi": 100, "font.size": 9, "svg.hashsalt": "granflow"})
-    return plt
+def _figure(**kwargs):
+    """A Figure on its own Agg canvas (object API: no pyplot state, no backend switch)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(**kwargs)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def _subplots(*args, figsize, **fig_kw):
+    """``pyplot.subplots(*args, figsize=..., **fig_kw)`` without pyplot: (figure, axes)."""
+    fig = _figure(figsize=figsize, **fig_kw)
+    return fig, fig.subplots(*args)
 
 
 def _safe(label: str) -> str:
@@ -59,7 +70,6 @@ def _safe(label: str) -> str:
 
 
 def _signed_map(ax, x, z, f, title, *, R=None, vlim=None, unit="1", zero_contour=False):
-    plt = _mpl()
     fin = np.isfinite(f)
     if vlim is None:
         vlim = float(np.nanpercentile(np.abs(f[fin]), 99)) if fin.any() else 1.0
@@ -68,17 +78,16 @@ def _signed_map(ax, x, z, f, title, *, R=None, vlim=None, unit="1", zero_contour
     if zero_contour and fin.sum() > 4 and np.nanmin(f) < 0 < np.nanmax(f):
         ax.contour(x, z, np.where(fin, f, np.nan), levels=[0.0], colors="k", linestyles="--", linewidths=0.6)
     _decorate(ax, title, R)
-    plt.colorbar(m, ax=ax, label=unit, shrink=0.85)
+    ax.figure.colorbar(m, ax=ax, label=unit, shrink=0.85)
 
 
 def _mag_map(ax, x, z, f, title, *, R=None, unit="1", vmax=None):
-    plt = _mpl()
     fin = np.isfinite(f)
     if vmax is None:
         vmax = float(np.nanpercentile(f[fin], 99)) if fin.any() else 1.0
     m = ax.pcolormesh(x, z, f, cmap=MAG_CMAP, vmin=0, vmax=vmax if vmax > 0 else 1.0, shading="nearest")
     _decorate(ax, title, R)
-    plt.colorbar(m, ax=ax, label=unit, shrink=0.85)
+    ax.figure.colorbar(m, ax=ax, label=unit, shrink=0.85)
 
 
 def _decorate(ax, title, R):
@@ -98,14 +107,13 @@ def _box_axes(ax):
 
 
 def _fig_instantaneous(a, k):
-    plt = _mpl()
     ds = a.field
     st = a.steady
     t = st["time"].values[k]
     i = int(np.argmin(np.abs(ds["time"].values - t)))
     v = float(ds["intruder_v"].values[i])
     R = st.attrs["intruder_radius"]
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    fig, axs = _subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
     xc, zc = float(ds["intruder_x"].values[i]), float(ds["intruder_z"].values[i])
     for ax, comp, name in ((axs[0], "u_z", "u_z / v (down +)"), (axs[1], "u_x", "u_x / v (right +)")):
         _signed_map(ax, ds["x"].values, ds["z"].values, ds[comp].values[i] / v, f"{name}, t = {t * 1e3:.2f} ms",
@@ -124,10 +132,9 @@ def _fig_instantaneous(a, k):
 
 
 def _fig_steady(a):
-    plt = _mpl()
     st = a.steady
     R = st.attrs["intruder_radius"]
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
+    fig, axs = _subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
     for ax, comp, name in ((axs[0], "A_z", "A_z (down +)"), (axs[1], "A_x", "A_x (right +)")):
         _signed_map(ax, st["x_rel"].values, st["z_rel"].values, st[comp].values, name, R=R, vlim=1.0,
                     zero_contour=True)
@@ -137,10 +144,9 @@ def _fig_steady(a):
 
 
 def _fig_fluct(a, k):
-    plt = _mpl()
     st = a.steady
     R = st.attrs["intruder_radius"]
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
+    fig, axs = _subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
     for ax, comp, name in ((axs[0], "Ap_z", "A'_z"), (axs[1], "Ap_x", "A'_x")):
         _signed_map(ax, st["x_rel"].values, st["z_rel"].values, st[comp].values[k], name, R=R)
         _box_axes(ax)
@@ -149,10 +155,9 @@ def _fig_fluct(a, k):
 
 
 def _fig_rms(a):
-    plt = _mpl()
     st = a.steady
     R = st.attrs["intruder_radius"]
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    fig, axs = _subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
     _mag_map(axs[0], st["x_rel"].values, st["z_rel"].values, st["Ap_rms"].values, "A'_rms", R=R)
     X, Z = np.meshgrid(st["x_rel"].values, st["z_rel"].values)
     ben = st["beneath"].values
@@ -178,10 +183,9 @@ def _fig_rms(a):
 
 
 def _fig_kin(a):
-    plt = _mpl()
     kin = a.kinematics
     R = kin.attrs["intruder_radius"]
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
+    fig, axs = _subplots(1, 2, figsize=(10, 4.4), constrained_layout=True)
     x, z = kin["x_rel"].values, kin["z_rel"].values
     _mag_map(axs[0], x, z, kin["shear_rate"].values, "shear rate (d1 - d2)/2 of A", R=R, unit="1/m")
     sh = kin["shear_rate"].values
@@ -199,10 +203,9 @@ def _fig_kin(a):
 
 
 def _fig_fits(a):
-    plt = _mpl()
     dec = a.decomposition
     th = dec["theta"].values
-    fig, axs = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
+    fig, axs = _subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     styles = ("-", "--", ":")
     for n, q in enumerate(FIT_RADII):
         k = int(np.argmin(np.abs(dec["r_over_R"].values - q)))
@@ -263,8 +266,7 @@ def _plot_params(axs, analyses, *, with_decay=True):
 
 
 def _fig_params(analyses, title):
-    plt = _mpl()
-    fig = plt.figure(figsize=(10, 7.5), constrained_layout=True)
+    fig = _figure(figsize=(10, 7.5), constrained_layout=True)
     axs = _param_axes(fig)
     _plot_params(axs, analyses)
     fig.suptitle(title)
@@ -272,11 +274,10 @@ def _fig_params(analyses, title):
 
 
 def _fig_thirds(a):
-    plt = _mpl()
     st = a.steady
     R = st.attrs["intruder_radius"]
     j = int(np.argmin(np.abs(st["x_rel"].values)))
-    fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+    fig, ax = _subplots(figsize=(6, 4), constrained_layout=True)
     names = ("early (fastest)", "middle", "late (slowest)")
     for b, name in enumerate(names):
         lo, hi = st["thirds_v_min"].values[b], st["thirds_v_max"].values[b]
@@ -476,7 +477,25 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
         it = tqdm(list(it), desc="analyse", unit="field")
     analyses = [analyse(ds, label=lab, grain_mass=grain_mass, steady_kwargs=steady_kwargs) for lab, ds in it]
     comp = compare(analyses, require_same_grid=require_same_grid)
-    plt = _mpl()
+    import matplotlib
+
+    with matplotlib.rc_context(_RC):
+        figures = _draw_figures(analyses, out_dir, pdf=pdf)
+    write_fits(analyses, out_dir / "fits.nc")
+    write_summary(analyses, out_dir / "summary.json")
+    cj = {k: v for k, v in comp.items() if k != "curves"}
+    cj["problems"] = {a.label: a.problems for a in analyses}
+    with atomic_path(out_dir / "comparison.json") as tmp:
+        tmp.write_text(json.dumps(_json_clean(cj), indent=2, allow_nan=False))
+    page = _html(analyses, comp, figures, title="granflow comparison: " + ", ".join(labels))
+    with atomic_path(out_dir / "report.html") as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    log.info("wrote %s", out_dir / "report.html")
+    return out_dir / "report.html"
+
+
+def _draw_figures(analyses, out_dir, *, pdf):
+    """Draw every figure, write ``figures/*.png`` (and ``report.pdf``); [(name, caption, png bytes)]."""
     figs = []
     for a in analyses:
         k = a.steady.sizes["time"] // 2
@@ -510,16 +529,4 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
                                          "Creator": "granflow compare"}) as pp:
                 for _, _, fig in figs:
                     pp.savefig(fig)
-    for _, _, fig in figs:
-        plt.close(fig)
-    write_fits(analyses, out_dir / "fits.nc")
-    write_summary(analyses, out_dir / "summary.json")
-    cj = {k: v for k, v in comp.items() if k != "curves"}
-    cj["problems"] = {a.label: a.problems for a in analyses}
-    with atomic_path(out_dir / "comparison.json") as tmp:
-        tmp.write_text(json.dumps(_json_clean(cj), indent=2, allow_nan=False))
-    page = _html(analyses, comp, figures, title="granflow comparison: " + ", ".join(labels))
-    with atomic_path(out_dir / "report.html") as tmp:
-        tmp.write_text(page, encoding="utf-8")
-    log.info("wrote %s", out_dir / "report.html")
-    return out_dir / "report.html"
+    return figures

@@ -86,6 +86,14 @@ def test_pdf_is_deterministic(report):
     assert b"CreationDate" not in first
 
 
+def test_report_leaves_the_callers_matplotlib_alone(report):
+    """The report draws on its own Agg canvases (no matplotlib.use) with its style in an rc_context:
+    after it (the fixture ran it in this process) the caller's rcParams hold."""
+    import matplotlib
+
+    assert matplotlib.rcParams["svg.hashsalt"] != "granflow"  # one of the report's own style values
+
+
 def test_cli_errors(report, tmp_path):
     other = af.make_field(SF, seed=3, dx=0.006, nt=6)
     write_flowfield(other, tmp_path / "coarse.nc")
