@@ -30,7 +30,7 @@ from dem.contact import KIND_INTRUDER, hertz_factor, normal_linear, tangential
 # numba's cache keys on this file's text alone: edit this line when a dem.contact kernel changes
 # (last: dem.contact.edge_force)
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 # Threading layer: numba's default (OpenMP where present).  On a free 2-core machine OpenMP
 # gives 1.9x on two threads and workqueue 0.94x (benchmarks/dem_speed.py, load < 1); but

@@ -29,7 +29,7 @@ from dem.engine import P_DRAG, P_VACC, P_VOMEGA
 from dem.build import engine_for, grain_count, grain_mass, lattice, walls
 from dem.scene import Scene
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 PACKING_DIR = Path(__file__).parent / "packings"
 PREP_VERSION = "prep-4"  # bump when the protocol changes: invalidates cached packings
@@ -140,7 +140,7 @@ def _settle(eng, scene, *, max_time, label, bar=None):
             bar.set_postfix_str(f"{label}: t={eng.time:.3f} s rms v={v:.2e} m/s (max {vmax:.2e})")
         if v < scene.preparation.settle_speed and eng.time - t0 > 0.02:
             return eng.time - t0
-    logger.warning("%s: %s did not reach rms speed %.3g m/s in %.3g s (now %.3g m/s); continuing",
+    log.warning("%s: %s did not reach rms speed %.3g m/s in %.3g s (now %.3g m/s); continuing",
                    scene.name, label, scene.preparation.settle_speed, max_time, _rms_speed(eng))
     return eng.time - t0
 
@@ -208,7 +208,7 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
              "bed_x_max": 0.5 * scene.bed.width, "packing_fraction": phi, "n_grains": n,
              "settle_time_s": t_settle, "settle_again_time_s": t_settle2, "k_n_prep": k_prep,
              "granflow_version": granflow_version()}
-    logger.info("%s: prepared %d grains, depth %.4g m, packing fraction %.3f", scene.name, n, depth, phi)
+    log.info("%s: prepared %d grains, depth %.4g m, packing fraction %.3f", scene.name, n, depth, phi)
     return Packing(pos=pos, radius=rad_o, mass=mass, kind=kind_o, vel=eng.ordered("vel"),
                    omega=eng.ordered("w"), attrs=attrs)
 
@@ -224,7 +224,7 @@ def cached_packing_path(scene: Scene, *, cache_dir=None) -> Path | None:
                         if ds.attrs.get("hash") == h:
                             return cand
                 except OSError:
-                    logger.warning("%s: unreadable cached packing, ignoring it", cand)
+                    log.warning("%s: unreadable cached packing, ignoring it", cand)
     return None
 
 
@@ -245,7 +245,7 @@ def prepare(scene: Scene, *, cache_dir=None, progress: bool = False, force: bool
     if not force:
         hit = cached_packing_path(scene, cache_dir=cache_dir)
         if hit is not None:
-            logger.info("%s: using cached packing %s", scene.name, hit)
+            log.info("%s: using cached packing %s", scene.name, hit)
             pk = Packing.load(hit)
             pk.attrs["cache_hit"] = 1
             return pk
@@ -253,7 +253,7 @@ def prepare(scene: Scene, *, cache_dir=None, progress: bool = False, force: bool
     folder = Path(cache_dir) if cache_dir else default_cache_dir()
     path = folder / f"{scene.name}-{pk.attrs['hash']}.nc"
     pk.save(path)
-    logger.info("%s: packing cached at %s", scene.name, path)
+    log.info("%s: packing cached at %s", scene.name, path)
     pk.attrs["cache_hit"] = 0
     pk.attrs["path"] = str(path)
     return pk

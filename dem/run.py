@@ -26,7 +26,7 @@ from dem.scene import G, Scene, load_scene
 from dem.stability import choose_dt
 from dem.trajectory import make_trajectory, write_trajectory
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 ENERGY_TOL = 0.02  # allowed relative growth of kinetic + potential + elastic energy
 
@@ -124,7 +124,7 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
         meta = json.loads(str(st.pop("meta")))
         eng.load_state(st)
         frame = int(meta["frame"])
-        logger.info("%s: resuming at frame %d (t = %.4g s)", scene.name, frame, eng.time)
+        log.info("%s: resuming at frame %d (t = %.4g s)", scene.name, frame, eng.time)
     else:
         frame = 0
         meta = {"frame": 0, "e0": _energy(eng), "ke0": eng.kinetic_energy(), "rest_frames": 0, "chunks": 0,
@@ -185,7 +185,7 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
     out = _join_parts(sorted(parts.glob("part_*.nc")), output, penetration=penetration, stop=stop_reason,
                       wall=wall, steps=steps_done, n=int(mobile.sum()))
     shutil.rmtree(parts)
-    logger.info("%s: %d frames, penetration %.4g m, %.3g s wall, %.3g particle-steps/s", scene.name, frame,
+    log.info("%s: %d frames, penetration %.4g m, %.3g s wall, %.3g particle-steps/s", scene.name, frame,
                 penetration, wall, steps_done * mobile.sum() / max(wall, 1e-9))
     return out
 

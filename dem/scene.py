@@ -56,7 +56,7 @@ import numpy as np
 
 from compare.field import config_hash
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 G = 9.81  # m s-2, gravity along +z (z downward)
 SCENE_DIR = Path(__file__).parent / "scenes"

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 import math
 
-logger = logging.getLogger(__name__)
+log = logging.getLogger(__name__)
 
 WARN_FRACTION = 0.1
 REFUSE_MARGIN = 0.75  # measured: 0.35 of the stiffest time (0.88 of the bound) blew up, 0.3 did not
@@ -59,7 +59,7 @@ def choose_dt(scene, *, fraction: float | None = None, k_scale: float = 1.0) -> 
             f"{where}: [run] dt_fraction = {frac:.3g} is beyond the stability bound {bound:.3g} of the "
             f"stiffest contact; use dt_fraction <= {REFUSE_MARGIN * bound:.3g} (0.02 is the accurate default).")
     if frac > WARN_FRACTION:
-        logger.warning("%s: dt_fraction = %.3g resolves a collision with fewer than %d steps: stable, but "
+        log.warning("%s: dt_fraction = %.3g resolves a collision with fewer than %d steps: stable, but "
                        "restitution and collision time are off by more than 1 %%; 0.02 is accurate.",
                        where, frac, int(1 / frac))
     return frac * stiffest_collision_time(scene) / math.sqrt(k_scale)
