@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import xarray as xr
 
-import analytic_fields as af
-from compare.netcdf import write_flowfield
 from compare.metrics import SUMMARY_KEYS
+from compare.netcdf import write_flowfield
+from synthetic_data import analytic_fields as af
 from synthetic_data.workflows.cli import main
 
 R = af.R_DEFAULT
@@ -84,6 +84,14 @@ def test_pdf_is_deterministic(report):
     first = (report / "out" / "report.pdf").read_bytes()
     assert first == (again / "report.pdf").read_bytes()
     assert b"CreationDate" not in first
+
+
+def test_report_leaves_the_callers_matplotlib_alone(report):
+    """The report draws on its own Agg canvases (no matplotlib.use) with its style in an rc_context:
+    after it (the fixture ran it in this process) the caller's rcParams hold."""
+    import matplotlib
+
+    assert matplotlib.rcParams["svg.hashsalt"] != "granflow"  # one of the report's own style values
 
 
 def test_cli_errors(report, tmp_path):

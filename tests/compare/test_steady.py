@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-import analytic_fields as af
 from compare.field import Flag, FlowFieldError, Grid
+from synthetic_data import analytic_fields as af
 from compare.steady import autocorrelation, box_coordinates, efolding_time, resample_bilinear, select_frames, \
     steady_state
 
