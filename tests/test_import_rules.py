@@ -34,7 +34,7 @@ FORBIDDEN = {
 # compare (the shared FlowField contract and its atomic writes) is not a producer and stays allowed.
 SYNTHETIC_FROM_PRODUCERS = ("piv.sidecar", "dem.trajectory")
 
-# modules that live in tests/ and are importable by bare name there (conftest puts their folders on sys.path)
+# modules that live in tests/ (a bare-name import of one is a test helper leaking into a package)
 TEST_MODULES = ("tests",) + tuple(sorted({p.stem for p in (ROOT / "tests").rglob("*.py")} - {"__init__"}))
 
 
@@ -142,7 +142,7 @@ def test_the_walker_sees_lazy_relative_and_dynamic_imports():
     ("synthetic_data.render", "synthetic_data.workflows.demo.demo_camera", False),
     ("synthetic_data.workflows.cli", "synthetic_data.workflows.demo.run_demo", True),
     ("synthetic_data.workflows.demo", "piv.run.run_piv", True),
-    ("piv.run", "analytic_fields.make_field", False),
+    ("piv.run", "test_sidecar.helper", False),
     ("dem.scene", "tests.compare.conftest", False),
 ])
 def test_each_rule(module, name, ok):
