@@ -14,6 +14,8 @@ import sys
 
 from compare.provenance import granflow_version
 
+log = logging.getLogger(__name__)
+
 
 def show_progress(args) -> bool:
     """Progress bars only on a terminal and only when not asked to be quiet."""
@@ -71,7 +73,7 @@ def _run_coarse_grain(args) -> int:
                       local_density=args.local_density, normalise=args.normalise, progress=show_progress(args))
     ff.attrs["input"] = str(args.trajectory)
     write_flowfield(ff, args.output)
-    logging.getLogger("granflow").info("wrote %s (%d frames)", args.output, ff.sizes["time"])
+    log.info("wrote %s (%d frames)", args.output, ff.sizes["time"])
     return 0
 
 
@@ -103,7 +105,7 @@ def _run_compare(args) -> int:
     out = write_report(fields, args.output, labels=labels, pdf=args.pdf, grain_mass=args.grain_mass,
                        require_same_grid=not args.any_grid, steady_kwargs={"v_fraction": args.v_fraction},
                        progress=show_progress(args))
-    logging.getLogger("granflow").info("wrote %s", out)
+    log.info("wrote %s", out)
     return 0
 
 
@@ -152,7 +154,7 @@ def _run_render(args) -> int:
     out = render_trajectory(traj, camera, args.output, frames=args.frames, progress=show_progress(args),
                             bit_depth=args.bit_depth, fmt=args.format, seed=args.seed, exposure=args.exposure,
                             resume=args.resume)
-    logging.getLogger("granflow.render").info("wrote %s", out)
+    log.info("wrote %s", out)
     return 0
 
 
@@ -209,7 +211,7 @@ def _run_piv(args) -> int:
         return 0
     path = run_piv(args.input, out, workers=args.workers, resume=args.resume, progress=show_progress(args),
                    skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, **common)
-    logging.getLogger("granflow.piv").info("wrote %s", path)
+    log.info("wrote %s", path)
     return 0
 
 
@@ -250,7 +252,7 @@ def _run_dem(args) -> int:
 
         pk = prepare(scene, cache_dir=args.cache_dir, progress=show_progress(args), force=args.force)
         where = pk.attrs.get("path", "cache")
-        logging.getLogger("granflow").info(
+        log.info(
             "%s: %d grains, depth %.4g m, packing fraction %.3f (%s)", scene.name, pk.n_grains,
             float(pk.attrs["bed_depth"]), float(pk.attrs["packing_fraction"]),
             "cached" if pk.attrs.get("cache_hit") else f"prepared, saved to {where}")
@@ -260,7 +262,7 @@ def _run_dem(args) -> int:
 
         out = run_impact(scene, args.output, resume=args.resume, progress=show_progress(args),
                          cache_dir=args.cache_dir)
-        logging.getLogger("granflow").info("trajectory written to %s", out)
+        log.info("trajectory written to %s", out)
         return 0
     raise ValueError(f"unknown dem command {cmd!r}; use prepare or run.")
 
@@ -269,7 +271,7 @@ def _run_dem_match(args) -> int:
     from synthetic_data.workflows.match import match_experiment
 
     scene = match_experiment(args.experiment, args.output)
-    logging.getLogger("granflow").info("wrote %s (R = %.4g m, v0 = %.4g m/s)", args.output,
+    log.info("wrote %s (R = %.4g m, v0 = %.4g m/s)", args.output,
                                        scene.intruder.radius, scene.intruder.v0)
     return 0
 

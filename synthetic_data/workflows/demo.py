@@ -22,6 +22,8 @@ from piv.sidecar import SIDECAR
 from synthetic_data.camera import Camera
 from synthetic_data.video import render_trajectory
 
+log = logging.getLogger(__name__)
+
 __all__ = ["demo_camera", "run_demo"]
 
 
@@ -42,7 +44,6 @@ def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, pr
     Writes ``dem_trajectory.nc``, ``video/``, ``piv.nc``, ``dem.nc``, ``report/`` and ``timings.json``
     (seconds per stage).  Returns ``(report folder, timings)``.
     """
-    log = logging.getLogger("granflow.demo")
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
