@@ -1,6 +1,6 @@
 """Contact laws: small numba kernels the engine composes at set-up (PHYSICS.md §2).
 
-Each kernel computes one piece of one contact in SI units; :func:`dem.engine.make_stepper`
+Each kernel computes one piece of one contact in SI units; :func:`dem.stepper.make_stepper`
 inlines the pieces the scene needs into its hot loop, so a linear scene never takes a square
 root for the Hertz factor and a frictionless scene never touches tangential history.
 
@@ -104,6 +104,38 @@ def tangential(s, v_t, dt, k_t, gamma_m_t, cap):
         ft = cap if ft > 0 else -cap
         s = -(ft + gamma_m_t * v_t) / k_t
     return ft, s
+
+
+@njit(cache=True, inline="always")
+def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, friction):
+    """The force on i of one contact of any pair type (N, along x and z), its tangential part
+    (N, along t) and the updated tangential displacement ``s`` (m).
+
+    ``n = (nx, nz)`` the unit normal from j to i, ``x`` the overlap (m), ``(dvx, dvz)`` the velocity
+    of i relative to j at the contact (m/s), ``w_rel`` the slip the rotations add (a_i w_i + a_j w_j,
+    m/s), ``s`` the tangential displacement before the step, ``hf`` the Hertz factor (used when
+    ``hertz``), ``gm`` = gamma_n m_eff (kg/s) and ``im`` = 1 / m_eff (1/kg) of the pair, ``mu`` its
+    friction coefficient, ``law`` = (k, k_t, gamma_t / gamma_n, normal-force floor, dt).
+    The caller gives each pair type its own m_eff and damping; the law is the same for all.
+    """
+    k, kt, gtr, floor, dt = law
+    vn = dvx * nx + dvz * nz
+    if hertz:
+        fn = normal_linear(x, vn, k * hf, gm * hf, floor, dt, im, True)
+    else:
+        fn = normal_linear(x, vn, k, gm, floor, dt, im, False)
+    fx = fn * nx
+    fz = fn * nz
+    ft = 0.0
+    if friction:
+        vt = -dvx * nz + dvz * nx - w_rel
+        if hertz:
+            ft, s = tangential(s, vt, dt, kt * hf, gtr * gm * hf, mu * abs(fn))
+        else:
+            ft, s = tangential(s, vt, dt, kt, gtr * gm, mu * abs(fn))
+        fx -= ft * nz
+        fz += ft * nx
+    return fx, fz, ft, s
 
 
 def pair_tables(*, tau_c: float, e_n: float, mu: float, wall_e_n: float, wall_mu: float):

@@ -1,4 +1,5 @@
-"""The DEM engine: state, Verlet neighbour lists over a cell grid, and the numba time stepper.
+"""The DEM engine: the particle state, its neighbour-list rebuilds and the public API (:class:`Engine`)
+around the compiled stepper of dem.stepper.
 
 Integration is velocity Verlet (kick, drift, forces from the new positions and the half-step
 velocities, kick).  Grains and fixed wall particles live in one set of arrays that is
@@ -23,12 +24,10 @@ import math
 
 import numba
 import numpy as np
-from numba import njit, prange
 
-from dem.contact import KIND_INTRUDER, hertz_factor, normal_linear, tangential
-
-# numba's cache keys on this file's text alone: edit this line when a dem.contact kernel changes
-# (last: dem.contact.edge_force)
+from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
+from dem.stepper import (I_ACTIVE, I_RB, NONFINITE, NPRM, OK, OVERLAP, P_DRAG, P_DT, P_FLOOR, P_GTR, P_GX, P_GZ,
+                         P_HALFSKIN2, P_IHALFSKIN, P_INVD, P_K, P_KT, P_OVLMAX, REBUILD, make_stepper)
 
 logger = logging.getLogger(__name__)
 
@@ -38,426 +37,11 @@ logger = logging.getLogger(__name__)
 # busy jobs two threads ran up to 10x slower than one: there, set NUMBA_THREADING_LAYER=workqueue
 # or NUMBA_NUM_THREADS=1.  The user's environment always wins.
 
-# status codes returned by the stepper
-OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4
-
-# indices into the parameter vector ``prm``
-(P_DT, P_K, P_KT, P_GTR, P_FLOOR, P_GX, P_GZ, P_VACC, P_VOMEGA, P_DRAG, P_INVD, P_HALFSKIN2,
- P_OVLMAX, P_IHALFSKIN, NPRM) = range(15)
-# intruder state vectors: q = (x, z, angle), u = (v_x, v_z, omega), ip = (R, 1/m, 1/I, tail, R_bound, active)
-I_R, I_MINV, I_IINV, I_TAIL, I_RB, I_ACTIVE = range(6)
-
-
 PARALLEL_MIN = 4000  # particles: below this the serial stepper is faster (unless threads is given)
 
 
 class BlowUpError(RuntimeError):
     """The integration went unstable; the message names the time, the particle and the cause."""
-
-
-# ---------------------------------------------------------------------------------- rebuild
-@njit(cache=True)
-def _cell_sort(pos, cell, ncx, ncz, x0, z0):
-    n = pos.shape[0]
-    cid = np.empty(n, np.int64)
-    for i in range(n):
-        cx = min(max(int((pos[i, 0] - x0) / cell), 0), ncx - 1)
-        cz = min(max(int((pos[i, 1] - z0) / cell), 0), ncz - 1)
-        cid[i] = cz * ncx + cx
-    start = np.zeros(ncx * ncz + 1, np.int64)
-    for i in range(n):
-        start[cid[i] + 1] += 1
-    for c in range(ncx * ncz):
-        start[c + 1] += start[c]
-    fill = start[:-1].copy()
-    perm = np.empty(n, np.int64)
-    for i in range(n):
-        perm[fill[cid[i]]] = i
-        fill[cid[i]] += 1
-    return perm, start
-
-
-@njit(cache=True)
-def _half_list(pos, rad, minv, start, ncx, ncz, cell, x0, z0, skin):
-    """Half Verlet list (j > i) of pairs closer than r_i + r_j + skin; wall–wall pairs skipped."""
-    n = pos.shape[0]
-    count = np.zeros(n + 1, np.int64)
-    for sweep in range(2):
-        if sweep == 1:
-            for i in range(n):
-                count[i + 1] += count[i]
-            nbr = np.empty(count[n], np.int64)
-        for i in prange(n):
-            xi, zi, ri = pos[i, 0], pos[i, 1], rad[i]
-            cx = min(max(int((xi - x0) / cell), 0), ncx - 1)
-            cz = min(max(int((zi - z0) / cell), 0), ncz - 1)
-            k = count[i] if sweep == 1 else 0
-            for dz in range(-1, 2):
-                qz = cz + dz
-                if qz < 0 or qz >= ncz:
-                    continue
-                for dx in range(-1, 2):
-                    qx = cx + dx
-                    if qx < 0 or qx >= ncx:
-                        continue
-                    c = qz * ncx + qx
-                    for j in range(max(start[c], i + 1), start[c + 1]):
-                        if minv[i] == 0.0 and minv[j] == 0.0:
-                            continue
-                        ex = xi - pos[j, 0]
-                        ez = zi - pos[j, 1]
-                        rc = ri + rad[j] + skin
-                        if ex * ex + ez * ez < rc * rc:
-                            if sweep == 1:
-                                nbr[k] = j
-                            k += 1
-            if sweep == 0:
-                count[i + 1] = k
-    return count, nbr
-
-
-@njit(cache=True)
-def _remap_history(perm, start, nbr, old_start, old_nbr, old_s):
-    """History of each new pair copied from the old list (old slots ``perm[new slot]``)."""
-    n = start.size - 1
-    s = np.zeros(nbr.size)
-    if old_s.size == 0:
-        return s
-    for a in range(n):
-        pa = perm[a]
-        for k in range(start[a], start[a + 1]):
-            pb = perm[nbr[k]]
-            lo, hi = (pa, pb) if pa < pb else (pb, pa)
-            for m in range(old_start[lo], old_start[lo + 1]):
-                if old_nbr[m] == hi:
-                    s[k] = old_s[m]
-                    break
-    return s
-
-
-@njit(cache=True)
-def _intruder_list(pos, rad, minv, q, rbound, skin, perm, old_nbr, old_s, nold_slots):
-    """Grains within rbound + r + 2 skin of the intruder centre, with their history carried over."""
-    n = pos.shape[0]
-    lookup = np.full(nold_slots, -1, np.int64)
-    for m in range(old_nbr.size):
-        lookup[old_nbr[m]] = m
-    out = np.empty(n, np.int64)
-    k = 0
-    for i in range(n):
-        if minv[i] == 0.0:
-            continue
-        ex = pos[i, 0] - q[0]
-        ez = pos[i, 1] - q[1]
-        rc = rbound + rad[i] + 2.0 * skin
-        if ex * ex + ez * ez < rc * rc:
-            out[k] = i
-            k += 1
-    nbr = out[:k].copy()
-    s = np.zeros(k)
-    if old_s.size > 0:
-        for m in range(k):
-            old = lookup[perm[nbr[m]]]
-            if old >= 0:
-                s[m] = old_s[old]
-    return nbr, s
-
-
-# ---------------------------------------------------------------------------------- stepper
-@njit(cache=True, inline="always")
-def _geometry_disk(px, pz, q, ip):
-    """Normal (from the intruder to the point), signed distance of the point to the disk's
-    surface (m) and the surface point relative to the intruder centre (m)."""
-    ex = px - q[0]
-    ez = pz - q[1]
-    R = ip[I_R]
-    r = math.sqrt(ex * ex + ez * ez)
-    nx, nz = ex / r, ez / r
-    return nx, nz, r - R, R * nx, R * nz
-
-
-@njit(cache=True, inline="always")
-def _geometry_ogive(px, pz, q, ip):
-    """As :func:`_geometry_disk` for the ogive: a nose disk of radius R and a rectangular tail
-    of width 2R and length L behind it (towards -z in the body frame)."""
-    ex = px - q[0]
-    ez = pz - q[1]
-    R = ip[I_R]
-    c, s = math.cos(q[2]), math.sin(q[2])
-    bx = c * ex + s * ez  # body frame: tail towards -z
-    bz = -s * ex + c * ez
-    if bz < 0.0:
-        L = ip[I_TAIL]
-        qx = min(max(bx, -R), R)
-        qz = min(max(bz, -L), 0.0)
-        dxb, dzb = bx - qx, bz - qz
-        dist = math.sqrt(dxb * dxb + dzb * dzb)
-        if dist > 0.0:
-            nbx, nbz = dxb / dist, dzb / dist
-        else:  # inside the tail: leave through the nearest face
-            dl, dr, dt = bx + R, R - bx, bz + L
-            if dl <= dr and dl <= dt:
-                nbx, nbz, dist, qx = -1.0, 0.0, -dl, -R
-            elif dr <= dt:
-                nbx, nbz, dist, qx = 1.0, 0.0, -dr, R
-            else:
-                nbx, nbz, dist, qz = 0.0, -1.0, -dt, -L
-        nx = c * nbx - s * nbz
-        nz = s * nbx + c * nbz
-        return nx, nz, dist, c * qx - s * qz, s * qx + c * qz
-    r = math.sqrt(ex * ex + ez * ez)
-    nx, nz = ex / r, ez / r
-    return nx, nz, r - R, R * nx, R * nz
-
-
-_STEPPERS = {}
-
-
-def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True):
-    """Compose the contact laws into one compiled stepper (cached per combination).
-
-    ``hertz`` multiplies the linear law by the Hertz factor, ``friction`` adds the tangential
-    spring, its history and the rotations, ``ogive`` gives the intruder its rectangular tail.
-    The flags are compile-time constants: code for what the scene does not use is not compiled.
-    ``parallel=False`` compiles a serial stepper: small systems (tests, a few hundred grains) lose
-    more to waking threads every step than they gain, above all on a busy machine.
-    """
-    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel))
-    if key in _STEPPERS:
-        return _STEPPERS[key]
-    HERTZ, FRICTION, OGIVE, PARALLEL = key
-
-    @njit(cache=True, parallel=PARALLEL, error_model="numpy")
-    def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
-                start, nbr, hist, bounds, buf,
-                q, u, ip, ifrc, q0, inbr, ihist,
-                prm, gn_tab, mu_tab, t0, nsteps, mode, record):
-        n = pos.shape[0]
-        nch = bounds.size - 1
-        if PARALLEL:  # (keeps PARALLEL in the closure, so the two variants cache apart)
-            nch = bounds.size - 1
-        dt = prm[P_DT]
-        k = prm[P_K]
-        kt = prm[P_KT] * k
-        gtr = prm[P_GTR]
-        floor = prm[P_FLOOR]
-        inv_d = prm[P_INVD]
-        ovl_max = prm[P_OVLMAX]
-        gx = prm[P_GX]
-        drag = prm[P_DRAG]
-        active = ip[I_ACTIVE] > 0.0  # 1: free intruder, 2: fixed obstacle (tests: a flat floor)
-        moving = ip[I_ACTIVE] == 1.0
-        chmax = np.zeros(nch)
-        chwho = np.zeros(nch, np.int64)
-        for step in range(nsteps):
-            t = t0 + step * dt
-            gz = prm[P_GZ] + prm[P_VACC] * math.sin(prm[P_VOMEGA] * t)
-            if not (mode != 0 and step == 0):
-                # ---- first half kick and drift; the largest displacement decides a rebuild
-                for c in prange(nch):
-                    dmax = 0.0
-                    for i in range(bounds[c], bounds[c + 1]):
-                        if minv[i] == 0.0:
-                            continue
-                        vel[i, 0] += 0.5 * dt * (frc[i, 0] * minv[i] + gx - drag * vel[i, 0])
-                        vel[i, 1] += 0.5 * dt * (frc[i, 1] * minv[i] + gz - drag * vel[i, 1])
-                        pos[i, 0] += dt * vel[i, 0]
-                        pos[i, 1] += dt * vel[i, 1]
-                        if FRICTION:
-                            w[i] += 0.5 * dt * (trq[i] * iinv[i] - drag * w[i])
-                            ang[i] += dt * w[i]
-                        ex = pos[i, 0] - pos0[i, 0]
-                        ez = pos[i, 1] - pos0[i, 1]
-                        dmax = max(dmax, ex * ex + ez * ez)
-                    chmax[c] = dmax
-                if moving:
-                    u[0] += 0.5 * dt * (ifrc[0] * ip[I_MINV] + gx)
-                    u[1] += 0.5 * dt * (ifrc[1] * ip[I_MINV] + gz)
-                    u[2] += 0.5 * dt * ifrc[2] * ip[I_IINV]
-                    q[0] += dt * u[0]
-                    q[1] += dt * u[1]
-                    q[2] += dt * u[2]
-                t = t + dt
-                if chmax.max() > prm[P_HALFSKIN2]:
-                    return REBUILD, step, 0, 0.0
-                if moving:
-                    ex, ez = q[0] - q0[0], q[1] - q0[1]
-                    if math.sqrt(ex * ex + ez * ez) + abs(q[2] - q0[2]) * ip[I_RB] > prm[P_IHALFSKIN]:
-                        return REBUILD_INTRUDER, step, 0, 0.0
-            else:
-                t = t + dt
-            rec = record and step == nsteps - 1
-            # ---- grain-grain and grain-wall forces, each thread into its own buffer
-            for c in prange(nch):
-                bmax = 0.0
-                who = 0
-                for i in range(bounds[c], bounds[c + 1]):
-                    xi, zi, ri = pos[i, 0], pos[i, 1], rad[i]
-                    vxi, vzi = vel[i, 0], vel[i, 1]
-                    fxi = 0.0
-                    fzi = 0.0
-                    tqi = 0.0
-                    fmi = 0.0
-                    for m in range(start[i], start[i + 1]):
-                        j = nbr[m]
-                        ex = xi - pos[j, 0]
-                        ez = zi - pos[j, 1]
-                        rs = ri + rad[j]
-                        d2 = ex * ex + ez * ez
-                        if d2 >= rs * rs:
-                            if FRICTION:
-                                hist[m] = 0.0
-                            continue
-                        dist = math.sqrt(d2)
-                        nx = ex / dist
-                        nz = ez / dist
-                        x = rs - dist
-                        if x > bmax * rs:
-                            bmax = x / rs
-                            who = i
-                        im = minv[i] + minv[j]
-                        meff = 1.0 / im
-                        dvx = vxi - vel[j, 0]
-                        dvz = vzi - vel[j, 1]
-                        vn = dvx * nx + dvz * nz
-                        gm = gn_tab[kind[i], kind[j]] * meff
-                        if HERTZ:
-                            hf = hertz_factor(ri, rad[j], x, inv_d)
-                            fn = normal_linear(x, vn, k * hf, gm * hf, floor, dt, im, True)
-                        else:
-                            fn = normal_linear(x, vn, k, gm, floor, dt, im, False)
-                        fx = fn * nx
-                        fz = fn * nz
-                        if FRICTION:
-                            ai = ri - 0.5 * x
-                            aj = rad[j] - 0.5 * x
-                            vt = -dvx * nz + dvz * nx - (ai * w[i] + aj * w[j])
-                            if HERTZ:
-                                ft, hist[m] = tangential(hist[m], vt, dt, kt * hf, gtr * gm * hf,
-                                                         mu_tab[kind[i], kind[j]] * abs(fn))
-                            else:
-                                ft, hist[m] = tangential(hist[m], vt, dt, kt, gtr * gm,
-                                                         mu_tab[kind[i], kind[j]] * abs(fn))
-                            fx -= ft * nz
-                            fz += ft * nx
-                            tqi -= ai * ft
-                            buf[c, j, 2] -= aj * ft
-                        fxi += fx
-                        fzi += fz
-                        buf[c, j, 0] -= fx
-                        buf[c, j, 1] -= fz
-                        if rec:
-                            fm = math.sqrt(fx * fx + fz * fz)
-                            fmi += fm
-                            buf[c, j, 3] += fm
-                    buf[c, i, 0] += fxi
-                    buf[c, i, 1] += fzi
-                    buf[c, i, 2] += tqi
-                    if rec:
-                        buf[c, i, 3] += fmi
-                chmax[c] = bmax
-                chwho[c] = who
-            # ---- the intruder (serial: a few hundred grains at most), into buffer 0
-            ifx = 0.0
-            ifz = 0.0
-            itq = 0.0
-            if active:
-                for m in range(inbr.size):
-                    i = inbr[m]
-                    if OGIVE:
-                        nx, nz, dist, lx, lz = _geometry_ogive(pos[i, 0], pos[i, 1], q, ip)
-                    else:
-                        nx, nz, dist, lx, lz = _geometry_disk(pos[i, 0], pos[i, 1], q, ip)
-                    ri = rad[i]
-                    x = ri - dist
-                    if x <= 0.0:
-                        if FRICTION:
-                            ihist[m] = 0.0
-                        continue
-                    if x > chmax[0] * 2.0 * ri:
-                        chmax[0] = x / (2.0 * ri)
-                        chwho[0] = i
-                    im = minv[i] + ip[I_MINV]
-                    meff = 1.0 / im
-                    # contact point relative to the intruder centre, half way into the overlap (inside
-                    # the surface, r - x/2 from the grain's centre as ai: else the torques break L)
-                    cx = lx - 0.5 * x * nx
-                    cz = lz - 0.5 * x * nz
-                    dvx = vel[i, 0] - (u[0] - u[2] * cz)
-                    dvz = vel[i, 1] - (u[1] + u[2] * cx)
-                    vn = dvx * nx + dvz * nz
-                    gm = gn_tab[kind[i], KIND_INTRUDER] * meff
-                    if HERTZ:
-                        hf = hertz_factor(ri, ip[I_R], x, inv_d)
-                        fn = normal_linear(x, vn, k * hf, gm * hf, floor, dt, im, True)
-                    else:
-                        fn = normal_linear(x, vn, k, gm, floor, dt, im, False)
-                    fx = fn * nx
-                    fz = fn * nz
-                    if FRICTION:
-                        ai = ri - 0.5 * x
-                        vt = -dvx * nz + dvz * nx - ai * w[i]
-                        if HERTZ:
-                            ft, ihist[m] = tangential(ihist[m], vt, dt, kt * hf, gtr * gm * hf,
-                                                      mu_tab[kind[i], KIND_INTRUDER] * abs(fn))
-                        else:
-                            ft, ihist[m] = tangential(ihist[m], vt, dt, kt, gtr * gm,
-                                                      mu_tab[kind[i], KIND_INTRUDER] * abs(fn))
-                        fx -= ft * nz
-                        fz += ft * nx
-                        buf[0, i, 2] -= ai * ft
-                        itq -= cx * fz - cz * fx
-                    buf[0, i, 0] += fx
-                    buf[0, i, 1] += fz
-                    ifx -= fx
-                    ifz -= fz
-                    if rec:
-                        buf[0, i, 3] += math.sqrt(fx * fx + fz * fz)
-            ifrc[0] = ifx
-            ifrc[1] = ifz
-            ifrc[2] = itq
-            # ---- overlap bound: stop before the state is garbage
-            for c in range(nch):
-                if not (chmax[c] <= ovl_max):
-                    return OVERLAP, step, chwho[c], chmax[c]
-            # ---- sum the thread buffers and second half kick (mode 2: initial forces only)
-            kick = not (mode == 2 and step == 0)
-            for i in prange(n):
-                fx = 0.0
-                fz = 0.0
-                tq = 0.0
-                fm = 0.0
-                for c in range(nch):
-                    fx += buf[c, i, 0]
-                    fz += buf[c, i, 1]
-                    buf[c, i, 0] = 0.0
-                    buf[c, i, 1] = 0.0
-                    if FRICTION:
-                        tq += buf[c, i, 2]
-                        buf[c, i, 2] = 0.0
-                    if rec:
-                        fm += buf[c, i, 3]
-                        buf[c, i, 3] = 0.0
-                frc[i, 0] = fx
-                frc[i, 1] = fz
-                if rec:
-                    fmag[i] = fm
-                if FRICTION:
-                    trq[i] = tq
-                if minv[i] == 0.0 or not kick:
-                    continue
-                vel[i, 0] += 0.5 * dt * (fx * minv[i] + gx - drag * vel[i, 0])
-                vel[i, 1] += 0.5 * dt * (fz * minv[i] + gz - drag * vel[i, 1])
-                if FRICTION:
-                    w[i] += 0.5 * dt * (tq * iinv[i] - drag * w[i])
-            if moving and kick:
-                u[0] += 0.5 * dt * (ifx * ip[I_MINV] + gx)
-                u[1] += 0.5 * dt * (ifz * ip[I_MINV] + gz)
-                u[2] += 0.5 * dt * itq * ip[I_IINV]
-        return OK, nsteps, 0, 0.0
-
-    _STEPPERS[key] = advance
-    return advance
 
 
 # ---------------------------------------------------------------------------------- engine
@@ -640,12 +224,12 @@ class Engine:
     def rebuild(self):
         """Re-sort particles by cell and rebuild the neighbour lists, keeping contact history."""
         cell, ncx, ncz, x0, z0 = self._grid()
-        perm, cstart = _cell_sort(self.pos, cell, ncx, ncz, x0, z0)
+        perm, cstart = cell_sort(self.pos, cell, ncx, ncz, x0, z0)
         for name in ("pos", "vel", "rad", "kind", "mass", "minv", "iinv", "w", "ang", "pid", "frc", "trq", "fmag"):
             setattr(self, name, np.ascontiguousarray(getattr(self, name)[perm]))
-        start, nbr = _half_list(self.pos, self.rad, self.minv, cstart, ncx, ncz, cell, x0, z0, self.skin)
+        start, nbr = half_list(self.pos, self.rad, self.minv, cstart, ncx, ncz, cell, x0, z0, self.skin)
         if self.friction:
-            self.hist = _remap_history(perm, start, nbr, self.start, self.nbr, self.hist)
+            self.hist = remap_history(perm, start, nbr, self.start, self.nbr, self.hist)
         self.start, self.nbr = start, nbr
         self.pos0 = self.pos.copy()
         self._perm_last = perm
@@ -666,7 +250,7 @@ class Engine:
         old_slots = self.pid.size
         # the old intruder list refers to slots before this sort: map through perm
         hist = self.ihist if self.friction else np.zeros(0)
-        self.inbr, self.ihist = _intruder_list(self.pos, self.rad, self.minv, self.q, float(self.ip[I_RB]),
+        self.inbr, self.ihist = intruder_list(self.pos, self.rad, self.minv, self.q, float(self.ip[I_RB]),
                                                self.skin, perm, self.inbr, hist, old_slots)
         self.q0 = self.q.copy()
 
@@ -707,6 +291,10 @@ class Engine:
             self.buf[:] = 0.0
             slot = int(who)
             t = self.time + (done + 1) * self.dt
+            if status == NONFINITE:
+                where = "the intruder" if slot < 0 else f"particle {int(self.pid[slot])}"
+                raise BlowUpError(f"DEM blow-up at t = {t:.6g} s: non-finite state at {where}; lower "
+                                  "dt_fraction or check the scene.")
             raise BlowUpError(
                 f"DEM blow-up at t = {t:.6g} s: overlap of {ovl:.3g} x the pair diameter (bound "
                 f"{self.prm[P_OVLMAX]:.3g}) at particle {int(self.pid[slot])} (x = {self.pos[slot, 0]:.4g} m, "

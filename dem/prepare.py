@@ -25,9 +25,9 @@ import numpy as np
 import xarray as xr
 
 from compare.field import atomic_path, config_hash, granflow_version
-from dem.engine import P_DRAG, P_VACC, P_VOMEGA
 from dem.build import engine_for, grain_count, grain_mass, lattice, walls
 from dem.scene import Scene
+from dem.stepper import P_DRAG, P_VACC, P_VOMEGA
 
 logger = logging.getLogger(__name__)
 

@@ -104,3 +104,21 @@ def test_checkpoint_restores_bit_for_bit():
     b.step(300)
     assert np.array_equal(a.ordered("pos"), b.ordered("pos"))
     assert np.array_equal(a.ordered("w"), b.ordered("w"))
+
+
+@pytest.mark.parametrize("who", ["grain", "intruder"])
+def test_non_finite_state_stops_the_stepper_at_once(who):
+    """A NaN velocity stops the stepper at the drift that spreads it (NONFINITE), not at the end
+    of the call: the error names the first step's time and the particle."""
+    eng = _pile(50, seed=5, friction=False)
+    eng.step(3)
+    if who == "intruder":
+        eng.set_intruder(x=0.0, z=-0.05, radius=D, mass=10 * M)
+        eng.u[0] = np.nan
+        where = "the intruder"
+    else:
+        eng.vel[eng.pid == 7] = np.nan
+        where = "particle 7"
+    t = eng.time + eng.dt
+    with pytest.raises(BlowUpError, match=rf"t = {t:.6g} s: non-finite state at {where}"):
+        eng.step(1000)
