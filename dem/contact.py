@@ -107,6 +107,22 @@ def tangential(s, v_t, dt, k_t, gamma_m_t, cap):
 
 
 @njit(cache=True, inline="always")
+def pair_damping(gn, gs, im, grain_pair):
+    """gamma_n m_eff (kg/s) of a pair of effective mass 1 / ``im`` (kg).
+
+    A grain pair takes the rate ``gn`` (1/s) as the paper states it, -2 ln(e_n) / tau_c, tau_c the
+    mean grain pair's collision time; any other pair (grain–wall: m_eff the grain's mass; grain–
+    intruder; intruder–wall: the intruder's) the same rate at its own collision time
+    pi sqrt(m_eff / k), ``gs`` = gn tau_c sqrt(k) / pi (kg^1/2 / s) times sqrt(m_eff), so that
+    every pair type realises the grain pair's restitution for its e_n (the linear law's
+    equation of motion is then the same in units of each pair's collision time).
+    """
+    if grain_pair:
+        return gn * (1.0 / im)
+    return gs * math.sqrt(1.0 / im)
+
+
+@njit(cache=True, inline="always")
 def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, friction):
     """The force on i of one contact of any pair type (N, along x and z), its tangential part
     (N, along t) and the updated tangential displacement ``s`` (m).
@@ -116,7 +132,8 @@ def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, fri
     m/s), ``s`` the tangential displacement before the step, ``hf`` the Hertz factor (used when
     ``hertz``), ``gm`` = gamma_n m_eff (kg/s) and ``im`` = 1 / m_eff (1/kg) of the pair, ``mu`` its
     friction coefficient, ``law`` = (k, k_t, gamma_t / gamma_n, normal-force floor, dt).
-    The caller gives each pair type its own m_eff and damping; the law is the same for all.
+    The caller gives each pair type its own m_eff and damping (:func:`pair_damping`); the law is
+    the same for all.
     """
     k, kt, gtr, floor, dt = law
     vn = dvx * nx + dvz * nz
@@ -143,7 +160,8 @@ def pair_tables(*, tau_c: float, e_n: float, mu: float, wall_e_n: float, wall_mu
 
     Kinds: 0 grain, 1 fixed wall particle, 2 intruder.  A pair involving a wall particle takes the
     wall's e_n and mu; every other pair takes the grains'.  gamma_n = -2 ln(e_n) / tau_c with the
-    scene's tau_c (PHYSICS.md §2).
+    scene's tau_c (PHYSICS.md §2); the engine scales it to the collision time of each pair type
+    that is not two grains (:func:`pair_damping`).
     """
     g_grain = -2.0 * math.log(e_n) / tau_c
     g_wall = -2.0 * math.log(wall_e_n) / tau_c

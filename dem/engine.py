@@ -66,6 +66,9 @@ class Engine:
         Time step (s).
     gamma_n, mu : arrays (3, 3)
         Pair damping rates (1/s) and friction coefficients by kinds (see dem.contact.pair_tables).
+    tau_c : float
+        Collision time (s) the rates are stated for, the mean grain pair's: a pair that is not two
+        grains gets its rate scaled to its own collision time (dem.contact.pair_damping).
     d_mean : float
         Mean diameter d (m), the Hertz law's length unit.
     hertz, friction : bool
@@ -86,7 +89,7 @@ class Engine:
         Angular velocity (rad/s) and angle (rad), internal sense (+x towards +z).
     """
 
-    def __init__(self, pos, vel, radius, mass, kind, *, k, dt, gamma_n, mu, d_mean, hertz=False,
+    def __init__(self, pos, vel, radius, mass, kind, *, k, dt, gamma_n, mu, d_mean, tau_c, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
                  skin=None, intruder=None, overlap_max=0.1, omega=None, angle=None, drag=0.0,
                  box=None, threads=None):
@@ -104,8 +107,8 @@ class Engine:
             raise ValueError("Engine: kind must be 0 (grain) or 1 (fixed wall particle).")
         if not (np.all(mass[kind == 0] > 0)):
             raise ValueError("Engine: every grain mass (kg) must be positive.")
-        if not (dt > 0 and k > 0 and d_mean > 0):
-            raise ValueError("Engine: dt (s), k (N/m) and d_mean (m) must be positive.")
+        if not (dt > 0 and k > 0 and d_mean > 0 and tau_c > 0):
+            raise ValueError("Engine: dt (s), k (N/m), d_mean (m) and tau_c (s) must be positive.")
         if ending not in ("force", "overlap"):
             raise ValueError(f"Engine: ending={ending!r}; use 'force' or 'overlap'.")
         self.hertz, self.friction = bool(hertz), bool(friction)
@@ -129,6 +132,7 @@ class Engine:
         self.dt = float(dt)
         self.time = 0.0
         self.gn_tab = np.ascontiguousarray(gamma_n, float)
+        self.gs_tab = self.gn_tab * (tau_c * math.sqrt(k) / math.pi)  # dem.contact.pair_damping
         self.mu_tab = np.ascontiguousarray(mu, float)
         prm = np.zeros(NPRM)
         prm[P_DT], prm[P_K], prm[P_KT], prm[P_GTR] = dt, k, k_t_ratio, gamma_t_ratio
@@ -250,8 +254,9 @@ class Engine:
         old_slots = self.pid.size
         # the old intruder list refers to slots before this sort: map through perm
         hist = self.ihist if self.friction else np.zeros(0)
+        walls = bool(self.ip[I_ACTIVE] == 1.0)  # a free intruder meets the wall particles too
         self.inbr, self.ihist = intruder_list(self.pos, self.rad, self.minv, self.q, float(self.ip[I_RB]),
-                                               self.skin, perm, self.inbr, hist, old_slots)
+                                              self.skin, perm, self.inbr, hist, old_slots, walls)
         self.q0 = self.q.copy()
 
     # ---- stepping ------------------------------------------------------------------------
@@ -286,7 +291,7 @@ class Engine:
             self.pos, self.vel, self.w, self.ang, self.rad, self.minv, self.iinv, self.kind, self.frc,
             self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.bounds, self.buf,
             self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist,
-            self.prm, self.gn_tab, self.mu_tab, t0, nsteps, mode, record)
+            self.prm, self.gn_tab, self.gs_tab, self.mu_tab, t0, nsteps, mode, record)
         if status in (OVERLAP, NONFINITE):
             self.buf[:] = 0.0
             slot = int(who)

@@ -93,8 +93,9 @@ def remap_history(perm, start, nbr, old_start, old_nbr, old_s):
 
 
 @njit(cache=True)
-def intruder_list(pos, rad, minv, q, rbound, skin, perm, old_nbr, old_s, nold_slots):
-    """Grains within rbound + r + 2 skin of the intruder centre, with their history carried over."""
+def intruder_list(pos, rad, minv, q, rbound, skin, perm, old_nbr, old_s, nold_slots, walls):
+    """Grains (and with ``walls`` the fixed wall particles: a free intruder's) within rbound + r + 2 skin
+    of the intruder centre, with their history carried over."""
     n = pos.shape[0]
     lookup = np.full(nold_slots, -1, np.int64)
     for m in range(old_nbr.size):
@@ -102,7 +103,7 @@ def intruder_list(pos, rad, minv, q, rbound, skin, perm, old_nbr, old_s, nold_sl
     out = np.empty(n, np.int64)
     k = 0
     for i in range(n):
-        if minv[i] == 0.0:
+        if minv[i] == 0.0 and not walls:
             continue
         ex = pos[i, 0] - q[0]
         ez = pos[i, 1] - q[1]

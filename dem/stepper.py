@@ -19,10 +19,10 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dem.contact import KIND_INTRUDER, contact_force, hertz_factor
+from dem.contact import KIND_GRAIN, KIND_INTRUDER, contact_force, hertz_factor, pair_damping
 
 # numba's cache keys on this file's text alone: edit this line when a dem.contact kernel changes
-# (last: dem.contact.contact_force)
+# (last: dem.contact.pair_damping)
 
 # status codes returned by the stepper
 OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4
@@ -215,7 +215,7 @@ def contact_law(prm):
 
 @njit(cache=True, inline="always")
 def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
-                 law, inv_d, gn_tab, mu_tab, rec, hertz, friction):
+                 law, inv_d, gn_tab, gs_tab, mu_tab, rec, hertz, friction):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
     the largest overlap per block (of the pair diameter) and its particle into chmax, chwho."""
     for c in prange(bounds.size - 1):
@@ -243,13 +243,14 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
                     bmax = x / rs
                     who = i
                 im = minv[i] + minv[j]
-                gm = gn_tab[kind[i], kind[j]] * (1.0 / im)
+                ki, kj = kind[i], kind[j]
+                gm = pair_damping(gn_tab[ki, kj], gs_tab[ki, kj], im, ki == KIND_GRAIN and kj == KIND_GRAIN)
                 hf = hertz_factor(ri, rad[j], x, inv_d) if hertz else 1.0
                 ai = ri - 0.5 * x
                 aj = rad[j] - 0.5 * x
                 fx, fz, ft, s = contact_force(ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
                                               ai * w[i] + aj * w[j], hist[m] if friction else 0.0, hf, gm, im,
-                                              mu_tab[kind[i], kind[j]], law, hertz, friction)
+                                              mu_tab[ki, kj], law, hertz, friction)
                 if friction:
                     hist[m] = s
                     tqi -= ai * ft
@@ -273,8 +274,8 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
 
 @njit(cache=True, inline="always")
 def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
-                    law, inv_d, gn_tab, mu_tab, rec, hertz, friction, ogive):
-    """Contacts of the intruder with its listed particles (serial: a few hundred at most), into
+                    law, inv_d, gn_tab, gs_tab, mu_tab, rec, hertz, friction, ogive):
+    """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
     buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps into chmax[0], chwho[0]."""
     ifx = 0.0
     ifz = 0.0
@@ -295,8 +296,8 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
             if x > chmax[0] * 2.0 * ri:
                 chmax[0] = x / (2.0 * ri)
                 chwho[0] = i
-            im = minv[i] + ip[I_MINV]
-            gm = gn_tab[kind[i], KIND_INTRUDER] * (1.0 / im)
+            im = minv[i] + ip[I_MINV]  # a wall particle's is 0: m_eff is the intruder's mass
+            gm = pair_damping(gn_tab[kind[i], KIND_INTRUDER], gs_tab[kind[i], KIND_INTRUDER], im, False)
             hf = hertz_factor(ri, ip[I_R], x, inv_d) if hertz else 1.0
             # contact point relative to the intruder centre, half way into the overlap (inside
             # the surface, r - x/2 from the grain's centre as ai: else the torques break L)
@@ -349,7 +350,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
                 start, nbr, hist, bounds, buf,
                 q, u, ip, ifrc, q0, inbr, ihist,
-                prm, gn_tab, mu_tab, t0, nsteps, mode, record):
+                prm, gn_tab, gs_tab, mu_tab, t0, nsteps, mode, record):
         nch = bounds.size - 1
         if PARALLEL:  # (keeps PARALLEL in the closure, so the two variants cache apart)
             nch = bounds.size - 1
@@ -370,9 +371,9 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                     return status, step, who, 0.0
             rec = record and step == nsteps - 1
             grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
-                         law, inv_d, gn_tab, mu_tab, rec, HERTZ, FRICTION)
+                         law, inv_d, gn_tab, gs_tab, mu_tab, rec, HERTZ, FRICTION)
             intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
-                            law, inv_d, gn_tab, mu_tab, rec, HERTZ, FRICTION, OGIVE)
+                            law, inv_d, gn_tab, gs_tab, mu_tab, rec, HERTZ, FRICTION, OGIVE)
             c = overlap_guard(chmax, prm[P_OVLMAX])
             if c >= 0:
                 return OVERLAP, step, chwho[c], chmax[c]

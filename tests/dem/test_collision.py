@@ -34,7 +34,7 @@ def collide(*, e_n=0.5, ending="force", fraction=50, phase=0.0, v0=1.0, hertz=Fa
     gn, mu = pair_tables(tau_c=TAU, e_n=e_n, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
     pos = np.array([[0.0, 0.0], [D + phase * v0 * dt, 0.0]])
     eng = Engine(pos, [[v0 / 2, 0], [-v0 / 2, 0]], [D / 2, D / 2], [M, M], [0, 0], k=k, dt=dt, gamma_n=gn,
-                 mu=mu, d_mean=D, hertz=hertz, friction=False, gravity=(0.0, 0.0), ending=ending)
+                 mu=mu, d_mean=D, tau_c=TAU, hertz=hertz, friction=False, gravity=(0.0, 0.0), ending=ending)
     gaps = [D - (eng.ordered("pos")[1, 0] - eng.ordered("pos")[0, 0])]
     times = [0.0]
     while True:

@@ -19,7 +19,7 @@ def _disk_on_floor(*, v0=0.0, theta=0.0, mu=0.8):
     r = D / 2
     sink = M * G * math.cos(theta) / K  # static overlap
     eng = Engine([[0.0, -r + sink]], [[v0, 0.0]], [r], [M], [0], k=K, dt=TAU / 50, gamma_n=gn, mu=mu_t,
-                 d_mean=D, friction=True, gravity=(G * math.sin(theta), G * math.cos(theta)))
+                 d_mean=D, tau_c=TAU, friction=True, gravity=(G * math.sin(theta), G * math.cos(theta)))
     eng.set_intruder(x=0.0, z=R_FLOOR, radius=R_FLOOR, mass=1.0, fixed=True)
     return eng
 

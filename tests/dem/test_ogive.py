@@ -45,9 +45,10 @@ def outline(b):
 
 def analytic_restitution(meff, e_n):
     """Restitution and contact duration (s) of the linear law with the engine's default ending
-    (force floored at zero) for the reduced mass ``meff`` (kg); as tests/dem/test_collision.py."""
+    (force floored at zero) for the reduced mass ``meff`` (kg); as tests/dem/test_collision.py,
+    with the damping rate at the pair's own collision time pi / w0 (dem.contact.pair_damping)."""
     w0 = math.sqrt(K / meff)
-    b = -math.log(e_n) / TAU
+    b = -math.log(e_n) * w0 / math.pi
     if b == 0:
         return 1.0, math.pi / w0
     wd = math.sqrt(w0 ** 2 - b ** 2)
@@ -65,7 +66,7 @@ def engine(b, vb, *, e_n=1.0, mu=0.0, friction=False, shape="ogive", fixed=False
     p, v = rot(ANGLE, b), rot(ANGLE, vb)
     intr = dict(x=0.0, z=0.0, radius=R, mass=MI, inertia=II, shape=shape, tail_length=L, angle=ANGLE,
                 fixed=fixed)
-    return Engine(p[None], v[None], [RG], [M], [0], k=K, dt=TAU / fraction, gamma_n=gn, mu=mut, d_mean=D,
+    return Engine(p[None], v[None], [RG], [M], [0], k=K, dt=TAU / fraction, gamma_n=gn, mu=mut, d_mean=D, tau_c=TAU,
                   friction=friction, gravity=tuple(rot(ANGLE, gravity_b)), intruder=intr)
 
 
