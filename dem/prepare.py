@@ -26,9 +26,9 @@ import xarray as xr
 
 from compare.netcdf import atomic_path
 from compare.provenance import config_hash, granflow_version
-from dem.engine import P_DRAG, P_VACC, P_VOMEGA
 from dem.build import engine_for, grain_count, grain_mass, lattice, walls
 from dem.scene import Scene
+from dem.stepper import P_DRAG, P_VACC, P_VOMEGA
 
 log = logging.getLogger(__name__)
 

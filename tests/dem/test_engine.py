@@ -22,7 +22,7 @@ def _pile(n=200, *, seed=0, friction=True, threads=None, skin=None, speed=0.2, i
     gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.8 if friction else 0.0, wall_e_n=0.1, wall_mu=0.9)
     vel = rng.normal(scale=speed, size=(n, 2)) - implode * (pos - pos.mean(axis=0))  # implode: 1/s
     return Engine(pos, vel, rad, M * (2 * rad / D) ** 2, np.zeros(n, int),
-                  k=K, dt=TAU / 50, gamma_n=gn, mu=mu, d_mean=D, friction=friction, gravity=(0.0, 0.0),
+                  k=K, dt=TAU / 50, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU, friction=friction, gravity=(0.0, 0.0),
                   threads=threads, skin=skin)
 
 
@@ -89,7 +89,7 @@ def test_blow_up_names_time_and_particle():
     gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
     # a time step of half the collision time and a head-on collision at 10 m/s (v_f ~ 30 m/s)
     eng = Engine([[0, 0], [D * 1.01, 0]], [[5.0, 0], [-5.0, 0]], [D / 2, D / 2], [M, M], [0, 0], k=K,
-                 dt=TAU / 2, gamma_n=gn, mu=mu, d_mean=D, friction=False, gravity=(0, 0))
+                 dt=TAU / 2, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU, friction=False, gravity=(0, 0))
     with pytest.raises(BlowUpError, match=r"t = .* s: overlap .* particle [01]"):
         eng.step(100)
 
@@ -104,3 +104,21 @@ def test_checkpoint_restores_bit_for_bit():
     b.step(300)
     assert np.array_equal(a.ordered("pos"), b.ordered("pos"))
     assert np.array_equal(a.ordered("w"), b.ordered("w"))
+
+
+@pytest.mark.parametrize("who", ["grain", "intruder"])
+def test_non_finite_state_stops_the_stepper_at_once(who):
+    """A NaN velocity stops the stepper at the drift that spreads it (NONFINITE), not at the end
+    of the call: the error names the first step's time and the particle."""
+    eng = _pile(50, seed=5, friction=False)
+    eng.step(3)
+    if who == "intruder":
+        eng.set_intruder(x=0.0, z=-0.05, radius=D, mass=10 * M)
+        eng.u[0] = np.nan
+        where = "the intruder"
+    else:
+        eng.vel[eng.pid == 7] = np.nan
+        where = "particle 7"
+    t = eng.time + eng.dt
+    with pytest.raises(BlowUpError, match=rf"t = {t:.6g} s: non-finite state at {where}"):
+        eng.step(1000)
