@@ -152,7 +152,7 @@ def clear_of_mask(flow, cols, rows, window=16):
 
 
 def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
-    from piv.correlate import correlate_pair
+    from piv.pair import correlate_pair
 
     res = correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask)  # warm
     ts, cpu = [], []

@@ -56,7 +56,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     pin_one_core()
     from compare.field import FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
-    from piv.correlate import correlate_pair
+    from piv.pair import correlate_pair
     from piv.settings import PIVSettings
     from synthetic_data.pairs import disk_image_pair, particle_image_pair
 

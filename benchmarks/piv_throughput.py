@@ -63,7 +63,7 @@ def one(folder: str, workers: int, out_json: str) -> None:
     """Run one configuration (in a fresh process) and write its figures."""
     import numpy as np
 
-    from piv.correlate import correlate_pair
+    from piv.pair import correlate_pair
     from piv.run import run_piv
     from piv.settings import PIVSettings
 

@@ -72,7 +72,7 @@ def lattice(shape, window, step):
 
 
 def fft_backends(shape, repeats):
-    from piv.correlate import correlate_windows
+    from piv.pair import correlate_windows
 
     rows = []
     for w in (64, 32, 16):

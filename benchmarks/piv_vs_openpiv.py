@@ -105,7 +105,7 @@ def fft_floor(res, repeats):
     """Time of only the batched FFT correlations granflow performed for a pair (``res``, its
     PairResult): the same windows, size by size (``PairResult.correlated``: masked ones skipped,
     the binned first pass at half size, refinement iterations included)."""
-    from piv.correlate import _batch_size, correlate_windows
+    from piv.pair.fft import _batch_size, correlate_windows
 
     stacks = []
     for k, (w, n) in enumerate(res.correlated):
@@ -132,7 +132,7 @@ _COLD = r"""
 import time, numpy as np, sys
 sys.path.insert(0, sys.argv[1]); sys.path.insert(0, sys.argv[1] + "/benchmarks")
 t0 = time.perf_counter()
-from piv.correlate import correlate_pair
+from piv.pair import correlate_pair
 from piv.settings import PIVSettings
 from piv_accuracy import make_flow, make_pair, nodes
 a, b, m = make_pair("particles", make_flow("uniform", (256, 256)), (256, 256), seed=1)

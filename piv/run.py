@@ -77,7 +77,7 @@ class PairOutput:
 
 def process_pair(job: PairJob) -> PairOutput:
     """Correlate one pair and place the result on the full grid (pure; runs in a worker)."""
-    from piv.correlate import correlate_pair
+    from piv.pair import correlate_pair
 
     t0 = _time.perf_counter()
     nz, nx = job.grid_shape

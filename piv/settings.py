@@ -89,7 +89,7 @@ class PIVSettings:
         Sub-pixel peak estimator: 3-point Gaussian, 3-point parabola or 3x3 centroid.
     debias : {"predictor", "all", "none"}
         Which passes undo the circular correlation's overlap weighting before the sub-pixel fit
-        (piv.subpixel.find_peaks ``debias``). That weighting shrinks every measured residual
+        (piv.pair.find_peaks ``debias``). That weighting shrinks every measured residual
         towards zero, by ~1/3 on 20 px disks in 16 px windows, and the shrinkage compounds
         through the passes: on an exact 2 px shift of disk images the final vectors were biased
         by 0.4 % (−0.008 px). "predictor" (default) corrects the passes that feed the predictor,

@@ -6,9 +6,8 @@ import numpy as np
 import pytest
 
 from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
-from piv.correlate import PairResult, correlate_pair
+from piv.pair import PairResult, correlate_pair, find_peaks
 from piv.settings import PIVSettings
-from piv.subpixel import find_peaks
 from synthetic_data.flows import SimpleShear, Uniform
 from synthetic_data.pairs import disk_image_pair, particle_image_pair
 
@@ -477,7 +476,7 @@ def test_refinement_correlates_again_only_where_the_predictor_curves():
 def test_binned_first_pass_seeds_as_well():
     """The first correlation on 2 x 2 binned images (block means, a masked pixel masks its block)
     gives the same final field to a few thousandths of a pixel on a uniform shift and a shear."""
-    from piv.correlate import _bin2
+    from piv.pair.deformation import _bin2
 
     x = np.random.default_rng(1).random((6, 8)).astype(np.float32)
     assert np.allclose(_bin2(x), x.reshape(3, 2, 4, 2).mean(axis=(1, 3)), atol=1e-6)
@@ -495,7 +494,7 @@ def test_binned_first_pass_seeds_as_well():
 def test_curvature_test_of_the_predictor_change():
     """_curved flags a change that curves (second difference) or, beside a hole, steps; a linear
     change is a shift and a tilt the window's peak measures anyway, also along the lattice edge."""
-    from piv.correlate import _curved
+    from piv.pair.predictor import _curved
 
     r, c = np.indices((7, 9)).astype(float)
     out = np.empty(r.shape, bool)
@@ -513,7 +512,7 @@ def test_curvature_test_of_the_predictor_change():
 def test_nodes_beside_holes_that_reach_the_mask():
     """The nodes the median test judges only with a full neighbourhood: those bordering the mask or
     a run of rejected nodes touching it, not those beside an isolated rejected node."""
-    from piv.correlate import _beside_mask_holes
+    from piv.pair.validation import _beside_mask_holes
 
     holes = np.zeros((8, 8), bool)
     holes[0:3, 0:3] = True                             # the mask and a rejected node touching it
@@ -567,7 +566,8 @@ def test_first_overlap_sets_the_first_step_only():
 def test_symmetric_spline_deformation_matches_the_general_sampler(order, kind):
     """The fast symmetric kernels (b's weights = a's reversed) give the general sampler's
     values, including clamped border samples and masked pixels."""
-    from piv.correlate import _deform_dense, _deform_dense3, _deform_dense5, _spline_coefficients
+    from piv.pair.deformation import _deform_dense, _deform_dense3, _deform_dense5
+    from piv.pair.interpolation import _spline_coefficients
 
     rng = np.random.default_rng(21)
     a = rng.random((96, 80)).astype(np.float32)
@@ -594,7 +594,7 @@ def test_symmetric_spline_deformation_matches_the_general_sampler(order, kind):
 def test_row_predictor_is_the_bilinear_field():
     """The per-row predictor equals bilinear interpolation of the lattice at every pixel,
     including the extrapolated cells past the edge nodes."""
-    from piv.correlate import _bilinear_grid, _lattice_weights, _row_half_predictor
+    from piv.pair.predictor import _bilinear_grid, _lattice_weights, _row_half_predictor
 
     rng = np.random.default_rng(4)
     pu, pv = rng.normal(0, 3, (5, 7)), rng.normal(0, 3, (5, 7))
@@ -615,7 +615,7 @@ def test_row_predictor_is_the_bilinear_field():
 def test_row_prefilter_is_the_column_prefilter_transposed(shape):
     """Blocked row filtering gives the column filter of the transpose bit for bit, and the
     spline through the coefficients interpolates the pixels."""
-    from piv.correlate import _GAIN, _POLES, _prefilter_cols, _prefilter_rows, _spline_coefficients, _spline5_clamped
+    from piv.pair.interpolation import _GAIN, _POLES, _prefilter_cols, _prefilter_rows, _spline_coefficients, _spline5_clamped
 
     x = np.random.default_rng(8).random(shape).astype(np.float32)
     for order in (3, 5):
@@ -635,7 +635,7 @@ def test_window_extraction_and_energy_match_numpy():
     windows with bad samples mean-subtracted over the good ones and zeroed elsewhere. The
     correlation's energies (Parseval on the half spectra) = sqrt(Ea Eb) about the good samples'
     mean, and its planes the circular correlation of the mean-free windows. Against numpy."""
-    from piv.correlate import _bad_columns, _extract_windows, correlate_windows
+    from piv.pair.fft import _bad_columns, _extract_windows, correlate_windows
 
     rng = np.random.default_rng(11)
     h, wd = 70, 90
@@ -673,7 +673,7 @@ def test_window_extraction_and_energy_match_numpy():
 def test_correlation_reads_strided_window_views_in_place():
     """A strided view (rows, cols, w, w) of an image's windows gives the planes and energies of
     the same windows copied into a stack, on every backend."""
-    from piv.correlate import correlate_windows
+    from piv.pair import correlate_windows
 
     rng = np.random.default_rng(13)
     a = rng.random((80, 96), dtype=np.float32)
@@ -691,7 +691,7 @@ def test_correlation_reads_strided_window_views_in_place():
 
 
 def test_batches_cover_every_window_once_and_view_only_clean_runs():
-    from piv.correlate import _batches
+    from piv.pair.lattice import _batches
 
     ny, nx = 9, 7
     skip = np.zeros((ny, nx), bool)
@@ -719,7 +719,8 @@ def test_texture_tables_give_each_windows_std():
     """Block summed-area tables on the gcd of the box edges (8 x 8 here) give every window's std
     of either frame as numpy does, windows cut by the image edge included; a lattice off the
     8 px blocks falls back to blocks of 1 px with the same answer."""
-    from piv.correlate import _Lattice, _block_moments, _texture_tables, _window_std
+    from piv.pair.lattice import _Lattice
+    from piv.pair.screening import _block_moments, _texture_tables, _window_std
 
     rng = np.random.default_rng(12)
     a = rng.random((64, 80), dtype=np.float32) * 100
@@ -744,7 +745,7 @@ def test_texture_tables_give_each_windows_std():
 
 
 def test_predictor_filter_keeps_linear_fields_and_damps_grid_noise():
-    from piv.correlate import _box_filter_complete
+    from piv.pair.predictor import _box_filter_complete
 
     r, c = np.indices((20, 24)).astype(float)
     u, v = 0.3 * c - 0.2 * r + 1.0, 0.1 * c

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from piv.correlate import correlate_pair
+from piv.pair import correlate_pair
 from piv.preprocess import background, clahe, highpass, normalize_intensity, subtract_background
 from piv.settings import PIVSettings
 from synthetic_data.flows import Uniform

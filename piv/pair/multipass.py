@@ -1,0 +1,290 @@
+"""The multipass driver: :func:`correlate_pair` runs the passes of one image pair (screen the
+windows, correlate them with the predictor, validate, feed the next pass) and returns a
+:class:`PairResult`.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import numpy as np
+
+from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
+from piv.pair.interpolation import _INTERP_CODES, _spline_coefficients
+from piv.pair.lattice import _clusters, _final_lattice, _is_whole, _lattices, _region_buffers
+from piv.pair.peak import METHOD_CODES
+from piv.pair.predictor import _box_filter_complete, _refined_predictor, _windows_to_refine
+from piv.pair.screening import _image_std, _mask_counts, _masked_fraction, _texture_tables, _window_std
+from piv.pair.validation import _good_neighbours, _validate_pass
+from piv.pair.windows import _correlate_set
+from piv.settings import PIVSettings
+from piv.validate import replace_invalid, smooth_field
+
+__all__ = ["PairResult", "correlate_pair"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class PairResult:
+    """Result of :func:`correlate_pair` on the caller's nodes (shape (nz, nx)).
+
+    Attributes
+    ----------
+    dcol, drow : float arrays
+        Displacement (px per frame pair; ``drow`` downward), NaN where not measured.
+    flag : int8 array
+        compare.field FLAG_OK / FLAG_REPLACED / FLAG_MASKED / FLAG_OUTSIDE.
+    peak_ratio : float array
+        First/second correlation peak of the last correlation (dimensionless), NaN where masked.
+    n_correlated : int
+        Windows actually correlated, summed over all passes and iterations.
+    n_rejected : int
+        Final vectors that failed validation (replaced or dropped).
+    peak_height : float array or None
+        Correlation peak of the last correlation normalised by the windows' energies,
+        ``max corr / sqrt(sum a'^2 sum b'^2)`` (dimensionless, <= 1; 1 = identical windows), NaN
+        where masked: comparable between windows and pairs.
+    n_blank : int
+        Final windows without texture (``settings.min_texture``): not correlated, flagged OUTSIDE.
+    incoherence : float
+        Median over the final vectors of their distance from their neighbours' median (px; the
+        normalised median test's residual): zero on a smooth field, ~0.01 px on clean images.
+        Above ``settings.max_incoherence`` every vector of the pair is flagged OUTSIDE.
+    correlated : tuple of (int, int)
+        (FFT size px, windows) of every correlation of the pair, pass by pass and iteration by
+        iteration (``n_correlated`` is the sum of the counts; a binned first pass is at half size).
+    """
+
+    dcol: np.ndarray
+    drow: np.ndarray
+    flag: np.ndarray
+    peak_ratio: np.ndarray
+    n_correlated: int
+    n_rejected: int = 0
+    peak_height: np.ndarray | None = None
+    n_blank: int = 0
+    incoherence: float = float("nan")
+    correlated: tuple = ()
+
+
+def _check_images(a, b, mask):
+    a = np.asarray(a)
+    b = np.asarray(b)
+    if a.ndim != 2 or b.ndim != 2:
+        raise ValueError(f"a and b must be 2D grey images, got shapes {a.shape} and {b.shape}; convert colour frames to grey.")
+    if a.shape != b.shape:
+        raise ValueError(f"a and b must have the same shape, got {a.shape} and {b.shape}.")
+    if a.dtype.kind not in "uif" or b.dtype.kind not in "uif":
+        raise ValueError(f"a and b must be numeric images, got dtypes {a.dtype} and {b.dtype}.")
+    a = np.ascontiguousarray(a, dtype=np.float32)
+    b = np.ascontiguousarray(b, dtype=np.float32)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise ValueError("a and b contain NaN or inf pixels; replace them (e.g. by 0) and mask them instead.")
+    if mask is not None:
+        mask = np.asarray(mask)
+        if mask.shape != a.shape:
+            raise ValueError(f"mask has shape {mask.shape} but the images are {a.shape}; give a mask of the image size.")
+        mask = np.ascontiguousarray(mask, dtype=np.bool_)
+    return a, b, mask
+
+
+def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> PairResult:
+    """Displacement field of one image pair at the given window centres.
+
+    Parameters
+    ----------
+    a, b : 2D arrays (H, W)
+        First and second frame (any intensity units; converted to float32, not modified).
+    cols, rows : float arrays (nz, nx)
+        Column and row (px) of the final-pass window centres, a regular lattice
+        (``Grid.node_pixels``); fractional positions are honoured exactly.
+    settings : PIVSettings
+        Window sequence, overlap, iterations, sub-pixel estimator and validation options.
+    mask : bool array (H, W), optional
+        True on pixels to ignore (intruder, static mask). Windows whose masked fraction
+        (off-image pixels count as masked) exceeds ``settings.mask_fraction`` (in the
+        predictor passes ``settings.predictor_mask_fraction``) are not correlated; masked
+        pixels of the other windows are zeroed after mean subtraction.
+
+    Returns
+    -------
+    PairResult
+        ``dcol, drow`` (px per frame pair, NaN where not measured), ``flag``, ``peak_ratio``,
+        ``n_correlated``, ``n_rejected``, ``peak_height``, ``n_blank``.
+    """
+    if not isinstance(settings, PIVSettings):
+        raise ValueError(f"settings must be a piv.settings.PIVSettings, got {type(settings).__name__}.")
+    a, b, mask = _check_images(a, b, mask)
+    shape = a.shape
+    final = _final_lattice(cols, rows, shape)
+    use_mask = mask is not None
+    mask_arr = mask if use_mask else np.zeros((1, 1), dtype=np.bool_)
+    bad = _mask_counts(mask) if use_mask else np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
+    method = METHOD_CODES[settings.subpixel]
+    kind = _INTERP_CODES[settings.interpolation]
+    kind_pred = _INTERP_CODES[settings.predictor_interpolation]
+    npass = len(settings.windows)
+    lats = _lattices(final, settings, shape)
+    sat = None
+    if settings.min_texture > 0.0:
+        sat, gr, gc = _texture_tables(a, b, lats, settings.windows)
+        ref_std = _image_std(a, b, mask)
+    coeffs = {}  # B-spline coefficients per order, computed once per pair when first needed
+    a_s = b_s = None
+    # predictor on its lattice: (dcol, drow) arrays and the lattice
+    pu = np.zeros((1, 1))
+    pv = np.zeros((1, 1))
+    plat = final
+    have_pred = False
+    correlated = []  # (FFT size px, windows) of each correlation
+    for k, w in enumerate(settings.windows):
+        last_pass = k == npass - 1
+        lat = lats[k]
+        rr, cc = lat.centres()
+        rflat = np.ascontiguousarray(rr.ravel())
+        cflat = np.ascontiguousarray(cc.ravel())
+        frac = np.empty(rflat.size)
+        _masked_fraction(bad, rflat, cflat, w, frac)
+        bar = settings.mask_fraction if last_pass else settings.predictor_mask_fraction
+        skip = (frac > bar).reshape(lat.ny, lat.nx)
+        blank = np.zeros_like(skip)
+        if sat is not None:
+            sd = np.empty(rflat.size)
+            _window_std(sat, gr, gc, rflat, cflat, w, sd)
+            # windows without texture: not correlated, OUTSIDE in the result (MASKED wins)
+            blank = (sd < settings.min_texture * ref_std).reshape(lat.ny, lat.nx) & ~skip
+            skip = skip | blank
+        active = np.flatnonzero(~skip.ravel())
+        aligned = _is_whole(lat.sr) and _is_whole(lat.sc) and active.size > 0
+        if aligned:
+            region = _region_buffers(lat, active, w)
+        applied = None  # (drow, dcol) predictor each active window was last correlated with
+        raw = None  # that correlation's (du, dv, ratio, height) over the lattice, before validation
+        for it in range(settings.iterations[k]):
+            last = last_pass and it == settings.iterations[k] - 1
+            mode = 0 if not have_pred else (1 if settings.deform else 2)
+            pick = None  # later iterations: only the windows whose predictor has moved
+            if raw is not None and mode == 1 and settings.refine_threshold > 0.0:
+                pick = _windows_to_refine(pu, pv, plat, lat, rflat[active], cflat[active], active, applied,
+                                          settings.refine_threshold * w)
+                if pick.all():
+                    pick = None
+                elif not pick.any() and not last_pass:
+                    break  # nothing moved: the predictor stays as it is
+            sel = active if pick is None else active[pick]
+            n = sel.size
+            # the last pass resamples with settings.interpolation, earlier ones (which only feed
+            # the predictor) with settings.predictor_interpolation; mode 0/2 read whole pixels
+            if mode != 1:
+                kk = 2
+            else:
+                kk = kind if last_pass else kind_pred
+            if kk in (1, 3):
+                order = 3 if kk == 1 else 5
+                if order not in coeffs:
+                    coeffs[order] = (_spline_coefficients(a, order), _spline_coefficients(b, order))
+                a_s, b_s = coeffs[order]
+            ia, ib = (a_s, b_s) if kk in (1, 3) else (a, b)
+            debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
+            pr, pc, energy, ddr, ddc, p1, p2 = (np.empty(n) for _ in range(7))
+            if not aligned or n == 0:
+                groups = [(np.arange(n), None)]
+            elif pick is None:
+                groups = [(np.arange(n), region)]
+            else:  # a few windows: each cluster of them is deformed over its own bounding region
+                groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
+            for pos, where in groups:
+                out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
+                                     where, mode, kk, pu, pv, plat, method, debias, settings.fft,
+                                     binned=settings.bin_first_pass and k == 0 and npass > 1)
+                for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
+                    dst[pos] = x
+            correlated.append((out[7], n))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ok = (energy > 0) & (p1 > 0)
+                ratio_a = np.where(ok, p1 / np.maximum(p2, 1e-12 * np.abs(p1)), 0.0)
+                ratio_a = np.where(ok & (p2 <= 0), np.inf, ratio_a)
+            if pick is None:
+                du, dv, ratio, height = (np.full(lat.ny * lat.nx, np.nan) for _ in range(4))
+                applied = (pr, pc)
+            else:  # the other windows keep their last correlation
+                du, dv, ratio, height = (x.copy() for x in raw)
+                applied[0][pick] = pr
+                applied[1][pick] = pc
+            du[sel] = np.where(ok, pc + ddc, np.nan)
+            dv[sel] = np.where(ok, pr + ddr, np.nan)
+            ratio[sel] = ratio_a
+            with np.errstate(invalid="ignore", divide="ignore"):
+                # energy normalisation: peak heights comparable between windows and pairs
+                height[sel] = np.where(energy > 0, p1 / energy, 0.0)
+            raw = (du.copy(), dv.copy(), ratio.copy(), height.copy())
+            du = du.reshape(lat.ny, lat.nx)
+            dv = dv.reshape(lat.ny, lat.nx)
+            ratio = ratio.reshape(lat.ny, lat.nx)
+            height = height.reshape(lat.ny, lat.nx)
+            rejected, weak, residual = _validate_pass(du, dv, ratio, height, skip, blank,
+                                                      frac.reshape(lat.ny, lat.nx), settings, last)
+            if last:
+                log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
+                          sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
+                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual)
+            # predictor for the next correlation: every node filled (masked ones too)
+            if settings.predictor_filter:
+                du, dv = _box_filter_complete(du, dv, ~(rejected | skip))
+            fu, fv, left = replace_invalid(du, dv, rejected | skip)
+            if left.all():
+                fu = np.zeros_like(fu)
+                fv = np.zeros_like(fv)
+            else:
+                fu[left] = np.nanmean(fu)
+                fv[left] = np.nanmean(fv)
+            pu, pv, plat = (fu, fv, lat) if settings.predictor_field == "bilinear" else _refined_predictor(fu, fv, lat)
+            have_pred = True
+    raise AssertionError("unreachable: the last pass returns")
+
+
+def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual):
+    flag = np.full(du.shape, FLAG_OK, dtype=np.int8)
+    judged = residual[np.isfinite(residual)]
+    incoherence = float(np.median(judged)) if judged.size else float("nan")
+    if settings.max_incoherence > 0.0 and incoherence > settings.max_incoherence:
+        # most vectors disagree with their neighbours: the pair measures noise (a texture that
+        # changes between the frames, e.g. photoelastic fringes). No local test sees it, since
+        # good and bad vectors then have the same peaks: the whole pair is flagged
+        log.warning("neighbouring vectors disagree by %.2f px (median) > max_incoherence=%.2f px: every vector "
+                    "of this pair flagged OUTSIDE (does the texture change between the frames?)",
+                    incoherence, settings.max_incoherence)
+        rejected = rejected | ~skip
+        weak = weak | ~skip
+    n_rejected = int(rejected.sum())
+    if settings.replace and n_rejected:
+        # weak peaks come in clusters (next to the intruder, under changing fringes) where the
+        # neighbours' mean is no better: those are dropped (OUTSIDE). A weak vector with at
+        # least 5 of 8 good neighbours (a spot that spoils the 2 x 2 windows sharing its pixels
+        # at 50 % overlap) is an isolated failure and is replaced like the others
+        weak = weak & (_good_neighbours(~rejected & ~skip & np.isfinite(du)) < 5)
+        # next to the mask a replacement extrapolates from one side, in the steepest gradient
+        # of the flow round the intruder: dropped too
+        weak = weak | (rejected & (_good_neighbours(skip & ~blank) > 0))
+        du = np.where(weak, np.nan, du)
+        dv = np.where(weak, np.nan, dv)
+        du, dv, left = replace_invalid(du, dv, rejected & ~weak, method=settings.replacement)
+        flag[rejected] = FLAG_REPLACED
+        flag[left | weak] = FLAG_OUTSIDE
+    else:
+        du = np.where(rejected, np.nan, du)
+        dv = np.where(rejected, np.nan, dv)
+        flag[rejected] = FLAG_OUTSIDE
+    flag[skip] = FLAG_MASKED
+    flag[blank] = FLAG_OUTSIDE
+    if settings.smooth:
+        du, dv = smooth_field(du, dv, sigma=settings.smooth_sigma)
+    hidden = (flag == FLAG_MASKED) | (flag == FLAG_OUTSIDE)
+    du = np.where(hidden, np.nan, du)
+    dv = np.where(hidden, np.nan, dv)
+    ratio = np.where(skip, np.nan, ratio)
+    return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(sum(m for _, m in correlated)),
+                      n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height),
+                      n_blank=int(blank.sum()), incoherence=incoherence, correlated=tuple(correlated))

@@ -1,0 +1,114 @@
+"""Correlation of one set of windows of a pass: where their samples come from (cut straight out of
+the images, binned, a region deformed once, or each window resampled), then in cache-sized batches
+extraction, FFT and sub-pixel peak.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from piv.pair.deformation import _bin2, _deform_dense, _deform_dense3, _deform_dense5, _sample_windows
+from piv.pair.fft import _bad_columns, _batch_size, _extract_windows, _extract_windows_all_good, _windows_clean, correlate_windows
+from piv.pair.lattice import _batches, _is_whole, _whole_pixel_region
+from piv.pair.peak import _find_peaks_kernel
+from piv.pair.predictor import _lattice_at
+
+
+def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
+                   pu, pv, plat, method, debias, fft, binned=False):
+    """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
+
+    ``where`` is ``(reg, r_start, c_start, da, db, good)`` from _region_buffers for the windows
+    to be cut out of one region (deformed once), or None to resample each window on its own.
+    ``binned``: without a predictor, correlate the region's 2 x 2 block means (windows w / 2).
+    ``ia, ib`` are the images or their spline coefficients for resampling kind ``kk``; ``a, b``
+    the images; ``mask`` the mask, or a 1 x 1 placeholder when ``use_mask`` is False. Returns
+    (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at its centre, the
+    windows' energy, the peak offset (image px) and the first and second peaks; then the FFT
+    size used (px)."""
+    n = sel.size
+    pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
+    pc = np.zeros(n)
+    rsel = rflat[sel]
+    csel = cflat[sel]
+    # where the windows come from: (region of a, region of b, good samples or None when
+    # all are good), or None to resample each window on its own
+    src = None
+    scale = 1  # image pixels per correlated pixel
+    if where is not None:
+        reg, r_start, c_start, da, db, good = where
+        if mode == 1:
+            _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rsel, csel, pr, pc)
+        direct = _whole_pixel_region(reg, a.shape) if mode == 0 else None
+        if direct is not None:
+            # no predictor and whole-pixel windows inside the image: cut them straight out
+            i0, j0 = direct
+            cut = (slice(i0, i0 + reg[2]), slice(j0, j0 + reg[3]))
+            g = (~mask[cut]).astype(np.float32) if use_mask and mask[cut].any() else None
+            src = (a[cut], b[cut], g)
+            if binned and w % 4 == 0 and int(round(lat.sr)) % 2 == 0 and int(round(lat.sc)) % 2 == 0:
+                # the first correlation only seeds the predictor: on 2 x 2 binned images it costs a
+                # quarter of the FFTs, and the later passes (and iterations) refine at full resolution
+                g2 = None if g is None else (_bin2(g) == 1.0).astype(np.float32)  # a block with a masked pixel is masked
+                src = (_bin2(src[0]), _bin2(src[1]), g2)
+                scale = 2
+        elif mode != 2:
+            # deform the region once, then cut the (overlapping) windows out of it
+            if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+                _deform_dense3(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
+                               pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
+            elif kk == 3 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+                _deform_dense5(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
+                               pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
+            else:
+                _deform_dense(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
+                              pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
+            src = (da, db, None if good.min() > 0.0 else good)
+    energy = np.empty(n)
+    ddr = np.empty(n)
+    ddc = np.empty(n)
+    p1 = np.empty(n)
+    p2 = np.empty(n)
+    if scale == 2:  # the windows, their starts and steps in binned pixels
+        w, r_start, c_start = w // 2, r_start // 2, c_start // 2
+    # windows in batches that stay in cache through extraction, FFTs and peak search;
+    # runs of clean windows over whole lattice rows go to the FFT as strided views of the region
+    chunk = _batch_size(w)
+    if src is None:
+        batches = [(np.arange(s0, min(s0 + chunk, n)), None) for s0 in range(0, n, chunk)]
+    else:
+        clean = np.ones(n, dtype=np.bool_)
+        if src[2] is not None:
+            cnt = _bad_columns(src[2])
+            _windows_clean(cnt, r_start, c_start, w, clean)
+        batches = _batches(sel, lat.nx, clean, chunk)
+        views = [np.lib.stride_tricks.sliding_window_view(x, (w, w)) for x in src[:2]]
+        sr, sc = int(round(lat.sr)) // scale, int(round(lat.sc)) // scale
+    wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
+    wb_buf = np.empty_like(wa_buf)
+    for idx, view in batches:
+        m = idx.size
+        wa = wa_buf[:m]
+        wb = wb_buf[:m]
+        if src is None:  # idx is a range here: pr, pc are written through slices
+            q = slice(idx[0], idx[-1] + 1)
+            _sample_windows(ia, ib, mask, use_mask, rsel[q], csel[q], w, pu, pv, plat.r0,
+                            plat.c0, plat.sr, plat.sc, mode, kk, wa, wb, pr[q], pc[q])
+        elif view is not None:
+            r, c = r_start[idx[0]], c_start[idx[0]]
+            cut = (slice(r, r + (view[0] - 1) * sr + 1, sr), slice(c, c + (view[1] - 1) * sc + 1, sc))
+            wa, wb = views[0][cut], views[1][cut]
+        elif src[2] is None:
+            _extract_windows_all_good(src[0], src[1], r_start[idx], c_start[idx], w, wa, wb)
+        else:
+            _extract_windows(src[0], src[1], src[2], cnt, r_start[idx], c_start[idx], w, wa, wb)
+        e = np.empty(m)
+        planes = correlate_windows(wa, wb, fft=fft, energy=e)
+        out = np.empty((4, m))
+        _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
+        energy[idx] = e
+        ddr[idx], ddc[idx], p1[idx], p2[idx] = out
+    if scale != 1:
+        ddr *= scale
+        ddc *= scale
+    return pr, pc, energy, ddr, ddc, p1, p2, w
