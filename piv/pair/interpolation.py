@@ -14,7 +14,12 @@ _INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2, "bspline5": 3}
 
 @njit(cache=True, inline="always")
 def _weights(t, kind):
-    """4 taps at -1, 0, 1, 2 for fraction t in [0, 1): kind 0 Keys cubic (a = -0.5), 1 cubic B-spline."""
+    """4 taps at -1, 0, 1, 2 for fraction t in [0, 1): kind 0 Keys cubic (a = -0.5), 1 cubic B-spline.
+
+    Kind 1 serves only the clamped border samples of :func:`_sample_img`. Its weights are the
+    B-spline's in the direct form (each divided by 6, w2 from its own polynomial); they differ
+    from :func:`_cubic_weights` (the interior's, w2 = 1 - the others) in the last bit for about
+    a third of the fractions, so they are kept as written: the results stay bit-identical."""
     if kind == 0:
         t2 = t * t
         t3 = t2 * t
@@ -33,7 +38,9 @@ def _weights(t, kind):
 
 @njit(cache=True, inline="always")
 def _cubic_weights(t):
-    """Cubic B-spline weights of the taps at -1 .. 2 for a fraction t in [0, 1) (as _spline_fast)."""
+    """Cubic B-spline weights of the taps at -1 .. 2 for a fraction t in [0, 1) (they sum to 1): the
+    weights of every interior cubic sample (:func:`_spline_fast`, the vectorised runs of
+    piv.pair.deformation)."""
     s = 1.0 - t
     w0 = s * s * s * (1.0 / 6.0)
     w3 = t * t * t * (1.0 / 6.0)
@@ -82,26 +89,19 @@ def _sample_img(img, r, c, kind):
 
 
 @njit(cache=True, inline="always")
+def _row4(img, ii, j, c0, c1, c2, c3):
+    return c0 * img[ii, j - 1] + c1 * img[ii, j] + c2 * img[ii, j + 1] + c3 * img[ii, j + 2]
+
+
+@njit(cache=True, inline="always")
 def _spline_fast(img, r, c):
     """Cubic B-spline value of coefficient image ``img`` at (r, c), 4x4 stencil inside the image."""
     i = int(r)
     j = int(c)
-    t = r - i
-    s = 1.0 - t
-    r0 = s * s * s * (1.0 / 6.0)
-    r3 = t * t * t * (1.0 / 6.0)
-    r1 = (4.0 - 6.0 * t * t + 3.0 * t * t * t) * (1.0 / 6.0)
-    r2 = 1.0 - r0 - r1 - r3
-    t = c - j
-    s = 1.0 - t
-    c0 = s * s * s * (1.0 / 6.0)
-    c3 = t * t * t * (1.0 / 6.0)
-    c1 = (4.0 - 6.0 * t * t + 3.0 * t * t * t) * (1.0 / 6.0)
-    c2 = 1.0 - c0 - c1 - c3
-    return (r0 * (c0 * img[i - 1, j - 1] + c1 * img[i - 1, j] + c2 * img[i - 1, j + 1] + c3 * img[i - 1, j + 2])
-            + r1 * (c0 * img[i, j - 1] + c1 * img[i, j] + c2 * img[i, j + 1] + c3 * img[i, j + 2])
-            + r2 * (c0 * img[i + 1, j - 1] + c1 * img[i + 1, j] + c2 * img[i + 1, j + 1] + c3 * img[i + 1, j + 2])
-            + r3 * (c0 * img[i + 2, j - 1] + c1 * img[i + 2, j] + c2 * img[i + 2, j + 1] + c3 * img[i + 2, j + 2]))
+    r0, r1, r2, r3 = _cubic_weights(r - i)
+    c0, c1, c2, c3 = _cubic_weights(c - j)
+    return (r0 * _row4(img, i - 1, j, c0, c1, c2, c3) + r1 * _row4(img, i, j, c0, c1, c2, c3)
+            + r2 * _row4(img, i + 1, j, c0, c1, c2, c3) + r3 * _row4(img, i + 2, j, c0, c1, c2, c3))
 
 
 @njit(cache=True, inline="always")
