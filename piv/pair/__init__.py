@@ -23,9 +23,12 @@ they cluster they are dropped (OUTSIDE) rather than interpolated from neighbours
 # one from another module here (interpolation, predictor) keeps its cached code when only that
 # other module changes. After editing a kernel, delete piv/pair/__pycache__.
 
+from piv.pair.deformation import PredictorMode
 from piv.pair.fft import correlate_windows
+from piv.pair.interpolation import Interp
 from piv.pair.lattice import pass_lattices
 from piv.pair.multipass import PairResult, correlate_pair
-from piv.pair.peak import find_peaks
+from piv.pair.peak import Subpixel, find_peaks
 
-__all__ = ["PairResult", "correlate_pair", "correlate_windows", "find_peaks", "pass_lattices"]
+__all__ = ["Interp", "PairResult", "PredictorMode", "Subpixel", "correlate_pair", "correlate_windows", "find_peaks",
+           "pass_lattices"]

@@ -5,11 +5,21 @@ runs for the symmetric B-spline case); the 2 x 2 binning of the first pass.
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 from numba import njit
 
-from piv.pair.interpolation import _cubic_weights, _quintic_weights, _sample_any
+from piv.pair.interpolation import Interp, _cubic_weights, _quintic_weights, _sample_any
 from piv.pair.predictor import _bilinear_grid, _lattice_weights, _row_half_predictor
+
+
+class PredictorMode(enum.IntEnum):
+    """How a correlation moves its windows by the predictor (``mode`` of the kernels)."""
+
+    NONE = 0  # no predictor yet (the first correlation): windows in place
+    DEFORM = 1  # symmetric deformation by the interpolated predictor (PIVSettings.deform)
+    OFFSET = 2  # rigid offset by the centre predictor rounded to whole pixels (deform=False)
 
 
 @njit(cache=True, inline="always")
@@ -26,8 +36,8 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
     """Resample and normalise the windows of both images.
 
     For window n centred at (rows[n], cols[n]) and predictor (pv = drow, pu = dcol) on the
-    lattice (pr0, pc0, psr, psc): mode 0 = no predictor, 1 = symmetric deformation by the
-    interpolated predictor, 2 = rigid offset by the centre predictor rounded to whole pixels.
+    lattice (pr0, pc0, psr, psc): mode PredictorMode.NONE = no predictor, DEFORM = symmetric deformation by
+    the interpolated predictor, OFFSET = rigid offset by the centre predictor rounded to whole pixels.
     Samples outside the image or on masked pixels are zeroed after mean subtraction.
     Writes the predictor actually applied at the centre to centre_r, centre_c.
     """
@@ -41,7 +51,7 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
         off_ac = 0.0
         off_br = 0.0
         off_bc = 0.0
-        if mode == 0:
+        if mode == PredictorMode.NONE:
             centre_r[k] = 0.0
             centre_c[k] = 0.0
         else:
@@ -49,7 +59,7 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
             gc = (cc - pc0) / psc
             ur = _bilinear_grid(pv, gc, gr)
             uc = _bilinear_grid(pu, gc, gr)
-            if mode == 2:
+            if mode == PredictorMode.OFFSET:
                 ir = np.floor(ur + 0.5)
                 ic = np.floor(uc + 0.5)
                 off_ar = -np.floor(ir / 2.0)
@@ -68,7 +78,7 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
             qr = rc + i - h
             for j in range(w):
                 qc = cc + j - h
-                if mode == 1:
+                if mode == PredictorMode.DEFORM:
                     gr = (qr - pr0) / psr
                     gc = (qc - pc0) / psc
                     dr = 0.5 * _bilinear_grid(pv, gc, gr)
@@ -259,7 +269,7 @@ def _mask_run(mask, qr, qc, hr, hc, good):
 
 @njit(cache=True, fastmath=True)
 def _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good, order):
-    """:func:`_deform_dense` for the cubic (order 3, kind 1) or quintic (5, kind 3) B-spline on a
+    """:func:`_deform_dense` for the cubic (order 3, Interp.BSPLINE) or quintic (5, BSPLINE5) B-spline on a
     whole-pixel region.
 
     Symmetric deformation samples a at q - d and b at q + d with q on whole pixels, so b's
@@ -272,7 +282,7 @@ def _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, ps
     iy, fy = _lattice_weights(R0, nr, pr0, psr, py)
     ix, fx = _lattice_weights(C0, nc, pc0, psc, px)
     h, w = a.shape
-    kind = 1 if order == 3 else 3
+    kind = Interp.BSPLINE if order == 3 else Interp.BSPLINE5
     lo = order // 2  # stencil taps before the sample (lo + 1 after it)
     hr = np.empty(nc)
     hc = np.empty(nc)
@@ -315,13 +325,13 @@ def _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, ps
 
 @njit(cache=True)
 def _deform_dense3(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
-    """:func:`_deform_symmetric` with the cubic B-spline (kind 1)."""
+    """:func:`_deform_symmetric` with the cubic B-spline (Interp.BSPLINE)."""
     _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good, 3)
 
 
 @njit(cache=True)
 def _deform_dense5(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good):
-    """:func:`_deform_symmetric` with the quintic B-spline (kind 3)."""
+    """:func:`_deform_symmetric` with the quintic B-spline (Interp.BSPLINE5)."""
     _deform_symmetric(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, psc, da, db, good, 5)
 
 

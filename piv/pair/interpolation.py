@@ -5,22 +5,32 @@ stencils; Unser 1999). Samples off the image are (0, False); taps beyond the bor
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 from numba import njit
 
 
-_INTERP_CODES = {"cubic": 0, "bspline": 1, "linear": 2, "bspline5": 3}
+class Interp(enum.IntEnum):
+    """Image interpolation codes of the kernels (``kind``); the lower-case names are
+    PIVSettings.interpolation's. The B-splines read coefficient images (:func:`_spline_coefficients`)."""
+
+    CUBIC = 0  # Keys cubic convolution (a = -0.5)
+    BSPLINE = 1  # cubic B-spline
+    LINEAR = 2  # bilinear
+    BSPLINE5 = 3  # quintic B-spline
 
 
 @njit(cache=True, inline="always")
 def _weights(t, kind):
-    """4 taps at -1, 0, 1, 2 for fraction t in [0, 1): kind 0 Keys cubic (a = -0.5), 1 cubic B-spline.
+    """4 taps at -1, 0, 1, 2 for fraction t in [0, 1): kind Interp.CUBIC Keys cubic (a = -0.5), Interp.BSPLINE
+    cubic B-spline.
 
-    Kind 1 serves only the clamped border samples of :func:`_sample_img`. Its weights are the
+    Interp.BSPLINE serves only the clamped border samples of :func:`_sample_img`. Its weights are the
     B-spline's in the direct form (each divided by 6, w2 from its own polynomial); they differ
     from :func:`_cubic_weights` (the interior's, w2 = 1 - the others) in the last bit for about
     a third of the fractions, so they are kept as written: the results stay bit-identical."""
-    if kind == 0:
+    if kind == Interp.CUBIC:
         t2 = t * t
         t3 = t2 * t
         w0 = -0.5 * t3 + t2 - 0.5 * t
@@ -51,7 +61,7 @@ def _cubic_weights(t):
 
 @njit(cache=True, inline="always")
 def _sample_img(img, r, c, kind):
-    """Sample ``img`` at (r, c) px; kind 0 Keys cubic, 1 B-spline (img prefiltered), 2 bilinear.
+    """Sample ``img`` at (r, c) px; kind Interp.CUBIC (Keys), BSPLINE (img prefiltered) or LINEAR.
 
     Returns (value, inside); off-image positions give (0, False). Taps beyond the border are
     clamped to the edge pixel.
@@ -67,7 +77,7 @@ def _sample_img(img, r, c, kind):
         j = w - 2
     fr = r - i
     fc = c - j
-    if kind == 2:
+    if kind == Interp.LINEAR:
         v00 = img[i, j]
         v01 = img[i, j + 1]
         v10 = img[i + 1, j]
@@ -172,9 +182,9 @@ def _spline5_clamped(img, r, c):
 @njit(cache=True, inline="always")
 def _sample_any(img, r, c, kind):
     h, w = img.shape
-    if kind == 1 and r >= 1.0 and c >= 1.0 and r < h - 3 and c < w - 3:
+    if kind == Interp.BSPLINE and r >= 1.0 and c >= 1.0 and r < h - 3 and c < w - 3:
         return _spline_fast(img, r, c), True
-    if kind == 3:
+    if kind == Interp.BSPLINE5:
         if r < 0.0 or c < 0.0 or r > h - 1 or c > w - 1:
             return 0.0, False
         if r >= 2.0 and c >= 2.0 and r < h - 4 and c < w - 4:

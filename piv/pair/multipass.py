@@ -11,9 +11,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from compare.field import FLAG_MASKED, FLAG_OK, FLAG_OUTSIDE, FLAG_REPLACED
-from piv.pair.interpolation import _INTERP_CODES, _spline_coefficients
+from piv.pair.deformation import PredictorMode
+from piv.pair.interpolation import Interp, _spline_coefficients
 from piv.pair.lattice import _clusters, _final_lattice, _is_whole, _lattices, _region_buffers
-from piv.pair.peak import METHOD_CODES
+from piv.pair.peak import Subpixel
 from piv.pair.predictor import _box_filter_complete, _refined_predictor, _windows_to_refine
 from piv.pair.screening import _image_std, _mask_counts, _masked_fraction, _texture_tables, _window_std
 from piv.pair.validation import _good_neighbours, _validate_pass
@@ -122,9 +123,10 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     use_mask = mask is not None
     mask_arr = mask if use_mask else np.zeros((1, 1), dtype=np.bool_)
     bad = _mask_counts(mask) if use_mask else np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
-    method = METHOD_CODES[settings.subpixel]
-    kind = _INTERP_CODES[settings.interpolation]
-    kind_pred = _INTERP_CODES[settings.predictor_interpolation]
+    # the kernels take the codes as plain ints (PIVSettings has validated the names)
+    method = int(Subpixel[settings.subpixel.upper()])
+    kind = int(Interp[settings.interpolation.upper()])
+    kind_pred = int(Interp[settings.predictor_interpolation.upper()])
     npass = len(settings.windows)
     lats = _lattices(final, settings, shape)
     sat = None
@@ -164,9 +166,12 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         raw = None  # that correlation's (du, dv, ratio, height) over the lattice, before validation
         for it in range(settings.iterations[k]):
             last = last_pass and it == settings.iterations[k] - 1
-            mode = 0 if not have_pred else (1 if settings.deform else 2)
+            if not have_pred:
+                mode = int(PredictorMode.NONE)
+            else:
+                mode = int(PredictorMode.DEFORM if settings.deform else PredictorMode.OFFSET)
             pick = None  # later iterations: only the windows whose predictor has moved
-            if raw is not None and mode == 1 and settings.refine_threshold > 0.0:
+            if raw is not None and mode == PredictorMode.DEFORM and settings.refine_threshold > 0.0:
                 pick = _windows_to_refine(pu, pv, plat, lat, rflat[active], cflat[active], active, applied,
                                           settings.refine_threshold * w)
                 if pick.all():
@@ -176,17 +181,17 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             sel = active if pick is None else active[pick]
             n = sel.size
             # the last pass resamples with settings.interpolation, earlier ones (which only feed
-            # the predictor) with settings.predictor_interpolation; mode 0/2 read whole pixels
-            if mode != 1:
-                kk = 2
+            # the predictor) with settings.predictor_interpolation; PredictorMode.NONE / OFFSET read whole pixels
+            if mode != PredictorMode.DEFORM:
+                kk = int(Interp.LINEAR)
             else:
                 kk = kind if last_pass else kind_pred
-            if kk in (1, 3):
-                order = 3 if kk == 1 else 5
+            if kk in (Interp.BSPLINE, Interp.BSPLINE5):
+                order = 3 if kk == Interp.BSPLINE else 5
                 if order not in coeffs:
                     coeffs[order] = (_spline_coefficients(a, order), _spline_coefficients(b, order))
                 a_s, b_s = coeffs[order]
-            ia, ib = (a_s, b_s) if kk in (1, 3) else (a, b)
+            ia, ib = (a_s, b_s) if kk in (Interp.BSPLINE, Interp.BSPLINE5) else (a, b)
             debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
             pr, pc, energy, ddr, ddc, p1, p2 = (np.empty(n) for _ in range(7))
             if not aligned or n == 0:

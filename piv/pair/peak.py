@@ -7,12 +7,24 @@ is at index (0, 0) and index ``k`` stands for the displacement ``k`` if ``k < w/
 
 from __future__ import annotations
 
+import enum
+
 import numpy as np
 from numba import njit
 
-__all__ = ["find_peaks", "METHOD_CODES"]
+__all__ = ["find_peaks", "Subpixel"]
 
-METHOD_CODES = {"gauss3": 0, "parabolic": 1, "centroid": 2}
+
+class Subpixel(enum.IntEnum):
+    """Sub-pixel estimator codes of the kernels (``method``); the lower-case names are find_peaks'
+    ``method`` and PIVSettings.subpixel's."""
+
+    GAUSS3 = 0  # 3-point Gaussian (the parabola where a neighbour is too small for the log)
+    PARABOLIC = 1  # 3-point parabola
+    CENTROID = 2  # 3x3 centroid of the positive part
+
+
+_BY_NAME = {m.name.lower(): m for m in Subpixel}
 # Second peak: the highest value outside this (2r+1)^2 neighbourhood of the first peak (px).
 _EXCLUDE_RADIUS = 2
 
@@ -20,7 +32,7 @@ _EXCLUDE_RADIUS = 2
 @njit(cache=True, inline="always")
 def _offset3(cm, c0, cp, method):
     """Sub-pixel offset (px) of the peak of three samples at -1, 0, +1."""
-    if method == 0:
+    if method == Subpixel.GAUSS3:
         # Gaussian fit needs positive samples; clamp to a small fraction of the peak.
         tiny = 1e-6 * c0
         lm = np.log(max(cm, tiny))
@@ -29,8 +41,7 @@ def _offset3(cm, c0, cp, method):
         den = 2.0 * lm - 4.0 * l0 + 2.0 * lp
         if den < 0.0:
             return (lm - lp) / den
-        method = 1
-    if method == 1:
+    if method == Subpixel.GAUSS3 or method == Subpixel.PARABOLIC:  # the Gaussian falls back to this
         den = 2.0 * cm - 4.0 * c0 + 2.0 * cp
         if den < 0.0:
             return (cm - cp) / den
@@ -95,7 +106,7 @@ def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
         ip = (bi + 1) % h
         jm = (bj - 1) % w
         jp = (bj + 1) % w
-        if method == 2:
+        if method == Subpixel.CENTROID:
             # 3x3 centroid of the positive part
             s = 0.0
             sr = 0.0
@@ -111,7 +122,7 @@ def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
             ocol = sc / s
         ri = bi if bi < h // 2 else bi - h
         rj = bj if bj < w // 2 else bj - w
-        if method != 2:
+        if method != Subpixel.CENTROID:
             cm, c0, cp = planes[k, im, bj], best, planes[k, ip, bj]
             dm, d0, dp = planes[k, bi, jm], best, planes[k, bi, jp]
             if debias:
@@ -149,8 +160,8 @@ def find_peaks(planes, *, method: str = "gauss3", debias: bool = False):
         Height of the highest value and of the highest value outside the 5x5
         neighbourhood of the first peak (plane units); their ratio is the peak ratio.
     """
-    if method not in METHOD_CODES:
-        raise ValueError(f"method={method!r}: choose one of {tuple(METHOD_CODES)}.")
+    if method not in _BY_NAME:
+        raise ValueError(f"method={method!r}: choose one of {tuple(_BY_NAME)}.")
     planes = np.asarray(planes)
     squeeze = planes.ndim == 2
     if squeeze:
@@ -165,7 +176,7 @@ def find_peaks(planes, *, method: str = "gauss3", debias: bool = False):
     dcol = np.empty(n)
     peak = np.empty(n)
     second = np.empty(n)
-    _find_peaks_kernel(planes, METHOD_CODES[method], drow, dcol, peak, second, bool(debias))
+    _find_peaks_kernel(planes, int(_BY_NAME[method]), drow, dcol, peak, second, bool(debias))
     # the kernel's max reductions assume finite planes: a NaN anywhere gives no peak
     nan = np.isnan(planes).any(axis=(1, 2))
     if nan.any():

@@ -7,8 +7,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from piv.pair.deformation import _bin2, _deform_dense, _deform_dense3, _deform_dense5, _sample_windows
-from piv.pair.fft import _bad_columns, _batch_size, _extract_windows, _extract_windows_all_good, _windows_clean, correlate_windows
+from piv.pair.deformation import PredictorMode, _bin2, _deform_dense, _deform_dense3, _deform_dense5, _sample_windows
+from piv.pair.fft import (_bad_columns, _batch_size, _extract_windows, _extract_windows_all_good, _windows_clean,
+                          correlate_windows)
+from piv.pair.interpolation import Interp
 from piv.pair.lattice import _batches, _is_whole, _whole_pixel_region
 from piv.pair.peak import _find_peaks_kernel
 from piv.pair.predictor import _lattice_at
@@ -37,9 +39,9 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
     scale = 1  # image pixels per correlated pixel
     if where is not None:
         reg, r_start, c_start, da, db, good = where
-        if mode == 1:
+        if mode == PredictorMode.DEFORM:
             _lattice_at(pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, rsel, csel, pr, pc)
-        direct = _whole_pixel_region(reg, a.shape) if mode == 0 else None
+        direct = _whole_pixel_region(reg, a.shape) if mode == PredictorMode.NONE else None
         if direct is not None:
             # no predictor and whole-pixel windows inside the image: cut them straight out
             i0, j0 = direct
@@ -52,17 +54,18 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
                 g2 = None if g is None else (_bin2(g) == 1.0).astype(np.float32)  # a block with a masked pixel is masked
                 src = (_bin2(src[0]), _bin2(src[1]), g2)
                 scale = 2
-        elif mode != 2:
+        elif mode != PredictorMode.OFFSET:
             # deform the region once, then cut the (overlapping) windows out of it
-            if kk == 1 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+            if kk == Interp.BSPLINE and mode == PredictorMode.DEFORM and _is_whole(reg[0]) and _is_whole(reg[1]):
                 _deform_dense3(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
                                pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
-            elif kk == 3 and mode == 1 and _is_whole(reg[0]) and _is_whole(reg[1]):
+            elif kk == Interp.BSPLINE5 and mode == PredictorMode.DEFORM and _is_whole(reg[0]) and _is_whole(reg[1]):
                 _deform_dense5(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
                                pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, da, db, good)
             else:
                 _deform_dense(ia, ib, mask, use_mask, reg[0], reg[1], reg[2], reg[3],
-                              pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == 1, kk, da, db, good)
+                              pu, pv, plat.r0, plat.c0, plat.sr, plat.sc, mode == PredictorMode.DEFORM, kk,
+                              da, db, good)
             src = (da, db, None if good.min() > 0.0 else good)
     energy = np.empty(n)
     ddr = np.empty(n)
