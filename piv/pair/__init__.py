@@ -1,4 +1,8 @@
-"""Multipass FFT cross-correlation of one image pair with window offset and symmetric deformation.
+"""The PIV pair engine: multipass FFT cross-correlation of one image pair with window offset and
+symmetric deformation (:func:`correlate_pair`, in ``multipass``), by concern: ``lattice`` (where the
+windows sit, pass by pass), ``screening`` (which are correlated), ``predictor``, ``interpolation``
+and ``deformation`` (the resampled windows), ``fft`` (their correlation), ``peak`` (sub-pixel peak),
+``windows`` (one set of windows end to end) and ``validation``.
 
 Pixel convention (DESIGN.md): pixel (row i, column j) has its centre at (i, j); a window of
 ``w`` px centred at ``c`` (fractional allowed) covers the samples ``c + k - (w - 1)/2``,

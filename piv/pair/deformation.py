@@ -1,6 +1,7 @@
-"""Window deformation: both images resampled at q -/+ u(q)/2 (central difference, Wereley &
-Meinhart 2001), u the predictor, window by window or once over a region (dense, with vectorised
-runs for the symmetric B-spline case); the 2 x 2 binning of the first pass.
+"""Window deformation (:class:`PredictorMode`): both images resampled at q -/+ u(q)/2 (central
+difference, Wereley & Meinhart 2001), u the predictor, or offset rigidly by it in whole pixels;
+window by window or once over a region (dense, with vectorised runs for the symmetric B-spline
+case); the 2 x 2 binning of the first pass.
 """
 
 from __future__ import annotations
@@ -30,15 +31,51 @@ def _unmasked_pair(mask, ar, ac, br, bc):
                 or mask[min(int(br + 0.5), mh - 1), min(int(bc + 0.5), mw - 1)])
 
 
+@njit(cache=True, inline="always")
+def _centre_predictor(pu, pv, pr0, pc0, psr, psc, rc, cc, mode):
+    """The predictor (drow, dcol) applied at the window centre (rc, cc) px, then the whole-pixel
+    offsets (a row, a col, b row, b col) of PredictorMode.OFFSET (zero for the other modes)."""
+    if mode == PredictorMode.NONE:
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
+    gr = (rc - pr0) / psr
+    gc = (cc - pc0) / psc
+    ur = _bilinear_grid(pv, gc, gr)
+    uc = _bilinear_grid(pu, gc, gr)
+    if mode == PredictorMode.OFFSET:
+        ir = np.floor(ur + 0.5)
+        ic = np.floor(uc + 0.5)
+        off_ar = -np.floor(ir / 2.0)
+        off_ac = -np.floor(ic / 2.0)
+        return ir, ic, off_ar, off_ac, ir + off_ar, ic + off_ac
+    return ur, uc, 0.0, 0.0, 0.0, 0.0
+
+
+@njit(cache=True, inline="always")
+def _subtract_good_means(wa, wb, k, good, sa, sb, ng):
+    """Window k of wa and wb minus the means of its good samples (sums sa, sb over ng of them); the
+    other samples zeroed."""
+    w = good.shape[0]
+    ma = sa / ng if ng > 0 else 0.0
+    mb = sb / ng if ng > 0 else 0.0
+    for i in range(w):
+        for j in range(w):
+            if good[i, j]:
+                wa[k, i, j] = wa[k, i, j] - ma
+                wb[k, i, j] = wb[k, i, j] - mb
+            else:
+                wa[k, i, j] = 0.0
+                wb[k, i, j] = 0.0
+
+
 @njit(cache=True)
 def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, psc, mode, kind,
                     wa, wb, centre_r, centre_c):
     """Resample and normalise the windows of both images.
 
     For window n centred at (rows[n], cols[n]) and predictor (pv = drow, pu = dcol) on the
-    lattice (pr0, pc0, psr, psc): mode PredictorMode.NONE = no predictor, DEFORM = symmetric deformation by
-    the interpolated predictor, OFFSET = rigid offset by the centre predictor rounded to whole pixels.
-    Samples outside the image or on masked pixels are zeroed after mean subtraction.
+    lattice (pr0, pc0, psr, psc): mode PredictorMode.NONE = no predictor, DEFORM = symmetric
+    deformation by the interpolated predictor, OFFSET = rigid offset by the centre predictor rounded
+    to whole pixels. Samples outside the image or on masked pixels are zeroed after mean subtraction.
     Writes the predictor actually applied at the centre to centre_r, centre_c.
     """
     n = rows.shape[0]
@@ -47,30 +84,8 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
     for k in range(n):
         rc = rows[k]
         cc = cols[k]
-        off_ar = 0.0
-        off_ac = 0.0
-        off_br = 0.0
-        off_bc = 0.0
-        if mode == PredictorMode.NONE:
-            centre_r[k] = 0.0
-            centre_c[k] = 0.0
-        else:
-            gr = (rc - pr0) / psr
-            gc = (cc - pc0) / psc
-            ur = _bilinear_grid(pv, gc, gr)
-            uc = _bilinear_grid(pu, gc, gr)
-            if mode == PredictorMode.OFFSET:
-                ir = np.floor(ur + 0.5)
-                ic = np.floor(uc + 0.5)
-                off_ar = -np.floor(ir / 2.0)
-                off_ac = -np.floor(ic / 2.0)
-                off_br = ir + off_ar
-                off_bc = ic + off_ac
-                centre_r[k] = ir
-                centre_c[k] = ic
-            else:
-                centre_r[k] = ur
-                centre_c[k] = uc
+        centre_r[k], centre_c[k], off_ar, off_ac, off_br, off_bc = _centre_predictor(pu, pv, pr0, pc0, psr, psc,
+                                                                                     rc, cc, mode)
         sa = 0.0
         sb = 0.0
         ng = 0
@@ -104,16 +119,7 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
                     ng += 1
                 wa[k, i, j] = va
                 wb[k, i, j] = vb
-        ma = sa / ng if ng > 0 else 0.0
-        mb = sb / ng if ng > 0 else 0.0
-        for i in range(w):
-            for j in range(w):
-                if good[i, j]:
-                    wa[k, i, j] = wa[k, i, j] - ma
-                    wb[k, i, j] = wb[k, i, j] - mb
-                else:
-                    wa[k, i, j] = 0.0
-                    wb[k, i, j] = 0.0
+        _subtract_good_means(wa, wb, k, good, sa, sb, ng)
 
 
 @njit(cache=True, fastmath=True)

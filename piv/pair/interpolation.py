@@ -1,6 +1,7 @@
-"""Image interpolation for window deformation: cubic (Keys) convolution, bilinear, and the cubic
-and quintic B-splines (prefilter to coefficients once per pair, then evaluate 4 x 4 or 6 x 6
-stencils; Unser 1999). Samples off the image are (0, False); taps beyond the border are clamped.
+"""Image interpolation for window deformation (:class:`Interp`): cubic (Keys) convolution,
+bilinear, and the cubic and quintic B-splines (prefilter to coefficients once per pair, then
+evaluate 4 x 4 or 6 x 6 stencils; Unser 1999) with the one set of weights each. Samples off the
+image are (0, False); taps beyond the border are clamped.
 """
 
 from __future__ import annotations

@@ -1,6 +1,5 @@
-"""Correlation-peak location: integer peak, sub-pixel refinement and the peak ratio.
-
-Planes are *circular* correlations as returned by an inverse FFT: the zero displacement
+"""Correlation-peak location: integer peak, sub-pixel refinement (:class:`Subpixel`) and the peak
+ratio. Planes are *circular* correlations as returned by an inverse FFT: the zero displacement
 is at index (0, 0) and index ``k`` stands for the displacement ``k`` if ``k < w/2`` else
 ``k - w``. Neighbours of a peak wrap around, so no peak is ever "on the edge".
 """
