@@ -128,7 +128,7 @@ def clear_of_mask(flow, cols, rows, window=16):
 
 
 def run_granflow(a, b, cols, rows, settings, mask, repeats=3):
-    from piv.correlate import correlate_pair
+    from piv.pair import correlate_pair
 
     t = time_calls(lambda: correlate_pair(a, b, cols=cols, rows=rows, settings=settings, mask=mask), repeats)
     if not t.wall.size:  # repeats=0: the result only

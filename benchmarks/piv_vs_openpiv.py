@@ -99,7 +99,7 @@ def fft_floor(res, repeats):
     """Time of only the batched FFT correlations granflow performed for a pair (``res``, its
     PairResult): the same windows, size by size (``PairResult.correlated``: masked ones skipped,
     the binned first pass at half size, refinement iterations included)."""
-    from piv.correlate import _batch_size, correlate_windows
+    from piv.pair.fft import _batch_size, correlate_windows
 
     stacks = []
     for k, (w, n) in enumerate(res.correlated):
@@ -119,7 +119,7 @@ def fft_floor(res, repeats):
 _COLD = r"""
 import time, numpy as np
 t0 = time.perf_counter()
-from piv.correlate import correlate_pair
+from piv.pair import correlate_pair
 from piv.settings import PIVSettings
 from piv_accuracy import make_flow, make_pair, nodes
 a, b, m = make_pair("particles", make_flow("uniform", (256, 256)), (256, 256), seed=1)

@@ -34,8 +34,6 @@ class Flag(enum.IntEnum):
     OUTSIDE = 3
 
 
-# TODO(merge): remove once piv.pair uses Flag
-FLAG_OK, FLAG_REPLACED, FLAG_MASKED, FLAG_OUTSIDE = Flag.OK, Flag.REPLACED, Flag.MASKED, Flag.OUTSIDE
 # CF flag_meanings: the members' names in value order ("ok replaced masked outside")
 FLAG_MEANINGS = " ".join(f.name.lower() for f in Flag)
 SOURCES = ("piv", "dem")
