@@ -15,8 +15,8 @@ ground truth they share with the tests lives in the packages (``synthetic_data.a
   wall and CPU time per call, ``.median`` / ``.fastest``), ``fresh_numba_process`` (cold-cache
   JIT time in a new process);
 - results: ``machine_info`` / ``machine_line`` (CPU model, cores, affinity, load, thread count,
-  Python / numpy / numba / OpenCV versions, date, commit), ``write_results`` (``results/STEM.md``
-  with the machine line, ``results/STEM.json``), ``write_json`` / ``read_json`` (atomic),
+  Python / numpy / numba / OpenCV versions, date, commit), ``write_results`` (``results/<stem>.md``
+  with the machine line, ``results/<stem>.json``), ``write_json`` / ``read_json`` (atomic),
   ``loadavg`` / ``load_text``, ``fmt_value`` (a table cell).
 """
 
@@ -232,7 +232,7 @@ def write_json(path, data, *, indent=1, default=None) -> Path:
 
 def write_results(stem: str, lines, data=None, *, indent=1, default=None, machine: dict | None = None,
                   results: Path | None = None) -> str:
-    """``results/STEM.md`` from ``lines`` and, if ``data`` is given, ``results/STEM.json``; returns the
+    """``results/<stem>.md`` from ``lines`` and, if ``data`` is given, ``results/<stem>.json``; returns the
     markdown.  ``machine``: ``machine_info()`` when the figures were just measured (its line goes
     under the table, and into a dict ``data`` as ``"machine"`` unless it has one), or the saved
     ``data["machine"]`` when a table is rewritten from its JSON; None: no machine line.

@@ -11,7 +11,7 @@ is shared.
     python benchmarks/dem_speed.py [--tiles 8] [--steps 3000] [--no-lammps]
 
 Writes benchmarks/results/dem_speed.md and dem_speed.json.  LAMMPS is installed by
-``pip install "lammps[mpi]==2025.7.22.4.0"`` into benchmarks/_venv_lammps (PEERS.md).
+``pip install "lammps[mpi]==2025.7.22.4.0"`` into benchmarks/_venv_lammps (docs/design.md, "Peers").
 """
 
 from __future__ import annotations

@@ -1,4 +1,4 @@
-"""The paper's table: PHYSICS.md section 6's checklist from granflow's DEM, beside the paper's values.
+"""The paper's table: docs/physics.md §6's checklist from granflow's DEM, beside the paper's values.
 
     python benchmarks/paper.py [--size small|large] [--quick] [--work DIR] [--only NAME ...] [--progress]
 
@@ -79,7 +79,7 @@ RUNS = {
               ("R318_linear", "paper_R318_linear", "linear, mu = 0.8"),
               ("R1015_linear", "paper_R1015_linear", "linear, mu = 0.8")],
 }
-PAPER = {  # PHYSICS.md section 6 / the paper
+PAPER = {  # docs/physics.md §6 / the paper
     "A_prime_rms_beneath": ("~0.1", 0.1),
     "A_prime_rms_max": ("< 0.2", 0.2),
     "correlation_time_s": ("~3 ms", 3e-3),
@@ -300,7 +300,7 @@ def write_table(size, rows, log, argv, load_start, order, *, res=None, machine=N
     names = [n for n in order if n in rows]
     any_row = rows[names[0]]
     pk = log.get(f"{size}/packing", {})
-    L = [f"# The paper's checklist (PHYSICS.md 6) from granflow's DEM", "",
+    L = [f"# The paper's checklist (docs/physics.md §6) from granflow's DEM", "",
          f"Made by `{cmd}`.", "",
          f"**Reduced size (say so):** bed {BEDS[size]['width']:.2f} m wide x {BEDS[size]['depth']:.2f} m deep "
          f"(paper 0.90 x 0.70 m) to fit the machine's time: {any_row['n_grains']} grains (full size ~24,000); "

@@ -5,7 +5,7 @@ Renders seeded kinematic impacts (``synthetic_data.scenes.demo_trajectory`` thro
 sensor noise) on the default 1024x1024 camera (2.5 px/mm, 2333 Hz) for the paper's three
 disk radii, tracks them with ``piv.track.track_intruder`` and compares with the exact
 trajectory.  "Away from the ends" for v(t) means at least one Savitzky-Golay half-window
-from the first frame and from the stop (21-frame cubic filter: 10 frames), and v >= 15 % of v0 (PHYSICS.md section 4's
+from the first frame and from the stop (21-frame cubic filter: 10 frames), and v >= 15 % of v0 (docs/physics.md §4's
 threshold below which u / v is not used).
 
     python benchmarks/piv_tracking.py            # full table (3 radii, 160-170 frames each)

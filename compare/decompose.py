@@ -1,4 +1,4 @@
-"""Polar decomposition of the steady field and its fits (PHYSICS.md 5, DESIGN.md geometry).
+"""Polar decomposition of the steady field and its fits (docs/physics.md §5, docs/design.md, "Geometry").
 
 About the intruder centre, ``theta`` is measured counterclockwise from the downward z axis as
 viewed (x right, z down): ``r_hat = sin(theta) x_hat + cos(theta) z_hat``,

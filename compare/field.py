@@ -2,7 +2,7 @@
 
 Every producer (``piv``, ``dem``) builds its output with :func:`make_flowfield` and every
 consumer opens files with :func:`compare.netcdf.open_flowfield`; nothing else in granflow knows
-how a field is laid out on disk.  See DESIGN.md, "The FlowField contract".
+how a field is laid out on disk.  See docs/design.md, "The FlowField contract".
 
 Conventions: SI units; ``x`` rightward, ``z`` **downward positive** with ``z = 0`` at the
 initial free surface; dims ``(time, z, x)``; ``flag`` 0 ok, 1 replaced, 2 masked,

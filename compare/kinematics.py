@@ -1,4 +1,4 @@
-"""Kinematics of the steady field: strain rate, shear rate, divergence, vorticity (PHYSICS.md 4).
+"""Kinematics of the steady field: strain rate, shear rate, divergence, vorticity (docs/physics.md §4).
 
 ``D = (grad A + grad A^T) / 2`` with eigenvalues ``d1 >= d2``; the shear rate is
 ``gamma_dot / v = (d1 - d2) / 2`` and the divergence ``tr D``, both in 1/m since ``A`` is

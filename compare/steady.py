@@ -1,9 +1,9 @@
-"""The intruder frame and the dynamic steady state (PHYSICS.md section 4).
+"""The intruder frame and the dynamic steady state (docs/physics.md §4).
 
 ``u(x, t) = v(t) [A(x - x0(t)) + A'(x - x0(t), t)]``: each frame is resampled into a box
 that moves with the intruder, divided by the intruder speed ``v(t)`` and averaged over the
 frames where the intruder is fully in the bed and fast enough for ``u / v`` to mean something.
-The box, the threshold and the "beneath" region are *chosen* defaults (PHYSICS.md 4), all
+The box, the threshold and the "beneath" region are *chosen* defaults (docs/physics.md §4), all
 keyword options.  Only :mod:`compare.field` is imported: the analysis never knows whether a
 field came from a camera or a simulation.
 """
@@ -137,7 +137,7 @@ def select_frames(ds: xr.Dataset, *, v_fraction: float = 0.15, v0: float | None 
     ds : FlowField
         With intruder variables.
     v_fraction : float
-        Speed threshold as a fraction of ``v0`` (default 0.15, *chosen*, PHYSICS.md 4).
+        Speed threshold as a fraction of ``v0`` (default 0.15, *chosen*, docs/physics.md §4).
     v0 : float, optional
         Reference speed (m/s); default the maximum tracked downward speed.
 

@@ -1,4 +1,4 @@
-"""Coarse-graining: DEM trajectories to a FlowField on a given grid (PHYSICS.md section 3).
+"""Coarse-graining: DEM trajectories to a FlowField on a given grid (docs/physics.md §3).
 
 The momentum density ``p(x, t) = sum_i m_i v_i phi(x - r_i)`` uses a normalized 2D Gaussian
 ``phi`` of standard deviation ``width`` truncated at ``cutoff * width`` and renormalised so that
@@ -202,7 +202,7 @@ def matched_width(like: xr.Dataset) -> float:
 
     A window of side W averages with the variance of a uniform box, W^2 / 12 per axis, so
     sigma = W / sqrt(12).  benchmarks/closure.py measures that this (or 0.5 d) brings the
-    coarse-grained field closest to the PIV of the same grains; the PHYSICS.md default (one
+    coarse-grained field closest to the PIV of the same grains; the docs/physics.md default (one
     grain diameter) smooths about three times more than a 16 px window at 2.5 px/mm.
     """
     half = float(like.attrs.get("smoothing_length", 0.0))
@@ -237,7 +237,7 @@ def coarse_grain(
     like : xarray.Dataset, optional
         A FlowField (typically PIV) whose grid to use, so both fields align node by node.
     width : float, optional
-        Gaussian kernel standard deviation (m); default the mean grain diameter (PHYSICS.md 3).
+        Gaussian kernel standard deviation (m); default the mean grain diameter (docs/physics.md §3).
     cutoff : float
         Kernel truncation radius in units of ``width`` (default 3, *chosen*).
     frames : None, slice or int array

@@ -1,4 +1,4 @@
-"""Contact laws: small numba kernels the engine composes at set-up (PHYSICS.md §2).
+"""Contact laws: small numba kernels the engine composes at set-up (docs/physics.md §2).
 
 Each kernel computes one piece of one contact in SI units; :func:`dem.stepper.make_stepper`
 inlines the pieces the scene needs into its hot loop, so a linear scene never takes a square
@@ -160,7 +160,7 @@ def pair_tables(*, tau_c: float, e_n: float, mu: float, wall_e_n: float, wall_mu
 
     Kinds: 0 grain, 1 fixed wall particle, 2 intruder.  A pair involving a wall particle takes the
     wall's e_n and mu; every other pair takes the grains'.  gamma_n = -2 ln(e_n) / tau_c with the
-    scene's tau_c (PHYSICS.md §2); the engine scales it to the collision time of each pair type
+    scene's tau_c (docs/physics.md §2); the engine scales it to the collision time of each pair type
     that is not two grains (:func:`pair_damping`).
     """
     g_grain = -2.0 * math.log(e_n) / tau_c

@@ -3,7 +3,7 @@
 What the experiment measures is taken from it: the intruder radius (the FlowField's
 ``intruder_radius``), the impact speed (the tracked per-frame speed at impact), the output
 frame rate (``fps``), and a lower bound on the bed's width and depth (the extent of the
-field where grains were measured).  Everything else is PHYSICS.md's experiment-matched
+field where grains were measured).  Everything else is docs/physics.md's experiment-matched
 default, and the written file says so beside each key.
 """
 
@@ -93,9 +93,9 @@ def match_scene(exp: xr.Dataset, *, name: str = "matched"):
         "run": {"output_fps": fps},
     }
     notes = {
-        "bed.width": (f"m: PHYSICS.md default {bed.width} m" if width == bed.width else "m: the measured field's width")
+        "bed.width": (f"m: docs/physics.md default {bed.width} m" if width == bed.width else "m: the measured field's width")
         + f" (grains measured across {width_seen:.3f} m)",
-        "bed.depth": (f"m: PHYSICS.md default {bed.depth} m" if depth == bed.depth else "m: measured depth + 4 R")
+        "bed.depth": (f"m: docs/physics.md default {bed.depth} m" if depth == bed.depth else "m: measured depth + 4 R")
         + f" (grains measured to {depth_seen:.3f} m)",
         "intruder.radius": "m: the experiment's intruder_radius",
         "intruder.v0": f"m/s: {v_note}",
@@ -106,10 +106,10 @@ def match_scene(exp: xr.Dataset, *, name: str = "matched"):
 
 
 _DEFAULT_NOTES = {
-    "bed.diameters": "m: bidisperse 4.3 / 6.0 mm (PHYSICS.md 1, chosen; mean d ~ 5 mm: paper)",
-    "bed.fractions": "equal numbers (PHYSICS.md 1)",
-    "bed.thickness": "m: PSM-1 sheet (PHYSICS.md 1, chosen to match the paper's 0.1 g grain)",
-    "bed.density": "kg m-3: PSM-1 (PHYSICS.md 1)",
+    "bed.diameters": "m: bidisperse 4.3 / 6.0 mm (docs/physics.md §1, chosen; mean d ~ 5 mm: paper)",
+    "bed.fractions": "equal numbers (docs/physics.md §1)",
+    "bed.thickness": "m: PSM-1 sheet (docs/physics.md §1, chosen to match the paper's 0.1 g grain)",
+    "bed.density": "kg m-3: PSM-1 (docs/physics.md §1)",
     "contact.model": "linear; 'hertz' for the paper's Hertzian runs",
     "contact.e_n": "paper: grain-grain and grain-intruder restitution",
     "contact.mu": "paper: grain-grain and grain-intruder friction (Puckett 2013)",
@@ -117,10 +117,10 @@ _DEFAULT_NOTES = {
     "walls.e_n": "paper: very inelastic wall particles",
     "walls.mu": "paper: very frictional wall particles",
     "intruder.shape": "disk (or 'ogive': circular nose with a rectangular tail)",
-    "intruder.density": "kg m-3: bronze (PHYSICS.md 1)",
-    "intruder.thickness": "m: PHYSICS.md 1, chosen",
+    "intruder.density": "kg m-3: bronze (docs/physics.md §1)",
+    "intruder.thickness": "m: docs/physics.md §1, chosen",
     "preparation.gamma": "vibration Gamma = a w^2 / g in [1, 5]; the paper finds no dependence",
-    "run.dt_fraction": "time step / collision time of the stiffest contact (PHYSICS.md 2)",
+    "run.dt_fraction": "time step / collision time of the stiffest contact (docs/physics.md §2)",
     "run.stop": "run until the intruder is at rest",
 }
 
@@ -155,7 +155,7 @@ def scene_toml(scene, notes: dict, *, header: str = "") -> str:
                     val = 300.0
                 else:
                     continue
-            note = notes.get(f"{sec}.{key}") or _DEFAULT_NOTES.get(f"{sec}.{key}", "PHYSICS.md default")
+            note = notes.get(f"{sec}.{key}") or _DEFAULT_NOTES.get(f"{sec}.{key}", "docs/physics.md default")
             lines.append(f"{key} = {_toml_value(val)}  # {note}")
         lines.append("")
     return "\n".join(lines)

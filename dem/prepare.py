@@ -1,4 +1,4 @@
-"""Bed preparation (PHYSICS.md §2): lattice, settle, vibrate gently, settle again; cached by hash.
+"""Bed preparation (docs/physics.md §2): lattice, settle, vibrate gently, settle again; cached by hash.
 
 The paper's protocol: grains on a rectangular lattice with random sizes and velocities settle
 under gravity, the box is vibrated (Γ = a ω² / g in [1, 5]) and the grains settle again.  The

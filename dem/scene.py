@@ -1,6 +1,6 @@
 """Scene files: the TOML description of one DEM impact experiment, validated, in SI units.
 
-A scene has six tables; every key is optional (defaults are PHYSICS.md's experiment-matched
+A scene has six tables; every key is optional (defaults are docs/physics.md's experiment-matched
 scene) and an unknown key is an error naming the key and the file.
 
 ``[bed]``
@@ -10,7 +10,7 @@ scene) and an unknown key is an error naming the key and the file.
 ``[contact]``
     ``model`` ("linear" | "hertz"), ``e_n`` (0.5), ``mu`` (0.8; 0 makes the scene frictionless:
     no tangential history, no rotation), stiffness as exactly one of ``k_n`` (nondimensional,
-    PHYSICS.md §2), ``force_1pct`` (N, the normal force of two mean grains at 1 % compression)
+    docs/physics.md §2), ``force_1pct`` (N, the normal force of two mean grains at 1 % compression)
     or ``v_f`` (m/s, target force speed: the mean-pair collision time is d / v_f); default
     ``v_f = 300``.  ``k_t_ratio`` (k_t / k, 6/7), ``gamma_t_ratio`` (gamma_t / gamma_n, 0.5),
     ``ending`` ("force": the normal force is never attractive, so a contact ends in effect when
@@ -243,7 +243,7 @@ def stiffness_k_n(contact: Contact, *, d: float, m: float) -> float:
 
     For ``force_1pct`` the Hertz prefactor carries the nondimensional factor
     sqrt(d_i d_j/(d_i + d_j)) sqrt(x) = sqrt(0.5 * 0.01) of a mean pair at 1 % compression (so it
-    is ~14 times the linear one, PHYSICS.md).  For ``v_f`` the linear k_n gives a mean-pair
+    is ~14 times the linear one, docs/physics.md).  For ``v_f`` the linear k_n gives a mean-pair
     collision time d / v_f; the Hertz k_n gives the same force at 1 % compression as that
     linear law.
     """

@@ -9,7 +9,7 @@ Variables
 per particle and time: ``x``, ``z`` (m), ``v_x``, ``v_z`` (m/s), ``omega`` (rad/s),
 ``angle`` (rad), ``force`` (N, the summed magnitude of the particle's contact forces:
 what the photoelastic renderer turns into fringes).  ``omega`` and ``angle`` are positive
-**counterclockwise as the picture is viewed** (x right, z down), the sense of DESIGN.md's theta.
+**counterclockwise as the picture is viewed** (x right, z down), the sense of docs/design.md's theta.
 per particle: ``radius`` (m), ``mass`` (kg), ``kind`` (0 grain, 1 wall particle).
 per time: ``intruder_x``, ``intruder_z`` (m), ``intruder_v_x``, ``intruder_v_z`` (m/s,
 ``intruder_v_z`` > 0 downward), ``intruder_angle`` (rad), ``intruder_force_x``,

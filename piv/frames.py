@@ -3,7 +3,7 @@
 ``open_frames(path)`` picks a reader by format (a folder of images, a multi-page TIFF, a
 video OpenCV decodes, optional camera formats) and returns a :class:`FrameSource`:
 ``len(source)``, ``source[k]`` (a 2D array in the file's own dtype), ``source.meta``
-(the ``granflow.json`` sidecar, see docs/INTERFACES.md) and ``source.names``.
+(the ``granflow.json`` sidecar, see docs/design.md) and ``source.names``.
 Nothing is decoded until asked for, so memory stays bounded on long videos; every frame
 read is checked against frame 0 (size and bit depth) and a bad one raises
 :class:`FrameError` naming the file and frame.

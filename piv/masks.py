@@ -2,7 +2,7 @@
 
 Kernels take arrays and return boolean images (True = masked) or boolean node arrays;
 only :func:`load_static_mask` touches files.  Polygons are given in metres (lab frame,
-z downward) and placed with the calibration of DESIGN.md.
+z downward) and placed with the calibration of docs/design.md.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ __all__ = ["mask_from_image", "polygon_mask", "load_static_mask", "disk_mask", "
 
 log = logging.getLogger(__name__)
 
-# The paper's box about the intruder (PHYSICS.md section 4), in units of R:
+# The paper's box about the intruder (docs/physics.md §4), in units of R:
 # +-3R across, from -1.5R (above the centre) to +4R (below) along z.
 ROI_BOX = {"x_min": -3.0, "x_max": 3.0, "z_min": -1.5, "z_max": 4.0}
 

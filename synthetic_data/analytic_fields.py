@@ -3,7 +3,7 @@
 Each field is ``u(x, t) = v(t) A(x - x0(t))`` (plus optional noise and holes) on a lab grid, with
 an intruder of radius R falling along x = 0 at a decelerating speed ``v(t)``.  The known
 decomposition parameters of each ``A`` are given beside it (derived in the docstrings, with
-DESIGN.md's convention: theta counterclockwise from the downward z axis as viewed,
+docs/design.md's convention: theta counterclockwise from the downward z axis as viewed,
 r_hat = (sin, cos), theta_hat = (cos, -sin) in (x, z)).
 """
 

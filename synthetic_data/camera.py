@@ -1,6 +1,6 @@
 """The camera model: frame rate, calibration (metres per pixel) and the pixel position of the origin.
 
-The calibration is DESIGN.md's: the centre of pixel (row i, column j) is at
+The calibration is docs/design.md's: the centre of pixel (row i, column j) is at
 ``x = (j - origin_col) * m_per_px``, ``z = (i - origin_row) * m_per_px`` (z downward, like rows).
 """
 
@@ -22,7 +22,7 @@ class Camera:
     width_px, height_px : int
         Frame size (px): columns and rows.
     m_per_px : float
-        Calibration (m per pixel); the default 4e-4 m is 2.5 px/mm (PHYSICS.md, *chosen*).
+        Calibration (m per pixel); the default 4e-4 m is 2.5 px/mm (docs/physics.md, *chosen*).
     origin_px : (float, float)
         (column, row) of the point x = z = 0 (px), the impact point on the initial free surface;
         fractional values allowed.

@@ -98,7 +98,7 @@ def random_packing(width, height, *, mean_diameter, seed, size_ratio=1.4, packin
     seed : int
         Seed of the local random generator.
     size_ratio : float
-        Large-to-small diameter ratio (1); 1.4 matches the 6.0 / 4.3 mm disks of PHYSICS.md.
+        Large-to-small diameter ratio (1); 1.4 matches the 6.0 / 4.3 mm disks of docs/physics.md.
     packing_fraction : float
         Target area fraction (1), below jamming (about 0.84 for bidisperse disks).
     max_sweeps : int

@@ -1,6 +1,6 @@
 """Built-in test scenes: small seeded trajectories that need no DEM run.
 
-``demo-scene``: a random dense packing of the PHYSICS.md disks (4.3 and 6.0 mm) filling the
+``demo-scene``: a random dense packing of the docs/physics.md disks (4.3 and 6.0 mm) filling the
 default camera's view below the free surface, struck by the default bronze disk intruder
 (R = 6.35 cm) entering at 4 m/s and decelerating uniformly.  The grains move with the
 potential (dipole) flow of a cylinder moving through a fluid, integrated with RK4 sub-steps,
@@ -19,8 +19,8 @@ from .packing import random_packing
 
 __all__ = ["SCENES", "scene_trajectory", "demo_trajectory"]
 
-THICKNESS = 3.18e-3          # m, grain thickness (PHYSICS.md)
-GRAIN_DENSITY = 1200.0       # kg m-3 (PHYSICS.md)
+THICKNESS = 3.18e-3          # m, grain thickness (docs/physics.md)
+GRAIN_DENSITY = 1200.0       # kg m-3 (docs/physics.md)
 D_SMALL, D_LARGE = 4.3e-3, 6.0e-3   # m
 
 

@@ -1,6 +1,6 @@
 """Video folders: numbered frames plus the ``granflow.json`` sidecar that ``piv`` reads.
 
-Layout (docs/INTERFACES.md): ``frame_00000.tif`` ... (16-bit TIFF, or PNG) and
+Layout (docs/design.md): ``frame_00000.tif`` ... (16-bit TIFF, or PNG) and
 ``granflow.json`` with ``fps`` (Hz), ``m_per_px`` (m), ``origin_px`` (px, column and row),
 optional ``intruder_radius_m`` (m) and ``truth`` (relative path of the ground truth),
 ``bit_depth``, ``n_frames``, ``frame_pattern`` and ``generator``.

@@ -4,7 +4,7 @@ windows sit, pass by pass), ``screening`` (which are correlated), ``predictor``,
 and ``deformation`` (the resampled windows), ``fft`` (their correlation), ``peak`` (sub-pixel peak),
 ``windows`` (one set of windows end to end) and ``validation``.
 
-Pixel convention (DESIGN.md): pixel (row i, column j) has its centre at (i, j); a window of
+Pixel convention (docs/design.md): pixel (row i, column j) has its centre at (i, j); a window of
 ``w`` px centred at ``c`` (fractional allowed) covers the samples ``c + k - (w - 1)/2``,
 ``k = 0 .. w-1``. Displacements are in px per frame pair, ``drow`` downward.
 

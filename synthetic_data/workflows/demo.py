@@ -28,7 +28,7 @@ __all__ = ["demo_camera", "run_demo"]
 
 
 def demo_camera(traj, *, m_per_px: float = 4e-4, above: float = 0.02):
-    """A camera that sees the whole bed of a trajectory at 2.5 px/mm (PHYSICS.md 1), and ``above`` (m) of air."""
+    """A camera that sees the whole bed of a trajectory at 2.5 px/mm (docs/physics.md §1), and ``above`` (m) of air."""
     x_min, x_max = float(traj.attrs["bed_x_min"]), float(traj.attrs["bed_x_max"])
     depth = float(traj.attrs["bed_depth"])
     width = -(-int(round((x_max - x_min) / m_per_px)) // 16) * 16

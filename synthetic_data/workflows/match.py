@@ -18,7 +18,7 @@ def match_experiment(experiment, output):
     exp = open_flowfield(experiment)
     scene, notes = match_scene(exp, name=Path(output).stem)
     text = scene_toml(scene, notes, header=f"DEM scene matched to {experiment} by granflow dem match.\n"
-                      "Matched keys say where they came from; the rest are PHYSICS.md defaults.")
+                      "Matched keys say where they came from; the rest are docs/physics.md defaults.")
     with atomic_path(output) as tmp:
         tmp.write_text(text)
     return scene

@@ -38,7 +38,7 @@ def test_polar_projection_convention():
     x = np.linspace(-0.1, 0.1, 41)
     z = np.linspace(-0.05, 0.12, 35)
     X, Z = np.meshgrid(x, z)
-    # A = z_hat: A_r = cos(theta), A_theta = -sin(theta) (DESIGN.md)
+    # A = z_hat: A_r = cos(theta), A_theta = -sin(theta) (docs/design.md)
     th, A_r, A_t = polar_components(np.zeros_like(X), np.ones_like(Z), x, z, r=0.05)
     np.testing.assert_allclose(A_r, np.cos(th), atol=1e-12)
     np.testing.assert_allclose(A_t, -np.sin(th), atol=1e-12)

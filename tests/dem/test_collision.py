@@ -1,4 +1,4 @@
-"""Binary collisions against the analytic damped oscillator (PHYSICS.md §2)."""
+"""Binary collisions against the analytic damped oscillator (docs/physics.md §2)."""
 
 import math
 
@@ -65,7 +65,7 @@ def test_restitution_matches_the_contact_ending_rule(ending):
     onset and end correction of dem.contact.edge_force the spread was 2.1 % / 2.9 % (worst 1.1 % /
     2.1 %).  What is left is first order and phase-free: the dashpot sees the half-step velocity."""
     e_ref, _ = analytic(0.5, ending)
-    assert e_ref == pytest.approx(0.54 if ending == "force" else 0.49, abs=0.005)  # PHYSICS.md's values
+    assert e_ref == pytest.approx(0.54 if ending == "force" else 0.49, abs=0.005)  # docs/physics.md's values
     err = {f: np.array([collide(ending=ending, fraction=f, phase=ph)[0] / e_ref - 1 for ph in PHASES])
            for f in (50, 200)}
     # default step: within 1 % wherever the contact begins

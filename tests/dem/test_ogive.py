@@ -1,5 +1,5 @@
 """The ogive intruder (nose disk of radius R + rectangular tail 2R x L behind it): contacts on the
-tail's flat faces, its corners and top, checked against an independent outline (PHYSICS.md §1-2)."""
+tail's flat faces, its corners and top, checked against an independent outline (docs/physics.md §1-2)."""
 
 import math
 

@@ -38,7 +38,7 @@ def test_stiffness_options_agree():
     by_force = base.replace(contact={"v_f": None, "force_1pct": f1})
     assert by_force.k_n == pytest.approx(2.0e5, rel=1e-12)
     hertz = base.replace(contact={"v_f": None, "force_1pct": f1, "model": "hertz"})
-    assert hertz.k_n / by_force.k_n == pytest.approx(14.14, rel=1e-3)  # PHYSICS.md: ~14 times
+    assert hertz.k_n / by_force.k_n == pytest.approx(14.14, rel=1e-3)  # docs/physics.md: ~14 times
     with pytest.raises(SceneError, match="only one of"):
         base.replace(contact={"k_n": 1e5})  # v_f already given
 

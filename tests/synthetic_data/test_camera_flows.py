@@ -9,7 +9,7 @@ from synthetic_data.flows import CylinderFlow, SimpleShear, SolidRotation, Unifo
 
 def test_camera_calibration_matches_design():
     cam = Camera(m_per_px=4e-4, origin_px=(512.0, 100.0))
-    # DESIGN.md: the centre of pixel (row i, col j) is at x = (j - oc) m_per_px, z = (i - orow) m_per_px
+    # docs/design.md: the centre of pixel (row i, col j) is at x = (j - oc) m_per_px, z = (i - orow) m_per_px
     x, z = cam.m_from_px(612, 350)
     assert x == pytest.approx(100 * 4e-4) and z == pytest.approx(250 * 4e-4)
     col, row = cam.px_from_m(x, z)
