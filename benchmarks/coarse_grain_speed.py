@@ -13,12 +13,11 @@ import os
 import time
 
 import numpy as np
-
 from _common import fresh_numba_process, machine_info, time_calls, write_results
 
-from compare.field import Grid  # noqa: E402
-from dem.coarse_grain import coarse_grain, deposit_frame  # noqa: E402
-from dem.trajectory import make_trajectory  # noqa: E402
+from compare.field import Grid
+from dem.coarse_grain import coarse_grain, deposit_frame
+from dem.trajectory import make_trajectory
 
 _COLD = """
 import time

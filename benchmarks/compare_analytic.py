@@ -15,12 +15,11 @@ import os
 import time
 
 import numpy as np
-
 from _common import fmt_value, machine_info, write_results
 
-from compare.decompose import decompose  # noqa: E402
-from compare.kinematics import kinematics  # noqa: E402
-from compare.steady import steady_state  # noqa: E402
+from compare.decompose import decompose
+from compare.kinematics import kinematics
+from compare.steady import steady_state
 from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT

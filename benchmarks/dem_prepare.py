@@ -19,7 +19,6 @@ import sys
 import time
 
 import numpy as np
-
 from _common import machine_info, write_results
 
 

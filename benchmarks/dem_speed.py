@@ -26,7 +26,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from _common import BENCH, ROOT, machine_info, run_pinned, write_results
 
 VENV = BENCH / "_venv_lammps"

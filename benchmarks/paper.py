@@ -40,17 +40,16 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from _common import RESULTS, WORK, fmt_value, loadavg, machine_info, read_json, write_json, write_results
 
-from compare.metrics import PARAMETERS, analyse  # noqa: E402
-from compare.netcdf import open_flowfield, write_flowfield  # noqa: E402
-from dem.coarse_grain import coarse_grain  # noqa: E402
-from dem.prepare import prepare  # noqa: E402
-from dem.run import run_impact, salvage_parts  # noqa: E402
-from dem.scene import load_scene  # noqa: E402
-from dem.engine import BlowUpError  # noqa: E402
-from dem.trajectory import open_trajectory  # noqa: E402
+from compare.metrics import PARAMETERS, analyse
+from compare.netcdf import open_flowfield, write_flowfield
+from dem.coarse_grain import coarse_grain
+from dem.engine import BlowUpError
+from dem.prepare import prepare
+from dem.run import run_impact, salvage_parts
+from dem.scene import load_scene
+from dem.trajectory import open_trajectory
 
 V_F = 40.0  # m/s, softened contact (shipped: 300)
 V0 = 2.0  # m/s, impact speed (shipped: 4): keeps v0 / v_f = 1/20; at 4 m/s these soft grains overlap by > 10 % of d
@@ -300,7 +299,7 @@ def write_table(size, rows, log, argv, load_start, order, *, res=None, machine=N
     names = [n for n in order if n in rows]
     any_row = rows[names[0]]
     pk = log.get(f"{size}/packing", {})
-    L = [f"# The paper's checklist (docs/physics.md §6) from granflow's DEM", "",
+    L = ["# The paper's checklist (docs/physics.md §6) from granflow's DEM", "",
          f"Made by `{cmd}`.", "",
          f"**Reduced size (say so):** bed {BEDS[size]['width']:.2f} m wide x {BEDS[size]['depth']:.2f} m deep "
          f"(paper 0.90 x 0.70 m) to fit the machine's time: {any_row['n_grains']} grains (full size ~24,000); "

@@ -38,16 +38,15 @@ import time
 from pathlib import Path
 
 import numpy as np
-
 from _common import RESULTS, WORK, fmt_value, loadavg, machine_info, read_json, write_json, write_results
 
-from compare.metrics import PARAMETERS, analyse  # noqa: E402
-from compare.netcdf import open_flowfield, write_flowfield  # noqa: E402
-from dem.coarse_grain import coarse_grain  # noqa: E402
-from dem.prepare import PACKING_DIR, Packing  # noqa: E402
-from dem.run import run_impact  # noqa: E402
-from dem.scene import load_scene  # noqa: E402
-from dem.trajectory import open_trajectory  # noqa: E402
+from compare.metrics import PARAMETERS, analyse
+from compare.netcdf import open_flowfield, write_flowfield
+from dem.coarse_grain import coarse_grain
+from dem.prepare import PACKING_DIR, Packing
+from dem.run import run_impact
+from dem.scene import load_scene
+from dem.trajectory import open_trajectory
 
 RADII_AT = (1.5, 2.0, 3.0)  # r / R where the parameters are compared
 CASES = {  # name: (series, scene changes)

@@ -15,7 +15,6 @@ import os
 import warnings
 
 import numpy as np
-
 from _common import load_text, machine_info, pin_to_core, time_calls, write_results
 
 CASES = ("uniform", "shear", "cylinder")

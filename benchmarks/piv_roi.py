@@ -21,9 +21,8 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 import _common
+import numpy as np
 from _common import load_text, machine_info, run_pinned, write_results
 
 WORK = _common.WORK / "piv_roi"

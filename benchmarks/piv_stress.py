@@ -15,7 +15,6 @@ import os
 import traceback
 
 import numpy as np
-
 from _common import load_text, machine_info, pin_to_core, write_results
 from piv_accuracy import error_stats, nodes
 

@@ -22,10 +22,10 @@ import os
 import sys
 import time
 
-import numpy as np
-
 import _common
+import numpy as np
 from _common import RESULTS, load_text, machine_info, write_json, write_results
+
 from piv.frames import open_frames
 from piv.track import track_intruder
 from synthetic_data.camera import Camera

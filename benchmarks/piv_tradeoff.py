@@ -15,7 +15,6 @@ import os
 from dataclasses import replace
 
 import numpy as np
-
 from _common import RESULTS, load_text, machine_info, pin_to_core, time_calls, write_results
 from piv_accuracy import error_stats, make_flow, make_pair, run_granflow
 

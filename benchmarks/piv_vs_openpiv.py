@@ -26,11 +26,30 @@ import tempfile
 from pathlib import Path
 
 import numpy as np
-
-from _common import (BENCH, RESULTS, fresh_numba_process, load_text, machine_info, pin_to_core, run_pinned,
-                     time_calls, write_json, write_results)
-from piv_accuracy import (CASES, KINDS, FixedTruth, clear_of_mask, disk_window_truth, error_stats, make_flow,
-                          make_pair, nodes, run_granflow)
+from _common import (
+    BENCH,
+    RESULTS,
+    fresh_numba_process,
+    load_text,
+    machine_info,
+    pin_to_core,
+    run_pinned,
+    time_calls,
+    write_json,
+    write_results,
+)
+from piv_accuracy import (
+    CASES,
+    KINDS,
+    FixedTruth,
+    clear_of_mask,
+    disk_window_truth,
+    error_stats,
+    make_flow,
+    make_pair,
+    nodes,
+    run_granflow,
+)
 
 VENV = BENCH / "_venv_openpiv"
 OPENPIV_SPEC = "openpiv[rust]==0.26.1"

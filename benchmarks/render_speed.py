@@ -14,7 +14,6 @@ import platform
 import time
 
 import numpy as np
-
 from _common import fresh_numba_process, machine_info, pin_to_core, time_calls, write_results
 
 N_DISKS = 5000
@@ -51,8 +50,8 @@ def timeit(fn, repeats):
 
 def cases():
     from synthetic_data.camera import Camera
-    from synthetic_data.pairs import particle_image_pair
     from synthetic_data.flows import Uniform
+    from synthetic_data.pairs import particle_image_pair
     from synthetic_data.render import render_frame, render_pixels
     from synthetic_data.scenes import demo_trajectory
 

@@ -100,14 +100,14 @@ class Grid:
         return (self.nz, self.nx)
 
     @classmethod
-    def covering(cls, *, x_min, x_max, z_min, z_max, dx) -> "Grid":
+    def covering(cls, *, x_min, x_max, z_min, z_max, dx) -> Grid:
         """The grid of spacing ``dx`` (m) whose nodes cover [x_min, x_max] x [z_min, z_max] (m)."""
         nx = int(np.floor((x_max - x_min) / dx + 1e-9)) + 1
         nz = int(np.floor((z_max - z_min) / dx + 1e-9)) + 1
         return cls(x_min, z_min, dx, nx, nz)
 
     @classmethod
-    def from_dataset(cls, ds: xr.Dataset) -> "Grid":
+    def from_dataset(cls, ds: xr.Dataset) -> Grid:
         """The grid of a FlowField (checks that its coordinates are a uniform square lattice)."""
         x = np.asarray(ds["x"].values, float)
         z = np.asarray(ds["z"].values, float)

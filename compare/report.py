@@ -30,8 +30,8 @@ from pathlib import Path
 import numpy as np
 import xarray as xr
 
-from compare.netcdf import atomic_path
 from compare.metrics import DIFFER, PARAMETERS, SUMMARY_KEYS, SUMMARY_UNITS, analyse, compare
+from compare.netcdf import atomic_path
 
 __all__ = ["write_report", "write_fits", "write_summary", "FIGURE_NAMES"]
 

@@ -20,7 +20,6 @@ from numba import njit
 
 from compare.field import Flag, FlowFieldError, Grid, make_flowfield
 from compare.provenance import config_hash
-
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
 __all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame"]

@@ -26,8 +26,28 @@ import numba
 import numpy as np
 
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
-from dem.stepper import (I_ACTIVE, I_RB, NONFINITE, NPRM, OK, OVERLAP, P_DRAG, P_DT, P_FLOOR, P_GTR, P_GX, P_GZ,
-                         P_HALFSKIN2, P_IHALFSKIN, P_INVD, P_K, P_KT, P_OVLMAX, REBUILD, make_stepper)
+from dem.stepper import (
+    I_ACTIVE,
+    I_RB,
+    NONFINITE,
+    NPRM,
+    OK,
+    OVERLAP,
+    P_DRAG,
+    P_DT,
+    P_FLOOR,
+    P_GTR,
+    P_GX,
+    P_GZ,
+    P_HALFSKIN2,
+    P_IHALFSKIN,
+    P_INVD,
+    P_K,
+    P_KT,
+    P_OVLMAX,
+    REBUILD,
+    make_stepper,
+)
 
 log = logging.getLogger(__name__)
 

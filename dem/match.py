@@ -15,7 +15,7 @@ import numpy as np
 import xarray as xr
 
 from compare.field import Flag, FlowFieldError, validate
-from dem.scene import Bed, Contact, Intruder, Preparation, Run, Walls, make_scene
+from dem.scene import Bed, Intruder, Run, make_scene
 
 __all__ = ["match_scene", "scene_toml"]
 

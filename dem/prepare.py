@@ -72,7 +72,7 @@ class Packing:
         return Path(path)
 
     @classmethod
-    def load(cls, path) -> "Packing":
+    def load(cls, path) -> Packing:
         with xr.open_dataset(path, engine="netcdf4") as ds:
             ds = ds.load()
         return cls(pos=np.column_stack([ds["x"].values, ds["z"].values]), radius=ds["radius"].values,

@@ -228,7 +228,7 @@ class Scene:
     def hash(self) -> str:
         return config_hash(self.config())
 
-    def replace(self, **sections) -> "Scene":
+    def replace(self, **sections) -> Scene:
         """A new scene with some keys changed: ``scene.replace(contact={"mu": 0.0})``."""
         raw = self.config()
         for sec, vals in sections.items():

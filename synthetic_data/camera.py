@@ -85,7 +85,7 @@ class Camera:
         return {"fps": self.fps, "m_per_px": self.m_per_px, "origin_px": [self.origin_px[0], self.origin_px[1]]}
 
     @classmethod
-    def from_sidecar(cls, meta: dict, *, shape=None) -> "Camera":
+    def from_sidecar(cls, meta: dict, *, shape=None) -> Camera:
         """The camera of a ``granflow.json`` dict; ``shape`` (rows, columns) px gives the frame size."""
         missing = [k for k in ("fps", "m_per_px", "origin_px") if k not in meta]
         if missing:

@@ -167,7 +167,6 @@ def _frame_indices(frames, nt):
 
 def _truth_dataset(traj, idx, camera):
     """Ground truth beside the frames: the states (and the intruder track) of every rendered frame."""
-    import xarray as xr
 
     keep = [v for v in ("x", "z", "v_x", "v_z", "omega", "angle", "force", "radius", "kind",
                         "intruder_x", "intruder_z", "intruder_v_x", "intruder_v_z", "intruder_angle")

@@ -8,8 +8,14 @@ from __future__ import annotations
 import numpy as np
 
 from piv.pair.deformation import PredictorMode, _bin2, _deform_dense, _deform_dense3, _deform_dense5, _sample_windows
-from piv.pair.fft import (_bad_columns, _batch_size, _extract_windows, _extract_windows_all_good, _windows_clean,
-                          correlate_windows)
+from piv.pair.fft import (
+    _bad_columns,
+    _batch_size,
+    _extract_windows,
+    _extract_windows_all_good,
+    _windows_clean,
+    correlate_windows,
+)
 from piv.pair.interpolation import Interp
 from piv.pair.lattice import _batches, _is_whole, _whole_pixel_region
 from piv.pair.peak import _find_peaks_kernel

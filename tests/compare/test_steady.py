@@ -4,9 +4,15 @@ import numpy as np
 import pytest
 
 from compare.field import Flag, FlowFieldError, Grid
+from compare.steady import (
+    autocorrelation,
+    box_coordinates,
+    efolding_time,
+    resample_bilinear,
+    select_frames,
+    steady_state,
+)
 from synthetic_data import analytic_fields as af
-from compare.steady import autocorrelation, box_coordinates, efolding_time, resample_bilinear, select_frames, \
-    steady_state
 
 R = af.R_DEFAULT
 

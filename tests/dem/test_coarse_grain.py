@@ -138,8 +138,8 @@ def test_like_aligns_with_a_piv_grid_and_bad_input():
 
 
 def test_cli_coarse_grain(tmp_path):
-    from synthetic_data.workflows.cli import main
     from compare.netcdf import write_flowfield
+    from synthetic_data.workflows.cli import main
 
     traj = _traj(n=400, nt=3)
     write_trajectory(traj, tmp_path / "traj.nc")

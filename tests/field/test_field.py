@@ -1,6 +1,5 @@
 """The FlowField contract: construction, validation, netCDF round trips, atomicity, append."""
 
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -615,7 +615,14 @@ def test_row_predictor_is_the_bilinear_field():
 def test_row_prefilter_is_the_column_prefilter_transposed(shape):
     """Blocked row filtering gives the column filter of the transpose bit for bit, and the
     spline through the coefficients interpolates the pixels."""
-    from piv.pair.interpolation import _GAIN, _POLES, _prefilter_cols, _prefilter_rows, _spline_coefficients, _spline5_clamped
+    from piv.pair.interpolation import (
+        _GAIN,
+        _POLES,
+        _prefilter_cols,
+        _prefilter_rows,
+        _spline5_clamped,
+        _spline_coefficients,
+    )
 
     x = np.random.default_rng(8).random(shape).astype(np.float32)
     for order in (3, 5):

@@ -5,8 +5,8 @@ import pytest
 
 from synthetic_data.flows import CylinderFlow, SimpleShear, SolidRotation, Uniform
 from synthetic_data.packing import random_packing
-from synthetic_data.render import DiskStyle
 from synthetic_data.pairs import disk_image_pair, particle_image_pair, render_particles, sequence
+from synthetic_data.render import DiskStyle
 
 
 def _xcorr_shift(a, b):
