@@ -131,14 +131,14 @@ def main(argv=None):
         "nodes: a variant that reports more nodes next to the intruder, where the error is largest, can show a "
         "larger RMS while being more accurate node for node.",
         "",
-        "| variant | nodes | " + " | ".join(f"{l} RMS px (reported) | {l} ms (CPU ms)" for l in labels)
+        "| variant | nodes | " + " | ".join(f"{label} RMS px (reported) | {label} ms (CPU ms)" for label in labels)
         + " | windows correlated |",
         "|---|---|" + "---|---|" * len(labels) + "---|",
     ]
     for rec in out["rows"]:
         cells = []
-        for l in labels:
-            st = rec["images"][l]
+        for label in labels:
+            st = rec["images"][label]
             cells.append(f"{st['rms_px']:.4f} ({st.get('reported_pct', float('nan')):.1f} %) | "
                          f"{st['seconds'] * 1e3:.0f} ({st['cpu_seconds'] * 1e3:.0f})")
         n = rec["images"][labels[0]]
@@ -163,17 +163,17 @@ def plot(out, labels):
     nrow = -(-len(labels) // ncol)
     fig = Figure(figsize=(5.5 * ncol, 4.5 * nrow))
     FigureCanvasAgg(fig)  # its own canvas: the caller's backend is left alone
-    for k, l in enumerate(labels):
+    for k, label in enumerate(labels):
         ax = fig.add_subplot(nrow, ncol, k + 1)
         for rec in out["rows"]:
-            st = rec["images"][l]
+            st = rec["images"][label]
             ax.plot(st["seconds"] * 1e3, st["rms_px"], "o", ms=4)
             ax.annotate(rec["variant"], (st["seconds"] * 1e3, st["rms_px"]), fontsize=5)
         ax.set_xlabel("ms per pair (one core)")
         ax.set_ylabel("RMS error (px)")
         ax.set_xscale("log")
         ax.set_yscale("log")
-        ax.set_title(l)
+        ax.set_title(label)
     fig.tight_layout()
     fig.savefig(RESULTS / "piv_tradeoff.png", dpi=150)
 

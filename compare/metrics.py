@@ -120,7 +120,6 @@ def analyse(ds: xr.Dataset, *, label: str, grain_mass: float | None = None, h0_o
     kin = kinematics(st)
     dec = decompose(st, r_over_R=r_over_R)
     problems = []
-    R = float(st.attrs["intruder_radius"])
     if grain_mass is None:
         grain_mass = float(ds.attrs.get("grain_mass", DEFAULT_GRAIN_MASS))
     Ap = st["Ap_rms"].values
@@ -132,7 +131,7 @@ def analyse(ds: xr.Dataset, *, label: str, grain_mass: float | None = None, h0_o
     s["A_prime_rms_max"] = _f(np.nanmax(Ap)) if np.isfinite(Ap).any() else None
     s["correlation_time_s"] = _f(st.attrs["correlation_time_s"])
     if s["correlation_time_s"] is None:
-        why = ("A' decorrelates within one frame interval (dt = %.3g s): only an upper bound" % st.attrs["dt"]
+        why = (f"A' decorrelates within one frame interval (dt = {st.attrs['dt']:.3g} s): only an upper bound"
                if st.attrs.get("correlation_time_resolved", 1) == 0 else
                "too few consecutive frames or no data beneath the intruder")
         problems.append(f"correlation time: {why}")

@@ -210,7 +210,8 @@ def _fig_fits(a):
     for n, q in enumerate(FIT_RADII):
         k = int(np.argmin(np.abs(dec["r_over_R"].values - q)))
         qq = float(dec["r_over_R"].values[k])
-        for ax, data, pa, pb, fn in ((axs[0], "f_r", "a_r", "b_r", np.cos), (axs[1], "f_theta", "a_theta", "b_theta", np.sin)):
+        for ax, data, pa, pb, fn in ((axs[0], "f_r", "a_r", "b_r", np.cos),
+                                     (axs[1], "f_theta", "a_theta", "b_theta", np.sin)):
             line, = ax.plot(th, dec[data].values[k], styles[n], lw=1.5, label=f"data r = {qq:.2g}R")
             a_, b_ = float(dec[pa].values[k]), float(dec[pb].values[k])
             if np.isfinite(a_):
@@ -372,7 +373,8 @@ def _html(analyses, comp, figures, *, title):
              "table{border-collapse:collapse;margin:0.5em 0}td,th{border:1px solid #999;padding:2px 6px;"
              "font-size:90%}img{max-width:100%;display:block;margin:0.5em 0}.differ{font-weight:bold}"
              "</style></head><body>", f"<h1>{e(title)}</h1>",
-             f"<p>Inputs: {', '.join(e(a.label) + ' (' + e(str(a.field.attrs.get('source', '?'))) + ')' for a in analyses)}."
+             "<p>Inputs: "
+             f"{', '.join(e(a.label) + ' (' + e(str(a.field.attrs.get('source', '?'))) + ')' for a in analyses)}."
              f" Reference for differences: <b>{e(comp['reference'])}</b>.</p>"]
     parts.append("<h2>Summary</h2><table><tr><th>quantity (unit)</th>" +
                  "".join(f"<th>{e(a.label)}</th>" for a in analyses) + "<th>verdict vs reference</th></tr>")

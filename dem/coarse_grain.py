@@ -26,8 +26,8 @@ __all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame"]
 
 log = logging.getLogger(__name__)
 
-CG_ATTRIBUTE_UNITS = {"smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)", "rho_bar": "kg m-2",
-                      "penetration_depth_m": "m", "thickness": "m"}
+CG_ATTRIBUTE_UNITS = {"smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)",
+                      "rho_bar": "kg m-2", "penetration_depth_m": "m", "thickness": "m"}
 
 
 def kernel_normalisation(width: float, cutoff: float) -> float:

@@ -15,7 +15,7 @@ import numpy as np
 import xarray as xr
 
 from compare.field import Flag, FlowFieldError, validate
-from dem.scene import Bed, Intruder, Run, make_scene
+from dem.scene import Bed, Run, make_scene
 
 __all__ = ["match_scene", "scene_toml"]
 
@@ -80,7 +80,7 @@ def match_scene(exp: xr.Dataset, *, name: str = "matched"):
     if not v0 > 0:
         raise FlowFieldError(f"tracked impact speed {v0:.3g} m/s is not downward; check the tracking.")
     width_seen, depth_seen = _measured_extent(exp)
-    bed, intr, run = Bed(), Intruder(), Run()
+    bed, run = Bed(), Run()
     depth_final = float(exp.attrs.get("penetration_depth_m", np.nan))
     # The box must hold what the camera saw; the defaults (0.90 m x 0.70 m) already exceed the paper's field of view.
     width = max(bed.width, math.ceil(width_seen * 100) / 100)
@@ -93,7 +93,8 @@ def match_scene(exp: xr.Dataset, *, name: str = "matched"):
         "run": {"output_fps": fps},
     }
     notes = {
-        "bed.width": (f"m: docs/physics.md default {bed.width} m" if width == bed.width else "m: the measured field's width")
+        "bed.width": (f"m: docs/physics.md default {bed.width} m" if width == bed.width
+                      else "m: the measured field's width")
         + f" (grains measured across {width_seen:.3f} m)",
         "bed.depth": (f"m: docs/physics.md default {bed.depth} m" if depth == bed.depth else "m: measured depth + 4 R")
         + f" (grains measured to {depth_seen:.3f} m)",

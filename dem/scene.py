@@ -312,7 +312,8 @@ def _validate(scene: Scene, where: str) -> None:
     _check(i.v0 >= 0 and math.isfinite(i.v0), f"{where}: [intruder] v0 (m/s, downward) must be >= 0.")
     _check(i.gap is None or i.gap >= 0, f"{where}: [intruder] gap (m) must be >= 0.")
     _check(2 * i.radius < b.width, f"{where}: [intruder] radius {i.radius} m does not fit the {b.width} m bed.")
-    _check(0 <= p.gamma <= 10, f"{where}: [preparation] gamma = {p.gamma!r}: use 0 (no vibration) to 10; the paper uses [1, 5].")
+    _check(0 <= p.gamma <= 10,
+           f"{where}: [preparation] gamma = {p.gamma!r}: use 0 (no vibration) to 10; the paper uses [1, 5].")
     _check(p.vibration_time >= 0 and p.initial_speed >= 0 and p.drag >= 0,
            f"{where}: [preparation] vibration_time, initial_speed, drag must be >= 0.")
     _check(p.k_n is None or p.k_n > 0, f"{where}: [preparation] k_n must be positive.")

@@ -96,7 +96,8 @@ def make_trajectory(time, *, radius, mass, kind, intruder=None, attrs=None, **pe
             val = np.zeros((time.size, n), np.float32)
         val = np.asarray(val)
         if val.shape != (time.size, n):
-            raise FlowFieldError(f"trajectory {name} has shape {val.shape}, expected (time, particle) = {(time.size, n)}.")
+            raise FlowFieldError(f"trajectory {name} has shape {val.shape}, "
+                                 f"expected (time, particle) = {(time.size, n)}.")
         data[name] = (("time", "particle"), val, {"units": unit, "long_name": ln})
     if per_particle_time:
         raise FlowFieldError(f"unknown trajectory variables {sorted(per_particle_time)}.")
@@ -127,7 +128,8 @@ def validate_trajectory(ds: xr.Dataset) -> xr.Dataset:
     """Check a trajectory dataset; raise FlowFieldError saying what to fix."""
     for name in list(PER_PARTICLE_TIME) + list(PER_PARTICLE) + list(PER_TIME):
         if name not in ds.variables:
-            raise FlowFieldError(f"not a granflow trajectory: variable {name!r} missing (write it with make_trajectory).")
+            raise FlowFieldError(f"not a granflow trajectory: variable {name!r} missing "
+                                 "(write it with make_trajectory).")
         if "units" not in ds[name].attrs:
             raise FlowFieldError(f"trajectory variable {name!r} has no units.")
     for name in PER_PARTICLE_TIME:

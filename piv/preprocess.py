@@ -68,7 +68,8 @@ def subtract_background(img, bg, *, clip: bool = True):
     img = _image(img)
     bg = _image(bg, "bg")
     if bg.shape != img.shape:
-        raise ValueError(f"background has shape {bg.shape} but the image is {img.shape}; compute it from the same video.")
+        raise ValueError(f"background has shape {bg.shape} but the image is {img.shape}; "
+                         "compute it from the same video.")
     out = img - bg
     if clip:
         np.maximum(out, 0.0, out=out)

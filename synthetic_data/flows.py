@@ -151,7 +151,8 @@ class CylinderFlow(Flow):
     ``speed`` px per frame along the unit vector ``direction`` (col, row; default straight down,
     like the intruder).  The fluid moves with the dipole field of the moving cylinder: in axes turned so
     that the motion is along +col, ``dcol - i drow = U a^2 / q^2`` with ``q`` the complex offset from the
-    centre (the lab-frame potential ``-U a^2 / q``).  The displacement has magnitude ``speed`` at the cylinder surface and decays as ``(a / r)^2``.
+    centre (the lab-frame potential ``-U a^2 / q``).  The displacement has magnitude ``speed`` at the cylinder
+    surface and decays as ``(a / r)^2``.
     Inside the cylinder the flow is undefined: NaN displacement, True in :meth:`mask`.
     """
 

@@ -116,7 +116,8 @@ class ParticleTruth:
 
 def _check_flow(flow):
     if not isinstance(flow, Flow):
-        raise ValueError("flow must be one of synthetic_data.flows (Uniform, SimpleShear, SolidRotation, CylinderFlow).")
+        raise ValueError("flow must be one of synthetic_data.flows "
+                         "(Uniform, SimpleShear, SolidRotation, CylinderFlow).")
 
 
 def _check_shape(shape):
@@ -177,7 +178,8 @@ def particle_image_pair(flow, shape=(1024, 1024), *, seed, density=0.05, diamete
         raise ValueError(f"noise={noise!r} must be >= 0 (standard deviation, fraction of full scale).")
     lo, hi = (float(v) for v in peak_range)
     if not (0 < lo <= hi):
-        raise ValueError(f"peak_range={peak_range!r} must be (low, high) with 0 < low <= high (fraction of full scale).")
+        raise ValueError(f"peak_range={peak_range!r} must be (low, high) with 0 < low <= high "
+                         "(fraction of full scale).")
     rng = np.random.default_rng(seed)
     margin = flow.max_displacement((nr, nc)) + 2.0 * diameter + 4.0
     area = (nr + 2 * margin) * (nc + 2 * margin)

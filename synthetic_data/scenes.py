@@ -73,8 +73,8 @@ def demo_trajectory(n_frames=40, *, seed=0, camera: Camera = DEFAULT_CAMERA, v0=
     x1, z1 = camera.m_from_px(camera.width_px - 1, camera.height_px - 1)
     x0, x1, z1 = x0 - margin, x1 + margin, z1 + margin
     width, depth = x1 - x0, z1
-    x, z, r = random_packing(width, depth + 0.01, mean_diameter=0.5 * (D_SMALL + D_LARGE), seed=int(rng.integers(2 ** 31)),
-                             size_ratio=D_LARGE / D_SMALL, packing_fraction=0.8)
+    x, z, r = random_packing(width, depth + 0.01, mean_diameter=0.5 * (D_SMALL + D_LARGE),
+                             seed=int(rng.integers(2 ** 31)), size_ratio=D_LARGE / D_SMALL, packing_fraction=0.8)
     # drop grains poking above the free surface z = 0 (the periodic packing is cut there)
     z = z - 0.01
     keep = z - r >= 0.0

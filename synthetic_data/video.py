@@ -97,7 +97,8 @@ def _write_truth(folder: Path, truth) -> str | None:
         try:
             return str(p.relative_to(folder.resolve()))
         except ValueError:
-            raise ValueError(f"truth={truth!s} must lie inside the video folder {folder} (or pass a Dataset).") from None
+            raise ValueError(f"truth={truth!s} must lie inside the video folder {folder} "
+                             "(or pass a Dataset).") from None
     return str(p)
 
 

@@ -74,7 +74,8 @@ def _check_images(a, b, mask):
     a = np.asarray(a)
     b = np.asarray(b)
     if a.ndim != 2 or b.ndim != 2:
-        raise ValueError(f"a and b must be 2D grey images, got shapes {a.shape} and {b.shape}; convert colour frames to grey.")
+        raise ValueError(f"a and b must be 2D grey images, got shapes {a.shape} and {b.shape}; "
+                         "convert colour frames to grey.")
     if a.shape != b.shape:
         raise ValueError(f"a and b must have the same shape, got {a.shape} and {b.shape}.")
     if a.dtype.kind not in "uif" or b.dtype.kind not in "uif":
@@ -86,7 +87,8 @@ def _check_images(a, b, mask):
     if mask is not None:
         mask = np.asarray(mask)
         if mask.shape != a.shape:
-            raise ValueError(f"mask has shape {mask.shape} but the images are {a.shape}; give a mask of the image size.")
+            raise ValueError(f"mask has shape {mask.shape} but the images are {a.shape}; "
+                             "give a mask of the image size.")
         mask = np.ascontiguousarray(mask, dtype=np.bool_)
     return a, b, mask
 

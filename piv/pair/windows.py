@@ -57,7 +57,8 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
             if binned and w % 4 == 0 and int(round(lat.sr)) % 2 == 0 and int(round(lat.sc)) % 2 == 0:
                 # the first correlation only seeds the predictor: on 2 x 2 binned images it costs a
                 # quarter of the FFTs, and the later passes (and iterations) refine at full resolution
-                g2 = None if g is None else (_bin2(g) == 1.0).astype(np.float32)  # a block with a masked pixel is masked
+                g2 = (None if g is None
+                      else (_bin2(g) == 1.0).astype(np.float32))  # a block with a masked pixel is masked
                 src = (_bin2(src[0]), _bin2(src[1]), g2)
                 scale = 2
         elif mode != PredictorMode.OFFSET:

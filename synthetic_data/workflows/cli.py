@@ -78,7 +78,8 @@ def _run_coarse_grain(args) -> int:
 
 
 def _add_compare(sub) -> None:
-    p = sub.add_parser("compare", help="FlowFields -> steady state, fits, verdicts: DIR/report.html, fits.nc, summary.json")
+    p = sub.add_parser("compare",
+                       help="FlowFields -> steady state, fits, verdicts: DIR/report.html, fits.nc, summary.json")
     p.add_argument("fields", nargs="+", help="FlowField .nc files; the first is the reference (e.g. the experiment)")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="report directory")
     p.add_argument("--label", action="append", help="label of each input, in order (default: file stems)")
@@ -110,7 +111,8 @@ def _run_compare(args) -> int:
 
 
 def _add_render(sub) -> None:
-    p = sub.add_parser("render", help="render a synthetic photoelastic video folder from a trajectory or a built-in scene",
+    p = sub.add_parser("render",
+                       help="render a synthetic photoelastic video folder from a trajectory or a built-in scene",
                        description="Render frames (16-bit TIFF by default) plus granflow.json and truth.nc into FOLDER "
                                    "from a DEM trajectory .nc or a built-in scene (demo-scene, demo-ogive).")
     p.add_argument("state", metavar="STATE_OR_SCENE", help="trajectory .nc file, or a built-in scene name")

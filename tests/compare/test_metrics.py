@@ -51,7 +51,8 @@ def test_partly_empty_field_says_what_it_could_not_compute():
     ds = base.copy(deep=True)
     # PIV lost everything more than 2.3 R from the intruder, and the intruder never stops
     X, Z = np.meshgrid(ds.x.values, ds.z.values)
-    lost = np.hypot(X[None] - ds.intruder_x.values[:, None, None], Z[None] - ds.intruder_z.values[:, None, None]) > 2.3 * R
+    lost = np.hypot(X[None] - ds.intruder_x.values[:, None, None],
+                    Z[None] - ds.intruder_z.values[:, None, None]) > 2.3 * R
     flag = ds.flag.values.copy()
     flag[lost] = 3
     ds["flag"] = ds.flag * 0 + flag

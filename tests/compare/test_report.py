@@ -53,7 +53,7 @@ def test_report_files_and_interfaces(report):
     assert len(pngs) == 2 * 8 + 1 and "overlay_parameters.png" in pngs
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary) == ["exp", "sim_linear"]  # labels default to the file stems
-    for lab, s in summary.items():
+    for _lab, s in summary.items():
         assert set(SUMMARY_KEYS) <= set(s)
         assert all(v is None or isinstance(v, (int, float, list)) for v in s.values())
     assert summary["sim_linear"]["penetration_depth_m"] == 0.42 and summary["exp"]["penetration_depth_m"] is None

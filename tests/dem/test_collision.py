@@ -21,8 +21,12 @@ def analytic(e_n, ending):
     wd = math.sqrt(w0 ** 2 - b ** 2)
     if ending == "overlap":
         return math.exp(-b * math.pi / wd), math.pi / wd
-    x = lambda t: math.exp(-b * t) * math.sin(wd * t) / wd  # overlap per unit approach speed
-    v = lambda t: math.exp(-b * t) * (wd * math.cos(wd * t) - b * math.sin(wd * t)) / wd
+    def x(t):  # overlap per unit approach speed
+        return math.exp(-b * t) * math.sin(wd * t) / wd
+
+    def v(t):
+        return math.exp(-b * t) * (wd * math.cos(wd * t) - b * math.sin(wd * t)) / wd
+
     ts = brentq(lambda t: w0 ** 2 * x(t) + 2 * b * v(t), 0.5 * math.pi / wd, math.pi / wd)
     e = -v(ts)
     return e, ts + x(ts) / e  # after the force vanishes the grains separate at constant speed

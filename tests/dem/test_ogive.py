@@ -52,8 +52,12 @@ def analytic_restitution(meff, e_n):
     if b == 0:
         return 1.0, math.pi / w0
     wd = math.sqrt(w0 ** 2 - b ** 2)
-    x = lambda t: math.exp(-b * t) * math.sin(wd * t) / wd
-    v = lambda t: math.exp(-b * t) * (wd * math.cos(wd * t) - b * math.sin(wd * t)) / wd
+    def x(t):
+        return math.exp(-b * t) * math.sin(wd * t) / wd
+
+    def v(t):
+        return math.exp(-b * t) * (wd * math.cos(wd * t) - b * math.sin(wd * t)) / wd
+
     ts = brentq(lambda t: w0 ** 2 * x(t) + 2 * b * v(t), 0.5 * math.pi / wd, math.pi / wd)
     return -v(ts), ts - x(ts) / v(ts)
 

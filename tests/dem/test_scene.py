@@ -35,6 +35,7 @@ def test_stiffness_options_agree():
     m, d = base.m_mean, base.d_mean
     k_lin = base.replace(contact={"v_f": None, "k_n": 2.0e5})
     f1 = 2.0e5 * m * 9.81 / d * 0.01 * d  # force at 1 % compression of that linear law
+    assert k_lin.k * 0.01 * d == pytest.approx(f1, rel=1e-12)  # k = k_n m g / d (docs/physics.md §2)
     by_force = base.replace(contact={"v_f": None, "force_1pct": f1})
     assert by_force.k_n == pytest.approx(2.0e5, rel=1e-12)
     hertz = base.replace(contact={"v_f": None, "force_1pct": f1, "model": "hertz"})

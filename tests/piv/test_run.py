@@ -111,7 +111,8 @@ def test_two_workers_give_the_same_field(particles, tmp_path):
 
 
 def test_piv_grid_nodes_on_window_step():
-    g = piv_grid((100, 130), settings=PIVSettings(windows=(64, 32), iterations=(1, 1)), m_per_px=2e-4, origin_px=(65.5, 10.0))
+    g = piv_grid((100, 130), settings=PIVSettings(windows=(64, 32), iterations=(1, 1)), m_per_px=2e-4,
+                 origin_px=(65.5, 10.0))
     cols, rows = g.node_pixels(m_per_px=2e-4, origin_px=(65.5, 10.0))
     assert g.dx == pytest.approx(16 * 2e-4)
     assert cols.min() >= 0 and cols.max() <= 129 and cols.min() < 16 and cols.max() > 129 - 16
@@ -166,7 +167,8 @@ def test_intruder_tracked_masked_and_roi_skips_windows(impact, tmp_path):
 
 def test_try_pair_writes_diagnostics(impact, tmp_path):
     folder, _ = impact
-    summary = try_pair(folder, 2, tmp_path / "try", settings=PIVSettings(windows=(32, 16), iterations=(1, 1)), intruder_radius=RADIUS)
+    summary = try_pair(folder, 2, tmp_path / "try", settings=PIVSettings(windows=(32, 16), iterations=(1, 1)),
+                       intruder_radius=RADIUS)
     assert summary["pair"] == 2 and summary["ok"] > 0 and summary["masked"] > 0
     for name in ("vectors.png", "planes.png", "peaks.png"):
         img = cv2.imread(str(tmp_path / "try" / name))

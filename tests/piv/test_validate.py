@@ -169,7 +169,8 @@ def test_smooth_field_preserves_linear_and_damps_noise():
     (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), threshold=0), "positive"),
     (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), eps=-1), ">= 0"),
     (lambda: replace_invalid(np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((2, 2), bool)), "one shape"),
-    (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), balanced=np.zeros((2, 3), bool)), "one flag per node"),
+    (lambda: normalized_median_test(np.zeros((3, 3)), np.zeros((3, 3)), balanced=np.zeros((2, 3), bool)),
+     "one flag per node"),
     (lambda: smooth_field(np.zeros((3, 3)), np.zeros((3, 3)), sigma=0), "positive"),
 ])
 def test_bad_inputs(call, words):

@@ -95,8 +95,12 @@ def test_motion_blur_smears_along_the_velocity(tmp_path):
     a = cv2.imread(str(sharp / "frame_00000.tif"), cv2.IMREAD_UNCHANGED).astype(float)
     b = cv2.imread(str(blur / "frame_00000.tif"), cv2.IMREAD_UNCHANGED).astype(float)
     # grains move 4 mm (4 px) right during the exposure: horizontal gradients soften, vertical ones do not
-    gx = lambda im: np.abs(np.diff(im, axis=1)).sum()
-    gz = lambda im: np.abs(np.diff(im, axis=0)).sum()
+    def gx(im):
+        return np.abs(np.diff(im, axis=1)).sum()
+
+    def gz(im):
+        return np.abs(np.diff(im, axis=0)).sum()
+
     assert gx(b) / gx(a) < gz(b) / gz(a) - 0.1 and gx(b) < 0.9 * gx(a)
     # and it is the exposure-averaged render of the states moving with their velocities
     x, z = traj["x"].values[0], traj["z"].values[0]
