@@ -21,8 +21,8 @@ from numba import njit, prange
 
 from dem.contact import KIND_GRAIN, KIND_INTRUDER, contact_force, hertz_factor, pair_damping
 
-# numba's cache keys on this file's text alone: edit this line when a dem.contact kernel changes
-# (last: dem.contact.pair_damping)
+# numba keys each kernel's cache on its own file; dem/__init__.py drops the package's cache when
+# any of its sources changes, so the dem.contact kernels inlined here are never stale.
 
 # status codes returned by the stepper
 OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4

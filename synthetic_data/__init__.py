@@ -7,3 +7,7 @@ displacement fields in px), ``pairs`` (image pairs and sequences with their trut
 rendering), ``scenes`` (built-in test scenes for ``granflow render``), ``analytic_fields`` (steady
 FlowFields in metres with known decomposition parameters, for the compare layer).
 """
+
+from compare.jit_cache import drop_stale_cache
+
+drop_stale_cache(__file__)  # kernels call kernels in other files: see compare.jit_cache

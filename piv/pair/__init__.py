@@ -23,9 +23,9 @@ energy-normalised peak (absolute floor, or far below the pass's median) are reje
 they cluster they are dropped (OUTSIDE) rather than interpolated from neighbours as unreliable.
 """
 
-# numba's cache (cache=True) is keyed on each kernel's own file: a kernel that inlines or calls
-# one from another module here (interpolation, predictor) keeps its cached code when only that
-# other module changes. After editing a kernel, delete piv/pair/__pycache__.
+# numba's cache (cache=True) is keyed on each kernel's own file, and kernels here call kernels in
+# other modules (interpolation, predictor): piv/__init__.py drops the whole package's cache when
+# any of its sources changes (compare.jit_cache).
 
 from piv.pair.deformation import PredictorMode
 from piv.pair.fft import correlate_windows
