@@ -1,6 +1,6 @@
 """PIV options: one frozen, validated value object shared by the correlation and the batch runner.
 
-Defaults follow docs/design.md and common practice for deforming-window PIV
+Defaults (docs/physics.md §7) follow common practice for deforming-window PIV
 (Scarano 2002; Westerweel & Scarano 2005 for the median test). Every option is
 keyword-only and every error message says how to fix the call.
 """

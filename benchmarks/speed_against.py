@@ -1,0 +1,117 @@
+"""This tree's speed against another tree's (a refactor's before), side by side in one run.
+
+Two workloads, each in a fresh process pinned to one core, the trees alternating round by round
+so that a change in the machine's load falls on both:
+
+- ``piv_pair``: one 1024² pair of 8-bit particle images with 1 % noise (a uniform 3.3, -1.7 px shift),
+  default settings, nodes every 8 px: the median of 5 warm ``correlate_pair`` calls;
+- ``dem_steps``: the shipped demo bed (2,299 grains, walls, intruder at 1.5 m/s), 3,000 steps on one
+  thread: the time of the stepping alone.
+
+JIT time is not run time: each tree first runs with an empty numba cache (the compile time is its
+first call) and then with that cache warm.  Use it with ``behaviour_fingerprint.py`` (same values)
+to show a refactor changed neither what nor how fast.
+
+    python benchmarks/speed_against.py --against /path/to/other/tree [--rounds 5]
+
+Writes benchmarks/results/speed_against.md and .json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+from pathlib import Path
+
+from _common import ROOT, machine_info, run_pinned, write_results
+
+# the workloads import through either layout, so that a tree from before a move can be timed
+PIV = r'''
+import json, sys, time
+try:
+    from piv.pair import correlate_pair
+except ImportError:
+    from piv.correlate import correlate_pair
+import numpy as np
+from piv.settings import PIVSettings
+from synthetic_data.flows import Uniform
+from synthetic_data.pairs import particle_image_pair
+a, b = particle_image_pair(Uniform(dcol=3.3, drow=-1.7), (1024, 1024), seed=7, noise=0.01, bit_depth=8)
+cols = rows = 7.5 + 8 * np.arange(127)
+s = PIVSettings()
+t = time.perf_counter(); r = correlate_pair(a, b, cols=cols, rows=rows, settings=s); first = time.perf_counter() - t
+runs = []
+for _ in range(5):
+    t = time.perf_counter(); correlate_pair(a, b, cols=cols, rows=rows, settings=s); runs.append(time.perf_counter() - t)
+print(json.dumps({"first_s": first, "run_s": sorted(runs)[2], "check": float(np.nansum(r.dcol))}))
+'''
+
+DEM = r'''
+import json, time
+from dem.build import engine_for
+from dem.prepare import prepare
+from dem.run import place_intruder
+from dem.scene import load_scene
+sc = load_scene("demo")
+pk = prepare(sc)
+intr = place_intruder(sc, pk.pos, pk.radius, pk.kind)
+eng = engine_for(sc, pk.pos, pk.vel, pk.radius, pk.kind, intruder=intr, omega=pk.omega, threads=1)
+t = time.perf_counter(); eng.step(1); first = time.perf_counter() - t
+eng.step(200)
+t = time.perf_counter(); eng.step(3000); run = time.perf_counter() - t
+print(json.dumps({"first_s": first, "run_s": run, "check": float(abs(eng.state_dict()["pos"]).sum())}))
+'''
+
+WORKLOADS = {"piv_pair": PIV, "dem_steps": DEM}
+
+
+def run_once(tree: Path, script: str, cache: str) -> dict:
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, PYTHONDONTWRITEBYTECODE="1")
+    out = run_pinned([sys.executable, "-c", script], 0, env=env, capture_output=True, text=True, cwd=tree)  # 1 thread
+    if out.returncode:
+        raise SystemExit(f"{tree}: workload failed:\n{out.stderr[-2000:]}")
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--against", type=Path, required=True, help="the other tree (e.g. a worktree of the old commit)")
+    p.add_argument("--rounds", type=int, default=5)
+    args = p.parse_args()
+    trees = {"this": ROOT, "against": args.against.resolve()}
+    res = {w: {t: {"cold_first_s": None, "warm_first_s": [], "run_s": []} for t in trees} for w in WORKLOADS}
+    with tempfile.TemporaryDirectory(prefix="speed_against_") as tmp:
+        caches = {t: os.path.join(tmp, t) for t in trees}
+        for w, script in WORKLOADS.items():
+            for t, tree in trees.items():                  # empty cache: the first call compiles
+                res[w][t]["cold_first_s"] = run_once(tree, script, caches[t])["first_s"]
+            for k in range(args.rounds):
+                for t in (("this", "against") if k % 2 == 0 else ("against", "this")):
+                    r = run_once(trees[t], script, caches[t])
+                    res[w][t]["warm_first_s"].append(r["first_s"])
+                    res[w][t]["run_s"].append(r["run_s"])
+    info = machine_info()
+    lines = ["# This tree against another, side by side", "",
+             f"`python benchmarks/speed_against.py --against {args.against} --rounds {args.rounds}`; "
+             f"this = {ROOT}, against = {trees['against']}. One core each, trees alternating.", "",
+             "| workload | tree | JIT (cold first call) s | run s, median of rounds | min | max | this / against |",
+             "|---|---|---|---|---|---|---|"]
+    for w in WORKLOADS:
+        med = {t: statistics.median(res[w][t]["run_s"]) for t in trees}
+        for t in trees:
+            rs = res[w][t]["run_s"]
+            ratio = f"{med['this'] / med['against']:.3f}" if t == "this" else ""
+            lines.append(f"| {w} | {t} | {res[w][t]['cold_first_s']:.2f} | {med[t]:.4f} | {min(rs):.4f} | "
+                         f"{max(rs):.4f} | {ratio} |")
+    lines += ["", "Run-to-run noise: the spread (max - min) / median of one tree's rounds, shown above."]
+    write_results("speed_against", lines, {"results": res, "trees": {t: str(p) for t, p in trees.items()}},
+                  machine=info)
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
