@@ -69,23 +69,28 @@ def _arrays(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def run_cases(work: Path) -> dict[str, float]:
-    seconds = {}
+def run_cases(work: Path) -> tuple[dict[str, float], dict[str, str]]:
+    """Seconds per case, and the error (last line of stderr) of each case that failed: a case that
+    now fails is a change of behaviour to report, not a reason to stop comparing the others."""
+    seconds, errors = {}, {}
     env = dict(os.environ, GRANFLOW_CACHE=str(work / "cache"))
     for name, argv in CASES:
         t0 = time.perf_counter()
         cmd = ["granflow", *[a.format(w=work) for a in argv], "--quiet"]
-        subprocess.run(cmd, check=True, env=env, stdout=subprocess.DEVNULL)
+        done = subprocess.run(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
         seconds[name] = time.perf_counter() - t0
-        print(f"{name}: {seconds[name]:.1f} s", flush=True)
-    return seconds
+        if done.returncode:
+            errors[name] = (done.stderr.strip().splitlines() or [f"exit {done.returncode}"])[-1]
+        print(f"{name}: {seconds[name]:.1f} s" + (f"  FAILED: {errors[name]}" if name in errors else ""), flush=True)
+    return seconds, errors
 
 
 def fingerprint(work: Path) -> dict[str, np.ndarray]:
     flat = {}
     for rel in OUTPUTS:
-        for var, arr in _arrays(work / rel).items():
-            flat[f"{rel}::{var}"] = arr
+        if (work / rel).exists():                   # a failed case left none: "only before" in the check
+            for var, arr in _arrays(work / rel).items():
+                flat[f"{rel}::{var}"] = arr
     return flat
 
 
@@ -122,14 +127,20 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         work = Path(args.keep or tmp)
         work.mkdir(parents=True, exist_ok=True)
-        seconds = run_cases(work)
+        seconds, errors = run_cases(work)
         flat = fingerprint(work)
     flat["@seconds"] = np.asarray(json.dumps(seconds))
+    for name, message in errors.items():
+        flat[f"@error:{name}"] = np.asarray(message)
     if args.record:
         np.savez_compressed(args.record, **flat)
         print(f"recorded {len(flat)} variables in {args.record}")
         return 0
     before = dict(np.load(args.check))
+    for key in sorted(k for k in set(before) | set(flat) if k.startswith("@error:")):
+        was, now = before.pop(key, None), flat.pop(key, None)
+        print(f"{key[7:]}: {'failed' if was is not None else 'ran'} before, {'fails' if now is not None else 'runs'} now"
+              + (f": {now}" if now is not None and now != was else ""))
     print("seconds before:", before.pop("@seconds"), "\nseconds now:", flat.pop("@seconds"))
     return 1 if check(before, flat) else 0
 

@@ -366,10 +366,13 @@ def load_scene(path) -> Scene:
     ``path`` may also be the stem of a shipped scene in ``dem/scenes`` (e.g. ``"demo"``).
     """
     p = Path(path)
-    if not p.exists() and not p.suffix and (SCENE_DIR / f"{p.name}.toml").exists():
+    # a bare name is a shipped scene unless a file of that name is here (a folder called "demo",
+    # such as the demo's own output, must not hide the shipped demo scene)
+    if not p.is_file() and len(p.parts) == 1 and not p.suffix and (SCENE_DIR / f"{p.name}.toml").exists():
         p = SCENE_DIR / f"{p.name}.toml"
-    if not p.exists():
-        raise FileNotFoundError(f"{p}: no such scene file (shipped scenes: {', '.join(list_scenes())}).")
+    if not p.is_file():
+        what = "a folder, not a scene file" if p.is_dir() else "no such scene file"
+        raise FileNotFoundError(f"{p}: {what} (shipped scenes: {', '.join(list_scenes())}).")
     try:
         raw = tomllib.loads(p.read_text())
     except tomllib.TOMLDecodeError as exc:

@@ -75,6 +75,14 @@ def test_missing_scene_file_lists_the_shipped_ones(tmp_path):
         load_scene(tmp_path / "nope.toml")
 
 
+def test_shipped_name_not_hidden_by_a_folder_of_that_name(tmp_path, monkeypatch):
+    (tmp_path / "demo").mkdir()                 # e.g. the output folder of `granflow demo -o demo`
+    monkeypatch.chdir(tmp_path)
+    assert load_scene("demo").name == "demo"
+    with pytest.raises(FileNotFoundError, match="a folder, not a scene file"):
+        load_scene(tmp_path / "demo")
+
+
 def test_time_step_refused_beyond_stability_with_safe_value(caplog):
     sc = load_scene("test_small")
     bound = stable_fraction(sc)
