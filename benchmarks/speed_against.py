@@ -5,8 +5,8 @@ so that a change in the machine's load falls on both:
 
 - ``piv_pair``: one 1024² pair of 8-bit particle images with 1 % noise (a uniform 3.3, -1.7 px shift),
   default settings, nodes every 8 px: the median of 5 warm ``correlate_pair`` calls;
-- ``dem_steps``: the shipped demo bed (2,299 grains, walls, intruder at 1.5 m/s), 3,000 steps on one
-  thread: the time of the stepping alone.
+- ``dem_steps``: this tree's shipped demo bed (2,299 grains, walls, intruder at 1.5 m/s) in both trees,
+  3,000 steps on one thread: the time of the stepping alone.
 
 JIT time is not run time: each tree first runs with an empty numba cache (the compile time is its
 first call) and then with that cache warm.  Use it with ``behaviour_fingerprint.py`` (same values)
@@ -51,13 +51,13 @@ print(json.dumps({"first_s": first, "run_s": sorted(runs)[2], "check": float(np.
 '''
 
 DEM = r'''
-import json, time
+import json, os, time
 from dem.build import engine_for
-from dem.prepare import prepare
+from dem.prepare import Packing
 from dem.run import place_intruder
 from dem.scene import load_scene
 sc = load_scene("demo")
-pk = prepare(sc)
+pk = Packing.load(os.environ["SPEED_AGAINST_PACKING"])  # both trees step the same bed
 intr = place_intruder(sc, pk.pos, pk.radius, pk.kind)
 eng = engine_for(sc, pk.pos, pk.vel, pk.radius, pk.kind, intruder=intr, omega=pk.omega, threads=1)
 t = time.perf_counter(); eng.step(1); first = time.perf_counter() - t
@@ -70,7 +70,8 @@ WORKLOADS = {"piv_pair": PIV, "dem_steps": DEM}
 
 
 def run_once(tree: Path, script: str, cache: str) -> dict:
-    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, PYTHONDONTWRITEBYTECODE="1")
+    env = dict(os.environ, PYTHONPATH=str(tree), NUMBA_CACHE_DIR=cache, PYTHONDONTWRITEBYTECODE="1",
+               SPEED_AGAINST_PACKING=str(ROOT / "dem" / "packings" / "demo.nc"))
     out = run_pinned([sys.executable, "-c", script], 0, env=env, capture_output=True, text=True, cwd=tree)  # 1 thread
     if out.returncode:
         raise SystemExit(f"{tree}: workload failed:\n{out.stderr[-2000:]}")

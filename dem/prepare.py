@@ -33,7 +33,8 @@ from dem.stepper import P_DRAG, P_VACC, P_VOMEGA
 log = logging.getLogger(__name__)
 
 PACKING_DIR = Path(__file__).parent / "packings"
-PREP_VERSION = "prep-4"  # bump when the protocol changes: invalidates cached packings
+PREP_VERSION = "prep-5"  # bump when the protocol or a contact law changes: invalidates cached packings
+# (prep-5: wall contacts damped at their own collision time, dem.contact.pair_damping)
 
 
 def default_cache_dir() -> Path:
