@@ -41,7 +41,7 @@ from piv.settings import PIVSettings
 from synthetic_data.flows import Uniform
 from synthetic_data.pairs import particle_image_pair
 a, b = particle_image_pair(Uniform(dcol=3.3, drow=-1.7), (1024, 1024), seed=7, noise=0.01, bit_depth=8)
-cols = rows = 7.5 + 8 * np.arange(127)
+cols, rows = np.meshgrid(7.5 + 8 * np.arange(127), 7.5 + 8 * np.arange(127))
 s = PIVSettings()
 t = time.perf_counter(); r = correlate_pair(a, b, cols=cols, rows=rows, settings=s); first = time.perf_counter() - t
 runs = []
