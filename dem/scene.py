@@ -1,7 +1,9 @@
 """Scene files: the TOML description of one DEM impact experiment, validated, in SI units.
 
 A scene has six tables; every key is optional (defaults are docs/physics.md's experiment-matched
-scene) and an unknown key is an error naming the key and the file.
+scene) and an unknown key is an error naming the key and the file.  Every value is checked
+against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong one is a one-line
+:class:`SceneError` naming the file, ``[table] key``, the value and what is expected.
 
 ``[bed]``
     ``width`` (m, inner width between the wall faces, 0.90), ``depth`` (m, target settled depth,
@@ -48,6 +50,8 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import numbers
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -133,6 +137,201 @@ class Run:
 
 SECTIONS = {"bed": Bed, "contact": Contact, "walls": Walls, "intruder": Intruder,
             "preparation": Preparation, "run": Run}
+
+
+# ------------------------------------------------------------------------------ schema
+@dataclass(frozen=True)
+class Key:
+    """The schema of one scene key: its TOML type, unit and allowed range.
+
+    ``kind`` is ``"number"``, ``"integer"``, ``"numbers"`` (a non-empty list of numbers, each in
+    the range) or ``"choice"`` (one of ``choices``); ``lo``/``hi`` bound the value (``None``: no
+    bound), open or closed; ``optional`` keys may be left out and have no single default.
+    """
+
+    kind: str
+    unit: str = ""
+    lo: float | None = None
+    hi: float | None = None
+    lo_open: bool = False
+    hi_open: bool = False
+    choices: tuple = ()
+    optional: bool = False
+    example: str = ""
+
+    def range_text(self) -> str:
+        lo, hi = _num_text(self.lo), _num_text(self.hi)
+        if lo and hi:
+            return f"in {'(' if self.lo_open else '['}{lo}, {hi}{')' if self.hi_open else ']'}"
+        if lo:
+            return f"{'>' if self.lo_open else '>='} {lo}"
+        if hi:
+            return f"{'<' if self.hi_open else '<='} {hi}"
+        return ""
+
+    def expected(self) -> str:
+        if self.kind == "choice":
+            return "one of " + ", ".join(repr(c) for c in self.choices)
+        unit = f" in {_UNIT_NAMES.get(self.unit, self.unit)}" if self.unit else ""
+        rng = self.range_text()
+        if self.kind == "numbers":
+            text = f"a list of numbers{unit}" + (f", each {rng}" if rng else "")
+        else:
+            text = f"{'a whole number' if self.kind == 'integer' else 'a number'}{unit}" + \
+                (f"{',' if unit else ''} {rng}" if rng else "")
+        return text + (f", e.g. {self.example}" if self.example else "")
+
+    def accepts(self, v) -> bool:
+        x = float(v)
+        if not math.isfinite(x):
+            return False
+        if self.lo is not None and not (x > self.lo if self.lo_open else x >= self.lo):
+            return False
+        return self.hi is None or (x < self.hi if self.hi_open else x <= self.hi)
+
+
+def _num_text(x) -> str:
+    if x is None:
+        return ""
+    return str(int(x)) if float(x).is_integer() and abs(x) < 1e6 else f"{x:g}"
+
+
+_UNIT_NAMES = {"m": "metres", "s": "seconds", "kg m-3": "kg m-3", "m/s": "m/s", "Hz": "Hz", "N": "newtons",
+               "1/s": "1/s"}
+_LENGTH = dict(unit="m", lo=0.0, hi=100.0, lo_open=True)       # no bed, grain or intruder is 100 m
+_TIME = dict(unit="s", lo=0.0, hi=1e4, lo_open=True)
+_DENSITY = dict(unit="kg m-3", lo=0.0, hi=1e5, lo_open=True)   # osmium is 22,590 kg m-3
+_FRACTION_E = dict(lo=0.0, hi=1.0, lo_open=True)              # restitution in (0, 1]
+_MU = dict(lo=0.0, hi=10.0, hi_open=True)
+
+#: Every key of every table: type, unit and range (checked before anything else, one line per error).
+SCHEMA: dict[str, dict[str, Key]] = {
+    "bed": {
+        "width": Key("number", **_LENGTH, example="0.9"),
+        "depth": Key("number", **_LENGTH, example="0.7"),
+        "diameters": Key("numbers", **_LENGTH, example="[0.0043, 0.006]"),
+        "fractions": Key("numbers", lo=0.0, hi=1.0, example="[0.5, 0.5]"),
+        "thickness": Key("number", **_LENGTH, example="0.00318"),
+        "density": Key("number", **_DENSITY, example="1200.0"),
+    },
+    "contact": {
+        "model": Key("choice", choices=("linear", "hertz")),
+        "e_n": Key("number", **_FRACTION_E),
+        "mu": Key("number", **_MU),
+        "k_n": Key("number", lo=0.0, hi=1e20, lo_open=True, optional=True),
+        "force_1pct": Key("number", unit="N", lo=0.0, hi=1e12, lo_open=True, optional=True),
+        "v_f": Key("number", unit="m/s", lo=0.0, hi=1e5, lo_open=True, optional=True),
+        "k_t_ratio": Key("number", lo=0.0, hi=100.0, lo_open=True),
+        "gamma_t_ratio": Key("number", lo=0.0, hi=100.0),
+        "ending": Key("choice", choices=("force", "overlap")),
+    },
+    "walls": {
+        "e_n": Key("number", **_FRACTION_E),
+        "mu": Key("number", **_MU),
+        "diameter": Key("number", **_LENGTH, optional=True),
+    },
+    "intruder": {
+        "shape": Key("choice", choices=("disk", "ogive")),
+        "radius": Key("number", **_LENGTH, example="0.0635"),
+        "density": Key("number", **_DENSITY, example="8800.0"),
+        "thickness": Key("number", **_LENGTH, example="0.00318"),
+        "v0": Key("number", unit="m/s", lo=0.0, hi=1e3),
+        "tail_length": Key("number", **_LENGTH, optional=True),
+        "gap": Key("number", unit="m", lo=0.0, hi=100.0, optional=True),
+    },
+    "preparation": {
+        "seed": Key("integer", lo=0),
+        "gamma": Key("number", lo=0.0, hi=10.0),
+        "frequency": Key("number", unit="Hz", lo=0.0, hi=1e6, lo_open=True),
+        "vibration_time": Key("number", unit="s", lo=0.0, hi=1e4),
+        "initial_speed": Key("number", unit="m/s", lo=0.0, hi=1e3),
+        "settle_speed": Key("number", unit="m/s", lo=0.0, hi=1e3, lo_open=True),
+        "max_settle_time": Key("number", **_TIME),
+        "k_n": Key("number", lo=0.0, hi=1e20, lo_open=True, optional=True),
+        "drag": Key("number", unit="1/s", lo=0.0, hi=1e9),
+    },
+    "run": {
+        "dt_fraction": Key("number", lo=0.0, hi=1.0, lo_open=True, example="0.02"),
+        "output_fps": Key("number", unit="Hz", lo=0.0, hi=1e9, lo_open=True, example="2333.0"),
+        "stop": Key("choice", choices=("rest", "duration")),
+        "duration": Key("number", **_TIME),
+        "rest_speed": Key("number", unit="m/s", lo=0.0, hi=1e3, lo_open=True),
+        "skin": Key("number", lo=0.0, hi=10.0, lo_open=True),
+        "frames_per_chunk": Key("integer", lo=1),
+    },
+}
+
+_LENGTH_UNITS = {"nm": 1e-9, "um": 1e-6, "µm": 1e-6, "mm": 1e-3, "cm": 1e-2, "dm": 0.1, "m": 1.0, "km": 1e3,
+                 "in": 0.0254, "inch": 0.0254, "ft": 0.3048}
+_QUANTITY = re.compile(r"^\s*([-+]?(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)\s*([a-zA-Zµ/]*)\s*$")
+
+
+def _is_number(v) -> bool:
+    return isinstance(v, numbers.Real) and not isinstance(v, (bool, np.bool_))
+
+
+def _describe(v) -> str:
+    """A TOML value as a user sees it: its TOML type and its value."""
+    if isinstance(v, (bool, np.bool_)):
+        return f"the boolean {str(bool(v)).lower()}"
+    if isinstance(v, str):
+        return f"the string {v!r}"
+    if isinstance(v, (list, tuple)):
+        text = repr(list(v))
+        return f"the list {text if len(text) <= 60 else text[:57] + '...'}"
+    if isinstance(v, dict):
+        return "a table"
+    if _is_number(v):
+        return f"{v!r}" if math.isfinite(float(v)) else f"{float(v)}"
+    if v is None:
+        return "nothing (None)"
+    return f"the {type(v).__name__} {v}"
+
+
+def _hint(spec: Key, v) -> str:
+    """How to write a value that was almost right (a quoted number, a number with a unit, a list)."""
+    if isinstance(v, str):
+        m = _QUANTITY.match(v)
+        if m and not m.group(2):
+            return f" (write the number without quotes: {m.group(1)})"
+        if m and spec.unit == "m" and m.group(2) in _LENGTH_UNITS:
+            si = float(m.group(1)) * _LENGTH_UNITS[m.group(2)]
+            return f" (lengths are plain numbers in metres: write {v.strip()!r} as {si:.6g})"
+        if m:
+            unit = _UNIT_NAMES.get(spec.unit, spec.unit) if spec.unit else "SI units"
+            return f" (numbers carry no unit here: write the value in {unit} without quotes)"
+    if spec.kind == "numbers" and _is_number(v):
+        return f" (write [{v!r}] for a single value)"
+    if spec.kind in ("number", "integer") and isinstance(v, (list, tuple)) and len(v) == 1 and _is_number(v[0]):
+        return f" (write {v[0]!r} without the brackets)"
+    if spec.kind == "integer" and _is_number(v) and not isinstance(v, numbers.Integral) \
+            and math.isfinite(v) and float(v).is_integer():
+        return f" (write {int(v)} without a decimal point)"
+    return ""
+
+
+def check_key(sec: str, key: str, v, *, where: str) -> None:
+    """Check one value against :data:`SCHEMA`; raise a one-line :class:`SceneError` naming file, key and value."""
+    spec = SCHEMA[sec][key]
+    if v is None and spec.optional:
+        return
+    ok = True
+    bad = v
+    if spec.kind == "choice":
+        ok = isinstance(v, str) and v in spec.choices
+    elif spec.kind == "numbers":
+        ok = isinstance(v, (list, tuple)) and len(v) > 0
+        if ok:
+            for k, x in enumerate(v):
+                if not (_is_number(x) and spec.accepts(x)):
+                    raise SceneError(f"{where}: [{sec}] {key} must be {spec.expected()}, got {_describe(x)} "
+                                     f"at position {k + 1} of {_describe(v)}{_hint(spec, x)}.")
+    elif spec.kind == "integer":
+        ok = isinstance(v, numbers.Integral) and not isinstance(v, (bool, np.bool_)) and spec.accepts(v)
+    else:
+        ok = _is_number(v) and spec.accepts(v)
+    if not ok:
+        raise SceneError(f"{where}: [{sec}] {key} must be {spec.expected()}, got {_describe(bad)}{_hint(spec, bad)}.")
 
 
 @dataclass(frozen=True)
@@ -341,6 +540,7 @@ def make_scene(raw: dict, *, name: str = "scene", path=None) -> Scene:
         for key, v in val.items():
             if key not in known:
                 raise SceneError(f"{where}: unknown key {key!r} in [{sec}]; known keys: {', '.join(known)}.")
+            check_key(sec, key, v, where=where)
             if isinstance(v, list):
                 v = tuple(float(x) for x in v)
             elif isinstance(v, bool) or v is None:
@@ -357,6 +557,9 @@ def make_scene(raw: dict, *, name: str = "scene", path=None) -> Scene:
         _validate(scene, where)
     except TypeError as exc:
         raise SceneError(f"{where}: a value has the wrong type ({exc}); numbers are plain TOML numbers.") from None
+    except ArithmeticError as exc:  # e.g. an overflow of the derived stiffness
+        raise SceneError(f"{where}: the values give an out-of-range derived quantity ({exc}); check the "
+                         "[contact] stiffness and the sizes (SI units).") from None
     return scene
 
 
@@ -374,9 +577,14 @@ def load_scene(path) -> Scene:
         what = "a folder, not a scene file" if p.is_dir() else "no such scene file"
         raise FileNotFoundError(f"{p}: {what} (shipped scenes: {', '.join(list_scenes())}).")
     try:
-        raw = tomllib.loads(p.read_text())
+        raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{p}: not valid TOML ({exc}).") from None
+    except UnicodeDecodeError as exc:
+        raise SceneError(f"{p}: not a text file in UTF-8 ({exc.reason} at byte {exc.start}); a scene is a TOML "
+                         "file, e.g. dem/scenes/demo.toml.") from None
+    except OSError as exc:
+        raise SceneError(f"{p}: cannot be read ({exc.strerror or exc}).") from None
     return make_scene(raw, name=p.stem, path=p)
 
 

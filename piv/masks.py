@@ -14,14 +14,99 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-__all__ = ["mask_from_image", "polygon_mask", "load_static_mask", "disk_mask", "roi_nodes",
-           "window_outside", "ROI_BOX"]
+__all__ = ["MaskError", "mask_from_image", "polygon_mask", "read_mask_json", "parse_polygons", "load_static_mask",
+           "check_intruder_radius", "disk_mask", "roi_nodes", "window_outside", "ROI_BOX"]
 
 log = logging.getLogger(__name__)
 
 # The paper's box about the intruder (docs/physics.md §4), in units of R:
 # +-3R across, from -1.5R (above the centre) to +4R (below) along z.
 ROI_BOX = {"x_min": -3.0, "x_max": 3.0, "z_min": -1.5, "z_max": 4.0}
+
+
+class MaskError(ValueError):
+    """A mask file (image or JSON polygon) or an intruder size that cannot be used; the message names it."""
+
+
+_POLYGON_FORMS = ("a list of (x, z) vertices in metres, e.g. [[-0.1, 0.2], [0.1, 0.2], [0.0, 0.3]], a list of "
+                  "such polygons, or {\"polygon\": [...]}")
+
+
+def _json_text(v) -> str:
+    if isinstance(v, bool):
+        return f"the boolean {str(v).lower()}"
+    if isinstance(v, (int, float)):
+        return f"the number {v!r}"
+    if isinstance(v, str):
+        return f"the string {v[:40]!r}"
+    if v is None:
+        return "null"
+    if isinstance(v, dict):
+        return f"an object with keys {sorted(map(str, v))[:5]}"
+    text = repr(v)
+    return f"the list {text if len(text) <= 60 else text[:57] + '...'}"
+
+
+def parse_polygons(data, *, name: str = "mask") -> list[np.ndarray]:
+    """The polygons of a parsed mask.json: a list of (n, 2) float arrays of (x, z) in metres, n >= 3.
+
+    Accepts a list of vertices, a list of such lists, or an object with a ``polygon`` (or
+    ``polygons``) key holding either; anything else raises :class:`MaskError` naming ``name``,
+    the polygon and the vertex.
+    """
+    if isinstance(data, dict):
+        if "polygon" not in data and "polygons" not in data:
+            raise MaskError(f"{name}: a JSON object needs a \"polygon\" key, got {_json_text(data)}; "
+                            f"expected {_POLYGON_FORMS}.")
+        data = data.get("polygon", data.get("polygons"))
+    if not isinstance(data, list) or not data:
+        raise MaskError(f"{name}: expected {_POLYGON_FORMS}; got {_json_text(data)}.")
+    many = isinstance(data[0], list) and bool(data[0]) and all(isinstance(v, list) for v in data[0])
+    polys = data if many else [data]
+    out = []
+    for p, poly in enumerate(polys):
+        which = f"polygon {p + 1}" if many else "polygon"
+        if not isinstance(poly, list) or len(poly) < 3:
+            got = f"{len(poly)} vertices" if isinstance(poly, list) else _json_text(poly)
+            raise MaskError(f"{name}: {which} needs at least 3 (x, z) vertices in metres, got {got}; "
+                            f"expected {_POLYGON_FORMS}.")
+        for k, v in enumerate(poly):
+            ok = isinstance(v, list) and len(v) == 2 and all(
+                isinstance(c, (int, float)) and not isinstance(c, bool) and np.isfinite(float(c)) for c in v)
+            if not ok:
+                raise MaskError(f"{name}: {which}, vertex {k + 1} must be two finite numbers [x, z] in metres, "
+                                f"got {_json_text(v)}.")
+        out.append(np.asarray(poly, float))
+    return out
+
+
+def read_mask_json(path) -> list[np.ndarray]:
+    """Read and check a JSON polygon mask file: see :func:`parse_polygons`."""
+    path = Path(path)
+    name = f"mask {path}"
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError, RecursionError) as exc:
+        raise MaskError(f"{name}: not valid JSON ({exc}); expected {_POLYGON_FORMS}.") from exc
+    except OSError as exc:
+        raise MaskError(f"{name}: cannot be read ({exc.strerror or exc}).") from exc
+    return parse_polygons(data, name=name)
+
+
+def check_intruder_radius(radius_m: float, *, m_per_px: float, shape, where: str = "input") -> float:
+    """The intruder radius in px; a :class:`MaskError` when a disk that size cannot appear in the frames.
+
+    A diameter larger than the frame's larger side is a unit slip (mm for m) or a wrong
+    calibration: refused before tracking builds kernels the size of the disk.
+    """
+    h, w = _check_shape(shape)
+    radius_px = float(radius_m) / float(m_per_px)
+    if not (np.isfinite(radius_px) and 2.0 * radius_px <= max(h, w)):
+        raise MaskError(
+            f"{where}: the intruder radius {radius_m:g} m is {radius_px:.4g} px at {m_per_px:g} m/px, but the frames "
+            f"are {w}x{h} px: a disk that size cannot be seen in them; give --intruder-radius (or intruder_radius_m "
+            "in granflow.json) in metres, e.g. 0.0635, and check --m-per-px.")
+    return radius_px
 
 
 def _check_shape(shape):
@@ -51,9 +136,9 @@ def mask_from_image(image, *, shape, name: str = "mask") -> np.ndarray:
     if img.ndim == 3:
         img = img.any(axis=2)
     if img.ndim != 2:
-        raise ValueError(f"{name}: a mask image must be 2D, got shape {img.shape}.")
+        raise MaskError(f"{name}: a mask image must be 2D, got shape {img.shape}.")
     if img.shape != (h, w):
-        raise ValueError(
+        raise MaskError(
             f"{name} is {img.shape[1]}x{img.shape[0]} px but the frames are {w}x{h} px; "
             "draw the mask on a frame of this sequence (same size), or give a polygon in metres.")
     return img != 0
@@ -111,23 +196,17 @@ def load_static_mask(spec, *, shape, m_per_px: float, origin_px) -> np.ndarray:
         raise FileNotFoundError(f"mask {path}: no such file; give an image (nonzero = masked) or a JSON "
                                 "polygon of (x, z) vertices in metres.")
     if path.suffix.lower() == ".json":
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise ValueError(f"mask {path}: not valid JSON ({exc}); expected a list of (x, z) in metres.") from exc
-        if isinstance(data, dict):
-            data = data.get("polygon", data.get("polygons"))
-        polys = data if (data and np.ndim(data[0]) == 2) else [data]
+        polys = read_mask_json(path)
         out = np.zeros(_check_shape(shape), bool)
         for poly in polys:
             try:
                 out |= polygon_mask(poly, shape=shape, m_per_px=m_per_px, origin_px=origin_px)
             except ValueError as exc:
-                raise ValueError(f"mask {path}: {exc}") from exc
+                raise MaskError(f"mask {path}: {exc}") from exc
         return out
     img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if img is None:
-        raise ValueError(f"mask {path}: not a readable image; give a PNG/TIFF (nonzero = masked) of the "
+        raise MaskError(f"mask {path}: not a readable image; give a PNG/TIFF (nonzero = masked) of the "
                          "frames' size or a JSON polygon in metres.")
     return mask_from_image(img, shape=shape, name=f"mask {path}")
 

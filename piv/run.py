@@ -30,7 +30,7 @@ from compare.field import ATTRIBUTE_UNITS, Flag, Grid, make_flowfield
 from compare.netcdf import append_flowfield, write_flowfield
 from compare.provenance import config_hash
 from piv.frames import FrameError, FrameSource, open_frames
-from piv.masks import disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
+from piv.masks import check_intruder_radius, disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
 
 __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
            "prepare", "apply_preprocess", "PREPROCESS_STEPS"]
@@ -292,7 +292,7 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     radius_px = None
     n = len(source)
     if cal["intruder_radius"] is not None:
-        radius_px = cal["intruder_radius"] / cal["m_per_px"]
+        radius_px = check_intruder_radius(cal["intruder_radius"], m_per_px=cal["m_per_px"], shape=shape, where=where)
         track = track_intruder(source, radius_px=radius_px, surface_row=cal["origin_px"][1], progress=progress,
                                frames=track_frames)
         if not np.isfinite(track.row).any():
