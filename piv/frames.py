@@ -223,8 +223,57 @@ class FolderSource(FrameSource):
         return self._files[k].name
 
     def _read(self, k):
+        path = self._files[k]
+        if path.suffix.lower() in (".jpg", ".jpeg"):
+            _check_jpeg_complete(path, self._where(k), k)  # libjpeg pads a truncated file with grey, silently
         # IMREAD_UNCHANGED keeps 16-bit frames 16-bit (the default flag silently makes them 8-bit).
-        return cv2.imread(str(self._files[k]), cv2.IMREAD_UNCHANGED)
+        img = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+        if img is None:
+            _explain_unreadable(path, self._where(k), k)
+        return img
+
+
+_JPEG_SOI, _JPEG_EOI = b"\xff\xd8", b"\xff\xd9"
+_JPEG_TAIL = 4096  # bytes read from the end of a JPEG to find its end-of-image marker
+
+
+def _check_jpeg_complete(path: Path, where: str, k: int) -> None:
+    """Raise FrameError when the JPEG ``path`` lacks its end-of-image marker (FF D9): it is truncated.
+
+    OpenCV (libjpeg) decodes a truncated JPEG without an error: the missing rows come out grey.
+    The marker may be followed by padding (NUL bytes, newlines) or, rarely, appended data; inside
+    the compressed data FF D9 cannot occur (an FF there is always followed by 00 or a restart
+    marker), so finding it in the last few kB means the image data is complete.  A file that
+    does not start like a JPEG (FF D8) is left to the decoder, which reads by content.  Costs two
+    small reads of a file the decoder reads next anyway.
+    """
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(2)
+            size = fh.seek(0, 2)
+            fh.seek(max(0, size - _JPEG_TAIL))
+            tail = fh.read()
+    except OSError as exc:
+        raise FrameError(f"{where} cannot be read ({exc.strerror or exc}).", index=k, name=path.name) from exc
+    if head == _JPEG_SOI and _JPEG_EOI not in tail:
+        raise FrameError(f"{where} is a truncated JPEG (no end-of-image marker FF D9: the file stops after {size} "
+                         "bytes); copy or export the frame again, or pass --skip-bad-frames to mark the pairs that "
+                         "use it invalid.", index=k, name=path.name)
+
+
+def _explain_unreadable(path: Path, where: str, k: int) -> None:
+    """Raise a FrameError saying why OpenCV could not read ``path``: empty, unreadable, or corrupt."""
+    try:
+        size = path.stat().st_size
+    except OSError as exc:
+        raise FrameError(f"{where} cannot be read ({exc.strerror or exc}).", index=k, name=path.name) from exc
+    if size == 0:
+        raise FrameError(f"{where} is an empty file (0 bytes); replace it, or pass --skip-bad-frames to mark "
+                         "the pairs that use it invalid.", index=k, name=path.name)
+    raise FrameError(
+        f"{where} is corrupt, truncated or not an image ({size} bytes the {path.suffix or 'image'} decoder could "
+        "not read); replace or delete the file, or pass --skip-bad-frames to mark the pairs that use it invalid.",
+        index=k, name=path.name)
 
 
 # ------------------------------------------------------------------- multi-page TIFF
