@@ -22,6 +22,7 @@ from compare.provenance import granflow_version
 
 __all__ = [
     "Flag", "FLAG_MEANINGS", "FlowFieldError", "Grid", "make_flowfield", "validate", "check_same_grid",
+    "check_grid_size", "MAX_GRID_BYTES",
 ]
 
 
@@ -49,6 +50,27 @@ ATTRIBUTE_UNITS = {
 
 class FlowFieldError(ValueError):
     """A dataset that breaks the FlowField contract; the message says what to fix."""
+
+
+#: The most memory (bytes) a grid's arrays may take before :func:`check_grid_size` refuses it.
+MAX_GRID_BYTES = 4e9
+
+
+def check_grid_size(nz, nx, *, frames: int = 1, bytes_per_node: float = 8.0, dx: float | None = None,
+                    what: str = "grid", fix: str = "check the node spacing (m)") -> None:
+    """Refuse a grid of ``nz`` x ``nx`` nodes whose arrays over ``frames`` frames would exceed
+    :data:`MAX_GRID_BYTES` (a node spacing in mm taken as m makes 10^11 nodes), before allocating them.
+
+    Raises :class:`FlowFieldError` quoting the node count, the memory and ``fix``.
+    """
+    nodes = float(nz) * float(nx)
+    need = nodes * float(frames) * float(bytes_per_node)
+    if not need <= MAX_GRID_BYTES:
+        spacing = f" of spacing {dx:.3g} m" if dx is not None else ""
+        size = f"{need / 1e12:.3g} TB" if need >= 1e12 else f"{need / 1e9:.3g} GB"
+        raise FlowFieldError(
+            f"{what}: {int(nx)} x {int(nz)} = {nodes:.3g} nodes{spacing} over {int(frames)} frame(s) would need "
+            f"{size} (the limit is {MAX_GRID_BYTES / 1e9:g} GB); {fix}.")
 
 
 # --------------------------------------------------------------------------- grid

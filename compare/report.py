@@ -20,11 +20,13 @@ the sign survives grey-scale printing (noisy instantaneous maps do not: there it
 from __future__ import annotations
 
 import base64
+import dataclasses
 import html
 import io
 import json
 import logging
 import math
+import re
 from pathlib import Path
 
 import numpy as np
@@ -67,6 +69,28 @@ def _subplots(*args, figsize, **fig_kw):
 
 def _safe(label: str) -> str:
     return "".join(c if c.isalnum() or c in "-_." else "_" for c in label)
+
+
+def _plot_text(label: str) -> str:
+    """``label`` as matplotlib is to draw it: unchanged when it is plain text or valid mathtext, else
+    with its ``$`` escaped so that it is drawn literally.
+
+    A label such as ``$\\alpha`` or ``$x^$`` is not mathtext matplotlib can parse, and the error
+    came from deep inside ``savefig`` as a multi-line parser message; an odd number of ``$`` is
+    drawn literally already but could pair up with another label's in a combined title.
+    """
+    if "$" not in label:
+        return label
+    from matplotlib import cbook
+    from matplotlib.mathtext import MathTextParser
+
+    if cbook.is_math_text(label):
+        try:
+            MathTextParser("path").parse(label)
+            return label
+        except ValueError:
+            pass
+    return re.sub(r"(?<!\\)\$", r"\\$", label)
 
 
 def _signed_map(ax, x, z, f, title, *, R=None, vlim=None, unit="1", zero_contour=False):
@@ -499,24 +523,26 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
 def _draw_figures(analyses, out_dir, *, pdf):
     """Draw every figure, write ``figures/*.png`` (and ``report.pdf``); [(name, caption, png bytes)]."""
     figs = []
-    for a in analyses:
+    # the figures draw each label as matplotlib text (mathtext allowed when it parses); names and captions keep it
+    shown = [dataclasses.replace(a, label=_plot_text(a.label)) for a in analyses]
+    for a, p in zip(analyses, shown):
         k = a.steady.sizes["time"] // 2
         lab = _safe(a.label)
         figs += [
             (f"{lab}_instantaneous", f"{a.label}: instantaneous u_z/v and u_x/v with the co-moving box",
-             _fig_instantaneous(a, k)),
-            (f"{lab}_steady_A", f"{a.label}: the steady field A", _fig_steady(a)),
-            (f"{lab}_fluctuation", f"{a.label}: A' at one frame", _fig_fluct(a, k)),
-            (f"{lab}_A_prime_rms", f"{a.label}: A'_rms map (white: region beneath) and time series", _fig_rms(a)),
-            (f"{lab}_kinematics", f"{a.label}: shear rate and divergence of A", _fig_kin(a)),
-            (f"{lab}_fits", f"{a.label}: data and fits at r = 1.5R, 2R, 3R", _fig_fits(a)),
+             _fig_instantaneous(p, k)),
+            (f"{lab}_steady_A", f"{a.label}: the steady field A", _fig_steady(p)),
+            (f"{lab}_fluctuation", f"{a.label}: A' at one frame", _fig_fluct(p, k)),
+            (f"{lab}_A_prime_rms", f"{a.label}: A'_rms map (white: region beneath) and time series", _fig_rms(p)),
+            (f"{lab}_kinematics", f"{a.label}: shear rate and divergence of A", _fig_kin(p)),
+            (f"{lab}_fits", f"{a.label}: data and fits at r = 1.5R, 2R, 3R", _fig_fits(p)),
             (f"{lab}_parameters", f"{a.label}: a_r, b_r, a_theta, b_theta against r/R",
-             _fig_params([a], f"{a.label}: fit parameters (insets: semi-log 1 - a_r and b_r - 1 with decay fits)")),
-            (f"{lab}_steady_thirds", f"{a.label}: A_z on the axis over thirds of the speed range", _fig_thirds(a)),
+             _fig_params([p], f"{p.label}: fit parameters (insets: semi-log 1 - a_r and b_r - 1 with decay fits)")),
+            (f"{lab}_steady_thirds", f"{a.label}: A_z on the axis over thirds of the speed range", _fig_thirds(p)),
         ]
     if len(analyses) > 1:
         figs.append(("overlay_parameters", "All inputs: fit parameters against r/R",
-                     _fig_params(analyses, "fit parameters: " + " vs ".join(a.label for a in analyses))))
+                     _fig_params(shown, "fit parameters: " + " vs ".join(p.label for p in shown))))
     figures = []
     for name, caption, fig in figs:
         png = _png(fig)

@@ -17,7 +17,7 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
-from compare.field import INTRUDER_VARS, Flag, FlowFieldError, Grid
+from compare.field import INTRUDER_VARS, Flag, FlowFieldError, Grid, check_grid_size
 
 __all__ = [
     "box_coordinates", "resample_bilinear", "intruder_frame", "select_frames", "steady_state",
@@ -52,6 +52,8 @@ def box_coordinates(radius: float, dx: float, *, half_width: float = 3.0, above:
     nxh = int(np.floor(half_width * radius / dx + 1e-9))
     na = int(np.floor(above * radius / dx + 1e-9))
     nb = int(np.floor(below * radius / dx + 1e-9))
+    check_grid_size(na + nb + 1, 2 * nxh + 1, dx=dx, what=f"the co-moving box of R = {radius:.4g} m",
+                    fix="R / dx should be tens of nodes: check the field's grid spacing and intruder_radius (m)")
     return dx * np.arange(-nxh, nxh + 1), dx * np.arange(-na, nb + 1)
 
 
@@ -201,9 +203,15 @@ def intruder_frame(ds: xr.Dataset, *, frames=None, half_width: float = 3.0, abov
     name = _name(ds)
     radius = _require_intruder(ds, name)
     grid = Grid.from_dataset(ds)
-    x_rel, z_rel = box_coordinates(radius, grid.dx, half_width=half_width, above=above, below=below)
+    try:
+        x_rel, z_rel = box_coordinates(radius, grid.dx, half_width=half_width, above=above, below=below)
+    except FlowFieldError as exc:
+        raise FlowFieldError(f"{name}: {exc}") from None
     idx = np.arange(ds.sizes["time"]) if frames is None else np.flatnonzero(np.asarray(frames)) \
         if np.asarray(frames).dtype == bool else np.asarray(frames, int)
+    check_grid_size(z_rel.size, x_rel.size, frames=idx.size, bytes_per_node=4 * 8, dx=grid.dx,
+                    what=f"{name}: the co-moving box of R = {radius:.4g} m",
+                    fix="R / dx should be tens of nodes: check the field's grid spacing and intruder_radius (m)")
     flag = np.asarray(ds["flag"].values)
     ux_all = np.asarray(ds["u_x"].values, float)
     uz_all = np.asarray(ds["u_z"].values, float)

@@ -18,7 +18,7 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
-from compare.field import Flag, FlowFieldError, Grid, make_flowfield
+from compare.field import Flag, FlowFieldError, Grid, check_grid_size, make_flowfield
 from compare.provenance import config_hash
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
@@ -296,6 +296,10 @@ def coarse_grain(
     iv_all = np.asarray(traj["intruder_v_z"].values, float)
 
     nt = idx.size
+    # u_x, u_z, flag, valid and their copies into the FlowField per frame; rho, p_x, p_z, count once
+    check_grid_size(grid.nz, grid.nx, frames=nt, bytes_per_node=34 + 8 * bool(local_density) + 28 / nt, dx=grid.dx,
+                    what="coarse-grain grid", fix=f"give --dx in metres (default the mean grain diameter, "
+                    f"{_mean_diameter(traj):.3g} m), or fewer --frames")
     u_x = np.full((nt,) + grid.shape, np.nan)
     u_z = np.full_like(u_x, np.nan)
     flag = np.full(u_x.shape, Flag.OUTSIDE, np.int8)

@@ -139,6 +139,9 @@ def validate_trajectory(ds: xr.Dataset) -> xr.Dataset:
         if key not in ds.attrs:
             raise FlowFieldError(f"trajectory attribute {key!r} ({ATTRIBUTE_UNITS[key]}) is missing.")
     t = ds["time"].values
+    if t.size == 0:
+        raise FlowFieldError("trajectory has no frames (its time axis is empty): nothing to coarse-grain or render; "
+                             "rerun `granflow dem run` (an interrupted run continues with --resume).")
     if t.size > 1 and not np.all(np.diff(t) > 0):
         raise FlowFieldError("trajectory time must increase strictly.")
     return ds

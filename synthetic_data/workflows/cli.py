@@ -140,9 +140,16 @@ def _run_render(args) -> int:
     from synthetic_data.scenes import SCENES, scene_trajectory
     from synthetic_data.video import render_trajectory
 
+    # 0 is not "the default": `--fps 0` used to become 2333 Hz and `--frames 0` 40 frames, silently
+    if args.fps is not None and not (np.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps {args.fps:g}: give the camera frame rate in Hz (> 0), e.g. 2333, or leave it out "
+                         "(the trajectory's frame spacing; scenes: 2333 Hz).")
+    if args.frames is not None and args.frames < 1:
+        raise ValueError(f"--frames {args.frames}: give the number of frames to render (>= 1), or leave it out (all).")
     if args.state in SCENES:
-        camera = Camera(fps=args.fps or 2333.0)
-        traj = scene_trajectory(args.state, n_frames=args.frames or 40, seed=args.seed, camera=camera)
+        camera = Camera(fps=args.fps if args.fps is not None else 2333.0)
+        traj = scene_trajectory(args.state, n_frames=args.frames if args.frames is not None else 40, seed=args.seed,
+                                camera=camera)
     else:
         from dem.trajectory import open_trajectory
 
@@ -151,7 +158,7 @@ def _run_render(args) -> int:
             raise FileNotFoundError(f"{path}: no such trajectory file, and not a built-in scene ({sorted(SCENES)}).")
         traj = open_trajectory(path)
         t = np.asarray(traj["time"].values, float)
-        fps = args.fps or (1.0 / float(t[1] - t[0]) if t.size > 1 else 2333.0)
+        fps = args.fps if args.fps is not None else (1.0 / float(t[1] - t[0]) if t.size > 1 else 2333.0)
         camera = Camera(fps=fps)
     out = render_trajectory(traj, camera, args.output, frames=args.frames, progress=show_progress(args),
                             bit_depth=args.bit_depth, fmt=args.format, seed=args.seed, exposure=args.exposure,
@@ -223,12 +230,15 @@ def _add_dem(sub) -> None:
     pp = dsub.add_parser("prepare", help="prepare (or find in the cache) the settled bed of a scene")
     pp.add_argument("scene", help="scene TOML file, or the name of a shipped scene (e.g. demo)")
     pp.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
-    pp.add_argument("--force", action="store_true", help="prepare again even if a cached packing exists")
+    pp.add_argument("--force", action="store_true", help="prepare again even if a cached packing exists, and "
+                    "even if the bed is above the size limits (dem.estimate.LIMITS)")
     _common(pp)
     pr = dsub.add_parser("run", help="run the impact and write its trajectory netCDF")
     pr.add_argument("scene", help="scene TOML file, or the name of a shipped scene (e.g. demo)")
     pr.add_argument("-o", "--output", required=True, help="trajectory netCDF to write")
     pr.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
+    pr.add_argument("--force", action="store_true", help="run even if the estimated grains, memory or time are "
+                    "above the limits (dem.estimate.LIMITS)")
     pr.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
     _common(pr)
     pm = dsub.add_parser("match", help="write a scene matched to a processed experiment (PIV FlowField)")
@@ -249,6 +259,14 @@ def _run_dem(args) -> int:
     if cmd == "match":
         return _run_dem_match(args)
     scene = load_scene(args.scene)
+    if cmd in ("prepare", "run"):  # a unit slip (a 9 m bed) is refused here, not after days of stepping
+        from dem.estimate import check_estimate
+        from dem.prepare import cached_packing_path
+
+        cached = cached_packing_path(scene, cache_dir=args.cache_dir) is not None and not (
+            cmd == "prepare" and args.force)
+        if cmd == "run" or not cached:
+            check_estimate(scene, prepare=not cached, run=cmd == "run", force=args.force)
     if cmd == "prepare":
         from dem.prepare import prepare
 

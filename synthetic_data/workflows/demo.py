@@ -14,6 +14,8 @@ from pathlib import Path
 from compare.netcdf import open_flowfield, write_flowfield
 from compare.report import write_report
 from dem.coarse_grain import coarse_grain, matched_width
+from dem.estimate import check_estimate
+from dem.prepare import cached_packing_path
 from dem.run import run_impact
 from dem.scene import load_scene
 from dem.trajectory import open_trajectory
@@ -44,10 +46,12 @@ def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, pr
     Writes ``dem_trajectory.nc``, ``video/``, ``piv.nc``, ``dem.nc``, ``report/`` and ``timings.json``
     (seconds per stage).  Returns ``(report folder, timings)``.
     """
+    scene = load_scene(scene)
+    check_estimate(scene, prepare=cached_packing_path(scene) is None,
+                   override="run it with `granflow dem run SCENE --force` instead of the demo")
     out = Path(output)
     out.mkdir(parents=True, exist_ok=True)
     timings = {}
-    scene = load_scene(scene)
     paths = {"traj": out / "dem_trajectory.nc", "video": out / "video", "piv": out / "piv.nc",
              "dem": out / "dem.nc", "report": out / "report"}
 
