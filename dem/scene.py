@@ -521,6 +521,15 @@ def _validate(scene: Scene, where: str) -> None:
     _check(r.rest_speed > 0, f"{where}: [run] rest_speed (m/s) must be positive.")
     _check(isinstance(r.frames_per_chunk, int) and r.frames_per_chunk >= 1,
            f"{where}: [run] frames_per_chunk must be a positive integer.")
+    # every value in range can still combine into a degenerate scene (a v_f of 1e-266 m/s: k_n = 0)
+    for name, what in (("d_mean", "mean grain diameter (m)"), ("m_mean", "mean grain mass (kg)"),
+                       ("k_n", "stiffness k_n from [contact] k_n, force_1pct or v_f"), ("k", "stiffness k (N/m)"),
+                       ("tau_c", "collision time (s)"), ("intruder_mass", "intruder mass (kg)"),
+                       ("intruder_inertia", "intruder moment of inertia (kg m2)")):
+        val = getattr(scene, name)
+        _check(math.isfinite(val) and val > 0,
+               f"{where}: the scene's {what} comes out as {val!r}: check the sizes, densities and stiffness "
+               "(SI units).")
 
 
 def make_scene(raw: dict, *, name: str = "scene", path=None) -> Scene:
@@ -580,6 +589,8 @@ def load_scene(path) -> Scene:
         raw = tomllib.loads(p.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise SceneError(f"{p}: not valid TOML ({exc}).") from None
+    except RecursionError:
+        raise SceneError(f"{p}: not a scene (arrays or tables nested too deeply to read).") from None
     except UnicodeDecodeError as exc:
         raise SceneError(f"{p}: not a text file in UTF-8 ({exc.reason} at byte {exc.start}); a scene is a TOML "
                          "file, e.g. dem/scenes/demo.toml.") from None

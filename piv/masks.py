@@ -109,6 +109,9 @@ def check_intruder_radius(radius_m: float, *, m_per_px: float, shape, where: str
     return radius_px
 
 
+_FAR_PX = 1e7  # a polygon vertex this many px from the image is a unit slip (OpenCV's limit is 2^27 px)
+
+
 def _check_shape(shape):
     try:
         h, w = (int(s) for s in shape)
@@ -167,6 +170,12 @@ def polygon_mask(points_m, *, shape, m_per_px: float, origin_px) -> np.ndarray:
         raise ValueError(f"m_per_px={m_per_px!r} must be positive (m per px).")
     cols = pts[:, 0] / m_per_px + float(origin_px[0])
     rows = pts[:, 1] / m_per_px + float(origin_px[1])
+    far = np.flatnonzero((np.abs(cols) > _FAR_PX) | (np.abs(rows) > _FAR_PX))
+    if far.size:  # beyond OpenCV's fixed-point range: the polygon would be drawn wrong (empty), silently
+        k = int(far[0])
+        raise MaskError(f"polygon vertex {k + 1} at (x, z) = ({pts[k, 0]:g}, {pts[k, 1]:g}) m is at pixel "
+                        f"({cols[k]:.3g}, {rows[k]:.3g}) with {m_per_px:g} m/px, far outside the {w}x{h} px frames; "
+                        "give the vertices in metres.")
     out = np.zeros((h, w), np.uint8)
     shift = 4  # fixed-point vertices (1/16 px) so fractional positions are honoured
     poly = np.round(np.stack([cols, rows], axis=1) * (1 << shift)).astype(np.int32)

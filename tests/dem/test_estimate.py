@@ -10,7 +10,7 @@ from compare.field import FlowFieldError
 from dem.build import grain_count
 from dem.coarse_grain import coarse_grain
 from dem.estimate import LIMITS, EstimateError, check_estimate, estimate
-from dem.scene import list_scenes, load_scene
+from dem.scene import SceneError, list_scenes, load_scene
 from dem.trajectory import make_trajectory, open_trajectory, write_trajectory
 from synthetic_data.workflows.cli import main
 
@@ -40,9 +40,10 @@ def test_a_9_m_bed_is_refused_with_the_numbers_and_the_slip(caplog):
     tiny = load_scene("demo").replace(bed={"diameters": [0.00043, 0.0006]})
     with pytest.raises(EstimateError, match=r"Grains of 0.43 mm"):
         check_estimate(tiny)
-    absurd = load_scene("demo").replace(bed={"diameters": [1e-200, 1e-200]})
-    with pytest.raises(EstimateError, match=r"inf grains|grains >"):  # no overflow, no ZeroDivisionError
-        check_estimate(absurd)
+    with pytest.raises(SceneError, match=r"mean grain mass \(kg\) comes out as 0.0"):  # not an overflow later
+        load_scene("demo").replace(bed={"diameters": [1e-200, 1e-200]})
+    huge = estimate(load_scene("demo").replace(bed={"diameters": [1e-30, 1e-30]}))
+    assert huge.grains > 1e50 and huge.seconds > 1e50  # floats: no OverflowError
 
 
 def test_cli_refuses_before_any_work(tmp_path, capsys):
