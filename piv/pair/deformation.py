@@ -32,6 +32,18 @@ def _unmasked_pair(mask, ar, ac, br, bc):
 
 
 @njit(cache=True, inline="always")
+def _sample_both(a, b, mask, use_mask, ar, ac, br, bc, kind):
+    """Clamped samples of a at (ar, ac) and b at (br, bc); ok = both on the image and, with
+    ``use_mask``, neither on a masked pixel."""
+    va, ina = _sample_any(a, ar, ac, kind)
+    vb, inb = _sample_any(b, br, bc, kind)
+    ok = ina and inb
+    if ok and use_mask:
+        ok = _unmasked_pair(mask, ar, ac, br, bc)
+    return va, vb, ok
+
+
+@njit(cache=True, inline="always")
 def _centre_predictor(pu, pv, pr0, pc0, psr, psc, rc, cc, mode):
     """The predictor (drow, dcol) applied at the window centre (rc, cc) px, then the whole-pixel
     offsets (a row, a col, b row, b col) of PredictorMode.OFFSET (zero for the other modes)."""
@@ -107,11 +119,7 @@ def _sample_windows(a, b, mask, use_mask, rows, cols, w, pu, pv, pr0, pc0, psr, 
                     ac = qc + off_ac
                     br = qr + off_br
                     bc = qc + off_bc
-                va, ina = _sample_any(a, ar, ac, kind)
-                vb, inb = _sample_any(b, br, bc, kind)
-                ok = ina and inb
-                if ok and use_mask:
-                    ok = _unmasked_pair(mask, ar, ac, br, bc)
+                va, vb, ok = _sample_both(a, b, mask, use_mask, ar, ac, br, bc, kind)
                 good[i, j] = ok
                 if ok:
                     sa += va
@@ -147,11 +155,7 @@ def _deform_dense(a, b, mask, use_mask, R0, C0, nr, nc, pu, pv, pr0, pc0, psr, p
             ac = qc - dc
             br = qr + dr
             bc = qc + dc
-            va, ina = _sample_any(a, ar, ac, kind)
-            vb, inb = _sample_any(b, br, bc, kind)
-            ok = ina and inb
-            if ok and use_mask:
-                ok = _unmasked_pair(mask, ar, ac, br, bc)
+            va, vb, ok = _sample_both(a, b, mask, use_mask, ar, ac, br, bc, kind)
             da[i, j] = va
             db[i, j] = vb
             good[i, j] = 1.0 if ok else 0.0
@@ -239,11 +243,7 @@ def _run_end(hr, hc, qr, C0, j, ia, oc):
 @njit(cache=True, inline="always")
 def _sample_pair(a, b, mask, use_mask, qr, qc, dr, dc, kind):
     """General (clamped) samples of a at q - d and b at q + d; ok = both on the image and unmasked."""
-    va, ina = _sample_any(a, qr - dr, qc - dc, kind)
-    vb, inb = _sample_any(b, qr + dr, qc + dc, kind)
-    ok = ina and inb
-    if ok and use_mask:
-        ok = _unmasked_pair(mask, qr - dr, qc - dc, qr + dr, qc + dc)
+    va, vb, ok = _sample_both(a, b, mask, use_mask, qr - dr, qc - dc, qr + dr, qc + dc, kind)
     return va, vb, 1.0 if ok else 0.0
 
 
