@@ -1,8 +1,10 @@
 """The report directory: files, fits.nc and summary.json layout, determinism, headless browser, CLI."""
 
 import json
+import os
 import re
 import shutil
+import signal
 import subprocess
 
 import numpy as np
@@ -113,13 +115,32 @@ def _chromium():
     return None
 
 
+# Headless as root in a container: no sandbox, no GPU, a new empty profile, and none of Chromium's own
+# network traffic (QUIC, first-run, background networking, component updates, sync), which a closed
+# network refuses and which can stall the page load. Under CI=true a skip of this test fails the run
+# (tests/conftest.py); .ci/run installs Chromium when it is missing.
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
+                  "--allow-file-access-from-files", "--virtual-time-budget=5000", "--dump-dom")
+CHROMIUM_TIMEOUT_S = 120
+
+
+@pytest.mark.browser
 @pytest.mark.skipif(_chromium() is None, reason="headless Chromium is not installed")
-def test_report_renders_in_headless_chromium(report):
+def test_report_renders_in_headless_chromium(report, tmp_path):
     page = report / "out" / "report.html"
-    res = subprocess.run([_chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--allow-file-access-from-files",
-                          "--virtual-time-budget=5000", "--dump-dom", page.as_uri()],
-                         capture_output=True, text=True, timeout=120)
-    m = re.search(r'id="selfcheck" data-loaded="(\d+)" data-total="(\d+)"', res.stdout)
-    assert m, res.stdout[-2000:] + res.stderr[-2000:]
+    profile = tmp_path / "chromium-profile"
+    profile.mkdir()
+    cmd = [_chromium(), *CHROMIUM_FLAGS, f"--user-data-dir={profile}", page.as_uri()]
+    # its own session, so a timeout kills the renderer and GPU children too, not only the launcher
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        stdout, stderr = proc.communicate(timeout=CHROMIUM_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.communicate()
+        pytest.fail(f"headless Chromium did not finish rendering {page} in {CHROMIUM_TIMEOUT_S} s")
+    m = re.search(r'id="selfcheck" data-loaded="(\d+)" data-total="(\d+)"', stdout)
+    assert m, stdout[-2000:] + stderr[-2000:]
     loaded, total = int(m.group(1)), int(m.group(2))
     assert total == 17 and loaded == total  # every figure decoded with naturalWidth > 0
