@@ -9,7 +9,9 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import stat
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -17,33 +19,81 @@ import xarray as xr
 
 from compare.field import FlowFieldError, check_same_grid, validate
 
-__all__ = ["atomic_path", "write_flowfield", "append_flowfield", "open_netcdf", "open_flowfield"]
+__all__ = ["atomic_path", "current_umask", "file_mode", "write_flowfield", "append_flowfield", "open_netcdf",
+           "open_flowfield"]
+
+
+_UMASK_LOCK = threading.Lock()
+
+
+def current_umask() -> int:
+    """The process umask, read without changing it where the system allows (``/proc/self/status``).
+
+    Elsewhere it is read by setting it and back, under a lock and through 0o077, so a file another
+    thread creates in that instant is private rather than world-writable.
+    """
+    try:
+        with open("/proc/self/status") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    with _UMASK_LOCK:
+        mask = os.umask(0o077)
+        os.umask(mask)
+    return mask
+
+
+def file_mode() -> int:
+    """Mode of a new output file: what ``open(..., "w")`` gives, 0o666 less the umask."""
+    return 0o666 & ~current_umask()
+
+
+def _seal(tmp: Path, path: Path) -> None:
+    """fsync the finished temporary, give it the umask's mode; refuse it if no longer a regular file."""
+    try:
+        fd = os.open(tmp, os.O_RDONLY | os.O_NOFOLLOW | getattr(os, "O_CLOEXEC", 0))
+    except OSError as exc:
+        raise OSError(f"{tmp}: the temporary for {path} was removed or replaced by a link while being "
+                      f"written ({exc.strerror}); {path} is unchanged.") from exc
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise OSError(f"{tmp}: the temporary for {path} is no longer a regular file; {path} is unchanged.")
+        os.fchmod(fd, file_mode())
+        os.fsync(fd)
+    finally:
+        os.close(fd)
 
 
 @contextlib.contextmanager
-def atomic_path(path, *, copy_existing: bool = False):
+def atomic_path(path, *, copy_existing: bool = False, suffix: str = ".tmp"):
     """Yield a temporary path beside ``path``; rename it over ``path`` on success.
 
-    A crash or exception inside the block leaves ``path`` exactly as it was.  With
-    ``copy_existing`` the temporary starts as a copy of the current file (for appends).
+    The temporary is created (empty) by ``tempfile.mkstemp`` in the destination folder: an
+    unpredictable name opened with O_EXCL, so a link planted in the folder is never followed.
+    Writers open it by name and truncate it.  On success it is fsynced, given mode 0o666 less
+    the umask (mkstemp makes 0600) and renamed over ``path``; a crash or exception inside the
+    block leaves ``path`` exactly as it was.  With ``copy_existing`` the temporary starts as a
+    copy of the current file (for appends).  ``suffix`` ends the temporary's name (writers that
+    pick a format from the extension need it, e.g. ``".tmp.tif"``).
     """
     path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a folder; name a file to write instead.")
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
     os.close(fd)
     tmp = Path(tmp)
     try:
         if copy_existing and path.exists():
             shutil.copyfile(path, tmp)
-        else:
-            tmp.unlink()
         yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
+        _seal(tmp, path)
         os.replace(tmp, path)
     finally:
-        if tmp.exists():
-            tmp.unlink()
+        if os.path.lexists(tmp):
+            os.unlink(tmp)
 
 
 def _encoding(ds: xr.Dataset) -> dict:

@@ -59,14 +59,9 @@ def _write_frame(path: Path, frame):
     import cv2
 
     # cv2 picks the format from the extension, so the temporary keeps it
-    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
-    try:
+    with atomic_path(path, suffix=f".tmp{path.suffix}") as tmp:
         if not cv2.imwrite(str(tmp), frame):
             raise OSError(f"{path}: OpenCV could not write the frame (disk full or bad folder?).")
-        os.replace(tmp, path)
-    finally:
-        if tmp.exists():
-            tmp.unlink()
 
 
 def _sidecar(camera, *, n_frames, bit_depth, fmt, intruder_radius=None, truth=None) -> dict:

@@ -11,7 +11,7 @@ import logging
 import time
 from pathlib import Path
 
-from compare.netcdf import open_flowfield, write_flowfield
+from compare.netcdf import atomic_path, open_flowfield, write_flowfield
 from compare.report import write_report
 from dem.coarse_grain import coarse_grain, matched_width
 from dem.run import run_impact
@@ -75,5 +75,6 @@ def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, pr
     dem = open_flowfield(paths["dem"])
     stage("compare", lambda: False,
           lambda: write_report([piv, dem], paths["report"], labels=["piv", "dem"], progress=progress))
-    (out / "timings.json").write_text(json.dumps(timings, indent=1))
+    with atomic_path(out / "timings.json") as tmp:
+        tmp.write_text(json.dumps(timings, indent=1))
     return paths["report"], timings
