@@ -3,8 +3,11 @@ the output frame rate to the trajectory netCDF of dem/trajectory.py.
 
 Frames are written in chunks, each chunk an atomic part file in ``OUTPUT.parts/`` with an atomic
 checkpoint of the full engine state beside it; ``resume=True`` restarts from the last checkpoint
-and continues bit for bit.  When the run ends the parts are joined into ``OUTPUT`` (atomically)
-and the parts folder is removed.  On a blow-up the parts and the last good checkpoint stay on disk.
+and continues bit for bit, once the checkpoint's record of the scene, packing and code matches
+this run (a difference is named, not mixed in).  A run without ``resume`` refuses to discard the
+parts of an interrupted one unless ``fresh=True``.  When the run ends the parts are joined into
+``OUTPUT`` (atomically) and the parts folder is removed.  On a blow-up the parts and the last good
+checkpoint stay on disk.  ``OUTPUT.lock`` keeps a second run off the same output.
 """
 
 from __future__ import annotations
@@ -14,11 +17,14 @@ import logging
 import math
 import shutil
 import time as _time
+import zipfile
 from pathlib import Path
 
 import numpy as np
 
 from compare.netcdf import atomic_path
+from compare.outputs import OutputError, ResumeError, check_output, code_digest, config_changes, output_lock
+from compare.provenance import granflow_version
 from dem.build import engine_for
 from dem.engine import BlowUpError
 from dem.prepare import prepare
@@ -72,8 +78,49 @@ def _atomic_npz(path, **arrays):
             np.savez(fh, **arrays)
 
 
+def _code_version() -> dict:
+    return {"granflow": granflow_version(), "dem": code_digest(Path(__file__).parent)}
+
+
+def load_checkpoint(path) -> tuple[dict, dict]:
+    """(meta, engine state) of a checkpoint written by :func:`run_impact`, read without unpickling;
+    :class:`compare.outputs.OutputError` naming the file if it is not one."""
+    path = Path(path)
+    fix = "pass --fresh to discard the interrupted run and start over"
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            st = {k: z[k] for k in z.files}
+        meta = json.loads(str(st.pop("meta")))
+    except ValueError as exc:
+        if "allow_pickle" in str(exc):
+            raise OutputError(f"{path}: holds a pickled Python object, which granflow never writes and will not "
+                              f"load (it could run code); {fix}.") from None
+        raise OutputError(f"{path}: not a granflow checkpoint ({exc}); {fix}.") from None
+    except (OSError, KeyError, EOFError, zipfile.BadZipFile) as exc:
+        raise OutputError(f"{path}: not a readable granflow checkpoint ({type(exc).__name__}: {exc}); {fix}.") \
+            from None
+    if not isinstance(meta, dict) or "frame" not in meta:
+        raise OutputError(f"{path}: not a granflow checkpoint (no run state in its meta); {fix}.")
+    return meta, st
+
+
+def _check_resume(ckpt: Path, meta: dict, scene: Scene, packing_hash: str | None = None) -> None:
+    """Refuse to resume a checkpoint made by another scene, packing or code, naming what changed."""
+    old = meta.get("inputs")
+    if not isinstance(old, dict):
+        raise ResumeError(f"{ckpt}: no record of the scene, packing and code that made it (written by an older "
+                          "granflow), so the run cannot be checked: pass --fresh to start over.")
+    changes = config_changes(old.get("scene", {}), scene.config(), what="scene")
+    changes += config_changes(old.get("code", {}), _code_version(), what="code")
+    if packing_hash is not None and old.get("packing") != packing_hash:
+        changes.append(f"packing {old.get('packing')} -> {packing_hash}")
+    if changes:
+        raise ResumeError(f"cannot resume {ckpt.parent}: {'; '.join(changes)}. Resume with the scene, packing and "
+                          "code the run started with, or pass --fresh to start over.")
+
+
 def run_impact(scene, output, *, resume: bool = False, progress: bool = False, cache_dir=None,
-               packing=None, max_frames: int | None = None) -> Path:
+               packing=None, max_frames: int | None = None, fresh: bool = False) -> Path:
     """Simulate the impact of ``scene`` and write its trajectory to ``output``.
 
     Parameters
@@ -81,9 +128,11 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
     scene : Scene or path
         The scene (or its TOML file).
     output : path
-        Trajectory netCDF to write (dem/trajectory.py schema).
+        Trajectory netCDF to write (dem/trajectory.py schema); not the scene file, not a folder;
+        locked (``OUTPUT.lock``) while the run lasts.
     resume : bool
-        Continue from the checkpoint in ``OUTPUT.parts/`` of an interrupted run.
+        Continue from the checkpoint in ``OUTPUT.parts/`` of an interrupted run (refused, naming
+        the change, if the scene, packing or code differ from the run's).
     progress : bool
         tqdm bar with simulated time, steps/s, intruder depth and speed.
     cache_dir : path, optional
@@ -93,22 +142,42 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
     max_frames : int, optional
         Stop after this many frames (tests; interrupted runs).  The parts stay, ``output`` is not
         written, and ``resume=True`` continues.
+    fresh : bool
+        Discard the parts of an interrupted run and start over (without it, or ``resume``, a run
+        whose ``OUTPUT.parts/`` holds finished parts is refused).
 
     Returns
     -------
     Path of the trajectory, or of the parts folder when stopped by ``max_frames``.
     """
-    from tqdm.auto import tqdm
-
+    if resume and fresh:
+        raise ValueError("give --resume (continue the interrupted run) or --fresh (discard it), not both.")
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     output = Path(output)
+    check_output(output, kind="file", inputs=[("scene file", scene.path)])
+    with output_lock(output):
+        return _run_impact(scene, output, resume=resume, fresh=fresh, progress=progress, cache_dir=cache_dir,
+                           packing=packing, max_frames=max_frames)
+
+
+def _run_impact(scene, output, *, resume, fresh, progress, cache_dir, packing, max_frames) -> Path:
+    from tqdm.auto import tqdm
+
     parts = output.with_name(output.name + ".parts")
     ckpt = parts / "checkpoint.npz"
     if resume and not ckpt.exists():
         raise FileNotFoundError(f"{ckpt}: no checkpoint to resume from; run without --resume.")
     if not resume and parts.exists():
+        finished = sorted(parts.glob("part_*.nc"))
+        if finished and not fresh:
+            raise OutputError(f"{parts}/ holds {len(finished)} finished part(s) of an interrupted run: pass --resume "
+                              "to continue it, or --fresh to discard them and start over.")
         shutil.rmtree(parts)
+    meta = {}
+    if resume:
+        meta, st = load_checkpoint(ckpt)
+        _check_resume(ckpt, meta, scene)  # before preparing: another scene would prepare another bed
     parts.mkdir(parents=True, exist_ok=True)
     pk = packing if packing is not None else prepare(scene, cache_dir=cache_dir, progress=progress)
     dt, nper = frame_steps(scene)
@@ -117,18 +186,20 @@ def run_impact(scene, output, *, resume: bool = False, progress: bool = False, c
     eng.dt = dt
     eng.prm[0] = dt
     mobile = pk.kind == 0
-    meta = {}
+    packing_hash = str(pk.attrs.get("hash", ""))
     if resume:
-        with np.load(ckpt) as z:
-            st = {k: z[k] for k in z.files}
-        meta = json.loads(str(st.pop("meta")))
+        _check_resume(ckpt, meta, scene, packing_hash)
         eng.load_state(st)
         frame = int(meta["frame"])
+        for stale in parts.glob("part_*.nc"):  # written after the checkpoint by the run that died: redone
+            if stale.name >= f"part_{int(meta['chunks']):05d}.nc":
+                stale.unlink()
         log.info("%s: resuming at frame %d (t = %.4g s)", scene.name, frame, eng.time)
     else:
         frame = 0
         meta = {"frame": 0, "e0": _energy(eng), "ke0": eng.kinetic_energy(), "rest_frames": 0, "chunks": 0,
-                "touched": False}
+                "touched": False,
+                "inputs": {"scene": scene.config(), "packing": packing_hash, "code": _code_version()}}
         _atomic_npz(ckpt, meta=np.array(json.dumps(meta)), **eng.state_dict())  # the initial state is good
     duration = scene.run.duration
     n_total = int(math.floor(duration * scene.run.output_fps + 1e-9)) + 1

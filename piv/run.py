@@ -5,8 +5,11 @@
 (final window step x m_per_px, nodes anchored on the origin and covering the image),
 correlates pairs (k, k+1) over a process pool (bounded in-flight queue, results consumed in
 order), converts px/frame to m/s and appends the slices to the output every
-``chunk_pairs`` pairs.  An interrupted run resumes (``resume=True``) after the last pair
-on disk when the configuration hash matches.  ``try_pair`` runs one pair with diagnostics.
+``chunk_pairs`` pairs.  The slices go to ``OUTPUT.parts/pairs.nc`` with a record of the run's
+inputs (``inputs.json``: configuration, code, frame names, sizes and sampled digests); ``OUTPUT``
+is replaced by it only when every pair is done, so a failing run never touches a previous
+output.  An interrupted run resumes (``resume=True``) after the last pair on disk when nothing
+it used has changed; ``fresh=True`` discards it.  ``try_pair`` runs one pair with diagnostics.
 
 Pixels and frames stay in here: the file holds metres, seconds and m/s only.
 """
@@ -17,6 +20,7 @@ import hashlib
 import json
 import logging
 import os
+import shutil
 import time as _time
 from collections import deque
 from concurrent.futures import ProcessPoolExecutor
@@ -27,8 +31,21 @@ from pathlib import Path
 import numpy as np
 
 from compare.field import ATTRIBUTE_UNITS, Flag, Grid, make_flowfield
-from compare.netcdf import append_flowfield, write_flowfield
-from compare.provenance import config_hash
+from compare.netcdf import append_flowfield, atomic_path, write_flowfield
+from compare.outputs import (
+    OutputError,
+    ResumeError,
+    add_samples,
+    check_output,
+    code_digest,
+    config_changes,
+    files_changes,
+    files_record,
+    output_lock,
+    read_record,
+    write_record,
+)
+from compare.provenance import config_hash, granflow_version
 from piv.frames import FrameError, FrameSource, open_frames
 from piv.masks import disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
 
@@ -227,6 +244,7 @@ class _Plan:
     margin_px: float
     preprocess: tuple = ()
     background: np.ndarray | None = None
+    config: dict | None = None
 
 
 def _settings(settings):
@@ -330,7 +348,7 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
         "intruder_margin_px": float(intruder_margin_px),
     }
     return _Plan(source, cal, settings, grid, cols, rows, outside, static, track, radius_px, roi, pairs,
-                 config_hash(cfg), float(intruder_margin_px), steps, bg)
+                 config_hash(cfg), float(intruder_margin_px), steps, bg, cfg)
 
 
 def _centres(plan: _Plan, k: int) -> np.ndarray:
@@ -417,31 +435,74 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
     return ds
 
 
-def _done_pairs(output: Path, plan: _Plan) -> set:
+def _on_disk(output: Path, *, what: str) -> tuple:
+    """(config_hash, first frame of every pair) of a FlowField written by run_piv."""
     import xarray as xr
 
     try:
         old = xr.open_dataset(output, engine="netcdf4", decode_times=False, decode_timedelta=False)
     except (OSError, ValueError) as exc:
-        raise ValueError(f"cannot resume from {output}: not a readable FlowField ({exc}); delete it or drop "
-                         "--resume to start over.") from exc
+        raise ValueError(f"cannot resume from {output}: not a readable FlowField ({exc}); {what}.") from exc
     with old:
-        old_hash = old.attrs.get("config_hash")
-        if old_hash != plan.hash:
-            raise ValueError(
-                f"{output} was written with another configuration (config_hash {old_hash} != {plan.hash}): "
-                "resume with the same input, calibration and settings, or drop --resume to start over.")
+        fps = float(old.attrs.get("fps", np.nan))
         if "time_bnds" not in old.variables or old.sizes.get("time", 0) == 0:
-            return set()
+            return old.attrs.get("config_hash"), set()
         first = np.asarray(old["time_bnds"].values[:, 0], float)
-    return set(np.rint(first * plan.cal["fps"]).astype(int).tolist())
+        return old.attrs.get("config_hash"), set(np.rint(first * fps).astype(int).tolist())
+
+
+def _done_pairs(output: Path, plan: _Plan, *, what: str = "delete it or drop --resume to start over") -> set:
+    old_hash, done = _on_disk(output, what=what)
+    if old_hash != plan.hash:
+        raise ValueError(
+            f"{output} was written with another configuration (config_hash {old_hash} != {plan.hash}): "
+            "resume with the same input, calibration and settings, or drop --resume to start over.")
+    return done
+
+
+_CODE = {}
+
+
+def _code_version() -> dict:
+    if not _CODE:
+        _CODE.update(granflow=granflow_version(), piv=code_digest(Path(__file__).parent))
+    return dict(_CODE)
+
+
+def _input_files(src: FrameSource) -> list[Path]:
+    """The files a source reads: its frames (a folder), else the file(s) holding them."""
+    if src.kind == "folder":
+        return [src.path / name for name in src.names]
+    files = getattr(src, "_files", None)
+    if callable(files):  # a camera format split in a header and a data file
+        return [Path(p) for p in files()]
+    return [src.path] if src.path.is_file() else []
+
+
+def _check_piv_output(output: Path, src: FrameSource, files: list[Path], mask) -> None:
+    inputs = [("input folder" if src.path.is_dir() else "input file", src.path),
+              ("sidecar", src.meta.get("_sidecar"))]
+    if isinstance(mask, (str, os.PathLike)):
+        inputs.append(("mask file", mask))
+    inputs += [("input frame", f) for f in files if f.name == output.name]
+    check_output(output, kind="file", inputs=inputs)
+
+
+def _finished_pairs(partial: Path) -> int:
+    import netCDF4
+
+    try:
+        with netCDF4.Dataset(partial) as nc:
+            return int(nc.dimensions["time"].size)
+    except (OSError, KeyError):
+        return 0
 
 
 # ------------------------------------------------------------------------------ run
 def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
             mask=None, roi=None, workers: int = 1, resume: bool = False, progress: bool = False,
             skip_bad_frames: bool = False, all_frames: bool = False, chunk_pairs: int = 32,
-            intruder_margin_px: float = 2.0, preprocess=None) -> Path:
+            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False) -> Path:
     """Turn a frame sequence into a FlowField file (source="piv").
 
     Parameters
@@ -449,7 +510,8 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     input : path or FrameSource
         Folder of frames, multi-page TIFF, video or camera file (see ``piv.frames.open_frames``).
     output : path
-        The ``.nc`` to write (replaced atomically, or extended with ``resume``).
+        The ``.nc`` to write, replaced when every pair is done (until then the pairs are in
+        ``OUTPUT.parts/``); not an input, not a folder; locked (``OUTPUT.lock``) while the run lasts.
     settings : PIVSettings or dict, optional
         Correlation options (default ``PIVSettings()``).
     fps : float, optional
@@ -468,7 +530,8 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     workers : int
         Processes correlating pairs (>= 1; 1 runs in this process).
     resume : bool
-        Continue an interrupted run in ``output`` (same configuration) instead of starting over.
+        Continue the interrupted run in ``OUTPUT.parts/`` instead of starting over; refused if its
+        input frames, configuration or code differ (the change is named).
     progress : bool
         tqdm bars (tracking, pairs/s).
     skip_bad_frames : bool
@@ -486,35 +549,94 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         ``piv.preprocess`` steps applied to both frames of every pair, in order: "background"
         (subtract the sequence minimum of 50 frames sampled over the processed span),
         "background-median", "highpass", "clahe", "normalize".  Default none.
+    fresh : bool
+        Discard the finished pairs of an interrupted run in ``OUTPUT.parts/`` and start over
+        (without it, or ``resume``, such a run is refused rather than lost).
 
     Returns
     -------
     Path of the FlowField file.
     """
-    from tqdm import tqdm
 
     if int(workers) != workers or workers < 1:
         raise ValueError(f"workers={workers!r} must be a whole number >= 1 (processes).")
     if int(chunk_pairs) != chunk_pairs or chunk_pairs < 1:
         raise ValueError(f"chunk_pairs={chunk_pairs!r} must be a whole number >= 1.")
+    if resume and fresh:
+        raise ValueError("give --resume (continue the interrupted run) or --fresh (discard it), not both.")
     output = Path(output)
-    plan = prepare(input, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
-                   intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
-                   intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
+    src = input if isinstance(input, FrameSource) else open_frames(input)
+    files = _input_files(src)
+    _check_piv_output(output, src, files, mask)
+    parts = output.with_name(output.name + ".parts")
+    partial, record_path = parts / "pairs.nc", parts / "inputs.json"
+    with output_lock(output):
+        if parts.exists() and not resume:
+            n_done = _finished_pairs(partial) if partial.exists() else 0
+            if n_done and not fresh:
+                raise OutputError(
+                    f"{parts}/ holds {n_done} finished pairs of an interrupted run: pass --resume to continue it, "
+                    "or --fresh to discard them and start over.")
+            shutil.rmtree(parts)
+        plan = prepare(src, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
+                       intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
+                       intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
+        return _run(plan, output, parts, partial, record_path, files, resume=resume, workers=workers,
+                    progress=progress, skip_bad_frames=skip_bad_frames, chunk_pairs=chunk_pairs)
+
+
+def _resume_point(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Path, files) -> tuple:
+    """(pairs still to do, whether the partial file is still to create) of a resumed run."""
+    pairs = plan.pairs
+    if partial.exists():
+        old = read_record(record_path)
+        if old is None:
+            raise OutputError(f"{parts}/ has no record of the run that wrote it (inputs.json), so it cannot be "
+                              "checked against this one: pass --fresh to start over.")
+        old_hash, done = _on_disk(partial, what="pass --fresh to start over")
+        upto = max(done) + 1 if done else -1  # frames the finished pairs used
+        changes = (config_changes(old.get("config", {}), plan.config)
+                   + config_changes(old.get("code", {}), _code_version(), what="code")
+                   + files_changes(old.get("frames", {}), files, upto=upto))
+        if changes or old_hash != plan.hash:
+            changes = changes or [f"config_hash {old_hash} -> {plan.hash}"]
+            raise ResumeError(f"cannot resume {output}: {'; '.join(changes)}. Resume with the input, settings "
+                              "and code the run started with, or pass --fresh to start over.")
+        if done:
+            pairs = [k for k in pairs if k > max(done)]
+            log.info("resuming %s: %d pairs on disk, %d to go", output, len(done), len(pairs))
+        return pairs, not done
+    if output.exists():  # a finished output (or one from a granflow that wrote in place)
+        done = _done_pairs(output, plan)
+        if done:
+            pairs = [k for k in pairs if k > max(done)]
+            if pairs:  # go on in a copy: the output stays as it is until the run is complete
+                log.info("resuming %s: %d pairs on disk, %d to go", output, len(done), len(pairs))
+                with atomic_path(partial) as tmp:
+                    shutil.copyfile(output, tmp)
+            return pairs, False
+    return pairs, True
+
+
+def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Path, files, *, resume, workers,
+         progress, skip_bad_frames, chunk_pairs) -> Path:
+    from tqdm import tqdm
+
     src = plan.source
     input_name = str(src.path)
     pairs = plan.pairs
     fresh = True
-    if resume and output.exists():
-        done = _done_pairs(output, plan)
-        if done:
-            last = max(done)
-            pairs = [k for k in pairs if k > last]
-            fresh = False
-            log.info("resuming %s: %d pairs on disk, %d to go", output, len(done), len(pairs))
+    if resume:
+        pairs, fresh = _resume_point(plan, output, parts, partial, record_path, files)
     if not pairs:
+        if partial.exists():  # every pair was done; the run died before putting the file in place
+            os.replace(partial, output)
+            shutil.rmtree(parts, ignore_errors=True)
         log.info("%s: nothing left to do", output)
+        src.close()
         return output
+    record = {"config": plan.config, "code": _code_version(), "frames": files_record(files)}
+    write_record(record_path, record)
     tr = plan.track
     log.info("%s: %d frames %dx%d px, grid %dx%d nodes (%.4g m), %d pairs to correlate%s", input_name, len(src),
              src.shape[1], src.shape[0], plan.grid.nx, plan.grid.nz, plan.grid.dx, len(pairs),
@@ -527,10 +649,14 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         if not buffer:
             return
         ds = _dataset(plan, buffer, with_track=fresh, input_name=input_name)
-        (write_flowfield if fresh else append_flowfield)(ds, output)
+        (write_flowfield if fresh else append_flowfield)(ds, partial)
         fresh = False
         written[0] += len(buffer)
+        last = buffer[-1].k
         buffer.clear()
+        if files and src.kind == "folder":  # the frame a resume starts from, for its check
+            add_samples(record["frames"], files, [last + 1])
+            write_record(record_path, record)
 
     def emit(out: PairOutput):
         buffer.append(out)
@@ -564,7 +690,7 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
                         emit(inflight.popleft().result())
                     flush()
                     raise FrameError(
-                        f"{exc} -- stopped at pair ({k}, {k + 1}); {written[0]} finished pairs are in {output}. "
+                        f"{exc} -- stopped at pair ({k}, {k + 1}); {written[0]} finished pairs are in {partial}. "
                         "Fix or replace the frame and rerun with --resume, or pass --skip-bad-frames to flag "
                         "the pairs that use it invalid and go on.", index=exc.index, name=exc.name) from exc
                 log.warning("skipping pair (%d, %d): %s", k, k + 1, exc)
@@ -577,6 +703,8 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         while inflight:
             emit(inflight.popleft().result())
         flush()
+        os.replace(partial, output)
+        shutil.rmtree(parts)
     except BaseException:
         # keep what is finished: completed results in order, then the file is consistent
         try:

@@ -7,19 +7,40 @@ optional ``intruder_radius_m`` (m) and ``truth`` (relative path of the ground tr
 
 Every file is written atomically (a temporary beside the target, then a rename), and the
 sidecar is written last, so a folder with a sidecar is complete.  :func:`render_trajectory`
-resumes by skipping frames already on disk when asked.
+records what it renders (``.granflow-render.json``: trajectory digest, camera, options, code) before
+the first frame, resumes by skipping frames already on disk when asked and that record matches,
+refuses to discard an interrupted render unless ``fresh``, renders over a finished one in a new
+folder that replaces it only on success, and holds ``FOLDER.lock`` while it runs.
 """
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 import logging
 import os
+import re
+import shutil
 from pathlib import Path
 
 import numpy as np
 
 from compare.netcdf import atomic_path
-from piv.sidecar import write_sidecar
+from compare.outputs import (
+    OutputError,
+    ResumeError,
+    check_output,
+    code_digest,
+    config_changes,
+    output_lock,
+    read_record,
+    replace_folder,
+    staging_folder,
+    write_record,
+)
+from compare.provenance import granflow_version
+from piv.sidecar import SIDECAR, read_sidecar, write_sidecar
 
 from .camera import Camera
 from .render import BIT_DEPTHS, DiskStyle, render_frame
@@ -30,6 +51,9 @@ log = logging.getLogger(__name__)
 
 FORMATS = ("tif", "png")
 GENERATOR = "granflow synthetic_data"
+RENDER_RECORD = ".granflow-render.json"  # what a render_trajectory run renders, written before its first frame
+_OURS = re.compile(r"^(frame_\d{5}\.(tif|png)|truth\.nc|" + re.escape(SIDECAR) + ")$")
+_TEMP = re.compile(r"^\.\.?(frame_\d{5}\.(tif|png)|truth\.nc|granflow\.json|granflow-render\.json)\.\w+\.tmp")
 
 
 def frame_pattern(fmt="tif") -> str:
@@ -183,7 +207,7 @@ def _truth_dataset(traj, idx, camera):
 
 def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_depth=16, fmt="tif", seed=0,
                       style=None, exposure=None, blur_samples=5, noise=True, resume=False, truth=True,
-                      margin_px=40.0):
+                      margin_px=40.0, fresh=False):
     """Render a ``dem.trajectory`` dataset frame by frame into a video folder.
 
     Parameters
@@ -212,18 +236,21 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
     blur_samples : int
     noise : bool
     resume : bool
-        Keep frames already in the folder (same names) and render only the missing ones.
+        Keep frames already in the folder (same names) and render only the missing ones; refused
+        (naming the change) if the folder's record of its render differs from this one.
     truth : bool
         Write the rendered frames' states and intruder track to ``truth.nc`` beside the frames.
     margin_px : float
         Particles farther than this outside the frame are skipped (px).
+    fresh : bool
+        Discard the frames of an interrupted render in ``folder`` (without it, or ``resume``, such
+        a folder is refused).  A finished render in ``folder`` is replaced only once the new one is
+        complete; a folder holding frame files this function did not write is refused.
 
     Returns
     -------
     Path of the folder.
     """
-    from tqdm import tqdm
-
     from dem.trajectory import open_trajectory, validate_trajectory
 
     if not isinstance(camera, Camera):
@@ -235,11 +262,18 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
                          f"({1.0 / camera.fps:.3g} s).")
     if int(seed) != seed or seed < 0:
         raise ValueError(f"seed={seed!r} must be a whole number >= 0.")
+    if resume and fresh:
+        raise ValueError("give --resume (continue the interrupted render) or --fresh (discard it), not both.")
+    folder = Path(folder)
+    traj_path = Path(traj) if isinstance(traj, (str, os.PathLike)) else None
+    check_output(folder, kind="folder", inputs=[("trajectory", traj_path)])
+    if traj_path is not None and traj_path.resolve().parent == folder.resolve() and _OURS.match(traj_path.name):
+        raise OutputError(f"-o {folder}: the render writes {folder / traj_path.name}, which is the trajectory "
+                          f"{traj_path}: write the video to another folder.")
     if not isinstance(traj, (str, os.PathLike)):
         traj = validate_trajectory(traj)
     else:
         traj = open_trajectory(traj)
-    style = style or DiskStyle()
     nt = traj.sizes["time"]
     idx = _frame_indices(frames, nt)
     times = np.asarray(traj["time"].values, float)[idx]
@@ -250,8 +284,90 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
         if not np.isclose(1.0 / dt[0], camera.fps, rtol=1e-3):
             raise ValueError(f"the trajectory frames are {dt[0]:.6g} s apart ({1 / dt[0]:.6g} Hz) but the camera "
                              f"runs at {camera.fps} Hz: pass Camera(fps={1 / dt[0]:.6g}) or pick other frames.")
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
+    style = style or DiskStyle()
+    record = {"trajectory": _trajectory_digest(traj), "frames": [int(idx.size), _digest(idx.astype(np.int64))],
+              "camera": {**camera.to_sidecar(), "shape": list(camera.shape)}, "bit_depth": int(bit_depth),
+              "fmt": fmt, "seed": int(seed), "style": dataclasses.asdict(style), "exposure": exposure,
+              "blur_samples": int(blur_samples), "noise": bool(noise), "truth": bool(truth),
+              "margin_px": float(margin_px),
+              "code": {"granflow": granflow_version(), "synthetic_data": code_digest(Path(__file__).parent)}}
+    with output_lock(folder):
+        target = _render_target(folder, record, resume=resume, fresh=fresh)
+        try:
+            _render_into(target, traj, camera, idx, times, progress=progress, bit_depth=bit_depth, fmt=fmt,
+                         seed=seed, style=style, exposure=exposure, blur_samples=blur_samples, noise=noise,
+                         resume=resume, truth=truth, margin_px=margin_px)
+        except BaseException:
+            if target != folder:  # a replacement being built: the old folder stays as it was
+                shutil.rmtree(target, ignore_errors=True)
+            raise
+        if target != folder:
+            for entry in folder.iterdir():  # what the old folder held that a render does not write stays
+                if not (_OURS.match(entry.name) or _TEMP.match(entry.name) or entry.name == RENDER_RECORD):
+                    os.rename(entry, target / entry.name)
+            replace_folder(target, folder)
+    return folder
+
+
+def _digest(arr) -> str:
+    return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:20]
+
+
+def _trajectory_digest(traj) -> str:
+    """Digest of a trajectory's times, attributes and particle positions at its first, middle and last frames."""
+    h = hashlib.sha256()
+    h.update(np.asarray(traj["time"].values, np.float64).tobytes())
+    h.update(json.dumps({k: str(v) for k, v in sorted(traj.attrs.items())}).encode())
+    nt = traj.sizes["time"]
+    for k in sorted({0, nt // 2, nt - 1}):
+        for v in ("x", "z", "radius"):
+            if v in traj.variables:
+                var = traj[v].isel(time=k) if "time" in traj[v].dims else traj[v]
+                h.update(np.ascontiguousarray(np.asarray(var.values, np.float64)).tobytes())
+    return h.hexdigest()[:20]
+
+
+def _render_target(folder: Path, record: dict, *, resume: bool, fresh: bool) -> Path:
+    """The folder to render into: ``folder`` itself (new, or resumed), or a new one to replace it."""
+    marker = folder / RENDER_RECORD
+    ours = sorted(p.name for p in folder.iterdir() if _OURS.match(p.name)) if folder.is_dir() else []
+    meta = None
+    if (folder / SIDECAR).is_file():
+        try:
+            meta = read_sidecar(folder)
+        except Exception:  # noqa: BLE001 - a broken sidecar is simply not one of ours
+            meta = None
+    finished = meta is not None and meta.get("generator") == GENERATOR
+    if not ours and not marker.exists():  # new, or holding nothing a render writes
+        folder.mkdir(parents=True, exist_ok=True)
+        write_record(marker, record)
+        return folder
+    if marker.exists() and resume:
+        old = read_record(marker)
+        changes = config_changes(old, record)
+        if changes:
+            raise ResumeError(f"cannot resume the render in {folder}: {'; '.join(changes)}. Resume with the "
+                              "trajectory, camera and options it started with, or pass --fresh to start over.")
+        return folder
+    if not finished and not marker.exists():
+        raise OutputError(f"{folder} holds {ours[0]} and no granflow.json of a granflow render: it is not a video "
+                          "folder this command wrote; render into a new or empty folder.")
+    if resume:
+        raise OutputError(f"{folder} has no record of the render that made it ({RENDER_RECORD}), so --resume cannot "
+                          "check it: render without --resume to replace it.")
+    if not finished and not fresh:
+        n = sum(1 for name in ours if name.startswith("frame_"))
+        raise OutputError(f"{folder} holds {n} frames of an interrupted render: pass --resume to continue it, or "
+                          "--fresh to discard them and start over.")
+    stage = staging_folder(folder)
+    write_record(stage / RENDER_RECORD, record)
+    return stage
+
+
+def _render_into(folder, traj, camera, idx, times, *, progress, bit_depth, fmt, seed, style, exposure,
+                 blur_samples, noise, resume, truth, margin_px):
+    from tqdm import tqdm
+
     pattern = frame_pattern(fmt)
     radius = np.asarray(traj["radius"].values, float)
     ids_all = np.arange(radius.size)
@@ -317,4 +433,3 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
         rel = _write_truth(folder, _truth_dataset(traj, idx, camera))
     write_sidecar(folder, _sidecar(camera, n_frames=idx.size, bit_depth=bit_depth, fmt=fmt,
                                    intruder_radius=r_int, truth=rel))
-    return folder

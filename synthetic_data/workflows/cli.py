@@ -27,6 +27,11 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verbose", "-v", action="store_true", help="debug logging")
 
 
+def _fresh(p: argparse.ArgumentParser, what: str) -> None:
+    p.add_argument("--fresh", action="store_true", help=f"discard the finished work of an interrupted {what} in "
+                   "OUTPUT and start over (without it, or --resume, such a run is refused, not lost)")
+
+
 # ---- subcommands (each owned by its package's issue; keep them thin) --------------------
 
 def _add_coarse_grain(sub) -> None:
@@ -48,9 +53,11 @@ def _add_coarse_grain(sub) -> None:
 
 def _run_coarse_grain(args) -> int:
     from compare.netcdf import open_flowfield, write_flowfield
+    from compare.outputs import check_output
     from dem.coarse_grain import coarse_grain, matched_width
     from dem.trajectory import open_trajectory
 
+    check_output(args.output, kind="file", inputs=[("trajectory", args.trajectory), ("--like field", args.like)])
     frames = None
     if args.frames:
         try:
@@ -97,15 +104,24 @@ def _run_compare(args) -> int:
     from pathlib import Path
 
     from compare.netcdf import open_flowfield
+    from compare.outputs import OutputError, check_output, output_lock
     from compare.report import write_report
 
     labels = args.label or [Path(f).stem for f in args.fields]
     if len(labels) != len(args.fields):
         raise ValueError(f"{len(labels)} --label for {len(args.fields)} inputs: give one per input, in order.")
+    outdir = check_output(args.output, kind="folder", inputs=[("input field", f) for f in args.fields])
+    written = {(outdir / n).resolve() for n in ("fits.nc", "summary.json", "comparison.json", "report.html",
+                                                 "report.pdf")}
+    for f in args.fields:
+        if Path(f).resolve() in written:
+            raise OutputError(f"-o {outdir}: the report writes {outdir / Path(f).name}, which is the input field {f}: "
+                              "write the report to another folder.")
     fields = [open_flowfield(f) for f in args.fields]
-    out = write_report(fields, args.output, labels=labels, pdf=args.pdf, grain_mass=args.grain_mass,
-                       require_same_grid=not args.any_grid, steady_kwargs={"v_fraction": args.v_fraction},
-                       progress=show_progress(args))
+    with output_lock(outdir):
+        out = write_report(fields, outdir, labels=labels, pdf=args.pdf, grain_mass=args.grain_mass,
+                           require_same_grid=not args.any_grid, steady_kwargs={"v_fraction": args.v_fraction},
+                           progress=show_progress(args))
     log.info("wrote %s", out)
     return 0
 
@@ -127,6 +143,7 @@ def _add_render(sub) -> None:
     p.add_argument("--exposure", type=float, default=None, metavar="S", help="exposure time in s for motion blur "
                    "(default: none)")
     p.add_argument("--resume", action="store_true", help="keep frames already in FOLDER, render the rest")
+    _fresh(p, "render")
     _common(p)
     p.set_defaults(func=_run_render)
 
@@ -140,6 +157,8 @@ def _run_render(args) -> int:
     from synthetic_data.scenes import SCENES, scene_trajectory
     from synthetic_data.video import render_trajectory
 
+    if args.fps is not None and not (np.isfinite(args.fps) and args.fps > 0):
+        raise ValueError(f"--fps {args.fps:g}: the camera frame rate must be a positive number of Hz (e.g. 2333).")
     if args.state in SCENES:
         camera = Camera(fps=args.fps or 2333.0)
         traj = scene_trajectory(args.state, n_frames=args.frames or 40, seed=args.seed, camera=camera)
@@ -155,7 +174,7 @@ def _run_render(args) -> int:
         camera = Camera(fps=fps)
     out = render_trajectory(traj, camera, args.output, frames=args.frames, progress=show_progress(args),
                             bit_depth=args.bit_depth, fmt=args.format, seed=args.seed, exposure=args.exposure,
-                            resume=args.resume)
+                            resume=args.resume, fresh=args.fresh)
     log.info("wrote %s", out)
     return 0
 
@@ -178,7 +197,9 @@ def _add_piv(sub) -> None:
     p.add_argument("--workers", type=int, default=1, help="processes correlating pairs")
     p.add_argument("--try", dest="try_pair", type=int, metavar="K",
                    help="process pair K alone and write diagnostic PNGs into OUTPUT's stem + '_try<K>/'")
-    p.add_argument("--resume", action="store_true", help="continue an interrupted run in OUTPUT")
+    p.add_argument("--resume", action="store_true", help="continue an interrupted run in OUTPUT (refused if the "
+                   "frames, settings or code differ from that run's)")
+    _fresh(p, "run")
     p.add_argument("--skip-bad-frames", action="store_true",
                    help="flag pairs using unreadable frames invalid and go on (default: stop)")
     p.add_argument("--all-frames", action="store_true", help="also process pairs before impact and after rest")
@@ -212,7 +233,7 @@ def _run_piv(args) -> int:
             print(f)
         return 0
     path = run_piv(args.input, out, workers=args.workers, resume=args.resume, progress=show_progress(args),
-                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, **common)
+                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, fresh=args.fresh, **common)
     log.info("wrote %s", path)
     return 0
 
@@ -228,7 +249,9 @@ def _add_dem(sub) -> None:
     pr = dsub.add_parser("run", help="run the impact and write its trajectory netCDF")
     pr.add_argument("scene", help="scene TOML file, or the name of a shipped scene (e.g. demo)")
     pr.add_argument("-o", "--output", required=True, help="trajectory netCDF to write")
-    pr.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint")
+    pr.add_argument("--resume", action="store_true", help="continue an interrupted run from its checkpoint (refused "
+                    "if the scene, packing or code differ from that run's)")
+    _fresh(pr, "run")
     pr.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
     _common(pr)
     pm = dsub.add_parser("match", help="write a scene matched to a processed experiment (PIV FlowField)")
@@ -263,15 +286,17 @@ def _run_dem(args) -> int:
         from dem.run import run_impact
 
         out = run_impact(scene, args.output, resume=args.resume, progress=show_progress(args),
-                         cache_dir=args.cache_dir)
+                         cache_dir=args.cache_dir, fresh=args.fresh)
         log.info("trajectory written to %s", out)
         return 0
     raise ValueError(f"unknown dem command {cmd!r}; use prepare or run.")
 
 
 def _run_dem_match(args) -> int:
+    from compare.outputs import check_output
     from synthetic_data.workflows.match import match_experiment
 
+    check_output(args.output, kind="file", inputs=[("experiment", args.experiment)])
     scene = match_experiment(args.experiment, args.output)
     log.info("wrote %s (R = %.4g m, v0 = %.4g m/s)", args.output,
                                        scene.intruder.radius, scene.intruder.v0)
@@ -284,6 +309,7 @@ def _add_demo(sub) -> None:
     p.add_argument("--scene", default="demo", help="scene to run (default the shipped demo, packing included)")
     p.add_argument("--workers", type=int, default=2, help="PIV worker processes (default 2)")
     p.add_argument("--resume", action="store_true", help="keep the stages already finished in OUTPUT")
+    _fresh(p, "demo")
     _common(p)
     p.set_defaults(func=_run_demo)
 
@@ -293,7 +319,7 @@ def _run_demo(args) -> int:
     from synthetic_data.workflows.demo import run_demo
 
     report, timings = run_demo(args.output, scene=args.scene, workers=args.workers, resume=args.resume,
-                               progress=show_progress(args))
+                               progress=show_progress(args), fresh=args.fresh)
     print(f"granflow demo: report written to {report / 'report.html'} "
           f"({sum(timings.values()):.0f} s: " + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ")")
     return 0
@@ -325,8 +351,8 @@ def main(argv=None) -> int:
     logging.basicConfig(level=level, format="%(levelname)s %(name)s: %(message)s")
     try:
         return int(args.func(args) or 0)
-    except (ValueError, FileNotFoundError, ImportError, RuntimeError) as exc:
-        # Library errors already say what to fix; show them without a traceback.
+    except (ValueError, OSError, ImportError, RuntimeError) as exc:
+        # Library errors already say what to fix, and OSErrors name their file; no traceback.
         if args.verbose:
             raise
         print(f"granflow {args.command}: error: {exc}", file=sys.stderr)

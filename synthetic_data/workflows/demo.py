@@ -12,6 +12,17 @@ import time
 from pathlib import Path
 
 from compare.netcdf import atomic_path, open_flowfield, write_flowfield
+from compare.outputs import (
+    OutputError,
+    ResumeError,
+    check_output,
+    code_digest,
+    config_changes,
+    output_lock,
+    read_record,
+    write_record,
+)
+from compare.provenance import granflow_version
 from compare.report import write_report
 from dem.coarse_grain import coarse_grain, matched_width
 from dem.run import run_impact
@@ -38,43 +49,89 @@ def demo_camera(traj, *, m_per_px: float = 4e-4, above: float = 0.02):
                   fps=float(traj.attrs.get("output_fps", 2333.0)))
 
 
-def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, progress: bool = False):
+STAGES = ("dem run", "render", "piv", "coarse-grain", "compare")
+RECORD = ".granflow-demo.json"  # the demo's inputs (scene, code) and the stages it finished
+
+
+def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, progress: bool = False,
+             fresh: bool = False):
     """Run every stage into the folder ``output``; with ``resume`` keep the stages already finished there.
 
     Writes ``dem_trajectory.nc``, ``video/``, ``piv.nc``, ``dem.nc``, ``report/`` and ``timings.json``
-    (seconds per stage).  Returns ``(report folder, timings)``.
+    (seconds per stage), and ``.granflow-demo.json`` (the scene and code, and the stages done).
+    ``resume`` is refused, naming the change, when the scene or code differ from the run being
+    resumed; an interrupted demo is not started over unless ``fresh``.  The folder is locked
+    (``OUTPUT.lock``) while the demo runs.  Returns ``(report folder, timings)``.
     """
-    out = Path(output)
-    out.mkdir(parents=True, exist_ok=True)
+    if resume and fresh:
+        raise ValueError("give --resume (continue the interrupted demo) or --fresh (discard it), not both.")
+    out = check_output(output, kind="folder")
     timings = {}
     scene = load_scene(scene)
+    inputs = {"scene": scene.config(), "code": {"granflow": granflow_version(),
+                                                **{pkg: code_digest(Path(mod.__file__).parent)
+                                                   for pkg, mod in _packages().items()}}}
     paths = {"traj": out / "dem_trajectory.nc", "video": out / "video", "piv": out / "piv.nc",
              "dem": out / "dem.nc", "report": out / "report"}
+    with output_lock(out):
+        out.mkdir(parents=True, exist_ok=True)
+        old = read_record(out / RECORD)
+        if resume:
+            if old is None and any(p.exists() for p in paths.values()):
+                raise OutputError(f"{out} has no record of the demo that wrote it ({RECORD}), so --resume cannot "
+                                  "check it: run without --resume to start over.")
+            changes = config_changes(old.get("inputs", {}), inputs) if old else []
+            if changes:
+                raise ResumeError(f"cannot resume the demo in {out}: {'; '.join(changes)}. Resume with the scene "
+                                  "and code it started with, or pass --fresh to start over.")
+        elif old is not None and set(old.get("done", [])) != set(STAGES) and not fresh:
+            raise OutputError(f"{out} holds an interrupted demo (done: {', '.join(old.get('done', [])) or 'nothing'}): "
+                              "pass --resume to continue it, or --fresh to start over.")
+        done = [s for s in (old or {}).get("done", []) if s in STAGES] if resume else []
+        record = {"inputs": inputs, "done": done}
+        write_record(out / RECORD, record)
+        redo = [False]  # once a stage runs, every later one runs fresh
 
-    def stage(name, done, work):
-        t0 = time.perf_counter()
-        if resume and done():
-            log.info("%s: already done, kept", name)
-        else:
-            work()
-        timings[name] = time.perf_counter() - t0
-        log.info("%s: %.1f s", name, timings[name])
+        def stage(name, exists, work):
+            t0 = time.perf_counter()
+            if resume and not redo[0] and name in done and exists():
+                log.info("%s: already done, kept", name)
+            else:
+                work(resume and not redo[0])
+                redo[0] = True
+                record["done"] = [s for s in record["done"] if s != name] + [name]
+                write_record(out / RECORD, record)
+            timings[name] = time.perf_counter() - t0
+            log.info("%s: %.1f s", name, timings[name])
 
-    stage("dem run", paths["traj"].exists,
-          lambda: run_impact(scene, paths["traj"], progress=progress))
-    traj = open_trajectory(paths["traj"])
-    camera = demo_camera(traj)
-    stage("render", lambda: (paths["video"] / SIDECAR).exists(),
-          lambda: render_trajectory(traj, camera, paths["video"], progress=progress, seed=scene.preparation.seed))
-    stage("piv", paths["piv"].exists,
-          lambda: run_piv(paths["video"], paths["piv"], workers=workers, progress=progress))
-    piv = open_flowfield(paths["piv"])
-    stage("coarse-grain", paths["dem"].exists,
-          lambda: write_flowfield(coarse_grain(traj, like=piv, width=matched_width(piv), progress=progress),
-                                  paths["dem"]))
-    dem = open_flowfield(paths["dem"])
-    stage("compare", lambda: False,
-          lambda: write_report([piv, dem], paths["report"], labels=["piv", "dem"], progress=progress))
-    with atomic_path(out / "timings.json") as tmp:
-        tmp.write_text(json.dumps(timings, indent=1))
+        ckpt = paths["traj"].with_name(paths["traj"].name + ".parts") / "checkpoint.npz"
+        stage("dem run", paths["traj"].exists,
+              lambda go_on: run_impact(scene, paths["traj"], progress=progress, resume=go_on and ckpt.exists(),
+                                       fresh=not go_on))
+        traj = open_trajectory(paths["traj"])
+        camera = demo_camera(traj)
+        stage("render", lambda: (paths["video"] / SIDECAR).exists(),
+              lambda go_on: render_trajectory(traj, camera, paths["video"], progress=progress,
+                                              seed=scene.preparation.seed, resume=go_on, fresh=not go_on))
+        stage("piv", paths["piv"].exists,
+              lambda go_on: run_piv(paths["video"], paths["piv"], workers=workers, progress=progress, resume=go_on,
+                                    fresh=not go_on))
+        piv = open_flowfield(paths["piv"])
+        stage("coarse-grain", paths["dem"].exists,
+              lambda go_on: write_flowfield(coarse_grain(traj, like=piv, width=matched_width(piv), progress=progress),
+                                            paths["dem"]))
+        dem = open_flowfield(paths["dem"])
+        stage("compare", lambda: False,
+              lambda go_on: write_report([piv, dem], paths["report"], labels=["piv", "dem"], progress=progress))
+        with atomic_path(out / "timings.json") as tmp:
+            tmp.write_text(json.dumps(timings, indent=1))
     return paths["report"], timings
+
+
+def _packages() -> dict:
+    import compare
+    import dem
+    import piv
+    import synthetic_data
+
+    return {"compare": compare, "dem": dem, "piv": piv, "synthetic_data": synthetic_data}

@@ -119,7 +119,7 @@ def test_corrupt_frame_mid_run_stops_with_good_pairs_written(tmp_path):
     out = tmp_path / "o.nc"
     with pytest.raises(FrameError, match=r"frame_00005.tif.*4 finished pairs are in .*--resume.*--skip-bad-frames"):
         run_piv(folder, out, settings=SETTINGS, chunk_pairs=3)
-    ds = open_flowfield(out)
+    ds = open_flowfield(tmp_path / "o.nc.parts" / "pairs.nc")  # o.nc itself appears only when complete
     assert ds.sizes["time"] == 4  # pairs (0,1) .. (3,4): everything before the bad frame
     np.testing.assert_allclose(ds["time_bnds"].values[:, 0] * 1000.0, [0, 1, 2, 3])
 

@@ -93,7 +93,8 @@ def test_resume_after_interruption_matches_an_uninterrupted_run(particles, tmp_p
     src = _Crash(particles, meta=open_frames(particles).meta)
     with pytest.raises(KeyboardInterrupt):
         run_piv(src, out, settings=SETTINGS, chunk_pairs=2)
-    part = open_flowfield(out)
+    assert not out.exists()  # the output appears only when complete; the finished pairs wait beside it
+    part = open_flowfield(tmp_path / "part.nc.parts" / "pairs.nc")
     assert part.sizes["time"] == 5  # pairs 0..4 were finished before frame 6 was needed
     run_piv(particles, out, settings=SETTINGS, chunk_pairs=2, resume=True)
     _same(open_flowfield(out), full)
