@@ -87,6 +87,8 @@ def load_checkpoint(path) -> tuple[dict, dict]:
     :class:`compare.outputs.OutputError` naming the file if it is not one."""
     path = Path(path)
     fix = "pass --fresh to discard the interrupted run and start over"
+    if not zipfile.is_zipfile(path):
+        raise OutputError(f"{path}: not a readable granflow checkpoint (not an .npz archive); {fix}.")
     try:
         with np.load(path, allow_pickle=False) as z:
             st = {k: z[k] for k in z.files}

@@ -35,7 +35,7 @@ from synthetic_data.video import render_trajectory
 
 log = logging.getLogger(__name__)
 
-__all__ = ["demo_camera", "run_demo"]
+__all__ = ["demo_camera", "run_demo", "demo_inputs"]
 
 
 def demo_camera(traj, *, m_per_px: float = 4e-4, above: float = 0.02):
@@ -68,9 +68,7 @@ def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, pr
     out = check_output(output, kind="folder")
     timings = {}
     scene = load_scene(scene)
-    inputs = {"scene": scene.config(), "code": {"granflow": granflow_version(),
-                                                **{pkg: code_digest(Path(mod.__file__).parent)
-                                                   for pkg, mod in _packages().items()}}}
+    inputs = demo_inputs(scene)
     paths = {"traj": out / "dem_trajectory.nc", "video": out / "video", "piv": out / "piv.nc",
              "dem": out / "dem.nc", "report": out / "report"}
     with output_lock(out):
@@ -128,10 +126,12 @@ def run_demo(output, *, scene="demo", workers: int = 2, resume: bool = False, pr
     return paths["report"], timings
 
 
-def _packages() -> dict:
+def demo_inputs(scene) -> dict:
+    """What a demo's stages depend on: the scene and the code (version and each package's source digest)."""
     import compare
     import dem
     import piv
     import synthetic_data
 
-    return {"compare": compare, "dem": dem, "piv": piv, "synthetic_data": synthetic_data}
+    code = {pkg.__name__: code_digest(Path(pkg.__file__).parent) for pkg in (compare, dem, piv, synthetic_data)}
+    return {"scene": scene.config(), "code": {"granflow": granflow_version(), **code}}
