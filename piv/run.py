@@ -566,23 +566,27 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         raise ValueError("give --resume (continue the interrupted run) or --fresh (discard it), not both.")
     output = Path(output)
     src = input if isinstance(input, FrameSource) else open_frames(input)
-    files = _input_files(src)
-    _check_piv_output(output, src, files, mask)
     parts = output.with_name(output.name + ".parts")
     partial, record_path = parts / "pairs.nc", parts / "inputs.json"
-    with output_lock(output):
-        if parts.exists() and not resume:
-            n_done = _finished_pairs(partial) if partial.exists() else 0
-            if n_done and not fresh:
-                raise OutputError(
-                    f"{parts}/ holds {n_done} finished pairs of an interrupted run: pass --resume to continue it, "
-                    "or --fresh to discard them and start over.")
-            shutil.rmtree(parts)
-        plan = prepare(src, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
-                       intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
-                       intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
-        return _run(plan, output, parts, partial, record_path, files, resume=resume, workers=workers,
-                    progress=progress, skip_bad_frames=skip_bad_frames, chunk_pairs=chunk_pairs)
+    try:
+        files = _input_files(src)
+        _check_piv_output(output, src, files, mask)
+        with output_lock(output):
+            if parts.exists() and not resume:
+                n_done = _finished_pairs(partial) if partial.exists() else 0
+                if n_done and not fresh:
+                    raise OutputError(
+                        f"{parts}/ holds {n_done} finished pairs of an interrupted run: pass --resume to continue "
+                        "it, or --fresh to discard them and start over.")
+                shutil.rmtree(parts)
+            plan = prepare(src, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
+                           intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
+                           intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
+            return _run(plan, output, parts, partial, record_path, files, resume=resume, workers=workers,
+                        progress=progress, skip_bad_frames=skip_bad_frames, chunk_pairs=chunk_pairs)
+    except BaseException:
+        src.close()
+        raise
 
 
 def _resume_point(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Path, files) -> tuple:
@@ -691,8 +695,8 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
                     flush()
                     raise FrameError(
                         f"{exc} -- stopped at pair ({k}, {k + 1}); {written[0]} finished pairs are in {partial}. "
-                        "Fix or replace the frame and rerun with --resume, or pass --skip-bad-frames to flag "
-                        "the pairs that use it invalid and go on.", index=exc.index, name=exc.name) from exc
+                        "Fix or replace the frame and rerun with --resume, or rerun with --resume "
+                        "--skip-bad-frames to flag the pairs that use it invalid and go on.", index=exc.index, name=exc.name) from exc
                 log.warning("skipping pair (%d, %d): %s", k, k + 1, exc)
                 inflight.append(_Ready(_bad_output(plan, k)))
             else:

@@ -155,3 +155,15 @@ def test_a_second_writer_is_refused_and_a_dead_ones_lock_taken_over(good, tmp_pa
                                                       "started": "earlier"}))
     run_piv(folder, out, settings=SETTINGS)
     assert not (tmp_path / "piv.nc.lock").exists()
+
+
+@pytest.mark.parametrize("mask, mode", [(0o022, 0o644), (0o002, 0o664)])
+def test_the_output_gets_the_users_umask(good, tmp_path, mask, mode):
+    folder, _, _ = _copy(good, tmp_path)
+    old = os.umask(mask)
+    try:
+        out = run_piv(folder, tmp_path / "deep" / "piv.nc", settings=SETTINGS, chunk_pairs=2)
+    finally:
+        os.umask(old)
+    assert out.stat().st_mode & 0o777 == mode and out.parent.stat().st_mode & 0o777 == 0o777 & ~mask
+    assert sorted(p.name for p in out.parent.iterdir()) == ["piv.nc"]  # no parts, lock or temporaries left

@@ -4,6 +4,7 @@ never a finished folder lost to a failing run, never resumed from another run's 
 import numpy as np
 import pytest
 
+from compare.netcdf import current_umask
 from compare.outputs import OutputError, ResumeError
 from dem.trajectory import make_trajectory, write_trajectory
 from synthetic_data.camera import Camera
@@ -56,6 +57,7 @@ def test_a_failing_render_over_a_finished_folder_keeps_it(tmp_path, monkeypatch)
     after = _contents(out)
     assert after["notes.txt"] == b"mine" and after["frame_00000.tif"] != before["frame_00000.tif"]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["v"] and (out / RENDER_RECORD).exists()
+    assert out.stat().st_mode & 0o777 == 0o777 & ~current_umask()  # the replacement folder: not mkdtemp's 0700
 
 
 def test_an_interrupted_render_resumes_only_with_the_same_inputs(tmp_path, monkeypatch):
