@@ -117,7 +117,8 @@ def _check_resume(ckpt: Path, meta: dict, scene: Scene, packing_hash: str | None
     if packing_hash is not None and old.get("packing") != packing_hash:
         changes.append(f"packing {old.get('packing')} -> {packing_hash}")
     if changes:
-        raise ResumeError(f"cannot resume {ckpt.parent}: {'; '.join(changes)}. Resume with the scene, packing and "
+        run = ckpt.parent.with_name(ckpt.parent.name.removesuffix(".parts"))
+        raise ResumeError(f"cannot resume {run}: {'; '.join(changes)}. Resume with the scene, packing and "
                           "code the run started with, or pass --fresh to start over.")
 
 

@@ -37,7 +37,7 @@ def test_resume_after_editing_the_scene_is_refused_naming_the_change(small, tmp_
     sc, pk, cache = small
     out = tmp_path / "traj.nc"
     run_impact(sc, out, packing=pk, max_frames=3)
-    with pytest.raises(ResumeError, match=r"cannot resume .*traj.nc.parts: scene contact.e_n 0.5 -> 0.7. Resume "
+    with pytest.raises(ResumeError, match=r"cannot resume .*traj.nc: scene contact.e_n 0.5 -> 0.7. Resume "
                                           r"with the scene.*--fresh"):
         run_impact(sc.replace(contact={"e_n": 0.7}), out, cache_dir=cache, resume=True)
     with pytest.raises(ResumeError, match=r"scene intruder.v0 1.0 -> 2.0"):
