@@ -54,6 +54,7 @@ def drop_stale_cache(package_init: str) -> bool:
         fd, tmp = tempfile.mkstemp(dir=stamp.parent, prefix=f".{STAMP}.")
         with os.fdopen(fd, "w") as f:
             f.write(digest)
+        os.chmod(tmp, 0o644)                            # mkstemp's 0600 would hide it from a colleague
         os.replace(tmp, stamp)                          # atomic: a concurrent import reads old or new
     except OSError:                                     # read-only install: numba caches elsewhere
         pass
