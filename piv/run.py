@@ -696,7 +696,8 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
                     raise FrameError(
                         f"{exc} -- stopped at pair ({k}, {k + 1}); {written[0]} finished pairs are in {partial}. "
                         "Fix or replace the frame and rerun with --resume, or rerun with --resume "
-                        "--skip-bad-frames to flag the pairs that use it invalid and go on.", index=exc.index, name=exc.name) from exc
+                        "--skip-bad-frames to flag the pairs that use it invalid and go on.",
+                        index=exc.index, name=exc.name) from exc
                 log.warning("skipping pair (%d, %d): %s", k, k + 1, exc)
                 inflight.append(_Ready(_bad_output(plan, k)))
             else:
