@@ -2,7 +2,9 @@
 
 Each kernel computes one piece of one contact in SI units; :func:`dem.stepper.make_stepper`
 inlines the pieces the scene needs into its hot loop, so a linear scene never takes a square
-root for the Hertz factor and a frictionless scene never touches tangential history.
+root for the Hertz factor and a frictionless scene never touches tangential history
+(:func:`contact_force` is compiled per value of its switches, which LLVM folds, and inlined by
+LLVM: ``forceinline``).
 
 Sign conventions (internal): ``n`` points from grain j to grain i, ``t = (-n_z, n_x)``; an angular
 velocity is positive from +x towards +z (clockwise as the picture is viewed; the trajectory
@@ -122,7 +124,9 @@ def pair_damping(gn, gs, im, grain_pair):
     return gs * math.sqrt(1.0 / im)
 
 
-@njit(cache=True, inline="always")
+# compiled once per (hertz, friction) and inlined by LLVM, not by numba (which would type the law
+# again, unpruned, in every phase of every stepper variant); the stepper's error model
+@njit(cache=True, forceinline=True, error_model="numpy")
 def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, friction):
     """The force on i of one contact of any pair type (N, along x and z), its tangential part
     (N, along t) and the updated tangential displacement ``s`` (m).
