@@ -2,9 +2,7 @@
 
 Each kernel computes one piece of one contact in SI units; :func:`dem.stepper.make_stepper`
 inlines the pieces the scene needs into its hot loop, so a linear scene never takes a square
-root for the Hertz factor and a frictionless scene never touches tangential history
-(:func:`contact_force` is compiled per value of its switches, which LLVM folds, and inlined by
-LLVM: ``forceinline``).
+root for the Hertz factor and a frictionless scene never touches tangential history.
 
 Sign conventions (internal): ``n`` points from grain j to grain i, ``t = (-n_z, n_x)``; an angular
 velocity is positive from +x towards +z (clockwise as the picture is viewed; the trajectory
@@ -124,8 +122,10 @@ def pair_damping(gn, gs, im, grain_pair):
     return gs * math.sqrt(1.0 / im)
 
 
-# compiled once per (hertz, friction) and inlined by LLVM, not by numba (which would type the law
-# again, unpruned, in every phase of every stepper variant); the stepper's error model
+# Inlined by LLVM (forceinline), not by numba: compiled once per value of (hertz, friction), which
+# LLVM folds, and shared by the grain and intruder phases of every stepper variant (numba-inlined,
+# the whole law was copied and typed, both branches of each switch, into every phase of every
+# variant: twice the stepper's JIT).  The stepper's error model, as when it was inlined.
 @njit(cache=True, forceinline=True, error_model="numpy")
 def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, friction):
     """The force on i of one contact of any pair type (N, along x and z), its tangential part
@@ -140,20 +140,17 @@ def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, fri
     the same for all.
     """
     k, kt, gtr, floor, dt = law
+    gmt = gtr * gm  # gamma_t m_eff
+    if hertz:  # the Hertz factor on both springs and both dashpots
+        k, gm, kt, gmt = k * hf, gm * hf, kt * hf, gmt * hf
     vn = dvx * nx + dvz * nz
-    if hertz:
-        fn = normal_linear(x, vn, k * hf, gm * hf, floor, dt, im, True)
-    else:
-        fn = normal_linear(x, vn, k, gm, floor, dt, im, False)
+    fn = normal_linear(x, vn, k, gm, floor, dt, im, hertz)
     fx = fn * nx
     fz = fn * nz
     ft = 0.0
     if friction:
         vt = -dvx * nz + dvz * nx - w_rel
-        if hertz:
-            ft, s = tangential(s, vt, dt, kt * hf, gtr * gm * hf, mu * abs(fn))
-        else:
-            ft, s = tangential(s, vt, dt, kt, gtr * gm, mu * abs(fn))
+        ft, s = tangential(s, vt, dt, kt, gmt, mu * abs(fn))
         fx -= ft * nz
         fz += ft * nx
     return fx, fz, ft, s

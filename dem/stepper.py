@@ -7,15 +7,11 @@ contacts, serial, into buffer 0), every pair through the one law of
 :func:`dem.contact.contact_force`; the overlap guard; the buffer sum and the second half kick.
 The neighbour lists are built outside the stepper (dem.neighbours), when it asks for a rebuild.
 
-:func:`make_stepper`'s ``advance`` is compiled once per combination of the compile-time switches
-(Hertz, friction, ogive, parallel).  The phases that take a switch (the three with a ``prange``
-loop, which must be inlined to run in parallel, and :func:`intruder_forces`) are inlined into it
-(``inline="always"``), so code a scene does not use is pruned before it is typed.  The others are
-ordinary kernels, compiled once per signature and shared by every variant (LLVM inlines the small
-ones), with the stepper's ``error_model``; so is :func:`dem.contact.contact_force`, compiled once
-per (Hertz, friction) and inlined by LLVM (``forceinline``): inlined by numba, its law was copied
-into each phase unpruned and typed again for every variant, which doubled the stepper's JIT.
-Walls are fixed particles, so the boundaries are contacts like any other.
+The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
+the compile-time switches (Hertz, friction, ogive, parallel), so code a scene does not use is
+folded away; the law, :func:`dem.contact.contact_force`, is compiled apart, once per (Hertz,
+friction), and inlined by LLVM (the comment above it says why).  Walls are fixed particles, so the
+boundaries are contacts like any other.
 """
 
 from __future__ import annotations
@@ -41,7 +37,7 @@ I_R, I_MINV, I_IINV, I_TAIL, I_RB, I_ACTIVE = range(6)
 
 
 # ---------------------------------------------------------------------------- intruder geometry
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def geometry_disk(px, pz, q, ip):
     """Normal (from the intruder to the point), signed distance of the point to the disk's
     surface (m) and the surface point relative to the intruder centre (m)."""
@@ -53,7 +49,7 @@ def geometry_disk(px, pz, q, ip):
     return nx, nz, r - R, R * nx, R * nz
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def geometry_ogive(px, pz, q, ip):
     """As :func:`geometry_disk` for the ogive: a nose disk of radius R and a rectangular tail
     of width 2R and length L behind it (towards -z in the body frame)."""
@@ -88,7 +84,7 @@ def geometry_ogive(px, pz, q, ip):
 
 
 # ---------------------------------------------------------------------------- integration
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def gravity_z(prm, t):
     """Acceleration along z (m/s^2) at time t: gravity plus the box's vibration (preparation)."""
     return prm[P_GZ] + prm[P_VACC] * math.sin(prm[P_VOMEGA] * t)
@@ -130,7 +126,7 @@ def kick_drift(pos, vel, w, ang, frc, trq, minv, iinv, pos0, bounds, chmax, chba
         chbad[c] = -1 if math.isfinite(dsum) else first_nonfinite(pos, vel, bounds[c], bounds[c + 1])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def kick_drift_intruder(q, u, ifrc, ip, dt, gx, gz):
     """First half kick and drift of the free intruder."""
     u[0] += 0.5 * dt * (ifrc[0] * ip[I_MINV] + gx)
@@ -175,7 +171,7 @@ def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, dt, gx, gz, drag, kick
             w[i] += 0.5 * dt * (tq * iinv[i] - drag * w[i])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def kick_intruder(u, ifrc, ip, dt, gx, gz):
     """Second half kick of the free intruder."""
     u[0] += 0.5 * dt * (ifrc[0] * ip[I_MINV] + gx)
@@ -184,7 +180,7 @@ def kick_intruder(u, ifrc, ip, dt, gx, gz):
 
 
 # ---------------------------------------------------------------------------- guards
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def list_guard(chmax, chbad, q, q0, u, ip, prm, moving):
     """After the drift: (NONFINITE, slot or -1 for the intruder), (REBUILD, 0) when a grain moved
     half a skin since the rebuild, (REBUILD_INTRUDER, 0) when the intruder did, else (OK, 0)."""
@@ -202,7 +198,7 @@ def list_guard(chmax, chbad, q, q0, u, ip, prm, moving):
     return OK, 0
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def overlap_guard(chmax, ovl_max):
     """First thread block whose largest overlap (of the pair diameter) is beyond the bound, else -1."""
     for c in range(chmax.size):
@@ -212,7 +208,7 @@ def overlap_guard(chmax, ovl_max):
 
 
 # ---------------------------------------------------------------------------- contacts
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, inline="always")
 def contact_law(prm):
     """(k, k_t, gamma_t / gamma_n, normal-force floor, dt): the law's constants for contact_force."""
     k = prm[P_K]
