@@ -189,8 +189,9 @@ def list_guard(chmax, chbad, q, q0, u, ip, prm, moving):
             return NONFINITE, chbad[c]
     if moving and not (math.isfinite(q[0] + q[1] + q[2]) and math.isfinite(u[0] + u[1] + u[2])):
         return NONFINITE, -1
-    if chmax.max() > prm[P_HALFSKIN2]:
-        return REBUILD, 0
+    for c in range(chmax.size):  # (all finite here; numpy's array max would cost 0.5 s of JIT)
+        if chmax[c] > prm[P_HALFSKIN2]:
+            return REBUILD, 0
     if moving:
         ex, ez = q[0] - q0[0], q[1] - q0[1]
         if math.sqrt(ex * ex + ez * ez) + abs(q[2] - q0[2]) * ip[I_RB] > prm[P_IHALFSKIN]:
