@@ -9,8 +9,10 @@ The neighbour lists are built outside the stepper (dem.neighbours), when it asks
 
 The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
 the compile-time switches (Hertz, friction, ogive, parallel), so code a scene does not use is
-folded away; the law, :func:`dem.contact.contact_force`, is compiled apart, once per (Hertz,
-friction), and inlined by LLVM (the comment above it says why).  Walls are fixed particles, so the
+folded away.  Compiled apart and shared by the variants: the law, :func:`dem.contact.contact_force`,
+once per (Hertz, friction), inlined by LLVM (the comment above it says why), and the intruder's
+geometry kernels (plain calls, which LLVM inlines: numba inlined both into every variant before
+pruning one, and copied them with :func:`intruder_forces`).  Walls are fixed particles, so the
 boundaries are contacts like any other.
 """
 
@@ -37,7 +39,7 @@ I_R, I_MINV, I_IINV, I_TAIL, I_RB, I_ACTIVE = range(6)
 
 
 # ---------------------------------------------------------------------------- intruder geometry
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def geometry_disk(px, pz, q, ip):
     """Normal (from the intruder to the point), signed distance of the point to the disk's
     surface (m) and the surface point relative to the intruder centre (m)."""
@@ -49,7 +51,7 @@ def geometry_disk(px, pz, q, ip):
     return nx, nz, r - R, R * nx, R * nz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def geometry_ogive(px, pz, q, ip):
     """As :func:`geometry_disk` for the ogive: a nose disk of radius R and a rectangular tail
     of width 2R and length L behind it (towards -z in the body frame)."""
