@@ -11,8 +11,8 @@ The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once pe
 the compile-time switches (Hertz, friction, ogive, parallel), so code a scene does not use is
 folded away.  Compiled apart and shared by the variants: the law, :func:`dem.contact.contact_force`,
 once per (Hertz, friction), inlined by LLVM (the comment above it says why), and the intruder's
-geometry kernels (plain calls, which LLVM inlines: numba inlined both into every variant before
-pruning one, and copied them with :func:`intruder_forces`).  Walls are fixed particles, so the
+geometry kernels (plain calls, which LLVM inlines; numba-inlined, both were copied into every
+variant with :func:`intruder_forces` before one was pruned).  Walls are fixed particles, so the
 boundaries are contacts like any other.
 """
 
