@@ -9,7 +9,11 @@ The neighbour lists are built outside the stepper (dem.neighbours), when it asks
 
 The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
 the compile-time switches (Hertz, friction, ogive, parallel), so code a scene does not use is
-folded away.  Walls are fixed particles, so the boundaries are contacts like any other.
+folded away.  Compiled apart and shared by the variants: the law, :func:`dem.contact.contact_force`,
+once per (Hertz, friction), inlined by LLVM (the comment above it says why), and the intruder's
+geometry kernels (plain calls, which LLVM inlines; numba-inlined, both were copied into every
+variant with :func:`intruder_forces` before one was pruned).  Walls are fixed particles, so the
+boundaries are contacts like any other.
 """
 
 from __future__ import annotations
@@ -35,7 +39,7 @@ I_R, I_MINV, I_IINV, I_TAIL, I_RB, I_ACTIVE = range(6)
 
 
 # ---------------------------------------------------------------------------- intruder geometry
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def geometry_disk(px, pz, q, ip):
     """Normal (from the intruder to the point), signed distance of the point to the disk's
     surface (m) and the surface point relative to the intruder centre (m)."""
@@ -47,7 +51,7 @@ def geometry_disk(px, pz, q, ip):
     return nx, nz, r - R, R * nx, R * nz
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, error_model="numpy")
 def geometry_ogive(px, pz, q, ip):
     """As :func:`geometry_disk` for the ogive: a nose disk of radius R and a rectangular tail
     of width 2R and length L behind it (towards -z in the body frame)."""
@@ -187,8 +191,9 @@ def list_guard(chmax, chbad, q, q0, u, ip, prm, moving):
             return NONFINITE, chbad[c]
     if moving and not (math.isfinite(q[0] + q[1] + q[2]) and math.isfinite(u[0] + u[1] + u[2])):
         return NONFINITE, -1
-    if chmax.max() > prm[P_HALFSKIN2]:
-        return REBUILD, 0
+    for c in range(chmax.size):  # (all finite here; numpy's array max would cost 0.5 s of JIT)
+        if chmax[c] > prm[P_HALFSKIN2]:
+            return REBUILD, 0
     if moving:
         ex, ez = q[0] - q0[0], q[1] - q0[1]
         if math.sqrt(ex * ex + ez * ez) + abs(q[2] - q0[2]) * ip[I_RB] > prm[P_IHALFSKIN]:
