@@ -75,12 +75,11 @@ def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, d
     k_n = scene.k_n if k_n is None else float(k_n)
     k_scale = k_n / scene.k_n
     dt = choose_dt(scene, fraction=dt_fraction, k_scale=k_scale)
-    tau_c = scene.tau_c / math.sqrt(k_scale)
-    gn, mu = pair_tables(tau_c=tau_c, e_n=scene.contact.e_n, mu=scene.contact.mu,
-                         wall_e_n=scene.walls.e_n, wall_mu=scene.walls.mu)
+    en, mu = pair_tables(e_n=scene.contact.e_n, mu=scene.contact.mu, wall_e_n=scene.walls.e_n,
+                         wall_mu=scene.walls.mu)
     mass = np.where(np.asarray(kind) == 0, grain_mass(scene, rad), 1.0)
-    return Engine(pos, vel, rad, mass, kind, k=k_n * scene.m_mean * G / scene.d_mean, dt=dt, gamma_n=gn, mu=mu,
-                  d_mean=scene.d_mean, tau_c=tau_c, hertz=scene.contact.model == "hertz",
+    return Engine(pos, vel, rad, mass, kind, k=k_n * scene.m_mean * G / scene.d_mean, dt=dt, e_n=en, mu=mu,
+                  d_mean=scene.d_mean, hertz=scene.contact.model == "hertz",
                   friction=scene.friction,
                   k_t_ratio=scene.contact.k_t_ratio, gamma_t_ratio=scene.contact.gamma_t_ratio,
                   ending=scene.contact.ending, gravity=(0.0, G), skin=scene.run.skin * scene.d_mean,

@@ -26,13 +26,13 @@ def edge_factors(f, hertz):
 
     Velocity Verlet kicks the sample over the half steps either side of it, so a force that is zero
     before the contact is under-sampled by its kink: these factors give the kick the exact impulse
-    of the ramp (v s)^p from the contact's start to the next half step, ``(f + 1/2)^(p+1) / ((p+1) f^p)``
-    for the spring (p = 1, Hertz 3/2) and the same with p - 1 for the dashpot.
+    of the ramp (v s)^p from the contact's start to the next half step, ``(f + 1/2)^(p+1) / ((p+1) f^p)``,
+    for the spring (p = 1, Hertz 3/2) and the dashpot (p = 0, Hertz 1/4: the Tsuji form).
     """
     c = f + 0.5
     if hertz:
         r = math.sqrt(c / f)
-        return c * c * r / (2.5 * f), c * r / 1.5
+        return c * r * r * r / 2.5, c * math.sqrt(r) / 1.25
     return c * c / (2.0 * f), c
 
 
@@ -68,7 +68,7 @@ def normal_linear(x, v_n, k, gamma_m, fn_floor, dt, inv_m, hertz):
 
     ``x`` overlap (m), ``v_n`` normal relative velocity (m/s, negative approaching), ``k`` (N/m),
     ``gamma_m`` = gamma_n m_eff (kg/s), ``dt`` (s), ``inv_m`` = 1 / m_eff (1/kg); for ``hertz``
-    k and gamma_m carry the Hertz factor at ``x``.
+    k carries the Hertz factor at ``x`` and gamma_m its square root (:func:`dashpot`).
     """
     fn = k * x - gamma_m * v_n
     # one cheap, rarely true test for start and end candidates (1.5: room for this force's kick);
@@ -107,19 +107,11 @@ def tangential(s, v_t, dt, k_t, gamma_m_t, cap):
 
 
 @njit(cache=True, inline="always")
-def pair_damping(gn, gs, im, grain_pair):
-    """gamma_n m_eff (kg/s) of a pair of effective mass 1 / ``im`` (kg).
-
-    A grain pair takes the rate ``gn`` (1/s) as the paper states it, -2 ln(e_n) / tau_c, tau_c the
-    mean grain pair's collision time; any other pair (grain–wall: m_eff the grain's mass; grain–
-    intruder; intruder–wall: the intruder's) the same rate at its own collision time
-    pi sqrt(m_eff / k), ``gs`` = gn tau_c sqrt(k) / pi (kg^1/2 / s) times sqrt(m_eff), so that
-    every pair type realises the grain pair's restitution for its e_n (the linear law's
-    equation of motion is then the same in units of each pair's collision time).
-    """
-    if grain_pair:
-        return gn * (1.0 / im)
-    return gs * math.sqrt(1.0 / im)
+def dashpot(c, k, im):
+    """gamma_m = c sqrt(k m_eff) (kg/s): the dashpot of a pair of effective mass 1 / ``im`` (kg) whose
+    spring has stiffness ``k`` (N/m; with Hertz the factor at the current overlap) and coefficient
+    ``c`` (dimensionless, dem.damping.damping_coefficient): the same restitution for every m_eff."""
+    return c * math.sqrt(k / im)
 
 
 # Inlined by LLVM (forceinline), not by numba: compiled once per value of (hertz, friction), which
@@ -127,22 +119,22 @@ def pair_damping(gn, gs, im, grain_pair):
 # the whole law was copied and typed, both branches of each switch, into every phase of every
 # variant: twice the stepper's JIT).  The stepper's error model, as when it was inlined.
 @njit(cache=True, forceinline=True, error_model="numpy")
-def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, friction):
+def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, c, im, mu, law, hertz, friction):
     """The force on i of one contact of any pair type (N, along x and z), its tangential part
     (N, along t) and the updated tangential displacement ``s`` (m).
 
     ``n = (nx, nz)`` the unit normal from j to i, ``x`` the overlap (m), ``(dvx, dvz)`` the velocity
     of i relative to j at the contact (m/s), ``w_rel`` the slip the rotations add (a_i w_i + a_j w_j,
     m/s), ``s`` the tangential displacement before the step, ``hf`` the Hertz factor (used when
-    ``hertz``), ``gm`` = gamma_n m_eff (kg/s) and ``im`` = 1 / m_eff (1/kg) of the pair, ``mu`` its
-    friction coefficient, ``law`` = (k, k_t, gamma_t / gamma_n, normal-force floor, dt).
-    The caller gives each pair type its own m_eff and damping (:func:`pair_damping`); the law is
-    the same for all.
+    ``hertz``), ``c`` the pair's damping coefficient (dem.damping) and ``im`` = 1 / m_eff (1/kg),
+    ``mu`` its friction coefficient, ``law`` = (k, k_t, gamma_t / gamma_n, normal-force floor, dt).
+    Every pair type has its own m_eff and takes the same law, so each realises its own e_n exactly.
     """
     k, kt, gtr, floor, dt = law
+    if hertz:  # the Hertz factor on both springs; the dashpots follow as sqrt(k): Tsuji's x^(1/4)
+        k, kt = k * hf, kt * hf
+    gm = dashpot(c, k, im)  # gamma_n m_eff
     gmt = gtr * gm  # gamma_t m_eff
-    if hertz:  # the Hertz factor on both springs and both dashpots
-        k, gm, kt, gmt = k * hf, gm * hf, kt * hf, gmt * hf
     vn = dvx * nx + dvz * nz
     fn = normal_linear(x, vn, k, gm, floor, dt, im, hertz)
     fx = fn * nx
@@ -156,19 +148,16 @@ def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, gm, im, mu, law, hertz, fri
     return fx, fz, ft, s
 
 
-def pair_tables(*, tau_c: float, e_n: float, mu: float, wall_e_n: float, wall_mu: float):
-    """Per-pair damping rate gamma_n (1/s) and friction mu, indexed by the kinds of the pair.
+def pair_tables(*, e_n: float, mu: float, wall_e_n: float, wall_mu: float):
+    """Per-pair restitution e_n and friction mu, indexed by the kinds of the pair.
 
     Kinds: 0 grain, 1 fixed wall particle, 2 intruder.  A pair involving a wall particle takes the
-    wall's e_n and mu; every other pair takes the grains'.  gamma_n = -2 ln(e_n) / tau_c with the
-    scene's tau_c (docs/physics.md §2); the engine scales it to the collision time of each pair type
-    that is not two grains (:func:`pair_damping`).
+    wall's e_n and mu; every other pair takes the grains'.  The engine turns each e_n into the
+    damping coefficient that realises it for the scene's law and ending (dem.damping).
     """
-    g_grain = -2.0 * math.log(e_n) / tau_c
-    g_wall = -2.0 * math.log(wall_e_n) / tau_c
-    gn = np.full((3, 3), g_grain)
+    en = np.full((3, 3), float(e_n))
     mu_t = np.full((3, 3), float(mu))
     for a in range(3):
-        gn[a, KIND_WALL] = gn[KIND_WALL, a] = g_wall
+        en[a, KIND_WALL] = en[KIND_WALL, a] = wall_e_n
         mu_t[a, KIND_WALL] = mu_t[KIND_WALL, a] = wall_mu
-    return gn, mu_t
+    return en, mu_t

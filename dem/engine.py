@@ -10,8 +10,9 @@ accumulates into its own force buffer, the buffers are summed in the kick, so th
 races.  Tangential history is stored per list entry and carried over at every rebuild.
 
 Contact-ending rule: ``ending = "force"`` (default) floors the normal force at zero, so a
-contact ends in effect when its normal force reaches zero (realised e = 0.54 for e_n = 0.5);
-``"overlap"`` lets the damped force turn attractive until the overlap is zero (e = 0.49).
+contact ends in effect when its normal force reaches zero; ``"overlap"`` lets the damped force
+turn attractive until the overlap is zero.  The dashpots are set for the rule (dem.damping), so
+either realises the pair's e_n.
 A contact's start and end between two steps get the impulse of the force's ramp (and dashpot jump)
 from dem.contact.edge_force, with no history: sampled as is, those kinks cost ~2e-4 of the energy
 over 1e5 steps and up to 1 % in restitution, depending on where between steps the contact began.
@@ -25,6 +26,7 @@ import math
 import numba
 import numpy as np
 
+from dem.damping import damping_table
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
 from dem.stepper import (
     I_ACTIVE,
@@ -84,11 +86,9 @@ class Engine:
         Normal stiffness (N/m; for Hertz the prefactor of the nondimensional law).
     dt : float
         Time step (s).
-    gamma_n, mu : arrays (3, 3)
-        Pair damping rates (1/s) and friction coefficients by kinds (see dem.contact.pair_tables).
-    tau_c : float
-        Collision time (s) the rates are stated for, the mean grain pair's: a pair that is not two
-        grains gets its rate scaled to its own collision time (dem.contact.pair_damping).
+    e_n, mu : arrays (3, 3)
+        Restitution and friction coefficient of each pair of kinds (see dem.contact.pair_tables):
+        every contact is damped to realise its e_n exactly for its own m_eff (dem.damping).
     d_mean : float
         Mean diameter d (m), the Hertz law's length unit.
     hertz, friction : bool
@@ -109,7 +109,7 @@ class Engine:
         Angular velocity (rad/s) and angle (rad), internal sense (+x towards +z).
     """
 
-    def __init__(self, pos, vel, radius, mass, kind, *, k, dt, gamma_n, mu, d_mean, tau_c, hertz=False,
+    def __init__(self, pos, vel, radius, mass, kind, *, k, dt, e_n, mu, d_mean, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
                  skin=None, intruder=None, overlap_max=0.1, omega=None, angle=None, drag=0.0,
                  box=None, threads=None):
@@ -127,8 +127,8 @@ class Engine:
             raise ValueError("Engine: kind must be 0 (grain) or 1 (fixed wall particle).")
         if not (np.all(mass[kind == 0] > 0)):
             raise ValueError("Engine: every grain mass (kg) must be positive.")
-        if not (dt > 0 and k > 0 and d_mean > 0 and tau_c > 0):
-            raise ValueError("Engine: dt (s), k (N/m), d_mean (m) and tau_c (s) must be positive.")
+        if not (dt > 0 and k > 0 and d_mean > 0):
+            raise ValueError("Engine: dt (s), k (N/m) and d_mean (m) must be positive.")
         if ending not in ("force", "overlap"):
             raise ValueError(f"Engine: ending={ending!r}; use 'force' or 'overlap'.")
         self.hertz, self.friction = bool(hertz), bool(friction)
@@ -151,8 +151,8 @@ class Engine:
         self.skin = float(skin if skin is not None else 0.3 * d_mean)
         self.dt = float(dt)
         self.time = 0.0
-        self.gn_tab = np.ascontiguousarray(gamma_n, float)
-        self.gs_tab = self.gn_tab * (tau_c * math.sqrt(k) / math.pi)  # dem.contact.pair_damping
+        self.en_tab = np.ascontiguousarray(e_n, float)
+        self.c_tab = damping_table(self.en_tab, ending, self.hertz)  # dimensionless, dem.contact.dashpot
         self.mu_tab = np.ascontiguousarray(mu, float)
         prm = np.zeros(NPRM)
         prm[P_DT], prm[P_K], prm[P_KT], prm[P_GTR] = dt, k, k_t_ratio, gamma_t_ratio
@@ -311,7 +311,7 @@ class Engine:
             self.pos, self.vel, self.w, self.ang, self.rad, self.minv, self.iinv, self.kind, self.frc,
             self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.bounds, self.buf,
             self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist,
-            self.prm, self.gn_tab, self.gs_tab, self.mu_tab, t0, nsteps, mode, record)
+            self.prm, self.c_tab, self.mu_tab, t0, nsteps, mode, record)
         if status in (OVERLAP, NONFINITE):
             self.buf[:] = 0.0
             slot = int(who)

@@ -33,8 +33,8 @@ from dem.stepper import P_DRAG, P_VACC, P_VOMEGA
 log = logging.getLogger(__name__)
 
 PACKING_DIR = Path(__file__).parent / "packings"
-PREP_VERSION = "prep-5"  # bump when the protocol or a contact law changes: invalidates cached packings
-# (prep-5: wall contacts damped at their own collision time, dem.contact.pair_damping)
+PREP_VERSION = "prep-6"  # bump when the protocol or a contact law changes: invalidates cached packings
+# (prep-6: every contact damped to realise its e_n for its own m_eff, dem.damping)
 
 
 def default_cache_dir() -> Path:

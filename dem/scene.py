@@ -16,7 +16,7 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     or ``v_f`` (m/s, target force speed: the mean-pair collision time is d / v_f); default
     ``v_f = 300``.  ``k_t_ratio`` (k_t / k, 6/7), ``gamma_t_ratio`` (gamma_t / gamma_n, 0.5),
     ``ending`` ("force": the normal force is never attractive, so a contact ends in effect when
-    it reaches zero, realised e = 0.54 for e_n = 0.5; or "overlap": ends at zero overlap, 0.49).
+    it reaches zero; or "overlap": ends at zero overlap; either realises e_n, docs/physics.md §2).
 ``[walls]``
     ``e_n`` (0.1), ``mu`` (0.9), ``diameter`` (m, of the fixed wall particles; default the mean
     grain diameter).

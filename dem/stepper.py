@@ -23,7 +23,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dem.contact import KIND_GRAIN, KIND_INTRUDER, contact_force, hertz_factor, pair_damping
+from dem.contact import KIND_INTRUDER, contact_force, hertz_factor
 
 # numba keys each kernel's cache on its own file; dem/__init__.py drops the package's cache when
 # any of its sources changes, so the dem.contact kernels inlined here are never stale.
@@ -220,7 +220,7 @@ def contact_law(prm):
 
 @njit(cache=True, inline="always")
 def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
-                 law, inv_d, gn_tab, gs_tab, mu_tab, rec, hertz, friction):
+                 law, inv_d, c_tab, mu_tab, rec, hertz, friction):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
     the largest overlap per block (of the pair diameter) and its particle into chmax, chwho."""
     for c in prange(bounds.size - 1):
@@ -249,12 +249,12 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
                     who = i
                 im = minv[i] + minv[j]
                 ki, kj = kind[i], kind[j]
-                gm = pair_damping(gn_tab[ki, kj], gs_tab[ki, kj], im, ki == KIND_GRAIN and kj == KIND_GRAIN)
+                cd = c_tab[ki, kj]
                 hf = hertz_factor(ri, rad[j], x, inv_d) if hertz else 1.0
                 ai = ri - 0.5 * x
                 aj = rad[j] - 0.5 * x
                 fx, fz, ft, s = contact_force(ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
-                                              ai * w[i] + aj * w[j], hist[m] if friction else 0.0, hf, gm, im,
+                                              ai * w[i] + aj * w[j], hist[m] if friction else 0.0, hf, cd, im,
                                               mu_tab[ki, kj], law, hertz, friction)
                 if friction:
                     hist[m] = s
@@ -279,7 +279,7 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
 
 @njit(cache=True, inline="always")
 def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
-                    law, inv_d, gn_tab, gs_tab, mu_tab, rec, hertz, friction, ogive):
+                    law, inv_d, c_tab, mu_tab, rec, hertz, friction, ogive):
     """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
     buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps into chmax[0], chwho[0]."""
     ifx = 0.0
@@ -302,7 +302,7 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
                 chmax[0] = x / (2.0 * ri)
                 chwho[0] = i
             im = minv[i] + ip[I_MINV]  # a wall particle's is 0: m_eff is the intruder's mass
-            gm = pair_damping(gn_tab[kind[i], KIND_INTRUDER], gs_tab[kind[i], KIND_INTRUDER], im, False)
+            cd = c_tab[kind[i], KIND_INTRUDER]
             hf = hertz_factor(ri, ip[I_R], x, inv_d) if hertz else 1.0
             # contact point relative to the intruder centre, half way into the overlap (inside
             # the surface, r - x/2 from the grain's centre as ai: else the torques break L)
@@ -310,7 +310,7 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
             cz = lz - 0.5 * x * nz
             ai = ri - 0.5 * x
             fx, fz, ft, s = contact_force(nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx),
-                                          ai * w[i], ihist[m] if friction else 0.0, hf, gm, im,
+                                          ai * w[i], ihist[m] if friction else 0.0, hf, cd, im,
                                           mu_tab[kind[i], KIND_INTRUDER], law, hertz, friction)
             if friction:
                 ihist[m] = s
@@ -355,7 +355,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
                 start, nbr, hist, bounds, buf,
                 q, u, ip, ifrc, q0, inbr, ihist,
-                prm, gn_tab, gs_tab, mu_tab, t0, nsteps, mode, record):
+                prm, c_tab, mu_tab, t0, nsteps, mode, record):
         nch = bounds.size - 1
         if PARALLEL:  # (keeps PARALLEL in the closure, so the two variants cache apart)
             nch = bounds.size - 1
@@ -376,9 +376,9 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                     return status, step, who, 0.0
             rec = record and step == nsteps - 1
             grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
-                         law, inv_d, gn_tab, gs_tab, mu_tab, rec, HERTZ, FRICTION)
+                         law, inv_d, c_tab, mu_tab, rec, HERTZ, FRICTION)
             intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
-                            law, inv_d, gn_tab, gs_tab, mu_tab, rec, HERTZ, FRICTION, OGIVE)
+                            law, inv_d, c_tab, mu_tab, rec, HERTZ, FRICTION, OGIVE)
             c = overlap_guard(chmax, prm[P_OVLMAX])
             if c >= 0:
                 return OVERLAP, step, chwho[c], chmax[c]

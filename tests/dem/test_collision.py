@@ -7,6 +7,7 @@ import pytest
 from scipy.optimize import brentq
 
 from dem.contact import pair_tables
+from dem.damping import damping_coefficient
 from dem.engine import Engine
 
 D, M, G, KN = 0.005, 1.0e-4, 9.81, 1.0e6  # m, kg, m/s2, nondimensional
@@ -17,7 +18,7 @@ TAU = math.pi * math.sqrt(D / (2 * G * KN))  # the paper's tau_c: the mean pair'
 def analytic(e_n, ending):
     """Restitution and contact duration (s) of the linear law for two equal grains."""
     w0 = math.pi / TAU
-    b = -math.log(e_n) / TAU
+    b = 0.5 * damping_coefficient(e_n, ending, False) * w0  # dem.contact.dashpot
     wd = math.sqrt(w0 ** 2 - b ** 2)
     if ending == "overlap":
         return math.exp(-b * math.pi / wd), math.pi / wd
@@ -35,10 +36,10 @@ def analytic(e_n, ending):
 def collide(*, e_n=0.5, ending="force", fraction=50, phase=0.0, v0=1.0, hertz=False, k=K):
     """Head-on collision of two equal grains; returns (restitution, contact duration in s)."""
     dt = TAU / fraction
-    gn, mu = pair_tables(tau_c=TAU, e_n=e_n, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
+    gn, mu = pair_tables(e_n=e_n, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
     pos = np.array([[0.0, 0.0], [D + phase * v0 * dt, 0.0]])
-    eng = Engine(pos, [[v0 / 2, 0], [-v0 / 2, 0]], [D / 2, D / 2], [M, M], [0, 0], k=k, dt=dt, gamma_n=gn,
-                 mu=mu, d_mean=D, tau_c=TAU, hertz=hertz, friction=False, gravity=(0.0, 0.0), ending=ending)
+    eng = Engine(pos, [[v0 / 2, 0], [-v0 / 2, 0]], [D / 2, D / 2], [M, M], [0, 0], k=k, dt=dt, e_n=gn,
+                 mu=mu, d_mean=D, hertz=hertz, friction=False, gravity=(0.0, 0.0), ending=ending)
     gaps = [D - (eng.ordered("pos")[1, 0] - eng.ordered("pos")[0, 0])]
     times = [0.0]
     while True:
@@ -69,7 +70,7 @@ def test_restitution_matches_the_contact_ending_rule(ending):
     onset and end correction of dem.contact.edge_force the spread was 2.1 % / 2.9 % (worst 1.1 % /
     2.1 %).  What is left is first order and phase-free: the dashpot sees the half-step velocity."""
     e_ref, _ = analytic(0.5, ending)
-    assert e_ref == pytest.approx(0.54 if ending == "force" else 0.49, abs=0.005)  # docs/physics.md's values
+    assert e_ref == pytest.approx(0.5, abs=1e-9)  # the dashpot realises e_n (docs/physics.md §2)
     err = {f: np.array([collide(ending=ending, fraction=f, phase=ph)[0] / e_ref - 1 for ph in PHASES])
            for f in (50, 200)}
     # default step: within 1 % wherever the contact begins

@@ -52,12 +52,12 @@ def test_energy_drift_elastic_frictionless_box(fraction, seed):
     walls = _box(9 * D, 9 * D, D)
     pos = np.vstack([pos + 0.5 * D, walls])
     n_w = walls.shape[0]
-    gn, mu = pair_tables(tau_c=TAU, e_n=1.0, mu=0.0, wall_e_n=1.0, wall_mu=0.0)
+    gn, mu = pair_tables(e_n=1.0, mu=0.0, wall_e_n=1.0, wall_mu=0.0)
     m_small = M * 0.86 ** 2
     dt = fraction * math.pi * math.sqrt(0.5 * m_small / K)  # fraction of the stiffest contact's time
     eng = Engine(pos, np.vstack([vel, np.zeros((n_w, 2))]), np.concatenate([rad, np.full(n_w, D / 2)]),
                  np.concatenate([mass, np.ones(n_w)]), np.r_[np.zeros(ng, int), np.ones(n_w, int)],
-                 k=K, dt=dt, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU, friction=False, gravity=(0.0, G))
+                 k=K, dt=dt, e_n=gn, mu=mu, d_mean=D, friction=False, gravity=(0.0, G))
     floor = mass.sum() * G * 9 * D  # potential energy measured from the box bottom (z = 9 d)
     e0 = _energy(eng) + floor
     nsteps = int(round(1e5 * 0.02 / fraction))
@@ -84,8 +84,8 @@ def _momenta(eng):
 def test_momentum_conserved_in_free_collisions(friction, hertz):
     pos, vel, rad, mass = _grains(25, seed=2, spacing=1.3, speed=1.0)
     rng = np.random.default_rng(3)
-    gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.8 if friction else 0.0, wall_e_n=0.1, wall_mu=0.9)
-    eng = Engine(pos, vel, rad, mass, np.zeros(25, int), k=K, dt=TAU / 50, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU,
+    gn, mu = pair_tables(e_n=0.5, mu=0.8 if friction else 0.0, wall_e_n=0.1, wall_mu=0.9)
+    eng = Engine(pos, vel, rad, mass, np.zeros(25, int), k=K, dt=TAU / 50, e_n=gn, mu=mu, d_mean=D,
                  friction=friction, hertz=hertz, gravity=(0.0, 0.0),
                  omega=rng.normal(scale=100.0, size=25) if friction else None)
     p0, L0 = _momenta(eng)

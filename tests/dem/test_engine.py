@@ -19,10 +19,10 @@ def _pile(n=200, *, seed=0, friction=True, threads=None, skin=None, speed=0.2, i
     idx = np.arange(n)
     pos = np.column_stack([idx % side, idx // side]) * 1.02 * D + rng.uniform(-0.01, 0.01, (n, 2)) * D
     rad = rng.choice([0.43 * D, 0.5 * D], size=n)
-    gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.8 if friction else 0.0, wall_e_n=0.1, wall_mu=0.9)
+    gn, mu = pair_tables(e_n=0.5, mu=0.8 if friction else 0.0, wall_e_n=0.1, wall_mu=0.9)
     vel = rng.normal(scale=speed, size=(n, 2)) - implode * (pos - pos.mean(axis=0))  # implode: 1/s
     return Engine(pos, vel, rad, M * (2 * rad / D) ** 2, np.zeros(n, int),
-                  k=K, dt=TAU / 50, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU, friction=friction, gravity=(0.0, 0.0),
+                  k=K, dt=TAU / 50, e_n=gn, mu=mu, d_mean=D, friction=friction, gravity=(0.0, 0.0),
                   threads=threads, skin=skin)
 
 
@@ -86,10 +86,10 @@ def test_frictionless_scene_carries_no_history():
 
 
 def test_blow_up_names_time_and_particle():
-    gn, mu = pair_tables(tau_c=TAU, e_n=0.5, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
+    gn, mu = pair_tables(e_n=0.5, mu=0.0, wall_e_n=0.1, wall_mu=0.9)
     # a time step of half the collision time and a head-on collision at 10 m/s (v_f ~ 30 m/s)
     eng = Engine([[0, 0], [D * 1.01, 0]], [[5.0, 0], [-5.0, 0]], [D / 2, D / 2], [M, M], [0, 0], k=K,
-                 dt=TAU / 2, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU, friction=False, gravity=(0, 0))
+                 dt=TAU / 2, e_n=gn, mu=mu, d_mean=D, friction=False, gravity=(0, 0))
     with pytest.raises(BlowUpError, match=r"t = .* s: overlap .* particle [01]"):
         eng.step(100)
 

@@ -15,11 +15,11 @@ R_FLOOR = 100.0  # m: flat over the few centimetres a disk travels
 
 def _disk_on_floor(*, v0=0.0, theta=0.0, mu=0.8):
     """One disk resting on a flat frictional floor, gravity tilted by theta (an incline)."""
-    gn, mu_t = pair_tables(tau_c=TAU, e_n=0.5, mu=mu, wall_e_n=0.1, wall_mu=0.9)
+    gn, mu_t = pair_tables(e_n=0.5, mu=mu, wall_e_n=0.1, wall_mu=0.9)
     r = D / 2
     sink = M * G * math.cos(theta) / K  # static overlap
-    eng = Engine([[0.0, -r + sink]], [[v0, 0.0]], [r], [M], [0], k=K, dt=TAU / 50, gamma_n=gn, mu=mu_t,
-                 d_mean=D, tau_c=TAU, friction=True, gravity=(G * math.sin(theta), G * math.cos(theta)))
+    eng = Engine([[0.0, -r + sink]], [[v0, 0.0]], [r], [M], [0], k=K, dt=TAU / 50, e_n=gn, mu=mu_t,
+                 d_mean=D, friction=True, gravity=(G * math.sin(theta), G * math.cos(theta)))
     eng.set_intruder(x=0.0, z=R_FLOOR, radius=R_FLOOR, mass=1.0, fixed=True)
     return eng
 

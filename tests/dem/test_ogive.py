@@ -8,6 +8,7 @@ import pytest
 from scipy.optimize import brentq
 
 from dem.contact import pair_tables
+from dem.damping import damping_coefficient
 from dem.engine import Engine
 
 D, M, G, KN = 0.005, 1.0e-4, 9.81, 1.0e6  # m, kg, m/s2, nondimensional
@@ -46,9 +47,9 @@ def outline(b):
 def analytic_restitution(meff, e_n):
     """Restitution and contact duration (s) of the linear law with the engine's default ending
     (force floored at zero) for the reduced mass ``meff`` (kg); as tests/dem/test_collision.py,
-    with the damping rate at the pair's own collision time pi / w0 (dem.contact.pair_damping)."""
+    with the pair's own dashpot c sqrt(k m_eff) (dem.contact.dashpot)."""
     w0 = math.sqrt(K / meff)
-    b = -math.log(e_n) * w0 / math.pi
+    b = 0.5 * damping_coefficient(e_n, "force", False) * w0
     if b == 0:
         return 1.0, math.pi / w0
     wd = math.sqrt(w0 ** 2 - b ** 2)
@@ -66,11 +67,11 @@ def engine(b, vb, *, e_n=1.0, mu=0.0, friction=False, shape="ogive", fixed=False
            fraction=200):
     """One grain at body position ``b`` with body velocity ``vb`` and the intruder at rest at the
     origin, tilted by ANGLE; gravity given in the body frame."""
-    gn, mut = pair_tables(tau_c=TAU, e_n=e_n, mu=mu, wall_e_n=0.5, wall_mu=mu)
+    gn, mut = pair_tables(e_n=e_n, mu=mu, wall_e_n=0.5, wall_mu=mu)
     p, v = rot(ANGLE, b), rot(ANGLE, vb)
     intr = dict(x=0.0, z=0.0, radius=R, mass=MI, inertia=II, shape=shape, tail_length=L, angle=ANGLE,
                 fixed=fixed)
-    return Engine(p[None], v[None], [RG], [M], [0], k=K, dt=TAU / fraction, gamma_n=gn, mu=mut, d_mean=D, tau_c=TAU,
+    return Engine(p[None], v[None], [RG], [M], [0], k=K, dt=TAU / fraction, e_n=gn, mu=mut, d_mean=D,
                   friction=friction, gravity=tuple(rot(ANGLE, gravity_b)), intruder=intr)
 
 
