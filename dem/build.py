@@ -67,10 +67,11 @@ def grain_mass(scene: Scene, rad) -> np.ndarray:
 
 def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, dt_fraction=None,
                drag: float = 0.0, intruder: dict | None = None, omega=None, angle=None, box=None,
-               threads=None) -> Engine:
+               threads=None, energy: bool | None = None) -> Engine:
     """The Engine of ``scene`` for these particles (SI units).
 
-    ``k_n`` overrides the scene's stiffness (preparation); the time step follows it.
+    ``k_n`` overrides the scene's stiffness (preparation); the time step follows it.  ``energy``
+    (default ``[run] energy``) books the dissipated energy.
     """
     k_n = scene.k_n if k_n is None else float(k_n)
     k_scale = k_n / scene.k_n
@@ -83,4 +84,5 @@ def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, d
                   friction=scene.friction,
                   k_t_ratio=scene.contact.k_t_ratio, gamma_t_ratio=scene.contact.gamma_t_ratio,
                   ending=scene.contact.ending, gravity=(0.0, G), skin=scene.run.skin * scene.d_mean,
-                  intruder=intruder, omega=omega, angle=angle, drag=drag, box=box, threads=threads)
+                  intruder=intruder, omega=omega, angle=angle, drag=drag, box=box, threads=threads,
+                  energy=scene.run.energy == "on" if energy is None else energy)

@@ -40,13 +40,14 @@ def edge_factors(f, hertz):
 def edge_force(x, v_n, fn, k, gamma_m, fn_floor, dt, inv_m, hertz):
     """The force ``fn`` = k x - gamma_m v_n of :func:`normal_linear` with the impulse of a contact
     start within the last step or end within the next one (:func:`edge_factors`); else ``fn``.
+    Returns (force, its spring part) (N): the rest is dissipative.
 
     Needs no history: the last drift moved the pair by v_n dt, so x < -v_n dt means no contact one
     step ago; the next sample is predicted with this force alone (its kick changes v_n by a few %).
     """
     if x + v_n * dt * (1.0 + 1e-6) < 0.0:  # (1 + 1e-6): a contact begun exactly at a sample
         a, b = edge_factors(-x / (v_n * dt), hertz)
-        return a * k * x - b * gamma_m * v_n
+        return a * k * x - b * gamma_m * v_n, a * k * x
     v1 = v_n + fn * inv_m * dt
     x1 = x - v1 * dt
     if fn_floor == 0.0 and gamma_m > 0.0:
@@ -54,11 +55,11 @@ def edge_force(x, v_n, fn, k, gamma_m, fn_floor, dt, inv_m, hertz):
         f1 = k * x1 - gamma_m * v1
         if f1 < 0.0 < fn:
             c = fn / (fn - f1) + 0.5
-            return 0.5 * (fn - f1) * c * c
+            return 0.5 * (fn - f1) * c * c, k * x
     elif x1 < 0.0:
         a, b = edge_factors(x / (x - x1), hertz)
-        return a * k * x - b * gamma_m * v_n
-    return fn
+        return a * k * x - b * gamma_m * v_n, a * k * x
+    return fn, k * x
 
 
 @njit(cache=True, inline="always")
@@ -69,14 +70,16 @@ def normal_linear(x, v_n, k, gamma_m, fn_floor, dt, inv_m, hertz):
     ``x`` overlap (m), ``v_n`` normal relative velocity (m/s, negative approaching), ``k`` (N/m),
     ``gamma_m`` = gamma_n m_eff (kg/s), ``dt`` (s), ``inv_m`` = 1 / m_eff (1/kg); for ``hertz``
     k carries the Hertz factor at ``x`` and gamma_m its square root (:func:`dashpot`).
+    Returns (force, its spring part) (N): the rest (dashpot, floor) is dissipative.
     """
     fn = k * x - gamma_m * v_n
+    fs = k * x
     # one cheap, rarely true test for start and end candidates (1.5: room for this force's kick);
     # branching on the sign of v_n instead (random in a bed at rest) made a step 1.5x slower
     s = 1.5 * dt * abs(v_n)
     if x < s or fn < k * s:
-        fn = edge_force(x, v_n, fn, k, gamma_m, fn_floor, dt, inv_m, hertz)
-    return max(fn, fn_floor)
+        fn, fs = edge_force(x, v_n, fn, k, gamma_m, fn_floor, dt, inv_m, hertz)
+    return max(fn, fn_floor), fs
 
 
 @njit(cache=True, inline="always")
@@ -119,9 +122,11 @@ def dashpot(c, k, im):
 # the whole law was copied and typed, both branches of each switch, into every phase of every
 # variant: twice the stepper's JIT).  The stepper's error model, as when it was inlined.
 @njit(cache=True, forceinline=True, error_model="numpy")
-def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, c, im, mu, law, hertz, friction):
+def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, c, im, mu, law, hertz, friction, fdn0, fdt0):
     """The force on i of one contact of any pair type (N, along x and z), its tangential part
-    (N, along t) and the updated tangential displacement ``s`` (m).
+    (N, along t), the updated tangential displacement ``s`` (m), the contact's dissipative forces
+    (N, on i along n and t: the next call's ``fdn0``, ``fdt0``) and the energy it dissipated (J;
+    normal, tangential) since the last call.
 
     ``n = (nx, nz)`` the unit normal from j to i, ``x`` the overlap (m), ``(dvx, dvz)`` the velocity
     of i relative to j at the contact (m/s), ``w_rel`` the slip the rotations add (a_i w_i + a_j w_j,
@@ -129,6 +134,14 @@ def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, c, im, mu, law, hertz, fric
     ``hertz``), ``c`` the pair's damping coefficient (dem.damping) and ``im`` = 1 / m_eff (1/kg),
     ``mu`` its friction coefficient, ``law`` = (k, k_t, gamma_t / gamma_n, normal-force floor, dt).
     Every pair type has its own m_eff and takes the same law, so each realises its own e_n exactly.
+
+    Dissipation is the work of the dissipative forces (dashpots, the force floor) as velocity
+    Verlet applies them: a force sampled at step k kicks the half-step velocities either side of
+    it, so its work is F_k (v_(k-1/2) + v_(k+1/2)) dt / 2, half booked now with the last force's
+    second half (``fdn0``, ``fdt0``: along this step's n and t, which turn by ~1e-3 rad a step; as
+    vectors the closure was the same to 3 digits); plus the Coulomb slip, the spring energy the reset of ``s`` removes
+    (exact for the discrete update), less, for Hertz, the energy the tangential stiffness's
+    change with the overlap puts into the spring at fixed ``s``.
     """
     k, kt, gtr, floor, dt = law
     if hertz:  # the Hertz factor on both springs; the dashpots follow as sqrt(k): Tsuji's x^(1/4)
@@ -136,16 +149,44 @@ def contact_force(nx, nz, x, dvx, dvz, w_rel, s, hf, c, im, mu, law, hertz, fric
     gm = dashpot(c, k, im)  # gamma_n m_eff
     gmt = gtr * gm  # gamma_t m_eff
     vn = dvx * nx + dvz * nz
-    fn = normal_linear(x, vn, k, gm, floor, dt, im, hertz)
+    fn, fs = normal_linear(x, vn, k, gm, floor, dt, im, hertz)
+    fdn = fn - fs
+    dn = -0.5 * dt * (fdn0 + fdn) * vn
     fx = fn * nx
     fz = fn * nz
     ft = 0.0
+    fdt = 0.0
+    dtan = 0.0
     if friction:
         vt = -dvx * nz + dvz * nx - w_rel
+        s0 = s
         ft, s = tangential(s, vt, dt, kt, gmt, mu * abs(fn))
+        fdt = -gmt * vt
+        kt0 = kt * math.sqrt(max(x + vn * dt, 0.0) / x) if hertz else kt  # one step ago
+        dtan = (-0.5 * dt * (fdt0 + fdt) * vt + 0.5 * (s0 + vt * dt - s) * (kt * s + kt0 * s0)
+                - 0.5 * (kt - kt0) * s0 * s)
         fx -= ft * nz
         fz += ft * nx
-    return fx, fz, ft, s
+    return fx, fz, ft, s, fdn, fdt, dn, dtan
+
+
+@njit(cache=True, forceinline=True, error_model="numpy")
+def contact_end(nx, nz, x, dvx, dvz, w_rel, s, r_i, r_j, inv_d, law, hertz, friction, fdn0, fdt0):
+    """Energy (J; normal, tangential) a contact that ended within the last step still dissipates:
+    the second half of its last dissipative forces' work (:func:`contact_force`) and the tangential
+    spring's, whose displacement the end resets to zero: a slip from s + v_t dt to 0, booked as
+    :func:`contact_force` books a slip.  Arguments as :func:`contact_force` (``x`` <= 0 now; the
+    last drift moved the pair by v_n dt, which gives the Hertz factor one step ago from radii
+    ``r_i``, ``r_j`` (m) and ``inv_d`` = 1 / mean diameter (1/m))."""
+    kt, dt = law[1], law[4]
+    vn = dvx * nx + dvz * nz
+    dtan = 0.0
+    if friction:
+        if hertz:
+            kt = kt * hertz_factor(r_i, r_j, max(x + vn * dt, 0.0), inv_d)
+        vt = -dvx * nz + dvz * nx - w_rel
+        dtan = -0.5 * dt * fdt0 * vt + 0.5 * kt * s * (s + vt * dt)
+    return -0.5 * dt * fdn0 * vn, dtan
 
 
 def pair_tables(*, e_n: float, mu: float, wall_e_n: float, wall_mu: float):

@@ -48,6 +48,7 @@ from dem.stepper import (
     P_KT,
     P_OVLMAX,
     REBUILD,
+    contact_energy,
     make_stepper,
 )
 
@@ -107,12 +108,14 @@ class Engine:
         Stop with :class:`BlowUpError` when an overlap exceeds this fraction of the pair's mean diameter.
     omega, angle : arrays (n,), optional
         Angular velocity (rad/s) and angle (rad), internal sense (+x towards +z).
+    energy : bool
+        Book the energy each contact dissipates (:meth:`energies`; a compile-time switch).
     """
 
     def __init__(self, pos, vel, radius, mass, kind, *, k, dt, e_n, mu, d_mean, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
                  skin=None, intruder=None, overlap_max=0.1, omega=None, angle=None, drag=0.0,
-                 box=None, threads=None):
+                 box=None, threads=None, energy=True):
         pos = np.ascontiguousarray(pos, float).reshape(-1, 2).copy()
         n = pos.shape[0]
         radius = np.asarray(radius, float).reshape(-1)
@@ -131,7 +134,7 @@ class Engine:
             raise ValueError("Engine: dt (s), k (N/m) and d_mean (m) must be positive.")
         if ending not in ("force", "overlap"):
             raise ValueError(f"Engine: ending={ending!r}; use 'force' or 'overlap'.")
-        self.hertz, self.friction = bool(hertz), bool(friction)
+        self.hertz, self.friction, self.energy = bool(hertz), bool(friction), bool(energy)
         self.vel = np.ascontiguousarray(vel, float).reshape(-1, 2).copy()
         self.pos = pos
         self.rad = radius.copy()
@@ -182,8 +185,11 @@ class Engine:
         self.start = np.zeros(n + 1, np.int64)
         self.nbr = np.zeros(0, np.int64)
         self.hist = np.zeros(0)
+        self.dfp = np.zeros((0, 2))  # per list entry: last dissipative forces (N; along n, t)
         self.inbr = np.zeros(0, np.int64)
         self.ihist = np.zeros(0)
+        self.idfp = np.zeros((0, 2))
+        self.ediss = np.zeros(3)  # energy dissipated since t = 0 (J): normal, tangential, wall contacts
         self.nrebuild = 0
         self._need_forces = True
         self.rebuild()
@@ -224,7 +230,7 @@ class Engine:
 
     def _stepper(self):
         return make_stepper(hertz=self.hertz, friction=self.friction, ogive=self.intruder_shape == "ogive",
-                            parallel=self.threads > 1)
+                            parallel=self.threads > 1, energy=self.energy)
 
     @property
     def has_intruder(self) -> bool:
@@ -254,6 +260,11 @@ class Engine:
         start, nbr = half_list(self.pos, self.rad, self.minv, cstart, ncx, ncz, cell, x0, z0, self.skin)
         if self.friction:
             self.hist = remap_history(perm, start, nbr, self.start, self.nbr, self.hist)
+        if self.energy and self.dfp.shape[0]:
+            self.dfp = np.column_stack([remap_history(perm, start, nbr, self.start, self.nbr,
+                                                      np.ascontiguousarray(self.dfp[:, a])) for a in range(2)])
+        else:
+            self.dfp = np.zeros((nbr.size, 2))
         self.start, self.nbr = start, nbr
         self.pos0 = self.pos.copy()
         self._perm_last = perm
@@ -270,13 +281,23 @@ class Engine:
             perm = np.arange(n)
         if not self.has_intruder:
             self.inbr, self.ihist = np.zeros(0, np.int64), np.zeros(0)
+            self.idfp = np.zeros((0, 2))
             return
         old_slots = self.pid.size
         # the old intruder list refers to slots before this sort: map through perm
         hist = self.ihist if self.friction else np.zeros(0)
         walls = bool(self.ip[I_ACTIVE] == 1.0)  # a free intruder meets the wall particles too
+        old = self.inbr
         self.inbr, self.ihist = intruder_list(self.pos, self.rad, self.minv, self.q, float(self.ip[I_RB]),
                                               self.skin, perm, self.inbr, hist, old_slots, walls)
+        where = np.full(old_slots, -1, np.int64)  # old slot -> old list entry
+        where[old] = np.arange(old.size)
+        m = where[perm[self.inbr]]
+        keep = m >= 0
+        idfp = np.zeros((self.inbr.size, 2))
+        if self.idfp.shape[0] == old.size:
+            idfp[keep] = self.idfp[m[keep]]
+        self.idfp = idfp
         self.q0 = self.q.copy()
 
     # ---- stepping ------------------------------------------------------------------------
@@ -309,9 +330,9 @@ class Engine:
     def _call(self, nsteps, mode, t0, record):
         status, done, who, ovl = self._advance(
             self.pos, self.vel, self.w, self.ang, self.rad, self.minv, self.iinv, self.kind, self.frc,
-            self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.bounds, self.buf,
-            self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist,
-            self.prm, self.c_tab, self.mu_tab, t0, nsteps, mode, record)
+            self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.dfp, self.bounds,
+            self.buf, self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist, self.idfp,
+            self.prm, self.c_tab, self.mu_tab, self.ediss, t0, nsteps, mode, record)
         if status in (OVERLAP, NONFINITE):
             self.buf[:] = 0.0
             slot = int(who)
@@ -329,7 +350,8 @@ class Engine:
 
     # ---- checkpoints ---------------------------------------------------------------------
     _STATE = ("pos", "vel", "w", "ang", "rad", "kind", "mass", "minv", "iinv", "pid", "frc", "trq", "fmag",
-              "pos0", "start", "nbr", "hist", "q", "u", "ip", "ifrc", "q0", "inbr", "ihist", "prm")
+              "pos0", "start", "nbr", "hist", "dfp", "q", "u", "ip", "ifrc", "q0", "inbr", "ihist", "idfp",
+              "ediss", "prm")
 
     def state_dict(self) -> dict:
         """Every array the stepper reads (copies), so a run restored by :meth:`load_state`
@@ -391,14 +413,32 @@ class Engine:
         return float(e)
 
     def elastic_energy(self) -> float:
-        """Energy stored in the normal springs of the current contacts (J; linear and Hertz)."""
-        i = np.repeat(np.arange(self.pos.shape[0]), np.diff(self.start))
-        j = self.nbr
-        d = np.linalg.norm(self.pos[i] - self.pos[j], axis=1)
-        x = np.clip(self.rad[i] + self.rad[j] - d, 0, None)
-        if self.hertz:
-            reff = 2 * self.rad[i] * self.rad[j] / (self.rad[i] + self.rad[j])
-            e = np.sum(0.4 * self.k * np.sqrt(reff) * self.prm[P_INVD] * x ** 2.5)
-        else:
-            e = np.sum(0.5 * self.k * x ** 2)
-        return float(e)
+        """Energy stored in the normal and tangential springs of the current contacts, the intruder's
+        included (J; linear and Hertz)."""
+        return float(sum(self._elastic()))
+
+    def _elastic(self):
+        return contact_energy(self.pos, self.rad, self.start, self.nbr, self.hist, self.q, self.ip, self.inbr,
+                              self.ihist, self.prm, self.hertz, self.friction, self.intruder_shape == "ogive")
+
+    def energies(self) -> dict:
+        """The energy budget now (J: masses are per disk, of the scene's thickness): kinetic energy
+        of translation and rotation of the grains and of the intruder, elastic energy of the normal
+        and tangential springs, gravitational energy (zero at the origin), and the energy dissipated
+        since t = 0 by the normal dashpots, by the tangential dashpots and Coulomb sliding (grain and
+        intruder contacts) and by every contact with a wall particle (NaN unless ``energy``).  Their
+        sum stays at its value at t = 0 but for the integrator's error (the drag of a preparation is
+        not counted)."""
+        mob = self.kind == 0
+        ke = 0.5 * float(np.sum(self.mass[mob] * np.sum(self.vel[mob] ** 2, axis=1)))
+        kr = 0.5 * float(np.sum(self.w[mob] ** 2 / self.iinv[mob])) if self.friction else 0.0
+        ki = kri = 0.0
+        if self.has_intruder and self.ip[I_ACTIVE] == 1.0:
+            ki = 0.5 * self.intruder_mass * float(self.u[0] ** 2 + self.u[1] ** 2)
+            kri = 0.5 * self.intruder_inertia * float(self.u[2] ** 2) if self.friction else 0.0
+        en, et = self._elastic()
+        diss = self.ediss if self.energy else np.full(3, np.nan)
+        return {"kinetic_grains": ke, "rotational_grains": kr, "kinetic_intruder": ki, "rotational_intruder": kri,
+                "elastic_normal": float(en), "elastic_tangential": float(et),
+                "gravitational": self.potential_energy(), "dissipated_normal": float(diss[0]),
+                "dissipated_tangential": float(diss[1]), "dissipated_wall": float(diss[2])}

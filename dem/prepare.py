@@ -161,7 +161,7 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
     kind = np.concatenate([np.zeros(n, np.int64), np.ones(wpos.shape[0], np.int64)])
     vel = np.vstack([gvel, np.zeros_like(wpos)])
     k_prep = p.k_n if p.k_n is not None else scene.k_n
-    eng = engine_for(scene, pos, vel, rad, kind, k_n=k_prep, drag=p.drag)
+    eng = engine_for(scene, pos, vel, rad, kind, k_n=k_prep, drag=p.drag, energy=False)
     bar = tqdm(total=4, desc=f"prepare {scene.name} ({n} grains)", disable=not progress, leave=False)
     t_settle = _settle(eng, scene, max_time=p.max_settle_time, label="settle", bar=bar)
     bar.update()
@@ -188,7 +188,8 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
         st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
         for s in range(1, stages + 1):
             k_s = k_prep * (scene.k_n / k_prep) ** (s / stages)
-            eng = engine_for(scene, st["pos"], st["vel"], rad, kind, k_n=k_s, drag=p.drag, omega=st["w"])
+            eng = engine_for(scene, st["pos"], st["vel"], rad, kind, k_n=k_s, drag=p.drag, omega=st["w"],
+                             energy=False)
             eng.step(int(20 / scene.run.dt_fraction))  # ~20 collision times at this stiffness
             st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
         _settle(eng, scene, max_time=p.max_settle_time, label="settle stiff", bar=bar)

@@ -1,5 +1,6 @@
 """The impact run: the intruder starts just above the settled bed at v0; states are written at
-the output frame rate to the trajectory netCDF of dem/trajectory.py.
+the output frame rate to the trajectory netCDF of dem/trajectory.py, with the energy budget of
+each frame (dem.engine.Engine.energies, J).
 
 Frames are written in chunks, each chunk an atomic part file in ``OUTPUT.parts/`` with an atomic
 checkpoint of the full engine state beside it; ``resume=True`` restarts from the last checkpoint
@@ -30,7 +31,7 @@ from dem.engine import BlowUpError
 from dem.prepare import prepare
 from dem.scene import G, Scene, load_scene
 from dem.stability import choose_dt
-from dem.trajectory import make_trajectory, write_trajectory
+from dem.trajectory import ENERGY, make_trajectory, write_trajectory
 
 log = logging.getLogger(__name__)
 
@@ -65,6 +66,7 @@ def _frame(eng):
         "force": eng.ordered("fmag").astype(np.float32),
         "intruder": {"intruder_x": q[0], "intruder_z": q[1], "intruder_v_x": eng.u[0], "intruder_v_z": eng.u[1],
                      "intruder_angle": -q[2], "intruder_force_x": eng.ifrc[0], "intruder_force_z": eng.ifrc[1]},
+        "energy": {"energy_" + k: v for k, v in eng.energies().items()},
     }
 
 
@@ -268,6 +270,7 @@ def _write_part(path, buf, scene, pk, eng, dt):
     time = np.array([b["time"] for b in buf])
     per = {name: np.stack([b[name] for b in buf]) for name in ("x", "z", "v_x", "v_z", "omega", "angle", "force")}
     intr = {name: np.array([b["intruder"][name] for b in buf]) for name in buf[0]["intruder"]}
+    energy = {name: np.array([b["energy"][name] for b in buf]) for name in ENERGY}
     attrs = {"intruder_radius": scene.intruder.radius, "intruder_shape": scene.intruder.shape,
              "intruder_mass": scene.intruder_mass, "thickness": scene.bed.thickness,
              "rho_bar": float(pk.attrs["rho_bar"]), "bed_width": scene.bed.width,
@@ -277,7 +280,8 @@ def _write_part(path, buf, scene, pk, eng, dt):
              "model": scene.contact.model, "mu": scene.contact.mu, "e_n": scene.contact.e_n, "k_n": scene.k_n,
              "v0": scene.intruder.v0, "intruder_tail_length": scene.tail_length,
              "packing_fraction": float(pk.attrs.get("packing_fraction", np.nan))}
-    ds = make_trajectory(time, radius=pk.radius, mass=pk.mass, kind=pk.kind, intruder=intr, attrs=attrs, **per)
+    ds = make_trajectory(time, radius=pk.radius, mass=pk.mass, kind=pk.kind, intruder=intr, energy=energy,
+                         attrs=attrs, **per)
     write_trajectory(ds, path)
 
 

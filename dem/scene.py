@@ -39,7 +39,9 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     2333), ``stop`` ("rest" | "duration"), ``duration`` (s: the run length, or the longest a
     "rest" run may take, 1.0), ``rest_speed`` (m/s, the intruder is at rest below it, 0.02),
     ``skin`` (neighbour-list skin as a fraction of the mean diameter, 0.3), ``frames_per_chunk``
-    (output frames per written chunk and checkpoint, 50).
+    (output frames per written chunk and checkpoint, 50), ``energy`` ("on": the energy budget per
+    frame, the dissipation booked contact by contact, +25 % per step; "off": the dissipated energy is
+    NaN in the trajectory).
 
 Derived quantities (mean diameter and mass, k, tau_c, time step) are properties of
 :class:`Scene`; all are in SI units.
@@ -133,6 +135,7 @@ class Run:
     rest_speed: float = 0.02
     skin: float = 0.3
     frames_per_chunk: int = 50
+    energy: str = "on"
 
 
 SECTIONS = {"bed": Bed, "contact": Contact, "walls": Walls, "intruder": Intruder,
@@ -258,6 +261,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "rest_speed": Key("number", unit="m/s", lo=0.0, hi=1e3, lo_open=True),
         "skin": Key("number", lo=0.0, hi=10.0, lo_open=True),
         "frames_per_chunk": Key("integer", lo=1),
+        "energy": Key("choice", choices=("on", "off")),
     },
 }
 

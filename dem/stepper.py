@@ -4,7 +4,9 @@ One step is: first half kick and drift (grains, intruder); the list guard (non-f
 half-skin displacement: rebuild); contact detection and forces of the listed pairs (grain–grain
 and grain–wall from the half list, each thread into its own force buffer; the intruder's
 contacts, serial, into buffer 0), every pair through the one law of
-:func:`dem.contact.contact_force`; the overlap guard; the buffer sum and the second half kick.
+:func:`dem.contact.contact_force`, which also books the energy each contact dissipates (per thread
+block, added to the run's totals when ``advance`` returns); the overlap guard; the buffer sum and
+the second half kick.
 The neighbour lists are built outside the stepper (dem.neighbours), when it asks for a rebuild.
 
 The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
@@ -23,7 +25,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-from dem.contact import KIND_INTRUDER, contact_force, hertz_factor
+from dem.contact import KIND_INTRUDER, KIND_WALL, contact_end, contact_force, hertz_factor
 
 # numba keys each kernel's cache on its own file; dem/__init__.py drops the package's cache when
 # any of its sources changes, so the dem.contact kernels inlined here are never stale.
@@ -219,13 +221,18 @@ def contact_law(prm):
 
 
 @njit(cache=True, inline="always")
-def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
-                 law, inv_d, c_tab, mu_tab, rec, hertz, friction):
+def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, chmax, chwho, dacc,
+                 law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, energy):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
-    the largest overlap per block (of the pair diameter) and its particle into chmax, chwho."""
+    the largest overlap per block (of the pair diameter) and its particle into chmax, chwho; with
+    ``energy`` (compile-time) and ``book`` the energy dissipated (J; normal, tangential, wall
+    contacts) added to dacc[block]."""
     for c in prange(bounds.size - 1):
         bmax = 0.0
         who = 0
+        dsn = 0.0
+        dst = 0.0
+        dsw = 0.0
         for i in range(bounds[c], bounds[c + 1]):
             xi, zi, ri = pos[i, 0], pos[i, 1], rad[i]
             fxi = 0.0
@@ -239,6 +246,21 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
                 rs = ri + rad[j]
                 d2 = ex * ex + ez * ez
                 if d2 >= rs * rs:
+                    if energy and (dfp[m, 0] != 0.0 or (friction and (dfp[m, 1] != 0.0 or hist[m] != 0.0))):  # ended
+                        dist = math.sqrt(d2)
+                        x = rs - dist
+                        dn, dtan = contact_end(ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0],
+                                               vel[i, 1] - vel[j, 1], (ri - 0.5 * x) * w[i] + (rad[j] - 0.5 * x) * w[j],
+                                               hist[m] if friction else 0.0, ri, rad[j], inv_d, law, hertz, friction,
+                                               dfp[m, 0], dfp[m, 1])
+                        if book:
+                            if kind[i] == KIND_WALL or kind[j] == KIND_WALL:
+                                dsw += dn + dtan
+                            else:
+                                dsn += dn
+                                dst += dtan
+                        dfp[m, 0] = 0.0
+                        dfp[m, 1] = 0.0
                     if friction:
                         hist[m] = 0.0
                     continue
@@ -253,9 +275,19 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
                 hf = hertz_factor(ri, rad[j], x, inv_d) if hertz else 1.0
                 ai = ri - 0.5 * x
                 aj = rad[j] - 0.5 * x
-                fx, fz, ft, s = contact_force(ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1],
-                                              ai * w[i] + aj * w[j], hist[m] if friction else 0.0, hf, cd, im,
-                                              mu_tab[ki, kj], law, hertz, friction)
+                fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
+                    ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], ai * w[i] + aj * w[j],
+                    hist[m] if friction else 0.0, hf, cd, im, mu_tab[ki, kj], law, hertz, friction,
+                    dfp[m, 0] if energy else 0.0, dfp[m, 1] if energy else 0.0)
+                if energy:
+                    dfp[m, 0] = fdn
+                    dfp[m, 1] = fdt
+                if energy and book:
+                    if ki == KIND_WALL or kj == KIND_WALL:
+                        dsw += dn + dtan
+                    else:
+                        dsn += dn
+                        dst += dtan
                 if friction:
                     hist[m] = s
                     tqi -= ai * ft
@@ -275,13 +307,17 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
                 buf[c, i, 3] += fmi
         chmax[c] = bmax
         chwho[c] = who
+        dacc[c, 0] += dsn
+        dacc[c, 1] += dst
+        dacc[c, 2] += dsw
 
 
 @njit(cache=True, inline="always")
-def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
-                    law, inv_d, c_tab, mu_tab, rec, hertz, friction, ogive):
+def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist, idfp,
+                    law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, ogive, energy):
     """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
-    buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps into chmax[0], chwho[0]."""
+    buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps into chmax[0], chwho[0];
+    dissipation as :func:`grain_forces`, into dacc[0]."""
     ifx = 0.0
     ifz = 0.0
     itq = 0.0
@@ -294,7 +330,19 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
                 nx, nz, dist, lx, lz = geometry_disk(pos[i, 0], pos[i, 1], q, ip)
             ri = rad[i]
             x = ri - dist
+            wall = kind[i] == KIND_WALL
             if x <= 0.0:
+                if energy and (idfp[m, 0] != 0.0 or (friction and (idfp[m, 1] != 0.0 or ihist[m] != 0.0))):  # ended
+                    cx = lx - 0.5 * x * nx
+                    cz = lz - 0.5 * x * nz
+                    dn, dtan = contact_end(nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx),
+                                           (ri - 0.5 * x) * w[i], ihist[m] if friction else 0.0, ri, ip[I_R], inv_d,
+                                           law, hertz, friction, idfp[m, 0], idfp[m, 1])
+                    if book:
+                        dacc[0, 2 if wall else 0] += dn
+                        dacc[0, 2 if wall else 1] += dtan
+                    idfp[m, 0] = 0.0
+                    idfp[m, 1] = 0.0
                 if friction:
                     ihist[m] = 0.0
                 continue
@@ -309,9 +357,16 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
             cx = lx - 0.5 * x * nx
             cz = lz - 0.5 * x * nz
             ai = ri - 0.5 * x
-            fx, fz, ft, s = contact_force(nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx),
-                                          ai * w[i], ihist[m] if friction else 0.0, hf, cd, im,
-                                          mu_tab[kind[i], KIND_INTRUDER], law, hertz, friction)
+            fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
+                nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx), ai * w[i],
+                ihist[m] if friction else 0.0, hf, cd, im, mu_tab[kind[i], KIND_INTRUDER], law, hertz, friction,
+                idfp[m, 0] if energy else 0.0, idfp[m, 1] if energy else 0.0)
+            if energy:
+                idfp[m, 0] = fdn
+                idfp[m, 1] = fdt
+            if energy and book:
+                dacc[0, 2 if wall else 0] += dn
+                dacc[0, 2 if wall else 1] += dtan
             if friction:
                 ihist[m] = s
                 buf[0, i, 2] -= ai * ft
@@ -327,35 +382,82 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
     ifrc[2] = itq
 
 
+@njit(cache=True)
+def contact_energy(pos, rad, start, nbr, hist, q, ip, inbr, ihist, prm, hertz, friction, ogive):
+    """Elastic energy (J) of the normal and of the tangential springs of every current contact, the
+    intruder's included: (1/2) k x^2 and (1/2) k_t s^2, for Hertz 0.4 k h x^2 and (1/2) k_t h s^2."""
+    k, inv_d = prm[P_K], prm[P_INVD]
+    kt = prm[P_KT] * k
+    en = 0.0
+    et = 0.0
+    for i in range(start.size - 1):
+        for m in range(start[i], start[i + 1]):
+            j = nbr[m]
+            ex, ez = pos[i, 0] - pos[j, 0], pos[i, 1] - pos[j, 1]
+            x = rad[i] + rad[j] - math.sqrt(ex * ex + ez * ez)
+            if x > 0.0:
+                h = hertz_factor(rad[i], rad[j], x, inv_d) if hertz else 1.0
+                en += (0.4 if hertz else 0.5) * k * h * x * x
+                if friction:
+                    et += 0.5 * kt * h * hist[m] * hist[m]
+    if ip[I_ACTIVE] > 0.0:
+        for m in range(inbr.size):
+            i = inbr[m]
+            if ogive:
+                dist = geometry_ogive(pos[i, 0], pos[i, 1], q, ip)[2]
+            else:
+                dist = geometry_disk(pos[i, 0], pos[i, 1], q, ip)[2]
+            x = rad[i] - dist
+            if x > 0.0:
+                h = hertz_factor(rad[i], ip[I_R], x, inv_d) if hertz else 1.0
+                en += (0.4 if hertz else 0.5) * k * h * x * x
+                if friction:
+                    et += 0.5 * kt * h * ihist[m] * ihist[m]
+    return en, et
+
+
+@njit(cache=True, inline="always")
+def book_dissipation(dacc, ediss):
+    """Add the blocks' dissipation of this call (J) to the run's totals ``ediss`` (normal, tangential, wall)."""
+    for c in range(dacc.shape[0]):
+        for a in range(3):
+            ediss[a] += dacc[c, a]
+            dacc[c, a] = 0.0
+
+
 # ---------------------------------------------------------------------------- the stepper
 _STEPPERS = {}
 
 
-def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True):
+def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True, energy: bool = True):
     """The compiled stepper for this combination of contact laws (cached per combination).
 
     ``hertz`` multiplies the linear law by the Hertz factor, ``friction`` adds the tangential
     spring, its history and the rotations, ``ogive`` gives the intruder its rectangular tail.
     The flags are compile-time constants: code for what the scene does not use is not compiled.
     ``parallel=False`` compiles a serial stepper: small systems (tests, a few hundred grains) lose
-    more to waking threads every step than they gain, above all on a busy machine.
+    more to waking threads every step than they gain, above all on a busy machine.  ``energy``
+    books the energy every contact dissipates (+25 % per step on the demo bed).
 
     ``advance(...)`` runs up to ``nsteps`` steps from time ``t0`` and returns (status, steps done,
     particle slot, overlap): OK after all of them; REBUILD / REBUILD_INTRUDER after a drift that
     invalidated a list (the step's force half is pending: call again with ``mode`` 1); OVERLAP
     (slot, overlap of the pair diameter) or NONFINITE (slot, -1 for the intruder) on a blow-up.
-    ``mode`` 2 computes the forces of the current state without advancing it.
+    ``mode`` 2 computes the forces of the current state without advancing it.  The energy dissipated
+    (J; normal, tangential, wall contacts) is added to ``ediss``; ``dfp`` (``idfp`` for the
+    intruder's list), (list entries, 2), hold each listed contact's last dissipative forces (N;
+    along n and t).
     """
-    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel))
+    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel), bool(energy))
     if key in _STEPPERS:
         return _STEPPERS[key]
-    HERTZ, FRICTION, OGIVE, PARALLEL = key
+    HERTZ, FRICTION, OGIVE, PARALLEL, ENERGY = key
 
     @njit(cache=True, parallel=PARALLEL, error_model="numpy")
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
-                start, nbr, hist, bounds, buf,
-                q, u, ip, ifrc, q0, inbr, ihist,
-                prm, c_tab, mu_tab, t0, nsteps, mode, record):
+                start, nbr, hist, dfp, bounds, buf,
+                q, u, ip, ifrc, q0, inbr, ihist, idfp,
+                prm, c_tab, mu_tab, ediss, t0, nsteps, mode, record):
         nch = bounds.size - 1
         if PARALLEL:  # (keeps PARALLEL in the closure, so the two variants cache apart)
             nch = bounds.size - 1
@@ -364,6 +466,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
         moving = ip[I_ACTIVE] == 1.0
         chmax = np.zeros(nch)
         chwho = np.zeros(nch, np.int64)
+        dacc = np.zeros((nch, 3))  # energy dissipated this call per block (J): normal, tangential, wall
         for step in range(nsteps):
             gz = gravity_z(prm, t0 + step * dt)
             if not (mode != 0 and step == 0):
@@ -373,19 +476,22 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                     kick_drift_intruder(q, u, ifrc, ip, dt, gx, gz)
                 status, who = list_guard(chmax, chwho, q, q0, u, ip, prm, moving)
                 if status != OK:
+                    book_dissipation(dacc, ediss)
                     return status, step, who, 0.0
             rec = record and step == nsteps - 1
-            grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
-                         law, inv_d, c_tab, mu_tab, rec, HERTZ, FRICTION)
-            intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
-                            law, inv_d, c_tab, mu_tab, rec, HERTZ, FRICTION, OGIVE)
+            kick = not (mode == 2 and step == 0)  # (no kick before this sample either: nothing to book)
+            grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, chmax, chwho, dacc,
+                         law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, ENERGY)
+            intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist,
+                            idfp, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, OGIVE, ENERGY)
             c = overlap_guard(chmax, prm[P_OVLMAX])
             if c >= 0:
+                book_dissipation(dacc, ediss)
                 return OVERLAP, step, chwho[c], chmax[c]
-            kick = not (mode == 2 and step == 0)
             sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, dt, gx, gz, drag, kick, rec, FRICTION)
             if moving and kick:
                 kick_intruder(u, ifrc, ip, dt, gx, gz)
+        book_dissipation(dacc, ediss)
         return OK, nsteps, 0, 0.0
 
     _STEPPERS[key] = advance

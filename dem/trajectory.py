@@ -14,6 +14,10 @@ per particle: ``radius`` (m), ``mass`` (kg), ``kind`` (0 grain, 1 wall particle)
 per time: ``intruder_x``, ``intruder_z`` (m), ``intruder_v_x``, ``intruder_v_z`` (m/s,
 ``intruder_v_z`` > 0 downward), ``intruder_angle`` (rad), ``intruder_force_x``,
 ``intruder_force_z`` (N, the grains' contact force on the intruder).
+per time, optional (written by ``dem.run``): the energy budget, J per disk of the bed's thickness
+(:data:`ENERGY`: kinetic energy of translation and rotation of grains and intruder, elastic energy
+of the normal and tangential springs, gravitational energy, and the energy dissipated since t = 0
+by normal dashpots, by tangential dashpots and sliding, and by contacts with wall particles).
 
 Attributes: ``source = "dem"``, ``intruder_radius`` (m), ``intruder_shape`` ("disk" or
 "ogive"), ``intruder_mass`` (kg), ``thickness`` (m), ``rho_bar`` (kg m-2, the average areal
@@ -58,6 +62,21 @@ PER_TIME = {
     "intruder_force_x": ("N", "contact force of the grains on the intruder, x"),
     "intruder_force_z": ("N", "contact force of the grains on the intruder, z"),
 }
+ENERGY = {  # optional: J, masses being per disk; dem.engine.Engine.energies
+    "energy_kinetic_grains": ("J", "translational kinetic energy of the grains"),
+    "energy_rotational_grains": ("J", "rotational kinetic energy of the grains"),
+    "energy_kinetic_intruder": ("J", "translational kinetic energy of the intruder"),
+    "energy_rotational_intruder": ("J", "rotational kinetic energy of the intruder"),
+    "energy_elastic_normal": ("J", "energy in the normal springs of all contacts, the intruder's included"),
+    "energy_elastic_tangential": ("J", "energy in the tangential springs of all contacts, the intruder's included"),
+    "energy_gravitational": ("J", "gravitational energy of grains and intruder, zero at z = 0 (the free surface)"),
+    "energy_dissipated_normal": ("J", "energy dissipated since t = 0 by the normal dashpots of grain-grain and "
+                                      "grain-intruder contacts"),
+    "energy_dissipated_tangential": ("J", "energy dissipated since t = 0 by the tangential dashpots and Coulomb "
+                                          "sliding of grain-grain and grain-intruder contacts"),
+    "energy_dissipated_wall": ("J", "energy dissipated since t = 0 by every contact with a wall particle "
+                                    "(grain-wall and intruder-wall, normal and tangential)"),
+}
 ATTRIBUTE_UNITS = {
     "intruder_radius": "m", "intruder_mass": "kg", "thickness": "m", "rho_bar": "kg m-2",
     "bed_width": "m", "bed_depth": "m", "bed_x_min": "m", "bed_x_max": "m",
@@ -69,7 +88,8 @@ ATTRIBUTE_UNITS = {
 REQUIRED_ATTRS = ("intruder_radius", "rho_bar", "thickness")
 
 
-def make_trajectory(time, *, radius, mass, kind, intruder=None, attrs=None, **per_particle_time) -> xr.Dataset:
+def make_trajectory(time, *, radius, mass, kind, intruder=None, energy=None, attrs=None,
+                    **per_particle_time) -> xr.Dataset:
     """Build a validated trajectory dataset.
 
     Parameters
@@ -80,6 +100,8 @@ def make_trajectory(time, *, radius, mass, kind, intruder=None, attrs=None, **pe
         Radii (m), masses (kg), kinds (0 grain, 1 wall).
     intruder : dict, optional
         Per-time intruder arrays keyed as in ``PER_TIME`` (missing ones are NaN).
+    energy : dict, optional
+        Per-time energy arrays (J) keyed as in ``ENERGY``; all of them or none.
     attrs : dict
         At least ``intruder_radius`` (m), ``rho_bar`` (kg/m^2), ``thickness`` (m).
     **per_particle_time : arrays (nt, n)
@@ -112,6 +134,18 @@ def make_trajectory(time, *, radius, mass, kind, intruder=None, attrs=None, **pe
         data[name] = (("time",), val, {"units": unit, "long_name": ln})
     if intruder:
         raise FlowFieldError(f"unknown intruder variables {sorted(intruder)}.")
+    if energy:
+        energy = dict(energy)
+        missing = sorted(set(ENERGY) - set(energy))
+        if missing:
+            raise FlowFieldError(f"trajectory energy lacks {missing}: give all of dem.trajectory.ENERGY or none.")
+        for name, (unit, ln) in ENERGY.items():
+            val = np.asarray(energy.pop(name), float)
+            if val.shape != time.shape:
+                raise FlowFieldError(f"trajectory {name} has shape {val.shape}, expected (time,) = {time.shape}.")
+            data[name] = (("time",), val, {"units": unit, "long_name": ln})
+        if energy:
+            raise FlowFieldError(f"unknown energy variables {sorted(energy)}.")
     ds = xr.Dataset(
         data,
         coords={"time": ("time", time, {"units": "s", "long_name": "time", "standard_name": "time"}),
@@ -132,6 +166,9 @@ def validate_trajectory(ds: xr.Dataset) -> xr.Dataset:
                                  "(write it with make_trajectory).")
         if "units" not in ds[name].attrs:
             raise FlowFieldError(f"trajectory variable {name!r} has no units.")
+    for name in ENERGY:
+        if name in ds.variables and ds[name].attrs.get("units") != "J":
+            raise FlowFieldError(f"trajectory variable {name!r} must be in J (units attribute 'J').")
     for name in PER_PARTICLE_TIME:
         if ds[name].dims != ("time", "particle"):
             raise FlowFieldError(f"trajectory {name} has dims {ds[name].dims}; expected ('time', 'particle').")
