@@ -40,7 +40,7 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     "rest" run may take, 1.0), ``rest_speed`` (m/s, the intruder is at rest below it, 0.02),
     ``skin`` (neighbour-list skin as a fraction of the mean diameter, 0.3), ``frames_per_chunk``
     (output frames per written chunk and checkpoint, 50), ``energy`` ("on": the energy budget per
-    frame, the dissipation booked contact by contact, +25 % per step; "off": the dissipated energy is
+    frame, the dissipation booked contact by contact, +33 % per step; "off": the dissipated energy is
     NaN in the trajectory).
 
 Derived quantities (mean diameter and mass, k, tau_c, time step) are properties of

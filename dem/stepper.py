@@ -437,7 +437,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     The flags are compile-time constants: code for what the scene does not use is not compiled.
     ``parallel=False`` compiles a serial stepper: small systems (tests, a few hundred grains) lose
     more to waking threads every step than they gain, above all on a busy machine.  ``energy``
-    books the energy every contact dissipates (+25 % per step on the demo bed).
+    books the energy every contact dissipates (+33 % per step on the demo bed, one thread).
 
     ``advance(...)`` runs up to ``nsteps`` steps from time ``t0`` and returns (status, steps done,
     particle slot, overlap): OK after all of them; REBUILD / REBUILD_INTRUDER after a drift that
