@@ -23,7 +23,7 @@ from piv.sidecar import SIDECAR, SidecarError, read_sidecar
 
 __all__ = [
     "FrameError", "FrameSource", "FolderSource", "MultiTiffSource", "VideoSource",
-    "open_frames", "register_reader", "READERS", "IMAGE_SUFFIXES",
+    "open_frames", "register_reader", "READERS", "IMAGE_SUFFIXES", "CHANNELS",
 ]
 
 log = logging.getLogger(__name__)
@@ -51,10 +51,24 @@ def _describe(img: np.ndarray) -> str:
     return f"{img.shape[1]}x{img.shape[0]} px {img.dtype.itemsize * 8}-bit ({img.dtype})"
 
 
-def _to_gray(img: np.ndarray) -> np.ndarray:
+# Colour frames as OpenCV decodes them (BGR[A]): the channel a user's signal is in.  Photoelastic
+# fringes are a wavelength-dependent colour pattern, so one channel (often green, the camera's
+# densest) carries a cleaner monochromatic fringe field than the grey mix of all three.
+CHANNELS = ("gray", "red", "green", "blue")
+_BGR_INDEX = {"blue": 0, "green": 1, "red": 2}
+
+
+def _to_gray(img: np.ndarray, channel: str = "gray") -> np.ndarray:
+    """A 2D frame from a decoded image: the grey mix of a colour frame, or one of its channels."""
+    colour = img.ndim == 3 and img.shape[2] in (3, 4)
+    if channel != "gray":
+        if not colour:
+            raise ValueError(f"channel={channel!r} needs colour frames but this frame is grey; "
+                             "drop --channel (or use --channel gray).")
+        return np.ascontiguousarray(img[:, :, _BGR_INDEX[channel]])
     if img.ndim == 3 and img.shape[2] == 1:
         return img[:, :, 0]
-    if img.ndim == 3 and img.shape[2] in (3, 4):
+    if colour:
         code = cv2.COLOR_BGR2GRAY if img.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
         return cv2.cvtColor(img, code)
     return img
@@ -67,6 +81,7 @@ class FrameSource:
     """
 
     kind = "frames"
+    channel = "gray"  # which colour channel a colour frame gives (CHANNELS); open_frames sets it
 
     def __init__(self, path, *, meta: dict | None = None):
         self.path = Path(path)
@@ -140,7 +155,10 @@ class FrameSource:
                 f"{self._where(k)} is corrupt, truncated or not an image (the decoder returned nothing); "
                 "replace or delete the file, or pass --skip-bad-frames to mark the pairs that use it invalid.",
                 index=k, name=self._name(k))
-        img = _to_gray(np.asarray(img))
+        try:
+            img = _to_gray(np.asarray(img), self.channel)
+        except ValueError as exc:
+            raise FrameError(f"{self._where(k)}: {exc}", index=k, name=self._name(k)) from exc
         if img.ndim != 2:
             raise FrameError(f"{self._where(k)} has shape {img.shape}; frames must be grey images.",
                              index=k, name=self._name(k))
@@ -593,7 +611,7 @@ def _sidecar_for(path: Path) -> Path | None:
     return next((c for c in candidates if c.is_file()), None)
 
 
-def open_frames(path, *, format: str | None = None, min_frames: int = 2) -> FrameSource:
+def open_frames(path, *, format: str | None = None, min_frames: int = 2, channel: str = "gray") -> FrameSource:
     """Open a sequence of frames lazily.
 
     Parameters
@@ -607,6 +625,8 @@ def open_frames(path, *, format: str | None = None, min_frames: int = 2) -> Fram
         ``"mraw"``, ``"cine"``); default: from the path.
     min_frames : int
         Fewest frames accepted (2: PIV needs a pair).
+    channel : {"gray", "red", "green", "blue"}
+        What a colour frame gives: the grey mix (default) or one channel, where the signal is.
 
     Returns
     -------
@@ -627,6 +647,8 @@ def open_frames(path, *, format: str | None = None, min_frames: int = 2) -> Fram
                                  f"one of {', '.join(known)}.")
     if format not in READERS:
         raise ValueError(f"format={format!r}: choose one of {sorted(READERS)}.")
+    if channel not in CHANNELS:
+        raise ValueError(f"channel={channel!r}: choose one of {', '.join(CHANNELS)}.")
     sidecar = _sidecar_for(path)
     try:
         meta = read_sidecar(sidecar) if sidecar else {}
@@ -635,6 +657,7 @@ def open_frames(path, *, format: str | None = None, min_frames: int = 2) -> Fram
     if sidecar:
         meta["_sidecar"] = str(sidecar)
     source = READERS[format][1](path, meta=meta)
+    source.channel = channel
     n = len(source)
     if n < min_frames:
         raise FrameError(f"{path}: {n} frame(s) found; PIV needs at least {min_frames} consecutive frames "

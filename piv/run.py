@@ -46,7 +46,7 @@ from compare.outputs import (
     write_record,
 )
 from compare.provenance import config_hash, granflow_version
-from piv.frames import FrameError, FrameSource, open_frames
+from piv.frames import CHANNELS, FrameError, FrameSource, open_frames
 from piv.masks import check_intruder_radius, disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
 
 __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
@@ -270,6 +270,16 @@ def _mask_digest(mask) -> str | None:
     return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:16]
 
 
+def _open(input, channel: str = "gray") -> FrameSource:
+    """The frame source of ``input`` (a path or an open source), giving ``channel`` of colour frames."""
+    if isinstance(input, FrameSource):
+        if channel not in CHANNELS:
+            raise ValueError(f"channel={channel!r}: choose one of {', '.join(CHANNELS)}.")
+        input.channel = channel
+        return input
+    return open_frames(input, channel=channel)
+
+
 def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None, mask=None,
             roi=None, all_frames: bool = False, intruder_margin_px: float = 2.0, progress: bool = False,
             track_frames=None, preprocess=None, background_frames: int = 50) -> _Plan:
@@ -280,7 +290,7 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     from piv.track import track_intruder
 
     settings = _settings(settings)
-    source = input if isinstance(input, FrameSource) else open_frames(input)
+    source = input if isinstance(input, FrameSource) else open_frames(input)  # run_piv/try_pair set the channel
     where = str(source.path)
     if len(source) < 2:
         raise FrameError(f"{where}: {len(source)} frame(s); PIV needs at least two.")
@@ -345,7 +355,7 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
         "settings": settings.to_dict(), "preprocess": list(steps), "fps": cal["fps"], "m_per_px": cal["m_per_px"],
         "origin_px": list(cal["origin_px"]), "intruder_radius": cal["intruder_radius"], "roi": roi,
         "mask": _mask_digest(mask), "all_frames": bool(all_frames), "n_frames": n, "shape": list(shape),
-        "intruder_margin_px": float(intruder_margin_px),
+        "intruder_margin_px": float(intruder_margin_px), "channel": source.channel,
     }
     return _Plan(source, cal, settings, grid, cols, rows, outside, static, track, radius_px, roi, pairs,
                  config_hash(cfg), float(intruder_margin_px), steps, bg, cfg)
@@ -502,7 +512,7 @@ def _finished_pairs(partial: Path) -> int:
 def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
             mask=None, roi=None, workers: int = 1, resume: bool = False, progress: bool = False,
             skip_bad_frames: bool = False, all_frames: bool = False, chunk_pairs: int = 32,
-            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False) -> Path:
+            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False, channel: str = "gray") -> Path:
     """Turn a frame sequence into a FlowField file (source="piv").
 
     Parameters
@@ -549,6 +559,9 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         ``piv.preprocess`` steps applied to both frames of every pair, in order: "background"
         (subtract the sequence minimum of 50 frames sampled over the processed span),
         "background-median", "highpass", "clahe", "normalize".  Default none.
+    channel : {"gray", "red", "green", "blue"}
+        What a colour frame gives: its grey mix (default) or the one channel the signal is in
+        (``piv.frames.CHANNELS``); recorded in the run's configuration.
     fresh : bool
         Discard the finished pairs of an interrupted run in ``OUTPUT.parts/`` and start over
         (without it, or ``resume``, such a run is refused rather than lost).
@@ -565,7 +578,7 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     if resume and fresh:
         raise ValueError("give --resume (continue the interrupted run) or --fresh (discard it), not both.")
     output = Path(output)
-    src = input if isinstance(input, FrameSource) else open_frames(input)
+    src = _open(input, channel)
     parts = output.with_name(output.name + ".parts")
     partial, record_path = parts / "pairs.nc", parts / "inputs.json"
     try:
@@ -749,7 +762,7 @@ class _Ready:
 # ------------------------------------------------------------------------------ try
 def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, origin_px=None,
              intruder_radius=None, mask=None, roi=None, intruder_margin_px: float = 2.0,
-             n_planes: int = 4, preprocess=None) -> dict:
+             n_planes: int = 4, preprocess=None, channel: str = "gray") -> dict:
     """Process pair (k, k+1) alone and write diagnostic PNGs into ``outdir``.
 
     Returns a summary dict: counts of ok/replaced/masked/outside vectors, windows correlated,
@@ -757,7 +770,7 @@ def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, o
     """
     from piv.diagnostics import write_diagnostics
 
-    source = input if isinstance(input, FrameSource) else open_frames(input)
+    source = _open(input, channel)
     n = len(source)
     if not 0 <= int(k) < n - 1:
         raise ValueError(f"--try {k}: pair index must be in 0..{n - 2} (pair k uses frames k and k+1).")

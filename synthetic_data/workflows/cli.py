@@ -211,6 +211,8 @@ def _add_piv(sub) -> None:
     p.add_argument("--preprocess", metavar="STEPS", default=None,
                    help="comma-separated, in order: background (sequence minimum), background-median, highpass, "
                         "clahe, normalize")
+    p.add_argument("--channel", choices=["gray", "red", "green", "blue"], default="gray",
+                   help="colour frames: correlate this channel (the one the fringes are in) instead of the grey mix")
     _common(p)
     p.set_defaults(func=_run_piv)
 
@@ -227,7 +229,8 @@ def _run_piv(args) -> int:
         raise ValueError(f"--windows {args.windows!r}: give comma-separated whole pixels, e.g. 64,32,16.") from None
     settings = PIVSettings(windows=windows, overlap=args.overlap)
     common = dict(settings=settings, fps=args.fps, m_per_px=args.m_per_px, origin_px=args.origin_px,
-                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi, preprocess=args.preprocess)
+                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi, preprocess=args.preprocess,
+                  channel=args.channel)
     out = Path(args.output)
     if args.try_pair is not None:
         folder = out.with_name(f"{out.stem}_try{args.try_pair}")
