@@ -357,13 +357,32 @@ def write_fits(analyses, path) -> Path:
     return Path(path)
 
 
+def measurement_quality(ds) -> dict:
+    """What a field says of its own accuracy: the fraction of measured vectors among the nodes not
+    outside the data (1), and for PIV the truth-free triplet residual (m s-1, piv.consistency; None
+    when the run did not compute it) with its size relative to the rms speed of the measured vectors."""
+    flag = ds["flag"].values if "flag" in ds else np.where(np.isfinite(ds["u_x"].values), 0, 3)
+    inside = flag != 3  # Flag.OUTSIDE
+    valid = float((flag == 0).sum() / inside.sum()) if inside.any() else None
+    res = ds.attrs.get("triplet_residual_rms")
+    rel = None
+    if res is not None:
+        ok = flag == 0
+        speed = float(np.sqrt(np.mean(ds["u_x"].values[ok] ** 2 + ds["u_z"].values[ok] ** 2))) if ok.any() else 0.0
+        rel = float(res) / speed if speed > 0 else None
+    return {"valid_fraction": valid, "triplet_residual_rms": None if res is None else float(res),
+            "triplet_residual_relative": rel}
+
+
 def write_summary(analyses, path) -> Path:
-    """``summary.json``: ``{LABEL: {key: number or null, key_ci: [low, high]}}``, atomically."""
+    """``summary.json``: ``{LABEL: {key: number or null, key_ci: [low, high]}}``, atomically, plus each
+    field's :func:`measurement_quality`."""
     out = {a.label: {k: a.summary.get(k) for k in SUMMARY_KEYS} for a in analyses}
     for a in analyses:
         for k in SUMMARY_KEYS:
             if a.summary.get(k + "_ci") is not None:
                 out[a.label][k + "_ci"] = a.summary[k + "_ci"]
+        out[a.label].update(measurement_quality(a.field))
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(out, indent=2, allow_nan=False))
     return Path(path)
@@ -409,6 +428,16 @@ def _html(analyses, comp, figures, *, title):
                      "".join(f"<td>{_fmt(r['value'], r['ci'])}</td>" for r in rows) + f"<td>{verdicts}</td></tr>")
     parts.append("</table><p>Brackets: 95 % confidence intervals. A verdict needs an uncertainty on both sides; "
                  "otherwise it reads 'not judged'.</p>")
+    parts.append("<h2>Measurement quality</h2><table><tr><th>source</th><th>measured vectors (of nodes with data)</th>"
+                 "<th>triplet residual rms (m/s)</th><th>relative to rms speed</th></tr>")
+    for a in analyses:
+        q = measurement_quality(a.field)
+        res = "not computed" if q["triplet_residual_rms"] is None else f"{q['triplet_residual_rms']:.3g}"
+        rel = "-" if q["triplet_residual_relative"] is None else f"{100 * q['triplet_residual_relative']:.2g} %"
+        vf = "-" if q["valid_fraction"] is None else f"{100 * q['valid_fraction']:.1f} %"
+        parts.append(f"<tr><td>{e(a.label)}</td><td>{vf}</td><td>{res}</td><td>{rel}</td></tr>")
+    parts.append("</table><p>The triplet residual |d(1&rarr;2) + d(2&rarr;3) &minus; d(1&rarr;3)| needs no truth: "
+                 "for independent errors of one size it is &radic;3 times the error of one vector.</p>")
     if len(analyses) > 1:
         parts.append("<h2>Fit parameters against r/R</h2><table><tr><th>parameter</th><th>source</th>"
                      "<th>chi2 / dof</th><th>p</th><th>max |difference|</th><th>verdict</th></tr>")

@@ -54,7 +54,8 @@ __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", 
 
 log = logging.getLogger(__name__)
 
-RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s"}
+RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s", "triplet_residual_rms": "m s-1",
+                       "triplet_samples": "1", "triplet_first_frames": "1"}
 
 
 # ------------------------------------------------------------------ pure per-pair work
@@ -245,6 +246,7 @@ class _Plan:
     preprocess: tuple = ()
     background: np.ndarray | None = None
     config: dict | None = None
+    triplets: int = 0
 
 
 def _settings(settings):
@@ -282,7 +284,7 @@ def _open(input, channel: str = "gray") -> FrameSource:
 
 def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None, mask=None,
             roi=None, all_frames: bool = False, intruder_margin_px: float = 2.0, progress: bool = False,
-            track_frames=None, preprocess=None, background_frames: int = 50) -> _Plan:
+            track_frames=None, preprocess=None, background_frames: int = 50, triplets: int = 0) -> _Plan:
     """Open, calibrate, track and plan the pairs (shared by :func:`run_piv` and :func:`try_pair`).
 
     ``track_frames`` restricts tracking to those frames (``try_pair`` tracks only about its pair).
@@ -357,26 +359,32 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
         "mask": _mask_digest(mask), "all_frames": bool(all_frames), "n_frames": n, "shape": list(shape),
         "intruder_margin_px": float(intruder_margin_px), "channel": source.channel,
     }
+    if int(triplets) != triplets or triplets < 0:
+        raise ValueError(f"triplets={triplets!r} must be a whole number >= 0 (0: no triplet residual).")
+    if triplets:  # only a run that computes them records them: older configurations keep their hash
+        cfg["triplets"] = int(triplets)
     return _Plan(source, cal, settings, grid, cols, rows, outside, static, track, radius_px, roi, pairs,
-                 config_hash(cfg), float(intruder_margin_px), steps, bg, cfg)
+                 config_hash(cfg), float(intruder_margin_px), steps, bg, cfg, int(triplets))
 
 
-def _centres(plan: _Plan, k: int) -> np.ndarray:
+def _centres(plan: _Plan, k: int, k2: int | None = None) -> np.ndarray:
     tr = plan.track
-    return np.array([[tr.col[k], tr.row[k]], [tr.col[k + 1], tr.row[k + 1]]])
+    k2 = k + 1 if k2 is None else k2
+    return np.array([[tr.col[k], tr.row[k]], [tr.col[k2], tr.row[k2]]])
 
 
-def _make_job(plan: _Plan, k: int, a, b) -> PairJob:
+def _make_job(plan: _Plan, k: int, a, b, k2: int | None = None) -> PairJob:
+    """The job of the pair of frames (k, k2), k2 = k + 1 unless given (the triplets' (k, k + 2))."""
     settings = plan.settings
     shape = a.shape
     nz, nx = plan.grid.shape
     mask = plan.static_mask
     if plan.track is not None:
-        intr = disk_mask(shape, _centres(plan, k), plan.radius_px, margin_px=plan.margin_px)
+        intr = disk_mask(shape, _centres(plan, k, k2), plan.radius_px, margin_px=plan.margin_px)
         mask = intr if mask is None else (mask | intr)
     nodes = (0, nz, 0, nx)
     if plan.roi == "intruder":
-        c = np.nanmean(_centres(plan, k), axis=0)
+        c = np.nanmean(_centres(plan, k, k2), axis=0)
         inside = roi_nodes(plan.cols, plan.rows, c, plan.radius_px)
         if not inside.any():
             return PairJob(k, None, None, None, None, None, nodes, (nz, nx), plan.outside, settings)
@@ -512,7 +520,8 @@ def _finished_pairs(partial: Path) -> int:
 def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
             mask=None, roi=None, workers: int = 1, resume: bool = False, progress: bool = False,
             skip_bad_frames: bool = False, all_frames: bool = False, chunk_pairs: int = 32,
-            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False, channel: str = "gray") -> Path:
+            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False, channel: str = "gray",
+            triplets: int = 8) -> Path:
     """Turn a frame sequence into a FlowField file (source="piv").
 
     Parameters
@@ -562,6 +571,11 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     channel : {"gray", "red", "green", "blue"}
         What a colour frame gives: its grey mix (default) or the one channel the signal is in
         (``piv.frames.CHANNELS``); recorded in the run's configuration.
+    triplets : int
+        Frame triplets (k, k+1, k+2), spread over the run, whose extra pair (k, k+2) is correlated
+        for the triplet residual |d(k->k+1) + d(k+1->k+2) - d(k->k+2)| (``triplet_residual`` and
+        the attribute ``triplet_residual_rms``, m/s): an accuracy figure that needs no truth
+        (piv.consistency).  0 skips it; the default 8 costs 8 pairs.
     fresh : bool
         Discard the finished pairs of an interrupted run in ``OUTPUT.parts/`` and start over
         (without it, or ``resume``, such a run is refused rather than lost).
@@ -594,7 +608,8 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
                 shutil.rmtree(parts)
             plan = prepare(src, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
                            intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
-                           intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
+                           intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess,
+                           triplets=triplets)
             return _run(plan, output, parts, partial, record_path, files, resume=resume, workers=workers,
                         progress=progress, skip_bad_frames=skip_bad_frames, chunk_pairs=chunk_pairs)
     except BaseException:
@@ -647,6 +662,7 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
         pairs, fresh = _resume_point(plan, output, parts, partial, record_path, files)
     if not pairs:
         if partial.exists():  # every pair was done; the run died before putting the file in place
+            _add_triplet_residual(plan, partial)
             os.replace(partial, output)
             shutil.rmtree(parts, ignore_errors=True)
         log.info("%s: nothing left to do", output)
@@ -721,6 +737,7 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
         while inflight:
             emit(inflight.popleft().result())
         flush()
+        _add_triplet_residual(plan, partial, pool)
         os.replace(partial, output)
         shutil.rmtree(parts)
     except BaseException:
@@ -741,6 +758,60 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
             pool.shutdown(wait=True, cancel_futures=True)
         src.close()
     return output
+
+
+def _add_triplet_residual(plan: _Plan, partial: Path, pool=None) -> None:
+    """Correlate (k, k + 2) for up to ``plan.triplets`` triplets of finished pairs and write the
+    triplet residual (piv.consistency) into ``partial``: per node, and its rms over the run."""
+    import netCDF4
+    import xarray as xr
+
+    from piv.consistency import pick_triplets, residual_field
+
+    if plan.triplets <= 0:
+        return
+    with xr.open_dataset(partial, engine="netcdf4", decode_times=False, decode_timedelta=False) as ds:
+        if "triplet_residual" in ds.variables:  # a resumed run that died after writing it
+            return
+        first = np.rint(ds["time_bnds"].values[:, 0] * plan.cal["fps"]).astype(int)
+        ks = pick_triplets(first, plan.triplets)
+        index = {int(k): i for i, k in enumerate(first)}
+        scale = plan.cal["m_per_px"] * plan.cal["fps"]
+        stored = {}
+        for k in ks:
+            for j in (k, k + 1):
+                if j not in stored:
+                    row = ds.isel(time=index[j])
+                    stored[j] = (row["u_x"].values / scale, row["u_z"].values / scale, row["flag"].values)
+    jobs, used = [], []
+    for k in ks:
+        try:
+            a, b = plan.source[k], plan.source[k + 2]
+        except FrameError as exc:
+            log.warning("triplet residual: skipping frames (%d, %d): %s", k, k + 2, exc)
+            continue
+        job = _make_job(plan, k, a, b, k2=k + 2)
+        jobs.append(pool.submit(process_pair, job) if pool else _Ready(process_pair(job)))
+        used.append(k)
+    triplets = []
+    for k, fut in zip(used, jobs):
+        o = fut.result()
+        triplets.append((stored[k], stored[k + 1], (o.dcol, o.drow, o.flag)))
+    rms_px, samples = residual_field(triplets)
+    if samples == 0:
+        log.warning("%s: no node measured in all three pairs of any triplet; no triplet residual", partial)
+        return
+    field = (rms_px * scale).astype(np.float32)
+    total = float(np.sqrt(np.nanmean(rms_px ** 2)) * scale)  # nodes weighted alike
+    with atomic_path(partial, copy_existing=True) as tmp, netCDF4.Dataset(tmp, "a") as nc:
+        var = nc.createVariable("triplet_residual", "f4", ("z", "x"), fill_value=np.float32(np.nan))
+        var[:] = field
+        var.units = "m s-1"
+        var.long_name = "rms over the sampled triplets of |d(1-2) + d(2-3) - d(1-3)| per pair time, a velocity"
+        nc.triplet_residual_rms = total
+        nc.triplet_samples = samples
+        nc.triplet_first_frames = np.asarray(used, np.int32)
+    log.info("%s: triplet residual %.3g m/s rms over %d triplets (%d node samples)", partial, total, len(used), samples)
 
 
 class _Ready:

@@ -213,6 +213,8 @@ def _add_piv(sub) -> None:
                         "clahe, normalize")
     p.add_argument("--channel", choices=["gray", "red", "green", "blue"], default="gray",
                    help="colour frames: correlate this channel (the one the fringes are in) instead of the grey mix")
+    p.add_argument("--triplets", type=int, default=8, metavar="N",
+                   help="frame triplets sampled for the truth-free triplet residual (0: none; each costs one pair)")
     _common(p)
     p.set_defaults(func=_run_piv)
 
@@ -241,7 +243,8 @@ def _run_piv(args) -> int:
             print(f)
         return 0
     path = run_piv(args.input, out, workers=args.workers, resume=args.resume, progress=show_progress(args),
-                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, fresh=args.fresh, **common)
+                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, fresh=args.fresh,
+                   triplets=args.triplets, **common)
     log.info("wrote %s", path)
     return 0
 

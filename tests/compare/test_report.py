@@ -59,6 +59,7 @@ def test_report_files_and_interfaces(report):
         assert set(SUMMARY_KEYS) <= set(s)
         assert all(v is None or isinstance(v, (int, float, list)) for v in s.values())
     assert summary["sim_linear"]["penetration_depth_m"] == 0.42 and summary["exp"]["penetration_depth_m"] is None
+    assert 0 < summary["exp"]["valid_fraction"] < 1 and summary["exp"]["triplet_residual_rms"] is None
     lo, hi = summary["exp"]["xi_ar_over_R_ci"]
     assert lo < summary["exp"]["xi_ar_over_R"] < hi
     fits = xr.open_dataset(out / "fits.nc")
@@ -73,6 +74,7 @@ def test_report_files_and_interfaces(report):
     assert len(imgs) == len(pngs) and all(s.startswith("data:image/png;base64,") for s in imgs)
     assert "http://" not in page and "https://" not in page  # readable offline
     assert "What could not be computed" in page and "penetration depth" in page
+    assert "Measurement quality" in page and "triplet residual" in page
     assert re.search(r"too little valid data at r/R = [0-9., ]*2\.9", page)  # the partly empty field says what it lacks
     assert np.isnan(fits["a_r"].sel(source="exp").values[-1])
     assert np.isfinite(fits["a_r"].sel(source="sim_linear").values[-1])
