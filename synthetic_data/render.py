@@ -155,6 +155,45 @@ def _edge_coverage(u, nx, nz):
     return 1.0 - cov if flip else cov
 
 
+@njit(cache=True, inline="always")
+def _disk_blobs(bx, bz, bs2, ba, cx, cz, r, angle, pid, tex_seed, blob_size, min_blob, tex_contrast):
+    """One disk's speckles: body-frame positions by hash, turned into the lab frame (px) once per disk."""
+    c = np.cos(angle)
+    s = np.sin(angle)
+    for k in range(bx.size):
+        rho = 0.8 * r * np.sqrt(_u01(tex_seed, pid, 4 * k))
+        phi = 2.0 * np.pi * _u01(tex_seed, pid, 4 * k + 1)
+        sz = max(r * blob_size * (0.6 + 0.8 * _u01(tex_seed, pid, 4 * k + 2)), min_blob)
+        px = rho * np.cos(phi)
+        pz = rho * np.sin(phi)
+        # counterclockwise as viewed with z (rows) down: (1, 0) -> (cos a, -sin a)
+        bx[k] = cx + px * c + pz * s
+        bz[k] = cz - px * s + pz * c
+        bs2[k] = sz * sz
+        ba[k] = tex_contrast * (2.0 * _u01(tex_seed, pid, 4 * k + 3) - 1.0)
+
+
+@njit(cache=True, inline="always")
+def _row_texture(rowtex, ii, ja, jb, bx, bz, bs2, ba):
+    """Speckle texture of row ``ii``, columns ja..jb, accumulated blob by blob over each blob's own chord."""
+    for jj in range(ja, jb + 1):
+        rowtex[jj - ja] = 1.0
+    for k in range(bx.size):
+        ez = ii - bz[k]
+        hb2 = bs2[k] - ez * ez
+        if hb2 <= 0.0:
+            continue
+        hb = np.sqrt(hb2)
+        ka = max(ja, int(np.ceil(bx[k] - hb)))
+        kb = min(jb, int(np.floor(bx[k] + hb)))
+        inv = 1.0 / bs2[k]
+        for jj in range(ka, kb + 1):
+            ex = jj - bx[k]
+            w = 1.0 - (ex * ex + ez * ez) * inv
+            if w > 0.0:
+                rowtex[jj - ja] += ba[k] * w * w * w
+
+
 @njit(cache=True, fastmath=True)
 def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, blob_size, min_blob,
                 level, rim_depth, rim_width, tex_contrast, fringe_contrast):
@@ -179,21 +218,7 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
         i1 = min(int(np.ceil(cz + reach)), nr - 1)
         if j0 > j1 or i0 > i1:
             continue
-        c = np.cos(angles[i])
-        s = np.sin(angles[i])
-        pid = ids[i]
-        # Speckles: body-frame positions by hash, turned into the lab frame once per disk.
-        for k in range(n_blobs):
-            rho = 0.8 * r * np.sqrt(_u01(tex_seed, pid, 4 * k))
-            phi = 2.0 * np.pi * _u01(tex_seed, pid, 4 * k + 1)
-            sz = max(r * blob_size * (0.6 + 0.8 * _u01(tex_seed, pid, 4 * k + 2)), min_blob)
-            px = rho * np.cos(phi)
-            pz = rho * np.sin(phi)
-            # counterclockwise as viewed with z (rows) down: (1, 0) -> (cos a, -sin a)
-            bx[k] = cx + px * c + pz * s
-            bz[k] = cz - px * s + pz * c
-            bs2[k] = sz * sz
-            ba[k] = tex_contrast * (2.0 * _u01(tex_seed, pid, 4 * k + 3) - 1.0)
+        _disk_blobs(bx, bz, bs2, ba, cx, cz, r, angles[i], ids[i], tex_seed, blob_size, min_blob, tex_contrast)
         n0 = orders[i]
         reach2 = reach * reach
         inner = max(r - max(rim_width, 0.7072), 0.0)
@@ -209,23 +234,7 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
             jb = min(j1, int(np.floor(cx + h)))
             if jb < ja:
                 continue
-            # speckle texture of this row, accumulated blob by blob over each blob's own chord only
-            for jj in range(ja, jb + 1):
-                rowtex[jj - ja] = 1.0
-            for k in range(n_blobs):
-                ez = ii - bz[k]
-                hb2 = bs2[k] - ez * ez
-                if hb2 <= 0.0:
-                    continue
-                hb = np.sqrt(hb2)
-                ka = max(ja, int(np.ceil(bx[k] - hb)))
-                kb = min(jb, int(np.floor(bx[k] + hb)))
-                inv = 1.0 / bs2[k]
-                for jj in range(ka, kb + 1):
-                    ex = jj - bx[k]
-                    w = 1.0 - (ex * ex + ez * ez) * inv
-                    if w > 0.0:
-                        rowtex[jj - ja] += ba[k] * w * w * w
+            _row_texture(rowtex, ii, ja, jb, bx, bz, bs2, ba)
             for jj in range(ja, jb + 1):
                 dx = jj - cx
                 d2 = dx * dx + dz * dz
