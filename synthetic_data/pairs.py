@@ -7,7 +7,11 @@ Two kinds of images, both drawn from particle states (never warped):
 - photoelastic disk images (a random dense packing rendered by
   :func:`synthetic_data.render.render_pixels`), each disk moved by the flow at its centre and
   rotated by the flow's local rotation there, so the truth at a point is the rigid motion of
-  the disk that covers it.
+  the disk that covers it;
+- the same packing seen through a circular polariscope (:func:`photoelastic_pair`): a contact-force
+  network on the touching disks, fringes from the disk stress field
+  (:mod:`synthetic_data.photoelastic`), the forces changed between the frames as in an impact, and a
+  real camera (:mod:`synthetic_data.sensor`).
 
 Positions follow :mod:`synthetic_data.flows`: states are defined at the middle of the pair and
 placed in frames a and b with :meth:`Flow.positions`.
@@ -24,10 +28,12 @@ from numba import njit
 
 from .flows import CylinderFlow, Flow
 from .packing import random_packing
+from .photoelastic import Contacts, PhotoelasticStyle, render_disks
 from .render import DiskStyle, render_pixels, to_bit_depth
+from .sensor import Sensor, expose
 
-__all__ = ["particle_image_pair", "disk_image_pair", "sequence", "render_particles",
-           "ParticleTruth", "DiskTruth"]
+__all__ = ["particle_image_pair", "disk_image_pair", "photoelastic_pair", "sequence", "render_particles",
+           "ParticleTruth", "DiskTruth", "PhotoelasticTruth"]
 
 log = logging.getLogger(__name__)
 
@@ -264,12 +270,12 @@ class DiskTruth:
         return self.flow.mask(shape)
 
 
-def _disk_states(flow, nr, nc, *, seed, disk_diameter_px, size_ratio, packing_fraction):
+def _disk_states(flow, nr, nc, *, seed, disk_diameter_px, size_ratio, packing_fraction, tol=0.01):
     rng = np.random.default_rng(seed)
     margin = flow.max_displacement((nr, nc)) + disk_diameter_px * 1.5
     w, h = nc + 2 * margin, nr + 2 * margin
     x, y, rad = random_packing(w, h, mean_diameter=disk_diameter_px, seed=int(rng.integers(2 ** 31)),
-                               size_ratio=size_ratio, packing_fraction=packing_fraction)
+                               size_ratio=size_ratio, packing_fraction=packing_fraction, tol=tol)
     cm, rm = x - margin, y - margin
     if isinstance(flow, CylinderFlow):
         keep = np.hypot(cm - flow.center[0], rm - flow.center[1]) >= flow.radius + rad
@@ -350,6 +356,165 @@ def disk_image_pair(flow, shape=(1024, 1024), *, seed, disk_diameter_px=20.0, si
     if return_truth:
         return a, b, DiskTruth(cm, rm, rad, ang, ca, ra, cb, rb, turn, flow)
     return a, b
+
+
+@dataclass
+class PhotoelasticTruth(DiskTruth):
+    """Ground truth of a :func:`photoelastic_pair`: the disks' rigid motion (as :class:`DiskTruth`) plus the
+    contact loads of each frame (:class:`~synthetic_data.photoelastic.Contacts`, disk indices into the
+    truth's arrays, angles in each frame's lab frame) and the calibration that made forces into fringes."""
+
+    contacts_a: Contacts = None
+    contacts_b: Contacts = None
+    m_per_px: float = 4e-4
+
+
+def _touching(cm, rm, rad, gap):
+    """Disk pairs (i < j) whose surfaces are closer than ``gap`` (px), with the angle from i to j on i."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(np.column_stack([cm, rm])).query_pairs(2.0 * rad.max() + gap, output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    dc, dr = cm[j] - cm[i], rm[j] - rm[i]
+    keep = np.hypot(dc, dr) - rad[i] - rad[j] < gap
+    return i[keep], j[keep], np.arctan2(-dr[keep], dc[keep])
+
+
+def _balance(disk, angle, pair, f0, free, *, stiffness=20.0):
+    """Forces close to ``f0`` (per contact) that nearly balance every disk where ``free`` is True.
+
+    Minimises ``|A f|^2 + |f - f0|^2 / stiffness`` (A: the net force on each free disk, both components),
+    then clips at zero: a disk with too few contacts to balance (a rattler) ends up lightly loaded, as in
+    real packs.
+    """
+    from scipy import sparse
+    from scipy.sparse.linalg import spsolve
+
+    m = f0.size
+    use = free[disk]
+    rows = np.concatenate([2 * disk[use], 2 * disk[use] + 1])
+    cols = np.concatenate([pair[use], pair[use]])
+    vals = np.concatenate([-np.cos(angle[use]), np.sin(angle[use])])   # force on the disk per unit normal load
+    a = sparse.csr_matrix((vals, (rows, cols)), shape=(2 * free.size, m))
+    lhs = (a.T @ a + sparse.identity(m) / stiffness).tocsc()
+    return np.maximum(spsolve(lhs, f0 / stiffness), 0.0)
+
+
+def _force_network(cm, rm, rad, *, rng, gap, mean_force, cylinder, bounds):
+    """A contact-force network on the touching disks at mid-pair: exponential forces, nearly balanced."""
+    i, j, ang = _touching(cm, rm, rad, gap)
+    disk, angle, pid = [i, j], [ang, ang + np.pi], [np.arange(i.size)] * 2
+    if cylinder is not None:
+        (cc, cr), cyl_r = cylinder
+        d = np.hypot(cc - cm, cr - rm)
+        g = np.flatnonzero(d - rad - cyl_r < gap)
+        disk.append(g)
+        angle.append(np.arctan2(-(cr - rm[g]), cc - cm[g]))
+        pid.append(i.size + np.arange(g.size))
+    disk, angle, pid = (np.concatenate(v) for v in (disk, angle, pid))
+    f0 = rng.exponential(1.0, i.size + (pid.size - 2 * i.size))
+    c0, r0, c1, r1 = bounds
+    # disks cut by the edge of the rendered domain miss neighbours: they are not asked to balance
+    free = (cm - rad > c0) & (cm + rad < c1) & (rm - rad > r0) & (rm + rad < r1)
+    f = _balance(disk, angle, pid, f0, free)
+    f *= mean_force / max(f.mean(), 1e-12)
+    return Contacts(disk, angle, f[pid], np.zeros(pid.size), pid)
+
+
+def photoelastic_pair(flow, shape=(1024, 1024), *, seed, disk_diameter_px=16.0, force_change=0.0, noise=0.01,
+                      bit_depth=8, mean_fringe_order=0.5, size_ratio=1.4, packing_fraction=0.8, contact_gap=0.05,
+                      style=None, sensor=None, m_per_px=4e-4, draw_intruder=True):
+    """A photoelastic PIV pair: a dense pack under a contact-force network, moved by ``flow``, forces changing.
+
+    The disks of a random bidisperse packing that are closer than ``contact_gap`` mean diameters touch; each
+    contact carries an exponentially distributed normal force (as in real packs), adjusted to nearly balance
+    every disk.  Frame b shows every disk moved rigidly by the flow (its contacts turning with it) and every
+    contact force multiplied by ``1 + force_change * xi``, ``xi`` a standard normal per contact (clipped at
+    zero force).  Both frames go through :func:`synthetic_data.photoelastic.render_disks` and the camera
+    (:func:`synthetic_data.sensor.expose`).
+
+    Parameters
+    ----------
+    flow : Flow
+        Known displacement field (px per pair).
+    shape : (int, int)
+        Image (rows, columns) px.
+    seed : int
+        Seed of the packing, the forces, their change, the textures and the noise.
+    disk_diameter_px : float
+        Mean disk diameter (px), 4 to half the image; half the disks are ``size_ratio`` times the others.
+    force_change : float
+        rms relative change of each contact force from frame a to frame b (1): 0, 0.1, 0.3, ...
+    noise : float or None
+        Total rms sensor noise (fraction of full scale) over frame a, half of its variance photon noise
+        (:meth:`Sensor.with_noise`); 0 for none; None keeps the ``sensor``'s own full well and read noise.
+    bit_depth : {8, 10, 12, 16} or None
+        Output counts (overrides the ``sensor``'s), None for float32.
+    mean_fringe_order : float
+        Load scale (1): the mean contact force is the diametral load that gives this fringe order at the
+        centre of a disk of the mean diameter, ``8 F / (pi d f_sigma)``.
+    size_ratio, packing_fraction : float
+        As in :func:`disk_image_pair` (1).
+    contact_gap : float
+        Surfaces closer than this many mean diameters are in contact (1).
+    style : PhotoelasticStyle, optional
+        Polariscope, colour channels, fringe value; default dark field, the green channel of the PeGS photo.
+    sensor : Sensor, optional
+        Optics blur, supersampling, illumination, JPEG; default ``Sensor()``.
+    m_per_px : float
+        Calibration (m/px) linking pixel lengths to forces (N) and f_sigma (N/m).
+    draw_intruder : bool
+        With a :class:`CylinderFlow`, draw the cylinder (opaque) and load the disks touching it.
+
+    Returns
+    -------
+    (frame_a, frame_b, truth) : the frames ((rows, columns), or (rows, columns, 3) for three channels) and a
+    :class:`PhotoelasticTruth`.
+    """
+    _check_flow(flow)
+    nr, nc = _check_shape(shape)
+    if not (np.isfinite(disk_diameter_px) and 4 <= disk_diameter_px <= min(nr, nc) / 2):
+        raise ValueError(f"disk_diameter_px={disk_diameter_px!r} must be between 4 px and half the image.")
+    if not (np.isfinite(force_change) and 0 <= force_change <= 2):
+        raise ValueError(f"force_change={force_change!r} must be an rms relative change in [0, 2].")
+    if not (np.isfinite(mean_fringe_order) and mean_fringe_order >= 0):
+        raise ValueError(f"mean_fringe_order={mean_fringe_order!r} must be >= 0.")
+    if not (np.isfinite(contact_gap) and 0 <= contact_gap < 0.5):
+        raise ValueError(f"contact_gap={contact_gap!r} must be in [0, 0.5) mean diameters.")
+    style = style or PhotoelasticStyle(texture_seed=int(seed))
+    sensor = (sensor or Sensor()).replace(bit_depth=bit_depth)
+    # overlaps up to 0.5 px (at least 5 % of the small radius) are contacts here: the relaxation stops sooner
+    r_small = disk_diameter_px / (1.0 + size_ratio)
+    cm, rm, rad, ang, rng = _disk_states(flow, nr, nc, seed=seed, disk_diameter_px=disk_diameter_px,
+                                         size_ratio=size_ratio, packing_fraction=packing_fraction,
+                                         tol=max(0.05, 0.5 / r_small))
+    cyl = None
+    intr = [None, None]
+    if isinstance(flow, CylinderFlow) and draw_intruder:
+        cyl = (tuple(flow.center), flow.radius)
+        intr = _intruders(flow, (0.0, 1.0))
+    margin = flow.max_displacement((nr, nc)) + disk_diameter_px * 1.5
+    mean_force = mean_fringe_order * np.pi * disk_diameter_px * m_per_px * style.fringe_value / 8.0
+    net = _force_network(cm, rm, rad, rng=rng, gap=contact_gap * disk_diameter_px, mean_force=mean_force,
+                         cylinder=cyl, bounds=(-margin, -margin, nc - 1 + margin, nr - 1 + margin))
+    xi = rng.standard_normal(int(net.pair.max()) + 1 if len(net) else 0)
+    turn = np.asarray(flow.rotation(cm, rm), float)
+    con_a = net.replace(angle=net.angle - 0.5 * turn[net.disk])
+    con_b = net.replace(angle=net.angle + 0.5 * turn[net.disk],
+                        normal=net.normal * np.maximum(1.0 + force_change * xi[net.pair], 0.0))
+    ca, ra, cb, rb = flow.positions(cm, rm)
+    seeds = rng.integers(0, 2 ** 31, 2)
+    kw = dict(shape=(nr, nc), m_per_px=m_per_px, ids=np.arange(cm.size), style=style,
+              supersample=sensor.supersample)
+    irr_a = render_disks(ca, ra, rad, contacts=con_a, angle=ang - 0.5 * turn, intruder=intr[0], **kw)
+    irr_b = render_disks(cb, rb, rad, contacts=con_b, angle=ang + 0.5 * turn, intruder=intr[1], **kw)
+    if noise is not None:
+        sensor = sensor.with_noise(noise, mean_signal=float(irr_a.mean()) * sensor.exposure)
+    a = expose(irr_a, sensor, seed=int(seeds[0]))
+    b = expose(irr_b, sensor, seed=int(seeds[1]))
+    truth = PhotoelasticTruth(cm, rm, rad, ang, ca, ra, cb, rb, turn, flow, contacts_a=con_a, contacts_b=con_b,
+                              m_per_px=float(m_per_px))
+    return a, b, truth
 
 
 def sequence(flow, n_frames, shape=(512, 512), *, seed, kind="disks", disk_diameter_px=20.0, size_ratio=1.4,
