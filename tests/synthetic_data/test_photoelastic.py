@@ -198,3 +198,124 @@ def test_adaptive_pixel_integration_stays_close_to_full_integration():
         return float(np.sqrt(np.mean((a - ref) ** 2)))
 
     assert rms(adapt) < 0.01 and rms(adapt) < 1.5 * rms(full3) and rms(centre) > 2 * rms(adapt)
+
+
+# --------------------------------------------------------------------------- the camera
+@pytest.mark.parametrize("bits, dtype", [(8, np.uint8), (10, np.uint16), (12, np.uint16), (16, np.uint16)])
+def test_sensor_writes_integer_counts_at_its_bit_depth(bits, dtype):
+    from synthetic_data.sensor import Sensor, expose
+
+    ramp = np.tile(np.linspace(0, 1.2, 64, dtype=np.float32), (16, 1))
+    out = expose(ramp, Sensor(bit_depth=bits, psf_sigma_px=0, noise=False), seed=0)
+    assert out.dtype == dtype and out.max() == 2 ** bits - 1 and out.min() == 0
+    assert out[0, 16] == round(float(ramp[0, 16]) * (2 ** bits - 1))
+
+
+def test_sensor_noise_is_the_asked_level_and_seeded():
+    from synthetic_data.sensor import Sensor, expose
+
+    flat = np.full((128, 128), 0.3, np.float32)
+    sensor = Sensor(bit_depth=16, psf_sigma_px=0).with_noise(0.02, mean_signal=0.3)
+    a = expose(flat, sensor, seed=5).astype(float) / 65535
+    assert a.std() == pytest.approx(0.02, rel=0.05) and a.mean() == pytest.approx(0.3, abs=1e-3)
+    np.testing.assert_array_equal(expose(flat, sensor, seed=5), expose(flat, sensor, seed=5))
+    assert (expose(flat, sensor, seed=6) != expose(flat, sensor, seed=5)).mean() > 0.9
+    # photon noise grows with the signal: half the variance at the mean, none in the dark
+    dark = expose(np.zeros((128, 128), np.float32), sensor.replace(bit_depth=None), seed=1)
+    assert dark.std() == pytest.approx(0.02 / np.sqrt(2), rel=0.05)
+
+
+def test_sensor_blur_illumination_colour_and_jpeg():
+    from synthetic_data.sensor import Sensor, expose
+
+    img = np.zeros((3, 64, 64), np.float32)
+    img[1, 32, 32] = 1.0                       # a point in the green channel only
+    out = expose(img, Sensor(bit_depth=None, psf_sigma_px=1.5, noise=False), seed=0)
+    assert out.shape == (64, 64, 3) and out[..., 0].max() == 0 and out[..., 2].max() == 0
+    assert out[..., 1].sum() == pytest.approx(1.0, rel=1e-3)
+    assert out[31:34, 31:34, 1].sum() < 0.5    # spread by the PSF
+    flat = np.full((64, 64), 0.5, np.float32)
+    lit = expose(flat, Sensor(bit_depth=None, psf_sigma_px=0, noise=False, vignetting=0.2, tilt=0.05), seed=0)
+    assert lit[32, 0] < lit[32, 63] and lit[0, 0] < lit[32, 32]
+    rgb = np.stack([flat * 0.8, np.tile(np.linspace(0.1, 0.9, 64, dtype=np.float32), (64, 1)), flat * 0.2])
+    raw = expose(rgb, Sensor(psf_sigma_px=0.8), seed=2)
+    jpg = expose(rgb, Sensor(psf_sigma_px=0.8, jpeg_quality=90), seed=2)
+    assert jpg.dtype == np.uint8 and jpg.shape == (64, 64, 3)
+    assert np.abs(jpg.astype(int) - raw).mean() < 3
+    assert jpg[..., 1].mean() == pytest.approx(raw[..., 1].mean(), abs=2) and jpg[..., 2].mean() < jpg[..., 0].mean()
+    with pytest.raises(ValueError, match="bit_depth=8"):
+        Sensor(bit_depth=12, jpeg_quality=90)
+
+
+# --------------------------------------------------------------------------- the PIV pair
+def _pair(**kw):
+    from synthetic_data.flows import Uniform
+    from synthetic_data.pairs import photoelastic_pair
+
+    args = dict(flow=Uniform(3.0, 2.0), shape=(128, 160), seed=7, disk_diameter_px=16)
+    args.update(kw)
+    return photoelastic_pair(args.pop("flow"), args.pop("shape"), **args)
+
+
+@pytest.mark.parametrize("bits, dtype", [(8, np.uint8), (12, np.uint16)])
+def test_pair_frames_are_integer_counts_with_the_asked_noise(bits, dtype):
+    a, b, _ = _pair(noise=0.02, bit_depth=bits)
+    clean, _, _ = _pair(noise=0, bit_depth=bits)
+    assert a.dtype == dtype and b.dtype == dtype and a.shape == (128, 160) and a.max() <= 2 ** bits - 1
+    resid = (a.astype(float) - clean) / (2 ** bits - 1)
+    assert resid.std() == pytest.approx(0.02, rel=0.1)
+
+
+def test_unchanged_forces_give_frames_that_differ_only_by_the_motion_and_noise():
+    a, b, truth = _pair(noise=0, force_change=0.0)
+    # an integer shift (3, 2) px: frame b is frame a moved, pixel for pixel, away from the borders
+    pa, pb = a[8:-8, 8:-8].astype(int), b[10:-6, 11:-5].astype(int)
+    assert np.abs(pb - pa).max() <= 1 and (pb != pa).mean() < 1e-3
+    a3, b3, t3 = _pair(noise=0, force_change=0.3)
+    np.testing.assert_array_equal(a3, a)                  # same scene and forces in frame a
+    assert np.abs(b3[10:-6, 11:-5].astype(int) - pa).mean() > 1.0
+    ratio = t3.contacts_b.normal / np.maximum(t3.contacts_a.normal, 1e-30)
+    loaded = t3.contacts_a.normal > 0
+    assert np.std(ratio[loaded] - 1) == pytest.approx(0.3, rel=0.25)
+    # the two sides of a contact change together
+    for p in np.unique(t3.contacts_b.pair)[:20]:
+        assert np.ptp(t3.contacts_b.normal[t3.contacts_b.pair == p]) == 0
+    # the truth is the disks' rigid motion
+    dc, dr = truth.displacement(truth.cols_mid[:20], truth.rows_mid[:20])
+    np.testing.assert_allclose(dc, 3.0) and np.testing.assert_allclose(dr, 2.0)
+    # noise on top: frames differ by motion plus twice the noise variance
+    an, bn, _ = _pair(noise=0.02, force_change=0.0)
+    d = (bn[10:-6, 11:-5].astype(float) - an[8:-8, 8:-8]) / 255
+    assert d.std() == pytest.approx(0.02 * np.sqrt(2), rel=0.15)
+
+
+def test_the_force_network_is_dense_exponential_like_and_nearly_balanced():
+    _, _, tr = _pair(shape=(256, 256), noise=0)
+    c, n = tr.contacts_a, tr.radius.size
+    inner = (tr.cols_mid > 30) & (tr.cols_mid < 226) & (tr.rows_mid > 30) & (tr.rows_mid < 226)
+    z = np.bincount(c.disk, minlength=n)[inner].mean()
+    assert 3.0 < z < 5.0                                  # coordination of a dense pack
+    fx = np.bincount(c.disk, weights=-c.normal * np.cos(c.angle), minlength=n)
+    fz = np.bincount(c.disk, weights=c.normal * np.sin(c.angle), minlength=n)
+    load = c.load_on(n)
+    assert np.median((np.hypot(fx, fz) / np.maximum(load, 1e-30))[inner]) < 0.1
+    f = c.normal / c.normal.mean()
+    assert 0.5 < f.std() < 1.0 and (f > 2).mean() > 0.04   # broad, with a tail
+
+
+def test_pair_ranges_colour_and_jpeg():
+    from synthetic_data.flows import CylinderFlow, Uniform
+    from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
+    from synthetic_data.sensor import Sensor
+
+    for d, u in ((8.0, 8.0), (30.0, 0.0)):
+        a, b, _ = _pair(flow=Uniform(u, 0.0), disk_diameter_px=d, noise=0.05)
+        assert a.dtype == np.uint8 and a.std() > 5
+    a, b, tr = _pair(style=PhotoelasticStyle(channels=PEGS_RGB), sensor=Sensor(jpeg_quality=85), noise=0.01)
+    assert a.shape == (128, 160, 3) and a.dtype == np.uint8
+    disk = np.isfinite(tr.displacement(*np.meshgrid(np.arange(160), np.arange(128)))[0])
+    assert a[..., 0][disk].mean() > a[..., 2][disk].mean()   # red disks, as in the PeGS photograph
+    a, b, tr = _pair(flow=CylinderFlow(center=(80.0, 64.0), radius=20.0, speed=2.0, direction=(0.0, 1.0)),
+                     noise=0.01)
+    assert a[64, 80] < 10                                  # the opaque intruder
+    assert (tr.contacts_a.pair >= tr.contacts_a.pair.max() - 3).any()
