@@ -11,6 +11,12 @@ records what it renders (``.granflow-render.json``: trajectory digest, camera, o
 the first frame, resumes by skipping frames already on disk when asked and that record matches,
 refuses to discard an interrupted render unless ``fresh``, renders over a finished one in a new
 folder that replaces it only on success, and holds ``FOLDER.lock`` while it runs.
+
+Two looks: the default photoelastic-like disks of :mod:`synthetic_data.render` (fringes from each
+particle's summed ``force``), or, with ``photoelastic=PhotoelasticStyle(...)`` and the scene's
+``contact_law``, the physical image model of :mod:`synthetic_data.photoelastic`: every frame's contacts
+found by overlap, each disk's stress field from its contact forces, a circular polariscope, and the
+camera of :mod:`synthetic_data.sensor`, so the fringes change from frame to frame as the forces do.
 """
 
 from __future__ import annotations
@@ -43,7 +49,7 @@ from compare.provenance import granflow_version
 from piv.sidecar import SIDECAR, read_sidecar, write_sidecar
 
 from .camera import Camera
-from .render import BIT_DEPTHS, DiskStyle, render_frame
+from .render import BIT_DEPTHS, DiskStyle, _intruder_to_px, render_frame
 
 __all__ = ["write_video_folder", "render_trajectory", "FORMATS", "frame_pattern"]
 
@@ -207,7 +213,7 @@ def _truth_dataset(traj, idx, camera):
 
 def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_depth=16, fmt="tif", seed=0,
                       style=None, exposure=None, blur_samples=5, noise=True, resume=False, truth=True,
-                      margin_px=40.0, fresh=False):
+                      margin_px=40.0, fresh=False, photoelastic=None, contact_law=None, sensor=None):
     """Render a ``dem.trajectory`` dataset frame by frame into a video folder.
 
     Parameters
@@ -246,6 +252,16 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
         Discard the frames of an interrupted render in ``folder`` (without it, or ``resume``, such
         a folder is refused).  A finished render in ``folder`` is replaced only once the new one is
         complete; a folder holding frame files this function did not write is refused.
+    photoelastic : PhotoelasticStyle, optional
+        Render the physical image model instead (one channel: frames are grey): fringes from the stress field
+        of every disk's contacts, found by overlap in each frame with ``contact_law`` (``force`` is not used;
+        an ogive intruder loads the grains through its nose circle). ``style`` is then ignored.
+    contact_law : ContactLaw, optional
+        The scene's stiffness and law (:class:`synthetic_data.photoelastic.ContactLaw`); needed with
+        ``photoelastic``.
+    sensor : Sensor, optional
+        The camera of the photoelastic mode (blur, supersampling, noise, illumination; ``bit_depth`` and
+        ``noise`` above override its own). Default: ``Sensor()`` with the illumination of ``DiskStyle()``.
 
     Returns
     -------
@@ -284,19 +300,21 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
         if not np.isclose(1.0 / dt[0], camera.fps, rtol=1e-3):
             raise ValueError(f"the trajectory frames are {dt[0]:.6g} s apart ({1 / dt[0]:.6g} Hz) but the camera "
                              f"runs at {camera.fps} Hz: pass Camera(fps={1 / dt[0]:.6g}) or pick other frames.")
+    look = _photoelastic_look(photoelastic, contact_law, sensor, bit_depth=bit_depth, noise=noise)
     style = style or DiskStyle()
     record = {"trajectory": _trajectory_digest(traj), "frames": [int(idx.size), _digest(idx.astype(np.int64))],
               "camera": {**camera.to_sidecar(), "shape": list(camera.shape)}, "bit_depth": int(bit_depth),
               "fmt": fmt, "seed": int(seed), "style": dataclasses.asdict(style), "exposure": exposure,
               "blur_samples": int(blur_samples), "noise": bool(noise), "truth": bool(truth),
               "margin_px": float(margin_px),
+              **({"photoelastic": {k: dataclasses.asdict(v) for k, v in look.items()}} if look else {}),
               "code": {"granflow": granflow_version(), "synthetic_data": code_digest(Path(__file__).parent)}}
     with output_lock(folder):
         target = _render_target(folder, record, resume=resume, fresh=fresh)
         try:
             _render_into(target, traj, camera, idx, times, progress=progress, bit_depth=bit_depth, fmt=fmt,
                          seed=seed, style=style, exposure=exposure, blur_samples=blur_samples, noise=noise,
-                         resume=resume, truth=truth, margin_px=margin_px)
+                         resume=resume, truth=truth, margin_px=margin_px, look=look)
         except BaseException:
             if target != folder:  # a replacement being built: the old folder stays as it was
                 shutil.rmtree(target, ignore_errors=True)
@@ -364,12 +382,69 @@ def _render_target(folder: Path, record: dict, *, resume: bool, fresh: bool) -> 
     return stage
 
 
+def _photoelastic_look(photoelastic, contact_law, sensor, *, bit_depth, noise):
+    """The photoelastic mode's style, contact law and sensor, checked; None for the default look."""
+    from .photoelastic import ContactLaw, PhotoelasticStyle
+    from .sensor import Sensor
+
+    if photoelastic is None:
+        if contact_law is not None or sensor is not None:
+            raise ValueError("contact_law and sensor belong to the photoelastic mode: pass photoelastic="
+                             "PhotoelasticStyle() too, or leave them out.")
+        return None
+    if not isinstance(photoelastic, PhotoelasticStyle):
+        raise ValueError("photoelastic must be a synthetic_data.photoelastic.PhotoelasticStyle.")
+    if len(photoelastic.channels) != 1:
+        raise ValueError("video folders hold grey frames: give the photoelastic style one channel "
+                         "(e.g. channels=MONO).")
+    if not isinstance(contact_law, ContactLaw):
+        raise ValueError("the photoelastic mode needs contact_law=ContactLaw(k, law, d_mean) from the scene "
+                         "(granflow render --photoelastic reads it from the trajectory's scene).")
+    if sensor is None:
+        ds = DiskStyle()
+        sensor = Sensor(full_well=ds.full_well, read_noise=ds.read_noise, vignetting=ds.vignetting, tilt=ds.tilt)
+    if not isinstance(sensor, Sensor):
+        raise ValueError("sensor must be a synthetic_data.sensor.Sensor.")
+    return {"style": photoelastic, "law": contact_law,
+            "sensor": sensor.replace(bit_depth=bit_depth, noise=bool(noise), jpeg_quality=None)}
+
+
+def _photoelastic_frame(look, camera, x, z, radius, angle, ids, kind, intruder, *, seed, end=None, blur_samples=1):
+    """One frame of the photoelastic mode: contacts by overlap, fringes, camera (motion blur: mean of renders)."""
+    from .photoelastic import contact_forces, render_disks
+    from .sensor import expose
+
+    con = contact_forces(x, z, radius, law=look["law"], kind=kind, intruder=intruder)
+    states = [(x, z, angle, intruder)]
+    if end is not None:
+        states = []
+        for k in range(int(blur_samples)):
+            f = (k + 0.5) / blur_samples
+            it = None
+            if intruder is not None:
+                it = dict(intruder)
+                e = end["intruder"] or intruder
+                it.update(x=intruder["x"] + f * (e["x"] - intruder["x"]),
+                          z=intruder["z"] + f * (e["z"] - intruder["z"]))
+            states.append((x + f * (end["x"] - x), z + f * (end["z"] - z), angle + f * (end["angle"] - angle), it))
+    acc = None
+    for xs, zs, an, it in states:
+        cols, rows = camera.px_from_m(xs, zs)
+        img = render_disks(cols, rows, radius / camera.m_per_px, shape=camera.shape, m_per_px=camera.m_per_px,
+                           contacts=con, angle=an, ids=ids, style=look["style"],
+                           intruder=_intruder_to_px(it, camera) if it is not None else None,
+                           supersample=look["sensor"].supersample)
+        acc = img if acc is None else acc + img
+    return expose(acc / len(states), look["sensor"], seed=seed)
+
+
 def _render_into(folder, traj, camera, idx, times, *, progress, bit_depth, fmt, seed, style, exposure,
-                 blur_samples, noise, resume, truth, margin_px):
+                 blur_samples, noise, resume, truth, margin_px, look=None):
     from tqdm import tqdm
 
     pattern = frame_pattern(fmt)
     radius = np.asarray(traj["radius"].values, float)
+    kind_all = np.asarray(traj["kind"].values) if "kind" in traj.variables else None
     ids_all = np.arange(radius.size)
     r_int = float(traj.attrs["intruder_radius"])
     shape = str(traj.attrs.get("intruder_shape", "disk"))
@@ -419,10 +494,15 @@ def _render_into(folder, traj, camera, idx, times, *, progress, bit_depth, fmt, 
             end = {"x": x[vis] + exposure * vx, "z": z[vis] + exposure * vz, "angle": ang + exposure * om,
                    "intruder": intruder_at(k, exposure)}
         try:
-            img = render_frame(x[vis], z[vis], radius[vis], camera=camera, angle=ang, load=load,
-                               intruder=intruder_at(k), seed=int(seed) * 1_000_003 + int(k), bit_depth=bit_depth,
-                               ids=ids_all[vis], end_state=end, blur_samples=blur_samples, style=style,
-                               noise=noise)
+            if look is not None:
+                img = _photoelastic_frame(look, camera, x[vis], z[vis], radius[vis], ang, ids_all[vis],
+                                          kind_all[vis] if kind_all is not None else None, intruder_at(k),
+                                          seed=int(seed) * 1_000_003 + int(k), end=end, blur_samples=blur_samples)
+            else:
+                img = render_frame(x[vis], z[vis], radius[vis], camera=camera, angle=ang, load=load,
+                                   intruder=intruder_at(k), seed=int(seed) * 1_000_003 + int(k), bit_depth=bit_depth,
+                                   ids=ids_all[vis], end_state=end, blur_samples=blur_samples, style=style,
+                                   noise=noise)
         except ValueError as exc:
             raise ValueError(f"trajectory frame {k} (time {times[n]:.6g} s): {exc}") from exc
         _write_frame(path, img)

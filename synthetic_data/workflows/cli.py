@@ -143,6 +143,10 @@ def _add_render(sub) -> None:
     p.add_argument("--exposure", type=float, default=None, metavar="S", help="exposure time in s for motion blur "
                    "(default: none)")
     p.add_argument("--resume", action="store_true", help="keep frames already in FOLDER, render the rest")
+    p.add_argument("--photoelastic", choices=("dark", "bright"), default=None,
+                   help="render the physical image model (a DEM trajectory's contact forces, found by overlap with "
+                        "its scene's stiffness and law, through a circular polariscope of this field) instead of "
+                        "the default look")
     _fresh(p, "render")
     _common(p)
     p.set_defaults(func=_run_render)
@@ -177,11 +181,48 @@ def _run_render(args) -> int:
         t = np.asarray(traj["time"].values, float)
         fps = args.fps if args.fps is not None else (1.0 / float(t[1] - t[0]) if t.size > 1 else 2333.0)
         camera = Camera(fps=fps)
+    look = {}
+    if args.photoelastic:
+        from synthetic_data.photoelastic import PhotoelasticStyle
+
+        if args.state in SCENES:
+            raise ValueError(f"--photoelastic needs a DEM trajectory (contact forces come from its overlaps); "
+                             f"{args.state!r} is a kinematic scene without contacts.")
+        look = {"photoelastic": PhotoelasticStyle(field=args.photoelastic), "contact_law": scene_contact_law(traj)}
     out = render_trajectory(traj, camera, args.output, frames=args.frames, progress=show_progress(args),
                             bit_depth=args.bit_depth, fmt=args.format, seed=args.seed, exposure=args.exposure,
-                            resume=args.resume, fresh=args.fresh)
+                            resume=args.resume, fresh=args.fresh, **look)
     log.info("wrote %s", out)
     return 0
+
+
+def scene_contact_law(traj):
+    """The elastic contact law (``ContactLaw``) of the scene a DEM trajectory was run with.
+
+    The scene itself when its name loads and its hash is the trajectory's ``config_hash``; otherwise the
+    trajectory's ``k_n`` and ``model`` with the number-mean diameter and mass of its grains (kind 0),
+    ``k = k_n m g / d`` (docs/physics.md §2).
+    """
+    import numpy as np
+
+    from dem.scene import G, load_scene
+    from synthetic_data.photoelastic import ContactLaw
+
+    attrs = traj.attrs
+    try:
+        scene = load_scene(str(attrs["scene"]))
+        if scene.hash() == attrs.get("config_hash"):
+            return ContactLaw(k=scene.k, law=scene.contact.model, d_mean=scene.d_mean)
+    except Exception:  # noqa: BLE001 - a scene that is not shipped: fall back on the trajectory's own record
+        pass
+    if "k_n" not in attrs or "model" not in attrs:
+        raise ValueError("the trajectory records no k_n / model (not written by granflow dem run?): its contact "
+                         "forces cannot be computed; render it without --photoelastic.")
+    kind = np.asarray(traj["kind"].values)
+    grains = kind == 0 if (kind == 0).any() else np.ones(kind.size, bool)
+    d = float(2.0 * np.asarray(traj["radius"].values, float)[grains].mean())
+    m = float(np.asarray(traj["mass"].values, float)[grains].mean())
+    return ContactLaw(k=float(attrs["k_n"]) * m * G / d, law=str(attrs["model"]), d_mean=d)
 
 
 def _add_piv(sub) -> None:

@@ -319,3 +319,63 @@ def test_pair_ranges_colour_and_jpeg():
                      noise=0.01)
     assert a[64, 80] < 10                                  # the opaque intruder
     assert (tr.contacts_a.pair >= tr.contacts_a.pair.max() - 3).any()
+
+
+# --------------------------------------------------------------------------- rendering a simulation
+def test_trajectory_render_follows_the_contact_forces(tmp_path):
+    import cv2
+
+    from dem.trajectory import make_trajectory
+    from synthetic_data.camera import Camera
+    from synthetic_data.photoelastic import ContactLaw, PhotoelasticStyle
+    from synthetic_data.video import render_trajectory
+
+    cam = Camera(width_px=64, height_px=48, m_per_px=1e-3, origin_px=(32.0, 24.0), fps=1000.0)
+    r = 6e-3
+    gap = np.array([0.0, 2e-4, 4e-4, 4e-4])           # overlap per frame (m): unloaded, F, 2F, 2F
+    nt = gap.size
+    x = np.stack([[-r + g / 2, r - g / 2, 0.02] for g in gap])
+    z = np.zeros((nt, 3))
+    nan = np.full(nt, np.nan)
+    traj = make_trajectory(np.arange(nt) / cam.fps, radius=np.full(3, r), mass=np.full(3, 1e-4),
+                           kind=np.zeros(3, np.int8),
+                           intruder={"intruder_x": nan, "intruder_z": nan, "intruder_v_x": nan, "intruder_v_z": nan,
+                                     "intruder_angle": nan},
+                           attrs={"intruder_radius": 0.01, "rho_bar": 1.0, "thickness": 3e-3},
+                           x=x, z=z, v_x=np.zeros((nt, 3)), v_z=z, force=np.zeros((nt, 3)))
+    law = ContactLaw(k=8e4)
+    out = render_trajectory(traj, cam, tmp_path / "v", photoelastic=PhotoelasticStyle(), contact_law=law,
+                            noise=False, bit_depth=16, truth=False)
+    f = [cv2.imread(str(out / f"frame_{k:05d}.tif"), cv2.IMREAD_UNCHANGED).astype(float) for k in range(nt)]
+    pair, alone = (slice(16, 32), slice(20, 44)), (slice(18, 30), slice(48, 60))
+    assert np.abs(f[1] - f[0])[pair].max() > 3000        # fringes appear with the load ...
+    assert np.abs(f[2] - f[1])[pair].max() > 3000        # ... and change with it
+    np.testing.assert_array_equal(f[3], f[2])            # same forces, same frame
+    np.testing.assert_array_equal(f[1][alone], f[0][alone])   # the untouched disk stays dark
+    with pytest.raises(ValueError, match="contact_law"):
+        render_trajectory(traj, cam, tmp_path / "w", photoelastic=PhotoelasticStyle())
+
+
+def test_cli_photoelastic_render_takes_the_contact_law_from_the_trajectory(tmp_path):
+    from dem.trajectory import make_trajectory, write_trajectory
+    from piv.sidecar import read_sidecar
+    from synthetic_data.workflows.cli import main, scene_contact_law
+
+    nt, r = 2, 3e-3
+    x = np.array([[-r + 1e-4, r - 1e-4]] * nt)
+    nan = np.full(nt, np.nan)
+    traj = make_trajectory(np.arange(nt) / 1000.0, radius=np.full(2, r), mass=np.full(2, 1e-4),
+                           kind=np.zeros(2, np.int8),
+                           intruder={"intruder_x": nan, "intruder_z": nan, "intruder_v_x": nan, "intruder_v_z": nan,
+                                     "intruder_angle": nan},
+                           attrs={"intruder_radius": 0.01, "rho_bar": 1.0, "thickness": 3e-3, "scene": "not-shipped",
+                                  "k_n": 5e5, "model": "hertz"},
+                           x=x, z=np.zeros((nt, 2)) + 0.05, v_x=np.zeros((nt, 2)), v_z=np.zeros((nt, 2)),
+                           force=np.zeros((nt, 2)))
+    law = scene_contact_law(traj)
+    assert law.law == "hertz" and law.d_mean == pytest.approx(2 * r)
+    assert law.k == pytest.approx(5e5 * 1e-4 * 9.81 / (2 * r))
+    path = write_trajectory(traj, tmp_path / "traj.nc")
+    assert main(["render", str(path), "-o", str(tmp_path / "v"), "--quiet", "--photoelastic", "dark",
+                 "--bit-depth", "8"]) == 0
+    assert read_sidecar(tmp_path / "v")["n_frames"] == 2
