@@ -528,7 +528,8 @@ def render_disks(cols, rows, radius_px, *, shape, m_per_px, contacts=None, angle
     dense_fringes : float
         ... wherever the fringes are denser than this (fringes per px, estimated as ``(2/pi) |q| / r^2`` of the
         nearest load); elsewhere the pixel centre's value is used.  0 integrates every pixel.  The default
-        0.15 keeps the pixel values within 1 % of full scale of full integration (tests) at a third of its cost.
+        0.15 stays within 0.2-0.4 % of full scale (rms) of integrating every pixel at s = 3, at 25-75 % of its
+        cost (30 to 8 px disks; docs/physics.md §8).
 
     Returns
     -------
