@@ -381,7 +381,7 @@ def _fringe_sample(acc, sx, sz, k0, k1, lpx, lpz, lqx, lqz, lq, core2, scale):
     sxx = 0.0
     szz = 0.0
     sxz = 0.0
-    near = np.inf
+    near = 1e300                  # no infinities under fastmath
     for k in range(k0, k1):
         rx = sx - lpx[k]
         rz = sz - lpz[k]
@@ -573,9 +573,9 @@ def render_disks(cols, rows, radius_px, *, shape, m_per_px, contacts=None, angle
         raise ValueError(f"dense_fringes={dense_fringes!r} must be >= 0 (fringes per px).")
     q = 1.0 / (style.fringe_value * m_per_px)            # N -> fringe units (px)
     qn = q * np.hypot(fx, fz)
-    lq = np.where(qn > 0, 1.0 / np.maximum(qn, 1e-300), np.inf)
+    lq = np.where(qn > 0, 1.0 / np.maximum(qn, 1e-290), 1e300)      # finite: the kernel uses fastmath
     # |grad N| ~ (2/pi) |q| / r^2 > dense_fringes  <=>  r^2 / |q| < 2 / (pi dense_fringes)
-    dense = np.inf if dense_fringes == 0 else 2.0 / (np.pi * dense_fringes)
+    dense = 1e301 if dense_fringes == 0 else 2.0 / (np.pi * dense_fringes)
     r_c = rad[dsk]
     chans = style.channels
     scale = np.array([style.reference_wavelength / c.wavelength for c in chans])
