@@ -76,7 +76,7 @@ def subtract_background(img, bg, *, clip: bool = True):
     return out
 
 
-def highpass(img, *, sigma: float = 4.0):
+def highpass(img, *, sigma: float = 4.0, mask=None):
     """Subtract a Gaussian-blurred copy: removes illumination varying on scales >> ``sigma``.
 
     Parameters
@@ -85,6 +85,9 @@ def highpass(img, *, sigma: float = 4.0):
         Image (intensity counts).
     sigma : float
         Width (px) of the Gaussian low-pass that is removed; ~1-2 particle or fringe sizes.
+    mask : bool array, optional
+        Pixels (True) that must not leak into the low-pass of their neighbours (the intruder):
+        the blur is normalised by the blurred share of unmasked pixels; masked pixels become 0.
     """
     import cv2
 
@@ -92,7 +95,14 @@ def highpass(img, *, sigma: float = 4.0):
     if not (np.isfinite(sigma) and sigma > 0):
         raise ValueError(f"sigma={sigma!r} px must be positive.")
     k = _odd(6 * sigma + 1)
-    return img - cv2.GaussianBlur(img, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+    if mask is None:
+        return img - cv2.GaussianBlur(img, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+    keep = (~np.asarray(mask, bool)).astype(np.float32)
+    low = cv2.GaussianBlur(img * keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+    share = cv2.GaussianBlur(keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+    out = img - low / np.maximum(share, 1e-6)
+    out[keep == 0] = 0.0
+    return out
 
 
 def clahe(img, *, clip_limit: float = 2.0, tile_px: int = 64):

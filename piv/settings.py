@@ -135,6 +135,15 @@ class PIVSettings:
         Windows whose intensity standard deviation (the smaller of the two frames', whole-pixel
         box) is below this fraction (dimensionless) of the image's are not correlated and are
         flagged OUTSIDE: air above the free surface, the crater behind the intruder. 0 disables.
+    highpass : float
+        Width sigma (px) of the Gaussian low-pass subtracted from both frames before correlating
+        (piv.preprocess.highpass, masked pixels excluded); 0 disables. Mean-removed windows of a
+        circular correlation lock onto intensity varying across the window (disk shading, slow
+        fringes, illumination): on the real photoelastic photograph (/work/shared/real, green
+        channel) rolled by (2, -1) px, 55 % of the pack's vectors were valid without it and 98 %
+        (median error 0.007 px) with sigma = 8; on noisy 8-bit particle and disk pairs sigma = 8
+        changes the RMS error by -4 to +3 % (4 px: up to +12 % on uniform flows), so 8 px, half
+        the final window, is the default.
     replace : bool
         Replace rejected vectors of the final pass from their valid neighbours (flag REPLACED;
         see ``replacement``); otherwise they are NaN and flagged OUTSIDE.
@@ -213,6 +222,7 @@ class PIVSettings:
     peak_height_drop: float = 0.9
     max_incoherence: float = 0.2
     min_texture: float = 0.1
+    highpass: float = 8.0
     replace: bool = True
     replacement: str = "plane"
     smooth: bool = False
@@ -284,7 +294,8 @@ class PIVSettings:
         if not ratio >= 1.0:
             raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
         object.__setattr__(self, "min_peak_ratio", ratio)
-        for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence", "refine_threshold"):
+        for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence", "refine_threshold",
+                     "highpass"):
             v = float(getattr(self, name))
             bounded = name in ("min_peak_height", "peak_height_drop")  # fractions of a peak of 1
             hi_ok = v < 1.0 if bounded else np.isfinite(v)

@@ -120,6 +120,12 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     if not isinstance(settings, PIVSettings):
         raise ValueError(f"settings must be a piv.settings.PIVSettings, got {type(settings).__name__}.")
     a, b, mask = _check_images(a, b, mask)
+    raw_a, raw_b = a, b  # texture is judged on the frames as recorded: a high-pass lends air a ramp
+    if settings.highpass > 0:
+        from piv.preprocess import highpass
+
+        a = highpass(a, sigma=settings.highpass, mask=mask)
+        b = highpass(b, sigma=settings.highpass, mask=mask)
     shape = a.shape
     final = _final_lattice(cols, rows, shape)
     use_mask = mask is not None
@@ -133,8 +139,8 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     lats = _lattices(final, settings, shape)
     sat = None
     if settings.min_texture > 0.0:
-        sat, gr, gc = _texture_tables(a, b, lats, settings.windows)
-        ref_std = _image_std(a, b, mask)
+        sat, gr, gc = _texture_tables(raw_a, raw_b, lats, settings.windows)
+        ref_std = _image_std(raw_a, raw_b, mask)
     coeffs = {}  # B-spline coefficients per order, computed once per pair when first needed
     a_s = b_s = None
     # predictor on its lattice: (dcol, drow) arrays and the lattice

@@ -24,7 +24,7 @@ class Subpixel(enum.IntEnum):
 
 
 _BY_NAME = {m.name.lower(): m for m in Subpixel}
-# Second peak: the highest value outside this (2r+1)^2 neighbourhood of the first peak (px).
+# Second peak: the highest local maximum outside this (2r+1)^2 neighbourhood of the first peak (px).
 _EXCLUDE_RADIUS = 2
 
 
@@ -59,10 +59,50 @@ def _row_max(planes, k, i, j0, j1, sec):
     return sec
 
 
+@njit(cache=True, inline="always")
+def _is_local_max(planes, k, i, j, h, w):
+    """Whether sample (i, j) is at least each of its 8 neighbours (wrapping round)."""
+    v = planes[k, i, j]
+    for a in range(-1, 2):
+        for b in range(-1, 2):
+            if (a != 0 or b != 0) and planes[k, (i + a) % h, (j + b) % w] > v:
+                return False
+    return True
+
+
+@njit(cache=True)
+def _second_peak(planes, k, rmax, bi, bj, r):
+    """Height of the highest local maximum outside the (2r+1)^2 neighbourhood of the first peak.
+
+    A local maximum, not the highest sample: a broad first peak (large-scale texture, blur, the
+    smooth grey levels of real photoelastic frames) spills its shoulder past any fixed
+    neighbourhood, and the shoulder's height would make a clean peak look ambiguous.  Only rows
+    whose maximum can beat the best so far are scanned, and only samples above it are tested.
+    """
+    h, w = planes.shape[1], planes.shape[2]
+    sec = -np.inf
+    for i in range(h):
+        if not rmax[i] > sec:
+            continue
+        di = abs(i - bi)
+        near_row = min(di, h - di) <= r
+        for j in range(w):
+            v = planes[k, i, j]
+            if not v > sec:
+                continue
+            if near_row:
+                dj = abs(j - bj)
+                if min(dj, w - dj) <= r:
+                    continue
+            if _is_local_max(planes, k, i, j, h, w):
+                sec = v
+    return sec
+
+
 @njit(cache=True)
 def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
     """One pass of row maxima per plane gives the peak (first flat index of the maximum, as
-    np.argmax) and, with the rows through the peak rescanned, the second peak. ``debias``
+    np.argmax) and the rows worth scanning for the second peak (:func:`_second_peak`). ``debias``
     divides the three samples of the fit by their overlap weights (see :func:`find_peaks`)."""
     n, h, w = planes.shape
     r = _EXCLUDE_RADIUS
@@ -78,23 +118,7 @@ def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
         bj = 0
         while bj < w - 1 and planes[k, bi, bj] != best:
             bj += 1
-        sec = -np.inf
-        for i in range(h):
-            di = abs(i - bi)
-            di = min(di, h - di)
-            if di > r:
-                sec = max(sec, rmax[i])
-            elif 2 * r + 1 < w:
-                # rows through the first peak: skip its neighbourhood, wrapping around
-                lo = bj - r
-                hi = bj + r + 1
-                if lo >= 0 and hi <= w:
-                    sec = _row_max(planes, k, i, 0, lo, sec)
-                    sec = _row_max(planes, k, i, hi, w, sec)
-                elif lo < 0:
-                    sec = _row_max(planes, k, i, hi, w + lo, sec)
-                else:
-                    sec = _row_max(planes, k, i, hi - w, lo, sec)
+        sec = _second_peak(planes, k, rmax, bi, bj, r)
         peak[k] = best
         second[k] = sec
         if not best > 0.0:
@@ -156,8 +180,9 @@ def find_peaks(planes, *, method: str = "gauss3", debias: bool = False):
     drow, dcol : arrays (n,)
         Peak position (px) as a displacement; NaN where the plane has no positive peak.
     peak, second : arrays (n,)
-        Height of the highest value and of the highest value outside the 5x5
-        neighbourhood of the first peak (plane units); their ratio is the peak ratio.
+        Height of the highest value and of the highest local maximum outside the 5x5
+        neighbourhood of the first peak (plane units; -inf if there is none); their ratio is the
+        peak ratio.
     """
     if method not in _BY_NAME:
         raise ValueError(f"method={method!r}: choose one of {tuple(_BY_NAME)}.")
