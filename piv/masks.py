@@ -15,7 +15,7 @@ import cv2
 import numpy as np
 
 __all__ = ["MaskError", "mask_from_image", "polygon_mask", "read_mask_json", "parse_polygons", "load_static_mask",
-           "check_intruder_radius", "disk_mask", "roi_nodes", "window_outside", "ROI_BOX"]
+           "check_intruder_radius", "disk_mask", "roi_nodes", "window_outside", "ROI_BOX", "container_mask"]
 
 log = logging.getLogger(__name__)
 
@@ -218,6 +218,51 @@ def load_static_mask(spec, *, shape, m_per_px: float, origin_px) -> np.ndarray:
         raise MaskError(f"mask {path}: not a readable image; give a PNG/TIFF (nonzero = masked) of the "
                          "frames' size or a JSON polygon in metres.")
     return mask_from_image(img, shape=shape, name=f"mask {path}")
+
+
+def container_mask(frames, *, scale_px: float = 8.0) -> np.ndarray:
+    """The static mask outside the grain pack: container walls, the frame's dark border, the empty
+    container above the pack (True = masked), found from the frames themselves.
+
+    The pack is where the frames are bright on the scale of a few grains: the per-pixel median of
+    ``frames`` (moving grains average out, walls stay) is blurred over ``scale_px``, split from the
+    dark surroundings by Otsu's threshold, closed over the gaps between grains, hole-filled, and
+    the largest such region kept.  Its outline follows the container's inner edges and the free
+    surface; thin walls darker than the grains fall outside.  A wall brighter than the grains and
+    within ``scale_px`` of them joins the pack: mask it with a polygon as well.
+
+    Parameters
+    ----------
+    frames : sequence of 2D arrays
+        One or more frames of the sequence (any dtype).
+    scale_px : float
+        Smoothing length (px): about half a grain diameter.
+    """
+    if not (np.isfinite(scale_px) and scale_px > 0):
+        raise ValueError(f"scale_px={scale_px!r} must be a positive length in pixels (about half a grain).")
+    stack = np.stack([np.asarray(f, np.float32) for f in frames])
+    if stack.ndim != 3:
+        raise ValueError(f"frames must be 2D grey images, got shape {stack.shape[1:]}.")
+    img = np.median(stack, axis=0) if len(stack) > 1 else stack[0]
+    k = int(2 * round(3 * scale_px) + 1)
+    smooth = cv2.GaussianBlur(img, (k, k), scale_px, borderType=cv2.BORDER_REPLICATE)
+    lo, hi = float(smooth.min()), float(smooth.max())
+    if not hi > lo:
+        raise MaskError("mask auto: the frames are uniform, so no grain pack stands out; give a mask file instead.")
+    u8 = np.round(255 * (smooth - lo) / (hi - lo)).astype(np.uint8)
+    _, fg = cv2.threshold(u8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
+    ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
+    # outside the frame is not pack: with the default border the erosion of the closing would keep
+    # everything its dilation pushed to the frame's edge
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, ell, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4)
+    if n < 2:
+        raise MaskError("mask auto: no bright region (grain pack) found in the frames; give a mask file instead.")
+    pack = labels == 1 + int(np.argmax(stats[1:, cv2.CC_STAT_AREA]))
+    # fill the holes of the pack (dark disks, a crater): whatever the border cannot reach through the outside
+    flood = np.pad(~pack, 1, constant_values=True).astype(np.uint8)  # a ring of outside round the frame
+    cv2.floodFill(flood, np.zeros((flood.shape[0] + 2, flood.shape[1] + 2), np.uint8), (0, 0), 2)
+    return flood[1:-1, 1:-1] == 2
 
 
 def disk_mask(shape, centres, radius_px: float, *, margin_px: float = 2.0) -> np.ndarray:

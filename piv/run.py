@@ -47,13 +47,22 @@ from compare.outputs import (
 )
 from compare.provenance import config_hash, granflow_version
 from piv.frames import CHANNELS, FrameError, FrameSource, open_frames
-from piv.masks import check_intruder_radius, disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
+from piv.masks import (
+    check_intruder_radius,
+    container_mask,
+    disk_mask,
+    load_static_mask,
+    mask_from_image,
+    roi_nodes,
+    window_outside,
+)
 
 __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
            "prepare", "apply_preprocess", "PREPROCESS_STEPS"]
 
 log = logging.getLogger(__name__)
 
+AUTO_MASK = "auto"  # mask=AUTO_MASK: piv.masks.container_mask of frames sampled over the sequence
 RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s", "triplet_residual_rms": "m s-1",
                        "triplet_samples": "1", "triplet_first_frames": "1"}
 
@@ -263,8 +272,8 @@ def _settings(settings):
 
 
 def _mask_digest(mask) -> str | None:
-    if mask is None:
-        return None
+    if mask is None or (isinstance(mask, str) and mask == AUTO_MASK):
+        return mask
     if isinstance(mask, (str, os.PathLike)):
         p = Path(mask)
         return f"{p.name}:{hashlib.sha256(p.read_bytes()).hexdigest()[:16]}" if p.is_file() else str(p)
@@ -313,7 +322,10 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     cols, rows = np.ascontiguousarray(cols), np.ascontiguousarray(rows)
     outside = window_outside(cols, rows, window=settings.windows[-1], shape=shape)
     static = None
-    if mask is not None:
+    if isinstance(mask, str) and mask == AUTO_MASK:
+        pick = np.unique(np.linspace(0, len(source) - 1, min(len(source), 5)).round().astype(int))
+        static = container_mask([source[int(j)] for j in pick])
+    elif mask is not None:
         if isinstance(mask, np.ndarray):
             static = mask_from_image(mask, shape=shape, name="mask")
         else:
@@ -500,7 +512,7 @@ def _input_files(src: FrameSource) -> list[Path]:
 def _check_piv_output(output: Path, src: FrameSource, files: list[Path], mask) -> None:
     inputs = [("input folder" if src.path.is_dir() else "input file", src.path),
               ("sidecar", src.meta.get("_sidecar"))]
-    if isinstance(mask, (str, os.PathLike)):
+    if isinstance(mask, (str, os.PathLike)) and mask != AUTO_MASK:
         inputs.append(("mask file", mask))
     inputs += [("input frame", f) for f in files if f.name == output.name]
     check_output(output, kind="file", inputs=inputs)
@@ -542,8 +554,10 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     intruder_radius : float, optional
         Intruder radius (m); overrides the sidecar's ``intruder_radius_m``.  When known the
         intruder is tracked, masked, and pairs before impact / after rest are skipped.
-    mask : path, polygon or bool array, optional
-        Static mask: an image (nonzero = masked) or polygon (JSON file or list of (x, z) in m).
+    mask : path, polygon, bool array or "auto", optional
+        Static mask: an image (nonzero = masked) or polygon (JSON file or list of (x, z) in m);
+        "auto" masks what is outside the grain pack (walls, dark border, empty container), found
+        from 5 frames spread over the sequence (piv.masks.container_mask).
     roi : {None, "intruder"}
         Correlate only the paper's box about the intruder (+-3R across, -1.5R..4R along z).
     workers : int

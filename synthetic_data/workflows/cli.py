@@ -237,7 +237,8 @@ def _add_piv(sub) -> None:
                    help="pixel column and row of x = z = 0 (impact point on the free surface)")
     p.add_argument("--windows", default="64,32,16", help="window sizes of the passes (px), e.g. 64,32,16")
     p.add_argument("--overlap", type=float, default=0.5, help="window overlap (0..1)")
-    p.add_argument("--mask", help="static mask: image (nonzero = masked) or JSON polygon of (x, z) in metres")
+    p.add_argument("--mask", help="static mask: image (nonzero = masked), JSON polygon of (x, z) in metres, or "
+                   "'auto' (everything outside the grain pack: walls, border, empty container)")
     p.add_argument("--intruder-radius", type=float, metavar="M", help="intruder radius (m): track and mask it")
     p.add_argument("--roi", choices=["intruder"], help="correlate only the paper's box about the intruder")
     p.add_argument("--workers", type=int, default=1, help="processes correlating pairs")
