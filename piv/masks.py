@@ -252,9 +252,11 @@ def container_mask(frames, *, scale_px: float = 8.0) -> np.ndarray:
     u8 = np.round(255 * (smooth - lo) / (hi - lo)).astype(np.uint8)
     _, fg = cv2.threshold(u8, 0, 1, cv2.THRESH_BINARY + cv2.THRESH_OTSU)
     ell = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (k, k))
-    # outside the frame is not pack: with the default border the erosion of the closing would keep
-    # everything its dilation pushed to the frame's edge
-    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, ell, borderType=cv2.BORDER_CONSTANT, borderValue=0)
+    # beyond the frame the edge pixels go on (a pack cut by the frame stays; a dark border stays
+    # dark), padded before closing: any border mode of the closing itself keeps all its dilation
+    # pushed to the frame's edge
+    fg = cv2.copyMakeBorder(fg, k, k, k, k, cv2.BORDER_REPLICATE)
+    fg = cv2.morphologyEx(fg, cv2.MORPH_CLOSE, ell, borderType=cv2.BORDER_CONSTANT, borderValue=0)[k:-k, k:-k]
     n, labels, stats, _ = cv2.connectedComponentsWithStats(fg, connectivity=4)
     if n < 2:
         raise MaskError("mask auto: no bright region (grain pack) found in the frames; give a mask file instead.")
