@@ -26,6 +26,13 @@ import numba
 import numpy as np
 
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
+from dem.stability import (  # noqa: F401  (BlowUpError: raised here, imported from here by callers)
+    OVERLAP_MAX,
+    OVERLAP_WARN,
+    BlowUpError,
+    nonfinite_error,
+    overlap_tripped,
+)
 from dem.stepper import (
     I_ACTIVE,
     I_RB,
@@ -58,10 +65,6 @@ log = logging.getLogger(__name__)
 # or NUMBA_NUM_THREADS=1.  The user's environment always wins.
 
 PARALLEL_MIN = 4000  # particles: below this the serial stepper is faster (unless threads is given)
-
-
-class BlowUpError(RuntimeError):
-    """The integration went unstable; the message names the time, the particle and the cause."""
 
 
 # ---------------------------------------------------------------------------------- engine
@@ -103,16 +106,18 @@ class Engine:
         Verlet skin (m).
     intruder : dict, optional
         ``x, z, v_x, v_z, radius, mass, inertia, shape ("disk"|"ogive"), tail_length`` (SI).
-    overlap_max : float
-        Stop with :class:`BlowUpError` when an overlap exceeds this fraction of the pair's mean diameter.
+    overlap_max, overlap_warn : float
+        Of the pair's smaller diameter: an overlap beyond ``overlap_warn`` is logged once (naming the
+        contact) and the run goes on; beyond ``overlap_max`` the contact geometry breaks and the
+        engine stops with :class:`BlowUpError` naming the contact and the fix (dem.stability).
     omega, angle : arrays (n,), optional
         Angular velocity (rad/s) and angle (rad), internal sense (+x towards +z).
     """
 
     def __init__(self, pos, vel, radius, mass, kind, *, k, dt, gamma_n, mu, d_mean, tau_c, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
-                 skin=None, intruder=None, overlap_max=0.1, omega=None, angle=None, drag=0.0,
-                 box=None, threads=None):
+                 skin=None, intruder=None, overlap_max=OVERLAP_MAX, overlap_warn=OVERLAP_WARN, omega=None,
+                 angle=None, drag=0.0, box=None, threads=None):
         pos = np.ascontiguousarray(pos, float).reshape(-1, 2).copy()
         n = pos.shape[0]
         radius = np.asarray(radius, float).reshape(-1)
@@ -161,7 +166,9 @@ class Engine:
         prm[P_DRAG] = drag
         prm[P_INVD] = 1.0 / d_mean
         prm[P_HALFSKIN2] = (0.5 * self.skin) ** 2
-        prm[P_OVLMAX] = overlap_max
+        prm[P_OVLMAX] = min(overlap_warn, overlap_max)  # the stepper's current bound (dem.stability raises it)
+        self.overlap_max = float(overlap_max)
+        self.max_overlap = None  # (largest overlap reported, its dem.stability.Contact), once one was
         prm[P_IHALFSKIN] = 0.5 * self.skin
         self.prm = prm
         self.k = float(k)
@@ -297,14 +304,15 @@ class Engine:
             left -= done
             if status == OK:
                 break
+            if status == OVERLAP:  # logged by the guard; the step is finished
+                mode = 0
+                continue
             # the drift of the next step happened; its force half is pending after the rebuild
             self.rebuild() if status == REBUILD else self._rebuild_intruder()
             mode = 1
         if not (np.isfinite(self.pos).all() and np.isfinite(self.vel).all() and np.isfinite(self.q).all()):
             bad = np.flatnonzero(~(np.isfinite(self.pos).all(axis=1) & np.isfinite(self.vel).all(axis=1)))
-            slot = int(bad[0]) if bad.size else 0
-            raise BlowUpError(f"DEM blow-up at t = {self.time:.6g} s: non-finite state at particle "
-                              f"{int(self.pid[slot])}; lower dt_fraction or check the scene.")
+            raise nonfinite_error(self, int(bad[0]) if bad.size else -1, self.time)
 
     def _call(self, nsteps, mode, t0, record):
         status, done, who, ovl = self._advance(
@@ -312,19 +320,11 @@ class Engine:
             self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.bounds, self.buf,
             self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist,
             self.prm, self.gn_tab, self.gs_tab, self.mu_tab, t0, nsteps, mode, record)
-        if status in (OVERLAP, NONFINITE):
+        if status == NONFINITE:
             self.buf[:] = 0.0
-            slot = int(who)
-            t = self.time + (done + 1) * self.dt
-            if status == NONFINITE:
-                where = "the intruder" if slot < 0 else f"particle {int(self.pid[slot])}"
-                raise BlowUpError(f"DEM blow-up at t = {t:.6g} s: non-finite state at {where}; lower "
-                                  "dt_fraction or check the scene.")
-            raise BlowUpError(
-                f"DEM blow-up at t = {t:.6g} s: overlap of {ovl:.3g} x the pair diameter (bound "
-                f"{self.prm[P_OVLMAX]:.3g}) at particle {int(self.pid[slot])} (x = {self.pos[slot, 0]:.4g} m, "
-                f"z = {self.pos[slot, 1]:.4g} m): the grains are too soft for this impact (raise k_n or v_f "
-                f"well above the impact speed) or the time step {self.dt:.3g} s is too large (lower dt_fraction).")
+            raise nonfinite_error(self, int(who), t0 + (done + 1) * self.dt)
+        if status == OVERLAP:  # after a finished step: warns once, or raises naming the contact
+            overlap_tripped(self, int(who), float(ovl), t0 + done * self.dt)
         return status, done
 
     # ---- checkpoints ---------------------------------------------------------------------

@@ -29,7 +29,7 @@ from dem.build import engine_for
 from dem.engine import BlowUpError
 from dem.prepare import prepare
 from dem.scene import G, Scene, load_scene
-from dem.stability import choose_dt
+from dem.stability import advice, choose_dt, largest_contact
 from dem.trajectory import make_trajectory, write_trajectory
 
 log = logging.getLogger(__name__)
@@ -231,8 +231,12 @@ def _run_impact(scene, output, *, resume, fresh, progress, cache_dir, packing, m
                                     f"v={speed:.2f} m/s")
             e = _energy(eng)
             if e > meta["e0"] + ENERGY_TOL * escale:
+                c = largest_contact(eng)
+                cause, text, fix = advice(eng, c, overlap=False)
+                at = f"; the largest overlap is the {c.name()}" if c is not None else ""
                 raise BlowUpError(f"DEM blow-up at t = {eng.time:.6g} s: energy grew from {meta['e0']:.4g} J to "
-                                  f"{e:.4g} J (the system only dissipates); lower dt_fraction.")
+                                  f"{e:.4g} J (the system only dissipates){at}; {text}.", cause=cause, fix=fix,
+                                  contact=c)
             meta["touched"] = bool(meta["touched"] or depth > 0)
             meta["rest_frames"] = meta["rest_frames"] + 1 if (meta["touched"] and speed < scene.run.rest_speed) else 0
             at_rest = scene.run.stop == "rest" and meta["rest_frames"] >= 10
@@ -251,8 +255,10 @@ def _run_impact(scene, output, *, resume, fresh, progress, cache_dir, packing, m
                 return parts
     except BlowUpError as exc:
         bar.close()
-        raise BlowUpError(f"{scene.path or scene.name}: {exc} The last good state is in {ckpt} and the frames "
-                          f"before it in {parts}/.") from None
+        fix = scene_fix(scene, exc.fix)
+        raise BlowUpError(f"{scene.path or scene.name}: {exc}{f' For this scene: {fix}.' if fix else ''} The last "
+                          f"good state is in {ckpt} and the frames before it in {parts}/.", cause=exc.cause,
+                          fix=exc.fix, contact=exc.contact) from None
     bar.close()
     wall = _time.perf_counter() - t_wall
     penetration = float(eng.q[1] + scene.intruder.radius)
@@ -261,7 +267,27 @@ def _run_impact(scene, output, *, resume, fresh, progress, cache_dir, packing, m
     shutil.rmtree(parts)
     log.info("%s: %d frames, penetration %.4g m, %.3g s wall, %.3g particle-steps/s", scene.name, frame,
                 penetration, wall, steps_done * mobile.sum() / max(wall, 1e-9))
+    if eng.max_overlap is not None:
+        log.info("%s: the largest overlap, to 25 %%, was %.3g of the smaller diameter (%s)", scene.name,
+                 eng.max_overlap[0], eng.max_overlap[1].kind)
     return out
+
+
+def scene_fix(scene: Scene, fix: dict) -> str:
+    """A blow-up's fix (dem.stability.advice) as the scene key to set, e.g. "set [run] dt_fraction = 0.1"."""
+    if "dt_fraction" in fix:
+        return f"set [run] dt_fraction = {fix['dt_fraction']:.2g} (now {scene.run.dt_fraction:.3g})"
+    if "stiffness_factor" not in fix:
+        return ""
+    f, c = fix["stiffness_factor"], scene.contact
+    if c.k_n is not None:
+        key, now, new = "k_n", c.k_n, c.k_n * f
+    elif c.force_1pct is not None:
+        key, now, new = "force_1pct", c.force_1pct, c.force_1pct * f
+    else:  # k_n ~ v_f^2
+        key, now = "v_f", c.v_f if c.v_f is not None else 300.0
+        new = now * math.sqrt(f)
+    return f"set [contact] {key} = {new:.3g} (now {now:.3g}; {key} sets the stiffness k)"
 
 
 def _write_part(path, buf, scene, pk, eng, dt):

@@ -4,7 +4,8 @@ One step is: first half kick and drift (grains, intruder); the list guard (non-f
 half-skin displacement: rebuild); contact detection and forces of the listed pairs (grain–grain
 and grain–wall from the half list, each thread into its own force buffer; the intruder's
 contacts, serial, into buffer 0), every pair through the one law of
-:func:`dem.contact.contact_force`; the overlap guard; the buffer sum and the second half kick.
+:func:`dem.contact.contact_force`; the buffer sum and the second half kick; the overlap guard
+(after the kick, so that the engine may log a large overlap and go on from a finished step).
 The neighbour lists are built outside the stepper (dem.neighbours), when it asks for a rebuild.
 
 The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
@@ -203,7 +204,9 @@ def list_guard(chmax, chbad, q, q0, u, ip, prm, moving):
 
 @njit(cache=True, inline="always")
 def overlap_guard(chmax, ovl_max):
-    """First thread block whose largest overlap (of the pair diameter) is beyond the bound, else -1."""
+    """First thread block whose largest overlap (of the pair's smaller diameter) is beyond the
+    bound, else -1.  Its contact is ``chwho`` of the block: the half-list entry m, or -(m + 1) for
+    entry m of the intruder's list (dem.stability decodes it and decides: warn, or stop)."""
     for c in range(chmax.size):
         if not (chmax[c] <= ovl_max):
             return c
@@ -222,7 +225,7 @@ def contact_law(prm):
 def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, chmax, chwho,
                  law, inv_d, gn_tab, gs_tab, mu_tab, rec, hertz, friction):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
-    the largest overlap per block (of the pair diameter) and its particle into chmax, chwho."""
+    the largest overlap per block (of the pair's smaller diameter) and its list entry into chmax, chwho."""
     for c in prange(bounds.size - 1):
         bmax = 0.0
         who = 0
@@ -244,9 +247,10 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
                     continue
                 dist = math.sqrt(d2)
                 x = rs - dist
-                if x > bmax * rs:
-                    bmax = x / rs
-                    who = i
+                dmin = 2.0 * min(ri, rad[j])
+                if x > bmax * dmin:
+                    bmax = x / dmin
+                    who = m
                 im = minv[i] + minv[j]
                 ki, kj = kind[i], kind[j]
                 gm = pair_damping(gn_tab[ki, kj], gs_tab[ki, kj], im, ki == KIND_GRAIN and kj == KIND_GRAIN)
@@ -281,7 +285,8 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, bounds, buf, ch
 def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
                     law, inv_d, gn_tab, gs_tab, mu_tab, rec, hertz, friction, ogive):
     """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
-    buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps into chmax[0], chwho[0]."""
+    buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps (of the smaller diameter)
+    into chmax[0] and, as -(m + 1), their list entry into chwho[0]."""
     ifx = 0.0
     ifz = 0.0
     itq = 0.0
@@ -298,9 +303,10 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, i
                 if friction:
                     ihist[m] = 0.0
                 continue
-            if x > chmax[0] * 2.0 * ri:
-                chmax[0] = x / (2.0 * ri)
-                chwho[0] = i
+            dmin = 2.0 * min(ri, ip[I_R])
+            if x > chmax[0] * dmin:
+                chmax[0] = x / dmin
+                chwho[0] = -(m + 1)
             im = minv[i] + ip[I_MINV]  # a wall particle's is 0: m_eff is the intruder's mass
             gm = pair_damping(gn_tab[kind[i], KIND_INTRUDER], gs_tab[kind[i], KIND_INTRUDER], im, False)
             hf = hertz_factor(ri, ip[I_R], x, inv_d) if hertz else 1.0
@@ -342,8 +348,10 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
 
     ``advance(...)`` runs up to ``nsteps`` steps from time ``t0`` and returns (status, steps done,
     particle slot, overlap): OK after all of them; REBUILD / REBUILD_INTRUDER after a drift that
-    invalidated a list (the step's force half is pending: call again with ``mode`` 1); OVERLAP
-    (slot, overlap of the pair diameter) or NONFINITE (slot, -1 for the intruder) on a blow-up.
+    invalidated a list (the step's force half is pending: call again with ``mode`` 1); OVERLAP after
+    a finished step with an overlap beyond ``prm[P_OVLMAX]`` (contact as in :func:`overlap_guard`,
+    overlap of the smaller diameter: call again with ``mode`` 0 to go on); NONFINITE (slot, -1 for
+    the intruder) on a blow-up.
     ``mode`` 2 computes the forces of the current state without advancing it.
     """
     key = (bool(hertz), bool(friction), bool(ogive), bool(parallel))
@@ -379,13 +387,13 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                          law, inv_d, gn_tab, gs_tab, mu_tab, rec, HERTZ, FRICTION)
             intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, q, u, ip, ifrc, inbr, ihist,
                             law, inv_d, gn_tab, gs_tab, mu_tab, rec, HERTZ, FRICTION, OGIVE)
-            c = overlap_guard(chmax, prm[P_OVLMAX])
-            if c >= 0:
-                return OVERLAP, step, chwho[c], chmax[c]
             kick = not (mode == 2 and step == 0)
             sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, dt, gx, gz, drag, kick, rec, FRICTION)
             if moving and kick:
                 kick_intruder(u, ifrc, ip, dt, gx, gz)
+            c = overlap_guard(chmax, prm[P_OVLMAX])
+            if c >= 0:
+                return OVERLAP, step + 1, chwho[c], chmax[c]
         return OK, nsteps, 0, 0.0
 
     _STEPPERS[key] = advance

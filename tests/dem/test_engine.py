@@ -90,7 +90,8 @@ def test_blow_up_names_time_and_particle():
     # a time step of half the collision time and a head-on collision at 10 m/s (v_f ~ 30 m/s)
     eng = Engine([[0, 0], [D * 1.01, 0]], [[5.0, 0], [-5.0, 0]], [D / 2, D / 2], [M, M], [0, 0], k=K,
                  dt=TAU / 2, gamma_n=gn, mu=mu, d_mean=D, tau_c=TAU, friction=False, gravity=(0, 0))
-    with pytest.raises(BlowUpError, match=r"t = .* s: overlap .* particle [01]"):
+    with pytest.raises(BlowUpError, match=r"t = .* s: grain-grain contact \(grain [01] and grain [01].*"
+                                          r"lower dt_fraction to 0\.1"):
         eng.step(100)
 
 

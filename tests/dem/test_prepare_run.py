@@ -95,7 +95,8 @@ def test_resume_continues_bit_for_bit(small, cache, tmp_path):
 def test_blow_up_keeps_the_last_good_state(small, cache, tmp_path):
     sc, _ = small
     fast = sc.replace(intruder={"v0": 40.0}, run={"frames_per_chunk": 2})  # v0 > v_f = 30 m/s
-    with pytest.raises(BlowUpError, match=r"blow-up at t = .*particle.*checkpoint\.npz"):
+    with pytest.raises(BlowUpError, match=r"blow-up at t = .*grain-intruder contact \(grain \d+ and the intruder.*"
+                                          r"set \[contact\] v_f = .*checkpoint\.npz"):
         run_impact(fast, tmp_path / "boom.nc", cache_dir=cache)
     assert (tmp_path / "boom.nc.parts" / "checkpoint.npz").exists()
     assert not (tmp_path / "boom.nc").exists()
@@ -104,10 +105,10 @@ def test_blow_up_keeps_the_last_good_state(small, cache, tmp_path):
 
 
 def test_frames_before_a_blow_up_can_be_salvaged(small, cache, tmp_path):
-    """An engine stop (here v0 = 8 m/s on v_f = 30 m/s grains) keeps its saved frames as a
-    trajectory, its depth the last saved frame's."""
+    """An engine stop (here v0 = 20 m/s on v_f = 30 m/s grains: a grain pair overlaps half a
+    diameter after 2 ms) keeps its saved frames as a trajectory, its depth the last saved frame's."""
     sc, _ = small
-    fast = sc.replace(intruder={"v0": 8.0}, run={"frames_per_chunk": 1})
+    fast = sc.replace(intruder={"v0": 20.0}, run={"frames_per_chunk": 1})
     with pytest.raises(BlowUpError):
         run_impact(fast, tmp_path / "boom.nc", cache_dir=cache)
     parts = sorted((tmp_path / "boom.nc.parts").glob("part_*.nc"))

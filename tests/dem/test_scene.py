@@ -88,7 +88,7 @@ def test_time_step_refused_beyond_stability_with_safe_value(caplog):
     bound = stable_fraction(sc)
     assert bound == pytest.approx(2 / (math.pi * math.sqrt(3 * 6 / 7)), rel=1e-9)
     assert choose_dt(sc) == pytest.approx(0.02 * stiffest_collision_time(sc), rel=1e-12)
-    with pytest.raises(StabilityError, match=r"dt_fraction <= 0\.29"):
+    with pytest.raises(StabilityError, match=r"dt_fraction <= 0\.22"):
         choose_dt(sc, fraction=0.5)
     with caplog.at_level("WARNING"):
         choose_dt(sc, fraction=0.2)
