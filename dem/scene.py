@@ -35,7 +35,12 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     faster, the bed is re-equilibrated at the run stiffness afterwards), ``drag`` (1/s, viscous
     drag while settling, 5.0).
 ``[run]``
-    ``dt_fraction`` (time step / collision time of the stiffest contact, 1/50), ``output_fps`` (Hz,
+    ``dt_fraction`` (time step / collision time of the stiffest contact, 1/50: chosen by
+    benchmarks/dem_dt_convergence.py, see docs/physics.md §2 "Time-step convergence": on the three
+    test_small beds 0.04 and 0.02 show no bias in final depth or stop time beyond the noise of 5
+    seeds (|Δ| <= 1.6 mm against seed spreads of 1.7-5.9 mm), so the bed does not decide; 1/50 is
+    kept because a binary collision's restitution and duration err to first order, 0.36-0.52 % and
+    0.72 % at 1/50 but 0.71-1.04 % and 1.5 % at 1/25, beyond 1 %), ``output_fps`` (Hz,
     2333), ``stop`` ("rest" | "duration"), ``duration`` (s: the run length, or the longest a
     "rest" run may take, 1.0), ``rest_speed`` (m/s, the intruder is at rest below it, 0.02),
     ``skin`` (neighbour-list skin as a fraction of the mean diameter, 0.3), ``frames_per_chunk``
