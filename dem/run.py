@@ -268,17 +268,23 @@ def _write_part(path, buf, scene, pk, eng, dt):
     time = np.array([b["time"] for b in buf])
     per = {name: np.stack([b[name] for b in buf]) for name in ("x", "z", "v_x", "v_z", "omega", "angle", "force")}
     intr = {name: np.array([b["intruder"][name] for b in buf]) for name in buf[0]["intruder"]}
-    attrs = {"intruder_radius": scene.intruder.radius, "intruder_shape": scene.intruder.shape,
-             "intruder_mass": scene.intruder_mass, "thickness": scene.bed.thickness,
-             "rho_bar": float(pk.attrs["rho_bar"]), "bed_width": scene.bed.width,
-             "bed_depth": float(pk.attrs["bed_depth"]), "bed_x_min": float(pk.attrs["bed_x_min"]),
-             "bed_x_max": float(pk.attrs["bed_x_max"]), "dt": dt, "output_fps": scene.run.output_fps,
-             "scene": scene.name, "config_hash": scene.hash(), "packing_hash": str(pk.attrs.get("hash", "")),
-             "model": scene.contact.model, "mu": scene.contact.mu, "e_n": scene.contact.e_n, "k_n": scene.k_n,
-             "v0": scene.intruder.v0, "intruder_tail_length": scene.tail_length,
-             "packing_fraction": float(pk.attrs.get("packing_fraction", np.nan))}
-    ds = make_trajectory(time, radius=pk.radius, mass=pk.mass, kind=pk.kind, intruder=intr, attrs=attrs, **per)
+    ds = make_trajectory(time, radius=pk.radius, mass=pk.mass, kind=pk.kind, intruder=intr,
+                         attrs=trajectory_attrs(scene, pk, dt), **per)
     write_trajectory(ds, path)
+
+
+def trajectory_attrs(scene: Scene, pk, dt: float) -> dict:
+    """The attributes of the trajectory of ``scene`` run on packing ``pk`` with time step ``dt`` (s):
+    shared by both engines (dem.lammps writes the same), so a reader cannot tell which one ran."""
+    return {"intruder_radius": scene.intruder.radius, "intruder_shape": scene.intruder.shape,
+            "intruder_mass": scene.intruder_mass, "thickness": scene.bed.thickness,
+            "rho_bar": float(pk.attrs["rho_bar"]), "bed_width": scene.bed.width,
+            "bed_depth": float(pk.attrs["bed_depth"]), "bed_x_min": float(pk.attrs["bed_x_min"]),
+            "bed_x_max": float(pk.attrs["bed_x_max"]), "dt": dt, "output_fps": scene.run.output_fps,
+            "scene": scene.name, "config_hash": scene.hash(), "packing_hash": str(pk.attrs.get("hash", "")),
+            "model": scene.contact.model, "mu": scene.contact.mu, "e_n": scene.contact.e_n, "k_n": scene.k_n,
+            "v0": scene.intruder.v0, "intruder_tail_length": scene.tail_length,
+            "packing_fraction": float(pk.attrs.get("packing_fraction", np.nan))}
 
 
 def salvage_parts(output, *, stop: str, wall: float) -> Path:

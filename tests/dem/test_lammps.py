@@ -1,0 +1,101 @@
+"""The LAMMPS engine (dem/lammps.py) against the scene's laws and granflow's engine: restitution per
+pair type, the same tiny impact in both engines, packings through LAMMPS data files and back."""
+
+import math
+
+import numpy as np
+import pytest
+
+import dem.lammps as lm
+from dem.prepare import prepare
+from dem.scene import load_scene
+
+REASON = lm.lammps_available()
+needs_lammps = pytest.mark.skipif(REASON is not None, reason=f"LAMMPS not usable here: {REASON}")
+
+
+def test_force_ending_restitution_is_the_engines_analytic_value():
+    # docs/physics.md: gamma_n = -2 ln(e_n) / tau_c with the force ending realises 0.5433 for e_n = 0.5
+    assert lm.force_ending_restitution(-math.log(0.5) / math.pi) == pytest.approx(0.5433, abs=1e-4)
+    # continuous through critical damping, where the underdamped branch reaches exp(-2)
+    assert lm.force_ending_restitution(1 - 1e-9) == pytest.approx(math.exp(-2), rel=1e-4)
+    assert lm.force_ending_restitution(1 + 1e-9) == pytest.approx(math.exp(-2), rel=1e-4)
+    for e in (0.05, 0.1, 0.5, 0.9):
+        assert lm.force_ending_restitution(lm.damping_ratio(e, "force")) == pytest.approx(e, abs=1e-12)
+
+
+@needs_lammps
+@pytest.mark.parametrize("ending", ["force", "overlap"])
+@pytest.mark.parametrize("pair,sizes", [("grain-grain", None), ("grain-grain", [0.0043, 0.0043]),
+                                        ("grain-wall", [0.0043]), ("grain-wall", [0.006]),
+                                        ("grain-intruder", [0.006]), ("intruder-wall", None)])
+def test_lammps_realises_each_pairs_restitution(pair, sizes, ending):
+    """Head-on, gravity off, at the scene's time step: e_n of the grains (0.5) or walls (0.1) within 0.01."""
+    sc = load_scene("test_small").replace(contact={"ending": ending})
+    want = sc.walls.e_n if "wall" in pair else sc.contact.e_n
+    for v in (0.1, 1.0, 3.0):
+        assert lm.binary_restitution(sc, pair, v, sizes=sizes) == pytest.approx(want, abs=0.01), v
+
+
+@pytest.fixture(scope="module")
+def bed(tmp_path_factory):
+    """test_small's bed, settled without the vibration (2 s instead of 20: the engines only need the same bed)."""
+    sc = load_scene("test_small").replace(preparation={"vibration_time": 0.0, "settle_speed": 0.02,
+                                                       "max_settle_time": 0.5})
+    return sc, prepare(sc, cache_dir=tmp_path_factory.mktemp("packings"))
+
+
+def test_packing_round_trip_through_a_data_file_is_exact(bed, tmp_path):
+    sc, pk = bed
+    back = lm.read_data(lm.write_data(tmp_path / "bed.data", pk))
+    for name in ("pos", "radius", "mass", "kind", "vel", "omega"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(pk, name), err_msg=name)
+    assert back.attrs == {k: (v.item() if isinstance(v, np.generic) else v) for k, v in pk.attrs.items()}
+
+
+@needs_lammps
+def test_lammps_own_data_file_becomes_the_same_packing(bed, tmp_path):
+    """A data file LAMMPS wrote itself (no granflow title) is put back in the lab frame."""
+    sc, pk = bed
+    lmp = lm.open_lammps()
+    try:
+        lmp.commands_string(f"units si\ndimension 2\natom_style sphere\nboundary f f p\n"
+                            f"read_data {lm.write_data(tmp_path / 'bed.data', pk)}\n"
+                            f"write_data {tmp_path / 'own.data'}")
+    finally:
+        lmp.close()
+    back = lm.read_data(tmp_path / "own.data")
+    np.testing.assert_allclose(back.pos, pk.pos, atol=1e-12)
+    np.testing.assert_allclose(back.mass, pk.mass, rtol=1e-12)
+    np.testing.assert_array_equal(back.kind, pk.kind)
+    assert back.attrs["bed_depth"] == pytest.approx(pk.attrs["bed_depth"], abs=1e-12)
+    assert back.attrs["rho_bar"] == pytest.approx(pk.attrs["rho_bar"], rel=1e-9)
+
+
+@needs_lammps
+@pytest.mark.parametrize("mu,duration", [(0.0, 0.02), (0.8, 0.008)])
+def test_the_same_impact_in_both_engines(bed, tmp_path, mu, duration):
+    """test_small's intruder (1 m/s) on the same bed: depth within 1 mm and speed within 3 % of granflow's
+    until 20 ms frictionless; frictional only for the first 4 ms in the bed (8 ms of run), after
+    which a perturbation of 1e-5 m/s of the grains' velocities changes the speed by several % in
+    either engine (a 150-grain bed is chaotic; benchmarks/lammps_crosscheck.py measures the spread)."""
+    from dem.run import run_impact
+    from dem.trajectory import open_trajectory
+
+    sc, pk = bed
+    sc = sc.replace(contact={"mu": mu}, run={"stop": "duration", "duration": duration})
+    a = open_trajectory(run_impact(sc, tmp_path / "g.nc", packing=pk), load=True)
+    b = open_trajectory(lm.run_lammps(sc, tmp_path / "l.nc", packing=pk), load=True)
+    np.testing.assert_allclose(b.time, a.time, rtol=1e-12)
+    assert set(b.variables) == set(a.variables)
+    assert set(a.attrs) <= set(b.attrs) and b.attrs["engine"] == "lammps"
+    assert float(a.intruder_z[-1]) + sc.intruder.radius > 0.002  # its lowest point 2 mm into the bed
+    np.testing.assert_allclose(b.intruder_z, a.intruder_z, atol=1e-3)
+    np.testing.assert_allclose(b.intruder_v_z, a.intruder_v_z, rtol=0.03)
+    np.testing.assert_allclose(b.x.isel(time=0), a.x.isel(time=0), atol=1e-6)  # float32 states
+
+
+def test_an_ogive_is_refused_in_one_line(tmp_path):
+    with pytest.raises(ValueError, match=r"\[intruder\] shape = 'ogive': the LAMMPS engine models a disk intruder "
+                                         r"only; use shape = 'disk' or --engine granflow"):
+        lm.run_lammps(load_scene("test_small_ogive"), tmp_path / "o.nc")
