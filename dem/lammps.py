@@ -502,6 +502,8 @@ def run_lammps(scene, output, *, packing: Packing | None = None, cache_dir=None,
     if not isinstance(scene, Scene):
         scene = load_scene(scene)
     check_scene(scene)
+    if int(ranks) != ranks or ranks < 1:
+        raise ValueError(f"ranks = {ranks!r}: give a whole number of MPI ranks, 1 or more.")
     output = Path(output)
     check_output(output, kind="file", inputs=[("scene file", scene.path)])
     with output_lock(output):

@@ -261,6 +261,11 @@ def _add_dem(sub) -> None:
     pr.add_argument("--force", action="store_true", help="run even if the estimated grains, memory or time are "
                     "above the limits (dem.estimate.LIMITS)")
     pr.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
+    pr.add_argument("--engine", choices=("granflow", "lammps"), default="granflow",
+                    help="DEM engine: granflow's own (default) or LAMMPS pair granular (the `lammps` extra; "
+                    "same scene, packing and trajectory file; no --resume)")
+    pr.add_argument("--ranks", type=int, default=1, metavar="N",
+                    help="with --engine lammps: MPI ranks (mpirun -np N; default 1, in this process)")
     _common(pr)
     pm = dsub.add_parser("match", help="write a scene matched to a processed experiment (PIV FlowField)")
     pm.add_argument("experiment", help="PIV FlowField netCDF (from `granflow piv`, intruder tracked)")
@@ -297,6 +302,14 @@ def _run_dem(args) -> int:
             "%s: %d grains, depth %.4g m, packing fraction %.3f (%s)", scene.name, pk.n_grains,
             float(pk.attrs["bed_depth"]), float(pk.attrs["packing_fraction"]),
             "cached" if pk.attrs.get("cache_hit") else f"prepared, saved to {where}")
+        return 0
+    if cmd == "run" and args.engine == "lammps":
+        from dem.lammps import run_lammps
+
+        if args.resume:
+            raise ValueError("--resume is for --engine granflow (LAMMPS runs are not checkpointed): rerun without it.")
+        out = run_lammps(scene, args.output, ranks=args.ranks, progress=show_progress(args), cache_dir=args.cache_dir)
+        log.info("trajectory written to %s", out)
         return 0
     if cmd == "run":
         from dem.run import run_impact

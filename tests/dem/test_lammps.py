@@ -99,3 +99,28 @@ def test_an_ogive_is_refused_in_one_line(tmp_path):
     with pytest.raises(ValueError, match=r"\[intruder\] shape = 'ogive': the LAMMPS engine models a disk intruder "
                                          r"only; use shape = 'disk' or --engine granflow"):
         lm.run_lammps(load_scene("test_small_ogive"), tmp_path / "o.nc")
+
+
+@needs_lammps
+@pytest.mark.slow
+@pytest.mark.skipif(lm._mpirun(2) is None, reason="no mpirun")
+def test_two_mpi_ranks_give_the_one_rank_run(bed, tmp_path):
+    """The same frames on 2 ranks (mpirun) as on 1, up to the order of the force sums."""
+    from dem.trajectory import open_trajectory
+
+    sc, pk = bed
+    sc = sc.replace(run={"stop": "duration", "duration": 0.008})
+    one = open_trajectory(lm.run_lammps(sc, tmp_path / "one.nc", packing=pk), load=True)
+    two = open_trajectory(lm.run_lammps(sc, tmp_path / "two.nc", packing=pk, ranks=2), load=True)
+    assert (one.attrs["mpi_ranks"], two.attrs["mpi_ranks"]) == (1, 2)
+    np.testing.assert_allclose(two.intruder_z, one.intruder_z, atol=1e-6)
+    np.testing.assert_allclose(two.z, one.z, atol=1e-5)
+
+
+def test_dem_run_engine_lammps_refuses_resume_and_bad_ranks(tmp_path, capsys):
+    from synthetic_data.workflows.cli import main
+
+    assert main(["dem", "run", "test_small", "-o", str(tmp_path / "t.nc"), "--engine", "lammps", "--resume"]) == 2
+    assert "--resume is for --engine granflow (LAMMPS runs are not checkpointed)" in capsys.readouterr().err
+    assert main(["dem", "run", "test_small", "-o", str(tmp_path / "t.nc"), "--engine", "lammps", "--ranks", "0"]) == 2
+    assert "ranks = 0: give a whole number of MPI ranks, 1 or more." in capsys.readouterr().err
