@@ -341,8 +341,9 @@ def input_script(scene: Scene, types: AtomTypes, *, data: Path, dt: float, nper:
     check_scene(scene)
     return "\n".join([
         "units si", "dimension 2", "atom_style sphere", "atom_modify map array",
-        # y shrink-wraps (with the data file's box as its least extent): grains may fly up
-        "boundary f m p", f"read_data {data}",
+        # shrink-wrapped in x and y (the data file's box the least extent): an ejected grain may fly over a
+        # wall and fall outside it, as in granflow, where nothing bounds the bed
+        "boundary m m p", f"read_data {data}",
         f"group walls type {types.wall}", f"group intruder type {types.intruder}", "group mobile subtract all walls",
         "pair_style granular", *pair_coeffs(scene, types),
         # multi: the intruder is tens of grains across (one bin size for all made LAMMPS ~3x slower)
