@@ -206,24 +206,26 @@ def impact_lines(name, variant, res):
             lines.append(f"- {eng} (unperturbed bed) stopped: {r['error']}")
     if "error" in g0 or "error" in l0:
         lines.append("")
-    lines += ["| t (ms) | depth granflow (mm) | depth LAMMPS (mm) | diff (mm) | LAMMPS spread (mm) | v granflow (m/s) | "
-              "v LAMMPS (m/s) | diff (%) | LAMMPS spread (m/s) | |diff| / spread (depth, v) |",
-              "|---|---|---|---|---|---|---|---|---|---|"]
+    lines += ["| t (ms) | depth granflow (mm) | depth LAMMPS (mm) | diff (mm) | v granflow (m/s) | v LAMMPS (m/s) | "
+              "diff (m/s) | seed means: depth g / L (mm) | v g / L (m/s) | LAMMPS spread: depth (mm), v (m/s) | "
+              "|mean diff| / LAMMPS spread: depth, v |",
+              "|---|---|---|---|---|---|---|---|---|---|---|"]
 
     def get(r, ms, i):
         return None if "error" in r else r["at"][ms][i]
 
     for ms in TIMES_MS:
         zg, zl, vg, vl = get(g0, ms, 0), get(l0, ms, 0), get(g0, ms, 1), get(l0, ms, 1)
-        sz, sv = spread(res["lammps"], (ms, 0))[1], spread(res["lammps"], (ms, 1))[1]
+        (mzg, _, _), (mvg, _, _) = spread(res["granflow"], (ms, 0)), spread(res["granflow"], (ms, 1))
+        (mzl, sz, _), (mvl, sv, _) = spread(res["lammps"], (ms, 0)), spread(res["lammps"], (ms, 1))
         dz = None if zg is None or zl is None else zg - zl
-        dv = None if vg is None or vl is None or abs(vl) < 1e-9 else 100 * (vg - vl) / abs(vl)
-        rz = None if dz is None or not sz > 0 else abs(dz) / sz
-        rv = None if vg is None or vl is None or not sv > 0 else abs(vg - vl) / sv
+        dv = None if vg is None or vl is None else vg - vl
+        rz = abs(mzg - mzl) / sz if sz > 0 else None
+        rv = abs(mvg - mvl) / sv if sv > 0 else None
         lines.append(f"| {ms} | {f(zg and zg * 1e3, '{:.2f}')} | {f(zl and zl * 1e3, '{:.2f}')} | "
-                     f"{f(dz and dz * 1e3, '{:+.2f}')} | {f(sz * 1e3, '{:.2f}')} | {f(vg, '{:.3f}')} | "
-                     f"{f(vl, '{:.3f}')} | {f(dv, '{:+.1f}')} | {f(sv, '{:.3f}')} | {f(rz, '{:.1f}')}, "
-                     f"{f(rv, '{:.1f}')} |")
+                     f"{f(dz and dz * 1e3, '{:+.2f}')} | {f(vg, '{:.3f}')} | {f(vl, '{:.3f}')} | {f(dv, '{:+.3f}')} | "
+                     f"{f(mzg * 1e3, '{:.2f}')} / {f(mzl * 1e3, '{:.2f}')} | {f(mvg, '{:.3f}')} / {f(mvl, '{:.3f}')} | "
+                     f"{f(sz * 1e3, '{:.2f}')}, {f(sv, '{:.3f}')} | {f(rz, '{:.1f}')}, {f(rv, '{:.1f}')} |")
     lines.append("")
     for key, label, scale, unit in (("final_depth_m", "final depth", 1e3, "mm"), ("stop_s", "stop time", 1e3, "ms")):
         g, lam = spread(res["granflow"], key), spread(res["lammps"], key)
