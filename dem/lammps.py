@@ -316,7 +316,7 @@ def _lab_frame(pos, rad, kind, mass, *, bed_width, source):
     """Shift a foreign bed into the lab frame and compute its packing attributes."""
     w = kind == 1
     if not w.any():
-        raise ValueError(f"{source}: no wall particles (type 2): cannot find the bed's walls.")
+        raise ValueError(f"{source}: no wall particles (the next-to-last atom type): cannot find the bed's walls.")
     x_in = (pos[w, 0].min() + rad[w][np.argmin(pos[w, 0])], pos[w, 0].max() - rad[w][np.argmax(pos[w, 0])])
     width = float(bed_width or (x_in[1] - x_in[0]))
     bottom = float((pos[w, 1] - rad[w]).max())  # z grows downward: the bottom row's inner face
@@ -463,7 +463,10 @@ def _run_job(job: dict, ranks: int) -> dict:
     with tempfile.TemporaryDirectory(prefix="granflow_lammps_") as tmp:
         spec, res = Path(tmp) / "job.json", Path(tmp) / "frames.npz"
         spec.write_text(json.dumps({**job, "masses": list(map(float, job["masses"])), "result": str(res)}))
-        env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"))
+        # the children import this very granflow (an editable or a source tree, not another install)
+        here = str(Path(__file__).resolve().parents[1])
+        env = dict(os.environ, OMP_NUM_THREADS=os.environ.get("OMP_NUM_THREADS", "1"),
+                   PYTHONPATH=os.pathsep.join(filter(None, [here, os.environ.get("PYTHONPATH")])))
         p = subprocess.run([*cmd, sys.executable, "-m", "dem.lammps", str(spec)], env=env, capture_output=True,
                            text=True)
         if p.returncode != 0 or not res.exists():

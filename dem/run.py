@@ -276,7 +276,7 @@ def _write_part(path, buf, scene, pk, eng, dt):
 def trajectory_attrs(scene: Scene, pk, dt: float) -> dict:
     """The attributes of the trajectory of ``scene`` run on packing ``pk`` with time step ``dt`` (s):
     shared by both engines (dem.lammps writes the same), so a reader cannot tell which one ran."""
-    return {"intruder_radius": scene.intruder.radius, "intruder_shape": scene.intruder.shape,
+    return {"engine": "granflow", "intruder_radius": scene.intruder.radius, "intruder_shape": scene.intruder.shape,
             "intruder_mass": scene.intruder_mass, "thickness": scene.bed.thickness,
             "rho_bar": float(pk.attrs["rho_bar"]), "bed_width": scene.bed.width,
             "bed_depth": float(pk.attrs["bed_depth"]), "bed_x_min": float(pk.attrs["bed_x_min"]),
