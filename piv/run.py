@@ -46,15 +46,25 @@ from compare.outputs import (
     write_record,
 )
 from compare.provenance import config_hash, granflow_version
-from piv.frames import FrameError, FrameSource, open_frames
-from piv.masks import check_intruder_radius, disk_mask, load_static_mask, mask_from_image, roi_nodes, window_outside
+from piv.frames import CHANNELS, FrameError, FrameSource, open_frames
+from piv.masks import (
+    check_intruder_radius,
+    container_mask,
+    disk_mask,
+    load_static_mask,
+    mask_from_image,
+    roi_nodes,
+    window_outside,
+)
 
 __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
            "prepare", "apply_preprocess", "PREPROCESS_STEPS"]
 
 log = logging.getLogger(__name__)
 
-RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s"}
+AUTO_MASK = "auto"  # mask=AUTO_MASK: piv.masks.container_mask of frames sampled over the sequence
+RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s", "triplet_residual_rms": "m s-1",
+                       "triplet_samples": "1", "triplet_first_frames": "1"}
 
 
 # ------------------------------------------------------------------ pure per-pair work
@@ -245,6 +255,7 @@ class _Plan:
     preprocess: tuple = ()
     background: np.ndarray | None = None
     config: dict | None = None
+    triplets: int = 0
 
 
 def _settings(settings):
@@ -261,8 +272,8 @@ def _settings(settings):
 
 
 def _mask_digest(mask) -> str | None:
-    if mask is None:
-        return None
+    if mask is None or (isinstance(mask, str) and mask == AUTO_MASK):
+        return mask
     if isinstance(mask, (str, os.PathLike)):
         p = Path(mask)
         return f"{p.name}:{hashlib.sha256(p.read_bytes()).hexdigest()[:16]}" if p.is_file() else str(p)
@@ -270,9 +281,19 @@ def _mask_digest(mask) -> str | None:
     return hashlib.sha256(np.ascontiguousarray(arr).tobytes()).hexdigest()[:16]
 
 
+def _open(input, channel: str = "gray") -> FrameSource:
+    """The frame source of ``input`` (a path or an open source), giving ``channel`` of colour frames."""
+    if isinstance(input, FrameSource):
+        if channel not in CHANNELS:
+            raise ValueError(f"channel={channel!r}: choose one of {', '.join(CHANNELS)}.")
+        input.channel = channel
+        return input
+    return open_frames(input, channel=channel)
+
+
 def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None, mask=None,
             roi=None, all_frames: bool = False, intruder_margin_px: float = 2.0, progress: bool = False,
-            track_frames=None, preprocess=None, background_frames: int = 50) -> _Plan:
+            track_frames=None, preprocess=None, background_frames: int = 50, triplets: int = 0) -> _Plan:
     """Open, calibrate, track and plan the pairs (shared by :func:`run_piv` and :func:`try_pair`).
 
     ``track_frames`` restricts tracking to those frames (``try_pair`` tracks only about its pair).
@@ -280,7 +301,7 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     from piv.track import track_intruder
 
     settings = _settings(settings)
-    source = input if isinstance(input, FrameSource) else open_frames(input)
+    source = input if isinstance(input, FrameSource) else open_frames(input)  # run_piv/try_pair set the channel
     where = str(source.path)
     if len(source) < 2:
         raise FrameError(f"{where}: {len(source)} frame(s); PIV needs at least two.")
@@ -301,7 +322,10 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     cols, rows = np.ascontiguousarray(cols), np.ascontiguousarray(rows)
     outside = window_outside(cols, rows, window=settings.windows[-1], shape=shape)
     static = None
-    if mask is not None:
+    if isinstance(mask, str) and mask == AUTO_MASK:
+        pick = np.unique(np.linspace(0, len(source) - 1, min(len(source), 5)).round().astype(int))
+        static = container_mask([source[int(j)] for j in pick])
+    elif mask is not None:
         if isinstance(mask, np.ndarray):
             static = mask_from_image(mask, shape=shape, name="mask")
         else:
@@ -345,28 +369,34 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
         "settings": settings.to_dict(), "preprocess": list(steps), "fps": cal["fps"], "m_per_px": cal["m_per_px"],
         "origin_px": list(cal["origin_px"]), "intruder_radius": cal["intruder_radius"], "roi": roi,
         "mask": _mask_digest(mask), "all_frames": bool(all_frames), "n_frames": n, "shape": list(shape),
-        "intruder_margin_px": float(intruder_margin_px),
+        "intruder_margin_px": float(intruder_margin_px), "channel": source.channel,
     }
+    if int(triplets) != triplets or triplets < 0:
+        raise ValueError(f"triplets={triplets!r} must be a whole number >= 0 (0: no triplet residual).")
+    if triplets:  # only a run that computes them records them: older configurations keep their hash
+        cfg["triplets"] = int(triplets)
     return _Plan(source, cal, settings, grid, cols, rows, outside, static, track, radius_px, roi, pairs,
-                 config_hash(cfg), float(intruder_margin_px), steps, bg, cfg)
+                 config_hash(cfg), float(intruder_margin_px), steps, bg, cfg, int(triplets))
 
 
-def _centres(plan: _Plan, k: int) -> np.ndarray:
+def _centres(plan: _Plan, k: int, k2: int | None = None) -> np.ndarray:
     tr = plan.track
-    return np.array([[tr.col[k], tr.row[k]], [tr.col[k + 1], tr.row[k + 1]]])
+    k2 = k + 1 if k2 is None else k2
+    return np.array([[tr.col[k], tr.row[k]], [tr.col[k2], tr.row[k2]]])
 
 
-def _make_job(plan: _Plan, k: int, a, b) -> PairJob:
+def _make_job(plan: _Plan, k: int, a, b, k2: int | None = None) -> PairJob:
+    """The job of the pair of frames (k, k2), k2 = k + 1 unless given (the triplets' (k, k + 2))."""
     settings = plan.settings
     shape = a.shape
     nz, nx = plan.grid.shape
     mask = plan.static_mask
     if plan.track is not None:
-        intr = disk_mask(shape, _centres(plan, k), plan.radius_px, margin_px=plan.margin_px)
+        intr = disk_mask(shape, _centres(plan, k, k2), plan.radius_px, margin_px=plan.margin_px)
         mask = intr if mask is None else (mask | intr)
     nodes = (0, nz, 0, nx)
     if plan.roi == "intruder":
-        c = np.nanmean(_centres(plan, k), axis=0)
+        c = np.nanmean(_centres(plan, k, k2), axis=0)
         inside = roi_nodes(plan.cols, plan.rows, c, plan.radius_px)
         if not inside.any():
             return PairJob(k, None, None, None, None, None, nodes, (nz, nx), plan.outside, settings)
@@ -482,7 +512,7 @@ def _input_files(src: FrameSource) -> list[Path]:
 def _check_piv_output(output: Path, src: FrameSource, files: list[Path], mask) -> None:
     inputs = [("input folder" if src.path.is_dir() else "input file", src.path),
               ("sidecar", src.meta.get("_sidecar"))]
-    if isinstance(mask, (str, os.PathLike)):
+    if isinstance(mask, (str, os.PathLike)) and mask != AUTO_MASK:
         inputs.append(("mask file", mask))
     inputs += [("input frame", f) for f in files if f.name == output.name]
     check_output(output, kind="file", inputs=inputs)
@@ -502,7 +532,8 @@ def _finished_pairs(partial: Path) -> int:
 def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=None, intruder_radius=None,
             mask=None, roi=None, workers: int = 1, resume: bool = False, progress: bool = False,
             skip_bad_frames: bool = False, all_frames: bool = False, chunk_pairs: int = 32,
-            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False) -> Path:
+            intruder_margin_px: float = 2.0, preprocess=None, fresh: bool = False, channel: str = "gray",
+            triplets: int = 8) -> Path:
     """Turn a frame sequence into a FlowField file (source="piv").
 
     Parameters
@@ -523,8 +554,10 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     intruder_radius : float, optional
         Intruder radius (m); overrides the sidecar's ``intruder_radius_m``.  When known the
         intruder is tracked, masked, and pairs before impact / after rest are skipped.
-    mask : path, polygon or bool array, optional
-        Static mask: an image (nonzero = masked) or polygon (JSON file or list of (x, z) in m).
+    mask : path, polygon, bool array or "auto", optional
+        Static mask: an image (nonzero = masked) or polygon (JSON file or list of (x, z) in m);
+        "auto" masks what is outside the grain pack (walls, dark border, empty container), found
+        from 5 frames spread over the sequence (piv.masks.container_mask).
     roi : {None, "intruder"}
         Correlate only the paper's box about the intruder (+-3R across, -1.5R..4R along z).
     workers : int
@@ -549,6 +582,14 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
         ``piv.preprocess`` steps applied to both frames of every pair, in order: "background"
         (subtract the sequence minimum of 50 frames sampled over the processed span),
         "background-median", "highpass", "clahe", "normalize".  Default none.
+    channel : {"gray", "red", "green", "blue"}
+        What a colour frame gives: its grey mix (default) or the one channel the signal is in
+        (``piv.frames.CHANNELS``); recorded in the run's configuration.
+    triplets : int
+        Frame triplets (k, k+1, k+2), spread over the run, whose extra pair (k, k+2) is correlated
+        for the triplet residual |d(k->k+1) + d(k+1->k+2) - d(k->k+2)| (``triplet_residual`` and
+        the attribute ``triplet_residual_rms``, m/s): an accuracy figure that needs no truth
+        (piv.consistency).  0 skips it; the default 8 costs 8 pairs.
     fresh : bool
         Discard the finished pairs of an interrupted run in ``OUTPUT.parts/`` and start over
         (without it, or ``resume``, such a run is refused rather than lost).
@@ -565,7 +606,7 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     if resume and fresh:
         raise ValueError("give --resume (continue the interrupted run) or --fresh (discard it), not both.")
     output = Path(output)
-    src = input if isinstance(input, FrameSource) else open_frames(input)
+    src = _open(input, channel)
     parts = output.with_name(output.name + ".parts")
     partial, record_path = parts / "pairs.nc", parts / "inputs.json"
     try:
@@ -581,7 +622,8 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
                 shutil.rmtree(parts)
             plan = prepare(src, settings=settings, fps=fps, m_per_px=m_per_px, origin_px=origin_px,
                            intruder_radius=intruder_radius, mask=mask, roi=roi, all_frames=all_frames,
-                           intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess)
+                           intruder_margin_px=intruder_margin_px, progress=progress, preprocess=preprocess,
+                           triplets=triplets)
             return _run(plan, output, parts, partial, record_path, files, resume=resume, workers=workers,
                         progress=progress, skip_bad_frames=skip_bad_frames, chunk_pairs=chunk_pairs)
     except BaseException:
@@ -634,6 +676,7 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
         pairs, fresh = _resume_point(plan, output, parts, partial, record_path, files)
     if not pairs:
         if partial.exists():  # every pair was done; the run died before putting the file in place
+            _add_triplet_residual(plan, partial)
             os.replace(partial, output)
             shutil.rmtree(parts, ignore_errors=True)
         log.info("%s: nothing left to do", output)
@@ -708,6 +751,7 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
         while inflight:
             emit(inflight.popleft().result())
         flush()
+        _add_triplet_residual(plan, partial, pool)
         os.replace(partial, output)
         shutil.rmtree(parts)
     except BaseException:
@@ -730,6 +774,60 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
     return output
 
 
+def _add_triplet_residual(plan: _Plan, partial: Path, pool=None) -> None:
+    """Correlate (k, k + 2) for up to ``plan.triplets`` triplets of finished pairs and write the
+    triplet residual (piv.consistency) into ``partial``: per node, and its rms over the run."""
+    import netCDF4
+    import xarray as xr
+
+    from piv.consistency import pick_triplets, residual_field
+
+    if plan.triplets <= 0:
+        return
+    with xr.open_dataset(partial, engine="netcdf4", decode_times=False, decode_timedelta=False) as ds:
+        if "triplet_residual" in ds.variables:  # a resumed run that died after writing it
+            return
+        first = np.rint(ds["time_bnds"].values[:, 0] * plan.cal["fps"]).astype(int)
+        ks = pick_triplets(first, plan.triplets)
+        index = {int(k): i for i, k in enumerate(first)}
+        scale = plan.cal["m_per_px"] * plan.cal["fps"]
+        stored = {}
+        for k in ks:
+            for j in (k, k + 1):
+                if j not in stored:
+                    row = ds.isel(time=index[j])
+                    stored[j] = (row["u_x"].values / scale, row["u_z"].values / scale, row["flag"].values)
+    jobs, used = [], []
+    for k in ks:
+        try:
+            a, b = plan.source[k], plan.source[k + 2]
+        except FrameError as exc:
+            log.warning("triplet residual: skipping frames (%d, %d): %s", k, k + 2, exc)
+            continue
+        job = _make_job(plan, k, a, b, k2=k + 2)
+        jobs.append(pool.submit(process_pair, job) if pool else _Ready(process_pair(job)))
+        used.append(k)
+    triplets = []
+    for k, fut in zip(used, jobs):
+        o = fut.result()
+        triplets.append((stored[k], stored[k + 1], (o.dcol, o.drow, o.flag)))
+    rms_px, samples = residual_field(triplets)
+    if samples == 0:
+        log.warning("%s: no node measured in all three pairs of any triplet; no triplet residual", partial)
+        return
+    field = (rms_px * scale).astype(np.float32)
+    total = float(np.sqrt(np.nanmean(rms_px ** 2)) * scale)  # nodes weighted alike
+    with atomic_path(partial, copy_existing=True) as tmp, netCDF4.Dataset(tmp, "a") as nc:
+        var = nc.createVariable("triplet_residual", "f4", ("z", "x"), fill_value=np.float32(np.nan))
+        var[:] = field
+        var.units = "m s-1"
+        var.long_name = "rms over the sampled triplets of |d(1-2) + d(2-3) - d(1-3)| per pair time, a velocity"
+        nc.triplet_residual_rms = total
+        nc.triplet_samples = samples
+        nc.triplet_first_frames = np.asarray(used, np.int32)
+    log.info("%s: triplet residual %.3g m/s rms over %d triplets (%d node samples)", partial, total, len(used), samples)
+
+
 class _Ready:
     """A finished result with the Future interface the ordered queue uses."""
 
@@ -749,7 +847,7 @@ class _Ready:
 # ------------------------------------------------------------------------------ try
 def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, origin_px=None,
              intruder_radius=None, mask=None, roi=None, intruder_margin_px: float = 2.0,
-             n_planes: int = 4, preprocess=None) -> dict:
+             n_planes: int = 4, preprocess=None, channel: str = "gray") -> dict:
     """Process pair (k, k+1) alone and write diagnostic PNGs into ``outdir``.
 
     Returns a summary dict: counts of ok/replaced/masked/outside vectors, windows correlated,
@@ -757,7 +855,7 @@ def try_pair(input, k: int, outdir, *, settings=None, fps=None, m_per_px=None, o
     """
     from piv.diagnostics import write_diagnostics
 
-    source = input if isinstance(input, FrameSource) else open_frames(input)
+    source = _open(input, channel)
     n = len(source)
     if not 0 <= int(k) < n - 1:
         raise ValueError(f"--try {k}: pair index must be in 0..{n - 2} (pair k uses frames k and k+1).")

@@ -143,6 +143,10 @@ def _add_render(sub) -> None:
     p.add_argument("--exposure", type=float, default=None, metavar="S", help="exposure time in s for motion blur "
                    "(default: none)")
     p.add_argument("--resume", action="store_true", help="keep frames already in FOLDER, render the rest")
+    p.add_argument("--photoelastic", choices=("dark", "bright"), default=None,
+                   help="render the physical image model (a DEM trajectory's contact forces, found by overlap with "
+                        "its scene's stiffness and law, through a circular polariscope of this field) instead of "
+                        "the default look")
     _fresh(p, "render")
     _common(p)
     p.set_defaults(func=_run_render)
@@ -177,11 +181,48 @@ def _run_render(args) -> int:
         t = np.asarray(traj["time"].values, float)
         fps = args.fps if args.fps is not None else (1.0 / float(t[1] - t[0]) if t.size > 1 else 2333.0)
         camera = Camera(fps=fps)
+    look = {}
+    if args.photoelastic:
+        from synthetic_data.photoelastic import PhotoelasticStyle
+
+        if args.state in SCENES:
+            raise ValueError(f"--photoelastic needs a DEM trajectory (contact forces come from its overlaps); "
+                             f"{args.state!r} is a kinematic scene without contacts.")
+        look = {"photoelastic": PhotoelasticStyle(field=args.photoelastic), "contact_law": scene_contact_law(traj)}
     out = render_trajectory(traj, camera, args.output, frames=args.frames, progress=show_progress(args),
                             bit_depth=args.bit_depth, fmt=args.format, seed=args.seed, exposure=args.exposure,
-                            resume=args.resume, fresh=args.fresh)
+                            resume=args.resume, fresh=args.fresh, **look)
     log.info("wrote %s", out)
     return 0
+
+
+def scene_contact_law(traj):
+    """The elastic contact law (``ContactLaw``) of the scene a DEM trajectory was run with.
+
+    The scene itself when its name loads and its hash is the trajectory's ``config_hash``; otherwise the
+    trajectory's ``k_n`` and ``model`` with the number-mean diameter and mass of its grains (kind 0),
+    ``k = k_n m g / d`` (docs/physics.md §2).
+    """
+    import numpy as np
+
+    from dem.scene import G, load_scene
+    from synthetic_data.photoelastic import ContactLaw
+
+    attrs = traj.attrs
+    try:
+        scene = load_scene(str(attrs["scene"]))
+        if scene.hash() == attrs.get("config_hash"):
+            return ContactLaw(k=scene.k, law=scene.contact.model, d_mean=scene.d_mean)
+    except Exception:  # noqa: BLE001 - a scene that is not shipped: fall back on the trajectory's own record
+        pass
+    if "k_n" not in attrs or "model" not in attrs:
+        raise ValueError("the trajectory records no k_n / model (not written by granflow dem run?): its contact "
+                         "forces cannot be computed; render it without --photoelastic.")
+    kind = np.asarray(traj["kind"].values)
+    grains = kind == 0 if (kind == 0).any() else np.ones(kind.size, bool)
+    d = float(2.0 * np.asarray(traj["radius"].values, float)[grains].mean())
+    m = float(np.asarray(traj["mass"].values, float)[grains].mean())
+    return ContactLaw(k=float(attrs["k_n"]) * m * G / d, law=str(attrs["model"]), d_mean=d)
 
 
 def _add_piv(sub) -> None:
@@ -196,7 +237,8 @@ def _add_piv(sub) -> None:
                    help="pixel column and row of x = z = 0 (impact point on the free surface)")
     p.add_argument("--windows", default="64,32,16", help="window sizes of the passes (px), e.g. 64,32,16")
     p.add_argument("--overlap", type=float, default=0.5, help="window overlap (0..1)")
-    p.add_argument("--mask", help="static mask: image (nonzero = masked) or JSON polygon of (x, z) in metres")
+    p.add_argument("--mask", help="static mask: image (nonzero = masked), JSON polygon of (x, z) in metres, or "
+                   "'auto' (everything outside the grain pack: walls, border, empty container)")
     p.add_argument("--intruder-radius", type=float, metavar="M", help="intruder radius (m): track and mask it")
     p.add_argument("--roi", choices=["intruder"], help="correlate only the paper's box about the intruder")
     p.add_argument("--workers", type=int, default=1, help="processes correlating pairs")
@@ -211,6 +253,10 @@ def _add_piv(sub) -> None:
     p.add_argument("--preprocess", metavar="STEPS", default=None,
                    help="comma-separated, in order: background (sequence minimum), background-median, highpass, "
                         "clahe, normalize")
+    p.add_argument("--channel", choices=["gray", "red", "green", "blue"], default="gray",
+                   help="colour frames: correlate this channel (the one the fringes are in) instead of the grey mix")
+    p.add_argument("--triplets", type=int, default=8, metavar="N",
+                   help="frame triplets sampled for the truth-free triplet residual (0: none; each costs one pair)")
     _common(p)
     p.set_defaults(func=_run_piv)
 
@@ -227,7 +273,8 @@ def _run_piv(args) -> int:
         raise ValueError(f"--windows {args.windows!r}: give comma-separated whole pixels, e.g. 64,32,16.") from None
     settings = PIVSettings(windows=windows, overlap=args.overlap)
     common = dict(settings=settings, fps=args.fps, m_per_px=args.m_per_px, origin_px=args.origin_px,
-                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi, preprocess=args.preprocess)
+                  intruder_radius=args.intruder_radius, mask=args.mask, roi=args.roi, preprocess=args.preprocess,
+                  channel=args.channel)
     out = Path(args.output)
     if args.try_pair is not None:
         folder = out.with_name(f"{out.stem}_try{args.try_pair}")
@@ -238,7 +285,8 @@ def _run_piv(args) -> int:
             print(f)
         return 0
     path = run_piv(args.input, out, workers=args.workers, resume=args.resume, progress=show_progress(args),
-                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, fresh=args.fresh, **common)
+                   skip_bad_frames=args.skip_bad_frames, all_frames=args.all_frames, fresh=args.fresh,
+                   triplets=args.triplets, **common)
     log.info("wrote %s", path)
     return 0
 
@@ -261,6 +309,11 @@ def _add_dem(sub) -> None:
     pr.add_argument("--force", action="store_true", help="run even if the estimated grains, memory or time are "
                     "above the limits (dem.estimate.LIMITS)")
     pr.add_argument("--cache-dir", default=None, help="packing cache (default $GRANFLOW_CACHE or ~/.cache/granflow)")
+    pr.add_argument("--engine", choices=("granflow", "lammps"), default="granflow",
+                    help="DEM engine: granflow's own (default) or LAMMPS pair granular (the `lammps` extra; "
+                    "same scene, packing and trajectory file; no --resume)")
+    pr.add_argument("--ranks", type=int, default=1, metavar="N",
+                    help="with --engine lammps: MPI ranks (mpirun -np N; default 1, in this process)")
     _common(pr)
     pm = dsub.add_parser("match", help="write a scene matched to a processed experiment (PIV FlowField)")
     pm.add_argument("experiment", help="PIV FlowField netCDF (from `granflow piv`, intruder tracked)")
@@ -297,6 +350,14 @@ def _run_dem(args) -> int:
             "%s: %d grains, depth %.4g m, packing fraction %.3f (%s)", scene.name, pk.n_grains,
             float(pk.attrs["bed_depth"]), float(pk.attrs["packing_fraction"]),
             "cached" if pk.attrs.get("cache_hit") else f"prepared, saved to {where}")
+        return 0
+    if cmd == "run" and args.engine == "lammps":
+        from dem.lammps import run_lammps
+
+        if args.resume:
+            raise ValueError("--resume is for --engine granflow (LAMMPS runs are not checkpointed): rerun without it.")
+        out = run_lammps(scene, args.output, ranks=args.ranks, progress=show_progress(args), cache_dir=args.cache_dir)
+        log.info("trajectory written to %s", out)
         return 0
     if cmd == "run":
         from dem.run import run_impact
