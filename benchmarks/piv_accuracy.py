@@ -38,21 +38,70 @@ def make_flow(case, shape):
     raise ValueError(case)
 
 
-def make_pair(kind, flow, shape, seed, **kw):
-    """(a, b, mask) for one case; the mask covers the cylinder in both frames (+1 px)."""
+NOISE = 0.01  # sensor noise (fraction of full scale): read noise, and shot noise at full scale
+BIT_DEPTH = 8  # the frames are integer counts of this depth, written to image files and read back
+
+
+def sensor_style(noise, **kw):
+    """DiskStyle of a sensor whose read noise is ``noise`` of full scale and whose full well
+    (1 / noise^2 e-) gives shot noise of ``noise`` at full scale: sd ``noise sqrt(1 + s)`` at
+    signal ``s`` (fraction of full scale)."""
+    from synthetic_data.render import DiskStyle
+
+    full_well = 1.0 / noise ** 2
+    return DiskStyle(full_well=full_well, read_noise=noise * full_well, **kw)
+
+
+def through_files(a, b, bit_depth):
+    """Write two integer frames as the camera would (8 bit: PNG; 12/16 bit: 16-bit TIFF) and read
+    them back with the pipeline's reader (piv.frames.open_frames), in the files' own dtype."""
+    import tempfile
+    from pathlib import Path
+
+    import cv2
+
+    from piv.frames import open_frames
+
+    ext = "png" if bit_depth == 8 else "tif"
+    with tempfile.TemporaryDirectory() as folder:
+        for k, img in enumerate((a, b)):
+            if not cv2.imwrite(str(Path(folder) / f"frame_{k:05d}.{ext}"), img):
+                raise OSError(f"could not write a {bit_depth}-bit .{ext} frame to {folder}")
+        src = open_frames(folder)
+        return src[0], src[1]
+
+
+def make_pair(kind, flow, shape, seed, *, noise=NOISE, bit_depth=BIT_DEPTH, **kw):
+    """(a, b, mask) for one case; the mask covers the cylinder in both frames (+1 px).
+
+    Realistic frames by default: photon and read noise (``noise``, fraction of full scale, see
+    :func:`sensor_style`), quantised to ``bit_depth`` counts, written to image files and read back
+    as the pipeline reads them (uint8 / uint16 arrays). ``bit_depth=None`` keeps float32 frames
+    (fraction of full scale), ``noise=0`` drops the noise: neither is for accuracy figures."""
     from synthetic_data.flows import CylinderFlow
     from synthetic_data.pairs import disk_image_pair, particle_image_pair
+    from synthetic_data.render import DiskStyle, to_bit_depth
 
     if kind == "particles":
-        a, b = particle_image_pair(flow, shape, seed=seed, **kw)
+        a, b = particle_image_pair(flow, shape, seed=seed, **kw)  # noise-free floats, then the sensor
+        if noise or bit_depth is not None:
+            style = sensor_style(noise) if noise else DiskStyle()
+            seeds = np.random.default_rng([seed, 7]).integers(0, 2 ** 31, 2)
+            a, b = (to_bit_depth(np.clip(x, 0.0, 1.0), bit_depth=bit_depth, seed=int(s), noise=bool(noise),
+                                 style=style) for x, s in zip((a, b), seeds))
     else:
-        a, b = disk_image_pair(flow, shape, seed=seed, **kw)
+        style = sensor_style(noise, texture_seed=int(seed)) if noise else None
+        a, b = disk_image_pair(flow, shape, seed=seed, noise=bool(noise), bit_depth=bit_depth, style=style, **kw)
+    if bit_depth is not None:
+        a, b = through_files(a, b, bit_depth)
     mask = None
     if isinstance(flow, CylinderFlow):
         r, c = np.indices(shape)
         (c0, r0), (c1, r1) = flow.cylinder_positions()
         mask = (np.hypot(c - c0, r - r0) < flow.radius + 1) | (np.hypot(c - c1, r - r1) < flow.radius + 1)
-    return np.asarray(a, np.float32), np.asarray(b, np.float32), mask
+    if bit_depth is None:
+        a, b = np.asarray(a, np.float32), np.asarray(b, np.float32)
+    return a, b, mask
 
 
 def nodes(shape, window=16, step=8):

@@ -1,6 +1,10 @@
 """granflow PIV side by side with OpenPIV 0.26.1 windef: same images, same windows, one process.
 
-Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3] [--seeds 3] [--rounds 2]``. Creates
+Run: ``python benchmarks/piv_vs_openpiv.py [--size 1024] [--repeats 3] [--seeds 3] [--rounds 2]
+[--noise 0.01] [--bit-depth 8,12]``. The frames are realistic (piv_accuracy.make_pair): photon and
+read noise of ``--noise`` of full scale, integer counts of each ``--bit-depth``, written to image
+files and read back by piv.frames; OpenPIV gets the same counts as float32 (its deformation
+resamples in the input dtype, which would round a uint8 frame). Creates
 ``benchmarks/_venv_openpiv`` (``pip install "openpiv[rust]==0.26.1"``) on first use, pins every
 process to CPU 0 with one thread, and runs OpenPIV's ``windef.simple_multipass`` with windows
 64->32->16, overlap 32/16/8 px (50 %), ``num_iterations=3``, pure NumPy (``HAS_RUST=False``,
@@ -18,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import itertools
 import json
 import os
 import subprocess
@@ -41,6 +46,7 @@ from _common import (
 from piv_accuracy import (
     CASES,
     KINDS,
+    NOISE,
     FixedTruth,
     clear_of_mask,
     disk_window_truth,
@@ -61,7 +67,7 @@ from openpiv.settings import PIVSettings
 folder, backend, repeats = sys.argv[1], sys.argv[2], int(sys.argv[3])
 if backend == "pure":
     pyprocess.HAS_RUST = validation.HAS_RUST = False
-a = np.load(folder + "/a.npy"); b = np.load(folder + "/b.npy")
+a = np.load(folder + "/a.npy").astype(np.float32); b = np.load(folder + "/b.npy").astype(np.float32)
 try:
     mask = np.load(folder + "/mask.npy")
 except FileNotFoundError:
@@ -169,6 +175,9 @@ def main(argv=None):
     ap.add_argument("--kinds", default=",".join(KINDS))
     ap.add_argument("--seeds", type=int, default=3,
                     help="image pairs per case for the RMS ratio (the first one is also timed)")
+    ap.add_argument("--noise", type=float, default=NOISE,
+                    help="sensor read noise, and shot noise at full scale (fraction of full scale)")
+    ap.add_argument("--bit-depth", default="8,12", help="bit depths of the frames, comma-separated (8, 12, 16)")
     ap.add_argument("--table-only", action="store_true", help="rewrite the markdown table from the JSON")
     args = ap.parse_args(argv)
     if args.table_only:
@@ -186,65 +195,66 @@ def main(argv=None):
     # once 15 % faster, lost its edge when the first pass went binned: piv_tradeoff.py has it)
     configs = {"granflow default": PIVSettings()}
     out = {"openpiv_version": version, "shape": shape, "load_before": os.getloadavg(), "jit": jit_times(),
-           "rows": []}
-    for kind in args.kinds.split(","):
-        for case in args.cases.split(","):
-            flow = make_flow(case, shape)
-            a, b, mask = make_pair(kind, flow, shape, seed=200)
-            clear = clear_of_mask(flow, cols, rows)
-            with pair_folder(a, b, mask) as folder:
-                peers = {}
-                for backend in ("pure", "rust"):
-                    info, dc, dr, flags = run_openpiv(py, folder, backend, args.repeats)
-                    if dc.shape != cols.shape:
-                        raise RuntimeError(f"OpenPIV grid {dc.shape} differs from granflow's {cols.shape}")
-                    peers[backend] = (info, dc, dr, flags)
-            gran = {}
-            for name, s in configs.items():
-                gran[name] = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
-            floor, floor_cpu, nwin = fft_floor(gran["granflow default"][0], args.repeats)
-            common = common_nodes([r for r, _, _ in gran.values()], [(dc, dr) for _, dc, dr, _ in peers.values()],
-                                  mask)
-            row = {"kind": kind, "case": case, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
-                   "fft_floor_windows": nwin, "tools": {}}
-            unmasked = gran["granflow default"][0].flag != Flag.MASKED
-            row["n_unmasked"] = int(unmasked.sum())
-            row["n_common"] = int(common.sum())
-            for backend, (info, dc, dr, flags) in peers.items():
-                own = np.isfinite(dc) & np.isfinite(dr) & unmasked
-                row["tools"][f"openpiv windef {backend}"] = {
-                    "seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"],
-                    "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
-                    "own": error_stats(dc, dr, flow, cols, rows, own),
-                    "all": error_stats(dc, dr, flow, cols, rows, common),
-                    "clear": error_stats(dc, dr, flow, cols, rows, common, clear),
-                    "n_invalid_flagged": int(np.sum(flags != 0))}
-            for name, (res, t, c) in gran.items():
-                own = (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
-                row["tools"][name] = {
-                    "seconds": t, "cpu_seconds": c, "n_correlated": res.n_correlated,
-                    "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
-                    "own": error_stats(res.dcol, res.drow, flow, cols, rows, own),
-                    "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
-                    "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
-                    "n_invalid_flagged": int(np.sum(res.flag != Flag.OK) - np.sum(res.flag == Flag.MASKED))}
-            row["grain_bound"] = []
-            if kind == "disks":
-                row["grain_bound"].append(grain_bound(flow, shape, 200, cols, rows, common,
-                                                      gran["granflow default"][0], *peers["pure"][1:3]))
-            row["seed_ratios"] = seed_ratios(py, kind, case, flow, shape, cols, rows, configs, args.seeds, row)
-            if hasattr(flow, "radius"):  # where round the cylinder the error is
-                res = gran["granflow default"][0]
-                row["bands"] = radial_bands(flow, cols, rows, common, res.dcol, res.drow,
-                                            peers["pure"][1], peers["pure"][2])
-            out["rows"].append(row)
-            for name, r in row["tools"].items():
-                print(f"{kind:9s} {case:8s} {name:44s} rms {r['all']['rms_px']:.4f} clear {r['clear']['rms_px']:.4f} "
-                      f"out {r['all']['outliers_pct']:.2f}%  {r['seconds'] * 1e3:.0f} ms (cpu {r['cpu_seconds'] * 1e3:.0f})",
-                      flush=True)
-            print(f"{'':19s}FFT-only floor {floor * 1e3:.0f} ms (cpu {floor_cpu * 1e3:.0f}, {nwin} windows)", flush=True)
+           "noise": args.noise, "rows": []}
+    for bits, kind, case in itertools.product([int(v) for v in args.bit_depth.split(",")], args.kinds.split(","),
+                                              args.cases.split(",")):
+        flow = make_flow(case, shape)
+        sensor = {"noise": args.noise, "bit_depth": bits}
+        a, b, mask = make_pair(kind, flow, shape, seed=200, **sensor)
+        clear = clear_of_mask(flow, cols, rows)
+        with pair_folder(a, b, mask) as folder:
+            peers = {}
+            for backend in ("pure", "rust"):
+                info, dc, dr, flags = run_openpiv(py, folder, backend, args.repeats)
+                if dc.shape != cols.shape:
+                    raise RuntimeError(f"OpenPIV grid {dc.shape} differs from granflow's {cols.shape}")
+                peers[backend] = (info, dc, dr, flags)
+        gran = {}
+        for name, s in configs.items():
+            gran[name] = run_granflow(a, b, cols, rows, s, mask, repeats=args.repeats)
+        floor, floor_cpu, nwin = fft_floor(gran["granflow default"][0], args.repeats)
+        common = common_nodes([r for r, _, _ in gran.values()], [(dc, dr) for _, dc, dr, _ in peers.values()],
+                              mask)
+        row = {"kind": kind, "case": case, "bit_depth": bits, "fft_floor_s": floor, "fft_floor_cpu_s": floor_cpu,
+               "fft_floor_windows": nwin, "tools": {}}
+        unmasked = gran["granflow default"][0].flag != Flag.MASKED
+        row["n_unmasked"] = int(unmasked.sum())
+        row["n_common"] = int(common.sum())
+        for backend, (info, dc, dr, flags) in peers.items():
+            own = np.isfinite(dc) & np.isfinite(dr) & unmasked
+            row["tools"][f"openpiv windef {backend}"] = {
+                "seconds": info["seconds"], "cpu_seconds": info["cpu_seconds"],
+                "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
+                "own": error_stats(dc, dr, flow, cols, rows, own),
+                "all": error_stats(dc, dr, flow, cols, rows, common),
+                "clear": error_stats(dc, dr, flow, cols, rows, common, clear),
+                "n_invalid_flagged": int(np.sum(flags != 0))}
+        for name, (res, t, c) in gran.items():
+            own = (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
+            row["tools"][name] = {
+                "seconds": t, "cpu_seconds": c, "n_correlated": res.n_correlated,
+                "reported_pct": float(100 * own.sum() / max(1, unmasked.sum())),
+                "own": error_stats(res.dcol, res.drow, flow, cols, rows, own),
+                "all": error_stats(res.dcol, res.drow, flow, cols, rows, common),
+                "clear": error_stats(res.dcol, res.drow, flow, cols, rows, common, clear),
+                "n_invalid_flagged": int(np.sum(res.flag != Flag.OK) - np.sum(res.flag == Flag.MASKED))}
+        row["grain_bound"] = []
+        if kind == "disks":
+            row["grain_bound"].append(grain_bound(flow, shape, 200, cols, rows, common,
+                                                  gran["granflow default"][0], *peers["pure"][1:3]))
+        row["seed_ratios"] = seed_ratios(py, kind, case, flow, shape, cols, rows, configs, args.seeds, row, sensor)
+        if hasattr(flow, "radius"):  # where round the cylinder the error is
+            res = gran["granflow default"][0]
+            row["bands"] = radial_bands(flow, cols, rows, common, res.dcol, res.drow,
+                                        peers["pure"][1], peers["pure"][2])
+        out["rows"].append(row)
+        for name, r in row["tools"].items():
+            print(f"{bits:2d} bit {kind:9s} {case:8s} {name:28s} rms {r['all']['rms_px']:.4f} clear {r['clear']['rms_px']:.4f} "
+                  f"out {r['all']['outliers_pct']:.2f}%  {r['seconds'] * 1e3:.0f} ms (cpu {r['cpu_seconds'] * 1e3:.0f})",
+                  flush=True)
+        print(f"{'':19s}FFT-only floor {floor * 1e3:.0f} ms (cpu {floor_cpu * 1e3:.0f}, {nwin} windows)", flush=True)
     for _ in range(1, args.rounds):
-        retime(py, out, configs, shape, cols, rows, args.repeats)
+        retime(py, out, configs, shape, cols, rows, args.repeats, args.noise)
     out["load_after"] = os.getloadavg()
     out["machine"] = machine_info()
     write_json(RESULTS / "piv_vs_openpiv.json", out)
@@ -252,13 +262,13 @@ def main(argv=None):
     return out
 
 
-def retime(py, out, configs, shape, cols, rows, repeats):
+def retime(py, out, configs, shape, cols, rows, repeats, noise):
     """One more timing round over every case, after all of them ran once, keeping each tool's
     fastest: a slow stretch of the VM lasts seconds to minutes and can cover one case's calls (its
     FFT floor rose by half in one run), so the rounds are minutes apart."""
     for row in out["rows"]:
         flow = make_flow(row["case"], shape)
-        a, b, mask = make_pair(row["kind"], flow, shape, seed=200)
+        a, b, mask = make_pair(row["kind"], flow, shape, seed=200, noise=noise, bit_depth=row["bit_depth"])
         times = {}
         with pair_folder(a, b, mask) as folder:
             for backend in ("pure", "rust"):
@@ -317,14 +327,14 @@ def radial_bands(flow, cols, rows, common, dc, dr, odc, odr):
     return out
 
 
-def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row):
+def seed_ratios(py, kind, case, flow, shape, cols, rows, configs, nseeds, row, sensor):
     """granflow / OpenPIV RMS ratio per image pair (seed 200 is the timed pair, then 201, ...): one
     seed's common nodes near the cylinder are few and dominate its RMS, so one pair can mislead.
     OpenPIV runs pure NumPy here (the Rust backend returned the same vectors on every timed pair)."""
     ratios = {name: [row["tools"][name]["all"]["rms_px"] / row["tools"]["openpiv windef pure"]["all"]["rms_px"]]
               for name in configs}
     for seed in range(201, 200 + nseeds):
-        a, b, mask = make_pair(kind, flow, shape, seed=seed)
+        a, b, mask = make_pair(kind, flow, shape, seed=seed, **sensor)
         with pair_folder(a, b, mask) as folder:
             _, dc, dr, _ = run_openpiv(py, folder, "pure", 1)
         gran = {name: run_granflow(a, b, cols, rows, s, mask, repeats=0)[0] for name, s in configs.items()}
@@ -358,7 +368,11 @@ def write_table(out, args):
     lines = [
         f"# granflow vs OpenPIV {out['openpiv_version']} windef",
         "",
-        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds} --rounds {args.rounds}`: {out['shape'][0]}x{out['shape'][1]} px, "
+        f"`python benchmarks/piv_vs_openpiv.py --size {args.size} --repeats {args.repeats} --seeds {args.seeds} --rounds {args.rounds} "
+        f"--noise {out['noise']} --bit-depth {args.bit_depth}`: {out['shape'][0]}x{out['shape'][1]} px, "
+        f"frames with photon and read noise of {out['noise']:g} of full scale each (total sd {out['noise']:g} sqrt(1 + signal)), "
+        "integer counts at the bit depth given ('bits'), written to PNG (8 bit) or 16-bit TIFF files and read back "
+        "with piv.frames (OpenPIV gets the same counts as float32); "
         "windows 64->32->16 with 50 % overlap, the same final window centres, one process pinned to CPU 0, one thread; times are the fastest of the warm calls over the rounds, for every tool.",
         f"Load average before/after: {load_text(out['load_before'])} / "
         f"{load_text(out['load_after'])} (2 cores shared with other jobs: wall times are "
@@ -371,11 +385,11 @@ def write_table(out, args):
         "reports (granflow drops weak-peak clusters and texture-less windows as OUTSIDE); 'RMS own' / "
         "'outliers own' = the same statistics over every vector the tool reports (not only the common nodes).",
         "",
-        "| images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | reported % | RMS own px | "
+        "| bits | images | case | tool | RMS px | RMS clear px | bias col, row px | outliers % | reported % | RMS own px | "
         "outliers own % | wall ms | CPU ms | "
         "RMS ratio vs OpenPIV | RMS ratio, mean (min-max) over seeds | "
         "wall ratio vs pure | wall ratio vs Rust | CPU ratio vs pure | CPU ratio vs Rust |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for row in out["rows"]:
         pure = row["tools"]["openpiv windef pure"]
@@ -387,19 +401,19 @@ def write_table(out, args):
             tr = r["seconds"] / rust["seconds"]
             cp = r["cpu_seconds"] / pure["cpu_seconds"]
             cr = r["cpu_seconds"] / rust["cpu_seconds"]
-            lines.append(f"| {row['kind']} | {row['case']} | {name} | {A['rms_px']:.4f} | {r['clear']['rms_px']:.4f} | "
+            lines.append(f"| {row.get('bit_depth', '')} | {row['kind']} | {row['case']} | {name} | {A['rms_px']:.4f} | {r['clear']['rms_px']:.4f} | "
                          f"{A['bias_col_px']:+.4f}, {A['bias_row_px']:+.4f} | {A['outliers_pct']:.2f} | "
                          f"{r.get('reported_pct', float('nan')):.1f} | {r.get('own', A)['rms_px']:.4f} | "
                          f"{r.get('own', A)['outliers_pct']:.2f} | "
                          f"{r['seconds'] * 1e3:.0f} | {r['cpu_seconds'] * 1e3:.0f} | {ratio:.2f} | {_seeds(row, name)} | "
                          f"{tp:.2f} | {tr:.2f} | "
                          f"{cp:.2f} | {cr:.2f} |")
-        lines.append(f"| {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
+        lines.append(f"| {row.get('bit_depth', '')} | {row['kind']} | {row['case']} | FFT-only floor ({row['fft_floor_windows']} windows, "
                      f"granflow default) | | | | | | | | {row['fft_floor_s'] * 1e3:.0f} | "
                      f"{row.get('fft_floor_cpu_s', float('nan')) * 1e3:.0f} | | | | | | |")
     for row in out["rows"]:
         if row.get("bands"):
-            lines += ["", f"### {row['kind']} round the cylinder, by distance from its axis (timed pair, common nodes, "
+            lines += ["", f"### {row.get('bit_depth', '')} bit {row['kind']} round the cylinder, by distance from its axis (timed pair, common nodes, "
                       "granflow default vs OpenPIV pure)", "",
                       "| r/R | nodes | granflow RMS px | OpenPIV RMS px | ratio | granflow share of squared error | "
                       "OpenPIV share |", "|---|---|---|---|---|---|---|"]
@@ -409,7 +423,7 @@ def write_table(out, args):
                              f"{b['granflow_share']:.2f} | {b['openpiv_share']:.2f} |")
     for row in out["rows"]:
         if row.get("grain_bound"):
-            lines += ["", f"### {row['kind']} {row['case']}: against the grains' own motion (granflow default vs OpenPIV pure, "
+            lines += ["", f"### {row.get('bit_depth', '')} bit {row['kind']} {row['case']}: against the grains' own motion (granflow default vs OpenPIV pure, "
                       "common nodes)", "",
                       "'grains' = the mean rigid displacement of the disk pixels in each 16 px window, what the grains "
                       "themselves carry of the flow at the window centre. Its error against the flow is a reference, not a "
