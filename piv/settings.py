@@ -21,6 +21,7 @@ DEBIAS_PASSES = ("predictor", "all", "none")
 FFT_BACKENDS = ("auto", "scipy", "numpy", "cv2")
 INTERPOLATIONS = ("bspline5", "bspline", "cubic", "linear")
 PREDICTOR_FIELDS = ("bilinear", "bicubic")
+CORRELATION_AVERAGES = ("binomial", "box", "none")
 
 
 def _tuple_of_ints(name, value):
@@ -189,10 +190,32 @@ class PIVSettings:
         (benchmarks/piv_tradeoff.py, piv_vs_openpiv.py).
     predictor_field : {"bilinear", "bicubic"}
         How the predictor is interpolated between its lattice nodes for the deformation:
-        bilinearly, or through the bicubic interpolating spline of the nodes. Bicubic follows
-        curved flow better (round a moving cylinder: particles 0.0202 -> 0.0158 px RMS, disks
-        0.0908 -> 0.0860) but passes more of the nodes' noise on (disks in shear 0.0350 ->
-        0.0371 px; benchmarks/piv_tradeoff.py), so bilinear stays the default.
+        bilinearly, or through the bicubic interpolating spline of the nodes. Bicubic (default)
+        follows curved flow better and passes more of the nodes' noise on; with
+        ``correlation_average`` the final vectors average the residuals of 3 x 3 windows, so a
+        predictor that lags a curved flow is no longer corrected window by window. Noisy 8-bit
+        pairs (1 % photon + read noise), against OpenPIV on the same nodes, mean of 3 pairs,
+        binomial averaging with bilinear -> bicubic: 1024^2 particles round a moving cylinder
+        0.39 -> 0.32 x its RMS error, disks 0.66 -> 0.66, particles in shear 0.36 -> 0.44, disks
+        in shear 0.31 -> 0.33; on 512^2 pairs (the cylinder's gradient twice as steep) particles
+        round it 0.81 -> 0.67 (0.77 with neither). Bicubic is kept for the curved flows.
+    correlation_average : {"binomial", "box", "none"}
+        The final pass's sub-pixel peak is located on the sum of the window's correlation
+        plane and its correlated 3 x 3 lattice neighbours' (Meinhart, Wereley & Santiago 2000;
+        Hart 2000), weighted 4 / 2 / 1 (centre / edge / corner, "binomial") or evenly ("box");
+        the window's own plane still gives the peak ratio and height, and its own vector the
+        pair's incoherence. After deformation every plane's peak is its window's residual
+        from its own predictor, so the sum averages the residuals with the information of the
+        neighbours' pixels: on noisy images the random error, not a bias, limits the 16 px
+        windows (no peak locking measured: mean error within 0.002 px at every fractional
+        displacement), and with 50 % overlap the sum sees the 32 x 32 px round the node,
+        weighted towards its 16 px window: the vectors' spatial response is that of a
+        centre-weighted ~24 px window, while the grid keeps its spacing. Noisy 8-bit pairs
+        (1 % photon + read noise), 1024^2, against OpenPIV windef on the same nodes, mean of 3
+        pairs, none -> binomial (with the bicubic predictor): particles uniform 0.74 -> 0.50 x,
+        shear 0.51 -> 0.44, round a cylinder 0.40 -> 0.32; disks 0.70 -> 0.46, 0.70 -> 0.33,
+        0.78 -> 0.66; 10-15 % more time per pair (benchmarks/piv_vs_openpiv.py). "box" is
+        2-7 % better on uniform and shear flows and 3-10 % worse round the cylinder.
     fft : {"auto", "scipy", "numpy", "cv2"}
         How the FFTs are computed: batched scipy.fft ("auto", the fastest measured on one
         core, see benchmarks/piv_tradeoff.py), batched numpy.fft, or cv2.dft per window.
@@ -223,8 +246,9 @@ class PIVSettings:
     interpolation: str = "bspline5"
     predictor_interpolation: str = "bspline5"
     predictor_filter: bool = True
-    predictor_field: str = "bilinear"
+    predictor_field: str = "bicubic"
     fft: str = "auto"
+    correlation_average: str = "binomial"
 
     def __post_init__(self):
         windows = _tuple_of_ints("windows", self.windows)
@@ -273,6 +297,8 @@ class PIVSettings:
             raise ValueError(f"predictor_field={self.predictor_field!r}: choose one of {PREDICTOR_FIELDS}.")
         if self.replacement not in REPLACEMENTS:
             raise ValueError(f"replacement={self.replacement!r}: choose one of {REPLACEMENTS}.")
+        if self.correlation_average not in CORRELATION_AVERAGES:
+            raise ValueError(f"correlation_average={self.correlation_average!r}: choose one of {CORRELATION_AVERAGES}.")
         if self.fft not in FFT_BACKENDS:
             raise ValueError(f"fft={self.fft!r}: choose one of {FFT_BACKENDS}.")
         for name, lo in (("median_threshold", 0.0), ("median_eps", 0.0), ("smooth_sigma", 0.0)):

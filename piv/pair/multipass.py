@@ -26,6 +26,9 @@ __all__ = ["PairResult", "correlate_pair"]
 
 log = logging.getLogger(__name__)
 
+# neighbour weights [|di|, |dj|] of PIVSettings.correlation_average (the window itself at [0, 0])
+_AVERAGE = {"binomial": ((4.0, 2.0), (2.0, 1.0)), "box": ((1.0, 1.0), (1.0, 1.0))}
+
 
 @dataclass(frozen=True)
 class PairResult:
@@ -195,7 +198,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
                 a_s, b_s = coeffs[order]
             ia, ib = (a_s, b_s) if kk in (Interp.BSPLINE, Interp.BSPLINE5) else (a, b)
             debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
-            pr, pc, energy, ddr, ddc, p1, p2 = (np.empty(n) for _ in range(7))
+            pr, pc, energy, ddr, ddc, p1, p2, odr, odc = (np.empty(n) for _ in range(9))
             if not aligned or n == 0:
                 groups = [(np.arange(n), None)]
             elif pick is None:
@@ -205,9 +208,11 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             for pos, where in groups:
                 out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
-                                     binned=settings.bin_first_pass and k == 0 and npass > 1)
+                                     binned=settings.bin_first_pass and k == 0 and npass > 1,
+                                     average=_AVERAGE.get(settings.correlation_average) if last else None)
                 for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
                     dst[pos] = x
+                odr[pos], odc[pos] = out[8] if out[8] is not None else out[3:5]
             correlated.append((out[7], n))
             with np.errstate(invalid="ignore", divide="ignore"):
                 ok = (energy > 0) & (p1 > 0)
@@ -233,6 +238,14 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
             height = height.reshape(lat.ny, lat.nx)
             rejected, weak, residual = _validate_pass(du, dv, ratio, height, skip, blank,
                                                       frac.reshape(lat.ny, lat.nx), settings, last)
+            if last and settings.correlation_average != "none":
+                # the pair's incoherence is judged on each window's own correlation: the averaged
+                # vectors are smooth even where the texture changed between the frames
+                ou, ov = raw[0].copy(), raw[1].copy()
+                ou[sel] = np.where(ok, pc + odc, np.nan)
+                ov[sel] = np.where(ok, pr + odr, np.nan)
+                residual = _validate_pass(ou.reshape(lat.ny, lat.nx), ov.reshape(lat.ny, lat.nx), ratio, height,
+                                          skip, blank, frac.reshape(lat.ny, lat.nx), settings, last)[2]
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))

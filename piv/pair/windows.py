@@ -6,6 +6,7 @@ extraction, FFT and sub-pixel peak.
 from __future__ import annotations
 
 import numpy as np
+from numba import njit
 
 from piv.pair.deformation import PredictorMode, _bin2, _deform_dense, _deform_dense3, _deform_dense5, _sample_windows
 from piv.pair.fft import (
@@ -22,15 +23,46 @@ from piv.pair.peak import _find_peaks_kernel
 from piv.pair.predictor import _lattice_at
 
 
+@njit(cache=True, fastmath=True)
+def _average_planes(planes, sel, nx, ny, weights, out):
+    """out[k] = the sum of the correlation planes of window k and of its correlated 3 x 3 lattice
+    neighbours (``sel``: flat lattice indices of the planes, ascending), weighted by
+    ``weights[|di|, |dj|]`` (Meinhart et al. 2000; Hart 2000): every plane of a pass refers to
+    its own predictor, so after deformation their peaks are the residuals, which the sum
+    averages with the information of the neighbours' pixels."""
+    n, h, w = planes.shape
+    where = np.full(nx * ny, -1, dtype=np.int64)
+    for k in range(n):
+        where[sel[k]] = k
+    for k in range(n):
+        i0, j0 = sel[k] // nx, sel[k] % nx
+        for i in range(h):
+            for j in range(w):
+                out[k, i, j] = 0.0
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                i, j = i0 + di, j0 + dj
+                if i < 0 or i >= ny or j < 0 or j >= nx or where[i * nx + j] < 0:
+                    continue
+                m = where[i * nx + j]
+                g = np.float32(weights[abs(di), abs(dj)])
+                for a in range(h):
+                    for b in range(w):
+                        out[k, a, b] += g * planes[m, a, b]
+
+
 def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
-                   pu, pv, plat, method, debias, fft, binned=False):
+                   pu, pv, plat, method, debias, fft, binned=False, average=None):
     """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
 
     ``where`` is ``(reg, r_start, c_start, da, db, good)`` from _region_buffers for the windows
     to be cut out of one region (deformed once), or None to resample each window on its own.
     ``binned``: without a predictor, correlate the region's 2 x 2 block means (windows w / 2).
     ``ia, ib`` are the images or their spline coefficients for resampling kind ``kk``; ``a, b``
-    the images; ``mask`` the mask, or a 1 x 1 placeholder when ``use_mask`` is False. Returns
+    the images; ``mask`` the mask, or a 1 x 1 placeholder when ``use_mask`` is False.
+    ``average``: 2 x 2 weights of the neighbours (``[|di|, |dj|]``) whose planes are summed
+    with each window's for its sub-pixel peak (:func:`_average_planes`); its own plane still gives
+    the peak heights and, returned last (else None), its peak offsets (ddr, ddc). Returns
     (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at its centre, the
     windows' energy, the peak offset (image px) and the first and second peaks; then the FFT
     size used (px)."""
@@ -94,6 +126,7 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         batches = _batches(sel, lat.nx, clean, chunk)
         views = [np.lib.stride_tricks.sliding_window_view(x, (w, w)) for x in src[:2]]
         sr, sc = int(round(lat.sr)) // scale, int(round(lat.sc)) // scale
+    kept = np.empty((n, w, w), dtype=np.float32) if average is not None else None
     wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
     wb_buf = np.empty_like(wa_buf)
     for idx, view in batches:
@@ -118,7 +151,19 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
         energy[idx] = e
         ddr[idx], ddc[idx], p1[idx], p2[idx] = out
+        if kept is not None:
+            kept[idx] = planes
+    own = None
+    if kept is not None and n:
+        own = (ddr * scale, ddc * scale)
+        summed = np.empty_like(kept)
+        _average_planes(kept, np.ascontiguousarray(sel, dtype=np.int64), lat.nx, lat.ny,
+                        np.asarray(average, dtype=np.float64), summed)
+        out = np.empty((4, n))
+        _find_peaks_kernel(summed, method, out[0], out[1], out[2], out[3], debias)
+        ok = np.isfinite(out[0]) & np.isfinite(out[1])
+        ddr[ok], ddc[ok] = out[0][ok], out[1][ok]
     if scale != 1:
         ddr *= scale
         ddc *= scale
-    return pr, pc, energy, ddr, ddc, p1, p2, w
+    return pr, pc, energy, ddr, ddc, p1, p2, w, own

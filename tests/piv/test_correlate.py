@@ -469,8 +469,8 @@ def test_refinement_correlates_again_only_where_the_predictor_curves():
     both = np.all([np.isfinite(r.dcol) for r in out.values()], axis=0)
     rms = {k: np.sqrt(np.mean(np.sum(np.square(_errors(r, flow, cols, rows)), axis=0)[both])) for k, r in out.items()}
     assert out["once"].n_correlated < out["refined"].n_correlated < out["every"].n_correlated - 200
-    assert abs(rms["refined"] - rms["every"]) < 0.03 * rms["every"]    # 0.223 vs 0.222 px
-    assert rms["refined"] < 0.92 * rms["once"]                          # vs 0.255 px
+    assert abs(rms["refined"] - rms["every"]) < 0.03 * rms["every"]
+    assert rms["refined"] < 0.95 * rms["once"]                          # 0.210 vs 0.227 px
 
 
 def test_binned_first_pass_seeds_as_well():
@@ -769,3 +769,21 @@ def test_predictor_filter_keeps_linear_fields_and_damps_grid_noise():
     near[0, :] = near[-1, :] = near[:, 0] = near[:, -1] = True  # and the edges
     assert np.array_equal(fu[near], (u + nu)[near])             # one-sided neighbourhoods left alone
     assert np.var((fu - u)[~near]) < 0.2 * np.var(nu[~near])    # 3x3 mean: noise variance / 9
+
+
+def test_correlation_averaging_cuts_the_random_error_of_noisy_integer_frames():
+    """On noisy 8-bit frames the final vectors' error is random; summing each window's correlation
+    plane with its 3 x 3 neighbours' for the sub-pixel peak cuts it (by about a third), without a
+    bias, on a uniform shift and in a simple shear (the residuals after deformation are averaged,
+    so a linear gradient costs nothing)."""
+    cols, rows = _nodes()
+    for flow in (Uniform(dcol=2.37, drow=-1.62), SimpleShear(rate=0.02, center_row=127.5)):
+        a, b = particle_image_pair(flow, (N, N), seed=11, noise=0.012, bit_depth=8)
+        rms, bias = {}, {}
+        for avg in ("none", "binomial"):
+            res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(correlation_average=avg))
+            ec, er = _errors(res, flow, cols, rows)
+            rms[avg] = np.sqrt(np.nanmean(ec ** 2 + er ** 2))
+            bias[avg] = np.hypot(np.nanmean(ec), np.nanmean(er))
+        assert rms["binomial"] < 0.8 * rms["none"], rms
+        assert bias["binomial"] < 0.3 * rms["binomial"], (bias, rms)
