@@ -11,8 +11,9 @@ Pixel convention (docs/design.md): pixel (row i, column j) has its centre at (i,
 Each pass k correlates windows ``windows[k]`` on a lattice of step ``windows[k] (1 - overlap)``
 covering the requested nodes; the last pass uses the caller's nodes. From the second
 correlation on, both images are resampled at ``q -/+ u(q)/2`` (central difference, Wereley &
-Meinhart 2001), ``u`` the previous pass's validated field interpolated bilinearly, so the
-measured displacement belongs to the window centre at the pair's mid-time. The final pass
+Meinhart 2001), ``u`` the previous pass's validated field interpolated by its bicubic spline, so
+the measured displacement belongs to the window centre at the pair's mid-time; the final pass
+locates each peak on the sum of the window's and its 3 x 3 neighbours' correlation planes. The final pass
 resamples with a quintic B-spline by default (Unser 1999; prefiltered once per pair): on
 3 px particles its resampling bias is ~3x below the cubic B-spline's and ~15x below bilinear's.
 Whole-pixel lattice steps deform the covered region once and cut the overlapping windows out of
