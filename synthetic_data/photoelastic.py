@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .render import PSM1_FRINGE_VALUE, _disk_blobs, _draw_intruder, _edge_coverage, _intruder_px, _row_texture
+from .render import PSM1_FRINGE_VALUE, _disk_blobs, _draw_intruder, _edge_and_rim, _intruder_px, _row_texture
 
 __all__ = ["Contacts", "ContactLaw", "Channel", "PhotoelasticStyle", "MONO", "PEGS_RGB", "disk_stress",
            "fringe_order_field", "polariscope", "contact_forces", "render_disks"]
@@ -457,18 +457,9 @@ def _draw_photoelastic(img, cols, rows, radii, angles, ids, cstart, lpx, lpz, lq
                 d2 = dx * dx + dz * dz
                 if d2 >= reach2:
                     continue
-                rimf = 1.0
-                cov = 1.0
-                if d2 > inner2:
-                    d = np.sqrt(d2)
-                    if d > r - 0.7072:
-                        inv = 1.0 / max(d, 1e-12)
-                        cov = _edge_coverage(r - d, dx * inv, dz * inv)
-                        if cov <= 0.0:
-                            continue
-                    t = max((r - d) / rim_width, 0.0)
-                    if t < 1.0:
-                        rimf = 1.0 - rim_depth * (1.0 - t) * (1.0 - t)
+                cov, rimf = _edge_and_rim(d2, dx, dz, r, inner2, rim_width, rim_depth)
+                if cov <= 0.0:
+                    continue
                 for c in range(nch):
                     acc[c] = 0.0
                 if k1 > k0:

@@ -156,6 +156,25 @@ def _edge_coverage(u, nx, nz):
 
 
 @njit(cache=True, inline="always")
+def _edge_and_rim(d2, dx, dz, r, inner2, rim_width, rim_depth):
+    """(coverage, rim factor) of the pixel at (dx, dz) px from a disk's centre, d2 = dx^2 + dz^2:
+    only the outer ring (d2 > inner2) needs the distance itself; coverage <= 0 is off the disk."""
+    rimf = 1.0
+    cov = 1.0
+    if d2 > inner2:
+        d = np.sqrt(d2)
+        if d > r - 0.7072:
+            inv = 1.0 / max(d, 1e-12)
+            cov = _edge_coverage(r - d, dx * inv, dz * inv)
+            if cov <= 0.0:
+                return cov, rimf
+        t = max((r - d) / rim_width, 0.0)
+        if t < 1.0:
+            rimf = 1.0 - rim_depth * (1.0 - t) * (1.0 - t)
+    return cov, rimf
+
+
+@njit(cache=True, inline="always")
 def _disk_blobs(bx, bz, bs2, ba, cx, cz, r, angle, pid, tex_seed, blob_size, min_blob, tex_contrast):
     """One disk's speckles: body-frame positions by hash, turned into the lab frame (px) once per disk."""
     c = np.cos(angle)
@@ -240,19 +259,9 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
                 d2 = dx * dx + dz * dz
                 if d2 >= reach2:
                     continue
-                rimf = 1.0
-                cov = 1.0
-                if d2 > inner2:
-                    # only the outer ring needs the distance itself (edge coverage and rim)
-                    d = np.sqrt(d2)
-                    if d > r - 0.7072:
-                        inv = 1.0 / max(d, 1e-12)
-                        cov = _edge_coverage(r - d, dx * inv, dz * inv)
-                        if cov <= 0.0:
-                            continue
-                    t = max((r - d) / rim_width, 0.0)
-                    if t < 1.0:
-                        rimf = 1.0 - rim_depth * (1.0 - t) * (1.0 - t)
+                cov, rimf = _edge_and_rim(d2, dx, dz, r, inner2, rim_width, rim_depth)
+                if cov <= 0.0:
+                    continue
                 tex = rowtex[jj - ja] * rimf
                 if n0 > 0.0:
                     # sin^2(pi N) by Bhaskara's rational form (error < 0.2 %): no libm call per pixel
