@@ -40,19 +40,24 @@ def make_flow(case, shape):
 
 def make_pair(kind, flow, shape, seed, **kw):
     """(a, b, mask) for one case; the mask covers the cylinder in both frames (+1 px)."""
-    from synthetic_data.flows import CylinderFlow
     from synthetic_data.pairs import disk_image_pair, particle_image_pair
 
     if kind == "particles":
         a, b = particle_image_pair(flow, shape, seed=seed, **kw)
     else:
         a, b = disk_image_pair(flow, shape, seed=seed, **kw)
-    mask = None
-    if isinstance(flow, CylinderFlow):
-        r, c = np.indices(shape)
-        (c0, r0), (c1, r1) = flow.cylinder_positions()
-        mask = (np.hypot(c - c0, r - r0) < flow.radius + 1) | (np.hypot(c - c1, r - r1) < flow.radius + 1)
-    return np.asarray(a, np.float32), np.asarray(b, np.float32), mask
+    return np.asarray(a, np.float32), np.asarray(b, np.float32), cylinder_mask(flow, shape)
+
+
+def cylinder_mask(flow, shape):
+    """The cylinder in both frames (+1 px) of a CylinderFlow, None for the other flows."""
+    from synthetic_data.flows import CylinderFlow
+
+    if not isinstance(flow, CylinderFlow):
+        return None
+    r, c = np.indices(shape)
+    (c0, r0), (c1, r1) = flow.cylinder_positions()
+    return (np.hypot(c - c0, r - r0) < flow.radius + 1) | (np.hypot(c - c1, r - r1) < flow.radius + 1)
 
 
 def nodes(shape, window=16, step=8):
@@ -84,14 +89,16 @@ def error_stats(dcol, drow, flow, cols, rows, use=None, mask_clear=None):
     }
 
 
-def disk_window_truth(flow, shape, seed, cols, rows, window=16):
+def disk_window_truth(flow, shape, seed, cols, rows, window=16, truth=None):
     """What a window on disk images can measure: the mean rigid displacement of the disk pixels
     inside its window (DiskTruth, gaps excluded), per node (px; NaN where no disk). Near the
     intruder the disks, 20 px across, move rigidly with the flow at their own centres, so the
-    continuum flow at the window centre is not what the window holds."""
-    from synthetic_data.pairs import disk_image_pair
+    continuum flow at the window centre is not what the window holds. ``truth``: the DiskTruth
+    of the images (e.g. a photoelastic_pair's); None renders disk_image_pair's for ``seed``."""
+    if truth is None:
+        from synthetic_data.pairs import disk_image_pair
 
-    _, _, truth = disk_image_pair(flow, shape, seed=seed, return_truth=True)
+        _, _, truth = disk_image_pair(flow, shape, seed=seed, return_truth=True)
     k = np.arange(window) - (window - 1) / 2.0
     tc = np.full(cols.shape, np.nan)
     tr = np.full(cols.shape, np.nan)
