@@ -144,6 +144,14 @@ class PIVSettings:
         (median error 0.007 px) with sigma = 8; on noisy 8-bit particle and disk pairs sigma = 8
         changes the RMS error by -4 to +3 % (4 px: up to +12 % on uniform flows), so 8 px, half
         the final window, is the default.
+    fringe_threshold : float
+        Robust correlation for textures that change between the frames (photoelastic fringes,
+        which follow the contact forces; piv.pair.changes): when > 0, a first correlation
+        registers the two frames, the pixels whose registered, smoothed difference exceeds this
+        many robust standard deviations (plus what a 0.15 px registration error leaves on steep
+        edges) are marked as changed, and the pair is correlated again with those pixels left out
+        of every window (they do not count towards ``mask_fraction``). Twice the work. 0 (default)
+        disables; ``PIVSettings.photoelastic()`` sets 2 (benchmarks/piv_photoelastic.py).
     replace : bool
         Replace rejected vectors of the final pass from their valid neighbours (flag REPLACED;
         see ``replacement``); otherwise they are NaN and flagged OUTSIDE.
@@ -223,6 +231,7 @@ class PIVSettings:
     max_incoherence: float = 0.2
     min_texture: float = 0.1
     highpass: float = 8.0
+    fringe_threshold: float = 0.0
     replace: bool = True
     replacement: str = "plane"
     smooth: bool = False
@@ -295,7 +304,7 @@ class PIVSettings:
             raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
         object.__setattr__(self, "min_peak_ratio", ratio)
         for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence", "refine_threshold",
-                     "highpass"):
+                     "highpass", "fringe_threshold"):
             v = float(getattr(self, name))
             bounded = name in ("min_peak_height", "peak_height_drop")  # fractions of a peak of 1
             hi_ok = v < 1.0 if bounded else np.isfinite(v)
@@ -310,6 +319,13 @@ class PIVSettings:
             object.__setattr__(self, name, frac)
         for name in ("replace", "smooth", "deform", "predictor_filter", "bin_first_pass"):
             object.__setattr__(self, name, bool(getattr(self, name)))
+
+    @classmethod
+    def photoelastic(cls, **overrides) -> PIVSettings:
+        """The recommended settings for photoelastic video, whose fringes change with the forces
+        between the frames: ``fringe_threshold=2`` (a robust second correlation without the pixels
+        that changed); ``overrides`` as keyword options (docs/physics.md §7)."""
+        return cls(**{"fringe_threshold": 2.0, **overrides})
 
     def step(self, k: int) -> int:
         """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1

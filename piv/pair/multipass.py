@@ -6,7 +6,7 @@ windows, correlate them with the predictor, validate, feed the next pass) and re
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -126,11 +126,29 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
 
         a = highpass(a, sigma=settings.highpass, mask=mask)
         b = highpass(b, sigma=settings.highpass, mask=mask)
+    if settings.fringe_threshold > 0:
+        # a first field registers the frames; the pixels whose texture changed (fringes) are then
+        # left out of every window of a second correlation (not counted as masked)
+        from piv.pair.changes import changed_pixels
+
+        first = _correlate(a, b, raw_a, raw_b, cols, rows, replace(settings, max_incoherence=0.0), mask, None)
+        ignore = changed_pixels(a, b, first.dcol, first.drow, cols, rows, threshold=settings.fringe_threshold)
+        if ignore is not None:
+            return _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore)
+    return _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None)
+
+
+def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
+    """correlate_pair on checked (and high-passed) frames; ``ignore``: pixels left out of the windows
+    like masked ones but not counted in a window's masked fraction (None: none)."""
     shape = a.shape
     final = _final_lattice(cols, rows, shape)
-    use_mask = mask is not None
-    mask_arr = mask if use_mask else np.zeros((1, 1), dtype=np.bool_)
-    bad = _mask_counts(mask) if use_mask else np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
+    use_mask = mask is not None or ignore is not None
+    if ignore is None:
+        mask_arr = mask if mask is not None else np.zeros((1, 1), dtype=np.bool_)
+    else:
+        mask_arr = ignore if mask is None else (ignore | mask)
+    bad = _mask_counts(mask) if mask is not None else np.zeros((shape[0] + 1, shape[1] + 1), dtype=np.int64)
     # the kernels take the codes as plain ints (PIVSettings has validated the names)
     method = int(Subpixel[settings.subpixel.upper()])
     kind = int(Interp[settings.interpolation.upper()])

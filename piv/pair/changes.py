@@ -1,0 +1,114 @@
+"""Where the texture itself changed between the two frames: the pixels a second correlation leaves out.
+
+Photoelastic fringes follow the contact forces, so between two frames they change while the disks only
+move; a window's correlation peak then follows the fringes as much as the disks (a fringe pattern
+round a contact whose force grows by a fraction e spreads like a zoom by e about the contact).
+:func:`changed_pixels` registers the two frames with a first correlation's field (each resampled half
+way, as the deforming passes do), smooths their difference and marks the pixels where it exceeds
+``threshold`` robust standard deviations (median absolute deviation of the whole difference) plus
+what the registration error alone would leave on a steep edge (the local gradient times
+``REGISTRATION_PX``, and where the field curves -- round an intruder, where a window cannot follow it --
+times ``CURVATURE_FACTOR`` times its second difference over two nodes): a fringe that changed, not a disk
+edge the first field put a little off.  correlate_pair then correlates again without those pixels
+(docs/physics.md §7).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["changed_pixels", "SMOOTH_PX", "REGISTRATION_PX", "CURVATURE_FACTOR"]
+
+SMOOTH_PX = 1.0  # Gaussian sigma (px) on the registered difference: sensor noise averaged over ~3 x 3 px
+REGISTRATION_PX = 0.15  # registration error (px) tolerated on edges: the first field's error on changing fringes
+# registration error (px) per px of the field's second difference over two nodes (above 3 robust sd of it):
+# without it the pixels next to an intruder, where the first field lags, were marked and its ring of vectors
+# went 0.077 -> 0.158 px RMS (16 px disks, forces unchanged); 2 restores 0.078 (4: 0.075, but 30 px disks
+# under 30 % force change 0.29 -> 0.33 px), benchmarks/piv_photoelastic.py, other seeds than its tables
+CURVATURE_FACTOR = 2.0
+# ... and next to a hole in the first field (the intruder's mask, dropped vectors) the field is an
+# extrapolation: the registration error is taken as this (px), so nothing is marked there
+HOLE_PX = 1.0
+
+
+def _lag(du, dv, step=2, floor=3.0):
+    """How far (px) the first field may lag the flow at every node: CURVATURE_FACTOR times the largest
+    |second difference| over ``step`` nodes / step^2 of either component along either axis, less
+    ``floor`` robust standard deviations of it (the vectors' noise); HOLE_PX where the stencil meets a
+    node without a vector (NaN: masked or dropped)."""
+    out = np.zeros(du.shape)
+    for f in (du, dv):
+        for ax in (0, 1):
+            if f.shape[ax] <= 2 * step:
+                continue
+            c = np.abs(np.roll(f, step, ax) - 2 * f + np.roll(f, -step, ax)) / step ** 2
+            edge = [slice(None)] * 2
+            edge[ax] = np.r_[0:step, -step:0]
+            c[tuple(edge)] = 0.0  # np.roll wrapped round there
+            known = np.isfinite(c)
+            if known.any():
+                c[known] = np.maximum(c[known] - floor * 1.4826 * np.median(c[known]), 0.0)
+            out = np.fmax(out, np.where(known, CURVATURE_FACTOR * c, HOLE_PX))
+    return out
+
+
+def _pixel_fields(dcol, drow, cols, rows, shape):
+    """The node field (NaN filled from neighbours, then the median) and its lag (_lag), bilinearly at
+    every pixel (px)."""
+    from scipy.ndimage import map_coordinates
+
+    from piv.validate import replace_invalid
+
+    bad = ~(np.isfinite(dcol) & np.isfinite(drow))
+    if bad.all():
+        return None
+    du, dv = np.asarray(dcol, float), np.asarray(drow, float)
+    if bad.any():
+        du, dv, _ = replace_invalid(du, dv, bad)
+        du = np.where(np.isfinite(du), du, np.nanmedian(du))
+        dv = np.where(np.isfinite(dv), dv, np.nanmedian(dv))
+    yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
+    sc = cols[0, 1] - cols[0, 0] if cols.shape[1] > 1 else 1.0
+    sr = rows[1, 0] - rows[0, 0] if rows.shape[0] > 1 else 1.0
+    at = [(yy - rows[0, 0]) / sr, (xx - cols[0, 0]) / sc]
+    lag = _lag(np.where(bad, np.nan, du), np.where(bad, np.nan, dv))
+    return xx, yy, *(map_coordinates(f, at, order=1, mode="nearest").astype(np.float32) for f in (du, dv, lag))
+
+
+def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold):
+    """Pixels (bool, image coordinates of frame a) whose intensity changed between the frames.
+
+    Parameters
+    ----------
+    a, b : float32 arrays (H, W)
+        The frames as correlated (after any high-pass; intensity units).
+    dcol, drow : arrays (nz, nx)
+        A first measurement of the displacement (px per pair) at the nodes ``cols, rows`` (px), NaN
+        where missing.
+    threshold : float
+        Bar on the smoothed registered difference, in robust standard deviations of it (1).
+
+    Returns
+    -------
+    bool array (H, W), or None when the field has no vector. A pixel x is marked when the material
+    point that frame a shows at x changed, i.e. the mid-pair point q = x + u/2: the correlation's
+    deformation samples frame a at q - u/2, where it finds the mark.
+    """
+    import cv2
+
+    f = _pixel_fields(dcol, drow, cols, rows, a.shape)
+    if f is None:
+        return None
+    xx, yy, u, v, lag = f
+    ra = cv2.remap(a, xx - 0.5 * u, yy - 0.5 * v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    rb = cv2.remap(b, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
+    diff = cv2.GaussianBlur(rb - ra, (0, 0), SMOOTH_PX)
+    s = 1.4826 * np.median(np.abs(diff - np.median(diff)))
+    mid = cv2.GaussianBlur(0.5 * (ra + rb), (0, 0), SMOOTH_PX)
+    gc = 0.5 * (np.roll(mid, -1, 1) - np.roll(mid, 1, 1))
+    gr = 0.5 * (np.roll(mid, -1, 0) - np.roll(mid, 1, 0))
+    reg2 = REGISTRATION_PX ** 2 + lag * lag  # px^2
+    bar = threshold * np.sqrt(s * s + reg2 * (gc * gc + gr * gr))
+    changed = (np.abs(diff) > bar).astype(np.uint8)
+    # to frame a's coordinates: x shows the mid-pair point x + u/2
+    return cv2.remap(changed, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE) > 0

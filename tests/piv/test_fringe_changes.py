@@ -1,0 +1,61 @@
+"""Robust correlation of photoelastic pairs whose fringes change (PIVSettings.fringe_threshold, piv.pair.changes)."""
+
+import numpy as np
+import pytest
+
+from compare.field import Flag
+from piv.pair import correlate_pair
+from piv.pair.changes import changed_pixels
+from piv.settings import PIVSettings
+from synthetic_data.flows import Uniform
+from synthetic_data.pairs import photoelastic_pair
+
+N = 256
+FLOW = Uniform(dcol=2.37, drow=-1.62)
+
+
+def _nodes():
+    r = 7.5 + 8.0 * np.arange((N - 16) // 8 + 1)
+    rows, cols = np.meshgrid(r, r, indexing="ij")
+    return cols, rows
+
+
+def _rms(res, cols, rows):
+    tc, tr = np.broadcast_arrays(*FLOW.displacement(cols, rows))
+    use = (res.flag == Flag.OK) | (res.flag == Flag.REPLACED)
+    return float(np.sqrt(np.mean((res.dcol[use] - tc[use]) ** 2 + (res.drow[use] - tr[use]) ** 2)))
+
+
+def test_changed_pixels_marks_a_changed_patch_not_the_moving_texture():
+    rng = np.random.default_rng(5)
+    a = rng.random((128, 128)).astype(np.float32)
+    b = np.roll(a, (2, 3), axis=(0, 1)).copy()  # exact whole-pixel motion (drow 2, dcol 3)
+    b[60:70, 60:70] += 0.8  # the texture changes here, in frame b's coordinates
+    r = 7.5 + 8.0 * np.arange(15)
+    rows, cols = np.meshgrid(r, r, indexing="ij")
+    marked = changed_pixels(a, b, np.full(cols.shape, 3.0), np.full(cols.shape, 2.0), cols, rows, threshold=2.0)
+    # frame a's pixel x shows the point frame b shows at x + (2, 3)
+    assert marked[59:66, 58:66].mean() > 0.9
+    assert marked[10:50, 10:50].mean() < 0.05
+
+
+def test_bad_fringe_threshold():
+    with pytest.raises(ValueError, match="fringe_threshold"):
+        PIVSettings(fringe_threshold=-1.0)
+    assert PIVSettings.photoelastic().fringe_threshold == 2.0
+    assert PIVSettings.photoelastic(windows=(32, 16)).windows == (32, 16)
+
+
+@pytest.mark.parametrize("force_change, bound", [(0.3, 0.75), (0.0, 1.1)])
+def test_photoelastic_preset_on_changing_fringes(force_change, bound):
+    """16 px disks, 2 % noise, 8 bit: with the contact forces changed by 30 % between the frames the
+    robust second correlation cuts the error (0.23 -> 0.13 px at 512^2, benchmarks/piv_photoelastic.py);
+    with unchanged forces it costs nothing."""
+    a, b, _ = photoelastic_pair(FLOW, (N, N), seed=41, disk_diameter_px=16.0, force_change=force_change,
+                                noise=0.02, bit_depth=8)
+    cols, rows = _nodes()
+    plain = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))
+    robust = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings.photoelastic(max_incoherence=0.0))
+    assert _rms(robust, cols, rows) < bound * _rms(plain, cols, rows), (_rms(robust, cols, rows),
+                                                                         _rms(plain, cols, rows))
+    assert np.mean(robust.flag == Flag.OK) > 0.9
