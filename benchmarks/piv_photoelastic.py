@@ -251,6 +251,19 @@ def evaluate(c, seeds, shape, fmt, configs, py, backends):
                        "valid_pct": float(np.mean(valid)), "valid_pct_min": float(np.min(valid)),
                        "reported_pct": float(np.mean(reported)),
                        "seconds": float(min(r[4] for r in runs)), "cpu_seconds": float(min(r[5] for r in runs))}
+    ref = per.get("openpiv pure")
+    if ref is not None:  # each granflow config against OpenPIV on the nodes the two of them report
+        for name in configs:
+            eg, er_, seeds_ratio = [], [], []
+            for k, (bed, _) in enumerate(common):
+                tc, tr = pairs[k][3], pairs[k][4]
+                both = bed & per[name][k][2] & ref[k][2]
+                g = (per[name][k][0][both] - tc[both], per[name][k][1][both] - tr[both])
+                o = (ref[k][0][both] - tc[both], ref[k][1][both] - tr[both])
+                eg.append(g)
+                er_.append(o)
+                seeds_ratio.append(pooled([g])["rms_px"] / pooled([o])["rms_px"] if both.any() else float("nan"))
+            tools[name]["vs_openpiv"] = {"granflow": pooled(eg), "openpiv": pooled(er_), "seed_ratios": seeds_ratio}
     n_bed = int(sum(b.sum() for b, _ in common))
     return {**c, "key": case_key(c), "seeds": list(seeds), "n_in_bed": n_bed, "tools": tools}
 
@@ -273,14 +286,16 @@ def acceptance(rows, configs, ref="openpiv pure"):
         for name in configs:
             g, g0 = r["tools"][name], r0["tools"][name]
             o = r["tools"].get(ref)
+            vs = g.get("vs_openpiv")
             out.append({"flow": fl, "disk": d, "config": name,
-                        "rms_0_px": g0["common"]["rms_px"], "rms_30_px": g["common"]["rms_px"],
-                        "force_ratio": _ratio(g["common"]["rms_px"], g0["common"]["rms_px"]),
-                        "own_force_ratio": _ratio(g["own"]["rms_px"], g0["own"]["rms_px"]),
-                        "openpiv_rms_30_px": o["common"]["rms_px"] if o else float("nan"),
-                        "vs_openpiv": _ratio(g["common"]["rms_px"], o["common"]["rms_px"]) if o else float("nan"),
-                        "vs_openpiv_seeds": [_ratio(x, y) for x, y in zip(g["seed_rms_px"], o["seed_rms_px"])]
-                        if o else [],
+                        "rms_0_px": g0["own"]["rms_px"], "rms_30_px": g["own"]["rms_px"],
+                        "force_ratio": _ratio(g["own"]["rms_px"], g0["own"]["rms_px"]),
+                        "default_0_px": r0["tools"]["default"]["own"]["rms_px"] if "default" in r0["tools"] else None,
+                        "openpiv_rms_30_px": vs["openpiv"]["rms_px"] if vs else float("nan"),
+                        "openpiv_force_ratio": _ratio(o["own"]["rms_px"], r0["tools"][ref]["own"]["rms_px"])
+                        if o else float("nan"),
+                        "vs_openpiv": _ratio(vs["granflow"]["rms_px"], vs["openpiv"]["rms_px"]) if vs else float("nan"),
+                        "vs_openpiv_seeds": vs["seed_ratios"] if vs else [],
                         "valid_pct_30": g["valid_pct"], "valid_pct_30_min": g["valid_pct_min"],
                         "openpiv_valid_pct_30": o["valid_pct"] if o else float("nan"),
                         "cpu_vs_openpiv": _ratio(g["cpu_seconds"], o["cpu_seconds"]) if o else float("nan")})
@@ -307,15 +322,20 @@ def write_tables(out, stem):
         "",
         "## Acceptance (issue 14): 30 % force change at 2 % noise, 8 bit",
         "",
-        "| flow | disk px | granflow config | RMS 0 % px | RMS 30 % px | 30 % / 0 % | own 30 % / 0 % | "
-        "OpenPIV RMS 30 % px | granflow / OpenPIV (per seed) | valid % at 30 % (min) | OpenPIV valid % | "
-        "CPU / OpenPIV pure |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "RMS 0 % / 30 % and their ratio: over every in-bed vector the config reports; 'x default 0 %' = RMS at 30 % "
+        "over the default's RMS with unchanged forces. granflow / OpenPIV: on the nodes both report, pooled over the "
+        "seeds (per seed in brackets); OpenPIV 30 % / 0 %: its own ratio.",
+        "",
+        "| flow | disk px | granflow config | RMS 0 % px | RMS 30 % px | 30 % / 0 % | x default 0 % | "
+        "OpenPIV RMS 30 % px (same nodes) | OpenPIV 30 % / 0 % | granflow / OpenPIV (per seed) | "
+        "valid % at 30 % (min) | OpenPIV valid % | CPU / OpenPIV pure |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in out["acceptance"]:
         seeds = ", ".join(f(x, 2) for x in r["vs_openpiv_seeds"])
         lines.append(f"| {r['flow']} | {r['disk']:g} | {r['config']} | {f(r['rms_0_px'])} | {f(r['rms_30_px'])} | "
-                     f"{f(r['force_ratio'], 2)} | {f(r['own_force_ratio'], 2)} | {f(r['openpiv_rms_30_px'])} | "
+                     f"{f(r['force_ratio'], 2)} | {f(_ratio(r['rms_30_px'], r.get('default_0_px')), 2)} | "
+                     f"{f(r['openpiv_rms_30_px'])} | {f(r['openpiv_force_ratio'], 2)} | "
                      f"{f(r['vs_openpiv'], 2)} ({seeds}) | {f(r['valid_pct_30'], 1)} ({f(r['valid_pct_30_min'], 1)}) | "
                      f"{f(r['openpiv_valid_pct_30'], 1)} | {f(r['cpu_vs_openpiv'], 2)} |")
     lines += ["", "## Every case", "",
@@ -383,7 +403,7 @@ def main(argv=None):
         out["rows"].append(row)
         write_json(WORK / f"{stem}.partial.json", out)  # a long run that stops keeps what it measured
         print(f"{row['key']:34s} " + "  ".join(
-            f"{n}: {t['common']['rms_px']:.4f} px {t['valid_pct']:.0f}% {t['cpu_seconds'] * 1e3:.0f}ms"
+            f"{n}: {t['own']['rms_px']:.4f} px {t['valid_pct']:.0f}% {t['cpu_seconds'] * 1e3:.0f}ms"
             for n, t in row["tools"].items()) + f"  [{time.perf_counter() - t0:.0f} s]", flush=True)
     out["acceptance"] = acceptance(out["rows"], configs)
     out["load_after"] = os.getloadavg()
