@@ -21,13 +21,14 @@ __all__ = ["changed_pixels", "SMOOTH_PX", "REGISTRATION_PX", "CURVATURE_FACTOR"]
 
 SMOOTH_PX = 1.0  # Gaussian sigma (px) on the registered difference: sensor noise averaged over ~3 x 3 px
 REGISTRATION_PX = 0.15  # registration error (px) tolerated on edges: the first field's error on changing fringes
-# registration error (px) per px of the field's second difference over two nodes (above 3 robust sd of it):
-# without it the pixels next to an intruder, where the first field lags, were marked and its ring of vectors
-# went 0.077 -> 0.158 px RMS (16 px disks, forces unchanged); 2 restores 0.078 (4: 0.075, but 30 px disks
-# under 30 % force change 0.29 -> 0.33 px), benchmarks/piv_photoelastic.py, other seeds than its tables
+# registration error (px) per px of the field's second difference over two nodes (above 3 robust sd of it),
+# and HOLE_PX next to a node without a first vector (the intruder's mask, dropped vectors: the field there
+# is an extrapolation, so nothing is marked). Without them the pixels next to a moving intruder, where the
+# first field lags, were marked and the error there fed back: 16 px disks round a cylinder, forces
+# unchanged, 0.077 px RMS with the default -> 0.158; with them 0.087 (30 % force change: 0.231 -> 0.165);
+# a factor of 4 gained 0.01 px there and lost 0.03 px on 30 px disks under 30 % force change
+# (photoelastic_pair seeds 2000-2002, not those of benchmarks/piv_photoelastic.py's tables)
 CURVATURE_FACTOR = 2.0
-# ... and next to a hole in the first field (the intruder's mask, dropped vectors) the field is an
-# extrapolation: the registration error is taken as this (px), so nothing is marked there
 HOLE_PX = 1.0
 
 
