@@ -10,8 +10,9 @@ accumulates into its own force buffer, the buffers are summed in the kick, so th
 races.  Tangential history is stored per list entry and carried over at every rebuild.
 
 Contact-ending rule: ``ending = "force"`` (default) floors the normal force at zero, so a
-contact ends in effect when its normal force reaches zero (realised e = 0.54 for e_n = 0.5);
-``"overlap"`` lets the damped force turn attractive until the overlap is zero (e = 0.49).
+contact ends in effect when its normal force reaches zero; ``"overlap"`` lets the damped force
+turn attractive until the overlap is zero.  The dashpots are set for the rule (dem.damping), so
+either realises the pair's e_n.
 A contact's start and end between two steps get the impulse of the force's ramp (and dashpot jump)
 from dem.contact.edge_force, with no history: sampled as is, those kinks cost ~2e-4 of the energy
 over 1e5 steps and up to 1 % in restitution, depending on where between steps the contact began.
@@ -25,7 +26,15 @@ import math
 import numba
 import numpy as np
 
+from dem.damping import damping_table
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
+from dem.stability import (  # noqa: F401  (BlowUpError: raised here, imported from here by callers)
+    OVERLAP_MAX,
+    OVERLAP_WARN,
+    BlowUpError,
+    nonfinite_error,
+    overlap_tripped,
+)
 from dem.stepper import (
     I_ACTIVE,
     I_RB,
@@ -46,6 +55,7 @@ from dem.stepper import (
     P_KT,
     P_OVLMAX,
     REBUILD,
+    contact_energy,
     make_stepper,
 )
 
@@ -58,10 +68,6 @@ log = logging.getLogger(__name__)
 # or NUMBA_NUM_THREADS=1.  The user's environment always wins.
 
 PARALLEL_MIN = 4000  # particles: below this the serial stepper is faster (unless threads is given)
-
-
-class BlowUpError(RuntimeError):
-    """The integration went unstable; the message names the time, the particle and the cause."""
 
 
 # ---------------------------------------------------------------------------------- engine
@@ -84,11 +90,9 @@ class Engine:
         Normal stiffness (N/m; for Hertz the prefactor of the nondimensional law).
     dt : float
         Time step (s).
-    gamma_n, mu : arrays (3, 3)
-        Pair damping rates (1/s) and friction coefficients by kinds (see dem.contact.pair_tables).
-    tau_c : float
-        Collision time (s) the rates are stated for, the mean grain pair's: a pair that is not two
-        grains gets its rate scaled to its own collision time (dem.contact.pair_damping).
+    e_n, mu : arrays (3, 3)
+        Restitution and friction coefficient of each pair of kinds (see dem.contact.pair_tables):
+        every contact is damped to realise its e_n exactly for its own m_eff (dem.damping).
     d_mean : float
         Mean diameter d (m), the Hertz law's length unit.
     hertz, friction : bool
@@ -103,16 +107,20 @@ class Engine:
         Verlet skin (m).
     intruder : dict, optional
         ``x, z, v_x, v_z, radius, mass, inertia, shape ("disk"|"ogive"), tail_length`` (SI).
-    overlap_max : float
-        Stop with :class:`BlowUpError` when an overlap exceeds this fraction of the pair's mean diameter.
+    overlap_max, overlap_warn : float
+        Of the pair's smaller diameter: an overlap beyond ``overlap_warn`` is logged once (naming the
+        contact) and the run goes on; beyond ``overlap_max`` the contact geometry breaks and the
+        engine stops with :class:`BlowUpError` naming the contact and the fix (dem.stability).
     omega, angle : arrays (n,), optional
         Angular velocity (rad/s) and angle (rad), internal sense (+x towards +z).
+    energy : bool
+        Book the energy each contact dissipates (:meth:`energies`; a compile-time switch).
     """
 
-    def __init__(self, pos, vel, radius, mass, kind, *, k, dt, gamma_n, mu, d_mean, tau_c, hertz=False,
+    def __init__(self, pos, vel, radius, mass, kind, *, k, dt, e_n, mu, d_mean, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
-                 skin=None, intruder=None, overlap_max=0.1, omega=None, angle=None, drag=0.0,
-                 box=None, threads=None):
+                 skin=None, intruder=None, overlap_max=OVERLAP_MAX, overlap_warn=OVERLAP_WARN, omega=None,
+                 angle=None, drag=0.0, box=None, threads=None, energy=True):
         pos = np.ascontiguousarray(pos, float).reshape(-1, 2).copy()
         n = pos.shape[0]
         radius = np.asarray(radius, float).reshape(-1)
@@ -127,11 +135,11 @@ class Engine:
             raise ValueError("Engine: kind must be 0 (grain) or 1 (fixed wall particle).")
         if not (np.all(mass[kind == 0] > 0)):
             raise ValueError("Engine: every grain mass (kg) must be positive.")
-        if not (dt > 0 and k > 0 and d_mean > 0 and tau_c > 0):
-            raise ValueError("Engine: dt (s), k (N/m), d_mean (m) and tau_c (s) must be positive.")
+        if not (dt > 0 and k > 0 and d_mean > 0):
+            raise ValueError("Engine: dt (s), k (N/m) and d_mean (m) must be positive.")
         if ending not in ("force", "overlap"):
             raise ValueError(f"Engine: ending={ending!r}; use 'force' or 'overlap'.")
-        self.hertz, self.friction = bool(hertz), bool(friction)
+        self.hertz, self.friction, self.energy = bool(hertz), bool(friction), bool(energy)
         self.vel = np.ascontiguousarray(vel, float).reshape(-1, 2).copy()
         self.pos = pos
         self.rad = radius.copy()
@@ -151,8 +159,8 @@ class Engine:
         self.skin = float(skin if skin is not None else 0.3 * d_mean)
         self.dt = float(dt)
         self.time = 0.0
-        self.gn_tab = np.ascontiguousarray(gamma_n, float)
-        self.gs_tab = self.gn_tab * (tau_c * math.sqrt(k) / math.pi)  # dem.contact.pair_damping
+        self.en_tab = np.ascontiguousarray(e_n, float)
+        self.c_tab = damping_table(self.en_tab, ending, self.hertz)  # dimensionless, dem.contact.dashpot
         self.mu_tab = np.ascontiguousarray(mu, float)
         prm = np.zeros(NPRM)
         prm[P_DT], prm[P_K], prm[P_KT], prm[P_GTR] = dt, k, k_t_ratio, gamma_t_ratio
@@ -161,7 +169,9 @@ class Engine:
         prm[P_DRAG] = drag
         prm[P_INVD] = 1.0 / d_mean
         prm[P_HALFSKIN2] = (0.5 * self.skin) ** 2
-        prm[P_OVLMAX] = overlap_max
+        prm[P_OVLMAX] = min(overlap_warn, overlap_max)  # the stepper's current bound (dem.stability raises it)
+        self.overlap_max = float(overlap_max)
+        self.max_overlap = None  # (largest overlap reported, its dem.stability.Contact), once one was
         prm[P_IHALFSKIN] = 0.5 * self.skin
         self.prm = prm
         self.k = float(k)
@@ -182,8 +192,11 @@ class Engine:
         self.start = np.zeros(n + 1, np.int64)
         self.nbr = np.zeros(0, np.int64)
         self.hist = np.zeros(0)
+        self.dfp = np.zeros((0, 2))  # per list entry: last dissipative forces (N; along n, t)
         self.inbr = np.zeros(0, np.int64)
         self.ihist = np.zeros(0)
+        self.idfp = np.zeros((0, 2))
+        self.ediss = np.zeros(3)  # energy dissipated since t = 0 (J): normal, tangential, wall contacts
         self.nrebuild = 0
         self._need_forces = True
         self.rebuild()
@@ -224,7 +237,7 @@ class Engine:
 
     def _stepper(self):
         return make_stepper(hertz=self.hertz, friction=self.friction, ogive=self.intruder_shape == "ogive",
-                            parallel=self.threads > 1)
+                            parallel=self.threads > 1, energy=self.energy)
 
     @property
     def has_intruder(self) -> bool:
@@ -254,6 +267,11 @@ class Engine:
         start, nbr = half_list(self.pos, self.rad, self.minv, cstart, ncx, ncz, cell, x0, z0, self.skin)
         if self.friction:
             self.hist = remap_history(perm, start, nbr, self.start, self.nbr, self.hist)
+        if self.energy and self.dfp.shape[0]:
+            self.dfp = np.column_stack([remap_history(perm, start, nbr, self.start, self.nbr,
+                                                      np.ascontiguousarray(self.dfp[:, a])) for a in range(2)])
+        else:
+            self.dfp = np.zeros((nbr.size, 2))
         self.start, self.nbr = start, nbr
         self.pos0 = self.pos.copy()
         self._perm_last = perm
@@ -270,13 +288,23 @@ class Engine:
             perm = np.arange(n)
         if not self.has_intruder:
             self.inbr, self.ihist = np.zeros(0, np.int64), np.zeros(0)
+            self.idfp = np.zeros((0, 2))
             return
         old_slots = self.pid.size
         # the old intruder list refers to slots before this sort: map through perm
         hist = self.ihist if self.friction else np.zeros(0)
         walls = bool(self.ip[I_ACTIVE] == 1.0)  # a free intruder meets the wall particles too
+        old = self.inbr
         self.inbr, self.ihist = intruder_list(self.pos, self.rad, self.minv, self.q, float(self.ip[I_RB]),
                                               self.skin, perm, self.inbr, hist, old_slots, walls)
+        where = np.full(old_slots, -1, np.int64)  # old slot -> old list entry
+        where[old] = np.arange(old.size)
+        m = where[perm[self.inbr]]
+        keep = m >= 0
+        idfp = np.zeros((self.inbr.size, 2))
+        if self.idfp.shape[0] == old.size:
+            idfp[keep] = self.idfp[m[keep]]
+        self.idfp = idfp
         self.q0 = self.q.copy()
 
     # ---- stepping ------------------------------------------------------------------------
@@ -297,39 +325,33 @@ class Engine:
             left -= done
             if status == OK:
                 break
+            if status == OVERLAP:  # logged by the guard; the step is finished
+                mode = 0
+                continue
             # the drift of the next step happened; its force half is pending after the rebuild
             self.rebuild() if status == REBUILD else self._rebuild_intruder()
             mode = 1
         if not (np.isfinite(self.pos).all() and np.isfinite(self.vel).all() and np.isfinite(self.q).all()):
             bad = np.flatnonzero(~(np.isfinite(self.pos).all(axis=1) & np.isfinite(self.vel).all(axis=1)))
-            slot = int(bad[0]) if bad.size else 0
-            raise BlowUpError(f"DEM blow-up at t = {self.time:.6g} s: non-finite state at particle "
-                              f"{int(self.pid[slot])}; lower dt_fraction or check the scene.")
+            raise nonfinite_error(self, int(bad[0]) if bad.size else -1, self.time)
 
     def _call(self, nsteps, mode, t0, record):
         status, done, who, ovl = self._advance(
             self.pos, self.vel, self.w, self.ang, self.rad, self.minv, self.iinv, self.kind, self.frc,
-            self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.bounds, self.buf,
-            self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist,
-            self.prm, self.gn_tab, self.gs_tab, self.mu_tab, t0, nsteps, mode, record)
-        if status in (OVERLAP, NONFINITE):
+            self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.dfp, self.bounds,
+            self.buf, self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist, self.idfp,
+            self.prm, self.c_tab, self.mu_tab, self.ediss, t0, nsteps, mode, record)
+        if status == NONFINITE:
             self.buf[:] = 0.0
-            slot = int(who)
-            t = self.time + (done + 1) * self.dt
-            if status == NONFINITE:
-                where = "the intruder" if slot < 0 else f"particle {int(self.pid[slot])}"
-                raise BlowUpError(f"DEM blow-up at t = {t:.6g} s: non-finite state at {where}; lower "
-                                  "dt_fraction or check the scene.")
-            raise BlowUpError(
-                f"DEM blow-up at t = {t:.6g} s: overlap of {ovl:.3g} x the pair diameter (bound "
-                f"{self.prm[P_OVLMAX]:.3g}) at particle {int(self.pid[slot])} (x = {self.pos[slot, 0]:.4g} m, "
-                f"z = {self.pos[slot, 1]:.4g} m): the grains are too soft for this impact (raise k_n or v_f "
-                f"well above the impact speed) or the time step {self.dt:.3g} s is too large (lower dt_fraction).")
+            raise nonfinite_error(self, int(who), t0 + (done + 1) * self.dt)
+        if status == OVERLAP:  # after a finished step: warns once, or raises naming the contact
+            overlap_tripped(self, int(who), float(ovl), t0 + done * self.dt)
         return status, done
 
     # ---- checkpoints ---------------------------------------------------------------------
     _STATE = ("pos", "vel", "w", "ang", "rad", "kind", "mass", "minv", "iinv", "pid", "frc", "trq", "fmag",
-              "pos0", "start", "nbr", "hist", "q", "u", "ip", "ifrc", "q0", "inbr", "ihist", "prm")
+              "pos0", "start", "nbr", "hist", "dfp", "q", "u", "ip", "ifrc", "q0", "inbr", "ihist", "idfp",
+              "ediss", "prm")
 
     def state_dict(self) -> dict:
         """Every array the stepper reads (copies), so a run restored by :meth:`load_state`
@@ -391,14 +413,32 @@ class Engine:
         return float(e)
 
     def elastic_energy(self) -> float:
-        """Energy stored in the normal springs of the current contacts (J; linear and Hertz)."""
-        i = np.repeat(np.arange(self.pos.shape[0]), np.diff(self.start))
-        j = self.nbr
-        d = np.linalg.norm(self.pos[i] - self.pos[j], axis=1)
-        x = np.clip(self.rad[i] + self.rad[j] - d, 0, None)
-        if self.hertz:
-            reff = 2 * self.rad[i] * self.rad[j] / (self.rad[i] + self.rad[j])
-            e = np.sum(0.4 * self.k * np.sqrt(reff) * self.prm[P_INVD] * x ** 2.5)
-        else:
-            e = np.sum(0.5 * self.k * x ** 2)
-        return float(e)
+        """Energy stored in the normal and tangential springs of the current contacts, the intruder's
+        included (J; linear and Hertz)."""
+        return float(sum(self._elastic()))
+
+    def _elastic(self):
+        return contact_energy(self.pos, self.rad, self.start, self.nbr, self.hist, self.q, self.ip, self.inbr,
+                              self.ihist, self.prm, self.hertz, self.friction, self.intruder_shape == "ogive")
+
+    def energies(self) -> dict:
+        """The energy budget now (J: masses are per disk, of the scene's thickness): kinetic energy
+        of translation and rotation of the grains and of the intruder, elastic energy of the normal
+        and tangential springs, gravitational energy (zero at the origin), and the energy dissipated
+        since t = 0 by the normal dashpots, by the tangential dashpots and Coulomb sliding (grain and
+        intruder contacts) and by every contact with a wall particle (NaN unless ``energy``).  Their
+        sum stays at its value at t = 0 but for the integrator's error (the drag of a preparation is
+        not counted)."""
+        mob = self.kind == 0
+        ke = 0.5 * float(np.sum(self.mass[mob] * np.sum(self.vel[mob] ** 2, axis=1)))
+        kr = 0.5 * float(np.sum(self.w[mob] ** 2 / self.iinv[mob])) if self.friction else 0.0
+        ki = kri = 0.0
+        if self.has_intruder and self.ip[I_ACTIVE] == 1.0:
+            ki = 0.5 * self.intruder_mass * float(self.u[0] ** 2 + self.u[1] ** 2)
+            kri = 0.5 * self.intruder_inertia * float(self.u[2] ** 2) if self.friction else 0.0
+        en, et = self._elastic()
+        diss = self.ediss if self.energy else np.full(3, np.nan)
+        return {"kinetic_grains": ke, "rotational_grains": kr, "kinetic_intruder": ki, "rotational_intruder": kri,
+                "elastic_normal": float(en), "elastic_tangential": float(et),
+                "gravitational": self.potential_energy(), "dissipated_normal": float(diss[0]),
+                "dissipated_tangential": float(diss[1]), "dissipated_wall": float(diss[2])}

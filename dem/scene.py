@@ -16,7 +16,7 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     or ``v_f`` (m/s, target force speed: the mean-pair collision time is d / v_f); default
     ``v_f = 300``.  ``k_t_ratio`` (k_t / k, 6/7), ``gamma_t_ratio`` (gamma_t / gamma_n, 0.5),
     ``ending`` ("force": the normal force is never attractive, so a contact ends in effect when
-    it reaches zero, realised e = 0.54 for e_n = 0.5; or "overlap": ends at zero overlap, 0.49).
+    it reaches zero; or "overlap": ends at zero overlap; either realises e_n, docs/physics.md §2).
 ``[walls]``
     ``e_n`` (0.1), ``mu`` (0.9), ``diameter`` (m, of the fixed wall particles; default the mean
     grain diameter).
@@ -35,11 +35,18 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     faster, the bed is re-equilibrated at the run stiffness afterwards), ``drag`` (1/s, viscous
     drag while settling, 5.0).
 ``[run]``
-    ``dt_fraction`` (time step / collision time of the stiffest contact, 1/50), ``output_fps`` (Hz,
+    ``dt_fraction`` (time step / collision time of the stiffest contact, 1/50: chosen by
+    benchmarks/dem_dt_convergence.py, see docs/physics.md §2 "Time-step convergence": on the three
+    test_small beds 0.04 and 0.02 show no bias in final depth or stop time beyond the noise of 5
+    seeds (|Δ| <= 1.6 mm against seed spreads of 1.7-5.9 mm), so the bed does not decide; 1/50 is
+    kept because a binary collision's restitution and duration err to first order, 0.36-0.52 % and
+    0.72 % at 1/50 but 0.71-1.04 % and 1.5 % at 1/25, beyond 1 %), ``output_fps`` (Hz,
     2333), ``stop`` ("rest" | "duration"), ``duration`` (s: the run length, or the longest a
     "rest" run may take, 1.0), ``rest_speed`` (m/s, the intruder is at rest below it, 0.02),
     ``skin`` (neighbour-list skin as a fraction of the mean diameter, 0.3), ``frames_per_chunk``
-    (output frames per written chunk and checkpoint, 50).
+    (output frames per written chunk and checkpoint, 50), ``energy`` ("on": the energy budget per
+    frame, the dissipation booked contact by contact, +33 % per step; "off": the dissipated energy is
+    NaN in the trajectory).
 
 Derived quantities (mean diameter and mass, k, tau_c, time step) are properties of
 :class:`Scene`; all are in SI units.
@@ -133,6 +140,7 @@ class Run:
     rest_speed: float = 0.02
     skin: float = 0.3
     frames_per_chunk: int = 50
+    energy: str = "on"
 
 
 SECTIONS = {"bed": Bed, "contact": Contact, "walls": Walls, "intruder": Intruder,
@@ -258,6 +266,7 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "rest_speed": Key("number", unit="m/s", lo=0.0, hi=1e3, lo_open=True),
         "skin": Key("number", lo=0.0, hi=10.0, lo_open=True),
         "frames_per_chunk": Key("integer", lo=1),
+        "energy": Key("choice", choices=("on", "off")),
     },
 }
 
