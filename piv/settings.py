@@ -151,14 +151,16 @@ class PIVSettings:
         registers the two frames, the pixels whose registered, smoothed difference exceeds this
         many robust standard deviations (plus what the registration error leaves on steep edges)
         are marked as changed, and the pair is correlated again with those pixels left out of
-        every window (they do not count towards ``mask_fraction``). 2.2-2.7 x the CPU time of
+        every window (they do not count towards ``mask_fraction``). 2.2-2.6 x the CPU time of
         one correlation. 0 (default) disables; ``PIVSettings.photoelastic()`` sets 2. On
-        photoelastic renders with the contact forces changed by 30 % (2 % noise, 8 bit, 3 seeds,
-        benchmarks/piv_photoelastic.py) the RMS error drops 0.11-0.12 -> 0.08-0.09 px (8 px disks),
-        0.21-0.24 -> 0.13-0.16 (16 px), and 30 px disks keep their vectors (0.30-0.38 px; the
-        default flags those pairs OUTSIDE as incoherent); with unchanged forces it is within
-        -5..+12 % of the default (worst next to a moving intruder). Thresholds 1.5-3 were tried:
-        lower marks the disk edges the first field misplaced, higher leaves the fringes in.
+        photoelastic renders with the contact forces changed by 30 % (2 % noise, 8 bit, 512^2, 3
+        seeds, uniform / shear / cylinder; benchmarks/piv_photoelastic.py) the RMS error drops
+        0.070-0.080 -> 0.058-0.067 px (8 px disks), 0.16-0.19 -> 0.11-0.13 (16 px), and 30 px disks
+        keep their vectors (0.27-0.34 px; the default flags those pairs OUTSIDE as incoherent):
+        0.33-0.54 x OpenPIV windef's error on the same nodes. With unchanged forces it is 1 % better
+        to 21 % worse than the default (worst next to a moving intruder), hence a preset. Thresholds
+        1.5-3 were tried: 2.5-3 leave more of the fringes in, 1.5 marks the disk edges the first
+        field misplaced.
     replace : bool
         Replace rejected vectors of the final pass from their valid neighbours (flag REPLACED;
         see ``replacement``); otherwise they are NaN and flagged OUTSIDE.

@@ -25,9 +25,10 @@ REGISTRATION_PX = 0.15  # registration error (px) tolerated on edges: the first 
 # and HOLE_PX next to a node without a first vector (the intruder's mask, dropped vectors: the field there
 # is an extrapolation, so nothing is marked). Without them the pixels next to a moving intruder, where the
 # first field lags, were marked and the error there fed back: 16 px disks round a cylinder, forces
-# unchanged, 0.077 px RMS with the default -> 0.158; with them 0.087 (30 % force change: 0.231 -> 0.165);
-# a factor of 4 gained 0.01 px there and lost 0.03 px on 30 px disks under 30 % force change
-# (photoelastic_pair seeds 2000-2002, not those of benchmarks/piv_photoelastic.py's tables)
+# unchanged, 0.071 px RMS with the default -> 0.157; with them 0.081 (30 % force change: 0.185 -> 0.172
+# without, 0.137 with them); a factor of 4 gave 0.077 / 0.133 there but (before correlation_average)
+# lost 0.03 px on 30 px disks under 30 % force change (photoelastic_pair seeds 2000-2002, not those of
+# benchmarks/piv_photoelastic.py's tables)
 CURVATURE_FACTOR = 2.0
 HOLE_PX = 1.0
 
