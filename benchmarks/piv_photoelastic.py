@@ -305,10 +305,12 @@ def acceptance(rows, configs, ref="openpiv pure"):
 def write_tables(out, stem):
     f = lambda x, p=4: "-" if x is None or not np.isfinite(x) else f"{x:.{p}f}"  # noqa: E731
     a = out["args"]
+    rust = any("openpiv rust" in r["tools"] for r in out["rows"])
     lines = [
         "# PIV on photoelastic renders whose contact forces change: granflow vs OpenPIV windef",
         "",
-        f"`python benchmarks/piv_photoelastic.py{' --quick' if a['quick'] else ''} --seeds {a['seeds']} "
+        f"`python benchmarks/piv_photoelastic.py{' --quick' if a['quick'] else ''}{' --rust' if rust else ''} "
+        f"--seeds {a['seeds']} "
         f"--size {a['size']} --configs {','.join(a['configs'])}`: {a['size']}x{a['size']} px "
         f"photoelastic_pair renders (dark field, physical stress-optic model, camera noise, integer counts), "
         f"written as files and read back; windows 64->32->16, 50 % overlap, the same nodes and mask for every "
