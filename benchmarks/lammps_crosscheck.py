@@ -45,6 +45,7 @@ TIMES_MS = (5, 10, 20, 50, 100, 150, 200)
 SPEEDS = (0.1, 1.0, 3.0)
 VARIANTS = {"linear": {}, "frictionless": {"contact": {"mu": 0.0}}, "hertz": {"contact": {"model": "hertz"}}}
 WORK = _common.WORK / "lammps_crosscheck"
+SCENE_PAIR_COEFFS = lm.pair_coeffs
 
 
 # -- binary collisions ------------------------------------------------------------------------------
@@ -246,8 +247,11 @@ def impact_lines(name, variant, res):
     return lines + [""]
 
 
+LINEAR_NOTE = "the scene e_n realised exactly by LAMMPS"
+
+
 def restitution_lines(name, model, rows):
-    lines = [f"### {name}, {model} law ({'the scene e_n realised exactly by LAMMPS' if model == 'linear' else 'e depends on the speed'})",
+    lines = [f"### {name}, {model} law ({LINEAR_NOTE if model == 'linear' else 'e depends on the speed'})",
              "", "| pair | bodies | scene e_n | granflow 0.1 / 1 / 3 m/s | LAMMPS 0.1 / 1 / 3 m/s | max |diff| |",
              "|---|---|---|---|---|---|"]
     for r in rows:
@@ -259,6 +263,27 @@ def restitution_lines(name, model, rows):
                     "LAMMPS has no such guard.)", ""]
 
 
+def granflow_pair_coeffs(sc, types):
+    """dem.lammps.pair_coeffs for LAMMPS with the dashpots of docs/physics.md §2's rule as it stood before per-pair
+    restitution (gamma_n m_eff for grain pairs, gamma_n sqrt(m_eff k) tau_c / pi for the others,
+    gamma_n = -2 ln(e_n) / tau_c), linear law: the diagnostic ``--dashpot granflow``, which tells the
+    damping's share of a difference between the engines from everything else (Hertz: unchanged)."""
+    if sc.contact.model != "linear":
+        return SCENE_PAIR_COEFFS(sc, types)
+    c, w = sc.contact, sc.walls
+    out = []
+    for a in range(1, types.n + 1):
+        for b in range(a, types.n + 1):
+            e, mu = (w.e_n, w.mu) if types.wall in (a, b) else (c.e_n, c.mu)
+            m = types.m_eff(a, b)
+            g = -2.0 * math.log(e) / sc.tau_c
+            eta = g * m if max(a, b) < types.wall else g * math.sqrt(m * sc.k) * sc.tau_c / math.pi
+            out.append(f"pair_coeff {a} {b} hooke {sc.k!r} {eta!r} damping velocity tangential linear_history "
+                       f"{sc.k * c.k_t_ratio!r} {c.gamma_t_ratio!r} {mu!r}" +
+                       (" limit_damping" if c.ending == "force" else ""))
+    return out
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scenes", nargs="+", default=["test_small"])
@@ -266,7 +291,14 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=4, help="perturbed runs per engine (the spread)")
     ap.add_argument("--perturb", type=float, default=1e-4, help="RMS velocity perturbation per component (m/s)")
     ap.add_argument("--stem", default="lammps_crosscheck")
+    ap.add_argument("--dashpot", choices=("scene", "granflow"), default="scene",
+                    help="LAMMPS's linear dashpots: the scene's e_n realised per pair (default) or granflow's "
+                    "pre-change rule (a diagnostic: give --stem another name)")
     a = ap.parse_args(argv)
+    if a.dashpot == "granflow":
+        lm.pair_coeffs = granflow_pair_coeffs  # input_script looks it up at each call
+        global LINEAR_NOTE
+        LINEAR_NOTE = "LAMMPS given granflow's pre-change dashpots, --dashpot granflow"
     reason = lm.lammps_available()
     if reason:
         raise SystemExit(f"lammps_crosscheck: {reason}")
