@@ -60,7 +60,7 @@ def test_kill_9_mid_run_then_resume_is_bit_identical(scene, tmp_path):
                             stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while not (tmp_path / "reached").exists():
-        if proc.poll() is not None or time.monotonic() - t0 > 60:
+        if proc.poll() is not None or time.monotonic() - t0 > 240:  # a cold numba cache on a loaded machine
             proc.kill()
             pytest.fail(f"the run did not reach part 1: {proc.communicate()[1][-2000:]}")
         time.sleep(0.02)

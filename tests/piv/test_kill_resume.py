@@ -61,7 +61,7 @@ def _start(tmp_path, out, video, at):
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
     while not (tmp_path / "reached").exists():
-        if proc.poll() is not None or time.monotonic() - t0 > 60:
+        if proc.poll() is not None or time.monotonic() - t0 > 240:  # a cold numba cache on a loaded machine
             proc.kill()
             pytest.fail(f"the run did not reach pair {at}: {proc.communicate()[1][-2000:]}")
         time.sleep(0.02)
