@@ -1,6 +1,8 @@
-"""Suite-wide pytest hooks: under CI a skipped browser test is a failure, so CI cannot silently not run it."""
+"""Suite-wide pytest hooks and fixtures: under CI a skipped browser test is a failure, so CI cannot silently not
+run it; ``await_marker`` for the kill -9 tests."""
 
 import os
+import time
 
 import pytest
 
@@ -24,3 +26,20 @@ def pytest_runtest_makereport(item, call):
                         f"but CI={os.environ['CI']} requires it to run: install Chromium "
                         "(Debian: apt-get install chromium; .ci/run does it when it is missing) or unset CI")
     return rep
+
+
+@pytest.fixture
+def await_marker():
+    """``wait(proc, marker, what)``: block until the child ``proc`` creates the file ``marker``; fail naming
+    ``what`` it did not reach (with its stderr) if it exits first or takes longer than 240 s (a cold numba
+    cache on a loaded machine took > 60 s)."""
+
+    def wait(proc, marker, what, *, timeout=240.0, poll=0.02):
+        t0 = time.monotonic()
+        while not marker.exists():
+            if proc.poll() is not None or time.monotonic() - t0 > timeout:
+                proc.kill()
+                pytest.fail(f"the run did not reach {what}: {proc.communicate()[1][-2000:]}")
+            time.sleep(poll)
+
+    return wait

@@ -5,7 +5,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +49,7 @@ def scene(tmp_path_factory):
     return root / "short.toml", root / "cache"
 
 
-def test_kill_9_mid_run_then_resume_is_bit_identical(scene, tmp_path):
+def test_kill_9_mid_run_then_resume_is_bit_identical(scene, tmp_path, await_marker):
     toml, cache = scene
     args = ["dem", "run", str(toml), "--cache-dir", str(cache), "--quiet"]
     assert main(args + ["-o", str(tmp_path / "full.nc")]) == 0
@@ -58,12 +57,7 @@ def test_kill_9_mid_run_then_resume_is_bit_identical(scene, tmp_path):
     proc = subprocess.Popen([sys.executable, "-c", CHILD, "1"] + args + ["-o", str(out)], cwd=tmp_path,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    while not (tmp_path / "reached").exists():
-        if proc.poll() is not None or time.monotonic() - t0 > 240:  # a cold numba cache on a loaded machine
-            proc.kill()
-            pytest.fail(f"the run did not reach part 1: {proc.communicate()[1][-2000:]}")
-        time.sleep(0.02)
+    await_marker(proc, tmp_path / "reached", "part 1")
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     parts = tmp_path / "traj.nc.parts"

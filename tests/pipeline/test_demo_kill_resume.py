@@ -7,7 +7,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +49,7 @@ def _data(path):
         return {name: ds[name].values for name in ds.data_vars}
 
 
-def test_demo_killed_mid_piv_resumes_to_the_uninterrupted_outputs(short_scene, tmp_path, monkeypatch):
+def test_demo_killed_mid_piv_resumes_to_the_uninterrupted_outputs(short_scene, tmp_path, monkeypatch, await_marker):
     import piv.run
 
     if not (hasattr(piv.run, "write_flowfield") and hasattr(piv.run, "append_flowfield")):
@@ -63,12 +62,7 @@ def test_demo_killed_mid_piv_resumes_to_the_uninterrupted_outputs(short_scene, t
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(tmp_path)] + args + ["-o", str(out)], cwd=tmp_path,
                             env={**os.environ, "PYTHONPATH": str(ROOT)}, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    while not (tmp_path / "reached").exists():
-        if proc.poll() is not None or time.monotonic() - t0 > 240:
-            proc.kill()
-            pytest.fail(f"the demo did not reach its first PIV chunk: {proc.communicate()[1][-2000:]}")
-        time.sleep(0.05)
+    await_marker(proc, tmp_path / "reached", "its first PIV chunk", poll=0.05)
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert (out / "dem_trajectory.nc").exists() and not (out / "piv.nc").exists()

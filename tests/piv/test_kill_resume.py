@@ -6,7 +6,6 @@ import signal
 import subprocess
 import sys
 import textwrap
-import time
 from pathlib import Path
 
 import pytest
@@ -53,18 +52,13 @@ def video(tmp_path_factory):
     return root / "video", root / "full.nc"
 
 
-def _start(tmp_path, out, video, at):
+def _start(tmp_path, out, video, at, await_marker):
     hold = tmp_path / "hold"
     hold.touch()
     cmd = [sys.executable, "-c", CHILD, str(hold), str(at), "piv", str(video), "-o", str(out)] + ARGS
     proc = subprocess.Popen(cmd, cwd=tmp_path, env={**os.environ, "PYTHONPATH": str(ROOT)},
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    t0 = time.monotonic()
-    while not (tmp_path / "reached").exists():
-        if proc.poll() is not None or time.monotonic() - t0 > 240:  # a cold numba cache on a loaded machine
-            proc.kill()
-            pytest.fail(f"the run did not reach pair {at}: {proc.communicate()[1][-2000:]}")
-        time.sleep(0.02)
+    await_marker(proc, tmp_path / "reached", f"pair {at}")
     return proc, hold
 
 
@@ -72,10 +66,10 @@ def _identical(a, b):
     xr.testing.assert_identical(open_flowfield(a), open_flowfield(b))
 
 
-def test_kill_9_mid_run_then_resume_is_bit_identical(video, tmp_path):
+def test_kill_9_mid_run_then_resume_is_bit_identical(video, tmp_path, await_marker):
     folder, full = video
     out = tmp_path / "piv.nc"
-    proc, _ = _start(tmp_path, out, folder, at=5)  # pairs 0-3 flushed in two chunks, pair 4 pending
+    proc, _ = _start(tmp_path, out, folder, 5, await_marker)  # pairs 0-3 flushed in two chunks, pair 4 pending
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
     assert proc.returncode == -signal.SIGKILL
@@ -88,10 +82,10 @@ def test_kill_9_mid_run_then_resume_is_bit_identical(video, tmp_path):
     assert not (tmp_path / "piv.nc.parts").exists() and not (tmp_path / "piv.nc.lock").exists()
 
 
-def test_a_second_run_on_the_same_output_is_refused(video, tmp_path, capsys):
+def test_a_second_run_on_the_same_output_is_refused(video, tmp_path, capsys, await_marker):
     folder, full = video
     out = tmp_path / "piv.nc"
-    proc, hold = _start(tmp_path, out, folder, at=3)
+    proc, hold = _start(tmp_path, out, folder, 3, await_marker)
     try:
         assert main(["piv", str(folder), "-o", str(out)] + ARGS) == 2
         err = capsys.readouterr().err
