@@ -465,6 +465,11 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
     return ds
 
 
+def _first_frames(ds) -> np.ndarray:
+    """The first frame of every pair of a FlowField written by run_piv (from ``time_bnds`` and ``fps``)."""
+    return np.rint(np.asarray(ds["time_bnds"].values[:, 0], float) * float(ds.attrs.get("fps", np.nan))).astype(int)
+
+
 def _on_disk(output: Path, *, what: str) -> tuple:
     """(config_hash, first frame of every pair) of a FlowField written by run_piv."""
     import xarray as xr
@@ -474,11 +479,9 @@ def _on_disk(output: Path, *, what: str) -> tuple:
     except (OSError, ValueError) as exc:
         raise ValueError(f"cannot resume from {output}: not a readable FlowField ({exc}); {what}.") from exc
     with old:
-        fps = float(old.attrs.get("fps", np.nan))
         if "time_bnds" not in old.variables or old.sizes.get("time", 0) == 0:
             return old.attrs.get("config_hash"), set()
-        first = np.asarray(old["time_bnds"].values[:, 0], float)
-        return old.attrs.get("config_hash"), set(np.rint(first * fps).astype(int).tolist())
+        return old.attrs.get("config_hash"), set(_first_frames(old).tolist())
 
 
 def _done_pairs(output: Path, plan: _Plan, *, what: str = "delete it or drop --resume to start over") -> set:
@@ -787,7 +790,7 @@ def _add_triplet_residual(plan: _Plan, partial: Path, pool=None) -> None:
     with xr.open_dataset(partial, engine="netcdf4", decode_times=False, decode_timedelta=False) as ds:
         if "triplet_residual" in ds.variables:  # a resumed run that died after writing it
             return
-        first = np.rint(ds["time_bnds"].values[:, 0] * plan.cal["fps"]).astype(int)
+        first = _first_frames(ds)
         ks = pick_triplets(first, plan.triplets)
         index = {int(k): i for i, k in enumerate(first)}
         scale = plan.cal["m_per_px"] * plan.cal["fps"]
