@@ -35,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-from .render import PSM1_FRINGE_VALUE, _disk_blobs, _draw_intruder, _edge_and_rim, _intruder_px, _row_texture
+from .render import PSM1_FRINGE_VALUE, _disk_blobs, _draw_intruder, _edge_and_rim, _intruder_px, _row_span, _row_texture
 
 __all__ = ["Contacts", "ContactLaw", "Channel", "PhotoelasticStyle", "MONO", "PEGS_RGB", "disk_stress",
            "fringe_order_field", "polariscope", "contact_forces", "render_disks"]
@@ -443,12 +443,7 @@ def _draw_photoelastic(img, cols, rows, radii, angles, ids, cstart, lpx, lpz, lq
         r2d = r * r
         for ii in range(i0, i1 + 1):
             dz = ii - cz
-            h2 = reach2 - dz * dz
-            if h2 <= 0.0:
-                continue
-            h = np.sqrt(h2)
-            ja = max(j0, int(np.ceil(cx - h)))
-            jb = min(j1, int(np.floor(cx + h)))
+            ja, jb = _row_span(dz, cx, reach2, j0, j1)
             if jb < ja:
                 continue
             _row_texture(rowtex, ii, ja, jb, bx, bz, bs2, ba)

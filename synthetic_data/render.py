@@ -156,6 +156,17 @@ def _edge_coverage(u, nx, nz):
 
 
 @njit(cache=True, inline="always")
+def _row_span(dz, cx, reach2, j0, j1):
+    """Columns (ja, jb) of the pixel row ``dz`` px from a disk centre at column ``cx`` within its reach
+    (squared, px^2), clipped to [j0, j1]; jb < ja when the row misses it."""
+    h2 = reach2 - dz * dz
+    if h2 <= 0.0:
+        return 1, 0
+    h = np.sqrt(h2)
+    return max(j0, int(np.ceil(cx - h))), min(j1, int(np.floor(cx + h)))
+
+
+@njit(cache=True, inline="always")
 def _edge_and_rim(d2, dx, dz, r, inner2, rim_width, rim_depth):
     """(coverage, rim factor) of the pixel at (dx, dz) px from a disk's centre, d2 = dx^2 + dz^2:
     only the outer ring (d2 > inner2) needs the distance itself; coverage <= 0 is off the disk."""
@@ -245,12 +256,7 @@ def _draw_disks(img, cols, rows, radii, angles, orders, ids, tex_seed, n_blobs, 
         inv_r2 = 1.0 / (r * r)
         for ii in range(i0, i1 + 1):
             dz = ii - cz
-            h2 = reach2 - dz * dz
-            if h2 <= 0.0:
-                continue
-            h = np.sqrt(h2)
-            ja = max(j0, int(np.ceil(cx - h)))
-            jb = min(j1, int(np.floor(cx + h)))
+            ja, jb = _row_span(dz, cx, reach2, j0, j1)
             if jb < ja:
                 continue
             _row_texture(rowtex, ii, ja, jb, bx, bz, bs2, ba)
