@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["background", "subtract_background", "highpass", "clahe", "normalize_intensity"]
+__all__ = ["background", "subtract_background", "highpass", "highpass_frames", "clahe", "normalize_intensity"]
 
 
 def _image(img, name="img"):
@@ -89,19 +89,26 @@ def highpass(img, *, sigma: float = 4.0, mask=None):
         Pixels (True) that must not leak into the low-pass of their neighbours (the intruder):
         the blur is normalised by the blurred share of unmasked pixels; masked pixels become 0.
     """
+    return highpass_frames([img], sigma=sigma, mask=mask)[0]
+
+
+def highpass_frames(frames, *, sigma: float = 4.0, mask=None) -> list:
+    """:func:`highpass` of several frames under one ``mask``, its blurred share computed once."""
     import cv2
 
-    img = _image(img)
+    frames = [_image(f, "img" if len(frames) == 1 else f"frame {i}") for i, f in enumerate(frames)]
     if not (np.isfinite(sigma) and sigma > 0):
         raise ValueError(f"sigma={sigma!r} px must be positive.")
     k = _odd(6 * sigma + 1)
     if mask is None:
-        return img - cv2.GaussianBlur(img, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
+        return [img - cv2.GaussianBlur(img, (k, k), sigma, borderType=cv2.BORDER_REFLECT) for img in frames]
     keep = (~np.asarray(mask, bool)).astype(np.float32)
-    low = cv2.GaussianBlur(img * keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
-    share = cv2.GaussianBlur(keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
-    out = img - low / np.maximum(share, 1e-6)
-    out[keep == 0] = 0.0
+    share = np.maximum(cv2.GaussianBlur(keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT), 1e-6)
+    out = []
+    for img in frames:
+        hp = img - cv2.GaussianBlur(img * keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT) / share
+        hp[keep == 0] = 0.0
+        out.append(hp)
     return out
 
 

@@ -125,10 +125,9 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
     a, b, mask = _check_images(a, b, mask)
     raw_a, raw_b = a, b  # texture is judged on the frames as recorded: a high-pass lends air a ramp
     if settings.highpass > 0:
-        from piv.preprocess import highpass
+        from piv.preprocess import highpass_frames
 
-        a = highpass(a, sigma=settings.highpass, mask=mask)
-        b = highpass(b, sigma=settings.highpass, mask=mask)
+        a, b = highpass_frames([a, b], sigma=settings.highpass, mask=mask)
     if settings.fringe_threshold > 0:
         # a first field registers the frames; the pixels whose texture changed (fringes) are then
         # left out of every window of a second correlation (not counted as masked)
