@@ -1,0 +1,124 @@
+"""G² against force on realistic photoelastic renders: the calibration, its R², where the fringes saturate.
+
+Renders: :func:`synthetic_data.pairs.photoelastic_pair` frame a (dense bidisperse pack, size ratio 1.4, dark
+field, PSM-1 f_sigma = 7 kN/m at 0.4 mm/px, each disk's stress field from its contacts through the stress-optic
+law, PSF 0.7 px, pixel integration, 2 % sensor noise, 8 bit), 512 x 512 px, mean diameters 10, 20, 30 px, loads
+spread by rendering at mean centre fringe orders 0.05 ... 0.8 (exponential contact forces within each), seeds
+0-2.  Truth: each disk's summed contact-force magnitude (N) from the renderer's contacts.  G² per disk from
+:func:`piv.force_proxy.gradient_squared` at the true centres plus an error of ``centre_error`` px rms (the
+tracker's acceptance: 0.05 px), for rims of 0-3 px.  Per size class (the two diameters apart): the binned
+median of G² against F gives the peak force ``F_peak`` beyond which G² falls (fringes denser than the pixels);
+:class:`piv.force_proxy.ForceCalibration` is fitted on the disks with F <= F_peak and its R² reported, with
+``f_sat`` (the saturation force of the fit), Spearman's rho and whether the binned medians rise monotonically.
+
+    nice -n 10 python benchmarks/grains_force_proxy.py          # about 2 min on one loaded core
+"""
+
+from __future__ import annotations
+
+import time
+
+import _common  # noqa: F401  (this tree first on sys.path)
+import numpy as np
+
+from piv.force_proxy import ForceCalibration, gradient_squared, peak_force
+from synthetic_data.flows import Uniform
+from synthetic_data.pairs import photoelastic_pair
+
+SIZES = (10.0, 20.0, 30.0)
+LOADS = (0.05, 0.1, 0.2, 0.35, 0.5, 0.8)
+SEEDS = (0, 1, 2)
+RIMS = (0.0, 1.0, 2.0)
+CENTRE_ERRORS = (0.0, 0.05)
+SHAPE = (512, 512)
+BINS = 12
+
+
+def _renders(d):
+    """Per disk of every render: (radius px, force N, frame index) and the frames with their centres."""
+    frames, rows = [], []
+    for load in LOADS:
+        for seed in SEEDS:
+            a, _, tr = photoelastic_pair(Uniform(0.0, 0.0), SHAPE, seed=seed, disk_diameter_px=d, noise=0.02,
+                                         bit_depth=8, mean_fringe_order=load)
+            n = tr.cols_a.size
+            frames.append((a, tr.cols_a, tr.rows_a, tr.radius))
+            rows.append(np.column_stack([tr.radius, tr.contacts_a.load_on(n), np.full(n, len(frames) - 1)]))
+    return frames, np.concatenate(rows)
+
+
+def _spearman(a, b):
+    ra, rb = np.argsort(np.argsort(a)), np.argsort(np.argsort(b))
+    return float(np.corrcoef(ra, rb)[0, 1])
+
+
+def _class_study(g2, force):
+    """Peak force from binned medians, the calibration below it, and its figures."""
+    ok = np.isfinite(g2)
+    g2, force = g2[ok], force[ok]
+    edges = np.quantile(force, np.linspace(0, 1, BINS + 1))
+    centre = 0.5 * (edges[1:] + edges[:-1])
+    med = np.array([np.median(g2[(force >= edges[k]) & (force <= edges[k + 1])]) for k in range(BINS)])
+    kp = int(np.argmax(med))
+    f_peak = peak_force(g2, force, bins=BINS)
+    below = force <= f_peak
+    cal = ForceCalibration.fit(g2, force, f_max=f_peak)
+    lin = ForceCalibration.fit(g2, force, f_max=f_peak, shape=1.0)
+    inv = cal.force(g2[below])
+    fin = np.isfinite(inv)
+    mono = bool(np.all(np.diff(med[:kp + 1]) > 0))
+    return {"n": int(below.sum()), "n_all": int(ok.sum()), "f_peak": f_peak, "f_max": float(force.max()),
+            "g0": cal.g0, "g_sat": cal.g_sat, "f_sat": cal.f_sat, "p": cal.p, "r2": cal.r2, "r2_p1": lin.r2,
+            "f_sat_p1": lin.f_sat, "force_rms_error": float(np.sqrt(np.mean((inv[fin] - force[below][fin]) ** 2))),
+            "force_rms": float(np.sqrt(np.mean(force[below] ** 2))), "inverted_fraction": float(fin.mean()),
+            "spearman": _spearman(g2[below], force[below]), "monotonic_bins": mono,
+            "bins_F": centre.tolist(), "bins_G2": med.tolist()}
+
+
+def main():
+    out = {"cases": []}
+    t0 = time.perf_counter()
+    for d in SIZES:
+        frames, per = _renders(d)
+        rng = np.random.default_rng(7)
+        for err in CENTRE_ERRORS:
+            for rim in RIMS:
+                g2 = np.empty(per.shape[0])
+                k = 0
+                for a, c, r, rad in frames:
+                    dc, dr = (err / np.sqrt(2)) * rng.standard_normal((2, c.size))
+                    g2[k:k + c.size] = gradient_squared(a, c + dc, r + dr, rad, rim_px=rim)[0]
+                    k += c.size
+                small = per[:, 0] < 0.5 * (per[:, 0].min() + per[:, 0].max())
+                for cls, sel in (("small", small), ("large", ~small)):
+                    res = _class_study(g2[sel], per[sel, 1])
+                    res.update(d_mean_px=d, d_px=float(2 * np.median(per[sel, 0])), cls=cls, rim_px=rim,
+                               centre_error_px=err)
+                    out["cases"].append(res)
+        print(f"d = {d:g} px done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    lines = ["# G² against force on photoelastic renders", "",
+             "`nice -n 10 python benchmarks/grains_force_proxy.py`: `photoelastic_pair` frame a, 512², dark field, "
+             "PSM-1 at 0.4 mm/px, PSF 0.7 px, 2 % noise, 8 bit, mean centre fringe orders "
+             f"{', '.join(map(str, LOADS))} x seeds {list(SEEDS)} per size; the two disk sizes of each pack apart. "
+             "Fit `G² = g0 + g_sat (1 - exp(-(F / f_sat)^p))` on the disks with F <= F_peak (the upper edge of the "
+             f"force bin, of {BINS} with equal counts, whose median G² is largest; beyond it the fringes are denser "
+             "than the pixels and G² falls). F: summed contact-force magnitude per disk (N); G² in px^-2 "
+             "(intensity as a fraction of full scale). R² (p = 1): the same fit with the linear onset. Force error: "
+             "rms of the inverted calibration against the truth over the fitted disks that invert (fraction "
+             "given), beside the rms force.", "",
+             "| disk d (px) | rim (px) | centre error (px) | disks fitted / all | F_peak (N) | F max (N) | g0 | "
+             "g_sat | f_sat (N) | p | R² | R² (p = 1) | force error / rms force (N) | inverted | Spearman | "
+             "binned medians rise |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for c in out["cases"]:
+        lines.append(f"| {c['d_px']:.1f} | {c['rim_px']:g} | {c['centre_error_px']:g} | {c['n']} / {c['n_all']} | "
+                     f"{c['f_peak']:.3g} | {c['f_max']:.3g} | {c['g0']:.2e} | {c['g_sat']:.2e} | {c['f_sat']:.3g} | "
+                     f"{c['p']:.2f} | {c['r2']:.3f} | {c['r2_p1']:.3f} | {c['force_rms_error']:.3g} / "
+                     f"{c['force_rms']:.3g} | {100 * c['inverted_fraction']:.0f} % | {c['spearman']:.3f} | "
+                     f"{'yes' if c['monotonic_bins'] else 'no'} |")
+    _common.write_results("grains_force_proxy", lines, out, machine=_common.machine_info())
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    main()
