@@ -64,7 +64,7 @@ def _class_study(g2, force):
     below = force <= f_peak
     cal = ForceCalibration.fit(g2, force, f_max=f_peak)
     lin = ForceCalibration.fit(g2, force, f_max=f_peak, shape=1.0)
-    inv = cal.force(g2[below])
+    inv = cal.force(g2[below], cap=False)
     fin = np.isfinite(inv)
     mono = bool(np.all(np.diff(med[:kp + 1]) > 0))
     return {"n": int(below.sum()), "n_all": int(ok.sum()), "f_peak": f_peak, "f_max": float(force.max()),

@@ -22,7 +22,7 @@ from compare.provenance import granflow_version
 
 __all__ = [
     "Flag", "FLAG_MEANINGS", "FlowFieldError", "Grid", "make_flowfield", "validate", "check_same_grid",
-    "check_grid_size", "MAX_GRID_BYTES",
+    "check_grid_size", "MAX_GRID_BYTES", "GRAIN_VARS", "GRAIN_ATTRIBUTE_UNITS",
 ]
 
 
@@ -41,6 +41,15 @@ SOURCES = ("piv", "dem")
 FIELD_VARS = ("u_x", "u_z", "valid", "flag")
 INTRUDER_VARS = ("intruder_x", "intruder_z", "intruder_v")
 FRAME_INTRUDER_VARS = ("frame_intruder_x", "frame_intruder_z", "frame_intruder_v")
+# Optional grain-scale fields (docs/physics.md §9), any producer: dims (time, z, x), NaN where no grain contributes.
+GRAIN_VARS = {
+    "granular_temperature": ("m2 s-2", "granular temperature |v - u|^2 / 2 per unit mass, u the local mean velocity"),
+    "d2min": ("m2", "non-affine motion D2_min (Falk-Langer) per neighbour over the lag d2min_lag"),
+    "spin": ("rad s-1", "mean grain angular velocity, counterclockwise as viewed"),
+    "contact_pressure": ("N m-1", "2D contact pressure: sum of R F / 2 over the grains, coarse-grained"),
+}
+GRAIN_ATTRIBUTE_UNITS = {"d2min_lag": "s", "d2min_lag_frames": "1 (frames)", "d2min_cutoff": "m",
+                         "grain_cg_width": "m"}
 # Attributes that are numbers carry their unit here (netCDF attributes cannot have attributes).
 ATTRIBUTE_UNITS = {
     "intruder_radius": "m", "grid_spacing": "m", "fps": "Hz", "m_per_px": "m",
@@ -388,6 +397,12 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
         for v in INTRUDER_VARS:
             if ds[v].dims != ("time",):
                 raise FlowFieldError(f"{v} must be on dim ('time',), got {ds[v].dims}.")
+    for v, (unit, _) in GRAIN_VARS.items():
+        if v in ds.variables:
+            if ds[v].dims != ("time", "z", "x"):
+                raise FlowFieldError(f"{v} has dims {ds[v].dims}; grain fields are on ('time', 'z', 'x').")
+            if ds[v].attrs.get("units", ds[v].encoding.get("units")) != unit:
+                raise FlowFieldError(f"{v} must be in {unit!r} (units attribute), got {ds[v].attrs.get('units')!r}.")
     if "time_bnds" in ds.variables and ds["time_bnds"].dims != ("time", "nv"):
         raise FlowFieldError("time_bnds must have dims ('time', 'nv') with nv = 2.")
     return ds

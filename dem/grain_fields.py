@@ -24,14 +24,12 @@ from compare.field import Grid
 from dem.coarse_grain import deposit_frame
 
 __all__ = ["local_mean_velocity", "granular_temperature", "d2min", "d2min_frames", "grain_pressure_moment",
-           "grain_fields", "D2MIN_LAG", "D2MIN_CUTOFF_D", "GRAIN_FIELD_UNITS"]
+           "grain_fields", "D2MIN_LAG", "D2MIN_CUTOFF_D"]
 
 #: default lag of D²_min (frames, centred on the frame): docs/physics.md §9 says why 4
 D2MIN_LAG = 4
 #: default neighbour cutoff of D²_min, centre to centre, in mean grain diameters (Falk & Langer's 2.5)
 D2MIN_CUTOFF_D = 2.5
-GRAIN_FIELD_UNITS = {"granular_temperature": "m2 s-2", "d2min": "m2", "spin": "rad s-1",
-                     "contact_pressure": "N m-1"}
 
 
 def _present(*arrays):
@@ -255,7 +253,8 @@ def grain_fields(positions, velocities, radius, grid: Grid, *, width, mass=None,
         ``granular_temperature`` (m^2 s^-2), ``d2min`` (m^2), optionally ``spin`` (rad s^-1) and
         ``contact_pressure`` (N m^-1): arrays (frames, nz, nx), NaN where no grain contributes; and ``attrs``:
         ``d2min_lag_frames``, ``d2min_cutoff`` (m).  T and spin are mass-weighted means, D²_min a mean over
-        grains, the pressure a density (:func:`grain_pressure_moment` deposited with the kernel).
+        grains, the pressure a density (:func:`grain_pressure_moment` deposited with the kernel); names and
+        units are those of :data:`compare.field.GRAIN_VARS`.
     """
     pos = np.asarray(positions, float)
     vel = np.asarray(velocities, float)

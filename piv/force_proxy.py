@@ -171,16 +171,21 @@ class ForceCalibration:
         """G² (px^-2) at summed contact-force magnitudes ``force`` (N)."""
         return self.g0 + self.g_sat * -np.expm1(-(np.clip(np.asarray(force, float), 0.0, None) / self.f_sat) ** self.p)
 
-    def force(self, g2, *, clip=0.98):
+    def force(self, g2, *, clip=0.98, cap=True):
         """Summed contact-force magnitude (N) from a measured G² (px^-2), the fit inverted.
 
-        Below ``g0`` the force is 0; above ``clip`` of the way to saturation, or above the calibrated range
-        ``f_max``, the inversion is not trusted and gives NaN (the force there is only a lower bound).
+        Below ``g0`` the force is 0.  Above ``clip`` of the way to saturation, or above the calibrated range
+        ``f_max``, the inversion is not trusted: the force there is only a lower bound, which ``cap`` returns
+        (the force at ``clip``, at most ``f_max``: a pressure field then misses part of the loudest grains'
+        load instead of all of it); ``cap=False`` gives NaN.
         """
         q = (np.asarray(g2, float) - self.g0) / self.g_sat
         with np.errstate(invalid="ignore", divide="ignore"):
             f = self.f_sat * (-np.log1p(-np.clip(q, 0.0, clip))) ** (1.0 / self.p)
-        return np.where((q > clip) | (f > self.f_max) | ~np.isfinite(q), np.nan, f)
+        over = (q > clip) | (f > self.f_max)
+        if cap:
+            return np.where(np.isfinite(q), np.minimum(f, self.f_max), np.nan)
+        return np.where(over | ~np.isfinite(q), np.nan, f)
 
     @staticmethod
     def _model(x, g0, gs, fs, p):

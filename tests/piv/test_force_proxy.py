@@ -30,7 +30,9 @@ def test_calibration_recovers_a_known_saturating_law_and_inverts_it():
     assert cal.r2 > 0.98 and cal.n == 3000
     ff = np.array([0.0, 5.0, 20.0, 50.0])
     assert np.allclose(cal.force(cal.g2(ff)), ff, atol=1e-6)
-    assert np.isnan(cal.force([cal.g0 + 0.999 * cal.g_sat]))[0]   # saturated: no trusted force
+    sat = cal.g0 + 0.999 * cal.g_sat
+    assert np.isnan(cal.force([sat], cap=False))[0]                     # saturated: no trusted force ...
+    assert np.isclose(cal.force([sat])[0], cal.force([cal.g0 + 0.98 * cal.g_sat])[0])   # ... but a lower bound
     assert cal.force([0.0])[0] == 0.0                               # below the unloaded level
 
 
