@@ -8,7 +8,8 @@ writes into a directory:
 - ``figures/*.png`` (and ``report.pdf`` with ``pdf=True``, deterministic: no creation date);
 - ``fits.nc``: ``a_r, b_r, a_theta, b_theta`` and ``*_err`` on ``(source, r)``, ``r`` in m;
 - ``summary.json``: ``{LABEL: {key: number or null, key_ci: [low, high]}}``;
-- ``comparison.json``: the verdicts.
+- ``comparison.json``: the verdicts, and the grain-scale fields side by side (``grain_fields``,
+  :mod:`compare.grains`) when any input carries them.
 
 Colour maps: magnitudes (``A'_rms``, shear rate) use ``cividis``, whose lightness rises
 monotonically so a grey-scale print keeps the ordering.  Signed fields (velocities, ``A``,
@@ -27,11 +28,13 @@ import json
 import logging
 import math
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
 import xarray as xr
 
+from compare.grains import grain_comparison, grain_variables
 from compare.metrics import DIFFER, PARAMETERS, SUMMARY_KEYS, SUMMARY_UNITS, analyse, compare
 from compare.netcdf import atomic_path
 
@@ -316,6 +319,32 @@ def _fig_thirds(a):
     return fig
 
 
+def _fig_grains(analyses, names):
+    """Time-mean maps of the grain fields (rows) of every input that carries them (columns)."""
+    from compare.field import GRAIN_VARS
+
+    have = [a for a in analyses if any(v in a.field.variables for v in names)]
+    fig = _figure(figsize=(4.2 * len(have), 3.4 * len(names)), constrained_layout=True)
+    axs = fig.subplots(len(names), len(have), squeeze=False)
+    for i, v in enumerate(names):
+        for j, a in enumerate(have):
+            ax = axs[i][j]
+            if v not in a.field.variables:
+                ax.set_axis_off()
+                ax.set_title(f"{a.label}: no {v}")
+                continue
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", RuntimeWarning)   # all-NaN nodes stay NaN
+                m = np.nanmean(np.asarray(a.field[v].values, float), axis=0)
+            x, z = a.field["x"].values, a.field["z"].values
+            title, unit = f"{a.label}: {v} (time mean)", GRAIN_VARS[v][0]
+            if v == "spin":
+                _signed_map(ax, x, z, m, title, unit=unit)
+            else:
+                _mag_map(ax, x, z, m, title, unit=unit)
+    return fig
+
+
 def _png(fig) -> bytes:
     buf = io.BytesIO()
     fig.savefig(buf, format="png", metadata={"Software": None})
@@ -409,7 +438,28 @@ def _fmt(v, ci=None):
     return s
 
 
-def _html(analyses, comp, figures, *, title):
+def _grain_html(grains, e):
+    """The report's grain-field section: per variable, each input's mean and its difference from the reference."""
+    parts = ["<h2>Grain-scale fields</h2><table><tr><th>quantity (unit)</th><th>source</th><th>mean</th>"
+             "<th>nodes with data</th><th>rms difference from the reference</th><th>relative</th>"
+             "<th>correlation</th><th>compared on</th></tr>"]
+    for v, g in grains.items():
+        for r in g["rows"]:
+            rel = "-" if r["relative_rms_difference"] is None else f"{100 * r['relative_rms_difference']:.3g} %"
+            cor = "-" if r["correlation"] is None else f"{r['correlation']:.3f}"
+            mean = "<em>not carried</em>" if r["mean"] is None else f"{r['mean']:.4g}"
+            dif = "-" if r["rms_difference"] is None else f"{r['rms_difference']:.3g}"
+            parts.append(f"<tr><td>{e(v)} ({e(g['unit'])})</td><td>{e(r['label'])}</td><td>{mean}</td>"
+                         f"<td>{r['nodes']}</td><td>{dif}</td><td>{rel}</td><td>{cor}</td>"
+                         f"<td>{e(r['compared_on'] or '-')}</td></tr>")
+    parts.append("</table><p>granular_temperature: |v &minus; u|&sup2;/2 per unit mass about the local mean at each "
+                 "grain; d2min: Falk&ndash;Langer non-affine motion per neighbour over the field's d2min_lag; "
+                 "contact_pressure: &Sigma; R F / 2 coarse-grained (N/m; the image side's F from G&sup2; through "
+                 "its calibration). docs/physics.md &sect;9.</p>")
+    return parts
+
+
+def _html(analyses, comp, figures, *, title, grains=None):
     e = html.escape
     parts = [f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{e(title)}</title>",
              "<style>body{font-family:sans-serif;max-width:1100px;margin:auto;padding:1em}"
@@ -438,6 +488,8 @@ def _html(analyses, comp, figures, *, title):
         parts.append(f"<tr><td>{e(a.label)}</td><td>{vf}</td><td>{res}</td><td>{rel}</td></tr>")
     parts.append("</table><p>The triplet residual |d(1&rarr;2) + d(2&rarr;3) &minus; d(1&rarr;3)| needs no truth: "
                  "for independent errors of one size it is &radic;3 times the error of one vector.</p>")
+    if grains:
+        parts += _grain_html(grains, e)
     if len(analyses) > 1:
         parts.append("<h2>Fit parameters against r/R</h2><table><tr><th>parameter</th><th>source</th>"
                      "<th>chi2 / dof</th><th>p</th><th>max |difference|</th><th>verdict</th></tr>")
@@ -540,9 +592,12 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
     write_summary(analyses, out_dir / "summary.json")
     cj = {k: v for k, v in comp.items() if k != "curves"}
     cj["problems"] = {a.label: a.problems for a in analyses}
+    grains = grain_comparison(fields, labels)
+    if grains:
+        cj["grain_fields"] = grains
     with atomic_path(out_dir / "comparison.json") as tmp:
         tmp.write_text(json.dumps(_json_clean(cj), indent=2, allow_nan=False))
-    page = _html(analyses, comp, figures, title="granflow comparison: " + ", ".join(labels))
+    page = _html(analyses, comp, figures, title="granflow comparison: " + ", ".join(labels), grains=grains)
     with atomic_path(out_dir / "report.html") as tmp:
         tmp.write_text(page, encoding="utf-8")
     log.info("wrote %s", out_dir / "report.html")
@@ -569,6 +624,10 @@ def _draw_figures(analyses, out_dir, *, pdf):
              _fig_params([p], f"{p.label}: fit parameters (insets: semi-log 1 - a_r and b_r - 1 with decay fits)")),
             (f"{lab}_steady_thirds", f"{a.label}: A_z on the axis over thirds of the speed range", _fig_thirds(p)),
         ]
+    names = grain_variables([a.field for a in analyses])
+    if names:
+        figs.append(("grain_fields", "Grain-scale fields (time means): " + ", ".join(names),
+                     _fig_grains(shown, names)))
     if len(analyses) > 1:
         figs.append(("overlay_parameters", "All inputs: fit parameters against r/R",
                      _fig_params(shown, "fit parameters: " + " vs ".join(p.label for p in shown))))

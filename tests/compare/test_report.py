@@ -40,6 +40,9 @@ def report(tmp_path_factory):
     exp = _partly_empty(af.make_field(SF, seed=1, **SMALL))
     sim = af.make_field(SF, seed=2, source="dem", **SMALL)
     sim.attrs["penetration_depth_m"] = 0.42
+    for k, ds in enumerate((exp, sim)):  # grain fields: the report compares them (tests/compare/test_grain_report.py)
+        ds["granular_temperature"] = (("time", "z", "x"), np.full(ds["u_x"].shape, 0.01 * (1 + 0.1 * k)),
+                                      {"units": "m2 s-2"})
     write_flowfield(exp, d / "exp.nc")
     write_flowfield(sim, d / "sim_linear.nc")
     rc = main(["compare", str(d / "exp.nc"), str(d / "sim_linear.nc"), "-o", str(d / "out"), "--pdf", "-q"])
@@ -52,7 +55,10 @@ def test_report_files_and_interfaces(report):
     for name in ("report.html", "fits.nc", "summary.json", "comparison.json", "report.pdf"):
         assert (out / name).stat().st_size > 0, name
     pngs = sorted(p.name for p in (out / "figures").glob("*.png"))
-    assert len(pngs) == 2 * 8 + 1 and "overlay_parameters.png" in pngs
+    assert len(pngs) == 2 * 8 + 2 and "overlay_parameters.png" in pngs and "grain_fields.png" in pngs
+    grains = json.loads((out / "comparison.json").read_text())["grain_fields"]["granular_temperature"]["rows"]
+    assert grains[1]["relative_rms_difference"] == pytest.approx(0.1, rel=1e-5)
+    assert "Grain-scale fields" in (out / "report.html").read_text()
     summary = json.loads((out / "summary.json").read_text())
     assert list(summary) == ["exp", "sim_linear"]  # labels default to the file stems
     for _lab, s in summary.items():
@@ -145,4 +151,4 @@ def test_report_renders_in_headless_chromium(report, tmp_path):
     m = re.search(r'id="selfcheck" data-loaded="(\d+)" data-total="(\d+)"', stdout)
     assert m, stdout[-2000:] + stderr[-2000:]
     loaded, total = int(m.group(1)), int(m.group(2))
-    assert total == 17 and loaded == total  # every figure decoded with naturalWidth > 0
+    assert total == 18 and loaded == total  # every figure decoded with naturalWidth > 0
