@@ -10,7 +10,7 @@ Image space: centres and radii in px, intensities as fractions of full scale, G�
 the pixels whose centres lie within ``radius - rim_px`` of the disk centre.  Leaving out a rim of 1-2 px, to keep
 the edge step to the gaps and the dark rim from dominating, was measured and not kept (``rim_px = 0``,
 benchmarks/results/grains_force_proxy.md): the loads sit on the rim and the Flamant fringes are densest next to
-them, so every pixel of rim left out lowered R² (20 px disks 0.96 / 0.93 / 0.90 for rims 0 / 1 / 2 px), with
+them, so every pixel of rim left out lowered R² (17 px disks 0.975 / 0.957 / 0.927 for rims 0 / 1 / 2 px), with
 even or uneven illumination; the edge adds a near-constant part of the unloaded level ``g0``, and centre errors
 of 0.05-0.3 px or radius errors of +-0.3 px changed R² by less than 0.01.
 """
