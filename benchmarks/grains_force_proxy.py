@@ -11,7 +11,14 @@ median of G² against F gives the peak force ``F_peak`` beyond which G² falls (
 :class:`piv.force_proxy.ForceCalibration` is fitted on the disks with F <= F_peak and its R² reported, with
 ``f_sat`` (the saturation force of the fit), Spearman's rho and whether the binned medians rise monotonically.
 
-    nice -n 10 python benchmarks/grains_force_proxy.py          # about 2 min on one loaded core
+Then end to end on a DEM run (the shipped ``test_small`` scene, 1 m/s impact, its first 80 frames): the video
+rendered with the photoelastic model (contacts by overlap, 2 % noise, 8 bit) at 0.2 and 0.4 mm/px, a G² calibration
+per disk size fitted on the even frames (:func:`synthetic_data.workflows.grains.calibrate_render`), and on the odd
+frames the contact pressure from the image (G² through it) against the one from the forces the renderer drew and
+the one from the DEM's own ``force`` (dashpots and friction included), all on one grid of 2 mm nodes with the
+velocity's kernel (:func:`synthetic_data.workflows.grains.grain_flowfield`, :func:`compare.grains.grain_comparison`).
+
+    nice -n 10 python benchmarks/grains_force_proxy.py          # about 5 min on a loaded machine
 """
 
 from __future__ import annotations
@@ -32,6 +39,9 @@ RIMS = (0.0, 1.0, 2.0)
 CENTRE_ERRORS = (0.0, 0.05)
 SHAPE = (512, 512)
 BINS = 12
+# the end-to-end material: test_small's soft grains (v_f = 30 m/s) carry at most ~4 N, fringe orders below 0.3 in PSM-1;
+# an experiment picks its material for its loads: 1 kN/m (*chosen*) brings them to ~1
+F_SIGMA = 1e3
 
 
 def _renders(d):
@@ -75,6 +85,55 @@ def _class_study(g2, force):
             "bins_F": centre.tolist(), "bins_G2": med.tolist()}
 
 
+def _end_to_end(m_per_px, work):
+    """Pressure from the image against the renderer's forces and the DEM's, on the odd frames of a test_small run."""
+    from compare.grains import grain_comparison
+    from dem.run import run_impact
+    from dem.scene import load_scene
+    from dem.trajectory import open_trajectory
+    from synthetic_data.photoelastic import ContactLaw, PhotoelasticStyle, contact_forces
+    from synthetic_data.sensor import Sensor
+    from synthetic_data.video import render_trajectory
+    from synthetic_data.workflows.demo import demo_camera
+    from synthetic_data.workflows.grains import calibrate_render, grain_flowfield
+
+    scene = load_scene("test_small")
+    path = work / "test_small.nc"
+    if not path.exists():
+        run_impact(scene, path, cache_dir=work / "cache")
+    traj = open_trajectory(path, load=True).isel(time=slice(0, 80))
+    law = ContactLaw(k=scene.k, law=scene.contact.model, d_mean=scene.d_mean)
+    cam = demo_camera(traj, m_per_px=m_per_px)
+    video = work / f"video_{m_per_px * 1e3:g}mm_fsigma{F_SIGMA:g}"
+    if not (video / "granflow.json").exists():
+        render_trajectory(traj, cam, video, bit_depth=8, fmt="png", photoelastic=PhotoelasticStyle(fringe_value=F_SIGMA),
+                          contact_law=law, sensor=Sensor().with_noise(0.02, mean_signal=0.2), fresh=True)
+    nt = traj.sizes["time"]
+    cal = calibrate_render(traj, video, contact_law=law, frames=np.arange(0, nt, 2), bins=8)
+    # the renderer's own per-grain forces (elastic, from the overlaps), as a trajectory variable
+    kind, radius = np.asarray(traj["kind"].values), np.asarray(traj["radius"].values, float)
+    drawn = np.zeros((nt, radius.size), np.float32)
+    for k in range(nt):
+        st = traj.isel(time=k)
+        ix, iz = float(st["intruder_x"]), float(st["intruder_z"])
+        intr = {"x": ix, "z": iz, "radius": float(traj.attrs["intruder_radius"])} if np.isfinite(ix + iz) else None
+        c = contact_forces(st["x"].values, st["z"].values, radius, law=law, kind=kind, intruder=intr)
+        drawn[k] = np.bincount(c.disk, weights=c.normal, minlength=radius.size)
+    odd = np.arange(1, nt, 2)
+    kw = dict(dx=0.002, frames=odd)
+    f_img = grain_flowfield(traj, video=video, calibration=cal, **kw)
+    f_drawn = grain_flowfield(traj.assign(force=(("time", "particle"), drawn, traj["force"].attrs)), **kw)
+    f_dem = grain_flowfield(traj, **kw)
+    comp = grain_comparison([f_drawn, f_img, f_dem], ["renderer forces", "image G²", "DEM force"])
+    rows = comp["contact_pressure"]["rows"]
+    d_px = sorted(2 * r / m_per_px for r in cal)
+    return {"m_per_px": m_per_px, "disk_d_px": d_px, "calibration": {f"{2 * r / m_per_px:.1f}": vars(c) | {}
+                                                                   for r, c in cal.items()},
+            "pressure": rows, "granular_temperature_mean": comp["granular_temperature"]["rows"][2]["mean"],
+            "d2min_mean": comp["d2min"]["rows"][2]["mean"], "spin_rms": float(np.sqrt(np.nanmean(
+                f_dem["spin"].values ** 2))) if "spin" in f_dem else None}
+
+
 def main():
     out = {"cases": []}
     t0 = time.perf_counter()
@@ -116,6 +175,28 @@ def main():
                      f"{c['p']:.2f} | {c['r2']:.3f} | {c['r2_p1']:.3f} | {c['force_rms_error']:.3g} / "
                      f"{c['force_rms']:.3g} | {100 * c['inverted_fraction']:.0f} % | {c['spearman']:.3f} | "
                      f"{'yes' if c['monotonic_bins'] else 'no'} |")
+    work = _common.WORK / "grains"
+    work.mkdir(parents=True, exist_ok=True)
+    out["end_to_end"] = [_end_to_end(m, work) for m in (2e-4, 4e-4)]
+    print(f"end to end done ({time.perf_counter() - t0:.0f} s)", flush=True)
+    lines += ["", "## End to end: a DEM run, its photoelastic video, the contact pressure from G²", "",
+              "test_small (1 m/s), frames 0-79; calibration per disk size on the even frames, pressure (N/m, 2 mm "
+              "grid, kernel = the velocity's) on the odd frames; differences and correlations (node by node) "
+              "against the pressure from the forces the renderer drew.", "",
+              "| m/px (mm) | disks (px) | calibration R² per size | pressure from | mean (N/m) | rms difference "
+              "(N/m) | relative | correlation |", "|---|---|---|---|---|---|---|---|"]
+    for e in out["end_to_end"]:
+        r2 = ", ".join(f"{c['r2']:.3f}" for c in e["calibration"].values())
+        for r in e["pressure"]:
+            rel = "-" if r["relative_rms_difference"] is None else f"{100 * r['relative_rms_difference']:.0f} %"
+            lines.append(f"| {e['m_per_px'] * 1e3:g} | {', '.join(f'{d:.0f}' for d in e['disk_d_px'])} | {r2} | "
+                         f"{r['label']} | {_common.fmt_value(r['mean'], '{:.3g}')} | "
+                         f"{_common.fmt_value(r['rms_difference'], '{:.3g}')} | {rel} | "
+                         f"{_common.fmt_value(r['correlation'], '{:.3f}')} |")
+    e = out["end_to_end"][0]
+    lines += ["", f"DEM grain fields on the same frames (means over nodes with data): granular temperature "
+              f"{e['granular_temperature_mean']:.3g} m²/s², D²_min {e['d2min_mean']:.3g} m² (lag 4 frames), "
+              f"spin rms {e['spin_rms']:.3g} rad/s."]
     _common.write_results("grains_force_proxy", lines, out, machine=_common.machine_info())
     print("\n".join(lines))
 

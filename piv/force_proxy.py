@@ -157,6 +157,10 @@ class ForceCalibration:
         Disks fitted.
     f_max : float
         Largest force fitted (N): the calibration's range.
+    g0_noise : float
+        Rms residual of G² over the fitted disks of the lowest force quintile (px^-2): how far an unloaded disk's
+        G² strays from ``g0``.  :meth:`force` reads a G² within twice this of ``g0`` as no load, where the
+        steep onset (``p > 1``) would turn noise into force.
     """
 
     g0: float
@@ -166,6 +170,7 @@ class ForceCalibration:
     r2: float = float("nan")
     n: int = 0
     f_max: float = float("inf")
+    g0_noise: float = 0.0
 
     def g2(self, force):
         """G² (px^-2) at summed contact-force magnitudes ``force`` (N)."""
@@ -174,14 +179,15 @@ class ForceCalibration:
     def force(self, g2, *, clip=0.98, cap=True):
         """Summed contact-force magnitude (N) from a measured G² (px^-2), the fit inverted.
 
-        Below ``g0`` the force is 0.  Above ``clip`` of the way to saturation, or above the calibrated range
-        ``f_max``, the inversion is not trusted: the force there is only a lower bound, which ``cap`` returns
+        Below ``g0 + 2 g0_noise`` the force is 0.  Above ``clip`` of the way to saturation, or above the calibrated
+        range ``f_max``, the inversion is not trusted: the force there is only a lower bound, which ``cap`` returns
         (the force at ``clip``, at most ``f_max``: a pressure field then misses part of the loudest grains'
         load instead of all of it); ``cap=False`` gives NaN.
         """
         q = (np.asarray(g2, float) - self.g0) / self.g_sat
         with np.errstate(invalid="ignore", divide="ignore"):
             f = self.f_sat * (-np.log1p(-np.clip(q, 0.0, clip))) ** (1.0 / self.p)
+        f = np.where(q * self.g_sat < 2.0 * self.g0_noise, 0.0, f)
         over = (q > clip) | (f > self.f_max)
         if cap:
             return np.where(np.isfinite(q), np.minimum(f, self.f_max), np.nan)
@@ -223,11 +229,14 @@ class ForceCalibration:
                              "rises with force in the range given (f_max below the peak_force).") from None
         resid = g - cls._model(f, g0, gs, fs, p)
         r2 = 1.0 - float(np.sum(resid**2) / np.sum((g - g.mean()) ** 2))
-        return cls(float(g0), float(gs), float(fs), float(p), r2, int(f.size), fmax)
+        low = f <= np.quantile(f, 0.2)
+        return cls(float(g0), float(gs), float(fs), float(p), r2, int(f.size), fmax,
+                   float(np.sqrt(np.mean(resid[low] ** 2))))
 
     def to_attrs(self, prefix="g2_") -> dict:
         """The calibration as netCDF attributes (units in :data:`ATTRIBUTE_UNITS`)."""
-        return {prefix + k: float(getattr(self, k)) for k in ("g0", "g_sat", "f_sat", "p", "r2", "f_max")}
+        return {prefix + k: float(getattr(self, k)) for k in ("g0", "g_sat", "f_sat", "p", "r2", "f_max", "g0_noise")}
 
 
-ATTRIBUTE_UNITS = {"g2_g0": "px-2", "g2_g_sat": "px-2", "g2_f_sat": "N", "g2_p": "1", "g2_r2": "1", "g2_f_max": "N"}
+ATTRIBUTE_UNITS = {"g2_g0": "px-2", "g2_g_sat": "px-2", "g2_f_sat": "N", "g2_p": "1", "g2_r2": "1", "g2_f_max": "N",
+                   "g2_g0_noise": "px-2"}
