@@ -29,12 +29,13 @@ RIM_PX = 0.0
 
 
 @njit(cache=True)
-def _g2_disks(img, cols, rows, radii, rim, g2, npx):
+def _g2_disks(img, cols, rows, radii, rim, min_inside, g2, npx):
     """Mean of the four-direction ``|grad I|^2`` over the pixels of each disk within ``radius - rim`` (in place).
 
     ``|grad I|^2`` averages the axis pair of central differences and the diagonal pair (spacing sqrt 2), which
     keeps it isotropic to second order (as in Howell et al. 1999).  A disk whose inner region leaves the
-    image (the stencil needs one pixel more) gets NaN.
+    image (the stencil needs one pixel more) is averaged over its part inside, provided that holds at least
+    ``min_inside`` of its pixels; otherwise it gets NaN.
     """
     nr, nc = img.shape
     for k in range(cols.size):
@@ -45,12 +46,10 @@ def _g2_disks(img, cols, rows, radii, rim, g2, npx):
         npx[k] = 0
         if not (np.isfinite(c) and np.isfinite(r) and np.isfinite(ri)) or ri < 1.0:
             continue
-        i0 = int(np.ceil(r - ri))
-        i1 = int(np.floor(r + ri))
-        j0 = int(np.ceil(c - ri))
-        j1 = int(np.floor(c + ri))
-        if i0 < 1 or j0 < 1 or i1 > nr - 2 or j1 > nc - 2:
-            continue
+        i0 = max(int(np.ceil(r - ri)), 1)
+        i1 = min(int(np.floor(r + ri)), nr - 2)
+        j0 = max(int(np.ceil(c - ri)), 1)
+        j1 = min(int(np.floor(c + ri)), nc - 2)
         s = 0.0
         n = 0
         ri2 = ri * ri
@@ -66,12 +65,12 @@ def _g2_disks(img, cols, rows, radii, rim, g2, npx):
                 d2 = 0.5 * (img[i + 1, j - 1] - img[i - 1, j + 1])
                 s += 0.5 * (gx * gx + gz * gz) + 0.25 * (d1 * d1 + d2 * d2)
                 n += 1
-        if n > 0:
+        if n > 0 and n >= min_inside * np.pi * ri2:
             g2[k] = s / n
             npx[k] = n
 
 
-def gradient_squared(frame, cols, rows, radius_px, *, rim_px=RIM_PX, full_scale=None):
+def gradient_squared(frame, cols, rows, radius_px, *, rim_px=RIM_PX, full_scale=None, min_inside=0.5):
     """G² of every disk of a frame (px^-2, intensity as a fraction of full scale).
 
     Parameters
@@ -87,12 +86,16 @@ def gradient_squared(frame, cols, rows, radius_px, *, rim_px=RIM_PX, full_scale=
     full_scale : float, optional
         The count of full scale; default 255 for uint8, 65535 for uint16, 1 for floats.  A 12-bit camera in a
         uint16 container: 4095.
+    min_inside : float
+        A disk cut by the frame edge is averaged over its part inside when that holds at least this fraction of
+        its pixels (the fringes next to a contact inside still say its load; dropping it lowers a pressure field
+        at the edges).
 
     Returns
     -------
     g2 : array (n,)
         Mean ``|grad I|^2`` over each disk's inner pixels (px^-2); NaN where the disk is absent, smaller than
-        the rim, or its inner region is cut by the frame edge.
+        the rim, or less than ``min_inside`` of it lies in the frame.
     npx : int array (n,)
         Pixels averaged.
     """
@@ -103,6 +106,8 @@ def gradient_squared(frame, cols, rows, radius_px, *, rim_px=RIM_PX, full_scale=
         full_scale = float(np.iinfo(img.dtype).max) if img.dtype.kind in "ui" else 1.0
     if not (np.isfinite(full_scale) and full_scale > 0):
         raise ValueError(f"full_scale={full_scale!r} must be the positive count of full scale (e.g. 255).")
+    if not (np.isfinite(min_inside) and 0 < min_inside <= 1):
+        raise ValueError(f"min_inside={min_inside!r} must be a fraction of a disk's pixels in (0, 1].")
     if not (np.isfinite(rim_px) and rim_px >= 0):
         raise ValueError(f"rim_px={rim_px!r} must be a number of pixels >= 0.")
     cols = np.ascontiguousarray(cols, dtype=np.float64)
@@ -113,7 +118,8 @@ def gradient_squared(frame, cols, rows, radius_px, *, rim_px=RIM_PX, full_scale=
     rad = np.ascontiguousarray(np.broadcast_to(np.asarray(radius_px, float), (n,)))
     g2 = np.empty(n)
     npx = np.zeros(n, np.int64)
-    _g2_disks(np.ascontiguousarray(img, dtype=np.float64) / full_scale, cols, rows, rad, float(rim_px), g2, npx)
+    _g2_disks(np.ascontiguousarray(img, dtype=np.float64) / full_scale, cols, rows, rad, float(rim_px),
+              float(min_inside), g2, npx)
     return g2, npx
 
 

@@ -11,9 +11,10 @@ def test_a_linear_ramp_gives_its_squared_slope_in_every_direction():
     rows, cols = np.mgrid[0:64, 0:64].astype(float)
     for a, b in ((0.01, 0.0), (0.006, -0.008), (0.0, 0.002)):
         img = 0.3 + a * cols + b * rows                      # fraction of full scale
-        g2, n = gradient_squared(img, [30.3, 20.0, 62.0], [31.7, 25.0, 30.0], [9.5, 6.0, 5.0])
-        assert np.allclose(g2[:2], a * a + b * b, rtol=1e-12) and n[0] > 250
-        assert np.isnan(g2[2]) and n[2] == 0                 # cut by the frame edge
+        g2, n = gradient_squared(img, [30.3, 20.0, 63.5, 60.0], [31.7, 25.0, 30.0, 30.0], [9.5, 6.0, 5.0, 5.0])
+        assert np.allclose(g2[[0, 1, 3]], a * a + b * b, rtol=1e-12) and n[0] > 250
+        assert np.isnan(g2[2]) and n[2] == 0                 # mostly outside the frame
+        assert 0.5 * np.pi * 25 <= n[3] < np.pi * 25         # cut by the edge: its part inside
     counts = np.round(255 * (0.3 + 0.01 * cols)).astype(np.uint8)
     assert np.isclose(gradient_squared(counts, [30.0], [30.0], 9.0)[0][0], 1e-4, rtol=0.02)
     with pytest.raises(ValueError, match="2D grey"):
