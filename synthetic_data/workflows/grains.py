@@ -190,10 +190,7 @@ def grain_flowfield(traj, *, like=None, grid: Grid | None = None, width=None, cu
         source = "G2"
     elif np.nanmax(np.abs(arr("force")), initial=0.0) > 0:
         force, source = arr("force"), "trajectory"
-    mass = np.asarray(sub["mass"].values, float)
-    if not (np.isfinite(mass).all() and (mass > 0).all()):
-        mass = None  # a tracked trajectory may know no masses: disk areas weigh alike for one material
-    out = grain_fields(pos, vel, radius, g, width=w, mass=mass,
+    out = grain_fields(pos, vel, radius, g, width=w, mass=np.asarray(sub["mass"].values, float),
                        omega=omega if np.isfinite(omega).any() and np.nanmax(np.abs(omega)) > 0 else None,
                        force=force, cutoff=cutoff, lag=lag, neighbour_cutoff=neighbour_cutoff)
     attrs = out.pop("attrs")

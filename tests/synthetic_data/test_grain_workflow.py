@@ -61,3 +61,23 @@ def test_grain_flowfield_from_forces_and_from_g2(tmp_path):
     ok = np.isfinite(a) & np.isfinite(b)
     assert ok.sum() > 100 and np.corrcoef(a[ok], b[ok])[0, 1] > 0.7
     assert 0.7 < np.nanmean(b[ok]) / np.nanmean(a[ok]) < 1.3
+
+
+def test_a_tracked_trajectory_without_spins_forces_or_some_grains():
+    traj = _packed_traj(nt=5, seed=1)
+    x = traj["x"].values.copy()
+    z = traj["z"].values.copy()
+    x[2, :7] = z[2, :7] = np.nan                          # lost in one frame
+    tracked = traj.assign(x=(("time", "particle"), x, traj["x"].attrs), z=(("time", "particle"), z, traj["z"].attrs),
+                          omega=(("time", "particle"), np.full(x.shape, np.nan), traj["omega"].attrs),
+                          force=(("time", "particle"), np.zeros(x.shape), traj["force"].attrs))
+    ff = grain_flowfield(tracked, dx=0.004, lag=2)
+    assert "spin" not in ff and "contact_pressure" not in ff and "contact_force_source" not in ff.attrs
+    ref = grain_flowfield(traj, dx=0.004, lag=2)
+    t, r = ff["granular_temperature"].values, ref["granular_temperature"].values
+    assert np.allclose(t[[0, 1, 3, 4]], r[[0, 1, 3, 4]], rtol=1e-6, equal_nan=True)   # frames nobody was lost in
+    lost = np.isfinite(r[2]) & ~np.isfinite(t[2])
+    assert np.isfinite(t[2]).sum() > 0.9 * np.isfinite(r[2]).sum() and lost.sum() < 0.1 * np.isfinite(r[2]).sum()
+    d, dr = ff["d2min"].values[2], ref["d2min"].values[2]  # frame 2 spans 1 -> 3, where no grain is lost:
+    both = np.isfinite(d) & np.isfinite(dr)                # the same D² per grain, missing only where deposited
+    assert both.sum() > 0.9 * np.isfinite(dr).sum() and np.isclose(d[both], dr[both], rtol=1e-5).mean() > 0.7
