@@ -59,33 +59,41 @@ def _row_max(planes, k, i, j0, j1, sec):
     return sec
 
 
-@njit(cache=True, inline="always")
-def _is_local_max(planes, k, i, j, h, w):
-    """Whether sample (i, j) is at least each of its 8 neighbours (wrapping round)."""
-    v = planes[k, i, j]
-    for a in range(-1, 2):
-        for b in range(-1, 2):
-            if (a != 0 or b != 0) and planes[k, (i + a) % h, (j + b) % w] > v:
-                return False
-    return True
+@njit(cache=True)
+def _row_max3(planes, k, hm):
+    """hm[i, j] = the largest of samples (i, j - 1), (i, j), (i, j + 1) of plane k (wrapping round):
+    the first half of a separable 3 x 3 maximum filter."""
+    h, w = planes.shape[1], planes.shape[2]
+    for i in range(h):
+        hm[i, 0] = max(planes[k, i, w - 1], planes[k, i, 0], planes[k, i, 1])
+        for j in range(1, w - 1):
+            hm[i, j] = max(planes[k, i, j - 1], planes[k, i, j], planes[k, i, j + 1])
+        hm[i, w - 1] = max(planes[k, i, w - 2], planes[k, i, w - 1], planes[k, i, 0])
 
 
 @njit(cache=True)
-def _second_peak(planes, k, rmax, bi, bj, r):
-    """Height of the highest local maximum outside the (2r+1)^2 neighbourhood of the first peak.
+def _second_peak(planes, k, rmax, bi, bj, r, hm):
+    """Height of the highest local maximum (a sample at least each of its 8 neighbours, wrapping
+    round) outside the (2r+1)^2 neighbourhood of the first peak.
 
     A local maximum, not the highest sample: a broad first peak (large-scale texture, blur, the
     smooth grey levels of real photoelastic frames) spills its shoulder past any fixed
-    neighbourhood, and the shoulder's height would make a clean peak look ambiguous.  Only rows
-    whose maximum can beat the best so far are scanned, and only samples above it are tested.
+    neighbourhood, and the shoulder's height would make a clean peak look ambiguous.  The test
+    reads the separable 3 x 3 maximum (``hm``, :func:`_row_max3`) instead of each candidate's 8
+    neighbours: scanning with a rising bound tests most samples of a noisy plane, and that was
+    4 x the cost of the whole peak search.  Only rows whose maximum can beat the best so far are
+    scanned.
     """
     h, w = planes.shape[1], planes.shape[2]
+    _row_max3(planes, k, hm)
     sec = -np.inf
     for i in range(h):
         if not rmax[i] > sec:
             continue
         di = abs(i - bi)
         near_row = min(di, h - di) <= r
+        im = i - 1 if i > 0 else h - 1
+        ip = i + 1 if i < h - 1 else 0
         for j in range(w):
             v = planes[k, i, j]
             if not v > sec:
@@ -94,19 +102,21 @@ def _second_peak(planes, k, rmax, bi, bj, r):
                 dj = abs(j - bj)
                 if min(dj, w - dj) <= r:
                     continue
-            if _is_local_max(planes, k, i, j, h, w):
+            if v >= hm[i, j] and v >= hm[im, j] and v >= hm[ip, j]:
                 sec = v
     return sec
 
 
 @njit(cache=True)
-def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
+def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias, with_second=True):
     """One pass of row maxima per plane gives the peak (first flat index of the maximum, as
-    np.argmax) and the rows worth scanning for the second peak (:func:`_second_peak`). ``debias``
-    divides the three samples of the fit by their overlap weights (see :func:`find_peaks`)."""
+    np.argmax) and the rows worth scanning for the second peak (:func:`_second_peak`; NaN when
+    ``with_second`` is False, for planes whose peak ratio nobody reads). ``debias`` divides the
+    three samples of the fit by their overlap weights (see :func:`find_peaks`)."""
     n, h, w = planes.shape
     r = _EXCLUDE_RADIUS
     rmax = np.empty(h, dtype=planes.dtype)
+    hm = np.empty((h, w), dtype=planes.dtype)
     for k in range(n):
         for i in range(h):
             rmax[i] = _row_max(planes, k, i, 1, w, planes[k, i, 0])
@@ -118,7 +128,7 @@ def _find_peaks_kernel(planes, method, drow, dcol, peak, second, debias):
         bj = 0
         while bj < w - 1 and planes[k, bi, bj] != best:
             bj += 1
-        sec = _second_peak(planes, k, rmax, bi, bj, r)
+        sec = _second_peak(planes, k, rmax, bi, bj, r, hm) if with_second else np.nan
         peak[k] = best
         second[k] = sec
         if not best > 0.0:

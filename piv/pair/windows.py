@@ -160,7 +160,7 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         _average_planes(kept, np.ascontiguousarray(sel, dtype=np.int64), lat.nx, lat.ny,
                         np.asarray(average, dtype=np.float64), summed)
         out = np.empty((4, n))
-        _find_peaks_kernel(summed, method, out[0], out[1], out[2], out[3], debias)
+        _find_peaks_kernel(summed, method, out[0], out[1], out[2], out[3], debias, False)  # offsets only
         ok = np.isfinite(out[0]) & np.isfinite(out[1])
         ddr[ok], ddc[ok] = out[0][ok], out[1][ok]
     if scale != 1:

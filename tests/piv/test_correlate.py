@@ -316,6 +316,34 @@ def test_peak_ratio_and_wraparound():
     assert dr == pytest.approx(-0.6, abs=1e-6) and dc == pytest.approx(-0.8, abs=1e-6)
 
 
+def _second_peak_brute(plane, r=2):
+    """The definition: the highest sample >= its 8 neighbours (wrapping) outside the first peak's
+    (2r+1)^2 neighbourhood."""
+    h, w = plane.shape
+    bi, bj = np.unravel_index(np.argmax(plane), plane.shape)
+    best = -np.inf
+    for i in range(h):
+        for j in range(w):
+            if min(abs(i - bi), h - abs(i - bi)) <= r and min(abs(j - bj), w - abs(j - bj)) <= r:
+                continue
+            nb = plane[np.ix_([(i - 1) % h, i, (i + 1) % h], [(j - 1) % w, j, (j + 1) % w])]
+            if plane[i, j] >= nb.max():
+                best = max(best, plane[i, j])
+    return best
+
+
+def test_second_peak_is_the_highest_local_maximum_outside_the_first():
+    """On noisy planes (many local maxima, plateaus from 8-bit-like rounding, shoulders past the
+    exclusion zone) the second peak equals the brute-force definition."""
+    rng = np.random.default_rng(7)
+    for size in (8, 16, 33):
+        planes = np.stack([_circular_gaussian(size, rng.uniform(-3, 3), rng.uniform(-3, 3), height=1.0)
+                           + 0.3 * np.round(rng.standard_normal((size, size)) * 4) / 4 for _ in range(20)])
+        _, _, _, second = find_peaks(planes.astype(np.float32))
+        want = [_second_peak_brute(p.astype(np.float32)) for p in planes]
+        assert np.array_equal(second, want)
+
+
 def test_find_peaks_batched_matches_single():
     planes = np.stack([_circular_gaussian(16, 0.1 * k, -0.2 * k) for k in range(5)])
     dr, dc, _, _ = find_peaks(planes)
