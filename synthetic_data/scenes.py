@@ -61,7 +61,7 @@ def demo_trajectory(n_frames=40, *, seed=0, camera: Camera = DEFAULT_CAMERA, v0=
     substeps : int
         RK4 sub-steps per frame for advecting the grains.
     """
-    from dem.trajectory import KIND_GRAIN, make_trajectory
+    from compare.trajectory import KIND_GRAIN, make_trajectory
 
     if int(n_frames) != n_frames or n_frames < 1:
         raise ValueError(f"n_frames={n_frames!r} must be a whole number >= 1.")

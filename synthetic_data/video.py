@@ -267,7 +267,7 @@ def render_trajectory(traj, camera, folder, *, frames=None, progress=False, bit_
     -------
     Path of the folder.
     """
-    from dem.trajectory import open_trajectory, validate_trajectory
+    from compare.trajectory import open_trajectory, validate_trajectory
 
     if not isinstance(camera, Camera):
         raise ValueError("camera must be a synthetic_data.camera.Camera.")

@@ -28,11 +28,11 @@ FORBIDDEN = {
 }
 
 # What the synthetic_data library (outside workflows) needs from the producers, and why:
-# - piv.sidecar: synthetic_data.video writes the granflow.json sidecar that piv reads, with piv's one schema;
-# - dem.trajectory: synthetic_data.video renders trajectories (open/validate_trajectory) and
-#   synthetic_data.scenes builds its built-in scenes as trajectories (make_trajectory).
-# compare (the shared FlowField contract and its atomic writes) is not a producer and stays allowed.
-SYNTHETIC_FROM_PRODUCERS = ("piv.sidecar", "dem.trajectory")
+# - piv.sidecar: synthetic_data.video writes the granflow.json sidecar that piv reads, with piv's one schema.
+# compare (the shared contract: FlowFields, trajectories, atomic writes) is not a producer and stays allowed:
+# synthetic_data.video renders trajectories and synthetic_data.scenes builds them through compare.trajectory,
+# the schema DEM output and grain tracking (piv.grains) share.
+SYNTHETIC_FROM_PRODUCERS = ("piv.sidecar",)
 
 # modules that live in tests/ (a bare-name import of one is a test helper leaking into a package)
 TEST_MODULES = ("tests",) + tuple(sorted({p.stem for p in (ROOT / "tests").rglob("*.py")} - {"__init__"}))
@@ -137,7 +137,11 @@ def test_the_walker_sees_lazy_relative_and_dynamic_imports():
     ("dem.run", "piv.sidecar.SIDECAR", False),
     ("synthetic_data.video", "piv.sidecar.write_sidecar", True),
     ("synthetic_data.video", "piv.run.run_piv", False),
-    ("synthetic_data.scenes", "dem.trajectory.make_trajectory", True),
+    ("synthetic_data.scenes", "compare.trajectory.make_trajectory", True),
+    ("synthetic_data.scenes", "dem.trajectory.make_trajectory", False),
+    ("piv.grains.run", "compare.trajectory.write_trajectory", True),
+    ("piv.grains.run", "dem.trajectory.write_trajectory", False),
+    ("compare.steady", "compare.trajectory.open_trajectory", True),
     ("synthetic_data.scenes", "dem.run.run_impact", False),
     ("synthetic_data.render", "synthetic_data.workflows.demo.demo_camera", False),
     ("synthetic_data.workflows.cli", "synthetic_data.workflows.demo.run_demo", True),
