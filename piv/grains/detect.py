@@ -1,0 +1,425 @@
+"""Disk detection in one frame: the sub-pixel centre, radius and size class of every photoelastic disk.
+
+Chosen by measurement (``benchmarks/grains_detect.py``; docs/physics.md §7, "Grain tracking"):
+
+1. **Candidates: a matched filter on the disk edge.**  In either polariscope field a disk's body is brighter
+   than the gaps round it (dark field: the unpolarised light of an unloaded disk, bright field: the disk
+   itself), so on its edge the intensity gradient points inward.  Per size class of radius R the gradient
+   of the lightly smoothed frame is correlated with a ring of radius R whose weight is the inward unit
+   normal (a Gaussian ring profile, ``ring_sigma`` px): the mean inward gradient on the circle, a Hough
+   transform with polarity computed as two filters.  Fringes inside a disk average out on the ring; gaps
+   give the opposite sign.  Local maxima above ``threshold`` noise units (the filter's response to the
+   frame's own noise, measured by a robust estimate) are candidates; overlapping candidates (their disks
+   overlapping by more than ``overlap`` of the smaller radius) keep the strongest, across classes.
+2. **Sub-pixel centre: fitting the edge ring.**  Along rays from the candidate centre (about one per px of
+   circumference) the inward gradient is sampled across the expected edge; its peak (parabola through the
+   three highest samples) is one edge point.  ``t_k = a + dx cos(phi_k) + dz sin(phi_k)`` is fitted to the
+   edge offsets by weighted least squares, rays whose residual exceeds 3 robust standard deviations (a
+   neighbour's contact, a fringe at the rim, the intruder) dropped, and the centre moved; three rounds.
+   The radius is ``R + a``; ``support`` is the fraction of rays that kept an edge.
+
+Image coordinates: columns ``col`` (x) and rows ``row`` (z, downward), pixel centres at integers
+(docs/design.md, "Geometry").
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from numba import njit
+
+__all__ = ["Detections", "detect_disks", "floor_level", "ring_filter", "refine_centres"]
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class Detections:
+    """The disks found in one frame (px).
+
+    Attributes
+    ----------
+    col, row : float arrays (n,)
+        Sub-pixel centres (px), column (x) and row (z, downward).
+    radius : float array (n,)
+        Fitted edge radius (px).
+    size_class : int8 array (n,)
+        Index into the detector's ``radii_px`` (0 the smallest).
+    score : float array (n,)
+        Edge filter response at the candidate, as a fraction of the frame's strongest (1).
+    support : float array (n,)
+        Fraction of edge rays that kept an edge point in the fit (1).
+    """
+
+    col: np.ndarray
+    row: np.ndarray
+    radius: np.ndarray
+    size_class: np.ndarray
+    score: np.ndarray
+    support: np.ndarray
+
+    def __len__(self) -> int:
+        return int(np.size(self.col))
+
+    @classmethod
+    def empty(cls) -> Detections:
+        z = np.zeros(0)
+        return cls(z, z, z, np.zeros(0, np.int8), z, z)
+
+
+def _check_radii(radii_px) -> np.ndarray:
+    r = np.atleast_1d(np.asarray(radii_px, float))
+    if r.ndim != 1 or r.size == 0 or not np.all(np.isfinite(r)) or r.min() < 3 or r.max() > 500:
+        raise ValueError(f"radii_px={radii_px!r}: give the disk radius of each size class in px, 3 to 500 "
+                         "(e.g. (8.6, 12.0) for a bidisperse pack).")
+    if r.size > 1 and not np.all(np.diff(r) > 0):
+        raise ValueError(f"radii_px={radii_px!r} must increase strictly (one radius per size class).")
+    return r
+
+
+def _gradients(img: np.ndarray, sigma: float):
+    f = img.astype(np.float32, copy=False)
+    if sigma > 0:
+        f = cv2.GaussianBlur(f, (0, 0), sigma, borderType=cv2.BORDER_REFLECT)
+    gx = cv2.Sobel(f, cv2.CV_32F, 1, 0, ksize=3, scale=0.125, borderType=cv2.BORDER_REFLECT)
+    gz = cv2.Sobel(f, cv2.CV_32F, 0, 1, ksize=3, scale=0.125, borderType=cv2.BORDER_REFLECT)
+    return gx, gz
+
+
+def _ring_kernels(radius: float, ring_sigma: float):
+    """The inward-normal ring of one size class, as the column and row kernels of a correlation."""
+    h = int(np.ceil(radius + 3.0 * ring_sigma)) + 1
+    zz, xx = np.mgrid[-h:h + 1, -h:h + 1].astype(np.float64)
+    d = np.hypot(xx, zz)
+    w = np.exp(-0.5 * ((d - radius) / ring_sigma) ** 2)
+    w /= w.sum()
+    with np.errstate(invalid="ignore", divide="ignore"):
+        kx = np.where(d > 0, -w * xx / d, 0.0)       # inward normal: gradient of a bright disk points to its centre
+        kz = np.where(d > 0, -w * zz / d, 0.0)
+    return kx.astype(np.float32), kz.astype(np.float32)
+
+
+def ring_filter(gx, gz, radius: float, *, ring_sigma: float = 1.0) -> np.ndarray:
+    """Mean inward gradient (intensity per px) on the circle of ``radius`` (px) about every pixel."""
+    kx, kz = _ring_kernels(radius, ring_sigma)
+    a = cv2.filter2D(gx, cv2.CV_32F, kx, borderType=cv2.BORDER_CONSTANT)
+    a += cv2.filter2D(gz, cv2.CV_32F, kz, borderType=cv2.BORDER_CONSTANT)
+    return a
+
+
+def _candidate_map(gx, gz, radii, *, ring_sigma, edge_inset, unit):
+    """Best edge-filter response over the size classes at every pixel, and the class giving it."""
+    if unit:
+        # the gradient's direction, not its size: a strong fringe near the rim would otherwise outvote the faint
+        # edge of the silhouette (the floor ``eps`` keeps the directions of noise small)
+        mag = np.hypot(gx, gz)
+        eps = np.float32(max(float(np.median(mag)), 1e-12))
+        gx, gz = gx / (mag + eps), gz / (mag + eps)
+    best = np.full(gx.shape, -np.inf, np.float32)
+    cls = np.zeros(gx.shape, np.int8)
+    for k, r in enumerate(radii):
+        a = ring_filter(gx, gz, max(r - edge_inset, 2.0), ring_sigma=ring_sigma)
+        up = a > best
+        best[up] = a[up]
+        cls[up] = k
+    return best, cls
+
+
+def floor_level(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: float = 1.0, edge_inset: float = 1.0,
+                quantile: float = 0.25) -> float:
+    """The dimmest light of a disk body (the frame's units): in a polariscope, dark or bright field, a disk
+    shows at least its unpolarised share, above the gaps, and every fringe is brighter.
+
+    Found from the disks themselves: candidates of the direction-only edge filter (strong fringes do not
+    outvote faint edges), the least smoothed intensity inside each (rings at 0.3, 0.5 and 0.7 of the radius:
+    its dark fringes or its unloaded body, not the rim), and the ``quantile`` of that over the candidates
+    (lightly loaded disks and dark fringes reach the floor; a strongly lit disk does not).
+    """
+    img = np.asarray(image, np.float32)
+    radii = _check_radii(radii_px)
+    gx, gz = _gradients(img, sigma)
+    best, cls = _candidate_map(gx, gz, radii, ring_sigma=ring_sigma, edge_inset=edge_inset, unit=True)
+    if mask is not None:
+        best[np.asarray(mask, bool)] = -np.inf
+    rows, cols = _local_maxima(best, max(1, int(0.5 * radii[0])), 0.25)
+    if rows.size == 0:
+        raise ValueError("no disk edge found to set the disk bodies' floor level: check radii_px (px) against "
+                         "the frame, or give level= (the dimmest light of a disk body, in the frame's units).")
+    smooth = cv2.GaussianBlur(img, (0, 0), sigma)
+    phi = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
+    rad = radii[cls[rows, cols]]
+    frac = np.array([0.3, 0.5, 0.7])
+    rr = (rad[:, None, None] * frac[None, :, None])
+    xs = (cols[:, None, None] + rr * np.cos(phi)[None, None, :]).reshape(rows.size, -1).astype(np.float32)
+    zs = (rows[:, None, None] + rr * np.sin(phi)[None, None, :]).reshape(rows.size, -1).astype(np.float32)
+    vals = cv2.remap(smooth, xs, zs, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return float(np.quantile(vals.min(axis=1), quantile))
+
+
+def _local_maxima(a: np.ndarray, size: int, floor: float):
+    big = cv2.dilate(a, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * size + 1, 2 * size + 1)))
+    rows, cols = np.nonzero((a >= big) & (a > floor))
+    return rows, cols
+
+
+@njit(cache=True)
+def _suppress(cols, rows, radii, order, overlap):
+    """Greedy non-maximum suppression: keep candidates (strongest first) whose disks do not overlap a kept one
+    by more than ``overlap`` of the smaller radius."""
+    n = cols.size
+    keep = np.zeros(n, np.bool_)
+    kept = np.empty(n, np.int64)
+    nk = 0
+    for a in range(n):
+        i = order[a]
+        ok = True
+        for b in range(nk):
+            j = kept[b]
+            dc = cols[i] - cols[j]
+            dr = rows[i] - rows[j]
+            lim = radii[i] + radii[j] - overlap * min(radii[i], radii[j])
+            if dc * dc + dr * dr < lim * lim:
+                ok = False
+                break
+        if ok:
+            keep[i] = True
+            kept[nk] = i
+            nk += 1
+    return keep
+
+
+@njit(cache=True, inline="always")
+def _bilinear(g, x, z):
+    nr, nc = g.shape
+    j = int(np.floor(x))
+    i = int(np.floor(z))
+    if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
+        return np.nan
+    fx = x - j
+    fz = z - i
+    return ((1 - fz) * ((1 - fx) * g[i, j] + fx * g[i, j + 1])
+            + fz * ((1 - fx) * g[i + 1, j] + fx * g[i + 1, j + 1]))
+
+
+@njit(cache=True)
+def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, out):
+    """Edge-ring fit of every disk (see the module docstring); ``out[k] = col, row, radius, support``."""
+    step = 0.5
+    ns = int(2.0 * half_width / step) + 1
+    for k in range(cols.size):
+        c = cols[k]
+        r = rows[k]
+        rad = radii[k]
+        m = max(24, int(2.0 * np.pi * rad))
+        t = np.empty(m)
+        w = np.empty(m)
+        ca = np.empty(m)
+        sa = np.empty(m)
+        good = np.zeros(m, np.bool_)
+        t_med = np.empty(m)
+        a = 0.0
+        n_good = 0
+        sol = np.zeros(3)
+        for _ in range(n_rounds):
+            for q in range(m):
+                phi = 2.0 * np.pi * (q + 0.5) / m
+                ca[q] = np.cos(phi)
+                sa[q] = np.sin(phi)
+                best = -1e30
+                ib = -1
+                prev2 = np.nan
+                prev1 = np.nan
+                vb0 = 0.0
+                vb1 = 0.0
+                vb2 = 0.0
+                ok = True
+                for s in range(ns):
+                    d = rad + a - half_width + s * step
+                    x = c + d * ca[q]
+                    z = r + d * sa[q]
+                    ii = int(z + 0.5)
+                    jj = int(x + 0.5)
+                    if ii < 0 or jj < 0 or ii >= blocked.shape[0] or jj >= blocked.shape[1] or blocked[ii, jj]:
+                        ok = False
+                        break
+                    v = -(_bilinear(gx, x, z) * ca[q] + _bilinear(gz, x, z) * sa[q])
+                    if not np.isfinite(v):
+                        ok = False
+                        break
+                    if s >= 2 and prev1 > best and prev1 >= prev2 and prev1 >= v:
+                        best = prev1
+                        ib = s - 1
+                        vb0 = prev2
+                        vb1 = prev1
+                        vb2 = v
+                    prev2 = prev1
+                    prev1 = v
+                good[q] = ok and ib > 0 and best > 0
+                if good[q]:
+                    den = vb0 - 2.0 * vb1 + vb2
+                    off = 0.5 * (vb0 - vb2) / den if den < 0 else 0.0
+                    t[q] = -half_width + (ib + off) * step     # edge offset from the current radius rad + a
+                    w[q] = best
+            # a ray through a contact (no gap behind the edge) or a neighbour's overlap shows a weak or displaced
+            # edge: rays weaker than ``weak`` of the disk's median edge are left out
+            p = 0
+            for q in range(m):
+                if good[q]:
+                    t_med[p] = w[q]
+                    p += 1
+            if p >= 8:
+                wlim = weak * np.median(t_med[:p])
+                for q in range(m):
+                    if good[q] and w[q] < wlim:
+                        good[q] = False
+            # weighted least squares t = a' + dx cos + dz sin, twice: all rays, then without the outliers
+            for it in range(2):
+                s00 = s01 = s02 = s11 = s12 = s22 = b0 = b1 = b2 = 0.0
+                n_good = 0
+                for q in range(m):
+                    if good[q]:
+                        wq = w[q]
+                        s00 += wq
+                        s01 += wq * ca[q]
+                        s02 += wq * sa[q]
+                        s11 += wq * ca[q] * ca[q]
+                        s12 += wq * ca[q] * sa[q]
+                        s22 += wq * sa[q] * sa[q]
+                        b0 += wq * t[q]
+                        b1 += wq * t[q] * ca[q]
+                        b2 += wq * t[q] * sa[q]
+                        n_good += 1
+                if n_good < 8:
+                    break
+                mat = np.array([[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]])
+                if abs(np.linalg.det(mat)) < 1e-12 * s00 ** 3:
+                    n_good = 0
+                    break
+                sol = np.linalg.solve(mat, np.array([b0, b1, b2]))
+                if it == 0:
+                    res = np.empty(n_good)
+                    p = 0
+                    for q in range(m):
+                        if good[q]:
+                            res[p] = abs(t[q] - sol[0] - sol[1] * ca[q] - sol[2] * sa[q])
+                            p += 1
+                    lim = max(3.0 * 1.4826 * np.median(res), 0.3)
+                    for q in range(m):
+                        if good[q] and abs(t[q] - sol[0] - sol[1] * ca[q] - sol[2] * sa[q]) > lim:
+                            good[q] = False
+            if n_good < 8:
+                break
+            c += sol[1]
+            r += sol[2]
+            a += sol[0]
+        out[k, 0] = c
+        out[k, 1] = r
+        out[k, 2] = rad + a
+        out[k, 3] = n_good / m
+
+
+def refine_centres(gx, gz, cols, rows, radii, *, blocked=None, half_width: float = 3.0, rounds: int = 3,
+                   weak: float = 0.5):
+    """Sub-pixel centres by the edge-ring fit; returns ``(col, row, radius, support)`` arrays (px, px, px, 1)."""
+    cols = np.ascontiguousarray(cols, np.float64)
+    n = cols.size
+    if blocked is None:
+        blocked = np.zeros(gx.shape, np.bool_)
+    out = np.zeros((n, 4))
+    if n:
+        _refine(gx, gz, np.ascontiguousarray(blocked, np.bool_), cols, np.ascontiguousarray(rows, np.float64),
+                np.ascontiguousarray(radii, np.float64), float(half_width), int(rounds), float(weak), out)
+    return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+
+
+def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: float = 1.0,
+                 level: float | None = None, threshold: float = 0.25, edge_inset: float = 1.0, overlap: float = 0.35,
+                 min_support: float = 0.4, max_shift: float = 2.0, half_width: float = 2.5,
+                 refine: bool = True) -> Detections:
+    """Every disk of one frame: centre, radius, size class.
+
+    Parameters
+    ----------
+    image : 2D array
+        One grey frame (any dtype; one channel of a colour frame, see ``piv.frames.CHANNELS``).
+    radii_px : sequence of float
+        Nominal radius of each size class (px), increasing: two for a bidisperse pack.
+    mask : 2D bool array, optional
+        True where nothing is measured (static mask, the intruder): no centre there, no edge ray through it.
+    sigma : float
+        Gaussian smoothing before the gradient (px).
+    ring_sigma : float
+        Width of the ring profile of the edge filter (px).
+    level : float, optional
+        The dimmest light of a disk body (the frame's units), where the frame is capped before the edges are
+        sought; default :func:`floor_level` of this frame (pass one level for a whole video, it is a property
+        of the polariscope and the light).
+    threshold : float
+        Least edge response of a candidate, as a fraction of the frame's strongest (1).
+    edge_inset : float
+        Where the edge lies inside the nominal radius (px): blur and the disk's dark rim put the steepest
+        intensity step about 1 px inside it (measured on renders, ``benchmarks/grains_detect.py``).
+    overlap : float
+        Two disks may overlap by this fraction of the smaller radius before the weaker one is dropped (1):
+        touching disks in a pack overlap by well under a px; two detections of one disk by about a radius.
+    min_support : float
+        Least fraction of edge rays that must keep an edge in the fit (1): a disk mostly hidden by the
+        intruder, the mask or the frame's edge is not reported.
+    max_shift : float
+        The fit may move a candidate this far (px); farther, it locked on another edge and is dropped.
+    half_width : float
+        The edge fit looks for each ray's edge this far (px) either side of the expected one.
+    refine : bool
+        Fit the edge ring (sub-pixel); False keeps the filter's integer maxima.
+
+    Returns
+    -------
+    Detections
+    """
+    img = np.asarray(image)
+    if img.ndim != 2:
+        raise ValueError(f"image has shape {img.shape}: give one grey frame (rows, columns); pick a channel of a "
+                         "colour frame with --channel.")
+    radii = _check_radii(radii_px)
+    for name, v in (("sigma", sigma), ("ring_sigma", ring_sigma), ("threshold", threshold)):
+        if not (np.isfinite(v) and v > 0):
+            raise ValueError(f"{name}={v!r} must be a positive number.")
+    blocked = None
+    if mask is not None:
+        blocked = np.asarray(mask, bool)
+        if blocked.shape != img.shape:
+            raise ValueError(f"mask has shape {blocked.shape}, the frame {img.shape}: give a mask of the frame's size.")
+    if level is None:
+        level = floor_level(img, radii, mask=blocked, sigma=sigma, ring_sigma=ring_sigma, edge_inset=edge_inset)
+    if not np.isfinite(level):
+        raise ValueError(f"level={level!r} must be a finite intensity (the frame's units).")
+    # capped at the dimmest light of a disk body, the frame keeps only the silhouettes: every fringe is brighter
+    gx, gz = _gradients(np.minimum(img.astype(np.float32), np.float32(level)), sigma)
+    best, cls = _candidate_map(gx, gz, radii, ring_sigma=ring_sigma, edge_inset=edge_inset, unit=False)
+    # in units of the largest edge response: the step from the gaps to the cap
+    best /= np.float32(max(float(best.max()), 1e-12))
+    if blocked is not None:
+        best[blocked] = -np.inf
+    rows, cols = _local_maxima(best, max(1, int(0.5 * radii[0])), threshold)
+    if rows.size == 0:
+        return Detections.empty()
+    score = best[rows, cols].astype(float)
+    sc = cls[rows, cols]
+    rad = radii[sc]
+    keep = _suppress(cols.astype(float), rows.astype(float), rad, np.argsort(-score, kind="stable"), float(overlap))
+    cols, rows, sc, score, rad = cols[keep], rows[keep], sc[keep], score[keep], rad[keep]
+    if not refine:
+        return Detections(cols.astype(float), rows.astype(float), rad, sc.astype(np.int8), score, np.ones(cols.size))
+    c, r, fit_r, support = refine_centres(gx, gz, cols, rows, rad - edge_inset, blocked=blocked,
+                                          half_width=half_width)
+    fit_r = fit_r + edge_inset
+    ok = ((support >= min_support) & (np.hypot(c - cols, r - rows) <= max_shift)
+          & (np.abs(fit_r - rad) <= max_shift))
+    if blocked is not None:
+        ii = np.clip(np.round(r).astype(int), 0, img.shape[0] - 1)
+        jj = np.clip(np.round(c).astype(int), 0, img.shape[1] - 1)
+        ok &= ~blocked[ii, jj]
+    return Detections(c[ok], r[ok], fit_r[ok], sc[ok].astype(np.int8), score[ok], support[ok])
