@@ -291,6 +291,49 @@ def _run_piv(args) -> int:
     return 0
 
 
+def _add_track(sub) -> None:
+    p = sub.add_parser("track", help="track every photoelastic disk of a video into a trajectory .nc",
+                       description="Detect the disks of every frame (sub-pixel centre, radius, size class), link "
+                                   "them with trackpy and write a trajectory in the DEM's schema (metres, seconds, "
+                                   "z down; NaN where a disk is not seen). Calibration comes from the granflow.json "
+                                   "sidecar; the options below override it. Needs the `tracking` extra (trackpy).")
+    p.add_argument("input", help="folder of frames, multi-page TIFF, video (AVI/MP4) or camera file")
+    p.add_argument("-o", "--output", required=True, help="trajectory file to write (.nc)")
+    p.add_argument("--diameters", type=float, nargs="+", required=True, metavar="M",
+                   help="disk diameter of each size class (m), increasing, e.g. 0.0043 0.006")
+    p.add_argument("--fps", type=float, help="camera frame rate (Hz)")
+    p.add_argument("--m-per-px", type=float, help="calibration (metres per pixel)")
+    p.add_argument("--origin-px", type=float, nargs=2, metavar=("COL", "ROW"),
+                   help="pixel column and row of x = z = 0 (impact point on the free surface)")
+    p.add_argument("--mask", help="static mask: image (nonzero = masked), JSON polygon of (x, z) in metres, or "
+                   "'auto' (everything outside the grain pack: walls, border, empty container)")
+    p.add_argument("--intruder-radius", type=float, metavar="M", help="intruder radius (m): track and mask it")
+    p.add_argument("--channel", choices=["gray", "red", "green", "blue"], default="gray",
+                   help="colour frames: detect on this channel (the one the disk bodies are brightest in)")
+    p.add_argument("--search-range", type=float, metavar="PX",
+                   help="linking search radius (px) about the predicted position (default 0.3 of the smallest "
+                        "diameter)")
+    p.add_argument("--memory", type=int, default=2, help="frames a disk may be missed and keep its track")
+    p.add_argument("--thickness", type=float, default=3.18e-3, metavar="M", help="grain thickness (m), for masses")
+    p.add_argument("--density", type=float, default=1200.0, metavar="KG_M3", help="grain density (kg m-3)")
+    p.add_argument("--workers", type=int, default=1, help="processes detecting disks")
+    p.add_argument("--frames", type=int, metavar="N", help="track only the first N frames")
+    _common(p)
+    p.set_defaults(func=_run_track)
+
+
+def _run_track(args) -> int:
+    from piv.grains.run import track_grains
+
+    path = track_grains(args.input, args.output, diameters=args.diameters, fps=args.fps, m_per_px=args.m_per_px,
+                        origin_px=args.origin_px, intruder_radius=args.intruder_radius, mask=args.mask,
+                        channel=args.channel, search_range_px=args.search_range, memory=args.memory,
+                        thickness=args.thickness, density=args.density, workers=args.workers, frames=args.frames,
+                        progress=show_progress(args))
+    log.info("wrote %s", path)
+    return 0
+
+
 def _add_dem(sub) -> None:
     p = sub.add_parser("dem", help="DEM simulations of the impact (scenes in dem/scenes)")
     dsub = p.add_subparsers(dest="dem_command", metavar="DEM_COMMAND")
@@ -403,7 +446,7 @@ def _run_demo(args) -> int:
 
 
 # every subcommand, in the order `granflow --help` lists them
-SUBCOMMANDS = (_add_coarse_grain, _add_compare, _add_dem, _add_demo, _add_piv, _add_render)
+SUBCOMMANDS = (_add_coarse_grain, _add_compare, _add_dem, _add_demo, _add_piv, _add_render, _add_track)
 
 
 def build_parser() -> argparse.ArgumentParser:
