@@ -55,8 +55,8 @@ def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, 
     for k in range(x.size):
         xk = x[k]
         zk = z[k]
-        if not (np.isfinite(xk) and np.isfinite(zk)):
-            continue
+        if not (np.isfinite(xk) and np.isfinite(zk) and np.isfinite(vx[k]) and np.isfinite(vz[k])):
+            continue            # absent (a tracked disk not seen, or seen in one frame only: no velocity)
         j0 = max(0, int(np.ceil((xk - rc - x0) / dx)))
         j1 = min(nx - 1, int(np.floor((xk + rc - x0) / dx)))
         i0 = max(0, int(np.ceil((zk - rc - z0) / dx)))
@@ -152,7 +152,8 @@ def bed_grid(traj, *, dx: float | None = None) -> Grid:
     x_min = float(a.get("bed_x_min", np.nanmin(x_all)))
     x_max = float(a.get("bed_x_max", np.nanmax(x_all)))
     z_max = float(a.get("bed_depth", np.nanmax(z_all)))
-    z_min = -2.0 * float(a["intruder_radius"])
+    r_int = float(a["intruder_radius"])   # NaN in a tracked trajectory of a video without an intruder
+    z_min = -2.0 * r_int if np.isfinite(r_int) else float(np.nanmin(z_all))
     return Grid.covering(x_min=x_min, x_max=x_max, z_min=z_min, z_max=z_max, dx=dx)
 
 

@@ -1,0 +1,122 @@
+"""Grain tracking (piv/grains): detection against the renderer's truth, linking against known motion, and the
+trajectory ``granflow track`` writes read back through the shared schema and coarse-grained."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from compare.trajectory import open_trajectory
+from piv.grains.detect import detect_disks
+from synthetic_data.camera import Camera
+from synthetic_data.flows import Uniform
+from synthetic_data.pairs import photoelastic_pair
+
+pytest.importorskip("trackpy")
+
+
+def _inside(c, r, rad, shape, margin=2.0):
+    return ((c - rad > margin) & (c + rad < shape[1] - 1 - margin)
+            & (r - rad > margin) & (r + rad < shape[0] - 1 - margin))
+
+
+@pytest.fixture(scope="module")
+def pack():
+    # a dense bidisperse pack, dark field, 2 % noise, 8 bit, contact forces changing 30 % from a to b
+    return photoelastic_pair(Uniform(2.3, 1.6), (256, 256), seed=11, disk_diameter_px=20.0, force_change=0.3,
+                             noise=0.02, bit_depth=8)
+
+
+def test_detection_finds_every_disk_of_a_dense_photoelastic_pack(pack):
+    a, _, tr = pack
+    radii = np.unique(np.round(tr.radius, 9))
+    det = detect_disks(a, radii)
+    inside = _inside(tr.cols_a, tr.rows_a, tr.radius, a.shape)
+    d, j = cKDTree(np.column_stack([tr.cols_a, tr.rows_a])).query(np.column_stack([det.col, det.row]))
+    hit = d < 0.5 * tr.radius[j]
+    found = np.zeros(tr.radius.size, bool)
+    found[j[hit]] = True
+    assert found[inside].mean() >= 0.99
+    assert (~hit).sum() <= 0.005 * inside.sum()
+    # the size class is the truth's and the radius within a px of it
+    ok = hit & inside[j]
+    assert np.all(det.size_class[ok] == (tr.radius[j[ok]] > tr.radius.mean()))
+    assert np.all(np.abs(det.radius[ok] - tr.radius[j[ok]]) < 1.5)
+    # centre error: measured 0.15 px rms per axis at this noise (the silhouette's contrast sets it,
+    # benchmarks/results/grains.md); unbiased
+    ex, ez = det.col[ok] - tr.cols_a[j[ok]], det.row[ok] - tr.rows_a[j[ok]]
+    assert np.sqrt(np.mean(ex ** 2 + ez ** 2) / 2) < 0.2
+    assert abs(ex.mean()) < 0.04 and abs(ez.mean()) < 0.04
+
+
+def test_detection_leaves_masked_disks_out(pack):
+    a, _, tr = pack
+    radii = np.unique(np.round(tr.radius, 9))
+    mask = np.zeros(a.shape, bool)
+    mask[:, :128] = True
+    det = detect_disks(a, radii, mask=mask)
+    assert len(det) > 20 and det.col.min() > 128 - 0.6 * radii[0]
+
+
+def test_linking_follows_fast_disks_without_error():
+    from piv.grains.detect import Detections
+    from piv.grains.link import link_disks
+
+    rng = np.random.default_rng(3)
+    n, nt = 400, 40
+    c0 = np.tile(np.arange(20) * 22.0, 20) + rng.uniform(-2, 2, n)
+    r0 = np.repeat(np.arange(20) * 22.0, 20) + rng.uniform(-2, 2, n)
+    cls = rng.integers(0, 2, n).astype(np.int8)
+    # an accelerating shear: up to 6 px per frame, changing by 0.15 px per frame, with 0.15 px noise
+    frames = []
+    truth = []
+    for k in range(nt):
+        v = 6.0 * np.minimum(k / 40.0, 1.0) * (r0 / r0.max())
+        c = c0 + 0.5 * v * k + rng.normal(0, 0.15, n)
+        seen = rng.random(n) > 0.01                        # 1 % missed in each frame
+        idx = np.flatnonzero(seen)
+        frames.append((k, Detections(c[idx], r0[idx] + rng.normal(0, 0.15, idx.size), np.full(idx.size, 9.0),
+                                     cls[idx], np.ones(idx.size), np.ones(idx.size))))
+        truth.append(idx)
+    df = link_disks(iter(frames), search_range_px=4.0, memory=2)
+    df["truth"] = np.concatenate(truth)
+    df = df.sort_values(["track", "frame"])
+    same = df["track"].to_numpy()[1:] == df["track"].to_numpy()[:-1]
+    errors = (df["truth"].to_numpy()[1:] != df["truth"].to_numpy()[:-1]) & same
+    assert same.sum() > 0.97 * n * (nt - 1) and errors.sum() == 0
+    assert df.groupby("track")["size_class"].nunique().max() == 1
+    assert df["track"].nunique() <= 1.02 * n                # gaps of a frame are bridged by memory
+
+
+def test_track_grains_writes_the_shared_trajectory_schema(tmp_path, pack):
+    from dem.coarse_grain import coarse_grain
+    from piv.grains.run import track_grains
+    from synthetic_data.video import write_video_folder
+
+    a, b, tr = pack
+    cam = Camera(width_px=256, height_px=256, m_per_px=4e-4, origin_px=(128.0, 20.0), fps=2333.0)
+    write_video_folder(tmp_path / "v", np.stack([a, b]), camera=cam, bit_depth=8, fmt="png")
+    d = 2.0 * np.unique(np.round(tr.radius, 9)) * cam.m_per_px
+    out = track_grains(tmp_path / "v", tmp_path / "grains.nc", diameters=d)
+    traj = open_trajectory(out, load=True)
+    assert traj.attrs["source"] == "tracking" and traj.sizes["time"] == 2
+    np.testing.assert_allclose(np.diff(traj["time"].values), 1.0 / cam.fps)
+    x, z = traj["x"].values, traj["z"].values
+    both = np.isfinite(x).all(axis=0)
+    assert both.mean() > 0.9                                # disks cut by the frame's edge may be seen once
+    # SI through the calibration, z down: frame a's centres are the truth's
+    col = x[0, both] / cam.m_per_px + cam.origin_px[0]
+    row = z[0, both] / cam.m_per_px + cam.origin_px[1]
+    dd, _ = cKDTree(np.column_stack([tr.cols_a, tr.rows_a])).query(np.column_stack([col, row]))
+    assert np.median(dd) < 0.25
+    # velocity from the two frames: the flow's 2.3, 1.6 px per frame
+    inside = (col > 20) & (col < 236) & (row > 20) & (row < 236)
+    np.testing.assert_allclose(np.median(traj["v_x"].values[0, both][inside]) / cam.m_per_px / cam.fps, 2.3, atol=0.05)
+    np.testing.assert_allclose(np.median(traj["v_z"].values[0, both][inside]) / cam.m_per_px / cam.fps, 1.6, atol=0.05)
+    assert np.isnan(traj["force"].values).all()            # what a video does not show is NaN, not 0
+    # the DEM's coarse-graining reads it unchanged: u = p / rho_bar about the flow in the bed's interior
+    ff = coarse_grain(traj, dx=8 * cam.m_per_px)
+    ux = ff["u_x"].values[0] / cam.m_per_px / cam.fps
+    mid = ux[ff.sizes["z"] // 3: 2 * ff.sizes["z"] // 3, ff.sizes["x"] // 3: 2 * ff.sizes["x"] // 3]
+    assert abs(np.nanmedian(mid) - 2.3) < 0.35
