@@ -149,14 +149,41 @@ def floor_level(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: f
         raise ValueError("no disk edge found to set the disk bodies' floor level: check radii_px (px) against "
                          "the frame, or give level= (the dimmest light of a disk body, in the frame's units).")
     smooth = cv2.GaussianBlur(img, (0, 0), sigma)
-    phi = np.linspace(0.0, 2.0 * np.pi, 16, endpoint=False)
-    rad = radii[cls[rows, cols]]
-    frac = np.array([0.3, 0.5, 0.7])
-    rr = (rad[:, None, None] * frac[None, :, None])
-    xs = (cols[:, None, None] + rr * np.cos(phi)[None, None, :]).reshape(rows.size, -1).astype(np.float32)
-    zs = (rows[:, None, None] + rr * np.sin(phi)[None, None, :]).reshape(rows.size, -1).astype(np.float32)
-    vals = cv2.remap(smooth, xs, zs, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    vals = _interior(smooth, cols, rows, radii[cls[rows, cols]])
     return float(np.quantile(vals.min(axis=1), quantile))
+
+
+def noise_sigma(image) -> float:
+    """Robust rms noise of a frame (its units): the MAD of differences of horizontal neighbours over sqrt 2,
+    which the disks' edges and fringes barely enter."""
+    f = np.asarray(image, np.float32)
+    d = (f[:, 1:] - f[:, :-1]).ravel()
+    return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
+
+
+_NOISE_GAIN: dict = {}
+
+
+def _noise_gain(radius: float, sigma: float, ring_sigma: float) -> float:
+    """rms response of smoothing, gradient and ring filter to unit white noise (measured once per setting)."""
+    key = (round(float(radius), 3), float(sigma), float(ring_sigma))
+    if key not in _NOISE_GAIN:
+        noise = np.random.default_rng(0).standard_normal((192, 192)).astype(np.float32)
+        gx, gz = _gradients(noise, sigma)
+        a = ring_filter(gx, gz, radius, ring_sigma=ring_sigma)
+        m = int(radius + 3 * ring_sigma) + 4
+        _NOISE_GAIN[key] = float(a[m:-m, m:-m].std())
+    return _NOISE_GAIN[key]
+
+
+def _interior(smooth, cols, rows, radii, frac=(0.3, 0.5, 0.7), n_angles: int = 16) -> np.ndarray:
+    """Samples of ``smooth`` inside disks (rings at ``frac`` of each radius), one row per disk."""
+    phi = np.linspace(0.0, 2.0 * np.pi, n_angles, endpoint=False)
+    rr = np.asarray(radii, float)[:, None, None] * np.asarray(frac)[None, :, None]
+    n = np.size(cols)
+    xs = (np.asarray(cols, float)[:, None, None] + rr * np.cos(phi)).reshape(n, -1).astype(np.float32)
+    zs = (np.asarray(rows, float)[:, None, None] + rr * np.sin(phi)).reshape(n, -1).astype(np.float32)
+    return cv2.remap(smooth, xs, zs, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
 
 
 def _local_maxima(a: np.ndarray, size: int, floor: float):
@@ -336,7 +363,8 @@ def refine_centres(gx, gz, cols, rows, radii, *, blocked=None, half_width: float
 
 
 def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: float = 1.0,
-                 level: float | None = None, threshold: float = 0.25, edge_inset: float = 1.0, overlap: float = 0.35,
+                 level: float | None = None, threshold: float = 0.15, noise_threshold: float = 2.0,
+                 edge_inset: float = 1.0, overlap: float = 0.35,
                  min_support: float = 0.4, max_shift: float = 2.0, half_width: float = 2.5,
                  refine: bool = True) -> Detections:
     """Every disk of one frame: centre, radius, size class.
@@ -358,7 +386,9 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         sought; default :func:`floor_level` of this frame (pass one level for a whole video, it is a property
         of the polariscope and the light).
     threshold : float
-        Least edge response of a candidate, as a fraction of the frame's strongest (1).
+        Least edge response of a candidate, as a fraction of the frame's strongest (1) ...
+    noise_threshold : float
+        ... and in units of the filter's response to the frame's noise (1; :func:`noise_sigma`).
     edge_inset : float
         Where the edge lies inside the nominal radius (px): blur and the disk's dark rim put the steepest
         intensity step about 1 px inside it (measured on renders, ``benchmarks/grains_detect.py``).
@@ -399,20 +429,27 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
     # capped at the dimmest light of a disk body, the frame keeps only the silhouettes: every fringe is brighter
     gx, gz = _gradients(np.minimum(img.astype(np.float32), np.float32(level)), sigma)
     best, cls = _candidate_map(gx, gz, radii, ring_sigma=ring_sigma, edge_inset=edge_inset, unit=False)
-    # in units of the largest edge response: the step from the gaps to the cap
-    best /= np.float32(max(float(best.max()), 1e-12))
+    # in units of the largest edge response (the step from the gaps to the cap), and at least ``noise_threshold``
+    # times the filter's response to the frame's noise (a sparse region has gaps whose noise crosses the cap)
+    top = max(float(best.max()), 1e-12)
+    floor = max(threshold * top,
+                noise_threshold * noise_sigma(img) * max(_noise_gain(r - edge_inset, sigma, ring_sigma) for r in radii))
+    best /= np.float32(top)
     if blocked is not None:
         best[blocked] = -np.inf
-    rows, cols = _local_maxima(best, max(1, int(0.5 * radii[0])), threshold)
+    rows, cols = _local_maxima(best, max(1, int(0.5 * radii[0])), floor / top)
     if rows.size == 0:
         return Detections.empty()
     score = best[rows, cols].astype(float)
     sc = cls[rows, cols]
     rad = radii[sc]
-    keep = _suppress(cols.astype(float), rows.astype(float), rad, np.argsort(-score, kind="stable"), float(overlap))
-    cols, rows, sc, score, rad = cols[keep], rows[keep], sc[keep], score[keep], rad[keep]
     if not refine:
-        return Detections(cols.astype(float), rows.astype(float), rad, sc.astype(np.int8), score, np.ones(cols.size))
+        keep = _suppress(cols.astype(float), rows.astype(float), rad, np.argsort(-score, kind="stable"),
+                         float(overlap))
+        return Detections(cols[keep].astype(float), rows[keep].astype(float), rad[keep], sc[keep].astype(np.int8),
+                          score[keep], np.ones(int(keep.sum())))
+    # every candidate is fitted, then the fits compete: two candidates on one disk converge on it, and a ring
+    # of the wrong size class locked on a fringe fits a weaker, partial edge
     c, r, fit_r, support = refine_centres(gx, gz, cols, rows, rad - edge_inset, blocked=blocked,
                                           half_width=half_width)
     fit_r = fit_r + edge_inset
@@ -422,4 +459,18 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         ii = np.clip(np.round(r).astype(int), 0, img.shape[0] - 1)
         jj = np.clip(np.round(c).astype(int), 0, img.shape[1] - 1)
         ok &= ~blocked[ii, jj]
-    return Detections(c[ok], r[ok], fit_r[ok], sc[ok].astype(np.int8), score[ok], support[ok])
+    c, r, fit_r, support, score = c[ok], r[ok], fit_r[ok], support[ok], score[ok]
+    # a disk's body is at least the floor level, a gap below it: the fitted disk's mean inside must lie above
+    # a third of the way from the gaps' level (the median of what is below the cap) to the cap
+    smooth = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
+    below = smooth[smooth < level]
+    if below.size and c.size:
+        gap = float(np.median(below))
+        mid = gap + 0.35 * (float(level) - gap)
+        body = _interior(smooth, c, r, fit_r, frac=(0.15, 0.35, 0.55)).mean(axis=1)
+        lit = body >= mid
+        c, r, fit_r, support, score = c[lit], r[lit], fit_r[lit], support[lit], score[lit]
+    sc = np.abs(fit_r[:, None] - radii[None, :]).argmin(axis=1)       # the class the fitted edge says
+    keep = _suppress(c, r, radii[sc], np.argsort(-(score * support), kind="stable"), float(overlap))
+    c, r, fit_r, support, score, sc = c[keep], r[keep], fit_r[keep], support[keep], score[keep], sc[keep]
+    return Detections(c, r, fit_r, sc.astype(np.int8), score, support)
