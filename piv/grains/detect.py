@@ -120,12 +120,42 @@ def _candidate_map(gx, gz, radii, *, ring_sigma, edge_inset, unit):
         gx, gz = gx / (mag + eps), gz / (mag + eps)
     best = np.full(gx.shape, -np.inf, np.float32)
     cls = np.zeros(gx.shape, np.int8)
-    for k, r in enumerate(radii):
-        a = ring_filter(gx, gz, max(r - edge_inset, 2.0), ring_sigma=ring_sigma)
+    for k, a in enumerate(_ring_maps(gx, gz, [max(r - edge_inset, 2.0) for r in radii], ring_sigma)):
         up = a > best
         best[up] = a[up]
         cls[up] = k
     return best, cls
+
+
+_KERNEL_FFT: dict = {}
+
+
+def _ring_maps(gx, gz, radii, ring_sigma):
+    """:func:`ring_filter` for several radii at once, by FFT (the frame's two transforms shared; the kernels'
+    cached per frame size): the same correlation with zero padding, in a fraction of the time."""
+    from scipy import fft
+
+    nr, nc = gx.shape
+    h = max(_ring_kernels(r, ring_sigma)[0].shape[0] // 2 for r in radii)
+    shape = (fft.next_fast_len(nr + 2 * h, real=True), fft.next_fast_len(nc + 2 * h, real=True))
+    fx = fft.rfft2(gx, s=shape, workers=1)
+    fz = fft.rfft2(gz, s=shape, workers=1)
+    for r in radii:
+        key = (shape, round(float(r), 4), float(ring_sigma))
+        if key not in _KERNEL_FFT:
+            if len(_KERNEL_FFT) > 16:
+                _KERNEL_FFT.clear()
+            kx, kz = _ring_kernels(r, ring_sigma)
+            k = kx.shape[0] // 2
+            # correlation = convolution with the flipped kernel, centred by rolling its centre to index 0
+            px = np.zeros(shape, np.float32)
+            pz = np.zeros(shape, np.float32)
+            idx = np.arange(-k, k + 1)
+            px[np.ix_(idx % shape[0], idx % shape[1])] = kx[::-1, ::-1]
+            pz[np.ix_(idx % shape[0], idx % shape[1])] = kz[::-1, ::-1]
+            _KERNEL_FFT[key] = (fft.rfft2(px, workers=1), fft.rfft2(pz, workers=1))
+        kxf, kzf = _KERNEL_FFT[key]
+        yield fft.irfft2(fx * kxf + fz * kzf, s=shape, workers=1)[:nr, :nc].astype(np.float32, copy=False)
 
 
 def floor_level(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: float = 1.0, edge_inset: float = 1.0,
@@ -156,7 +186,7 @@ def floor_level(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: f
 def noise_sigma(image) -> float:
     """Robust rms noise of a frame (its units): the MAD of differences of horizontal neighbours over sqrt 2,
     which the disks' edges and fringes barely enter."""
-    f = np.asarray(image, np.float32)
+    f = np.asarray(image, np.float32)[::8]               # every 8th row: the same figure at an 8th of the cost
     d = (f[:, 1:] - f[:, :-1]).ravel()
     return float(1.4826 * np.median(np.abs(d - np.median(d))) / np.sqrt(2.0))
 
@@ -164,16 +194,24 @@ def noise_sigma(image) -> float:
 _NOISE_GAIN: dict = {}
 
 
-def _noise_gain(radius: float, sigma: float, ring_sigma: float) -> float:
-    """rms response of smoothing, gradient and ring filter to unit white noise (measured once per setting)."""
-    key = (round(float(radius), 3), float(sigma), float(ring_sigma))
+def _noise_gain(radius: float, sigma: float, ring_sigma: float, binning: int = 1) -> float:
+    """rms response of smoothing, gradient, binning and ring filter to unit white noise (measured once)."""
+    key = (round(float(radius), 3), float(sigma), float(ring_sigma), int(binning))
     if key not in _NOISE_GAIN:
-        noise = np.random.default_rng(0).standard_normal((192, 192)).astype(np.float32)
+        noise = np.random.default_rng(0).standard_normal((192 * binning, 192 * binning)).astype(np.float32)
         gx, gz = _gradients(noise, sigma)
+        if binning == 2:
+            gx, gz = _bin2(gx), _bin2(gz)
         a = ring_filter(gx, gz, radius, ring_sigma=ring_sigma)
         m = int(radius + 3 * ring_sigma) + 4
         _NOISE_GAIN[key] = float(a[m:-m, m:-m].std())
     return _NOISE_GAIN[key]
+
+
+def _bin2(a: np.ndarray) -> np.ndarray:
+    """Means of 2 x 2 blocks (a trailing odd row or column is dropped)."""
+    nr, nc = a.shape[0] // 2 * 2, a.shape[1] // 2 * 2
+    return a[:nr, :nc].reshape(nr // 2, 2, nc // 2, 2).mean(axis=(1, 3), dtype=np.float32)
 
 
 def _interior(smooth, cols, rows, radii, frac=(0.3, 0.5, 0.7), n_angles: int = 16) -> np.ndarray:
@@ -195,70 +233,98 @@ def _local_maxima(a: np.ndarray, size: int, floor: float):
 @njit(cache=True)
 def _suppress(cols, rows, radii, order, overlap):
     """Greedy non-maximum suppression: keep candidates (strongest first) whose disks do not overlap a kept one
-    by more than ``overlap`` of the smaller radius."""
+    by more than ``overlap`` of the smaller radius.  Kept disks are binned in cells of the largest exclusion
+    distance, so each candidate is checked against the kept ones of its 3 x 3 cells only."""
     n = cols.size
     keep = np.zeros(n, np.bool_)
-    kept = np.empty(n, np.int64)
-    nk = 0
+    if n == 0:
+        return keep
+    cell = max(2.0 * radii.max(), 1e-9)
+    c0 = cols.min()
+    r0 = rows.min()
+    ncx = int((cols.max() - c0) / cell) + 1
+    ncz = int((rows.max() - r0) / cell) + 1
+    head = np.full(ncx * ncz, -1, np.int64)
+    nxt = np.full(n, -1, np.int64)
     for a in range(n):
         i = order[a]
+        cx = int((cols[i] - c0) / cell)
+        cz = int((rows[i] - r0) / cell)
         ok = True
-        for b in range(nk):
-            j = kept[b]
-            dc = cols[i] - cols[j]
-            dr = rows[i] - rows[j]
-            lim = radii[i] + radii[j] - overlap * min(radii[i], radii[j])
-            if dc * dc + dr * dr < lim * lim:
-                ok = False
+        for qz in range(max(cz - 1, 0), min(cz + 2, ncz)):
+            for qx in range(max(cx - 1, 0), min(cx + 2, ncx)):
+                j = head[qz * ncx + qx]
+                while j >= 0:
+                    dc = cols[i] - cols[j]
+                    dr = rows[i] - rows[j]
+                    lim = radii[i] + radii[j] - overlap * min(radii[i], radii[j])
+                    if dc * dc + dr * dr < lim * lim:
+                        ok = False
+                        break
+                    j = nxt[j]
+                if not ok:
+                    break
+            if not ok:
                 break
         if ok:
             keep[i] = True
-            kept[nk] = i
-            nk += 1
+            q = cz * ncx + cx
+            nxt[i] = head[q]
+            head[q] = i
     return keep
 
 
 @njit(cache=True, inline="always")
-def _bilinear(g, x, z):
-    nr, nc = g.shape
-    j = int(np.floor(x))
-    i = int(np.floor(z))
-    if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
-        return np.nan
-    fx = x - j
-    fz = z - i
-    return ((1 - fz) * ((1 - fx) * g[i, j] + fx * g[i, j + 1])
-            + fz * ((1 - fx) * g[i + 1, j] + fx * g[i + 1, j + 1]))
+def _solve3(s00, s01, s02, s11, s12, s22, b0, b1, b2, sol):
+    """Solve the symmetric 3 x 3 normal equations by Cramer's rule; False if singular."""
+    c00 = s11 * s22 - s12 * s12
+    c01 = s02 * s12 - s01 * s22
+    c02 = s01 * s12 - s02 * s11
+    det = s00 * c00 + s01 * c01 + s02 * c02
+    if not abs(det) > 1e-12 * s00 ** 3:
+        return False
+    c11 = s00 * s22 - s02 * s02
+    c12 = s01 * s02 - s00 * s12
+    c22 = s00 * s11 - s01 * s01
+    sol[0] = (c00 * b0 + c01 * b1 + c02 * b2) / det
+    sol[1] = (c01 * b0 + c11 * b1 + c12 * b2) / det
+    sol[2] = (c02 * b0 + c12 * b1 + c22 * b2) / det
+    return True
 
 
 @njit(cache=True)
-def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, out):
+def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, step, ray_density, out):
     """Edge-ring fit of every disk (see the module docstring); ``out[k] = col, row, radius, support``."""
-    step = 0.5
+    nr, nc = blocked.shape
     ns = int(2.0 * half_width / step) + 1
+    mmax = 16
+    for k in range(radii.size):
+        mmax = max(mmax, int(ray_density * 2.0 * np.pi * radii[k]) + 1)
+    t = np.empty(mmax)
+    w = np.empty(mmax)
+    ca = np.empty(mmax)
+    sa = np.empty(mmax)
+    good = np.zeros(mmax, np.bool_)
+    buf = np.empty(mmax)
+    sol = np.zeros(3)
     for k in range(cols.size):
         c = cols[k]
         r = rows[k]
         rad = radii[k]
-        m = max(24, int(2.0 * np.pi * rad))
-        t = np.empty(m)
-        w = np.empty(m)
-        ca = np.empty(m)
-        sa = np.empty(m)
-        good = np.zeros(m, np.bool_)
-        t_med = np.empty(m)
+        m = max(16, int(ray_density * 2.0 * np.pi * rad))
+        for q in range(m):
+            phi = 2.0 * np.pi * (q + 0.5) / m
+            ca[q] = np.cos(phi)
+            sa[q] = np.sin(phi)
         a = 0.0
         n_good = 0
-        sol = np.zeros(3)
         for _ in range(n_rounds):
+            # each ray: the peak of the inward gradient across the expected edge (parabola through 3 samples)
             for q in range(m):
-                phi = 2.0 * np.pi * (q + 0.5) / m
-                ca[q] = np.cos(phi)
-                sa[q] = np.sin(phi)
                 best = -1e30
                 ib = -1
-                prev2 = np.nan
-                prev1 = np.nan
+                prev2 = 0.0
+                prev1 = 0.0
                 vb0 = 0.0
                 vb1 = 0.0
                 vb2 = 0.0
@@ -267,15 +333,23 @@ def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, out)
                     d = rad + a - half_width + s * step
                     x = c + d * ca[q]
                     z = r + d * sa[q]
-                    ii = int(z + 0.5)
-                    jj = int(x + 0.5)
-                    if ii < 0 or jj < 0 or ii >= blocked.shape[0] or jj >= blocked.shape[1] or blocked[ii, jj]:
+                    j = int(np.floor(x))
+                    i = int(np.floor(z))
+                    if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
                         ok = False
                         break
-                    v = -(_bilinear(gx, x, z) * ca[q] + _bilinear(gz, x, z) * sa[q])
-                    if not np.isfinite(v):
+                    fx = x - j
+                    fz = z - i
+                    if blocked[i + (fz >= 0.5), j + (fx >= 0.5)]:
                         ok = False
                         break
+                    w00 = (1 - fz) * (1 - fx)
+                    w01 = (1 - fz) * fx
+                    w10 = fz * (1 - fx)
+                    w11 = fz * fx
+                    vx = w00 * gx[i, j] + w01 * gx[i, j + 1] + w10 * gx[i + 1, j] + w11 * gx[i + 1, j + 1]
+                    vz = w00 * gz[i, j] + w01 * gz[i, j + 1] + w10 * gz[i + 1, j] + w11 * gz[i + 1, j + 1]
+                    v = -(vx * ca[q] + vz * sa[q])
                     if s >= 2 and prev1 > best and prev1 >= prev2 and prev1 >= v:
                         best = prev1
                         ib = s - 1
@@ -295,10 +369,10 @@ def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, out)
             p = 0
             for q in range(m):
                 if good[q]:
-                    t_med[p] = w[q]
+                    buf[p] = w[q]
                     p += 1
             if p >= 8:
-                wlim = weak * np.median(t_med[:p])
+                wlim = weak * np.median(buf[:p])
                 for q in range(m):
                     if good[q] and w[q] < wlim:
                         good[q] = False
@@ -319,21 +393,16 @@ def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, out)
                         b1 += wq * t[q] * ca[q]
                         b2 += wq * t[q] * sa[q]
                         n_good += 1
-                if n_good < 8:
-                    break
-                mat = np.array([[s00, s01, s02], [s01, s11, s12], [s02, s12, s22]])
-                if abs(np.linalg.det(mat)) < 1e-12 * s00 ** 3:
+                if n_good < 8 or not _solve3(s00, s01, s02, s11, s12, s22, b0, b1, b2, sol):
                     n_good = 0
                     break
-                sol = np.linalg.solve(mat, np.array([b0, b1, b2]))
                 if it == 0:
-                    res = np.empty(n_good)
                     p = 0
                     for q in range(m):
                         if good[q]:
-                            res[p] = abs(t[q] - sol[0] - sol[1] * ca[q] - sol[2] * sa[q])
+                            buf[p] = abs(t[q] - sol[0] - sol[1] * ca[q] - sol[2] * sa[q])
                             p += 1
-                    lim = max(3.0 * 1.4826 * np.median(res), 0.3)
+                    lim = max(3.0 * 1.4826 * np.median(buf[:p]), 0.3)
                     for q in range(m):
                         if good[q] and abs(t[q] - sol[0] - sol[1] * ca[q] - sol[2] * sa[q]) > lim:
                             good[q] = False
@@ -348,8 +417,8 @@ def _refine(gx, gz, blocked, cols, rows, radii, half_width, n_rounds, weak, out)
         out[k, 3] = n_good / m
 
 
-def refine_centres(gx, gz, cols, rows, radii, *, blocked=None, half_width: float = 3.0, rounds: int = 3,
-                   weak: float = 0.5):
+def refine_centres(gx, gz, cols, rows, radii, *, blocked=None, half_width: float = 3.0, rounds: int = 2,
+                   weak: float = 0.5, step: float = 1.0, ray_density: float = 0.5):
     """Sub-pixel centres by the edge-ring fit; returns ``(col, row, radius, support)`` arrays (px, px, px, 1)."""
     cols = np.ascontiguousarray(cols, np.float64)
     n = cols.size
@@ -358,7 +427,8 @@ def refine_centres(gx, gz, cols, rows, radii, *, blocked=None, half_width: float
     out = np.zeros((n, 4))
     if n:
         _refine(gx, gz, np.ascontiguousarray(blocked, np.bool_), cols, np.ascontiguousarray(rows, np.float64),
-                np.ascontiguousarray(radii, np.float64), float(half_width), int(rounds), float(weak), out)
+                np.ascontiguousarray(radii, np.float64), float(half_width), int(rounds), float(weak), float(step),
+                float(ray_density), out)
     return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
 
 
@@ -366,7 +436,7 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                  level: float | None = None, threshold: float = 0.15, noise_threshold: float = 2.0,
                  edge_inset: float = 1.0, overlap: float = 0.35,
                  min_support: float = 0.4, max_shift: float = 2.0, half_width: float = 2.5,
-                 refine: bool = True) -> Detections:
+                 refine: bool = True, fit: dict | None = None) -> Detections:
     """Every disk of one frame: centre, radius, size class.
 
     Parameters
@@ -399,7 +469,8 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         Least fraction of edge rays that must keep an edge in the fit (1): a disk mostly hidden by the
         intruder, the mask or the frame's edge is not reported.
     max_shift : float
-        The fit may move a candidate this far (px); farther, it locked on another edge and is dropped.
+        The fit may move a candidate this far (px), or 8 % of its radius if more, and change its radius as
+        much; farther, it locked on another edge and is dropped.
     half_width : float
         The edge fit looks for each ray's edge this far (px) either side of the expected one.
     refine : bool
@@ -428,33 +499,43 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         raise ValueError(f"level={level!r} must be a finite intensity (the frame's units).")
     # capped at the dimmest light of a disk body, the frame keeps only the silhouettes: every fringe is brighter
     gx, gz = _gradients(np.minimum(img.astype(np.float32), np.float32(level)), sigma)
-    best, cls = _candidate_map(gx, gz, radii, ring_sigma=ring_sigma, edge_inset=edge_inset, unit=False)
+    # disks of 11 px radius and more are sought on 2 x 2 binned gradients (a quarter of the filter's cost; the fit
+    # gives the sub-pixel centre anyway); smaller ones at full resolution
+    b = 2 if radii[0] - edge_inset >= 10.0 else 1
+    rs = ring_sigma if b == 1 else max(0.5 * ring_sigma, 0.7)
+    bx, bz = (gx, gz) if b == 1 else (_bin2(gx), _bin2(gz))
+    best, cls = _candidate_map(bx, bz, radii / b, ring_sigma=rs, edge_inset=edge_inset / b, unit=False)
     # in units of the largest edge response (the step from the gaps to the cap), and at least ``noise_threshold``
     # times the filter's response to the frame's noise (a sparse region has gaps whose noise crosses the cap)
     top = max(float(best.max()), 1e-12)
-    floor = max(threshold * top,
-                noise_threshold * noise_sigma(img) * max(_noise_gain(r - edge_inset, sigma, ring_sigma) for r in radii))
+    gain = max(_noise_gain((r - edge_inset) / b, sigma, rs, b) for r in radii)
+    floor = max(threshold * top, noise_threshold * noise_sigma(img) * gain)
     best /= np.float32(top)
     if blocked is not None:
-        best[blocked] = -np.inf
-    rows, cols = _local_maxima(best, max(1, int(0.5 * radii[0])), floor / top)
+        best[(blocked if b == 1 else _bin2(blocked.astype(np.float32)) > 0)] = -np.inf
+    rows, cols = _local_maxima(best, max(1, int(0.5 * radii[0] / b)), floor / top)
     if rows.size == 0:
         return Detections.empty()
     score = best[rows, cols].astype(float)
     sc = cls[rows, cols]
+    rows, cols = b * rows + 0.5 * (b - 1), b * cols + 0.5 * (b - 1)      # binned pixel (i, j) is centred at 2i + 0.5
     rad = radii[sc]
     if not refine:
         keep = _suppress(cols.astype(float), rows.astype(float), rad, np.argsort(-score, kind="stable"),
                          float(overlap))
         return Detections(cols[keep].astype(float), rows[keep].astype(float), rad[keep], sc[keep].astype(np.int8),
                           score[keep], np.ones(int(keep.sum())))
+    # a candidate within a quarter of the smallest diameter of a stronger one is the same disk: not fitted twice
+    near = _suppress(cols.astype(float), rows.astype(float), np.full(cols.size, 0.25 * radii[0]),
+                     np.argsort(-score, kind="stable"), 0.0)
+    cols, rows, score, sc, rad = cols[near], rows[near], score[near], sc[near], rad[near]
     # every candidate is fitted, then the fits compete: two candidates on one disk converge on it, and a ring
     # of the wrong size class locked on a fringe fits a weaker, partial edge
     c, r, fit_r, support = refine_centres(gx, gz, cols, rows, rad - edge_inset, blocked=blocked,
-                                          half_width=half_width)
+                                          half_width=half_width, **(fit or {}))
     fit_r = fit_r + edge_inset
-    ok = ((support >= min_support) & (np.hypot(c - cols, r - rows) <= max_shift)
-          & (np.abs(fit_r - rad) <= max_shift))
+    reach = np.maximum(max_shift, 0.08 * rad)
+    ok = (support >= min_support) & (np.hypot(c - cols, r - rows) <= reach) & (np.abs(fit_r - rad) <= reach)
     if blocked is not None:
         ii = np.clip(np.round(r).astype(int), 0, img.shape[0] - 1)
         jj = np.clip(np.round(c).astype(int), 0, img.shape[1] - 1)
@@ -463,7 +544,8 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
     # a disk's body is at least the floor level, a gap below it: the fitted disk's mean inside must lie above
     # a third of the way from the gaps' level (the median of what is below the cap) to the cap
     smooth = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
-    below = smooth[smooth < level]
+    sub = smooth[::4, ::4]
+    below = sub[sub < level]
     if below.size and c.size:
         gap = float(np.median(below))
         mid = gap + 0.35 * (float(level) - gap)

@@ -4,8 +4,9 @@ trackpy (Allan et al., ``soft-matter/trackpy``; the optional ``tracking`` extra)
 assignment as a minimum total squared displacement over the candidates within ``search_range`` (Crocker &
 Grier 1996).  Two choices are ours:
 
-- **Prediction** (``predict="nearest"``, trackpy's ``NearestVelocityPredict``): every disk is sought where the
-  velocity of its nearest tracked neighbour over the last frame would put it, so the search radius bounds the
+- **Prediction** (``predict="nearest"``: trackpy's ``NearestVelocityPredict`` rule, on arrays through
+  ``trackpy.link_iter``, which spares the per-frame DataFrames): every disk is sought where the velocity of its
+  nearest tracked neighbour over the last frame would put it, so the search radius bounds the
   *change* of displacement between frames, not the displacement.  Next to an intruder at the paper's speeds
   (4 m/s, 2333 frames/s, 0.4 mm/px: 4 px per frame) the grains move several px per frame but change that by
   well under a px, while neighbouring disks are a diameter (10-30 px) apart.
@@ -64,6 +65,7 @@ def link_disks(frames, *, search_range_px: float, memory: int = 2, predict: str 
         ``support`` and ``track`` (int, ids in the order the tracks start).
     """
     import pandas as pd
+    from scipy.spatial import cKDTree
 
     tp = require_trackpy()
     if not (np.isfinite(search_range_px) and search_range_px > 0):
@@ -72,30 +74,54 @@ def link_disks(frames, *, search_range_px: float, memory: int = 2, predict: str 
         raise ValueError(f"memory={memory!r} must be a whole number of frames >= 0.")
     if predict not in ("nearest", "none"):
         raise ValueError(f"predict={predict!r}: use 'nearest' (velocity prediction) or 'none'.")
-    pos = ["col", "row", "cls"]
+    cols = ("frame", "col", "row", "radius", "size_class", "score", "support")
+    kept = {c: [] for c in cols}
+    state = {"tree": None, "vel": None}
 
-    def tables():
+    def nearest_velocity(t1, particles):
+        # trackpy's NearestVelocityPredict on arrays: each disk moves with the last velocity of the disk tracked
+        # nearest to it (its own, when it was seen in the last two frames)
+        pos = np.array([p.pos for p in particles], float)
+        if state["tree"] is None or not len(pos):
+            return pos
+        t0 = np.array([p.t for p in particles], float)
+        _, j = state["tree"].query(pos)
+        return pos + state["vel"][j] * (t1 - t0)[:, None]
+
+    def coords():
         last = None
         for k, det in frames:
             if last is not None and k <= last:
                 raise ValueError(f"frames must come in increasing order; frame {k} follows {last}.")
             last = k
-            yield pd.DataFrame({"frame": np.full(len(det), int(k)), "col": det.col, "row": det.row,
-                                "cls": det.size_class.astype(float) * CLASS_GAP, "radius": det.radius,
-                                "size_class": det.size_class, "score": det.score, "support": det.support})
+            for c, v in zip(cols, (np.full(len(det), int(k)), det.col, det.row, det.radius, det.size_class,
+                                   det.score, det.support)):
+                kept[c].append(np.asarray(v))
+            yield int(k), np.column_stack([det.col, det.row, det.size_class.astype(float) * CLASS_GAP])
 
-    kw = dict(memory=int(memory), pos_columns=pos, t_column="frame", link_strategy="auto")
-    if predict == "nearest":
-        it = tp.predict.NearestVelocityPredict(pos_columns=pos).link_df_iter(tables(), float(search_range_px), **kw)
-    else:
-        it = tp.link_df_iter(tables(), float(search_range_px), **kw)
-    parts = [f for f in it if len(f)]
-    if not parts:
-        return pd.DataFrame({c: np.zeros(0) for c in ("frame", "col", "row", "radius", "size_class", "score",
-                                                       "support", "track")})
-    df = pd.concat(parts, ignore_index=True).drop(columns="cls")
-    # ids in the order tracks start (trackpy's are already, but say so rather than rely on it)
-    first = df.groupby("particle")["frame"].min().sort_values(kind="stable")
-    remap = pd.Series(np.arange(first.size), index=first.index)
-    df["track"] = remap.loc[df["particle"].to_numpy()].to_numpy()
-    return df.drop(columns="particle")
+    labels, prev = [], None
+    it = tp.link_iter(coords(), float(search_range_px), memory=int(memory),
+                      predictor=nearest_velocity if predict == "nearest" else None)
+    for k, lab in it:
+        lab = np.asarray(lab, np.int64)
+        labels.append(lab)
+        if predict == "nearest":
+            pos = np.column_stack([kept["col"][-1], kept["row"][-1], kept["size_class"][-1] * CLASS_GAP])
+            if prev is not None and len(lab):
+                pk, plab, ppos = prev
+                common, ia, ib = np.intersect1d(lab, plab, return_indices=True)
+                if common.size:
+                    state["vel"] = (pos[ia] - ppos[ib]) / float(k - pk)
+                    state["tree"] = cKDTree(pos[ia])
+            prev = (k, lab, pos)
+    if not labels or not sum(len(x) for x in labels):
+        return pd.DataFrame({c: np.zeros(0) for c in cols + ("track",)})
+    df = pd.DataFrame({c: np.concatenate(kept[c]) for c in cols})
+    particle = np.concatenate(labels)
+    # ids in the order tracks start
+    _, first = np.unique(particle, return_index=True)
+    order = np.unique(particle)[np.argsort(first, kind="stable")]
+    remap = np.empty(order.max() + 1, np.int64)
+    remap[order] = np.arange(order.size)
+    df["track"] = remap[particle]
+    return df

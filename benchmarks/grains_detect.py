@@ -1,0 +1,295 @@
+"""Grain tracking (piv/grains) on realistic renders and a real photograph: detection, centre error, linking, speed.
+
+    python benchmarks/grains_detect.py [detect] [crlb] [real] [link] [speed] [--work DIR]
+
+- ``detect``: ``photoelastic_pair`` renders (dense bidisperse pack, 512 x 512, 2 % noise, 8 bit, contact forces
+  changed by 30 % between the frames; frame a is measured), mean diameters 12, 20, 30 px, seeds 1 and 2; the
+  dark-field green channel the PIV benchmarks use, and the red channel of the PeGS look (``PEGS_RGB[0]``: the
+  disk bodies, near bright field).  Detected: a truth disk (centre 2 px inside the frame) with a detection
+  within half its radius; false: a detection with no truth disk within half a radius.
+- ``crlb``: the Cramer-Rao bound of one disk's centre in those frames (Fisher information of its x shift,
+  the renderer's noise variance): the full model (fringes known) and the silhouette alone (the disk unloaded).
+- ``real``: the PeGS photograph (/work/shared/real, red channel), against a hand count.
+- ``link``: ``test_small`` (v0 = 3 m/s, 0.06 s) run by the DEM, rendered with the photoelastic model (dark
+  field, 352 x 288 px at 0.25 mm/px, 2333 frames/s, 2 % noise, 8 bit), tracked with ``granflow track``'s
+  function over 100 frames; a link is a pair of consecutive detections of one track both within half a
+  radius of a truth disk, an error when those truth disks differ.
+- ``speed``: 1024 x 1024 frames (the dense pack, 20 px mean diameter, moving 0.5 px per frame), detection in
+  2 worker processes with linking in the main one, frames per second of wall time.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from _common import loadavg, machine_info, write_results  # noqa: E402
+
+from piv.grains.detect import detect_disks  # noqa: E402
+from synthetic_data.flows import Uniform  # noqa: E402
+from synthetic_data.pairs import photoelastic_pair  # noqa: E402
+
+HAND_COUNT = {"pegs_step09-0001.jpg": {"small": 15, "large": 14, "total": 29,
+              "note": "counted by eye on the full frame (29 disks: 15 of about 52 px radius, 14 of about 75 px)"}}
+
+
+def score(det, tc, tr, trad, shape, margin=2.0):
+    nr, nc = shape
+    inside = (tc - trad > margin) & (tc + trad < nc - 1 - margin) & (tr - trad > margin) & (tr + trad < nr - 1 - margin)
+    d, j = cKDTree(np.column_stack([tc, tr])).query(np.column_stack([det.col, det.row]))
+    hit = d < 0.5 * trad[j]
+    found = np.zeros(tc.size, bool)
+    found[j[hit]] = True
+    ok = hit & inside[j]
+    e2 = (det.col - tc[j]) ** 2 + (det.row - tr[j]) ** 2
+    big = trad[j] > trad.mean()
+    return {"n": int(inside.sum()), "detected": float(found[inside].mean()), "false": float((~hit).sum() / inside.sum()),
+            "rms_px": float(np.sqrt(e2[ok].mean() / 2)), "rms_small_px": float(np.sqrt(e2[ok & ~big].mean() / 2)),
+            "rms_large_px": float(np.sqrt(e2[ok & big].mean() / 2)),
+            "class_ok": float((det.size_class[ok] == big[ok]).mean())}
+
+
+def run_detect():
+    from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
+
+    rows, lines = [], ["| channel | mean d (px) | seed | disks | detected | false | centre rms (px) | small / large | "
+                       "class ok | ms / 512² frame |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for chan in ("dark green", "red (bodies)"):
+        for dd in (12.0, 20.0, 30.0):
+            for seed in (1, 2):
+                style = PhotoelasticStyle(texture_seed=seed) if chan == "dark green" else \
+                    PhotoelasticStyle(channels=(PEGS_RGB[0],), texture_seed=seed)
+                a, _, tr = photoelastic_pair(Uniform(0.3, 0.2), (512, 512), seed=seed, disk_diameter_px=dd,
+                                             force_change=0.3, noise=0.02, bit_depth=8, style=style)
+                radii = np.unique(np.round(tr.radius, 9))
+                detect_disks(a, radii)
+                t = time.perf_counter()
+                det = detect_disks(a, radii)
+                ms = 1e3 * (time.perf_counter() - t)
+                s = score(det, tr.cols_a, tr.rows_a, tr.radius, a.shape)
+                rows.append({"channel": chan, "d_px": dd, "seed": seed, "ms": ms, **s})
+                lines.append(f"| {chan} | {dd:.0f} | {seed} | {s['n']} | {100 * s['detected']:.2f} % | "
+                             f"{100 * s['false']:.2f} % | {s['rms_px']:.3f} | {s['rms_small_px']:.3f} / "
+                             f"{s['rms_large_px']:.3f} | {100 * s['class_ok']:.1f} % | {ms:.0f} |")
+                print(lines[-1], flush=True)
+    return lines, rows
+
+
+def run_crlb():
+    import cv2
+
+    from synthetic_data.photoelastic import Contacts, PhotoelasticStyle, render_disks
+    from synthetic_data.sensor import Sensor
+
+    lines = ["| mean d (px) | CRLB, fringes known (px) | CRLB, silhouette only (px) |", "|---|---|---|"]
+    rows = []
+    for dd in (12.0, 20.0, 30.0):
+        _, _, tr = photoelastic_pair(Uniform(0.0, 0.0), (160, 160), seed=3, disk_diameter_px=dd, noise=0.02,
+                                     bit_depth=8)
+        n = tr.radius.size
+        kw = dict(shape=(160, 160), m_per_px=4e-4, ids=np.arange(n), style=PhotoelasticStyle(texture_seed=3),
+                  angle=tr.angle_mid, supersample=3)
+        unloaded = Contacts(*(np.zeros(0),) * 5)
+
+        def blur(im):
+            return cv2.GaussianBlur(im.astype(np.float32), (0, 0), 0.7).astype(np.float64)
+
+        base = {id(c): blur(render_disks(tr.cols_a, tr.rows_a, tr.radius, contacts=c, **kw)[0])
+                for c in (tr.contacts_a, unloaded)}
+        sensor = Sensor().with_noise(0.02, mean_signal=float(base[id(tr.contacts_a)].mean()))
+        var = base[id(tr.contacts_a)] / sensor.full_well + (sensor.read_noise / sensor.full_well) ** 2
+        inside = np.flatnonzero((tr.cols_a - tr.radius > 8) & (tr.cols_a + tr.radius < 151)
+                                & (tr.rows_a - tr.radius > 8) & (tr.rows_a + tr.radius < 151))[:25]
+        out = {"full": [], "silhouette": []}
+        for i in inside:
+            for name, con in (("full", tr.contacts_a), ("silhouette", unloaded)):
+                c = tr.cols_a.copy()
+                c[i] += 0.05
+                d = (blur(render_disks(c, tr.rows_a, tr.radius, contacts=con, **kw)[0]) - base[id(con)]) / 0.05
+                out[name].append(1.0 / np.sqrt(np.sum(d * d / var)))
+        rows.append({"d_px": dd, "crlb_full_px": float(np.median(out["full"])),
+                     "crlb_silhouette_px": float(np.median(out["silhouette"]))})
+        lines.append(f"| {dd:.0f} | {rows[-1]['crlb_full_px']:.3f} | {rows[-1]['crlb_silhouette_px']:.3f} |")
+        print(lines[-1], flush=True)
+    return lines, rows
+
+
+def run_real():
+    import cv2
+
+    path = Path("/work/shared/real/pegs_step09-0001.jpg")
+    img = cv2.imread(str(path))[:, :, 2]          # OpenCV's BGR: the red channel, where the bodies are bright
+    det = detect_disks(img, [52.0, 74.0])
+    cls = np.bincount(det.size_class, minlength=2)
+    hc = HAND_COUNT[path.name]
+    line = (f"{path.name} (red channel, radii 52 and 74 px): {len(det)} disks detected ({cls[0]} small, {cls[1]} "
+            f"large) against a hand count of {hc['total']} ({hc['small']} + {hc['large']}; {hc['note']}).")
+    print(line)
+    return [line], {"detected": int(len(det)), "small": int(cls[0]), "large": int(cls[1]), "hand_count": hc}
+
+
+def _link_video(work: Path) -> Path:
+    from compare.trajectory import open_trajectory
+    from dem.run import run_impact
+    from dem.scene import load_scene
+    from synthetic_data.camera import Camera
+    from synthetic_data.photoelastic import PhotoelasticStyle
+    from synthetic_data.sensor import Sensor
+    from synthetic_data.video import render_trajectory
+    from synthetic_data.workflows.cli import scene_contact_law
+
+    traj_path, folder = work / "small_v3.nc", work / "small_v3_dark"
+    if not traj_path.exists():
+        scene = load_scene("test_small").replace(intruder={"v0": 3.0}, run={"stop": "duration", "duration": 0.06})
+        run_impact(scene, traj_path, cache_dir=work / "cache")
+    if not (folder / "granflow.json").exists():
+        traj = open_trajectory(traj_path)
+        cam = Camera(width_px=352, height_px=288, m_per_px=2.5e-4, origin_px=(176.0, 64.0), fps=2333.0)
+        render_trajectory(traj, cam, folder, bit_depth=8, fmt="png", seed=5, photoelastic=PhotoelasticStyle(),
+                          contact_law=scene_contact_law(traj), sensor=Sensor().with_noise(0.02, mean_signal=0.2),
+                          fresh=True)
+    return folder
+
+
+def run_link(work: Path):
+    import xarray as xr
+
+    from piv.grains.run import track_grains
+
+    folder = _link_video(work)
+    out = track_grains(folder, work / "grains.nc", diameters=[0.0043, 0.006], frames=100)
+    tr, g = xr.open_dataset(folder / "truth.nc"), xr.open_dataset(out)
+    mpp = float(tr.m_per_px)
+    oc, orow = (float(v) for v in tr.origin_px)
+    rad = tr.radius.values / mpp
+    prev, n_links, n_err, n_false, n_det, n_truth, n_found, speed = None, 0, 0, 0, 0, 0, 0, []
+    gx, gz = g.x.values / mpp + oc, g.z.values / mpp + orow
+    for k in range(g.sizes["time"]):
+        tc, trr = tr.x.values[k] / mpp + oc, tr.z.values[k] / mpp + orow
+        inside = np.isfinite(tc) & (tc - rad > 2) & (tc + rad < 349) & (trr - rad > 2) & (trr + rad < 285)
+        have = np.isfinite(gx[k])
+        d, j = cKDTree(np.column_stack([np.nan_to_num(tc, nan=-1e6), np.nan_to_num(trr, nan=-1e6)])).query(
+            np.column_stack([gx[k][have], gz[k][have]]))
+        hit = d < 0.5 * rad[j]
+        ids = np.full(gx.shape[1], -1)
+        ids[np.flatnonzero(have)[hit]] = j[hit]
+        found = np.zeros(tc.size, bool)
+        found[j[hit]] = True
+        n_truth += int(inside.sum())
+        n_found += int((found & inside).sum())
+        n_false += int((~hit).sum())
+        n_det += int(have.sum())
+        if k:
+            speed.append(np.nanmax(np.hypot(tr.v_x.values[k], tr.v_z.values[k])[inside]) / mpp / 2333.0)
+        if prev is not None:
+            both = (ids >= 0) & (prev >= 0)
+            n_links += int(both.sum())
+            n_err += int((ids[both] != prev[both]).sum())
+        prev = ids
+    res = {"frames": int(g.sizes["time"]), "tracks": int(g.sizes["particle"]), "detected": n_found / n_truth,
+           "false": n_false / n_det, "links": n_links, "link_errors": n_err,
+           "max_grain_speed_px_per_frame": float(np.max(speed))}
+    line = (f"test_small, v0 = 3 m/s, {res['frames']} frames: {res['links']} links, {res['link_errors']} linking errors; "
+            f"{100 * res['detected']:.1f} % of the disks inside the frame detected, {100 * res['false']:.2f} % of the "
+            f"detections false; {res['tracks']} tracks; fastest grain {res['max_grain_speed_px_per_frame']:.1f} px/frame.")
+    print(line)
+    return [line], res
+
+
+def moving_pack(n_frames, *, shape=(1024, 1024), disk_diameter_px=20.0, step_px=(0.5, 0.3), seed=7):
+    """Frames of one dense photoelastic pack moving rigidly by ``step_px`` per frame, every contact force
+    redrawn as ``(1 + 0.3 xi)`` of its mean in each frame, 2 % noise, 8 bit."""
+    from synthetic_data.photoelastic import PhotoelasticStyle, render_disks
+    from synthetic_data.sensor import Sensor, expose
+
+    _, _, tr = photoelastic_pair(Uniform(0.0, 0.0), shape, seed=seed, disk_diameter_px=disk_diameter_px,
+                                 noise=0.02, bit_depth=8)
+    rng = np.random.default_rng(seed)
+    style = PhotoelasticStyle(texture_seed=seed)
+    out, sensor = [], None
+    for k in range(n_frames):
+        con = tr.contacts_a
+        xi = rng.standard_normal(int(con.pair.max()) + 1)
+        con = con.replace(normal=con.normal * np.maximum(1.0 + 0.3 * xi[con.pair], 0.0))
+        irr = render_disks(tr.cols_a + k * step_px[0], tr.rows_a + k * step_px[1], tr.radius, shape=shape,
+                           m_per_px=4e-4, contacts=con, angle=tr.angle_mid, ids=np.arange(tr.radius.size), style=style)
+        sensor = sensor or Sensor().with_noise(0.02, mean_signal=float(irr.mean()))
+        out.append(expose(irr, sensor, seed=seed * 1000 + k))
+    return np.stack(out)
+
+
+def run_speed(work: Path, n_frames: int = 40, workers: int = 2):
+    from piv.grains.run import track_grains
+    from synthetic_data.camera import Camera
+    from synthetic_data.video import write_video_folder
+
+    folder = work / "speed1024"
+    if not (folder / "granflow.json").exists():
+        write_video_folder(folder, moving_pack(n_frames), camera=Camera(width_px=1024, height_px=1024, m_per_px=4e-4,
+                                                                         origin_px=(512.0, 0.0), fps=2333.0),
+                           bit_depth=8, fmt="png")
+    d = [2 * 20.0 / 2.4 * 4e-4, 2 * 20.0 * 1.4 / 2.4 * 4e-4]
+    track_grains(folder, work / "speed.nc", diameters=d, frames=4)              # compile, warm the caches
+    load0 = loadavg()
+    t = time.perf_counter()
+    out = track_grains(folder, work / "speed.nc", diameters=d, workers=workers)
+    wall = time.perf_counter() - t
+    import xarray as xr
+
+    n_tracks = xr.open_dataset(out).sizes["particle"]
+    from piv.frames import open_frames
+    from piv.grains.detect import floor_level
+    from piv.grains.link import link_disks
+
+    src = open_frames(folder)
+    radii = 0.5 * np.asarray(d) / 4e-4
+    level = floor_level(src[0], radii)
+    t = time.perf_counter()
+    imgs = [src[k] for k in range(n_frames)]
+    t_read = (time.perf_counter() - t) / n_frames
+    t = time.perf_counter()
+    dets = [(k, detect_disks(im, radii, level=level)) for k, im in enumerate(imgs)]
+    t_det = (time.perf_counter() - t) / n_frames
+    t = time.perf_counter()
+    link_disks(iter(dets), search_range_px=0.6 * radii[0])
+    t_link = (time.perf_counter() - t) / n_frames
+    res = {"frames": n_frames, "workers": workers, "wall_s": wall, "fps": n_frames / wall, "tracks": int(n_tracks),
+           "disks_per_frame": float(np.mean([len(v) for _, v in dets])), "read_ms": 1e3 * t_read,
+           "detect_ms": 1e3 * t_det, "link_ms": 1e3 * t_link, "load_before": load0, "load_after": loadavg()}
+    line = (f"1024 x 1024 px, dense pack of 20 px disks (~{n_tracks} tracks), {n_frames} frames with {workers} detection "
+            f"workers + linking: {res['fps']:.1f} frames/s ({wall:.1f} s wall, reading PNGs included); load average "
+            f"{load0[0]:.1f} before, {res['load_after'][0]:.1f} after (a shared, loaded machine). One process: read "
+            f"{res['read_ms']:.0f} ms, detect {res['detect_ms']:.0f} ms, link {res['link_ms']:.0f} ms per frame "
+            f"({res['disks_per_frame']:.0f} disks).")
+    print(line)
+    return [line], res
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("parts", nargs="*", default=["detect", "crlb", "real", "link", "speed"])
+    p.add_argument("--work", default=str(Path(__file__).resolve().parent / "_work_grains"))
+    args = p.parse_args()
+    work = Path(args.work)
+    work.mkdir(parents=True, exist_ok=True)
+    lines, data = ["# Grain tracking: detection, centre error, linking, speed", "",
+                   "`python benchmarks/grains_detect.py` (see its docstring for the set-ups).", ""], {}
+    for part in args.parts:
+        fn = {"detect": run_detect, "crlb": run_crlb, "real": run_real, "link": lambda: run_link(work),
+              "speed": lambda: run_speed(work)}[part]
+        text, res = fn()
+        lines += [f"## {part}", "", *text, ""]
+        data[part] = res
+    write_results("grains" if len(args.parts) == 5 else "grains_" + "_".join(args.parts), lines, data,
+                  machine=machine_info())
+
+
+if __name__ == "__main__":
+    main()
