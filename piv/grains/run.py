@@ -7,12 +7,13 @@ downward; ``t = k / fps``).  A track's position is **NaN in the frames where the
 (before it enters the frame, after it leaves, hidden by the intruder or the mask, or missed for up to
 ``memory`` frames inside its track).  ``v_x, v_z`` are central differences of the positions over two frames,
 one-sided at a track's ends and gaps, NaN where the disk was seen in one frame only.  What a video does not
-show is NaN too: ``omega``, ``angle``, ``force`` (the per-grain force proxy would fill ``force``).  Per track:
-``radius`` the median fitted radius (m), ``mass = density pi r^2 thickness`` (kg; ``thickness`` and
-``density`` default to the scene defaults of docs/physics.md §1), ``kind`` 0.  ``rho_bar`` (kg m-2) is the
-tracked mass in the first frame per unit area of the bed seen in it (the image below z = 0 outside the mask)
-unless given.  The intruder, when its radius is known, is tracked by :func:`piv.track.track_intruder` and
-masked (with ``intruder_margin_px``) for detection.  Attributes ``source = "tracking"``, ``fps``,
+show is NaN too: ``omega``, ``angle``, ``force`` (the per-grain force proxy would fill ``force``).
+Per track: ``radius`` its size class's stated radius (m; the fitted edge radius carries the blur's bias),
+``mass = density pi r^2 thickness`` (kg; ``thickness`` and ``density`` default to the scene defaults of
+docs/physics.md §1), ``kind`` 0.  ``rho_bar`` (kg m-2) is the tracked mass in the first frame per unit area
+of the bed seen in it (the image below z = 0 outside the mask) unless given.  The intruder, when its radius
+is known, is tracked by :func:`piv.track.track_intruder` and masked (with ``intruder_margin_px``) for
+detection.  Attributes ``source = "tracking"``, ``fps``,
 ``m_per_px``, ``origin_px``, ``diameters``, ``search_range_px``, ``memory``, ``channel``, ``config_hash``.
 """
 
@@ -91,7 +92,7 @@ def _velocity(p, fps):
 
 def tracks_to_trajectory(df, *, n_frames: int, cal: dict, thickness: float = DEFAULT_THICKNESS,
                          density: float = DEFAULT_DENSITY, rho_bar: float | None = None, bed_area_m2=None,
-                         intruder=None, attrs=None):
+                         intruder=None, attrs=None, class_radii_m=None):
     """The trajectory dataset of linked detections (see the module docstring for the conventions).
 
     Parameters
@@ -112,6 +113,8 @@ def tracks_to_trajectory(df, *, n_frames: int, cal: dict, thickness: float = DEF
         Per-frame ``intruder_x``, ``intruder_z``, ``intruder_v_x``, ``intruder_v_z`` (m, m s-1).
     attrs : dict, optional
         More attributes.
+    class_radii_m : sequence of float, optional
+        Radius of each size class (m): a track's radius is its class's; default the median fitted radius.
     """
     fps, mpp = float(cal["fps"]), float(cal["m_per_px"])
     oc, orow = cal["origin_px"]
@@ -122,7 +125,11 @@ def tracks_to_trajectory(df, *, n_frames: int, cal: dict, thickness: float = DEF
         f, t = df["frame"].to_numpy(int), df["track"].to_numpy(int)
         x[f, t] = (df["col"].to_numpy() - oc) * mpp
         z[f, t] = (df["row"].to_numpy() - orow) * mpp
-        radius = df.groupby("track")["radius"].median().reindex(np.arange(n)).to_numpy() * mpp
+        if class_radii_m is None:
+            radius = df.groupby("track")["radius"].median().reindex(np.arange(n)).to_numpy() * mpp
+        else:   # the size class's stated radius: the fitted edge radius carries the blur's bias (about +0.5 px)
+            cls = df.groupby("track")["size_class"].agg(lambda v: np.bincount(v).argmax())
+            radius = np.asarray(class_radii_m, float)[cls.reindex(np.arange(n)).to_numpy(int)]
     else:
         radius = np.zeros(0)
     mass = density * np.pi * radius ** 2 * thickness
@@ -258,7 +265,7 @@ def track_grains(input, output, *, diameters, fps=None, m_per_px=None, origin_px
         intr = {"intruder_x": (tr.col[:n] - oc) * mpp, "intruder_z": (tr.row[:n] - orow) * mpp,
                 "intruder_v_x": tr.v_col[:n] * mpp * cal["fps"], "intruder_v_z": tr.v_row[:n] * mpp * cal["fps"]}
     ds = tracks_to_trajectory(df, n_frames=n, cal=cal, thickness=thickness, density=density, rho_bar=rho_bar,
-                              bed_area_m2=area, intruder=intr,
+                              bed_area_m2=area, intruder=intr, class_radii_m=0.5 * d,
                               attrs={"diameters": d, "search_range_px": float(search_range_px), "memory": int(memory),
                                      "level": float(level), "channel": channel, "input": where,
                                      "intruder_margin_px": float(intruder_margin_px),

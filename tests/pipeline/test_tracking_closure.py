@@ -29,10 +29,38 @@ def test_coarse_grained_tracking_matches_the_coarse_grained_truth(tmp_path):
     ff_d = coarse_grain(truth, grid, width=D_LARGE, frames=frames)
     x, z = np.meshgrid(ff_d["x"].values, ff_d["z"].values)
     seen = (x > -0.035) & (x < 0.035) & (z > 0.004) & (z < 0.045)  # well inside the frame and the bed
-    ok = (ff_t["valid"].values & ff_d["valid"].values) & seen
-    assert ok.sum() > 0.8 * seen.sum() * frames.size
+    # next to the intruder the grains it hides (and its 2 px mask margin) are missing from the tracking: the
+    # comparison keeps to nodes farther than three kernel widths from its edge
+    ix, iz = truth["intruder_x"].values[frames], truth["intruder_z"].values[frames]
+    far = np.hypot(x[None] - ix[:, None, None], z[None] - iz[:, None, None]) > 0.01 + 3 * D_LARGE
+    ok = (ff_t["valid"].values & ff_d["valid"].values) & seen & far
+    assert ok.sum() > 0.5 * seen.sum() * frames.size
+    # the sampling noise of the comparison: the truth with its centres jittered by the tracking's own measured
+    # centre error, velocities differenced as tracking does, coarse-grained the same way
+    from scipy.spatial import cKDTree
+
+    from piv.grains.run import _velocity
+
+    err = []
+    for k in frames:
+        have = np.isfinite(traj["x"].values[k])
+        d, _ = cKDTree(np.column_stack([truth["x"].values[k], truth["z"].values[k]])).query(
+            np.column_stack([traj["x"].values[k][have], traj["z"].values[k][have]]))
+        err.append(d[d < 0.5 * D_SMALL])
+    sigma = np.sqrt(np.mean(np.concatenate(err) ** 2) / 2)            # m, per axis
+    assert sigma < 0.3 * cam.m_per_px
+    rng = np.random.default_rng(5)
+    jit = truth.copy(deep=True)
+    for c in ("x", "z"):
+        jit[c].values = truth[c].values + rng.normal(0.0, sigma, truth[c].shape)
+        jit["v_" + c].values = _velocity(jit[c].values.astype(float), cam.fps)
+    ff_j = coarse_grain(jit, grid, width=D_LARGE, frames=frames)
+    okj = ok & ff_j["valid"].values
     for comp in ("u_x", "u_z"):
-        dt, dd = ff_t[comp].values[ok], ff_d[comp].values[ok]
-        # the flow near the intruder reaches its 3 m/s; tracking agrees to a few % of it node by node
-        assert np.sqrt(np.mean((dt - dd) ** 2)) < 0.05 * 3.0, comp
-    np.testing.assert_allclose(traj.attrs["rho_bar"], truth.attrs["rho_bar"], rtol=0.08)
+        diff = np.sqrt(np.mean((ff_t[comp].values[ok] - ff_d[comp].values[ok]) ** 2))
+        noise = np.sqrt(np.mean((ff_j[comp].values[okj] - ff_d[comp].values[okj]) ** 2))
+        # measured: u_x 0.009 / 0.026 m/s, u_z 0.006 / 0.027 m/s (tracking / noise model; the field's rms is
+        # 0.22 m/s); with the intruder's surroundings kept, 0.031 and 0.052 m/s: the grains it hides are missing
+        assert diff < noise, (comp, diff, noise)
+    # rho_bar measured from the first frame's tracked grains and the bed area they fill
+    np.testing.assert_allclose(traj.attrs["rho_bar"], truth.attrs["rho_bar"], rtol=0.05)
