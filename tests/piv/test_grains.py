@@ -120,3 +120,22 @@ def test_track_grains_writes_the_shared_trajectory_schema(tmp_path, pack):
     ux = ff["u_x"].values[0] / cam.m_per_px / cam.fps
     mid = ux[ff.sizes["z"] // 3: 2 * ff.sizes["z"] // 3, ff.sizes["x"] // 3: 2 * ff.sizes["x"] // 3]
     assert abs(np.nanmedian(mid) - 2.3) < 0.35
+
+
+def test_detection_counts_the_disks_of_a_real_photoelastic_photograph():
+    # a crop of the red channel (the disk bodies) of a PeGS test photograph (Daniels, Kollmer & Puckett 2017;
+    # tests/piv/data/LICENSE-PeGS): counted by hand, 6 disks lie wholly inside it, 3 of each size (radii about
+    # 52 and 75 px), and 4 more are cut by its edges
+    from pathlib import Path
+
+    import cv2
+
+    img = cv2.imread(str(Path(__file__).parent / "data" / "pegs_crop_red.png"), cv2.IMREAD_UNCHANGED)
+    det = detect_disks(img, [52.0, 74.0])
+    whole = ((det.col - det.radius >= 0) & (det.col + det.radius <= img.shape[1] - 1)
+             & (det.row - det.radius >= 0) & (det.row + det.radius <= img.shape[0] - 1))
+    assert whole.sum() == 6 and np.bincount(det.size_class[whole], minlength=2).tolist() == [3, 3]
+    assert len(det) <= 10
+    # the small disk at the top left, placed by eye at (58, 67) px in the crop
+    i = np.argmin(np.hypot(det.col - 58, det.row - 67))
+    assert np.hypot(det.col[i] - 58, det.row[i] - 67) < 3 and abs(det.radius[i] - 52) < 3
