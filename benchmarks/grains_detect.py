@@ -251,23 +251,27 @@ def run_speed(work: Path, n_frames: int = 40, workers: int = 2):
     src = open_frames(folder)
     radii = 0.5 * np.asarray(d) / 4e-4
     level = floor_level(src[0], radii)
-    t = time.perf_counter()
+    # CPU time of each stage in this one process: on a machine shared by many jobs, wall time measures the
+    # queue, CPU time the work
+    t = time.process_time()
     imgs = [src[k] for k in range(n_frames)]
-    t_read = (time.perf_counter() - t) / n_frames
-    t = time.perf_counter()
+    t_read = (time.process_time() - t) / n_frames
+    t = time.process_time()
     dets = [(k, detect_disks(im, radii, level=level)) for k, im in enumerate(imgs)]
-    t_det = (time.perf_counter() - t) / n_frames
-    t = time.perf_counter()
+    t_det = (time.process_time() - t) / n_frames
+    t = time.process_time()
     link_disks(iter(dets), search_range_px=0.6 * radii[0])
-    t_link = (time.perf_counter() - t) / n_frames
+    t_link = (time.process_time() - t) / n_frames
     res = {"frames": n_frames, "workers": workers, "wall_s": wall, "fps": n_frames / wall, "tracks": int(n_tracks),
            "disks_per_frame": float(np.mean([len(v) for _, v in dets])), "read_ms": 1e3 * t_read,
-           "detect_ms": 1e3 * t_det, "link_ms": 1e3 * t_link, "load_before": load0, "load_after": loadavg()}
+           "detect_ms": 1e3 * t_det, "link_ms": 1e3 * t_link, "load_before": load0, "load_after": loadavg(),
+           "fps_2_idle_cores_bound": 2.0 / (t_read + t_det + t_link)}
     line = (f"1024 x 1024 px, dense pack of 20 px disks (~{n_tracks} tracks), {n_frames} frames with {workers} detection "
             f"workers + linking: {res['fps']:.1f} frames/s ({wall:.1f} s wall, reading PNGs included); load average "
-            f"{load0[0]:.1f} before, {res['load_after'][0]:.1f} after (a shared, loaded machine). One process: read "
-            f"{res['read_ms']:.0f} ms, detect {res['detect_ms']:.0f} ms, link {res['link_ms']:.0f} ms per frame "
-            f"({res['disks_per_frame']:.0f} disks).")
+            f"{load0[0]:.1f} before, {res['load_after'][0]:.1f} after (a shared, loaded machine). CPU time per frame "
+            f"in one process: read {res['read_ms']:.0f} ms, detect {res['detect_ms']:.0f} ms, link {res['link_ms']:.0f} ms "
+            f"({res['disks_per_frame']:.0f} disks), so at most {res['fps_2_idle_cores_bound']:.1f} frames/s on 2 idle "
+            "cores.")
     print(line)
     return [line], res
 
