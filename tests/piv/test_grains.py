@@ -139,3 +139,19 @@ def test_detection_counts_the_disks_of_a_real_photoelastic_photograph():
     # the small disk at the top left, placed by eye at (58, 67) px in the crop
     i = np.argmin(np.hypot(det.col - 58, det.row - 67))
     assert np.hypot(det.col[i] - 58, det.row[i] - 67) < 3 and abs(det.radius[i] - 52) < 3
+
+
+def test_granflow_track_command(tmp_path, pack):
+    from synthetic_data.video import write_video_folder
+    from synthetic_data.workflows.cli import main
+
+    a, b, tr = pack
+    cam = Camera(width_px=256, height_px=256, m_per_px=4e-4, origin_px=(128.0, 20.0), fps=2333.0)
+    write_video_folder(tmp_path / "v", np.stack([a, b]), camera=cam, bit_depth=8, fmt="png")
+    d = [f"{v:.6g}" for v in 2.0 * np.unique(np.round(tr.radius, 9)) * cam.m_per_px]
+    out = tmp_path / "grains.nc"
+    assert main(["track", str(tmp_path / "v"), "-o", str(out), "--diameters", *d, "--quiet"]) == 0
+    traj = open_trajectory(out)
+    assert traj.attrs["source"] == "tracking" and traj.attrs["channel"] == "gray" and traj.sizes["particle"] > 100
+    # bad input: one line naming the option and the fix
+    assert main(["track", str(tmp_path / "v"), "-o", str(out), "--diameters", "0.006", "0.004", "--quiet"]) == 2
