@@ -2,21 +2,31 @@
 
 Chosen by measurement (``benchmarks/grains_detect.py``; docs/physics.md §7, "Grain tracking"):
 
-1. **Candidates: a matched filter on the disk edge.**  In either polariscope field a disk's body is brighter
-   than the gaps round it (dark field: the unpolarised light of an unloaded disk, bright field: the disk
-   itself), so on its edge the intensity gradient points inward.  Per size class of radius R the gradient
-   of the lightly smoothed frame is correlated with a ring of radius R whose weight is the inward unit
-   normal (a Gaussian ring profile, ``ring_sigma`` px): the mean inward gradient on the circle, a Hough
-   transform with polarity computed as two filters.  Fringes inside a disk average out on the ring; gaps
-   give the opposite sign.  Local maxima above ``threshold`` noise units (the filter's response to the
-   frame's own noise, measured by a robust estimate) are candidates; overlapping candidates (their disks
-   overlapping by more than ``overlap`` of the smaller radius) keep the strongest, across classes.
-2. **Sub-pixel centre: fitting the edge ring.**  Along rays from the candidate centre (about one per px of
-   circumference) the inward gradient is sampled across the expected edge; its peak (parabola through the
-   three highest samples) is one edge point.  ``t_k = a + dx cos(phi_k) + dz sin(phi_k)`` is fitted to the
-   edge offsets by weighted least squares, rays whose residual exceeds 3 robust standard deviations (a
-   neighbour's contact, a fringe at the rim, the intruder) dropped, and the centre moved; three rounds.
-   The radius is ``R + a``; ``support`` is the fraction of rays that kept an edge.
+1. **The silhouettes.**  In either polariscope field a disk's body shows at least its unpolarised light, above
+   the gaps round it, and every fringe is brighter: capped at that floor (:func:`floor_level`, estimated from
+   the disks themselves), the frame keeps the disks' silhouettes and loses the fringes, which would otherwise
+   pull the edge (strong fringe gradients next to a faint rim).
+2. **Candidates: a matched filter on the disk edge.**  On a silhouette's edge the gradient points inward.  Per
+   size class of radius R the gradient of the capped, lightly smoothed frame is correlated with a ring of
+   radius ``R - edge_inset`` whose weight is the inward unit normal (a Gaussian ring profile, ``ring_sigma``
+   px): the mean inward gradient on the circle, a Hough transform with polarity, computed for all classes by
+   one FFT of the gradients (2 x 2 binned for radii of 11 px and more).  Local maxima above ``threshold`` of
+   the frame's strongest response and ``noise_threshold`` times the filter's response to the frame's noise
+   are candidates; a candidate within a quarter of the smallest diameter of a stronger one is dropped.
+3. **Sub-pixel centre: fitting the edge ring.**  Along rays from the candidate centre (one per 2 px of
+   circumference) the inward gradient is sampled across the expected edge (1 px steps); its peak (parabola
+   through the three highest samples) is one edge point.  ``t_k = a + dx cos(phi_k) + dz sin(phi_k)`` is
+   fitted to the edge offsets by weighted least squares, rays weaker than half the median edge (a contact, a
+   neighbour's overlap) or beyond 3 robust standard deviations (a fringe at the rim, the intruder) dropped,
+   and the centre moved; two rounds.  The radius is ``R - edge_inset + a`` plus the inset; ``support`` is the
+   fraction of rays that kept an edge; the size class is the one nearest the fitted radius.
+4. **The fits compete**: strongest first (response times support), a fit overlapping a kept one by more than
+   ``overlap`` of the smaller radius is dropped, and a fit whose inside is not lit (its mean a third of the
+   way from the gaps' level to the floor) is a gap, not a disk.
+
+The centre error is set by the silhouette's contrast against the noise, not by the method: on dark-field
+renders at 2 % noise it is within 10-60 % of the Cramér-Rao bound of a detector that does not know the fringes
+(``benchmarks/results/grains.md``).
 
 Image coordinates: columns ``col`` (x) and rows ``row`` (z, downward), pixel centres at integers
 (docs/design.md, "Geometry").
