@@ -25,7 +25,7 @@ Chosen by measurement (``benchmarks/grains_detect.py``; docs/physics.md §7, "Gr
    way from the gaps' level to the floor) is a gap, not a disk.
 
 The centre error is set by the silhouette's contrast against the noise, not by the method: on dark-field
-renders at 2 % noise it is within 10-60 % of the Cramér-Rao bound of a detector that does not know the fringes
+renders at 2 % noise it is within 10-65 % of the Cramér-Rao bound of a detector that does not know the fringes
 (``benchmarks/results/grains.md``).
 
 Image coordinates: columns ``col`` (x) and rows ``row`` (z, downward), pixel centres at integers
