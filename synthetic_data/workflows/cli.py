@@ -36,7 +36,7 @@ def _fresh(p: argparse.ArgumentParser, what: str) -> None:
 
 def _add_coarse_grain(sub) -> None:
     p = sub.add_parser("coarse-grain", help="DEM trajectory -> FlowField (source=dem) on a PIV or bed grid")
-    p.add_argument("trajectory", help="trajectory .nc written by `granflow dem run`")
+    p.add_argument("trajectory", help="trajectory .nc written by `granflow dem run` or `granflow track`")
     p.add_argument("-o", "--output", required=True, help="FlowField .nc to write (atomically)")
     p.add_argument("--like", metavar="PIV.nc", help="use this FlowField's grid (default: a grid over the bed)")
     p.add_argument("--width", metavar="M|matched", help="kernel width (m), or 'matched' to the --like field's final "
@@ -323,8 +323,10 @@ def _add_track(sub) -> None:
 
 
 def _run_track(args) -> int:
+    from compare.outputs import check_output
     from piv.grains.run import track_grains
 
+    check_output(args.output, kind="file", inputs=[("video", args.input)])
     path = track_grains(args.input, args.output, diameters=args.diameters, fps=args.fps, m_per_px=args.m_per_px,
                         origin_px=args.origin_px, intruder_radius=args.intruder_radius, mask=args.mask,
                         channel=args.channel, search_range_px=args.search_range, memory=args.memory,
