@@ -137,7 +137,7 @@ def tracks_to_trajectory(df, *, n_frames: int, cal: dict, thickness: float = DEF
         seen = np.isfinite(x[0]) & (z[0] > 0) if n_frames else np.zeros(n, bool)
         if not (bed_area_m2 and bed_area_m2 > 0 and seen.any()):
             raise ValueError("rho_bar cannot be measured: no tracked grain below z = 0 in the first frame; give "
-                             "rho_bar (kg m-2, the bed's average areal density).")
+                             "rho_bar (--rho-bar KG_M2: the bed's average areal density) or check --origin-px.")
         rho_bar = float(mass[seen].sum() / bed_area_m2)
     nan = np.full((n_frames, n), np.nan, np.float32)
     a = {"intruder_radius": float(cal["intruder_radius"]) if cal.get("intruder_radius") else float("nan"),

@@ -316,6 +316,10 @@ def _add_track(sub) -> None:
     p.add_argument("--memory", type=int, default=2, help="frames a disk may be missed and keep its track")
     p.add_argument("--thickness", type=float, default=3.18e-3, metavar="M", help="grain thickness (m), for masses")
     p.add_argument("--density", type=float, default=1200.0, metavar="KG_M3", help="grain density (kg m-3)")
+    p.add_argument("--rho-bar", type=float, metavar="KG_M2", help="the bed's average areal density (kg m-2); "
+                   "default the first frame's tracked mass over the bed area it shows")
+    p.add_argument("--level", type=float, metavar="COUNTS", help="the dimmest light of a disk body (frame counts), "
+                   "where frames are capped before edges are sought; default measured on the first frame")
     p.add_argument("--workers", type=int, default=1, help="processes detecting disks")
     p.add_argument("--frames", type=int, metavar="N", help="track only the first N frames")
     _common(p)
@@ -330,8 +334,8 @@ def _run_track(args) -> int:
     path = track_grains(args.input, args.output, diameters=args.diameters, fps=args.fps, m_per_px=args.m_per_px,
                         origin_px=args.origin_px, intruder_radius=args.intruder_radius, mask=args.mask,
                         channel=args.channel, search_range_px=args.search_range, memory=args.memory,
-                        thickness=args.thickness, density=args.density, workers=args.workers, frames=args.frames,
-                        progress=show_progress(args))
+                        thickness=args.thickness, density=args.density, rho_bar=args.rho_bar, level=args.level,
+                        workers=args.workers, frames=args.frames, progress=show_progress(args))
     log.info("wrote %s", path)
     return 0
 
