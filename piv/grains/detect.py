@@ -12,7 +12,7 @@ Chosen by measurement (``benchmarks/grains_detect.py``; docs/physics.md §7, "Gr
    px): the mean inward gradient on the circle, a Hough transform with polarity, computed for all classes by
    one FFT of the gradients (2 x 2 binned for radii of 11 px and more).  Local maxima above ``threshold`` of
    the frame's strongest response and ``noise_threshold`` times the filter's response to the frame's noise
-   are candidates; a candidate within a quarter of the smallest diameter of a stronger one is dropped.
+   are candidates; a candidate within the smallest radius of a stronger one is dropped.
 3. **Sub-pixel centre: fitting the edge ring.**  Along rays from the candidate centre (one per 2 px of
    circumference) the inward gradient is sampled across the expected edge (1 px steps); its peak (parabola
    through the three highest samples) is one edge point.  ``t_k = a + dx cos(phi_k) + dz sin(phi_k)`` is
@@ -446,7 +446,7 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                  level: float | None = None, threshold: float = 0.15, noise_threshold: float = 2.0,
                  edge_inset: float = 1.0, overlap: float = 0.35,
                  min_support: float = 0.4, max_shift: float = 2.0, half_width: float = 2.5,
-                 refine: bool = True, fit: dict | None = None) -> Detections:
+                 refine: bool = True, fit: dict | None = None, pre_radius: float = 0.5) -> Detections:
     """Every disk of one frame: centre, radius, size class.
 
     Parameters
@@ -483,6 +483,10 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         much; farther, it locked on another edge and is dropped.
     half_width : float
         The edge fit looks for each ray's edge this far (px) either side of the expected one.
+    fit : dict, optional
+        Options of :func:`refine_centres` (``rounds``, ``step``, ``ray_density``, ``weak``).
+    pre_radius : float
+        Candidates closer than twice this fraction of the smallest radius to a stronger one are not fitted (1).
     refine : bool
         Fit the edge ring (sub-pixel); False keeps the filter's integer maxima.
 
@@ -535,8 +539,8 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                          float(overlap))
         return Detections(cols[keep].astype(float), rows[keep].astype(float), rad[keep], sc[keep].astype(np.int8),
                           score[keep], np.ones(int(keep.sum())))
-    # a candidate within a quarter of the smallest diameter of a stronger one is the same disk: not fitted twice
-    near = _suppress(cols.astype(float), rows.astype(float), np.full(cols.size, 0.25 * radii[0]),
+    # a candidate within the smallest radius (2 pre_radius of it) of a stronger one is the same disk: fitted once
+    near = _suppress(cols.astype(float), rows.astype(float), np.full(cols.size, pre_radius * radii[0]),
                      np.argsort(-score, kind="stable"), 0.0)
     cols, rows, score, sc, rad = cols[near], rows[near], score[near], sc[near], rad[near]
     # every candidate is fitted, then the fits compete: two candidates on one disk converge on it, and a ring
