@@ -37,7 +37,7 @@ class Flag(enum.IntEnum):
 
 # CF flag_meanings: the members' names in value order ("ok replaced masked outside")
 FLAG_MEANINGS = " ".join(f.name.lower() for f in Flag)
-SOURCES = ("piv", "dem")
+SOURCES = ("piv", "dem", "tracking")  # tracking: coarse-grained tracked grains (piv.grains)
 FIELD_VARS = ("u_x", "u_z", "valid", "flag")
 INTRUDER_VARS = ("intruder_x", "intruder_z", "intruder_v")
 FRAME_INTRUDER_VARS = ("frame_intruder_x", "frame_intruder_z", "frame_intruder_v")
@@ -48,7 +48,7 @@ GRAIN_VARS = {
     "spin": ("rad s-1", "mean grain angular velocity, counterclockwise as viewed"),
     "contact_pressure": ("N m-1", "2D contact pressure: sum of R F / 2 over the grains, coarse-grained"),
 }
-GRAIN_ATTRIBUTE_UNITS = {"d2min_lag": "s", "d2min_lag_frames": "1 (frames)", "d2min_cutoff": "m",
+GRAIN_ATTRIBUTE_UNITS = {"d2min_lag": "s", "d2min_cutoff": "m",
                          "grain_cg_width": "m"}
 # Attributes that are numbers carry their unit here (netCDF attributes cannot have attributes).
 ATTRIBUTE_UNITS = {
@@ -227,7 +227,7 @@ def make_flowfield(
         Field times (s); for PIV the midpoints of the frame pairs.
     u_x, u_z : arrays (nt, nz, nx)
         Velocity (m/s) in the lab frame, ``u_z > 0`` downward.
-    source : {"piv", "dem"}
+    source : {"piv", "dem", "tracking"}
     flag : int array (nt, nz, nx), optional
         0 ok, 1 replaced, 2 masked, 3 outside.  Default: ok where both components are
         finite, outside elsewhere.  Masked and outside velocities are set to NaN.

@@ -225,7 +225,7 @@ def coarse_grain(
     normalise: str = "rho_bar",
     progress: bool = False,
 ) -> xr.Dataset:
-    """Coarse-grain a DEM trajectory into a FlowField (``source="dem"``).
+    """Coarse-grain a trajectory into a FlowField (``source="dem"``, or ``"tracking"`` for tracked grains).
 
     Parameters
     ----------
@@ -342,7 +342,7 @@ def coarse_grain(
              if k in traj.attrs}
     has_intruder = np.isfinite(iz_all).any()
     ff = make_flowfield(
-        grid, t_all[idx], u_x, u_z, source="dem", flag=flag,
+        grid, t_all[idx], u_x, u_z, source="tracking" if traj.attrs.get("source") == "tracking" else "dem", flag=flag,
         intruder_x=ix_all[idx] if has_intruder else None,
         intruder_z=iz_all[idx] if has_intruder else None,
         intruder_v=iv_all[idx] if has_intruder else None,

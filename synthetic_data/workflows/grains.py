@@ -157,7 +157,7 @@ def grain_flowfield(traj, *, like=None, grid: Grid | None = None, width=None, cu
     xarray.Dataset
         The FlowField of :func:`coarse_grain` plus ``granular_temperature``, ``d2min``, ``spin`` (when the
         trajectory has angular velocities) and ``contact_pressure`` (:data:`compare.field.GRAIN_VARS`), with
-        attributes ``d2min_lag`` (s), ``d2min_lag_frames``, ``d2min_cutoff`` (m), ``grain_cg_width`` (m),
+        attributes ``d2min_lag`` (s), ``d2min_cutoff`` (m), ``grain_cg_width`` (m),
         ``contact_force_source`` (``"trajectory"`` or ``"G2"``) and the G² calibration's ``g2_*``.
     """
     traj = validate_trajectory(traj)
@@ -199,16 +199,17 @@ def grain_flowfield(traj, *, like=None, grid: Grid | None = None, width=None, cu
         unit, ln = GRAIN_VARS[name]
         ff[name] = (("time", "z", "x"), val[keep].astype(np.float32), {"units": unit, "long_name": ln})
     dt = float(np.median(np.diff(t_all))) if t_all.size > 1 else float("nan")
-    ff.attrs.update(d2min_lag=attrs["d2min_lag_frames"] * dt, d2min_lag_frames=attrs["d2min_lag_frames"],
-                    d2min_cutoff=attrs["d2min_cutoff"], grain_cg_width=w)
+    # frames and pixels stay inside the producers: the lag in seconds, G² per metre squared
+    ff.attrs.update(d2min_lag=attrs["d2min_lag_frames"] * dt, d2min_cutoff=attrs["d2min_cutoff"], grain_cg_width=w)
     units = json.loads(ff.attrs["attribute_units"])
     units.update(GRAIN_ATTRIBUTE_UNITS)
     if source is not None:
         ff.attrs["contact_force_source"] = source
     if source == "G2":
+        per_m2 = _video(video)[1] ** -2.0  # px^-2 -> m^-2
         for _r, cal in _calibrations(calibration)[:1]:
-            ff.attrs.update(cal.to_attrs())
-        units.update(G2_UNITS)
+            ff.attrs.update({k: v * per_m2 if G2_UNITS[k] == "px-2" else v for k, v in cal.to_attrs().items()})
+        units.update({k: "m-2" if u == "px-2" else u for k, u in G2_UNITS.items()})
     ff.attrs["attribute_units"] = json.dumps(units)
     log.info("grain fields %s on %d frames (force from %s)", sorted(out), keep.size, source or "nowhere")
     return ff

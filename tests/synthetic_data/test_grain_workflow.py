@@ -2,6 +2,7 @@
 the contact pressure, from the trajectory's forces and from the video's G² through a render calibration."""
 
 import numpy as np
+import pytest
 
 from compare.field import GRAIN_VARS, validate
 from dem.trajectory import make_trajectory
@@ -45,7 +46,9 @@ def test_grain_flowfield_from_forces_and_from_g2(tmp_path):
     for v in GRAIN_VARS:
         assert ff[v].attrs["units"] == GRAIN_VARS[v][0]
     assert np.nanmax(ff["spin"].values) == np.float32(3.0)
-    assert ff.attrs["contact_force_source"] == "trajectory" and ff.attrs["d2min_lag_frames"] == 2
+    dt = float(np.median(np.diff(traj["time"].values)))
+    assert ff.attrs["contact_force_source"] == "trajectory" and ff.attrs["d2min_lag"] == pytest.approx(2 * dt)
+    assert "d2min_lag_frames" not in ff.attrs  # frames stay inside the producers
     assert np.isfinite(ff["d2min"].values[1:3]).any() and np.isnan(ff["d2min"].values[0]).all()
 
     cam = Camera(width_px=256, height_px=256, m_per_px=M_PER_PX, origin_px=(128.0, 0.0), fps=FPS)
