@@ -43,7 +43,12 @@ from dem.trajectory import open_trajectory  # noqa: E402
 
 TIMES_MS = (5, 10, 20, 50, 100, 150, 200)
 SPEEDS = (0.1, 1.0, 3.0)
-VARIANTS = {"linear": {}, "frictionless": {"contact": {"mu": 0.0}}, "hertz": {"contact": {"model": "hertz"}}}
+# Hertz with the "overlap" ending: the one Hertz law both engines share exactly for every pair type.  The
+# ending is one scene key ([contact] ending) for every contact type, and LAMMPS' damping coeff_restitution
+# is granflow's Hertz dashpot of the overlap ending at e' = e_n; with the "force" ending (limit_damping)
+# the walls' e_n = 0.1 needs c = 2.78 > sqrt(5), out of its reach (LAMMPS' walls then give 0.135).
+HERTZ = {"model": "hertz", "ending": "overlap"}
+VARIANTS = {"linear": {}, "frictionless": {"contact": {"mu": 0.0}}, "hertz": {"contact": HERTZ}}
 WORK = _common.WORK / "lammps_crosscheck"
 SCENE_PAIR_COEFFS = lm.pair_coeffs
 
@@ -156,8 +161,17 @@ def perturbed(pk, sigma, seed):
     return dataclasses.replace(pk, vel=pk.vel + dv)
 
 
-def impact(scene, pk, *, seeds, sigma, tag):
-    """granflow and LAMMPS on the same bed, plus ``seeds`` perturbed runs of each."""
+def reusable(path, scene, eng):
+    """True when ``path`` is a finished trajectory of ``scene`` (its config hash) by engine ``eng``."""
+    if not path.exists():
+        return False
+    attrs = open_trajectory(path).attrs
+    return attrs.get("config_hash") == scene.hash() and attrs.get("engine") == eng
+
+
+def impact(scene, pk, *, seeds, sigma, tag, reuse=False):
+    """granflow and LAMMPS on the same bed, plus ``seeds`` perturbed runs of each (``reuse``: a run
+    whose trajectory of the same scene is in WORK is read, not rerun; its perturbation is the file's seed's)."""
     WORK.mkdir(parents=True, exist_ok=True)
     out = {"granflow": [], "lammps": []}
     for s in range(seeds + 1):
@@ -165,6 +179,10 @@ def impact(scene, pk, *, seeds, sigma, tag):
         for eng in ("granflow", "lammps"):
             path = WORK / f"{tag}_{eng}_{s}.nc"
             t = time.perf_counter()
+            if reuse and reusable(path, scene, eng):
+                out[eng].append(metrics(path, scene))
+                print(f"  {tag} {eng} seed {s}: reused {path.name}", flush=True)
+                continue
             try:
                 if eng == "granflow":
                     run_impact(scene, path, packing=p, fresh=True)
@@ -248,10 +266,12 @@ def impact_lines(name, variant, res):
 
 
 LINEAR_NOTE = "the scene e_n realised exactly by LAMMPS"
+HERTZ_NOTE = ("'overlap' ending, the law both engines share exactly: LAMMPS damping coeff_restitution at e' = e_n "
+              "for every pair type")
 
 
 def restitution_lines(name, model, rows):
-    lines = [f"### {name}, {model} law ({LINEAR_NOTE if model == 'linear' else 'e depends on the speed'})",
+    lines = [f"### {name}, {model} law ({LINEAR_NOTE if model == 'linear' else HERTZ_NOTE})",
              "", "| pair | bodies | scene e_n | granflow 0.1 / 1 / 3 m/s | LAMMPS 0.1 / 1 / 3 m/s | max |diff| |",
              "|---|---|---|---|---|---|"]
     for r in rows:
@@ -261,6 +281,82 @@ def restitution_lines(name, model, rows):
                      f"{' / '.join(f'{e:.4f}' for e in r['lammps'])} | {f(max(diffs) if diffs else None)} |")
     return lines + ["(blow-up: granflow's guard stopped the collision at an overlap of 10 % of the pair's diameter; "
                     "LAMMPS has no such guard.)", ""]
+
+
+EARLY_MS, LATE_MS = (5, 10, 20), (50, 100, 150, 200)
+
+
+def mean_diff(res, key):
+    """granflow's seed mean minus LAMMPS's, its standard error, LAMMPS's mean and spread (s.d.), granflow's spread."""
+    (mg, sg, ng), (ml, sl, nl) = spread(res["granflow"], key), spread(res["lammps"], key)
+    se = math.sqrt(sg ** 2 / ng + sl ** 2 / nl) if ng > 1 and nl > 1 else math.nan
+    return mg - ml, se, ml, sl, sg
+
+
+def verdict(res):
+    """The acceptance lines of the issue judged on seed means (module docstring): a dict of figures and a bool."""
+    out = {}
+    z = {ms: mean_diff(res, (ms, 0)) for ms in EARLY_MS}
+    v = {ms: mean_diff(res, (ms, 1)) for ms in EARLY_MS}
+    mz = max(EARLY_MS, key=lambda ms: abs(z[ms][0]))
+    mv = max(EARLY_MS, key=lambda ms: abs(v[ms][0] / v[ms][2]))
+    out["early_depth"] = {"t_ms": mz, "diff_m": z[mz][0], "se_m": z[mz][1], "ok": abs(z[mz][0]) <= 1e-3}
+    out["early_speed"] = {"t_ms": mv, "rel": v[mv][0] / v[mv][2], "se_rel": v[mv][1] / abs(v[mv][2]),
+                          "ok": abs(v[mv][0] / v[mv][2]) <= 0.03}
+    late = []
+    for ms in LATE_MS:
+        for i, what in ((0, "depth"), (1, "v")):
+            d, se, _, sl, _ = mean_diff(res, (ms, i))
+            if not math.isnan(d):
+                late.append((abs(d) / sl if sl > 0 else math.inf, ms, what, d, se, sl))
+    if late:
+        r, ms, what, d, se, sl = max(late)
+        out["late"] = {"ratio": r, "t_ms": ms, "what": what, "diff": d, "se": se, "spread": sl, "ok": r <= 3.0}
+    for key in ("stop_s", "final_depth_m"):
+        d, se, _, sl, _ = mean_diff(res, key)
+        r = abs(d) / sl if sl > 0 else math.nan
+        out[key] = {"diff": d, "se": se, "spread": sl, "ratio": r, "ok": bool(r <= 3.0)}
+    return out
+
+
+def verdict_lines(name, variant, res):
+    """One line per acceptance line, judged on the seed means; then the seed spread against the single-run
+    difference at 5-20 ms (is the unperturbed runs' difference of the size chaos gives two runs?)."""
+    n = [len([r for r in res[e] if "error" not in r]) for e in ("granflow", "lammps")]
+    vd = verdict(res)
+    ok = lambda b: "**met**" if b else "**not met**"  # noqa: E731
+    ez, ev = vd["early_depth"], vd["early_speed"]
+    lines = [f"Acceptance on the seed means ({n[0]} granflow and {n[1]} LAMMPS runs; ± the standard error of the "
+             "mean difference, sqrt(s_g²/n_g + s_L²/n_L)):", "",
+             f"- depth through 20 ms within 1 mm: max |mean diff| {abs(ez['diff_m']) * 1e3:.2f} ± "
+             f"{ez['se_m'] * 1e3:.2f} mm (at {ez['t_ms']} ms): {ok(ez['ok'])}",
+             f"- speed through 20 ms within 3 %: max |mean diff| / v {abs(ev['rel']) * 100:.1f} ± "
+             f"{ev['se_rel'] * 100:.1f} % (at {ev['t_ms']} ms): {ok(ev['ok'])}"]
+    if "late" in vd:
+        la = vd["late"]
+        sc, unit = (1e3, "mm") if la["what"] == "depth" else (1.0, "m/s")
+        lines.append(f"- 50-200 ms within 3 LAMMPS spreads (depth and speed): worst |mean diff| {abs(la['diff']) * sc:.3g}"
+                     f" ± {la['se'] * sc:.2g} {unit} = {la['ratio']:.1f} spreads ({la['what']} at {la['t_ms']} ms): "
+                     f"{ok(la['ok'])}")
+    for key, label, sc, unit in (("stop_s", "stop time", 1e3, "ms"), ("final_depth_m", "final depth", 1e3, "mm")):
+        e = vd[key]
+        lines.append(f"- {label} within 3 LAMMPS spreads: |mean diff| {abs(e['diff']) * sc:.2f} ± {e['se'] * sc:.2f} "
+                     f"{unit}, spread {e['spread'] * sc:.2f} {unit}, {f(e['ratio'], '{:.1f}')} spreads: {ok(e['ok'])}")
+    lines += ["", "Seed-to-seed spread (s.d.) against the unperturbed runs' difference (is it the size of two chaotic "
+              "runs' difference, sqrt(s_g² + s_L²)?):", "",
+              "| t (ms) | spread depth g / L (mm) | single diff depth (mm) | / sqrt(s_g²+s_L²) | spread v g / L (m/s) | "
+              "single diff v (m/s) | / sqrt(s_g²+s_L²) |", "|---|---|---|---|---|---|---|"]
+    g0, l0 = res["granflow"][0], res["lammps"][0]
+    for ms in EARLY_MS:
+        row = [str(ms)]
+        for i, sc, fm in ((0, 1e3, "{:.4f}"), (1, 1.0, "{:.4f}")):
+            _, _, _, sl, sg = mean_diff(res, (ms, i))
+            d1 = None if "error" in g0 or "error" in l0 else g0["at"][ms][i] - l0["at"][ms][i]
+            both = math.hypot(sg, sl)
+            row += [f"{fm.format(sg * sc)} / {fm.format(sl * sc)}", f(d1 and d1 * sc, fm.replace("{:", "{:+")),
+                    f(abs(d1) / both if d1 is not None and both > 0 else None, "{:.1f}")]
+        lines.append("| " + " | ".join(row) + " |")
+    return lines + [""], vd
 
 
 def granflow_pair_coeffs(sc, types):
@@ -291,6 +387,9 @@ def main(argv=None):
     ap.add_argument("--seeds", type=int, default=4, help="perturbed runs per engine (the spread)")
     ap.add_argument("--perturb", type=float, default=1e-4, help="RMS velocity perturbation per component (m/s)")
     ap.add_argument("--stem", default="lammps_crosscheck")
+    ap.add_argument("--reuse", action="store_true",
+                    help="read a run whose trajectory of the same scene is in benchmarks/_work/lammps_crosscheck")
+    ap.add_argument("--no-restitution", action="store_true", help="skip the binary-collision tables")
     ap.add_argument("--dashpot", choices=("scene", "granflow"), default="scene",
                     help="LAMMPS's linear dashpots: the scene's e_n realised per pair (default) or granflow's "
                     "pre-change rule (a diagnostic: give --stem another name)")
@@ -316,8 +415,8 @@ def main(argv=None):
         entry = data["scenes"][name] = {"n_grains": pk.n_grains, "impacts": {}, "restitution": {}}
         md += [f"## {name}: {pk.n_grains} grains, intruder R = {base.intruder.radius * 100:g} cm at "
                f"{base.intruder.v0:g} m/s, {base.run.duration:g} s", ""]
-        for model in ("linear", "hertz"):
-            sc = base.replace(contact={"model": model})
+        for model in () if a.no_restitution else ("linear", "hertz"):
+            sc = base.replace(contact={"model": "linear"} if model == "linear" else HERTZ)
             t = time.perf_counter()
             rows = restitution_table(sc)
             print(f"{name} restitution {model}: {time.perf_counter() - t:.1f} s", flush=True)
@@ -326,9 +425,11 @@ def main(argv=None):
         for variant in a.variants:
             sc = base.replace(**VARIANTS[variant])
             print(f"{name} {variant}", flush=True)
-            res = impact(sc, pk, seeds=a.seeds, sigma=a.perturb, tag=f"{name}_{variant}")
+            res = impact(sc, pk, seeds=a.seeds, sigma=a.perturb, tag=f"{name}_{variant}", reuse=a.reuse)
             entry["impacts"][variant] = res
             md += impact_lines(name, variant, res)
+            vlines, entry.setdefault("verdict", {})[variant] = verdict_lines(name, variant, res)
+            md += vlines
             _common.write_results(a.stem, md, data, machine=machine, default=str)
     _common.write_results(a.stem, md, data, machine=_common.machine_info(), default=str)
     print("\n".join(md))
