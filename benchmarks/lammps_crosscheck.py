@@ -359,6 +359,29 @@ def verdict_lines(name, variant, res):
     return lines + [""], vd
 
 
+def perturbation_scan(scene, pk, *, amplitudes, seeds, tag, reuse):
+    """LAMMPS runs of one bed at several perturbation amplitudes (m/s): if the spread at 5-20 ms does not
+    depend on the amplitude, it has saturated, and any difference between the engines (a perturbation of
+    its own size) gives two runs that far apart -- one run of each cannot be compared more closely."""
+    rows = {}
+    for amp in amplitudes:
+        runs = []
+        for s in range(1, seeds + 1):
+            path = WORK / f"{tag}_scan{amp:g}_lammps_{s}.nc"
+            if not (reuse and reusable(path, scene, "lammps")):
+                lm.run_lammps(scene, path, packing=perturbed(pk, amp, 1000 + s))
+            runs.append(metrics(path, scene))
+        rows[amp] = {ms: (spread(runs, (ms, 0))[1], spread(runs, (ms, 1))[1]) for ms in EARLY_MS}
+        print(f"  scan {amp:g} m/s: " + ", ".join(f"{ms} ms {z * 1e3:.3f} mm {v:.4f} m/s"
+                                                 for ms, (z, v) in rows[amp].items()), flush=True)
+    lines = [f"LAMMPS seed spread (s.d. of {seeds} runs) against the perturbation's size, {tag}:", "",
+             "| perturbation (m/s) | " + " | ".join(f"{ms} ms: depth (mm), v (m/s)" for ms in EARLY_MS) + " |",
+             "|---|" + "---|" * len(EARLY_MS)]
+    for amp, r in rows.items():
+        lines.append(f"| {amp:g} | " + " | ".join(f"{z * 1e3:.4f}, {v:.4f}" for z, v in r.values()) + " |")
+    return lines + [""], rows
+
+
 def granflow_pair_coeffs(sc, types):
     """dem.lammps.pair_coeffs for LAMMPS with the dashpots of docs/physics.md §2's rule as it stood before per-pair
     restitution (gamma_n m_eff for grain pairs, gamma_n sqrt(m_eff k) tau_c / pi for the others,
@@ -390,6 +413,9 @@ def main(argv=None):
     ap.add_argument("--reuse", action="store_true",
                     help="read a run whose trajectory of the same scene is in benchmarks/_work/lammps_crosscheck")
     ap.add_argument("--no-restitution", action="store_true", help="skip the binary-collision tables")
+    ap.add_argument("--scan", type=float, nargs="*", default=[],
+                    help="perturbation amplitudes (m/s) of a LAMMPS-only spread scan of each scene's first variant")
+    ap.add_argument("--scan-runs", type=int, default=8, help="LAMMPS runs per amplitude of --scan")
     ap.add_argument("--dashpot", choices=("scene", "granflow"), default="scene",
                     help="LAMMPS's linear dashpots: the scene's e_n realised per pair (default) or granflow's "
                     "pre-change rule (a diagnostic: give --stem another name)")
@@ -430,6 +456,10 @@ def main(argv=None):
             md += impact_lines(name, variant, res)
             vlines, entry.setdefault("verdict", {})[variant] = verdict_lines(name, variant, res)
             md += vlines
+            if a.scan and variant == a.variants[0]:
+                slines, entry["scan"] = perturbation_scan(sc, pk, amplitudes=a.scan, seeds=a.scan_runs,
+                                                          tag=f"{name}_{variant}", reuse=a.reuse)
+                md += slines
             _common.write_results(a.stem, md, data, machine=machine, default=str)
     _common.write_results(a.stem, md, data, machine=_common.machine_info(), default=str)
     print("\n".join(md))
