@@ -25,7 +25,11 @@ from __future__ import annotations
 import argparse
 import ctypes
 import dataclasses
+import json
+import math
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -38,7 +42,7 @@ import numpy as np  # noqa: E402
 from dem import lammps as lm  # noqa: E402
 from dem.build import walls  # noqa: E402
 from dem.prepare import Packing, prepare  # noqa: E402
-from dem.run import frame_steps  # noqa: E402
+from dem.run import frame_steps, place_intruder  # noqa: E402
 from dem.scene import load_scene  # noqa: E402
 from dem.trajectory import open_trajectory  # noqa: E402
 
@@ -114,7 +118,57 @@ def bed(tiles: int, settle_s: float):
     return out, scene, False
 
 
+SECTIONS = ("Pair", "Neigh", "Comm", "Modify", "Other")
+
+
+def breakdown(pk: Packing, scene, ranks: int, steps: int) -> dict:
+    """LAMMPS's own timing of one ``run STEPS`` of the impact's first steps on ``ranks`` ranks: the average
+    time per rank (s) of each section of its "MPI task timing breakdown" and its CPU use (%), from its log."""
+    dt, nper = frame_steps(scene)
+    intr = place_intruder(scene, pk.pos, pk.radius, pk.kind)
+    types = lm.AtomTypes.for_packing(pk, intr["mass"])
+    with tempfile.TemporaryDirectory(prefix="granflow_mpi_") as tmp:
+        data = lm.write_data(Path(tmp) / "bed.data", pk, intr)
+        job = Path(tmp) / "job.json"
+        job.write_text(json.dumps({"script": lm.input_script(scene, types, data=data, dt=dt, nper=nper),
+                                   "masses": np.append(np.where(pk.kind == 0, pk.mass, 1.0), intr["mass"]).tolist(),
+                                   "steps": steps}))
+        log = Path(tmp) / "log.lammps"
+        cmd = [sys.executable, __file__, "--child", str(job), str(log)]
+        if ranks > 1:
+            cmd = [*lm._mpirun(ranks), *cmd]
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [str(_common.ROOT),
+                                                                        os.environ.get("PYTHONPATH")])))
+        subprocess.run(cmd, env=env, check=True, capture_output=True)
+        text = log.read_text().splitlines()
+    out = {}
+    for line in text:
+        words = [w.strip() for w in line.split("|")]
+        if words[0] in SECTIONS and len(words) >= 3:
+            out[words[0]] = float(words[2])  # the avg column
+        if "% CPU use with" in line:
+            out["cpu_use_pct"] = float(line.split("%")[0])
+    return out
+
+
+def child(job_path: str, log: str) -> None:
+    """``--child JOB LOG`` (under mpirun): the job's script, the masses, ``run STEPS`` with LAMMPS's timing."""
+    job = json.loads(Path(job_path).read_text())
+    lmp = lm.open_lammps()
+    try:
+        lmp.command(f"log {log}")
+        lmp.commands_string(job["script"])
+        n = lmp.get_natoms()
+        lmp.scatter_atoms("rmass", 1, 1, (ctypes.c_double * n)(*job["masses"]))
+        lmp.command(f"run {int(job['steps'])}")
+    finally:
+        lmp.close()
+
+
 def main(argv=None):
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--child"]:
+        return child(*argv[1:3])
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--tiles", type=int, default=9, help="copies of the demo bed side by side (9: 20,691 grains)")
     ap.add_argument("--settle", type=float, default=0.05, help="LAMMPS settling of the tiled bed (s)")
@@ -146,6 +200,8 @@ def main(argv=None):
                   f"{a.duration * 1e3:g} ms", flush=True)
     steps = int(round(a.duration / dt))
     best = {r: min(v) for r, v in walls_s.items()}
+    nb = min(steps, 2000)
+    parts = {r: breakdown(pk, scene, r, nb) for r in a.ranks}
     r0 = a.ranks[0]
     cmd = (f"nice -n 10 python benchmarks/lammps_mpi_scaling.py --tiles {a.tiles} --duration {a.duration:g} "
            f"--repeats {a.repeats}")
@@ -160,11 +216,18 @@ def main(argv=None):
     for r in a.ranks:
         md.append(f"| {r} | {best[r]:.1f} | {', '.join(f'{w:.1f}' for w in walls_s[r])} | "
                   f"{pk.n_grains * steps / best[r]:.3g} | {best[r0] / best[r]:.2f} |")
-    md += ["", f"Load average before the runs: {load_before}; a speed-up on 2 ranks needs 2 idle cores "
+    md += ["", f"LAMMPS's own timing of the first {nb} steps (`run {nb}`, its log's breakdown; average s per rank):",
+           "", "| MPI ranks | " + " | ".join(SECTIONS) + " | CPU use (%) |", "|---|" + "---|" * (len(SECTIONS) + 1)]
+    for r in a.ranks:
+        md.append(f"| {r} | " + " | ".join(f"{parts[r].get(k, math.nan):.3g}" for k in SECTIONS) +
+                  f" | {parts[r].get('cpu_use_pct', math.nan):g} |")
+    md += ["", "Pair (the contact forces) is the work the ranks share; on 2 ranks Comm and Other are the time a rank "
+           "waits for the other (MPICH polls: on a loaded machine a rank that has lost its core makes the other wait).",
+           "", f"Load average before the runs: {load_before}; a speed-up on 2 ranks needs 2 idle cores "
            "(the acceptance asks >= 1.7)."]
     data = {"n_grains": pk.n_grains, "tiles": a.tiles, "duration_s": a.duration, "steps": steps, "dt_s": dt,
             "wall_s": walls_s, "best_s": best, "speedup": {r: best[r0] / best[r] for r in a.ranks},
-            "load_before": load_before}
+            "load_before": load_before, "lammps_breakdown_s": parts, "breakdown_steps": nb}
     _common.write_results(a.stem, md, data, machine=_common.machine_info(), default=str)
     print("\n".join(md))
 
