@@ -319,6 +319,14 @@ def verdict(res):
     return out
 
 
+def judged(d, se, tol):
+    """A mean difference ``d`` (>= 0) with standard error ``se`` against the line ``tol``, in words: met or
+    not met on the means, and whether 2 standard errors resolve that."""
+    if d <= tol:
+        return "**met**" if d + 2 * se <= tol else "**met** on the means (|diff| + 2 SE beyond the line: not resolved)"
+    return "**not met**" if d - 2 * se > tol else "**not resolved** (beyond the line, but within 2 SE of it)"
+
+
 def verdict_lines(name, variant, res):
     """One line per acceptance line, judged on the seed means; then the seed spread against the single-run
     difference at 5-20 ms (is the unperturbed runs' difference of the size chaos gives two runs?)."""
@@ -326,12 +334,14 @@ def verdict_lines(name, variant, res):
     vd = verdict(res)
     ok = lambda b: "**met**" if b else "**not met**"  # noqa: E731
     ez, ev = vd["early_depth"], vd["early_speed"]
+    ez["status"] = judged(abs(ez["diff_m"]), ez["se_m"], 1e-3)
+    ev["status"] = judged(abs(ev["rel"]), ev["se_rel"], 0.03)
     lines = [f"Acceptance on the seed means ({n[0]} granflow and {n[1]} LAMMPS runs; ± the standard error of the "
              "mean difference, sqrt(s_g²/n_g + s_L²/n_L)):", "",
              f"- depth through 20 ms within 1 mm: max |mean diff| {abs(ez['diff_m']) * 1e3:.2f} ± "
-             f"{ez['se_m'] * 1e3:.2f} mm (at {ez['t_ms']} ms): {ok(ez['ok'])}",
+             f"{ez['se_m'] * 1e3:.2f} mm (at {ez['t_ms']} ms): {ez['status']}",
              f"- speed through 20 ms within 3 %: max |mean diff| / v {abs(ev['rel']) * 100:.1f} ± "
-             f"{ev['se_rel'] * 100:.1f} % (at {ev['t_ms']} ms): {ok(ev['ok'])}"]
+             f"{ev['se_rel'] * 100:.1f} % (at {ev['t_ms']} ms): {ev['status']}"]
     if "late" in vd:
         la = vd["late"]
         sc, unit = (1e3, "mm") if la["what"] == "depth" else (1.0, "m/s")
