@@ -24,6 +24,7 @@ import argparse
 import dataclasses
 import math
 import os
+import sys
 import time
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")  # one thread against one rank (before numba loads)
@@ -169,7 +170,7 @@ def reusable(path, scene, eng):
     return attrs.get("config_hash") == scene.hash() and attrs.get("engine") == eng
 
 
-def impact(scene, pk, *, seeds, sigma, tag, reuse=False):
+def impact(scene, pk, *, seeds, sigma, tag, reuse=False, cached_only=False):
     """granflow and LAMMPS on the same bed, plus ``seeds`` perturbed runs of each (``reuse``: a run
     whose trajectory of the same scene is in WORK is read, not rerun; its perturbation is the file's seed's)."""
     WORK.mkdir(parents=True, exist_ok=True)
@@ -182,6 +183,8 @@ def impact(scene, pk, *, seeds, sigma, tag, reuse=False):
             if reuse and reusable(path, scene, eng):
                 out[eng].append(metrics(path, scene))
                 print(f"  {tag} {eng} seed {s}: reused {path.name}", flush=True)
+                continue
+            if cached_only and s > 0:  # the tables from the runs there are; seed 0 is always run
                 continue
             try:
                 if eng == "granflow":
@@ -422,6 +425,8 @@ def main(argv=None):
     ap.add_argument("--stem", default="lammps_crosscheck")
     ap.add_argument("--reuse", action="store_true",
                     help="read a run whose trajectory of the same scene is in benchmarks/_work/lammps_crosscheck")
+    ap.add_argument("--cached-only", action="store_true",
+                    help="with --reuse: a perturbed run not in WORK is left out, not run (the tables of what is there)")
     ap.add_argument("--no-restitution", action="store_true", help="skip the binary-collision tables")
     ap.add_argument("--scan", type=float, nargs="*", default=[],
                     help="perturbation amplitudes (m/s) of a LAMMPS-only spread scan of each scene's first variant")
@@ -440,10 +445,11 @@ def main(argv=None):
     machine = _common.machine_info()
     data = {"scenes": {}, "seeds": a.seeds, "perturb_m_s": a.perturb, "times_ms": TIMES_MS, "speeds_m_s": SPEEDS}
     md = ["# granflow DEM against LAMMPS pair granular (same bed, scene and law)", "",
-          f"`nice -n 10 python benchmarks/lammps_crosscheck.py --scenes {' '.join(a.scenes)} --seeds {a.seeds}`; "
+          f"`nice -n 10 python benchmarks/lammps_crosscheck.py {' '.join(argv if argv is not None else sys.argv[1:])}`; "
           "LAMMPS 2025.7.22 (`lammps[mpi]` wheel, the `lammps` extra), dem/lammps.py's translation of the scene. "
-          f"Spread: standard deviation over {a.seeds} runs of the same bed with grain velocities perturbed by "
-          f"{a.perturb:g} m/s plus the unperturbed one; diff = granflow - LAMMPS on the unperturbed bed. Depth is the "
+          f"Runs of each engine: the unperturbed bed and up to {a.seeds} with every grain's velocity perturbed by a "
+          f"Gaussian of {a.perturb:g} m/s (each block gives its count); spread: their standard deviation; diff = "
+          "granflow - LAMMPS on the unperturbed bed (the single-run columns). Depth is the "
           "intruder's lowest point below the surface.", ""]
     for name in a.scenes:
         base = load_scene(name).replace(run={"stop": "duration"})
@@ -461,14 +467,16 @@ def main(argv=None):
         for variant in a.variants:
             sc = base.replace(**VARIANTS[variant])
             print(f"{name} {variant}", flush=True)
-            res = impact(sc, pk, seeds=a.seeds, sigma=a.perturb, tag=f"{name}_{variant}", reuse=a.reuse)
+            res = impact(sc, pk, seeds=a.seeds, sigma=a.perturb, tag=f"{name}_{variant}", reuse=a.reuse,
+                         cached_only=a.cached_only)
             entry["impacts"][variant] = res
             md += impact_lines(name, variant, res)
             vlines, entry.setdefault("verdict", {})[variant] = verdict_lines(name, variant, res)
             md += vlines
             if a.scan and variant == a.variants[0]:
                 slines, entry["scan"] = perturbation_scan(sc, pk, amplitudes=a.scan, seeds=a.scan_runs,
-                                                          tag=f"{name}_{variant}", reuse=a.reuse)
+                                                          tag=f"{name}_{variant}", reuse=a.reuse,
+                         cached_only=a.cached_only)
                 md += slines
             _common.write_results(a.stem, md, data, machine=machine, default=str)
     _common.write_results(a.stem, md, data, machine=_common.machine_info(), default=str)
