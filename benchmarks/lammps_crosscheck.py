@@ -429,7 +429,7 @@ def main(argv=None):
                     help="with --reuse: a perturbed run not in WORK is left out, not run (the tables of what is there)")
     ap.add_argument("--no-restitution", action="store_true", help="skip the binary-collision tables")
     ap.add_argument("--scan", type=float, nargs="*", default=[],
-                    help="perturbation amplitudes (m/s) of a LAMMPS-only spread scan of each scene's first variant")
+                    help="perturbation amplitudes (m/s) of a LAMMPS-only spread scan of the first scene's first variant")
     ap.add_argument("--scan-runs", type=int, default=8, help="LAMMPS runs per amplitude of --scan")
     ap.add_argument("--dashpot", choices=("scene", "granflow"), default="scene",
                     help="LAMMPS's linear dashpots: the scene's e_n realised per pair (default) or granflow's "
@@ -473,7 +473,7 @@ def main(argv=None):
             md += impact_lines(name, variant, res)
             vlines, entry.setdefault("verdict", {})[variant] = verdict_lines(name, variant, res)
             md += vlines
-            if a.scan and variant == a.variants[0]:
+            if a.scan and variant == a.variants[0] and name == a.scenes[0]:
                 slines, entry["scan"] = perturbation_scan(sc, pk, amplitudes=a.scan, seeds=a.scan_runs,
                                                           tag=f"{name}_{variant}", reuse=a.reuse,
                          cached_only=a.cached_only)
