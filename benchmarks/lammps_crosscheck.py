@@ -475,8 +475,7 @@ def main(argv=None):
             md += vlines
             if a.scan and variant == a.variants[0] and name == a.scenes[0]:
                 slines, entry["scan"] = perturbation_scan(sc, pk, amplitudes=a.scan, seeds=a.scan_runs,
-                                                          tag=f"{name}_{variant}", reuse=a.reuse,
-                         cached_only=a.cached_only)
+                                                          tag=f"{name}_{variant}", reuse=a.reuse)
                 md += slines
             _common.write_results(a.stem, md, data, machine=machine, default=str)
     _common.write_results(a.stem, md, data, machine=_common.machine_info(), default=str)
