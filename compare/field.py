@@ -22,7 +22,7 @@ from compare.provenance import granflow_version
 
 __all__ = [
     "Flag", "FLAG_MEANINGS", "FlowFieldError", "Grid", "make_flowfield", "validate", "check_same_grid",
-    "check_grid_size", "MAX_GRID_BYTES",
+    "check_grid_size", "MAX_GRID_BYTES", "ERROR_VARS",
 ]
 
 
@@ -39,6 +39,8 @@ class Flag(enum.IntEnum):
 FLAG_MEANINGS = " ".join(f.name.lower() for f in Flag)
 SOURCES = ("piv", "dem")
 FIELD_VARS = ("u_x", "u_z", "valid", "flag")
+# optional standard uncertainties (1 sigma, m/s) of u_x, u_z, given together (docs/design.md)
+ERROR_VARS = ("u_x_err", "u_z_err")
 INTRUDER_VARS = ("intruder_x", "intruder_z", "intruder_v")
 FRAME_INTRUDER_VARS = ("frame_intruder_x", "frame_intruder_z", "frame_intruder_v")
 # Attributes that are numbers carry their unit here (netCDF attributes cannot have attributes).
@@ -205,6 +207,8 @@ def make_flowfield(
     frame_intruder_z=None,
     frame_intruder_v=None,
     intruder_radius: float | None = None,
+    u_x_err=None,
+    u_z_err=None,
     extra_vars: dict | None = None,
     **provenance,
 ) -> xr.Dataset:
@@ -230,6 +234,10 @@ def make_flowfield(
         The raw per-frame intruder track (s, m, m, m/s).
     intruder_radius : float, optional
         Intruder radius (m); required when intruder variables are given.
+    u_x_err, u_z_err : arrays (nt, nz, nx), optional
+        Standard uncertainty (1 sigma, m/s) of ``u_x``, ``u_z``, given together: PIV the
+        per-vector estimate (docs/physics.md §7), DEM the coarse-graining's sampling error (§3).
+        NaN where unknown; set to NaN where masked or outside.
     extra_vars : dict, optional
         Further ``name -> DataArray`` (each must carry ``units``).
     **provenance
@@ -275,6 +283,16 @@ def make_flowfield(
             "x": ("x", grid.x, ca["x"]),
         },
     )
+    if (u_x_err is None) != (u_z_err is None):
+        raise FlowFieldError("give both u_x_err and u_z_err (m/s) or neither.")
+    if u_x_err is not None:
+        for name, arr, comp in (("u_x_err", u_x_err, "u_x"), ("u_z_err", u_z_err, "u_z")):
+            arr = np.array(arr, dtype=np.float32, copy=True)
+            if arr.shape != shape:
+                raise FlowFieldError(f"{name} has shape {arr.shape}, expected (time, z, x) = {shape}.")
+            arr[hidden] = np.nan
+            ds[name] = (dims, arr, {"units": "m s-1", "long_name": f"standard uncertainty (1 sigma) of {comp}"})
+            ds[comp].attrs["ancillary_variables"] = name
     if time_bnds is not None:
         ds["time"].attrs["bounds"] = "time_bnds"
         ds["time_bnds"] = (("time", "nv"), np.asarray(time_bnds, float).reshape(time.size, 2),
@@ -379,6 +397,18 @@ def validate(ds: xr.Dataset) -> xr.Dataset:
             raise FlowFieldError(f"{v} has numbers at masked/outside vectors; those must be NaN, never 0.")
         if np.any(~np.isfinite(vals[~hidden])):
             raise FlowFieldError(f"{v} is NaN at vectors flagged ok/replaced; flag them outside (3) or fill them.")
+    have = [v in ds.variables for v in ERROR_VARS]
+    if any(have) and not all(have):
+        raise FlowFieldError(f"uncertainty variables must come together: {ERROR_VARS}.")
+    for v in ERROR_VARS if all(have) else ():
+        if ds[v].dims != ("time", "z", "x") or ds[v].attrs.get("units") != "m s-1":
+            raise FlowFieldError(f"{v} must be on ('time', 'z', 'x') in 'm s-1', like u_x; "
+                                 "build it with make_flowfield.")
+        vals = np.asarray(ds[v].values)
+        if np.any(np.isfinite(vals[hidden])):
+            raise FlowFieldError(f"{v} has numbers at masked/outside vectors; those must be NaN.")
+        if np.any(vals[np.isfinite(vals)] < 0):
+            raise FlowFieldError(f"{v} has negative values; an uncertainty (1 sigma) is >= 0 or NaN (unknown).")
     have = [v in ds.variables for v in INTRUDER_VARS]
     if any(have) and not all(have):
         raise FlowFieldError(f"intruder variables must come together: {INTRUDER_VARS}.")

@@ -17,6 +17,7 @@ from piv.pair.lattice import _clusters, _final_lattice, _is_whole, _lattices, _r
 from piv.pair.peak import Subpixel
 from piv.pair.predictor import _box_filter_complete, _refined_predictor, _windows_to_refine
 from piv.pair.screening import _image_std, _mask_counts, _masked_fraction, _texture_tables, _window_std
+from piv.pair.uncertainty import replaced_uncertainty
 from piv.pair.validation import _good_neighbours, _validate_pass
 from piv.pair.windows import _correlate_set
 from piv.settings import PIVSettings
@@ -59,6 +60,10 @@ class PairResult:
     correlated : tuple of (int, int)
         (FFT size px, windows) of every correlation of the pair, pass by pass and iteration by
         iteration (``n_correlated`` is the sum of the counts; a binned first pass is at half size).
+    dcol_err, drow_err : float arrays
+        Standard uncertainty (1 sigma, px) of ``dcol``, ``drow`` (piv.pair.uncertainty; a replaced
+        vector's from its neighbours, :func:`piv.pair.uncertainty.replaced_uncertainty`), NaN where
+        ``dcol`` is.
     """
 
     dcol: np.ndarray
@@ -71,6 +76,8 @@ class PairResult:
     n_blank: int = 0
     incoherence: float = float("nan")
     correlated: tuple = ()
+    dcol_err: np.ndarray | None = None
+    drow_err: np.ndarray | None = None
 
 
 def _check_images(a, b, mask):
@@ -222,6 +229,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
             ia, ib = (a_s, b_s) if kk in (Interp.BSPLINE, Interp.BSPLINE5) else (a, b)
             debias = settings.debias == "all" or (settings.debias == "predictor" and not last_pass)
             pr, pc, energy, ddr, ddc, p1, p2, odr, odc = (np.empty(n) for _ in range(9))
+            sig_r, sig_c = np.full(n, np.nan), np.full(n, np.nan)  # final vectors' standard errors (px)
             if not aligned or n == 0:
                 groups = [(np.arange(n), None)]
             elif pick is None:
@@ -229,10 +237,14 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
             else:  # a few windows: each cluster of them is deformed over its own bounding region
                 groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
             for pos, where in groups:
+                stats = {} if last else None
                 out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1,
-                                     average=_AVERAGE.get(settings.correlation_average) if last else None)
+                                     average=_AVERAGE.get(settings.correlation_average) if last else None,
+                                     stats=stats)
+                if stats:
+                    sig_r[pos], sig_c[pos] = stats["sigma"]
                 for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
                     dst[pos] = x
                 odr[pos], odc[pos] = out[8] if out[8] is not None else out[3:5]
@@ -272,7 +284,11 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
-                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual)
+                err = np.full((2, lat.ny * lat.nx), np.nan)
+                err[0, sel], err[1, sel] = sig_c, sig_r
+                err = err.reshape(2, lat.ny, lat.nx)
+                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual,
+                               err)
             # predictor for the next correlation: every node filled (masked ones too)
             if settings.predictor_filter:
                 du, dv = _box_filter_complete(du, dv, ~(rejected | skip))
@@ -288,7 +304,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
     raise AssertionError("unreachable: the last pass returns")
 
 
-def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual):
+def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual, err):
     flag = np.full(du.shape, Flag.OK, dtype=np.int8)
     judged = residual[np.isfinite(residual)]
     incoherence = float(np.median(judged)) if judged.size else float("nan")
@@ -314,6 +330,7 @@ def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, he
         du = np.where(weak, np.nan, du)
         dv = np.where(weak, np.nan, dv)
         du, dv, left = replace_invalid(du, dv, rejected & ~weak, method=settings.replacement)
+        err = replaced_uncertainty(err, rejected & ~weak & ~left, ~rejected & ~skip, residual)
         flag[rejected] = Flag.REPLACED
         flag[left | weak] = Flag.OUTSIDE
     else:
@@ -328,6 +345,8 @@ def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, he
     du = np.where(hidden, np.nan, du)
     dv = np.where(hidden, np.nan, dv)
     ratio = np.where(skip, np.nan, ratio)
+    err = np.where(hidden, np.nan, err)
     return PairResult(dcol=du, drow=dv, flag=flag, peak_ratio=ratio, n_correlated=int(sum(m for _, m in correlated)),
                       n_rejected=n_rejected, peak_height=np.where(skip, np.nan, height),
-                      n_blank=int(blank.sum()), incoherence=incoherence, correlated=tuple(correlated))
+                      n_blank=int(blank.sum()), incoherence=incoherence, correlated=tuple(correlated),
+                      dcol_err=err[0], drow_err=err[1])

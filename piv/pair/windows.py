@@ -52,7 +52,7 @@ def _average_planes(planes, sel, nx, ny, weights, out):
 
 
 def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
-                   pu, pv, plat, method, debias, fft, binned=False, average=None):
+                   pu, pv, plat, method, debias, fft, binned=False, average=None, stats=None):
     """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
 
     ``where`` is ``(reg, r_start, c_start, da, db, good)`` from _region_buffers for the windows
@@ -65,7 +65,8 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
     the peak heights and, returned last (else None), its peak offsets (ddr, ddc). Returns
     (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at its centre, the
     windows' energy, the peak offset (image px) and the first and second peaks; then the FFT
-    size used (px)."""
+    size used (px). ``stats``: a dict to receive ``"sigma"``, the (row, column) standard errors (px)
+    of the windows' vectors by correlation statistics (piv.pair.uncertainty), or None."""
     n = sel.size
     pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
     pc = np.zeros(n)
@@ -126,7 +127,8 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         batches = _batches(sel, lat.nx, clean, chunk)
         views = [np.lib.stride_tricks.sliding_window_view(x, (w, w)) for x in src[:2]]
         sr, sc = int(round(lat.sr)) // scale, int(round(lat.sc)) // scale
-    kept = np.empty((n, w, w), dtype=np.float32) if average is not None else None
+    kept = np.empty((n, w, w), dtype=np.float32) if average is not None or stats is not None else None
+    kept_w = None if stats is None else (np.empty((n, w, w), dtype=np.float32), np.empty((n, w, w), dtype=np.float32))
     wa_buf = np.empty((min(n, chunk), w, w), dtype=np.float32)
     wb_buf = np.empty_like(wa_buf)
     for idx, view in batches:
@@ -153,8 +155,12 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         ddr[idx], ddc[idx], p1[idx], p2[idx] = out
         if kept is not None:
             kept[idx] = planes
+        if kept_w is not None:
+            kept_w[0][idx] = wa.reshape(m, w, w)
+            kept_w[1][idx] = wb.reshape(m, w, w)
     own = None
-    if kept is not None and n:
+    summed = kept
+    if average is not None and n:
         own = (ddr * scale, ddc * scale)
         summed = np.empty_like(kept)
         _average_planes(kept, np.ascontiguousarray(sel, dtype=np.int64), lat.nx, lat.ny,
@@ -163,6 +169,12 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         _find_peaks_kernel(summed, method, out[0], out[1], out[2], out[3], debias)
         ok = np.isfinite(out[0]) & np.isfinite(out[1])
         ddr[ok], ddc[ok] = out[0][ok], out[1][ok]
+    if stats is not None:
+        from piv.pair.uncertainty import window_uncertainty
+
+        sig = window_uncertainty(kept_w[0], kept_w[1], summed, sel=sel, nx=lat.nx, ny=lat.ny, weights=average,
+                                 steps=(lat.sr / scale, lat.sc / scale), method=method)
+        stats["sigma"] = (sig[0] * scale, sig[1] * scale)
     if scale != 1:
         ddr *= scale
         ddc *= scale
