@@ -22,7 +22,7 @@ from compare.field import Flag, FlowFieldError, Grid, check_grid_size, make_flow
 from compare.provenance import config_hash
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
-__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame"]
+__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error"]
 
 log = logging.getLogger(__name__)
 
@@ -40,8 +40,9 @@ def kernel_normalisation(width: float, cutoff: float) -> float:
 
 
 @njit(cache=True)
-def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, pz, count):
-    """Add every particle's mass and momentum to the nodes within its cutoff (in place).
+def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, pz, count, w2, qx, qz):
+    """Add every particle's mass and momentum to the nodes within its cutoff (in place), and the
+    moments of the sampling error: ``w2 = sum (m phi)^2``, ``qx = sum m phi v_x^2`` (``qz``).
 
     The Gaussian is separable: per particle, one row and one column of 1D weights, then a
     product per node (no exp in the inner loop); the circular cutoff is kept exactly.
@@ -84,9 +85,12 @@ def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, 
                 px[i, j] += mvx * w
                 pz[i, j] += mvz * w
                 count[i, j] += 1
+                w2[i, j] += (mk * w) ** 2
+                qx[i, j] += mvx * vx[k] * w
+                qz[i, j] += mvz * vz[k] * w
 
 
-def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: float = 3.0):
+def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: float = 3.0, moments: bool = False):
     """Mass and momentum densities of one frame on the nodes of ``grid``.
 
     Parameters
@@ -103,6 +107,9 @@ def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: flo
         Kernel standard deviation (m).
     cutoff : float
         Truncation radius in units of ``width``.
+    moments : bool
+        Also return ``w2 = sum (m phi)^2`` (kg^2/m^4) and ``q_x, q_z = sum m phi v^2`` (kg/s^2),
+        from which :func:`sampling_error` computes the field's sampling uncertainty.
 
     Returns
     -------
@@ -125,9 +132,41 @@ def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: flo
     px = np.zeros(grid.shape)
     pz = np.zeros(grid.shape)
     count = np.zeros(grid.shape, np.int32)
+    w2, qx, qz = (np.zeros(grid.shape) for _ in range(3))
     _deposit(*arrs, grid.x0, grid.z0, grid.dx, grid.nz, grid.nx, float(width), float(cutoff),
-             kernel_normalisation(width, cutoff), rho, px, pz, count)
+             kernel_normalisation(width, cutoff), rho, px, pz, count, w2, qx, qz)
+    if moments:
+        return rho, px, pz, count, w2, qx, qz
     return rho, px, pz, count
+
+
+def sampling_error(rho, p, q, w2, norm):
+    """Standard error (m/s) of a coarse-grained velocity ``p / norm`` from the grains it averages.
+
+    With weights ``W_i = m_i phi(x - r_i)``, the node's velocity is ``sum W_i v_i / norm``
+    (``norm`` = rho_bar, or the local ``rho = sum W_i``). Grains whose velocities scatter by
+    ``s`` about the kernel's mean give it the variance ``s^2 sum W_i^2 / norm^2``; ``s^2`` is the
+    kernel-weighted variance of the grains' velocities, made unbiased by ``1 - sum W^2 / (sum W)^2``
+    (one over the effective number of grains in the kernel). A mean flow that varies across the
+    kernel adds to ``s``: another arrangement of the grains would sample it elsewhere.
+
+    Parameters
+    ----------
+    rho, p, q, w2 : arrays
+        ``sum W`` (kg/m^2), ``sum W v`` (kg/(m s)), ``sum W v^2`` (kg/s^2), ``sum W^2`` (kg^2/m^4)
+        per node, as :func:`deposit_frame` gives them.
+    norm : float or array
+        What the momentum is divided by (kg/m^2).
+
+    Returns
+    -------
+    array: the standard error (m/s); NaN where fewer than two effective grains.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = p / rho
+        keep = 1.0 - w2 / rho**2
+        var = np.maximum(q / rho - mean**2, 0.0) / keep
+        return np.where(keep > 0.5, np.sqrt(var * w2) / norm, np.nan)
 
 
 def _mean_diameter(traj) -> float:
@@ -254,7 +293,8 @@ def coarse_grain(
     Returns
     -------
     xarray.Dataset
-        FlowField with ``u_x``, ``u_z`` (m/s), flags (outside where no grain lies within the
+        FlowField with ``u_x``, ``u_z`` (m/s), their sampling uncertainty ``u_x_err``, ``u_z_err``
+        (m/s, :func:`sampling_error`), flags (outside where no grain lies within the
         cutoff, masked inside the intruder), intruder variables at the field times and
         attributes ``intruder_radius``, ``penetration_depth_m`` (m), ``grain_mass`` (kg, mean),
         ``cg_width`` (m), ``cg_cutoff``.
@@ -297,11 +337,13 @@ def coarse_grain(
 
     nt = idx.size
     # u_x, u_z, flag, valid and their copies into the FlowField per frame; rho, p_x, p_z, count once
-    check_grid_size(grid.nz, grid.nx, frames=nt, bytes_per_node=34 + 8 * bool(local_density) + 28 / nt, dx=grid.dx,
+    check_grid_size(grid.nz, grid.nx, frames=nt, bytes_per_node=58 + 8 * bool(local_density) + 52 / nt, dx=grid.dx,
                     what="coarse-grain grid", fix=f"give --dx in metres (default the mean grain diameter, "
                     f"{_mean_diameter(traj):.3g} m), or fewer --frames")
     u_x = np.full((nt,) + grid.shape, np.nan)
     u_z = np.full_like(u_x, np.nan)
+    err_x = np.full_like(u_x, np.nan)  # sampling uncertainty (m/s), sampling_error
+    err_z = np.full_like(u_x, np.nan)
     flag = np.full(u_x.shape, Flag.OUTSIDE, np.int8)
     rho_out = np.full_like(u_x, np.nan) if local_density else None
 
@@ -312,10 +354,10 @@ def coarse_grain(
         it = tqdm(idx, desc="coarse-grain", unit="frame")
     for n, k in enumerate(it):
         k = int(k)
-        rho, px, pz, count = deposit_frame(
+        rho, px, pz, count, w2, qx, qz = deposit_frame(
             np.asarray(traj["x"][k].values)[grains], np.asarray(traj["z"][k].values)[grains],
             np.asarray(traj["v_x"][k].values)[grains], np.asarray(traj["v_z"][k].values)[grains],
-            mass, grid, width=width, cutoff=cutoff)
+            mass, grid, width=width, cutoff=cutoff, moments=True)
         have = count > 0
         if normalise == "local":
             have &= rho >= 0.01 * rho_bar
@@ -324,12 +366,11 @@ def coarse_grain(
         if np.isfinite(ix_all[k]) and np.isfinite(iz_all[k]):
             _mask_intruder(f, grid, ix_all[k], iz_all[k], radius, shape, tail)
         ok = f == Flag.OK
-        if normalise == "rho_bar":
-            u_x[n][ok] = px[ok] / rho_bar
-            u_z[n][ok] = pz[ok] / rho_bar
-        else:
-            u_x[n][ok] = px[ok] / rho[ok]
-            u_z[n][ok] = pz[ok] / rho[ok]
+        norm = rho_bar if normalise == "rho_bar" else rho[ok]
+        u_x[n][ok] = px[ok] / norm
+        u_z[n][ok] = pz[ok] / norm
+        err_x[n][ok] = sampling_error(rho[ok], px[ok], qx[ok], w2[ok], norm)
+        err_z[n][ok] = sampling_error(rho[ok], pz[ok], qz[ok], w2[ok], norm)
         if local_density:
             rho_out[n][have] = rho[have]
 
@@ -341,7 +382,7 @@ def coarse_grain(
              if k in traj.attrs}
     has_intruder = np.isfinite(iz_all).any()
     ff = make_flowfield(
-        grid, t_all[idx], u_x, u_z, source="dem", flag=flag,
+        grid, t_all[idx], u_x, u_z, source="dem", flag=flag, u_x_err=err_x, u_z_err=err_z,
         intruder_x=ix_all[idx] if has_intruder else None,
         intruder_z=iz_all[idx] if has_intruder else None,
         intruder_v=iv_all[idx] if has_intruder else None,

@@ -93,7 +93,8 @@ class PairJob:
 
 @dataclass(frozen=True)
 class PairOutput:
-    """Displacement of one pair on the full grid (px/frame), flags, and work done."""
+    """Displacement of one pair on the full grid (px/frame), flags, and work done; ``dcol_err``,
+    ``drow_err`` the displacement's standard uncertainty (px/frame, NaN where unknown)."""
 
     k: int
     dcol: np.ndarray
@@ -101,6 +102,8 @@ class PairOutput:
     flag: np.ndarray
     n_correlated: int
     seconds: float
+    dcol_err: np.ndarray | None = None
+    drow_err: np.ndarray | None = None
 
 
 def process_pair(job: PairJob) -> PairOutput:
@@ -112,6 +115,8 @@ def process_pair(job: PairJob) -> PairOutput:
     dcol = np.full((nz, nx), np.nan, np.float32)
     drow = np.full((nz, nx), np.nan, np.float32)
     flag = np.full((nz, nx), Flag.OUTSIDE, np.int8)
+    dcol_err = np.full((nz, nx), np.nan, np.float32)
+    drow_err = np.full((nz, nx), np.nan, np.float32)
     n_corr = 0
     if job.a is not None:
         a, b = job.a, job.b
@@ -123,12 +128,16 @@ def process_pair(job: PairJob) -> PairOutput:
         dcol[i0:i1, j0:j1] = res.dcol
         drow[i0:i1, j0:j1] = res.drow
         flag[i0:i1, j0:j1] = res.flag
+        dcol_err[i0:i1, j0:j1] = res.dcol_err
+        drow_err[i0:i1, j0:j1] = res.drow_err
         n_corr = int(res.n_correlated)
     flag[job.outside] = Flag.OUTSIDE
     hidden = flag >= 2
     dcol[hidden] = np.nan
     drow[hidden] = np.nan
-    return PairOutput(job.k, dcol, drow, flag, n_corr, _time.perf_counter() - t0)
+    dcol_err[hidden] = np.nan
+    drow_err[hidden] = np.nan
+    return PairOutput(job.k, dcol, drow, flag, n_corr, _time.perf_counter() - t0, dcol_err, drow_err)
 
 
 PREPROCESS_STEPS = ("background", "background-median", "highpass", "clahe", "normalize")
@@ -423,7 +432,7 @@ def _make_job(plan: _Plan, k: int, a, b, k2: int | None = None) -> PairJob:
 def _bad_output(plan: _Plan, k: int) -> PairOutput:
     nz, nx = plan.grid.shape
     nan = np.full((nz, nx), np.nan, np.float32)
-    return PairOutput(k, nan, nan.copy(), np.full((nz, nx), Flag.OUTSIDE, np.int8), 0, 0.0)
+    return PairOutput(k, nan, nan.copy(), np.full((nz, nx), Flag.OUTSIDE, np.int8), 0, 0.0, nan.copy(), nan.copy())
 
 
 # --------------------------------------------------------------------------- output
@@ -435,6 +444,8 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
     u_x = np.stack([o.dcol for o in outs]).astype(np.float32) * np.float32(scale)
     u_z = np.stack([o.drow for o in outs]).astype(np.float32) * np.float32(scale)
     flag = np.stack([o.flag for o in outs])
+    u_x_err = np.stack([o.dcol_err for o in outs]).astype(np.float32) * np.float32(scale)
+    u_z_err = np.stack([o.drow_err for o in outs]).astype(np.float32) * np.float32(scale)
     t0 = ks / fps
     times = (ks + 0.5) / fps
     kw = {}
@@ -452,7 +463,8 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
             kw.update(frame_time=np.arange(nf) / fps, frame_intruder_x=(tr.col - oc) * mpp,
                       frame_intruder_z=(tr.row - orow) * mpp, frame_intruder_v=tr.v_row * scale)
     ds = make_flowfield(
-        plan.grid, times, u_x, u_z, flag=flag, source="piv", time_bnds=np.stack([t0, t0 + 1.0 / fps], axis=1),
+        plan.grid, times, u_x, u_z, flag=flag, u_x_err=u_x_err, u_z_err=u_z_err, source="piv",
+        time_bnds=np.stack([t0, t0 + 1.0 / fps], axis=1),
         input=input_name, fps=fps, m_per_px=mpp, origin_px=np.asarray(cal["origin_px"], float),
         config_hash=plan.hash, settings_json=json.dumps(plan.settings.to_dict()),
         roi=plan.roi or "none", smoothing_length=0.5 * plan.settings.windows[-1] * mpp, **kw)
