@@ -83,21 +83,25 @@ def render(c, shape, seed):
 
 
 class Timer:
-    """Wraps piv.pair.uncertainty.window_uncertainty to add up the seconds spent in it."""
+    """Wraps the uncertainty's functions (piv.pair.uncertainty, as multipass and windows call them)
+    to add up the seconds spent in them."""
 
     def __init__(self):
+        import piv.pair.multipass as MP
         import piv.pair.uncertainty as U
 
         self.seconds = 0.0
-        self.inner = U.window_uncertainty
+        for mod, name in ((U, "window_uncertainty"), (MP, "scatter_uncertainty"), (MP, "replaced_uncertainty")):
+            setattr(mod, name, self.wrap(getattr(mod, name)))
 
+    def wrap(self, inner):
         def timed(*a, **k):
             t = time.perf_counter()
-            out = self.inner(*a, **k)
+            out = inner(*a, **k)
             self.seconds += time.perf_counter() - t
             return out
 
-        U.window_uncertainty = timed
+        return timed
 
 
 def spearman(x, y):
@@ -199,7 +203,7 @@ def main():
                      f"{cs['rms_ratio']:.2f} | {cs['spearman']:.2f} | {pct(pp['cov1'])} | {pct(pp['cov196'])} | "
                      f"{pp['spearman']:.2f} | {rep} |")
     allc = [r["cs"] for r in table if r["cs"]["n"]]
-    lines += ["", f"Cost: window_uncertainty took {100 * cost:.1f} % of correlate_pair's time "
+    lines += ["", f"Cost: the uncertainty (window_uncertainty, scatter_uncertainty, replaced_uncertainty) took {100 * cost:.1f} % of correlate_pair's time "
               f"({timer.seconds:.1f} s of {t_corr:.1f} s; the windows' copies not included). "
               f"Median over cases: CS 1σ {pct(np.median([x['cov1'] for x in allc]))}, "
               f"1.96σ {pct(np.median([x['cov196'] for x in allc]))}, "

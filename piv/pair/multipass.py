@@ -17,7 +17,7 @@ from piv.pair.lattice import _clusters, _final_lattice, _is_whole, _lattices, _r
 from piv.pair.peak import Subpixel
 from piv.pair.predictor import _box_filter_complete, _refined_predictor, _windows_to_refine
 from piv.pair.screening import _image_std, _mask_counts, _masked_fraction, _texture_tables, _window_std
-from piv.pair.uncertainty import replaced_uncertainty
+from piv.pair.uncertainty import replaced_uncertainty, scatter_uncertainty
 from piv.pair.validation import _good_neighbours, _validate_pass
 from piv.pair.windows import _correlate_set
 from piv.settings import PIVSettings
@@ -287,6 +287,15 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
                 err = np.full((2, lat.ny * lat.nx), np.nan)
                 err[0, sel], err[1, sel] = sig_c, sig_r
                 err = err.reshape(2, lat.ny, lat.nx)
+                # the larger of the windows' own statistics and their neighbours' scatter (docs/physics.md §7)
+                if settings.correlation_average != "none":
+                    own_u, own_v = ou.reshape(lat.ny, lat.nx), ov.reshape(lat.ny, lat.nx)
+                else:
+                    own_u, own_v = du, dv
+                sc = scatter_uncertainty(own_u, own_v, np.isfinite(own_u) & np.isfinite(own_v) & ~skip,
+                                         weights=_AVERAGE.get(settings.correlation_average), window=w,
+                                         steps=(lat.sr, lat.sc))
+                err = np.fmax(err, np.where(np.isfinite(err), sc, np.nan))
                 return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual,
                                err)
             # predictor for the next correlation: every node filled (masked ones too)

@@ -1,18 +1,22 @@
-"""Per-vector uncertainty of the final pass by correlation statistics (Wieneke 2015; docs/physics.md §7).
+"""Per-vector uncertainty of the final PIV pass (docs/physics.md §7): correlation statistics
+(Wieneke 2015) within each window, the scatter of neighbouring windows, and replaced vectors'.
 
-At the true displacement the correlation peak is symmetric, ``C(+1) = C(-1)``.  Written pixel by
-pixel, ``C(+1) - C(-1) = sum_x [a(x) b(x + e) - a(x + e) b(x)]`` (``e`` one pixel along an axis), a
-sum whose terms vanish one by one where the windows match and scatter where noise or a changing
-texture (photoelastic fringes) makes them differ.  Their scatter gives the variance of the
-asymmetry, and the three-point fit turns an asymmetry into a displacement: ``sigma_d =
-sigma_dC / (4 C1 ln(C0 / C1))`` for the Gaussian (``sigma_dC / (4 (C0 - C1))`` for the parabola),
-``C1`` the mean of the two neighbours.  Wieneke deforms the images again by the final vector so
-the windows match; here window b is shifted by the vector's residual instead, to first order
-(``b + r . grad b`` after a whole-pixel roll), which needs no further resampling.  With
-correlation averaging the fitted plane is the weighted sum of a 3 x 3 block of overlapping
-windows: the per-pixel variance is the weighted mean of theirs, multiplied by ``sum_y W(y)^2``,
-W the summed weight of the windows covering pixel y.  ``lag = 1`` adds the terms' covariances with
-their 8 neighbouring pixels (a particle image or a fringe spans several pixels).
+*Correlation statistics.* At the true displacement the correlation peak is symmetric,
+``C(+1) = C(-1)``.  Written pixel by pixel, ``C(+1) - C(-1) = sum_x [a(x) b(x + e) - a(x + e) b(x)]``
+(``e`` one pixel along an axis), a sum whose terms vanish one by one where the windows match and
+scatter where noise makes them differ.  Their scatter gives the variance of the asymmetry, and the
+three-point fit turns an asymmetry into a displacement: ``sigma_d = sigma_dC / (4 C1 ln(C0 / C1))``
+for the Gaussian (``sigma_dC / (4 (C0 - C1))`` for the parabola), ``C1`` the mean of the two
+neighbours.  Wieneke deforms the images again by the final vector so the windows match; here
+window b is shifted by the vector's residual instead, to first order (``b + r . grad b`` after a
+whole-pixel roll), which needs no further resampling.  With correlation averaging the fitted plane
+is the weighted sum of a 3 x 3 block of overlapping windows: the per-pixel variance is the weighted
+mean of theirs, multiplied by ``sum_y W(y)^2``, W the summed weight of the windows covering pixel y.
+
+*Scatter.* A texture that changes between the frames (photoelastic fringes) moves a window's peak
+coherently over the whole window, which no statistic inside it sees; windows that share no pixel
+see other fringes, so the second differences of the windows' own vectors two lattice steps apart
+measure it (:func:`scatter_uncertainty`).  A vector's uncertainty is the larger of the two.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from numba import njit
 
 from piv.pair.peak import Subpixel, _offset3
 
-__all__ = ["window_uncertainty", "replaced_uncertainty"]
+__all__ = ["window_uncertainty", "scatter_uncertainty", "replaced_uncertainty"]
 
 
 @njit(cache=True)
@@ -71,52 +75,78 @@ def _asymmetry_variance(d, lag, box):
     return max(v0, v)
 
 
+@njit(cache=True, fastmath=True, inline="always")
+def _products(at, bt, axis, d):
+    """d = a(x) b(x + e) - a(x + e) b(x) (e one pixel along ``axis``, circular); returns the sum of
+    both products. Written without index tables so the rows vectorise."""
+    w = at.shape[0]
+    s1 = 0.0
+    for i in range(w):
+        i2 = (i + 1) % w if axis == 0 else i
+        r = np.float32(0.0)
+        if axis == 0:
+            for j in range(w):
+                p = at[i, j] * bt[i2, j]
+                q = at[i2, j] * bt[i, j]
+                r += p + q
+                d[i, j] = p - q
+        else:
+            for j in range(w - 1):
+                p = at[i, j] * bt[i, j + 1]
+                q = at[i, j + 1] * bt[i, j]
+                r += p + q
+                d[i, j] = p - q
+            p = at[i, w - 1] * bt[i, 0]
+            q = at[i, 0] * bt[i, w - 1]
+            r += p + q
+            d[i, w - 1] = p - q
+        s1 += r
+    return s1
+
+
 @njit(cache=True, fastmath=True)
 def _window_statistics(wa, wb, planes, method, lag, out):
     """out[k] = (C0, C1 rows, C1 columns, var dC rows, var dC columns) of window k, its b shifted
     onto a by the peak of ``planes[k]`` (whole pixels rolled, the rest to first order)."""
     n, w, _ = wa.shape
-    at = np.empty((w, w))
-    bt = np.empty((w, w))
-    d = np.empty((w, w))
-    box = np.empty((w, w))
+    at = np.empty((w, w), dtype=np.float32)  # float32 rows vectorise; sums over rows in float64
+    bt = np.empty((w, w), dtype=np.float32)
+    rb = np.empty((w + 2, w + 2), dtype=np.float32)  # b rolled by the whole-pixel peak, wrapped by one
+    d = np.empty((w, w), dtype=np.float32)
+    box = np.empty((w, w), dtype=np.float32)
     for k in range(n):
         bi, bj = _argmax2(planes[k])
         c0 = planes[k, bi, bj]
-        orow = _offset3(planes[k, (bi - 1) % w, bj], c0, planes[k, (bi + 1) % w, bj], method)
-        ocol = _offset3(planes[k, bi, (bj - 1) % w], c0, planes[k, bi, (bj + 1) % w], method)
+        orow = np.float32(_offset3(planes[k, (bi - 1) % w, bj], c0, planes[k, (bi + 1) % w, bj], method))
+        ocol = np.float32(_offset3(planes[k, bi, (bj - 1) % w], c0, planes[k, bi, (bj + 1) % w], method))
         ma = 0.0
         mb = 0.0
         for i in range(w):
             for j in range(w):
                 ma += wa[k, i, j]
                 mb += wb[k, i, j]
-        ma /= w * w
-        mb /= w * w
+        ma = np.float32(ma / (w * w))
+        mb = np.float32(mb / (w * w))
+        for i in range(w + 2):
+            ii = (i - 1 + bi) % w
+            for j in range(w + 2):
+                rb[i, j] = wb[k, ii, (j - 1 + bj) % w]
         for i in range(w):
             for j in range(w):
                 # b(x + s0 + r) ~ b(x + s0) + r . grad b (central differences, circular)
-                ii, jj = (i + bi) % w, (j + bj) % w
-                gr = 0.5 * (wb[k, (ii + 1) % w, jj] - wb[k, (ii - 1) % w, jj])
-                gc = 0.5 * (wb[k, ii, (jj + 1) % w] - wb[k, ii, (jj - 1) % w])
-                bt[i, j] = wb[k, ii, jj] - mb + orow * gr + ocol * gc
+                gr = np.float32(0.5) * (rb[i + 2, j + 1] - rb[i, j + 1])
+                gc = np.float32(0.5) * (rb[i + 1, j + 2] - rb[i + 1, j])
+                bt[i, j] = rb[i + 1, j + 1] - mb + orow * gr + ocol * gc
                 at[i, j] = wa[k, i, j] - ma
         s0 = 0.0
         for i in range(w):
+            r = np.float32(0.0)
             for j in range(w):
-                s0 += at[i, j] * bt[i, j]
+                r += at[i, j] * bt[i, j]
+            s0 += r
         out[k, 0] = s0
         for axis in range(2):
-            s1 = 0.0
-            for i in range(w):
-                for j in range(w):
-                    i2 = (i + 1) % w if axis == 0 else i
-                    j2 = j if axis == 0 else (j + 1) % w
-                    p = at[i, j] * bt[i2, j2]
-                    q = at[i2, j2] * bt[i, j]
-                    s1 += p + q
-                    d[i, j] = p - q
-            out[k, 1 + axis] = 0.5 * s1
+            out[k, 1 + axis] = 0.5 * _products(at, bt, axis, d)
             out[k, 3 + axis] = _asymmetry_variance(d, lag, box)
 
 
@@ -167,7 +197,7 @@ def _combine(st, sel, nx, ny, weights, w, sr, sc, method, sig_r, sig_c):
                 sig_c[k] = s
 
 
-LAG = 3  # the default lag of window_uncertainty (px)
+LAG = 0  # the default lag of window_uncertainty (px)
 
 
 def window_uncertainty(wa, wb, planes, *, sel, nx, ny, weights=None, steps=(1.0, 1.0), method=0, lag=None):
@@ -230,17 +260,84 @@ def replaced_uncertainty(err, replaced, good, residual):
     -------
     float array (2, ny, nx): ``err`` with the replaced nodes filled (NaN without a valid neighbour).
     """
+    from scipy import ndimage
+
+    def mean5(x, use):  # mean of x over the nodes ``use`` of each 5 x 5 neighbourhood
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return (ndimage.uniform_filter(np.where(use, x, 0.0), 5, mode="constant")
+                    / ndimage.uniform_filter(use.astype(float), 5, mode="constant"))
+
     out = np.array(err, dtype=np.float64, copy=True)
-    ny, nx = replaced.shape
-    res2 = np.where(good & np.isfinite(residual), np.asarray(residual, float) ** 2, np.nan)
-    for i, j in zip(*np.nonzero(replaced)):
-        sl = (slice(max(i - 2, 0), i + 3), slice(max(j - 2, 0), j + 3))
-        ok = good[sl] & np.isfinite(err[0][sl]) & np.isfinite(err[1][sl])
-        r2 = res2[sl][np.isfinite(res2[sl])]
-        if not ok.any():
-            out[:, i, j] = np.nan
-            continue
-        interp = 0.5 * float(np.mean(r2)) if r2.size else 0.0
-        for c in range(2):
-            out[c, i, j] = np.sqrt(float(np.mean(err[c][sl][ok] ** 2)) + interp)
+    res2 = np.where(np.isfinite(residual), np.asarray(residual, float), 0.0) ** 2
+    judged = good & np.isfinite(residual)
+    interp = np.where(judged.any(), np.nan_to_num(mean5(res2, judged)), 0.0)
+    ok = good & np.isfinite(err[0]) & np.isfinite(err[1])
+    for c in range(2):
+        with np.errstate(invalid="ignore"):
+            fill = np.sqrt(mean5(np.nan_to_num(err[c]) ** 2, ok) + 0.5 * interp)
+        out[c][replaced] = fill[replaced]  # NaN where no valid neighbour
+    return out
+
+
+def _averaging_gain(weights, w, step):
+    """sqrt(sum_mm' g_m g_m' overlap_mm') / sum_m g_m: the error of a weighted mean of the 3 x 3
+    block's windows over one window's, their errors correlated as their shared pixels."""
+    g = np.array([[weights[abs(i)][abs(j)] for j in (-1, 0, 1)] for i in (-1, 0, 1)], float)
+    offs = [(i, j) for i in range(3) for j in range(3)]
+    ww = 0.0
+    for a in offs:
+        for b in offs:
+            ov = max(0.0, 1 - abs(a[0] - b[0]) * step[0] / w) * max(0.0, 1 - abs(a[1] - b[1]) * step[1] / w)
+            ww += g[a] * g[b] * ov
+    return np.sqrt(ww) / g.sum()
+
+
+def scatter_uncertainty(ou, ov, good, *, weights=None, window=16, steps=(8.0, 8.0)):
+    """Standard error (px) of the final vectors from the scatter of the windows' own vectors.
+
+    Windows two lattice steps apart share no pixel at 50 % overlap, so the second difference
+    ``e(i - 2) - 2 e(i) + e(i + 2)`` of their own vectors along a lattice axis has 6 times the
+    variance of one window's error (a linear flow cancels); its mean square over the 3 x 3
+    neighbourhood, both axes, gives a window's error, which the correlation averaging shrinks by
+    :func:`_averaging_gain`.  A texture that changes between the frames (photoelastic fringes) errs
+    coherently over a whole window, which no statistic within the window sees, but neighbouring
+    windows see other fringes.
+
+    Parameters
+    ----------
+    ou, ov : float arrays (ny, nx)
+        The windows' own (column, row) displacements (px), before correlation averaging.
+    good : bool array (ny, nx)
+        Windows correlated with a peak.
+    weights : 2 x 2 array, optional
+        The correlation-averaging weights (None: none).
+    window : int
+        Window size (px); ``steps`` the lattice steps (rows, columns) px.
+
+    Returns
+    -------
+    float array (2, ny, nx): (column, row) standard errors (px); NaN with fewer than 4 second differences.
+    """
+    from scipy import ndimage
+
+    gain = 1.0 if weights is None else _averaging_gain(weights, float(window), steps)
+    out = np.full((2,) + ou.shape, np.nan)
+    for c, u in enumerate((ou, ov)):
+        u = np.where(good, u, np.nan)
+        s2 = np.zeros(u.shape)
+        cnt = np.zeros(u.shape)
+        for axis in (0, 1):
+            d = np.full(u.shape, np.nan)
+            sl = [slice(None)] * 2
+            sl[axis] = slice(2, -2)
+            lo = [slice(None)] * 2
+            lo[axis] = slice(0, -4)
+            hi = [slice(None)] * 2
+            hi[axis] = slice(4, None)
+            d[tuple(sl)] = u[tuple(lo)] - 2 * u[tuple(sl)] + u[tuple(hi)]
+            ok = np.isfinite(d)
+            s2 += ndimage.uniform_filter(np.where(ok, d * d, 0.0), 3, mode="constant")
+            cnt += ndimage.uniform_filter(ok.astype(float), 3, mode="constant")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[c] = np.where(cnt * 9 >= 4, np.sqrt(s2 / cnt / 6.0) * gain, np.nan)
     return out
