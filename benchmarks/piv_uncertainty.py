@@ -147,6 +147,9 @@ def main():
     from piv.settings import PIVSettings
 
     shape = (args.size, args.size)
+    warm = render(cases(True)[1], (128, 128), 0)  # compile (or load) every kernel before timing
+    for st in (PIVSettings(), PIVSettings.photoelastic()):
+        correlate_pair(warm[0], warm[1], cols=warm[2], rows=warm[3], settings=st)
     timer = Timer()
     rows_out, train = [], []
     t_corr = 0.0

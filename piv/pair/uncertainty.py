@@ -42,10 +42,10 @@ def _argmax2(plane):
 
 
 @njit(cache=True, fastmath=True)
-def _asymmetry_variance(d, lag, box):
-    """Variance of the sum of the terms d (w x w) about their mean: the larger of the independent
-    terms' and the one with their covariances within ``lag`` px (a (2 lag + 1)^2 box, by
-    separable running sums; ``box`` a w x w work array)."""
+def _asymmetry_variance(d, axis, lag):
+    """Variance of the sum of the terms d (w x w) about their mean: independent terms (lag 0), or
+    with the covariance of neighbours along ``axis`` (lag 1), which white noise makes negative:
+    pixel i's noise enters the terms at i - e and i with opposite signs."""
     w = d.shape[0]
     m = 0.0
     for i in range(w):
@@ -53,26 +53,18 @@ def _asymmetry_variance(d, lag, box):
             m += d[i, j]
     m /= w * w
     v0 = 0.0
+    v1 = 0.0
     for i in range(w):
         for j in range(w):
-            d[i, j] -= m
-            v0 += d[i, j] * d[i, j]
+            x = d[i, j] - m
+            v0 += x * x
+            if axis == 0 and i + 1 < w:
+                v1 += x * (d[i + 1, j] - m)
+            elif axis == 1 and j + 1 < w:
+                v1 += x * (d[i, j + 1] - m)
     if lag == 0:
         return v0
-    for i in range(w):  # box[i, j] = sum over |dj| <= lag of d[i, j + dj]
-        for j in range(w):
-            s = 0.0
-            for j2 in range(max(j - lag, 0), min(j + lag + 1, w)):
-                s += d[i, j2]
-            box[i, j] = s
-    v = 0.0
-    for i in range(w):
-        for j in range(w):
-            s = 0.0
-            for i2 in range(max(i - lag, 0), min(i + lag + 1, w)):
-                s += box[i2, j]
-            v += d[i, j] * s
-    return max(v0, v)
+    return max(v0 + 2.0 * v1, 0.25 * v0)  # a floor against the rare sample that cancels
 
 
 @njit(cache=True, fastmath=True, inline="always")
@@ -113,7 +105,6 @@ def _window_statistics(wa, wb, planes, method, lag, out):
     bt = np.empty((w, w), dtype=np.float32)
     rb = np.empty((w + 2, w + 2), dtype=np.float32)  # b rolled by the whole-pixel peak, wrapped by one
     d = np.empty((w, w), dtype=np.float32)
-    box = np.empty((w, w), dtype=np.float32)
     for k in range(n):
         bi, bj = _argmax2(planes[k])
         c0 = planes[k, bi, bj]
@@ -147,7 +138,7 @@ def _window_statistics(wa, wb, planes, method, lag, out):
         out[k, 0] = s0
         for axis in range(2):
             out[k, 1 + axis] = 0.5 * _products(at, bt, axis, d)
-            out[k, 3 + axis] = _asymmetry_variance(d, lag, box)
+            out[k, 3 + axis] = _asymmetry_variance(d, axis, lag)
 
 
 @njit(cache=True)
@@ -197,7 +188,7 @@ def _combine(st, sel, nx, ny, weights, w, sr, sc, method, sig_r, sig_c):
                 sig_c[k] = s
 
 
-LAG = 0  # the default lag of window_uncertainty (px)
+LAG = 1  # the default lag of window_uncertainty (px)
 
 
 def window_uncertainty(wa, wb, planes, *, sel, nx, ny, weights=None, steps=(1.0, 1.0), method=0, lag=None):
@@ -217,8 +208,9 @@ def window_uncertainty(wa, wb, planes, *, sel, nx, ny, weights=None, steps=(1.0,
         Lattice steps (rows, columns) in px: how much neighbouring windows overlap.
     method : int
         piv.pair.peak.Subpixel code of the fit (the centroid is treated as the parabola).
-    lag : {0, 1}
-        Asymmetry terms independent (0) or correlated with their 8 neighbours (1).
+    lag : {0, 1}, optional
+        Asymmetry terms independent (0) or correlated with their neighbours along the axis (1;
+        default :data:`LAG`).
 
     Returns
     -------

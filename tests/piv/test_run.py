@@ -31,7 +31,7 @@ def particles(tmp_path_factory):
 
 
 def _same(a, b):
-    for v in ("u_x", "u_z", "flag", "time", "time_bnds"):
+    for v in ("u_x", "u_z", "u_x_err", "u_z_err", "flag", "time", "time_bnds"):
         np.testing.assert_array_equal(a[v].values, b[v].values)
 
 
@@ -52,6 +52,14 @@ def test_flowfield_in_si_on_the_calibrated_grid(particles, tmp_path):
     tol = 0.03 * MPP * FPS  # 0.03 px/frame
     assert np.median(ds["u_x"].values[ok]) == pytest.approx(SHIFT[0] * MPP * FPS, abs=tol)
     assert np.median(ds["u_z"].values[ok]) == pytest.approx(SHIFT[1] * MPP * FPS, abs=tol)
+    # per-vector uncertainty in m/s like u_x: finite where measured, NaN where not, of the error's size
+    for c, true in (("u_x", SHIFT[0]), ("u_z", SHIFT[1])):
+        err = ds[c + "_err"]
+        assert err.attrs["units"] == "m s-1" and ds[c].attrs["ancillary_variables"] == c + "_err"
+        measured = ds["flag"].values <= Flag.REPLACED
+        assert np.isfinite(err.values[measured]).all() and np.isnan(err.values[~measured]).all()
+        rms_err = np.sqrt(np.mean((ds[c].values[ok] - true * MPP * FPS) ** 2))
+        assert 0.3 < rms_err / np.sqrt(np.mean(err.values[ok] ** 2)) < 2.0
     # windows leaving the image are outside (NaN); the first node column is at col 0
     assert np.all(ds["flag"].values[:, :, 0] == Flag.OUTSIDE) and np.isnan(ds["u_x"].values[:, :, 0]).all()
     # time at pair midpoints with the two frame times as bounds
