@@ -25,7 +25,7 @@ import argparse
 import time
 
 import numpy as np
-from _common import machine_info, write_results
+from _common import RESULTS, machine_info, write_results
 from piv_accuracy import disk_window_truth, nodes
 
 
@@ -137,6 +137,36 @@ def stats(err, sig):
             "rms_sig": float(np.sqrt(np.mean(sig ** 2)))}
 
 
+def plot(curves, name):
+    """Calibration: rms true error in bins of the predicted sigma (1:1 = calibrated); |error| / sigma
+    against the half-normal it should follow."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(10, 4.2))
+    FigureCanvasAgg(fig)
+    ax, bx = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    lo, hi = np.inf, 0.0
+    for label, c in curves.items():
+        ax.plot(c["sigma"], c["rms_error"], "o-", ms=4, label=f"{label} (n = {c['n']})")
+        lo, hi = min(lo, min(c["sigma"]), min(c["rms_error"])), max(hi, max(c["sigma"]), max(c["rms_error"]))
+        z = np.asarray(c["z"], float)
+        bx.step(np.linspace(0, 4, 41)[:-1], z / z.sum() / 0.1, where="post", label=label)
+    ax.plot([lo, hi], [lo, hi], "k--", lw=1, label="calibrated")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("predicted sigma, rms in the bin (px)")
+    ax.set_ylabel("rms true error in the bin (px)")
+    ax.legend(fontsize=7)
+    zz = np.linspace(0, 4, 200)
+    bx.plot(zz, np.sqrt(2 / np.pi) * np.exp(-zz ** 2 / 2), "k--", lw=1, label="half-normal")
+    bx.set_xlabel("|error| / sigma (OK vectors, both components)")
+    bx.set_ylabel("density")
+    bx.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(RESULTS / name, dpi=130)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true")
@@ -184,6 +214,21 @@ def main():
         cs, pp, rp = stats(e, s), stats(ep, sp), stats(er, sr)
         data.append({"case": c, "cs": cs, "ppr": pp, "replaced": rp})
         table.append(c | {"cs": cs, "ppr": pp, "replaced": rp})
+    groups = {"forces unchanged": lambda c: c["force"] == 0.0,
+              "30 % force change, default": lambda c: c["force"] > 0 and c["preset"] == "default",
+              "30 % force change, photoelastic()": lambda c: c["force"] > 0 and c["preset"] == "photoelastic"}
+    curves = {}
+    for name, pick in groups.items():
+        e = np.concatenate([p[0][p[2] == 0] for c, per in rows_out if pick(c) for p in per])
+        s = np.concatenate([p[1][p[2] == 0] for c, per in rows_out if pick(c) for p in per])
+        ok = np.isfinite(e) & np.isfinite(s) & (s > 0)
+        e, s = e[ok], s[ok]
+        edges = np.quantile(s, np.linspace(0, 1, 13))
+        b = np.clip(np.searchsorted(edges, s, side="right") - 1, 0, 11)
+        curves[name] = {"sigma": [float(np.sqrt(np.mean(s[b == k] ** 2))) for k in range(12)],
+                        "rms_error": [float(np.sqrt(np.mean(e[b == k] ** 2))) for k in range(12)],
+                        "z": np.histogram(np.abs(e) / s, bins=np.linspace(0, 4, 41))[0].tolist(), "n": int(e.size)}
+    plot(curves, "piv_uncertainty_quick.png" if args.quick else "piv_uncertainty.png")
     cost = timer.seconds / t_corr
     lines = ["# Per-vector PIV uncertainty against the true error", "",
              f"`nice -n 10 python benchmarks/piv_uncertainty.py{' --quick' if args.quick else ''} --seeds {args.seeds} "
@@ -211,8 +256,10 @@ def main():
               f"Median over cases: CS 1σ {pct(np.median([x['cov1'] for x in allc]))}, "
               f"1.96σ {pct(np.median([x['cov196'] for x in allc]))}, "
               f"ρ {np.median([x['spearman'] for x in allc]):.2f}. Timings on a loaded machine."]
+    lines += ["", f"![rms error against sigma in sigma bins, and |error| / sigma]"
+              f"({'piv_uncertainty_quick.png' if args.quick else 'piv_uncertainty.png'})"]
     write_results("piv_uncertainty_quick" if args.quick else "piv_uncertainty", lines,
-                  {"cases": data, "cost_fraction": cost, "seconds_uncertainty": timer.seconds,
+                  {"cases": data, "calibration": curves, "cost_fraction": cost, "seconds_uncertainty": timer.seconds,
                    "seconds_correlate": t_corr}, machine=machine_info())
     print("\n".join(lines))
 
