@@ -30,7 +30,7 @@ from pathlib import Path
 
 import numpy as np
 
-from compare.field import ATTRIBUTE_UNITS, Flag, Grid, make_flowfield
+from compare.field import ATTRIBUTE_UNITS, ERROR_VARS, Flag, Grid, make_flowfield
 from compare.netcdf import append_flowfield, atomic_path, write_flowfield
 from compare.outputs import (
     OutputError,
@@ -533,6 +533,15 @@ def _check_piv_output(output: Path, src: FrameSource, files: list[Path], mask) -
     check_output(output, kind="file", inputs=inputs)
 
 
+def _has_errors(path: Path) -> bool:
+    """Whether the FlowField at ``path`` carries u_x_err / u_z_err (fields written before they
+    existed are resumed without them, so every time slice has the same variables)."""
+    import netCDF4
+
+    with netCDF4.Dataset(path) as nc:
+        return all(v in nc.variables for v in ERROR_VARS)
+
+
 def _finished_pairs(partial: Path) -> int:
     import netCDF4
 
@@ -711,6 +720,10 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
         if not buffer:
             return
         ds = _dataset(plan, buffer, with_track=fresh, input_name=input_name)
+        if not fresh and not _has_errors(partial):  # resuming a field written before u_x_err existed
+            ds = ds.drop_vars(list(ERROR_VARS))
+            for c in ("u_x", "u_z"):
+                ds[c].attrs.pop("ancillary_variables", None)
         (write_flowfield if fresh else append_flowfield)(ds, partial)
         fresh = False
         written[0] += len(buffer)
