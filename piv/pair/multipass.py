@@ -140,16 +140,18 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         # left out of every window of a second correlation (not counted as masked)
         from piv.pair.changes import changed_pixels
 
-        first = _correlate(a, b, raw_a, raw_b, cols, rows, replace(settings, max_incoherence=0.0), mask, None)
+        first = _correlate(a, b, raw_a, raw_b, cols, rows, replace(settings, max_incoherence=0.0), mask, None,
+                           uncertainty=False)
         ignore = changed_pixels(a, b, first.dcol, first.drow, cols, rows, threshold=settings.fringe_threshold)
         if ignore is not None:
             return _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore)
     return _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None)
 
 
-def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
+def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, uncertainty=True):
     """correlate_pair on checked (and high-passed) frames; ``ignore``: pixels left out of the windows
-    like masked ones but not counted in a window's masked fraction (None: none)."""
+    like masked ones but not counted in a window's masked fraction (None: none); ``uncertainty``:
+    whether to estimate the final vectors' (else NaN)."""
     shape = a.shape
     final = _final_lattice(cols, rows, shape)
     use_mask = mask is not None or ignore is not None
@@ -199,6 +201,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
             region = _region_buffers(lat, active, w)
         applied = None  # (drow, dcol) predictor each active window was last correlated with
         raw = None  # that correlation's (du, dv, ratio, height) over the lattice, before validation
+        raw_err = None  # the last pass's (column, row) standard errors (px) over the lattice, likewise
         for it in range(settings.iterations[k]):
             last = last_pass and it == settings.iterations[k] - 1
             if not have_pred:
@@ -237,7 +240,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
             else:  # a few windows: each cluster of them is deformed over its own bounding region
                 groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
             for pos, where in groups:
-                stats = {} if last else None
+                stats = {} if last_pass and uncertainty else None
                 out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1,
@@ -267,6 +270,9 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
                 # energy normalisation: peak heights comparable between windows and pairs
                 height[sel] = np.where(energy > 0, p1 / energy, 0.0)
             raw = (du.copy(), dv.copy(), ratio.copy(), height.copy())
+            if last_pass:  # windows not correlated again keep their last correlation's errors
+                raw_err = np.full((2, lat.ny * lat.nx), np.nan) if pick is None else raw_err.copy()
+                raw_err[0, sel], raw_err[1, sel] = sig_c, sig_r
             du = du.reshape(lat.ny, lat.nx)
             dv = dv.reshape(lat.ny, lat.nx)
             ratio = ratio.reshape(lat.ny, lat.nx)
@@ -284,9 +290,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
             if last:
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
-                err = np.full((2, lat.ny * lat.nx), np.nan)
-                err[0, sel], err[1, sel] = sig_c, sig_r
-                err = err.reshape(2, lat.ny, lat.nx)
+                err = raw_err.reshape(2, lat.ny, lat.nx)
                 # the larger of the windows' own statistics and their neighbours' scatter (docs/physics.md §7)
                 if settings.correlation_average != "none":
                     own_u, own_v = ou.reshape(lat.ny, lat.nx), ov.reshape(lat.ny, lat.nx)

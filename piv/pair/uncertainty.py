@@ -287,8 +287,8 @@ def _averaging_gain(weights, w, step):
 def scatter_uncertainty(ou, ov, good, *, weights=None, window=16, steps=(8.0, 8.0)):
     """Standard error (px) of the final vectors from the scatter of the windows' own vectors.
 
-    Windows two lattice steps apart share no pixel at 50 % overlap, so the second difference
-    ``e(i - 2) - 2 e(i) + e(i + 2)`` of their own vectors along a lattice axis has 6 times the
+    Windows k = ceil(window / step) lattice steps apart share no pixel (k = 2 at 50 % overlap), so the
+    second difference ``e(i - k) - 2 e(i) + e(i + k)`` of their own vectors along a lattice axis has 6 times the
     variance of one window's error (a linear flow cancels); its mean square over the 3 x 3
     neighbourhood, both axes, gives a window's error, which the correlation averaging shrinks by
     :func:`_averaging_gain`.  A texture that changes between the frames (photoelastic fringes) errs
@@ -319,14 +319,13 @@ def scatter_uncertainty(ou, ov, good, *, weights=None, window=16, steps=(8.0, 8.
         s2 = np.zeros(u.shape)
         cnt = np.zeros(u.shape)
         for axis in (0, 1):
+            k = max(1, int(np.ceil(window / steps[axis] - 1e-9)))  # steps to the first window sharing no pixel
+            if u.shape[axis] <= 2 * k:
+                continue
             d = np.full(u.shape, np.nan)
-            sl = [slice(None)] * 2
-            sl[axis] = slice(2, -2)
-            lo = [slice(None)] * 2
-            lo[axis] = slice(0, -4)
-            hi = [slice(None)] * 2
-            hi[axis] = slice(4, None)
-            d[tuple(sl)] = u[tuple(lo)] - 2 * u[tuple(sl)] + u[tuple(hi)]
+            mid, lo, hi = ([slice(None)] * 2 for _ in range(3))
+            mid[axis], lo[axis], hi[axis] = slice(k, -k), slice(0, -2 * k), slice(2 * k, None)
+            d[tuple(mid)] = u[tuple(lo)] - 2 * u[tuple(mid)] + u[tuple(hi)]
             ok = np.isfinite(d)
             s2 += ndimage.uniform_filter(np.where(ok, d * d, 0.0), 3, mode="constant")
             cnt += ndimage.uniform_filter(ok.astype(float), 3, mode="constant")
