@@ -12,7 +12,10 @@ PIVSettings.photoelastic().  Truth: the disks' rigid motion averaged over the di
 
 Per case, pooled over seeds and both components of the OK vectors (replaced ones apart): the
 fraction of |error| / sigma below 1 and 1.96 (targets 68 % / 95 %), rms error over rms sigma,
-and Spearman's rank correlation of sigma with |error|.  Beside it the peak-ratio method
+and Spearman's rank correlation of sigma with |error|.  The error is taken against the truth seen
+through the vector's own spatial response (correlation averaging sums the planes of the 3 x 3
+block of windows weighted 4 / 2 / 1, so the 16 px window truths are averaged with those weights),
+and, in two further columns, against the 16 px window's truth alone.  Beside it the peak-ratio method
 (Charonko & Vlachos 2013 style): sigma a function of the peak ratio, calibrated as the rms error
 in peak-ratio bins on seed 0 of every case pooled, evaluated on the other seeds.  Cost: the time
 spent in window_uncertainty over the time of correlate_pair.  Writes
@@ -80,6 +83,17 @@ def render(c, shape, seed):
         cols, rows = nodes(shape)
         tc, tr = disk_window_truth(flow, shape, seed, cols, rows, truth=truth)
     return a, b, cols, rows, tc, tr
+
+
+def response_truth(t):
+    """The 16 px windows' truths averaged as correlation averaging sums their planes (4 / 2 / 1)."""
+    from scipy import ndimage
+
+    k = np.array([[1.0, 2.0, 1.0], [2.0, 4.0, 2.0], [1.0, 2.0, 1.0]])
+    ok = np.isfinite(t)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (ndimage.convolve(np.where(ok, t, 0.0), k, mode="constant")
+                / ndimage.convolve(ok.astype(float), k, mode="constant"))
 
 
 class Timer:
@@ -191,11 +205,11 @@ def main():
             t = time.perf_counter()
             res = correlate_pair(a, b, cols=cols, rows=rows, settings=st)
             t_corr += time.perf_counter() - t
-            e = np.stack([res.dcol - tc, res.drow - tr])
+            e = np.stack([res.dcol - response_truth(tc), res.drow - response_truth(tr)])
             s = np.stack([res.dcol_err, res.drow_err])
             f = np.broadcast_to(res.flag, e.shape)
             pr = np.broadcast_to(res.peak_ratio, e.shape)
-            per.append((e, s, f, pr))
+            per.append((e, s, f, pr, np.stack([res.dcol - tc, res.drow - tr])))
             if seed == 0:
                 ok = (f == 0) & np.isfinite(e) & np.isfinite(pr)
                 train.append((pr[ok], e[ok]))
@@ -211,9 +225,10 @@ def main():
         held = [p for p in per[1:]] or per
         ep = np.concatenate([p[0][(p[2] == 0) & np.isfinite(p[3])] for p in held])
         sp = model(np.concatenate([p[3][(p[2] == 0) & np.isfinite(p[3])] for p in held]))
-        cs, pp, rp = stats(e, s), stats(ep, sp), stats(er, sr)
-        data.append({"case": c, "cs": cs, "ppr": pp, "replaced": rp})
-        table.append(c | {"cs": cs, "ppr": pp, "replaced": rp})
+        e16 = np.concatenate([p[4][p[2] == 0] for p in per])
+        cs, pp, rp, c16 = stats(e, s), stats(ep, sp), stats(er, sr), stats(e16, s)
+        data.append({"case": c, "cs": cs, "ppr": pp, "replaced": rp, "cs_window_truth": c16})
+        table.append(c | {"cs": cs, "ppr": pp, "replaced": rp, "c16": c16})
     groups = {"forces unchanged": lambda c: c["force"] == 0.0,
               "30 % force change, default": lambda c: c["force"] > 0 and c["preset"] == "default",
               "30 % force change, photoelastic()": lambda c: c["force"] > 0 and c["preset"] == "photoelastic"}
@@ -233,14 +248,15 @@ def main():
     lines = ["# Per-vector PIV uncertainty against the true error", "",
              f"`nice -n 10 python benchmarks/piv_uncertainty.py{' --quick' if args.quick else ''} --seeds {args.seeds} "
              f"--size {args.size}` — {args.size}² pairs, {args.seeds} seeds a case; OK vectors, both components "
-             "pooled. CS: correlation statistics (piv/pair/uncertainty.py, as stored in u_x_err / u_z_err); "
+             "pooled, error against the truth through the vector's spatial response (16 px window truths "
+             "averaged 4 / 2 / 1 over the 3 x 3 block, as correlation averaging sums their planes). CS: correlation statistics (piv/pair/uncertainty.py, as stored in u_x_err / u_z_err); "
              "PPR: sigma from the peak ratio, calibrated on seed 0 of all cases, evaluated on the others. "
              "Coverage = fraction of |error| < k sigma (targets 68 / 95 %); ratio = rms error / rms sigma; "
              "rho = Spearman rank correlation of sigma with |error|. Replaced: the REPLACED vectors' CS "
              "coverage (n of them).", "",
              "| images | flow | force change | noise | bits | settings | rms error (px) | CS 1σ | CS 1.96σ | "
-             "CS ratio | CS ρ | PPR 1σ | PPR 1.96σ | PPR ρ | replaced n, 1σ, 1.96σ |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+             "CS ratio | CS ρ | 16 px truth: CS 1σ, 1.96σ | PPR 1σ | PPR 1.96σ | PPR ρ | replaced n, 1σ, 1.96σ |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     pct = lambda x: f"{100 * x:.0f} %" if x == x else "-"  # noqa: E731
     for r in table:
         cs, pp, rp = r["cs"], r["ppr"], r["replaced"]
@@ -248,7 +264,8 @@ def main():
         rep = f"{rp['n']}, {pct(rp['cov1'])}, {pct(rp['cov196'])}" if rp["n"] else "0"
         lines.append(f"| {kind} | {r['flow']} | {100 * r['force']:.0f} % | {100 * r['noise']:.0f} % | {r['bits']} | "
                      f"{r['preset']} | {cs['rms_err']:.3f} | {pct(cs['cov1'])} | {pct(cs['cov196'])} | "
-                     f"{cs['rms_ratio']:.2f} | {cs['spearman']:.2f} | {pct(pp['cov1'])} | {pct(pp['cov196'])} | "
+                     f"{cs['rms_ratio']:.2f} | {cs['spearman']:.2f} | {pct(r['c16']['cov1'])}, {pct(r['c16']['cov196'])} | "
+                     f"{pct(pp['cov1'])} | {pct(pp['cov196'])} | "
                      f"{pp['spearman']:.2f} | {rep} |")
     allc = [r["cs"] for r in table if r["cs"]["n"]]
     lines += ["", f"Cost: the uncertainty (window_uncertainty, scatter_uncertainty, replaced_uncertainty) took {100 * cost:.1f} % of correlate_pair's time "
