@@ -22,11 +22,12 @@ from compare.field import Flag, FlowFieldError, Grid, check_grid_size, make_flow
 from compare.provenance import config_hash
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
-__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error"]
+__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error", "frame_correlation"]
 
 log = logging.getLogger(__name__)
 
-CG_ATTRIBUTE_UNITS = {"smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)",
+CG_ATTRIBUTE_UNITS = {"cg_err_frame_correlation": "1",
+                      "smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)",
                       "rho_bar": "kg m-2", "penetration_depth_m": "m", "thickness": "m"}
 
 
@@ -195,6 +196,31 @@ def bed_grid(traj, *, dx: float | None = None) -> Grid:
     return Grid.covering(x_min=x_min, x_max=x_max, z_min=z_min, z_max=z_max, dx=dx)
 
 
+def _deviations(x, z, v_x, v_z, u_x, u_z, grid: Grid) -> np.ndarray:
+    """(n, 2) velocities (m/s) of grains minus the coarse-grained field at their centres (bilinear
+    between nodes; NaN where a neighbouring node has no value)."""
+    from scipy import ndimage
+
+    at = np.stack([(z - grid.z0) / grid.dx, (x - grid.x0) / grid.dx])
+    fx = ndimage.map_coordinates(u_x, at, order=1, mode="constant", cval=np.nan)
+    fz = ndimage.map_coordinates(u_z, at, order=1, mode="constant", cval=np.nan)
+    return np.stack([v_x - fx, v_z - fz], axis=1)
+
+
+def frame_correlation(pairs) -> float:
+    """Correlation (1) between successive frames of the grains' deviations from the coarse-grained
+    field, pooled over frame pairs and both components: how far the sampling error of one frame
+    persists into the next (0: independent frames; a grain keeps its velocity fluctuation for about
+    its collision time). ``pairs``: iterable of (dev_t, dev_t+1) arrays from :func:`_deviations`."""
+    sab = saa = sbb = 0.0
+    for a, b in pairs:
+        ok = np.isfinite(a) & np.isfinite(b)
+        sab += float(np.sum(a[ok] * b[ok]))
+        saa += float(np.sum(a[ok] ** 2))
+        sbb += float(np.sum(b[ok] ** 2))
+    return sab / np.sqrt(saa * sbb) if saa > 0 and sbb > 0 else float("nan")
+
+
 def _frame_indices(frames, nt: int) -> np.ndarray:
     if frames is None:
         return np.arange(nt)
@@ -294,7 +320,9 @@ def coarse_grain(
     -------
     xarray.Dataset
         FlowField with ``u_x``, ``u_z`` (m/s), their sampling uncertainty ``u_x_err``, ``u_z_err``
-        (m/s, :func:`sampling_error`), flags (outside where no grain lies within the
+        (m/s, :func:`sampling_error`) and how it persists from one output frame to the next
+        (attribute ``cg_err_frame_correlation``, :func:`frame_correlation`; NaN without two successive
+        frames), flags (outside where no grain lies within the
         cutoff, masked inside the intruder), intruder variables at the field times and
         attributes ``intruder_radius``, ``penetration_depth_m`` (m), ``grain_mass`` (kg, mean),
         ``cg_width`` (m), ``cg_cutoff``.
@@ -352,12 +380,14 @@ def coarse_grain(
         from tqdm.auto import tqdm
 
         it = tqdm(idx, desc="coarse-grain", unit="frame")
+    dev_pairs = []  # grains' deviations from the field in successive output frames
+    prev = None
     for n, k in enumerate(it):
         k = int(k)
-        rho, px, pz, count, w2, qx, qz = deposit_frame(
-            np.asarray(traj["x"][k].values)[grains], np.asarray(traj["z"][k].values)[grains],
-            np.asarray(traj["v_x"][k].values)[grains], np.asarray(traj["v_z"][k].values)[grains],
-            mass, grid, width=width, cutoff=cutoff, moments=True)
+        xg, zg = np.asarray(traj["x"][k].values)[grains], np.asarray(traj["z"][k].values)[grains]
+        vxg, vzg = np.asarray(traj["v_x"][k].values)[grains], np.asarray(traj["v_z"][k].values)[grains]
+        rho, px, pz, count, w2, qx, qz = deposit_frame(xg, zg, vxg, vzg, mass, grid, width=width, cutoff=cutoff,
+                                                       moments=True)
         have = count > 0
         if normalise == "local":
             have &= rho >= 0.01 * rho_bar
@@ -371,6 +401,10 @@ def coarse_grain(
         u_z[n][ok] = pz[ok] / norm
         err_x[n][ok] = sampling_error(rho[ok], px[ok], qx[ok], w2[ok], norm)
         err_z[n][ok] = sampling_error(rho[ok], pz[ok], qz[ok], w2[ok], norm)
+        dev = _deviations(xg, zg, vxg, vzg, u_x[n], u_z[n], grid)
+        if prev is not None and prev[0] == k - 1:
+            dev_pairs.append((prev[1], dev))
+        prev = (k, dev)
         if local_density:
             rho_out[n][have] = rho[have]
 
@@ -397,7 +431,7 @@ def coarse_grain(
                                  "grid": grid.to_attrs(), "normalise": normalise}),
         grain_mass=float(np.mean(mass)) if mass.size else None,
         cg_width=width, cg_cutoff=float(cutoff), cg_normalise=normalise, rho_bar=rho_bar,
-        smoothing_length=2.0 * width,
+        smoothing_length=2.0 * width, cg_err_frame_correlation=frame_correlation(dev_pairs),
         **attrs,
     )
     units = json.loads(ff.attrs["attribute_units"])

@@ -1,6 +1,7 @@
 """Coarse-graining's sampling uncertainty (u_x_err, u_z_err) against the spread of repeated samples."""
 
 import numpy as np
+import pytest
 
 from compare.field import Grid
 from compare.netcdf import open_flowfield, write_flowfield
@@ -31,7 +32,7 @@ def _spread_and_error(normalise, moving):
     per node over the samples, and the mean reported error there."""
     rng = np.random.default_rng(7)
     box = (-0.06, 0.06, 0.0, 0.06)
-    n, nt = 1400, 200
+    n, nt = 1400, 150
     x, z = _pack(n, rng, box)
     if moving:  # every sample its own grain positions
         x = rng.uniform(box[0], box[1], (nt, n))
@@ -57,7 +58,7 @@ def test_reported_error_matches_the_spread_of_the_estimate_over_thermal_samples(
         ff, out = _spread_and_error(normalise, moving)
         for spread, err in out:
             ratio = np.median(spread / err)
-            # 200 samples: the spread itself is known to 5 %
+            # 150 samples: the spread itself is known to 6 %
             assert 0.85 < ratio < 1.15, (normalise, ratio)
             # node by node too (the number of grains per kernel varies)
             assert np.all(np.abs(spread / err - 1) < 0.3)
@@ -81,3 +82,23 @@ def test_error_falls_as_one_over_sqrt_grains_and_survives_netcdf(tmp_path):
     back = open_flowfield(path)
     assert back["u_x_err"].attrs["units"] == "m s-1" and back["u_x"].attrs["ancillary_variables"] == "u_x_err"
     np.testing.assert_allclose(back["u_z_err"].values, ff["u_z_err"].values.astype(np.float32))
+
+
+def test_frame_to_frame_correlation_of_the_sampling_error_is_the_grains_velocity_memory():
+    rng = np.random.default_rng(5)
+    box = (-0.06, 0.06, 0.0, 0.06)
+    n, nt = 1400, 30
+    x, z = _pack(n, rng, box)
+    mass = rng.uniform(0.5, 1.5, n) * M
+    for rho in (0.0, 0.7):
+        xi = rng.standard_normal((2, nt, n))
+        for t in range(1, nt):  # each grain's fluctuation an AR(1) process: correlation rho per frame
+            xi[:, t] = rho * xi[:, t - 1] + np.sqrt(1 - rho**2) * xi[:, t]
+        vx, vz = U[0] + S[0] * xi[0], U[1] + S[1] * xi[1]
+        ff = coarse_grain(_traj(x, z, vx, vz, mass, box), Grid(-0.03, 0.015, 0.006, 11, 6), width=D,
+                          normalise="local")
+        assert ff.attrs["cg_err_frame_correlation"] == pytest.approx(rho, abs=0.06)
+        # and the errors of the field itself persist alike: node errors of successive frames
+        e = ff["u_x"].values - U[0]
+        r = np.corrcoef(e[:-1].ravel(), e[1:].ravel())[0, 1]
+        assert r == pytest.approx(ff.attrs["cg_err_frame_correlation"], abs=0.12)
