@@ -86,9 +86,10 @@ def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, 
                 px[i, j] += mvx * w
                 pz[i, j] += mvz * w
                 count[i, j] += 1
-                w2[i, j] += (mk * w) ** 2
-                qx[i, j] += mvx * vx[k] * w
-                qz[i, j] += mvz * vz[k] * w
+                mw = mk * w  # the grain's weight W = m phi at this node
+                w2[i, j] += mw * mw
+                qx[i, j] += mvx * w * vx[k]
+                qz[i, j] += mvz * w * vz[k]
 
 
 def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: float = 3.0, moments: bool = False):
@@ -198,13 +199,18 @@ def bed_grid(traj, *, dx: float | None = None) -> Grid:
 
 def _deviations(x, z, v_x, v_z, u_x, u_z, grid: Grid) -> np.ndarray:
     """(n, 2) velocities (m/s) of grains minus the coarse-grained field at their centres (bilinear
-    between nodes; NaN where a neighbouring node has no value)."""
-    from scipy import ndimage
-
-    at = np.stack([(z - grid.z0) / grid.dx, (x - grid.x0) / grid.dx])
-    fx = ndimage.map_coordinates(u_x, at, order=1, mode="constant", cval=np.nan)
-    fz = ndimage.map_coordinates(u_z, at, order=1, mode="constant", cval=np.nan)
-    return np.stack([v_x - fx, v_z - fz], axis=1)
+    between nodes; NaN where a neighbouring node has no value or the grain is off the grid)."""
+    fi, fj = (z - grid.z0) / grid.dx, (x - grid.x0) / grid.dx
+    inside = (fi >= 0) & (fi <= grid.nz - 1) & (fj >= 0) & (fj <= grid.nx - 1)
+    i = np.clip(np.floor(fi).astype(np.int64), 0, max(grid.nz - 2, 0))
+    j = np.clip(np.floor(fj).astype(np.int64), 0, max(grid.nx - 2, 0))
+    i1, j1 = np.minimum(i + 1, grid.nz - 1), np.minimum(j + 1, grid.nx - 1)
+    a, b = fi - i, fj - j
+    out = np.full((x.size, 2), np.nan)
+    for c, (v, u) in enumerate(((v_x, u_x), (v_z, u_z))):
+        f = ((1 - a) * ((1 - b) * u[i, j] + b * u[i, j1]) + a * ((1 - b) * u[i1, j] + b * u[i1, j1]))
+        out[inside, c] = (v - f)[inside]
+    return out
 
 
 def frame_correlation(pairs) -> float:
