@@ -22,11 +22,12 @@ from compare.field import Flag, FlowFieldError, Grid, check_grid_size, make_flow
 from compare.provenance import config_hash
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
-__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame"]
+__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error", "frame_correlation"]
 
 log = logging.getLogger(__name__)
 
-CG_ATTRIBUTE_UNITS = {"smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)",
+CG_ATTRIBUTE_UNITS = {"cg_err_frame_correlation": "1",
+                      "smoothing_length": "m", "grain_mass": "kg", "cg_width": "m", "cg_cutoff": "1 (kernel widths)",
                       "rho_bar": "kg m-2", "penetration_depth_m": "m", "thickness": "m"}
 
 
@@ -40,8 +41,9 @@ def kernel_normalisation(width: float, cutoff: float) -> float:
 
 
 @njit(cache=True)
-def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, pz, count):
-    """Add every particle's mass and momentum to the nodes within its cutoff (in place).
+def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, pz, count, w2, qx, qz):
+    """Add every particle's mass and momentum to the nodes within its cutoff (in place), and the
+    moments of the sampling error: ``w2 = sum (m phi)^2``, ``qx = sum m phi v_x^2`` (``qz``).
 
     The Gaussian is separable: per particle, one row and one column of 1D weights, then a
     product per node (no exp in the inner loop); the circular cutoff is kept exactly.
@@ -84,9 +86,13 @@ def _deposit(x, z, vx, vz, m, x0, z0, dx, nz, nx, width, cutoff, norm, rho, px, 
                 px[i, j] += mvx * w
                 pz[i, j] += mvz * w
                 count[i, j] += 1
+                mw = mk * w  # the grain's weight W = m phi at this node
+                w2[i, j] += mw * mw
+                qx[i, j] += mvx * w * vx[k]
+                qz[i, j] += mvz * w * vz[k]
 
 
-def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: float = 3.0):
+def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: float = 3.0, moments: bool = False):
     """Mass and momentum densities of one frame on the nodes of ``grid``.
 
     Parameters
@@ -103,6 +109,9 @@ def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: flo
         Kernel standard deviation (m).
     cutoff : float
         Truncation radius in units of ``width``.
+    moments : bool
+        Also return ``w2 = sum (m phi)^2`` (kg^2/m^4) and ``q_x, q_z = sum m phi v^2`` (kg/s^2),
+        from which :func:`sampling_error` computes the field's sampling uncertainty.
 
     Returns
     -------
@@ -125,9 +134,41 @@ def deposit_frame(x, z, v_x, v_z, mass, grid: Grid, *, width: float, cutoff: flo
     px = np.zeros(grid.shape)
     pz = np.zeros(grid.shape)
     count = np.zeros(grid.shape, np.int32)
+    w2, qx, qz = (np.zeros(grid.shape) for _ in range(3))
     _deposit(*arrs, grid.x0, grid.z0, grid.dx, grid.nz, grid.nx, float(width), float(cutoff),
-             kernel_normalisation(width, cutoff), rho, px, pz, count)
+             kernel_normalisation(width, cutoff), rho, px, pz, count, w2, qx, qz)
+    if moments:
+        return rho, px, pz, count, w2, qx, qz
     return rho, px, pz, count
+
+
+def sampling_error(rho, p, q, w2, norm):
+    """Standard error (m/s) of a coarse-grained velocity ``p / norm`` from the grains it averages.
+
+    With weights ``W_i = m_i phi(x - r_i)``, the node's velocity is ``sum W_i v_i / norm``
+    (``norm`` = rho_bar, or the local ``rho = sum W_i``). Grains whose velocities scatter by
+    ``s`` about the kernel's mean give it the variance ``s^2 sum W_i^2 / norm^2``; ``s^2`` is the
+    kernel-weighted variance of the grains' velocities, made unbiased by ``1 - sum W^2 / (sum W)^2``
+    (one over the effective number of grains in the kernel). A mean flow that varies across the
+    kernel adds to ``s``: another arrangement of the grains would sample it elsewhere.
+
+    Parameters
+    ----------
+    rho, p, q, w2 : arrays
+        ``sum W`` (kg/m^2), ``sum W v`` (kg/(m s)), ``sum W v^2`` (kg/s^2), ``sum W^2`` (kg^2/m^4)
+        per node, as :func:`deposit_frame` gives them.
+    norm : float or array
+        What the momentum is divided by (kg/m^2).
+
+    Returns
+    -------
+    array: the standard error (m/s); NaN where fewer than two effective grains.
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = p / rho
+        keep = 1.0 - w2 / rho**2
+        var = np.maximum(q / rho - mean**2, 0.0) / keep
+        return np.where(keep > 0.5, np.sqrt(var * w2) / norm, np.nan)
 
 
 def _mean_diameter(traj) -> float:
@@ -155,6 +196,36 @@ def bed_grid(traj, *, dx: float | None = None) -> Grid:
     r_int = float(a["intruder_radius"])   # NaN in a tracked trajectory of a video without an intruder
     z_min = -2.0 * r_int if np.isfinite(r_int) else float(np.nanmin(z_all))
     return Grid.covering(x_min=x_min, x_max=x_max, z_min=z_min, z_max=z_max, dx=dx)
+
+
+def _deviations(x, z, v_x, v_z, u_x, u_z, grid: Grid) -> np.ndarray:
+    """(n, 2) velocities (m/s) of grains minus the coarse-grained field at their centres (bilinear
+    between nodes; NaN where a neighbouring node has no value or the grain is off the grid)."""
+    fi, fj = (z - grid.z0) / grid.dx, (x - grid.x0) / grid.dx
+    inside = (fi >= 0) & (fi <= grid.nz - 1) & (fj >= 0) & (fj <= grid.nx - 1)
+    i = np.clip(np.floor(fi).astype(np.int64), 0, max(grid.nz - 2, 0))
+    j = np.clip(np.floor(fj).astype(np.int64), 0, max(grid.nx - 2, 0))
+    i1, j1 = np.minimum(i + 1, grid.nz - 1), np.minimum(j + 1, grid.nx - 1)
+    a, b = fi - i, fj - j
+    out = np.full((x.size, 2), np.nan)
+    for c, (v, u) in enumerate(((v_x, u_x), (v_z, u_z))):
+        f = ((1 - a) * ((1 - b) * u[i, j] + b * u[i, j1]) + a * ((1 - b) * u[i1, j] + b * u[i1, j1]))
+        out[inside, c] = (v - f)[inside]
+    return out
+
+
+def frame_correlation(pairs) -> float:
+    """Correlation (1) between successive frames of the grains' deviations from the coarse-grained
+    field, pooled over frame pairs and both components: how far the sampling error of one frame
+    persists into the next (0: independent frames; a grain keeps its velocity fluctuation for about
+    its collision time). ``pairs``: iterable of (dev_t, dev_t+1) arrays from :func:`_deviations`."""
+    sab = saa = sbb = 0.0
+    for a, b in pairs:
+        ok = np.isfinite(a) & np.isfinite(b)
+        sab += float(np.sum(a[ok] * b[ok]))
+        saa += float(np.sum(a[ok] ** 2))
+        sbb += float(np.sum(b[ok] ** 2))
+    return sab / np.sqrt(saa * sbb) if saa > 0 and sbb > 0 else float("nan")
 
 
 def _frame_indices(frames, nt: int) -> np.ndarray:
@@ -255,7 +326,10 @@ def coarse_grain(
     Returns
     -------
     xarray.Dataset
-        FlowField with ``u_x``, ``u_z`` (m/s), flags (outside where no grain lies within the
+        FlowField with ``u_x``, ``u_z`` (m/s), their sampling uncertainty ``u_x_err``, ``u_z_err``
+        (m/s, :func:`sampling_error`) and how it persists from one output frame to the next
+        (attribute ``cg_err_frame_correlation``, :func:`frame_correlation`; NaN without two successive
+        frames), flags (outside where no grain lies within the
         cutoff, masked inside the intruder), intruder variables at the field times and
         attributes ``intruder_radius``, ``penetration_depth_m`` (m), ``grain_mass`` (kg, mean),
         ``cg_width`` (m), ``cg_cutoff``.
@@ -298,11 +372,13 @@ def coarse_grain(
 
     nt = idx.size
     # u_x, u_z, flag, valid and their copies into the FlowField per frame; rho, p_x, p_z, count once
-    check_grid_size(grid.nz, grid.nx, frames=nt, bytes_per_node=34 + 8 * bool(local_density) + 28 / nt, dx=grid.dx,
+    check_grid_size(grid.nz, grid.nx, frames=nt, bytes_per_node=58 + 8 * bool(local_density) + 52 / nt, dx=grid.dx,
                     what="coarse-grain grid", fix=f"give --dx in metres (default the mean grain diameter, "
                     f"{_mean_diameter(traj):.3g} m), or fewer --frames")
     u_x = np.full((nt,) + grid.shape, np.nan)
     u_z = np.full_like(u_x, np.nan)
+    err_x = np.full_like(u_x, np.nan)  # sampling uncertainty (m/s), sampling_error
+    err_z = np.full_like(u_x, np.nan)
     flag = np.full(u_x.shape, Flag.OUTSIDE, np.int8)
     rho_out = np.full_like(u_x, np.nan) if local_density else None
 
@@ -311,12 +387,14 @@ def coarse_grain(
         from tqdm.auto import tqdm
 
         it = tqdm(idx, desc="coarse-grain", unit="frame")
+    dev_pairs = []  # grains' deviations from the field in successive output frames
+    prev = None
     for n, k in enumerate(it):
         k = int(k)
-        rho, px, pz, count = deposit_frame(
-            np.asarray(traj["x"][k].values)[grains], np.asarray(traj["z"][k].values)[grains],
-            np.asarray(traj["v_x"][k].values)[grains], np.asarray(traj["v_z"][k].values)[grains],
-            mass, grid, width=width, cutoff=cutoff)
+        xg, zg = np.asarray(traj["x"][k].values)[grains], np.asarray(traj["z"][k].values)[grains]
+        vxg, vzg = np.asarray(traj["v_x"][k].values)[grains], np.asarray(traj["v_z"][k].values)[grains]
+        rho, px, pz, count, w2, qx, qz = deposit_frame(xg, zg, vxg, vzg, mass, grid, width=width, cutoff=cutoff,
+                                                       moments=True)
         have = count > 0
         if normalise == "local":
             have &= rho >= 0.01 * rho_bar
@@ -325,12 +403,15 @@ def coarse_grain(
         if np.isfinite(ix_all[k]) and np.isfinite(iz_all[k]):
             _mask_intruder(f, grid, ix_all[k], iz_all[k], radius, shape, tail)
         ok = f == Flag.OK
-        if normalise == "rho_bar":
-            u_x[n][ok] = px[ok] / rho_bar
-            u_z[n][ok] = pz[ok] / rho_bar
-        else:
-            u_x[n][ok] = px[ok] / rho[ok]
-            u_z[n][ok] = pz[ok] / rho[ok]
+        norm = rho_bar if normalise == "rho_bar" else rho[ok]
+        u_x[n][ok] = px[ok] / norm
+        u_z[n][ok] = pz[ok] / norm
+        err_x[n][ok] = sampling_error(rho[ok], px[ok], qx[ok], w2[ok], norm)
+        err_z[n][ok] = sampling_error(rho[ok], pz[ok], qz[ok], w2[ok], norm)
+        dev = _deviations(xg, zg, vxg, vzg, u_x[n], u_z[n], grid)
+        if prev is not None and prev[0] == k - 1:
+            dev_pairs.append((prev[1], dev))
+        prev = (k, dev)
         if local_density:
             rho_out[n][have] = rho[have]
 
@@ -343,6 +424,7 @@ def coarse_grain(
     has_intruder = np.isfinite(iz_all).any()
     ff = make_flowfield(
         grid, t_all[idx], u_x, u_z, source="tracking" if traj.attrs.get("source") == "tracking" else "dem", flag=flag,
+        u_x_err=err_x, u_z_err=err_z,
         intruder_x=ix_all[idx] if has_intruder else None,
         intruder_z=iz_all[idx] if has_intruder else None,
         intruder_v=iv_all[idx] if has_intruder else None,
@@ -357,7 +439,7 @@ def coarse_grain(
                                  "grid": grid.to_attrs(), "normalise": normalise}),
         grain_mass=float(np.mean(mass)) if mass.size else None,
         cg_width=width, cg_cutoff=float(cutoff), cg_normalise=normalise, rho_bar=rho_bar,
-        smoothing_length=2.0 * width,
+        smoothing_length=2.0 * width, cg_err_frame_correlation=frame_correlation(dev_pairs),
         **attrs,
     )
     units = json.loads(ff.attrs["attribute_units"])
