@@ -147,20 +147,40 @@ class PIVSettings:
         the final window, is the default.
     fringe_threshold : float
         Robust correlation for textures that change between the frames (photoelastic fringes,
-        which follow the contact forces; piv.pair.changes): when > 0, a first correlation
-        registers the two frames, the pixels whose registered, smoothed difference exceeds this
-        many robust standard deviations (plus what the registration error leaves on steep edges)
-        are marked as changed, and the pair is correlated again with those pixels left out of
-        every window (they do not count towards ``mask_fraction``). 2.2-2.6 x the CPU time of
-        one correlation. 0 (default) disables; ``PIVSettings.photoelastic()`` sets 2. On
-        photoelastic renders with the contact forces changed by 30 % (2 % noise, 8 bit, 512^2, 3
-        seeds, uniform / shear / cylinder; benchmarks/piv_photoelastic.py) the RMS error drops
-        0.070-0.080 -> 0.058-0.067 px (8 px disks), 0.16-0.19 -> 0.11-0.13 (16 px), and 30 px disks
-        keep their vectors (0.27-0.34 px; the default flags those pairs OUTSIDE as incoherent):
-        0.33-0.54 x OpenPIV windef's error on the same nodes. With unchanged forces it is 1 % better
-        to 21 % worse than the default (worst next to a moving intruder), hence a preset. Thresholds
-        1.5-3 were tried: 2.5-3 leave more of the fringes in, 1.5 marks the disk edges the first
-        field misplaced.
+        which follow the contact forces; piv.pair.changes): the pixels whose registered, smoothed
+        difference exceeds this many robust standard deviations (plus what the registration error
+        leaves on steep edges) are marked as changed, and the pair is correlated again with those
+        pixels left out of every window (they do not count towards ``mask_fraction``), when
+        ``fringe_detect`` says the texture changed. 0 disables (the plain correlation, one pass
+        over the pair). Default 2: thresholds 1.5-3 were tried, 2.5-3 leave more of the fringes
+        in, 1.5 marks the disk edges the first field misplaced. On photoelastic renders with the
+        contact forces changed by 30 % (2 % noise, 8 bit, 512^2, 3 seeds, uniform / shear /
+        cylinder; benchmarks/piv_photoelastic.py) the RMS error drops 0.070-0.080 -> 0.058-0.067 px
+        (8 px disks), 0.16-0.19 -> 0.11-0.13 (16 px), and 30 px disks keep their vectors (0.27-0.34
+        px; without it those pairs are flagged OUTSIDE as incoherent): 0.33-0.54 x OpenPIV windef's
+        error on the same nodes. 2.2-2.6 x the CPU time of one correlation when it runs.
+    fringe_detect : float
+        When the robust correlation runs (dimensionless share of pixels; 0 = on every pair): the
+        final pass's registered frames (both deformed by the predictor) are tested as above, and
+        the pair is correlated again without the changed pixels when more than this share of them
+        is marked (``PairResult.changed_share``) or the pair is incoherent (``max_incoherence``).
+        Gaussian noise alone marks at most its tail beyond 2 sd, 4.6 % (less where the
+        registration allowance raises the bar on edges): measured 0.8-4.4 % on unchanged pairs
+        (noisy 8/12-bit particle and disk images, photoelastic renders at 0.5-5 % noise, 8-30 px
+        disks, round a moving cylinder), 9-19 % under 30 % force change and 6-11 % under 10 % on
+        16-30 px disks (8 px: 4-5 %, where the plain correlation is as accurate). 0.06 sits above
+        the Gaussian tail. Costs a share of one band in four of the final region, ~3 % of a pair.
+        With unchanged forces the robust correlation was 1 % better to 21 % worse than the plain
+        one (worst next to a moving intruder), which is why it is chosen per pair.
+    overlap_normalise : bool
+        Divide each partly masked window's correlation plane by its good samples' circular overlap
+        at every shift (relative to zero shift; Padfield 2012), which removes the pull of a mask
+        pattern shared by both windows towards the predictor. Off by default: on photoelastic
+        renders with the changed pixels left out (30 % force change, 512^2, seed 1000) it raised
+        the RMS error 0.060 -> 0.068 px (8 px disks), 0.112 -> 0.141 (16), 0.277 -> 0.398 (30):
+        the pull towards the 32 px predictor damps the final windows' fringe errors. With the
+        oracle marks of the true displacement and a bar of 1 sd it cut 0.75 -> 0.10 px (30 px
+        disks, unchanged forces). See docs/physics.md §7.
     replace : bool
         Replace rejected vectors of the final pass from their valid neighbours (flag REPLACED;
         see ``replacement``); otherwise they are NaN and flagged OUTSIDE.
@@ -262,7 +282,9 @@ class PIVSettings:
     max_incoherence: float = 0.2
     min_texture: float = 0.1
     highpass: float = 8.0
-    fringe_threshold: float = 0.0
+    fringe_threshold: float = 2.0
+    fringe_detect: float = 0.06
+    overlap_normalise: bool = False
     replace: bool = True
     replacement: str = "plane"
     smooth: bool = False
@@ -338,7 +360,7 @@ class PIVSettings:
             raise ValueError(f"min_peak_ratio={self.min_peak_ratio!r} must be >= 1 (1 disables the peak-ratio test).")
         object.__setattr__(self, "min_peak_ratio", ratio)
         for name in ("min_peak_height", "peak_height_drop", "min_texture", "max_incoherence", "refine_threshold",
-                     "highpass", "fringe_threshold"):
+                     "highpass", "fringe_threshold", "fringe_detect"):
             v = float(getattr(self, name))
             bounded = name in ("min_peak_height", "peak_height_drop")  # fractions of a peak of 1
             hi_ok = v < 1.0 if bounded else np.isfinite(v)
@@ -351,15 +373,15 @@ class PIVSettings:
             if not (0.0 <= frac <= 1.0):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1], e.g. {eg}.")
             object.__setattr__(self, name, frac)
-        for name in ("replace", "smooth", "deform", "predictor_filter", "bin_first_pass"):
+        for name in ("replace", "smooth", "deform", "predictor_filter", "bin_first_pass", "overlap_normalise"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     @classmethod
     def photoelastic(cls, **overrides) -> PIVSettings:
-        """The recommended settings for photoelastic video, whose fringes change with the forces
-        between the frames: ``fringe_threshold=2`` (a robust second correlation without the pixels
-        that changed); ``overrides`` as keyword options (docs/physics.md §7)."""
-        return cls(**{"fringe_threshold": 2.0, **overrides})
+        """The robust second correlation on every pair (``fringe_detect=0``), whether or not its
+        texture was seen to change (the default decides per pair); ``overrides`` as keyword options
+        (docs/physics.md §7)."""
+        return cls(**{"fringe_threshold": 2.0, "fringe_detect": 0.0, **overrides})
 
     def step(self, k: int) -> int:
         """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["changed_pixels", "SMOOTH_PX", "REGISTRATION_PX", "CURVATURE_FACTOR"]
+__all__ = ["changed_pixels", "changed_share", "SMOOTH_PX", "REGISTRATION_PX", "CURVATURE_FACTOR"]
 
 SMOOTH_PX = 1.0  # Gaussian sigma (px) on the registered difference: sensor noise averaged over ~3 x 3 px
 REGISTRATION_PX = 0.15  # registration error (px) tolerated on edges: the first field's error on changing fringes
@@ -57,7 +57,7 @@ def _lag(du, dv, step=2, floor=3.0):
 def _pixel_fields(dcol, drow, cols, rows, shape):
     """The node field (NaN filled from neighbours, then the median) and its lag (_lag), bilinearly at
     every pixel (px)."""
-    from scipy.ndimage import map_coordinates
+    import cv2
 
     from piv.validate import replace_invalid
 
@@ -72,9 +72,51 @@ def _pixel_fields(dcol, drow, cols, rows, shape):
     yy, xx = np.mgrid[0:shape[0], 0:shape[1]].astype(np.float32)
     sc = cols[0, 1] - cols[0, 0] if cols.shape[1] > 1 else 1.0
     sr = rows[1, 0] - rows[0, 0] if rows.shape[0] > 1 else 1.0
-    at = [(yy - rows[0, 0]) / sr, (xx - cols[0, 0]) / sc]
+    mr, mc = (yy - np.float32(rows[0, 0])) / np.float32(sr), (xx - np.float32(cols[0, 0])) / np.float32(sc)
     lag = _lag(np.where(bad, np.nan, du), np.where(bad, np.nan, dv))
-    return xx, yy, *(map_coordinates(f, at, order=1, mode="nearest").astype(np.float32) for f in (du, dv, lag))
+    # bilinear between the nodes, the edge nodes' values beyond them
+    return xx, yy, *(cv2.remap(np.ascontiguousarray(f, dtype=np.float32), mc, mr, cv2.INTER_LINEAR,
+                               borderMode=cv2.BORDER_REPLICATE) for f in (du, dv, lag))
+
+
+def _changed(ra, rb, threshold, lag=None):
+    """Where the registered frames ``ra``, ``rb`` differ by more than ``threshold`` robust standard
+    deviations of their smoothed difference plus what a registration error of REGISTRATION_PX (and
+    ``lag``, px at every pixel) leaves on the local gradient (uint8, 1 = changed)."""
+    import cv2
+
+    diff = cv2.GaussianBlur(rb - ra, (0, 0), SMOOTH_PX)
+    sub = diff[::2, ::2]  # a scale: a quarter of the pixels is plenty
+    s = 1.4826 * np.median(np.abs(sub - np.median(sub)))
+    mid = cv2.GaussianBlur(0.5 * (ra + rb), (0, 0), SMOOTH_PX)
+    gc = 0.5 * (np.roll(mid, -1, 1) - np.roll(mid, 1, 1))
+    gr = 0.5 * (np.roll(mid, -1, 0) - np.roll(mid, 1, 0))
+    reg2 = REGISTRATION_PX ** 2 if lag is None else REGISTRATION_PX ** 2 + lag * lag  # px^2
+    bar = threshold * np.sqrt(s * s + reg2 * (gc * gc + gr * gr))
+    return (np.abs(diff) > bar).astype(np.uint8)
+
+
+def changed_share(ra, rb, good=None, *, threshold=2.0, strip=32, every=4):
+    """Share (1) of the samples of two registered frames (the final pass's deformed region, ``good``
+    > 0 where both samples are usable) that :func:`changed_pixels`' test marks as changed: the
+    statistic that tells a texture that changed between the frames from sensor noise. Gaussian noise
+    alone marks at most its tail beyond ``threshold`` robust sd (2: 4.6 %; less where the registration
+    allowance raises the bar on edges). Measured on one ``strip``-row band in ``every`` (a share needs
+    no more; the bands' first and last 3 rows, which the smoothing joins, are left out)."""
+    H = ra.shape[0]
+    starts = np.arange(0, H - strip + 1, strip * every)
+    if ra.size < 64 or starts.size == 0:
+        starts = np.array([0])
+        strip = H
+    rows = (starts[:, None] + np.arange(strip)[None, :]).ravel()
+    ch = _changed(ra[rows], rb[rows], threshold)
+    inner = np.zeros(strip, dtype=bool)
+    inner[3:strip - 3] = True
+    use = np.tile(inner, starts.size)[:, None] & np.ones(ra.shape[1], dtype=bool)
+    use[:, :1] = use[:, -1:] = False  # np.roll wraps round the region's edge
+    if good is not None:
+        use &= good[rows] > 0
+    return float(ch[use].mean()) if use.any() else float("nan")
 
 
 def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold):
@@ -104,13 +146,6 @@ def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold):
     xx, yy, u, v, lag = f
     ra = cv2.remap(a, xx - 0.5 * u, yy - 0.5 * v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
     rb = cv2.remap(b, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-    diff = cv2.GaussianBlur(rb - ra, (0, 0), SMOOTH_PX)
-    s = 1.4826 * np.median(np.abs(diff - np.median(diff)))
-    mid = cv2.GaussianBlur(0.5 * (ra + rb), (0, 0), SMOOTH_PX)
-    gc = 0.5 * (np.roll(mid, -1, 1) - np.roll(mid, 1, 1))
-    gr = 0.5 * (np.roll(mid, -1, 0) - np.roll(mid, 1, 0))
-    reg2 = REGISTRATION_PX ** 2 + lag * lag  # px^2
-    bar = threshold * np.sqrt(s * s + reg2 * (gc * gc + gr * gr))
-    changed = (np.abs(diff) > bar).astype(np.uint8)
+    changed = _changed(ra, rb, threshold, lag)
     # to frame a's coordinates: x shows the mid-pair point x + u/2
     return cv2.remap(changed, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE) > 0

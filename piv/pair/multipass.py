@@ -59,6 +59,11 @@ class PairResult:
     correlated : tuple of (int, int)
         (FFT size px, windows) of every correlation of the pair, pass by pass and iteration by
         iteration (``n_correlated`` is the sum of the counts; a binned first pass is at half size).
+    changed_share : float
+        Share (1) of the registered frames' pixels whose texture changed between the frames
+        (piv.pair.changes.changed_share; NaN when not measured: ``fringe_threshold = 0``).
+    robust : bool
+        Whether the pair was correlated again without the changed pixels (``settings.fringe_detect``).
     """
 
     dcol: np.ndarray
@@ -71,6 +76,8 @@ class PairResult:
     n_blank: int = 0
     incoherence: float = float("nan")
     correlated: tuple = ()
+    changed_share: float = float("nan")
+    robust: bool = False
 
 
 def _check_images(a, b, mask):
@@ -129,20 +136,45 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
 
         a, b = highpass_frames([a, b], sigma=settings.highpass, mask=mask)
     if settings.fringe_threshold > 0:
-        # a first field registers the frames; the pixels whose texture changed (fringes) are then
-        # left out of every window of a second correlation (not counted as masked)
+        # a first field registers the frames; where its texture changed (fringes: a share of the
+        # registered frames' pixels beyond what noise marks, settings.fringe_detect, or a pair too
+        # incoherent to keep) the pixels that changed are left out of every window of a second
+        # correlation (not counted as masked)
         from piv.pair.changes import changed_pixels
 
-        first = _correlate(a, b, raw_a, raw_b, cols, rows, replace(settings, max_incoherence=0.0), mask, None)
-        ignore = changed_pixels(a, b, first.dcol, first.drow, cols, rows, threshold=settings.fringe_threshold)
-        if ignore is not None:
-            return _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore)
-    return _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None)
+        first = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None, detect=True)
+        share = first.changed_share
+        if (settings.fringe_detect == 0.0 or share > settings.fringe_detect
+                or (settings.max_incoherence > 0.0 and first.incoherence > settings.max_incoherence)):
+            ignore = changed_pixels(a, b, first.dcol, first.drow, cols, rows,
+                                    threshold=settings.fringe_threshold)
+            if ignore is not None:
+                second = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore)
+                return _flag_incoherent(replace(second, changed_share=share, robust=True), settings)
+        return _flag_incoherent(first, settings)
+    return _flag_incoherent(_correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None), settings)
 
 
-def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
-    """correlate_pair on checked (and high-passed) frames; ``ignore``: pixels left out of the windows
-    like masked ones but not counted in a window's masked fraction (None: none)."""
+def _flag_incoherent(res, settings):
+    """``res`` with every vector flagged OUTSIDE when its pair's incoherence exceeds
+    ``settings.max_incoherence``: most vectors disagree with their neighbours, the pair measures
+    noise (a texture that changes between the frames, e.g. photoelastic fringes). No local test
+    sees it, since good and bad vectors then have the same peaks: the whole pair is flagged."""
+    if not (settings.max_incoherence > 0.0 and res.incoherence > settings.max_incoherence):
+        return res
+    log.warning("neighbouring vectors disagree by %.2f px (median) > max_incoherence=%.2f px: every vector "
+                "of this pair flagged OUTSIDE (does the texture change between the frames?)",
+                res.incoherence, settings.max_incoherence)
+    masked = res.flag == Flag.MASKED
+    nan = np.full(res.flag.shape, np.nan)
+    return replace(res, dcol=nan, drow=nan.copy(), flag=np.where(masked, Flag.MASKED, Flag.OUTSIDE).astype(np.int8),
+                   n_rejected=int(res.flag.size - masked.sum() - res.n_blank))
+
+
+def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=False):
+    """correlate_pair on checked (and high-passed) frames, without the pair-level incoherence test;
+    ``ignore``: pixels left out of the windows like masked ones but not counted in a window's masked
+    fraction (None: none). ``detect``: measure the final pass's ``changed_share``."""
     shape = a.shape
     final = _final_lattice(cols, rows, shape)
     use_mask = mask is not None or ignore is not None
@@ -232,7 +264,8 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
                 out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1,
-                                     average=_AVERAGE.get(settings.correlation_average) if last else None)
+                                     average=_AVERAGE.get(settings.correlation_average) if last else None,
+                                     normalise=settings.overlap_normalise)
                 for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
                     dst[pos] = x
                 odr[pos], odc[pos] = out[8] if out[8] is not None else out[3:5]
@@ -270,9 +303,17 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
                 residual = _validate_pass(ou.reshape(lat.ny, lat.nx), ov.reshape(lat.ny, lat.nx), ratio, height,
                                           skip, blank, frac.reshape(lat.ny, lat.nx), settings, last)[2]
             if last:
+                extra = {}
+                if detect:
+                    from piv.pair.changes import changed_share
+
+                    if aligned and pick is None:  # the region holds both frames deformed by the predictor
+                        extra["changed_share"] = changed_share(region[3], region[4], region[5],
+                                                               threshold=settings.fringe_threshold)
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
-                return _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual)
+                return replace(_finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height,
+                                       residual), **extra)
             # predictor for the next correlation: every node filled (masked ones too)
             if settings.predictor_filter:
                 du, dv = _box_filter_complete(du, dv, ~(rejected | skip))
@@ -291,16 +332,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore):
 def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual):
     flag = np.full(du.shape, Flag.OK, dtype=np.int8)
     judged = residual[np.isfinite(residual)]
-    incoherence = float(np.median(judged)) if judged.size else float("nan")
-    if settings.max_incoherence > 0.0 and incoherence > settings.max_incoherence:
-        # most vectors disagree with their neighbours: the pair measures noise (a texture that
-        # changes between the frames, e.g. photoelastic fringes). No local test sees it, since
-        # good and bad vectors then have the same peaks: the whole pair is flagged
-        log.warning("neighbouring vectors disagree by %.2f px (median) > max_incoherence=%.2f px: every vector "
-                    "of this pair flagged OUTSIDE (does the texture change between the frames?)",
-                    incoherence, settings.max_incoherence)
-        rejected = rejected | ~skip
-        weak = weak | ~skip
+    incoherence = float(np.median(judged)) if judged.size else float("nan")  # judged by _flag_incoherent
     n_rejected = int(rejected.sum())
     if settings.replace and n_rejected:
         # weak peaks come in clusters (next to the intruder, under changing fringes) where the

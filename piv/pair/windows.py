@@ -51,8 +51,25 @@ def _average_planes(planes, sel, nx, ny, weights, out):
                         out[k, a, b] += g * planes[m, a, b]
 
 
+def _overlap_normalise(planes, good):
+    """Divide each masked window's correlation plane by its good samples' circular overlap at every
+    shift, relative to the overlap at zero shift (Padfield 2012): both windows of a pair are zeroed on
+    the same samples (a mask, the pixels whose texture changed), so without it the zero shift keeps
+    every good sample and any other shift fewer, which pulls the peak towards the predictor (towards
+    no displacement in the first pass) in proportion to the masked share. ``good``: (m, w, w) float32,
+    1 on good samples. The division is capped at 4x (shifts where a quarter of the samples overlap)."""
+    import scipy.fft as sfft
+
+    w = good.shape[-1]
+    f = sfft.rfft2(good, axes=(-2, -1), workers=1)
+    g = sfft.irfft2(f.real * f.real + f.imag * f.imag, s=(w, w), axes=(-2, -1), workers=1)
+    g0 = g[:, :1, :1]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        planes *= np.where(g0 > 0.5, g0 / np.maximum(g, 0.25 * g0), 1.0)  # g0 < 1: no good sample
+
+
 def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
-                   pu, pv, plat, method, debias, fft, binned=False, average=None):
+                   pu, pv, plat, method, debias, fft, binned=False, average=None, normalise=False):
     """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
 
     ``where`` is ``(reg, r_start, c_start, da, db, good)`` from _region_buffers for the windows
@@ -147,6 +164,13 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
             _extract_windows(src[0], src[1], src[2], cnt, r_start[idx], c_start[idx], w, wa, wb)
         e = np.empty(m)
         planes = correlate_windows(wa, wb, fft=fft, energy=e)
+        if normalise and src is not None and src[2] is not None and view is None:
+            dirty = np.flatnonzero(~clean[idx])
+            if dirty.size:
+                gv = np.lib.stride_tricks.sliding_window_view(src[2], (w, w))
+                sub = planes[dirty]
+                _overlap_normalise(sub, np.ascontiguousarray(gv[r_start[idx[dirty]], c_start[idx[dirty]]]))
+                planes[dirty] = sub
         out = np.empty((4, m))
         _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
         energy[idx] = e

@@ -529,11 +529,12 @@ def test_nodes_beside_holes_that_reach_the_mask():
 def test_changing_fringes_flag_the_whole_pair():
     """Fringes that change by 0.1 order between the frames: most vectors are wrong and look like
     the right ones, so the pair-level incoherence test flags all of them; the same disks with
-    fixed fringes, or particle images under heavy noise, keep their vectors."""
+    fixed fringes, or particle images under heavy noise, keep their vectors. (Without the second,
+    robust correlation, fringe_threshold = 0, which the default would try first.)"""
     flow = Uniform(dcol=1.6, drow=1.2)
     cols, rows = _nodes()
     a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.6))
-    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(fringe_threshold=0.0))
     assert res.incoherence > 0.2
     assert np.all(res.flag == Flag.OUTSIDE) and np.all(np.isnan(res.dcol))
     raw = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))

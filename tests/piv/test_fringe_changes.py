@@ -42,20 +42,44 @@ def test_changed_pixels_marks_a_changed_patch_not_the_moving_texture():
 def test_bad_fringe_threshold():
     with pytest.raises(ValueError, match="fringe_threshold"):
         PIVSettings(fringe_threshold=-1.0)
+    with pytest.raises(ValueError, match="fringe_detect"):
+        PIVSettings(fringe_detect=-0.1)
     assert PIVSettings.photoelastic().fringe_threshold == 2.0
     assert PIVSettings.photoelastic(windows=(32, 16)).windows == (32, 16)
 
 
-@pytest.mark.parametrize("force_change, bound", [(0.3, 0.75), (0.0, 1.1)])
-def test_photoelastic_preset_on_changing_fringes(force_change, bound):
+@pytest.mark.parametrize("force_change, bound", [(0.3, 0.75), (0.0, 1.0)])
+def test_changing_fringes_are_detected_and_left_out(force_change, bound):
     """16 px disks, 2 % noise, 8 bit: with the contact forces changed by 30 % between the frames the
-    robust second correlation cuts the error (0.23 -> 0.13 px at 512^2, benchmarks/piv_photoelastic.py);
-    with unchanged forces it costs nothing."""
+    default settings see the changed texture (changed_share above fringe_detect) and correlate again
+    without it, which cuts the error (0.17 -> 0.11 px at 512^2, benchmarks/piv_photoelastic.py); with
+    unchanged forces they keep the plain correlation, vector for vector."""
     a, b, _ = photoelastic_pair(FLOW, (N, N), seed=41, disk_diameter_px=16.0, force_change=force_change,
                                 noise=0.02, bit_depth=8)
     cols, rows = _nodes()
-    plain = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))
-    robust = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings.photoelastic(max_incoherence=0.0))
-    assert _rms(robust, cols, rows) < bound * _rms(plain, cols, rows), (_rms(robust, cols, rows),
-                                                                         _rms(plain, cols, rows))
-    assert np.mean(robust.flag == Flag.OK) > 0.9
+    plain = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(fringe_threshold=0.0, max_incoherence=0.0))
+    auto = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))
+    assert auto.robust == (force_change > 0)
+    assert (auto.changed_share > 0.06) == (force_change > 0), auto.changed_share
+    assert _rms(auto, cols, rows) <= bound * _rms(plain, cols, rows), (_rms(auto, cols, rows), _rms(plain, cols, rows))
+    assert np.mean(auto.flag == Flag.OK) > 0.9
+    forced = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings.photoelastic(max_incoherence=0.0))
+    assert forced.robust
+
+
+def test_changed_share_of_noise_alone_is_below_the_gaussian_tail():
+    """Two registered frames that differ by sensor noise only: the share marked is below the 4.6 %
+    that a Gaussian leaves beyond 2 sd (the fringe_detect bar, 6 %, sits above it); a changed patch
+    over 20 % of the frame raises it above the bar."""
+    from piv.pair.changes import changed_share
+
+    rng = np.random.default_rng(3)
+    a = (100 * rng.random((256, 256))).astype(np.float32)
+    import cv2
+
+    a = cv2.GaussianBlur(a, (0, 0), 1.5)
+    b = a + rng.normal(0, 1.0, a.shape).astype(np.float32)
+    assert changed_share(a, b) < 0.046
+    c = b.copy()
+    c[:, :60] += 3 * np.sin(np.arange(60) / 3.0)[None, :].astype(np.float32) * 4
+    assert changed_share(a, c) > 0.06

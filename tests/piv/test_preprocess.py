@@ -36,7 +36,7 @@ def test_background_removal_unlocks_the_correlation():
     frames = [bg + a for a, _ in seq] + [bg + b for _, b in seq]
     a, b = frames[0], frames[6]
     rows, cols = np.meshgrid(np.arange(24, 105, 8.0), np.arange(24, 105, 8.0), indexing="ij")
-    s = PIVSettings(windows=(32, 16), iterations=(1, 2))
+    s = PIVSettings(windows=(32, 16), iterations=(1, 2), fringe_threshold=0.0)  # the plain correlation
     # raw vectors kept (max_incoherence=0), to see the pull; by default the pair is dropped whole
     raw = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(windows=(32, 16), iterations=(1, 2),
                                                                           max_incoherence=0.0))
