@@ -283,7 +283,7 @@ class PIVSettings:
     min_texture: float = 0.1
     highpass: float = 8.0
     fringe_threshold: float = 2.0
-    fringe_detect: float = 0.06
+    fringe_detect: float = 0.08
     overlap_normalise: bool = False
     replace: bool = True
     replacement: str = "plane"

@@ -79,14 +79,20 @@ def _pixel_fields(dcol, drow, cols, rows, shape):
                                borderMode=cv2.BORDER_REPLICATE) for f in (du, dv, lag))
 
 
-def _changed(ra, rb, threshold, lag=None):
+def _changed(ra, rb, threshold, lag=None, valid=None):
     """Where the registered frames ``ra``, ``rb`` differ by more than ``threshold`` robust standard
     deviations of their smoothed difference plus what a registration error of REGISTRATION_PX (and
-    ``lag``, px at every pixel) leaves on the local gradient (uint8, 1 = changed)."""
+    ``lag``, px at every pixel) leaves on the local gradient (uint8, 1 = changed). The robust sd is
+    taken over the ``valid`` pixels (bool, None = all): a mask's pixels (zero in both high-passed
+    frames) would shrink it to nothing and mark the sensor noise everywhere else."""
     import cv2
 
     diff = cv2.GaussianBlur(rb - ra, (0, 0), SMOOTH_PX)
     sub = diff[::2, ::2]  # a scale: a quarter of the pixels is plenty
+    if valid is not None:
+        sub = sub[valid[::2, ::2]]
+        if sub.size == 0:
+            return np.zeros(diff.shape, dtype=np.uint8)
     s = 1.4826 * np.median(np.abs(sub - np.median(sub)))
     mid = cv2.GaussianBlur(0.5 * (ra + rb), (0, 0), SMOOTH_PX)
     gc = 0.5 * (np.roll(mid, -1, 1) - np.roll(mid, 1, 1))
@@ -109,7 +115,7 @@ def changed_share(ra, rb, good=None, *, threshold=2.0, strip=32, every=4):
         starts = np.array([0])
         strip = H
     rows = (starts[:, None] + np.arange(strip)[None, :]).ravel()
-    ch = _changed(ra[rows], rb[rows], threshold)
+    ch = _changed(ra[rows], rb[rows], threshold, valid=None if good is None else good[rows] > 0)
     inner = np.zeros(strip, dtype=bool)
     inner[3:strip - 3] = True
     use = np.tile(inner, starts.size)[:, None] & np.ones(ra.shape[1], dtype=bool)
@@ -119,7 +125,7 @@ def changed_share(ra, rb, good=None, *, threshold=2.0, strip=32, every=4):
     return float(ch[use].mean()) if use.any() else float("nan")
 
 
-def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold):
+def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold, mask=None):
     """Pixels (bool, image coordinates of frame a) whose intensity changed between the frames.
 
     Parameters
@@ -131,6 +137,8 @@ def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold):
         where missing.
     threshold : float
         Bar on the smoothed registered difference, in robust standard deviations of it (1).
+    mask : bool array (H, W), optional
+        Pixels to ignore (True): left out of the robust standard deviation, never marked.
 
     Returns
     -------
@@ -146,6 +154,14 @@ def changed_pixels(a, b, dcol, drow, cols, rows, *, threshold):
     xx, yy, u, v, lag = f
     ra = cv2.remap(a, xx - 0.5 * u, yy - 0.5 * v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
     rb = cv2.remap(b, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_CUBIC, borderMode=cv2.BORDER_REFLECT)
-    changed = _changed(ra, rb, threshold, lag)
+    valid = None
+    if mask is not None:  # a pixel is valid when neither registered sample is masked
+        m = mask.astype(np.uint8)
+        valid = ~((cv2.remap(m, xx - 0.5 * u, yy - 0.5 * v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE)
+                   | cv2.remap(m, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE))
+                  > 0)
+    changed = _changed(ra, rb, threshold, lag, valid)
+    if valid is not None:
+        changed[~valid] = 0
     # to frame a's coordinates: x shows the mid-pair point x + u/2
     return cv2.remap(changed, xx + 0.5 * u, yy + 0.5 * v, cv2.INTER_NEAREST, borderMode=cv2.BORDER_REPLICATE) > 0

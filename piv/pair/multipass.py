@@ -147,7 +147,7 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         if (settings.fringe_detect == 0.0 or share > settings.fringe_detect
                 or (settings.max_incoherence > 0.0 and first.incoherence > settings.max_incoherence)):
             ignore = changed_pixels(a, b, first.dcol, first.drow, cols, rows,
-                                    threshold=settings.fringe_threshold)
+                                    threshold=settings.fringe_threshold, mask=mask)
             if ignore is not None:
                 second = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore)
                 return _flag_incoherent(replace(second, changed_share=share, robust=True), settings)

@@ -127,12 +127,25 @@ def _window_std(sat, gr, gc, rows, cols, w, out):
 
 def _image_std(a, b, mask):
     """Reference texture (image intensity units): the smaller of the two frames' std over the
-    unmasked pixels, on a 4x subsample (plenty for a scale)."""
+    unmasked pixels of the bed, on a 4x subsample (plenty for a scale). The bed is
+    piv.masks.container_mask of frame a (on the subsample, 2 px smoothing = 8 px of the frame): the
+    dark surroundings of a pack (the air above it) differ from the grains in their mean, which
+    inflates the whole image's std: on the real photoelastic photograph without a mask 28 counts
+    against 18 over the pack, and a quarter of the pack's 16 px windows (faint blemishes in the disk
+    bodies, which correlate to 0.06 px) fell under 0.1 of it. A bed under a tenth of the frame, or
+    none (uniform frames), leaves every unmasked pixel in."""
+    from piv.masks import MaskError, container_mask
+
     sa = a[::4, ::4]
     sb = b[::4, ::4]
-    if mask is not None:
-        keep = ~mask[::4, ::4]
-        if keep.any():
-            sa = sa[keep]
-            sb = sb[keep]
+    keep = np.ones(sa.shape, dtype=bool) if mask is None else ~mask[::4, ::4]
+    try:
+        bed = keep & ~container_mask([sa], scale_px=2.0)
+    except MaskError:
+        bed = keep
+    if bed.sum() >= 0.1 * sa.size:
+        keep = bed
+    if keep.any():
+        sa = sa[keep]
+        sb = sb[keep]
     return float(min(np.std(sa, dtype=np.float64), np.std(sb, dtype=np.float64)))

@@ -788,3 +788,17 @@ def test_correlation_averaging_cuts_the_random_error_of_noisy_integer_frames():
             bias[avg] = np.hypot(np.nanmean(ec), np.nanmean(er))
         assert rms["binomial"] < 0.8 * rms["none"], rms
         assert bias["binomial"] < 0.3 * rms["binomial"], (bias, rms)
+
+
+def test_texture_is_judged_against_the_bed_not_its_dark_surroundings():
+    """A textured bed inside dark, flat surroundings (a pack seen through a polariscope, no mask): the
+    reference texture is the bed's std, not the whole frame's, which the surroundings' darker mean
+    inflates; faint windows of the bed then stay above 0.1 of it."""
+    from piv.pair.screening import _image_std
+
+    rng = np.random.default_rng(4)
+    frame = 2.0 + rng.normal(0, 0.5, (256, 256))
+    bed = 60.0 + 18.0 * rng.standard_normal((160, 160))
+    frame[48:208, 48:208] = bed
+    ref = _image_std(frame, frame, None)
+    assert abs(ref - bed.std()) < 0.1 * bed.std() < frame.std() - bed.std()
