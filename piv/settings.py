@@ -285,11 +285,12 @@ class PIVSettings:
     fringe_threshold: float = 2.0
     fringe_detect: float = 0.08
     overlap_normalise: bool = False
+    mirror_mask: bool = True
     replace: bool = True
     replacement: str = "plane"
     smooth: bool = False
     smooth_sigma: float = 1.0
-    mask_fraction: float = 0.05
+    mask_fraction: float = 0.25
     predictor_mask_fraction: float = 0.5
     deform: bool = True
     interpolation: str = "bspline5"
@@ -373,7 +374,8 @@ class PIVSettings:
             if not (0.0 <= frac <= 1.0):
                 raise ValueError(f"{name}={getattr(self, name)!r} must be in [0, 1], e.g. {eg}.")
             object.__setattr__(self, name, frac)
-        for name in ("replace", "smooth", "deform", "predictor_filter", "bin_first_pass", "overlap_normalise"):
+        for name in ("replace", "smooth", "deform", "predictor_filter", "bin_first_pass", "overlap_normalise",
+                     "mirror_mask"):
             object.__setattr__(self, name, bool(getattr(self, name)))
 
     @classmethod

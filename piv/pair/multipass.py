@@ -28,6 +28,10 @@ log = logging.getLogger(__name__)
 
 # neighbour weights [|di|, |dj|] of PIVSettings.correlation_average (the window itself at [0, 0])
 _AVERAGE = {"binomial": ((4.0, 2.0), (2.0, 1.0)), "box": ((1.0, 1.0), (1.0, 1.0))}
+# windows more masked than this keep their own correlation plane (no correlation averaging): beside the
+# intruder the residuals change from window to window (particles round a 2 px/frame cylinder, windows
+# 5-25 % masked: 0.14 px RMS with the 3 x 3 sum, 0.09 px without)
+_AVERAGE_MASKED = 0.05
 
 
 @dataclass(frozen=True)
@@ -265,7 +269,9 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1,
                                      average=_AVERAGE.get(settings.correlation_average) if last else None,
-                                     normalise=settings.overlap_normalise)
+                                     normalise=settings.overlap_normalise,
+                                     mirror=settings.mirror_mask and last_pass and ignore is None,
+                                     solo=frac[sel[pos]] > _AVERAGE_MASKED)
                 for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
                     dst[pos] = x
                 odr[pos], odc[pos] = out[8] if out[8] is not None else out[3:5]
@@ -307,7 +313,8 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                 if detect:
                     from piv.pair.changes import changed_share
 
-                    if aligned and pick is None:  # the region holds both frames deformed by the predictor
+                    if aligned and pick is None and mode == PredictorMode.DEFORM:
+                        # the region holds both frames deformed by the predictor
                         extra["changed_share"] = changed_share(region[3], region[4], region[5],
                                                                threshold=settings.fringe_threshold)
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",

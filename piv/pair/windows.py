@@ -24,18 +24,26 @@ from piv.pair.predictor import _lattice_at
 
 
 @njit(cache=True, fastmath=True)
-def _average_planes(planes, sel, nx, ny, weights, out):
+def _average_planes(planes, sel, nx, ny, weights, solo, out):
     """out[k] = the sum of the correlation planes of window k and of its correlated 3 x 3 lattice
     neighbours (``sel``: flat lattice indices of the planes, ascending), weighted by
     ``weights[|di|, |dj|]`` (Meinhart et al. 2000; Hart 2000): every plane of a pass refers to
     its own predictor, so after deformation their peaks are the residuals, which the sum
-    averages with the information of the neighbours' pixels."""
+    averages with the information of the neighbours' pixels. Windows marked ``solo`` (partly masked:
+    beside the intruder, in the steepest gradient, their residuals differ from their neighbours') keep
+    their own plane and are left out of their neighbours' sums."""
     n, h, w = planes.shape
     where = np.full(nx * ny, -1, dtype=np.int64)
     for k in range(n):
-        where[sel[k]] = k
+        if not solo[k]:
+            where[sel[k]] = k
     for k in range(n):
         i0, j0 = sel[k] // nx, sel[k] % nx
+        if solo[k]:
+            for i in range(h):
+                for j in range(w):
+                    out[k, i, j] = planes[k, i, j]
+            continue
         for i in range(h):
             for j in range(w):
                 out[k, i, j] = 0.0
@@ -68,8 +76,43 @@ def _overlap_normalise(planes, good):
         planes *= np.where(g0 > 0.5, g0 / np.maximum(g, 0.25 * g0), 1.0)  # g0 < 1: no good sample
 
 
+@njit(cache=True, fastmath=True)
+def _mirror_masked(wa, wb, good, ks):
+    """Windows ks of wa, wb also without the point reflections of their bad samples about the window
+    centre (good: their (n, w, w) good samples, 1.0 / 0.0), means of what is left subtracted: the
+    samples left are centred on the window's node, so across a linear gradient (the flow beside the
+    intruder) the window measures the flow at its node, not at the centroid of its unmasked part."""
+    w = wa.shape[1]
+    for q in range(ks.shape[0]):
+        k = ks[q]
+        sa = 0.0
+        sb = 0.0
+        ng = 0
+        for i in range(w):
+            for j in range(w):
+                g = good[q, i, j] > 0.0 and good[q, w - 1 - i, w - 1 - j] > 0.0
+                good[q, i, j] = 1.0 if g else 0.0
+        for i in range(w):
+            for j in range(w):
+                if good[q, i, j] > 0.0:
+                    sa += wa[k, i, j]
+                    sb += wb[k, i, j]
+                    ng += 1
+        ma = sa / ng if ng else 0.0
+        mb = sb / ng if ng else 0.0
+        for i in range(w):
+            for j in range(w):
+                if good[q, i, j] > 0.0:
+                    wa[k, i, j] -= ma
+                    wb[k, i, j] -= mb
+                else:
+                    wa[k, i, j] = 0.0
+                    wb[k, i, j] = 0.0
+
+
 def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
-                   pu, pv, plat, method, debias, fft, binned=False, average=None, normalise=False):
+                   pu, pv, plat, method, debias, fft, binned=False, average=None, normalise=False,
+                   mirror=False, solo=None):
     """Correlate the windows ``sel`` (flat lattice indices, ascending) of one pass.
 
     ``where`` is ``(reg, r_start, c_start, da, db, good)`` from _region_buffers for the windows
@@ -162,15 +205,20 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
             _extract_windows_all_good(src[0], src[1], r_start[idx], c_start[idx], w, wa, wb)
         else:
             _extract_windows(src[0], src[1], src[2], cnt, r_start[idx], c_start[idx], w, wa, wb)
-        e = np.empty(m)
-        planes = correlate_windows(wa, wb, fft=fft, energy=e)
-        if normalise and src is not None and src[2] is not None and view is None:
+        dirty = gd = None
+        if (normalise or mirror) and src is not None and src[2] is not None and view is None:
             dirty = np.flatnonzero(~clean[idx])
             if dirty.size:
                 gv = np.lib.stride_tricks.sliding_window_view(src[2], (w, w))
-                sub = planes[dirty]
-                _overlap_normalise(sub, np.ascontiguousarray(gv[r_start[idx[dirty]], c_start[idx[dirty]]]))
-                planes[dirty] = sub
+                gd = np.ascontiguousarray(gv[r_start[idx[dirty]], c_start[idx[dirty]]])
+                if mirror:
+                    _mirror_masked(wa, wb, gd, dirty)
+        e = np.empty(m)
+        planes = correlate_windows(wa, wb, fft=fft, energy=e)
+        if normalise and gd is not None:
+            sub = planes[dirty]
+            _overlap_normalise(sub, gd)
+            planes[dirty] = sub
         out = np.empty((4, m))
         _find_peaks_kernel(planes, method, out[0], out[1], out[2], out[3], debias)
         energy[idx] = e
@@ -182,7 +230,9 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         own = (ddr * scale, ddc * scale)
         summed = np.empty_like(kept)
         _average_planes(kept, np.ascontiguousarray(sel, dtype=np.int64), lat.nx, lat.ny,
-                        np.asarray(average, dtype=np.float64), summed)
+                        np.asarray(average, dtype=np.float64),
+                        np.zeros(n, dtype=np.bool_) if solo is None else np.ascontiguousarray(solo, dtype=np.bool_),
+                        summed)
         out = np.empty((4, n))
         _find_peaks_kernel(summed, method, out[0], out[1], out[2], out[3], debias)
         ok = np.isfinite(out[0]) & np.isfinite(out[1])
