@@ -802,3 +802,35 @@ def test_texture_is_judged_against_the_bed_not_its_dark_surroundings():
     frame[48:208, 48:208] = bed
     ref = _image_std(frame, frame, None)
     assert abs(ref - bed.std()) < 0.1 * bed.std() < frame.std() - bed.std()
+
+
+def test_vectors_up_to_the_intruders_edge():
+    """Particles round a cylinder moving 2 px a frame (noisy 8-bit frames): the final windows that
+    the cylinder's mask covers by 5-25 % are correlated (mask_fraction 0.25; before, 0.05 left them
+    MASKED) and most are valid; with their own correlation planes and the mirrored mask they stay
+    within 0.2 px RMS of the flow at their nodes."""
+    from piv.pair.screening import _mask_counts, _masked_fraction
+    from synthetic_data.flows import CylinderFlow
+
+    n = 256
+    flow = CylinderFlow(radius=30.0, speed=2.0, center=(127.5, 127.5))
+    a, b = particle_image_pair(flow, (n, n), seed=11, noise=0.01, bit_depth=8)
+    yy, xx = np.indices((n, n))
+    mask = np.zeros((n, n), dtype=bool)
+    for cc, rc in flow.cylinder_positions():
+        mask |= np.hypot(xx - cc, yy - rc) < flow.radius + 1
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
+    old = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(mask_fraction=0.05), mask=mask)
+    frac = np.empty(cols.size)
+    _masked_fraction(_mask_counts(mask), rows.ravel().copy(), cols.ravel().copy(), 16, frac)
+    ring = ((frac > 0.05) & (frac <= 0.25)).reshape(cols.shape)
+    assert ring.sum() >= 8 and np.all(old.flag[ring] == Flag.MASKED)
+    ok = ring & (res.flag == Flag.OK)
+    assert ok.sum() > 0.6 * ring.sum()
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.sqrt(np.mean(ec[ok] ** 2 + er[ok] ** 2)) < 0.2, (ok.sum(), ring.sum(), np.hypot(ec, er)[ok])
+    bulk = frac.reshape(cols.shape) <= 0.05
+    eo, ro = _errors(old, flow, cols, rows)
+    both = bulk & (res.flag == Flag.OK) & (old.flag == Flag.OK)
+    assert np.sqrt(np.mean(ec[both] ** 2 + er[both] ** 2)) < 1.05 * np.sqrt(np.mean(eo[both] ** 2 + ro[both] ** 2))
