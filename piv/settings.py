@@ -199,10 +199,20 @@ class PIVSettings:
         Smoothing width (grid nodes) when ``smooth`` is set.
     mask_fraction : float
         A window whose masked fraction exceeds this (dimensionless, in [0, 1]) is not
-        correlated at all (flag MASKED). Default 0.05: a window that the intruder's outline
-        enters sees grains sliding past the intruder at up to twice its speed, beyond what the
-        window resolves; with 0.5, every one of them on disk images around a moving cylinder was
-        an outlier (> 0.5 px; benchmarks/piv_accuracy.py).
+        correlated at all (flag MASKED). Default 0.25: the final windows the intruder's mask
+        covers by 5-25 % keep their own correlation plane (no correlation averaging) and, with
+        ``mirror_mask``, their good samples centred on the node, so the ring of vectors next to
+        the intruder is measured: particles round a cylinder moving 2 px a frame, those nodes
+        65 % valid at 0.086 px RMS, disks 70 % at 0.20 px, the other nodes unchanged; at 8 px a
+        frame they are 0.3-0.7 px off (a 16 px window there spans displacements several px
+        apart). 0.05 (before) left that ring MASKED; with 0.5 every window the intruder's outline
+        enters was an outlier on disk images round a moving cylinder (benchmarks/piv_accuracy.py).
+    mirror_mask : bool
+        Final windows that are partly masked also leave out the point reflection of their masked
+        samples about the window centre, so their good samples are centred on the node: across a
+        linear gradient the window then measures the flow at its node, not at the centroid of its
+        unmasked part (particles next to a 2 px/frame cylinder 0.105 -> 0.086 px RMS; disks 0.18
+        -> 0.20). Not applied to the pixels a robust correlation leaves out (``fringe_threshold``).
     predictor_mask_fraction : float
         The same bar for the passes before the last (dimensionless, in [0, 1]), which only feed
         the predictor. Default 0.5 (skip a window whose centre region is masked, as OpenPIV
