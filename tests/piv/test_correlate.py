@@ -557,11 +557,12 @@ def test_nodes_beside_holes_that_reach_the_mask():
 def test_changing_fringes_flag_the_whole_pair():
     """Fringes that change by 0.1 order between the frames: most vectors are wrong and look like
     the right ones, so the pair-level incoherence test flags all of them; the same disks with
-    fixed fringes, or particle images under heavy noise, keep their vectors."""
+    fixed fringes, or particle images under heavy noise, keep their vectors. (Without the second,
+    robust correlation, fringe_threshold = 0, which the default would try first.)"""
     flow = Uniform(dcol=1.6, drow=1.2)
     cols, rows = _nodes()
     a, b = disk_image_pair(flow, (N, N), seed=5, fringe_order=(0.5, 0.6))
-    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(fringe_threshold=0.0))
     assert res.incoherence > 0.2
     assert np.all(res.flag == Flag.OUTSIDE) and np.all(np.isnan(res.dcol))
     raw = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(max_incoherence=0.0))
@@ -815,3 +816,49 @@ def test_correlation_averaging_cuts_the_random_error_of_noisy_integer_frames():
             bias[avg] = np.hypot(np.nanmean(ec), np.nanmean(er))
         assert rms["binomial"] < 0.8 * rms["none"], rms
         assert bias["binomial"] < 0.3 * rms["binomial"], (bias, rms)
+
+
+def test_texture_is_judged_against_the_bed_not_its_dark_surroundings():
+    """A textured bed inside dark, flat surroundings (a pack seen through a polariscope, no mask): the
+    reference texture is the bed's std, not the whole frame's, which the surroundings' darker mean
+    inflates; faint windows of the bed then stay above 0.1 of it."""
+    from piv.pair.screening import _image_std
+
+    rng = np.random.default_rng(4)
+    frame = 2.0 + rng.normal(0, 0.5, (256, 256))
+    bed = 60.0 + 18.0 * rng.standard_normal((160, 160))
+    frame[48:208, 48:208] = bed
+    ref = _image_std(frame, frame, None)
+    assert abs(ref - bed.std()) < 0.1 * bed.std() < frame.std() - bed.std()
+
+
+def test_vectors_up_to_the_intruders_edge():
+    """Particles round a cylinder moving 2 px a frame (noisy 8-bit frames): the final windows that
+    the cylinder's mask covers by 5-25 % are correlated (mask_fraction 0.25; before, 0.05 left them
+    MASKED) and most are valid; with their own correlation planes and the mirrored mask they stay
+    within 0.2 px RMS of the flow at their nodes."""
+    from piv.pair.screening import _mask_counts, _masked_fraction
+    from synthetic_data.flows import CylinderFlow
+
+    n = 256
+    flow = CylinderFlow(radius=30.0, speed=2.0, center=(127.5, 127.5))
+    a, b = particle_image_pair(flow, (n, n), seed=11, noise=0.01, bit_depth=8)
+    yy, xx = np.indices((n, n))
+    mask = np.zeros((n, n), dtype=bool)
+    for cc, rc in flow.cylinder_positions():
+        mask |= np.hypot(xx - cc, yy - rc) < flow.radius + 1
+    cols, rows = _nodes()
+    res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(), mask=mask)
+    old = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings(mask_fraction=0.05), mask=mask)
+    frac = np.empty(cols.size)
+    _masked_fraction(_mask_counts(mask), rows.ravel().copy(), cols.ravel().copy(), 16, frac)
+    ring = ((frac > 0.05) & (frac <= 0.25)).reshape(cols.shape)
+    assert ring.sum() >= 8 and np.all(old.flag[ring] == Flag.MASKED)
+    ok = ring & (res.flag == Flag.OK)
+    assert ok.sum() > 0.6 * ring.sum()
+    ec, er = _errors(res, flow, cols, rows)
+    assert np.sqrt(np.mean(ec[ok] ** 2 + er[ok] ** 2)) < 0.2, (ok.sum(), ring.sum(), np.hypot(ec, er)[ok])
+    bulk = frac.reshape(cols.shape) <= 0.05
+    eo, ro = _errors(old, flow, cols, rows)
+    both = bulk & (res.flag == Flag.OK) & (old.flag == Flag.OK)
+    assert np.sqrt(np.mean(ec[both] ** 2 + er[both] ** 2)) < 1.05 * np.sqrt(np.mean(eo[both] ** 2 + ro[both] ** 2))
