@@ -21,6 +21,15 @@ import numpy as np
 import xarray as xr
 from scipy.optimize import least_squares
 
+from compare.errors import (
+    bilinear_weights,
+    floor_variance,
+    frame_shares,
+    integrated_time,
+    sample_shares,
+    sum_covariance,
+    t_quantile,
+)
 from compare.field import Grid
 from compare.steady import resample_bilinear
 
@@ -102,7 +111,9 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
     Returns
     -------
     dict
-        ``a, b, a_err, b_err`` (NaN when not determined), ``n`` samples used, ``rms`` residual.
+        ``a, b, a_err, b_err`` (NaN when not determined; the errors of the fit alone, which takes the
+        samples as independent), ``n`` samples used, ``rms`` residual, ``ok`` (the samples used) and
+        ``influence`` (2, n): d(a, b) / d(sample), linearised at the solution.
         When ``a`` is consistent with zero (|a| <= 3 a_err) ``b`` is not identifiable: ``b`` is NaN and ``a`` is
         refitted with ``b = 1``.
     """
@@ -167,9 +178,18 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
     else:
         err = np.sqrt(np.clip(np.diag(np.linalg.inv(JTJ) * s2), 0, None))
     a, b = float(sol.x[0]), float(sol.x[1])
+    # influence of each sample on (a, b), linearised at the solution: the soft-L1 loss weighs a
+    # sample by psi'(r) = (1 + (r / f_scale)^2)^(-3/2) (compare/errors.py propagates it)
+    dw = w * w * (1.0 + (res / scale) ** 2) ** -1.5
+    Ju = _jac(kind, sol.x, th, np.ones_like(w))
+    with np.errstate(invalid="ignore", over="ignore"):
+        try:
+            infl = np.linalg.solve(Ju.T @ (Ju * dw[:, None]), (Ju * dw[:, None]).T)
+        except np.linalg.LinAlgError:
+            infl = np.full((2, n), np.nan)
     out = {"a": a, "b": b, "a_err": float(err[0]), "b_err": float(err[1]), "n": int(n),
            "rms": float(np.sqrt(np.mean((_model(kind, sol.x, th) - y) ** 2))), "f_scale": float(scale),
-           "p": (a, b)}
+           "p": (a, b), "ok": ok, "influence": infl}
     if not abs(a) > max(3.0 * out["a_err"], 1e-3):
         # nothing to shape: b is not identifiable; a is refitted with b = 1 (linear least squares)
         basis = (np.cos(th) if kind == "cos" else np.sin(th)) * w
@@ -180,7 +200,8 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
         if sigma is not None:
             s21 = max(s21, 1.0)
         out.update(a=a1, a_err=float(np.sqrt(s21 / den)), b=np.nan, b_err=np.nan, p=(a, b),
-                   rms=float(np.sqrt(np.mean((a1 * (basis / w) - y) ** 2))))
+                   rms=float(np.sqrt(np.mean((a1 * (basis / w) - y) ** 2))),
+                   influence=np.stack([basis * w / den, np.full(n, np.nan)]))
     return out
 
 
@@ -244,27 +265,41 @@ def decay_length(r_over_R, y, y_err=None, *, min_points: int = 4):
     cov = np.linalg.pinv(sol.jac.T @ sol.jac) * s2
     err = np.sqrt(np.clip(np.diag(cov), 0, None))
     C, xi = float(sol.x[0]), float(sol.x[1])
+    # influence of each y on (C, xi), linearised at the solution (compare/errors.py propagates it)
+    J = np.stack([np.exp(-x / xi), C * x / xi**2 * np.exp(-x / xi)], axis=1)
+    with np.errstate(invalid="ignore", over="ignore"):
+        infl = np.linalg.pinv((J * (w * w)[:, None]).T @ J) @ (J * (w * w)[:, None]).T
+    out = {"xi": xi, "xi_err": float(err[1]), "C": C, "C_err": float(err[0]), "C_err_fit": float(err[0]),
+           "n": int(n), "ok": ok,
+           "influence": infl, "step": float(np.min(np.diff(np.unique(x)))) if x.size > 1 else 0.0}
+    return _decay_verdict(out, z=_Z95)
+
+
+def _decay_verdict(out, *, z):
+    """The 95 % interval of a decay fit (symmetric in log xi), NaN when no decay is measured."""
+    C, xi, xi_err = out["C"], out["xi"], out["xi_err"]
+    # "is there a decay" also asks the fit's own residuals: they see points the model misses
+    C_err = max(out["C_err"], out.get("C_err_fit", 0.0))
     # a decay length is positive: the interval is symmetric in log(xi) (equal to the Wald one when narrow)
-    f = np.exp(_Z95 * err[1] / xi)
-    out = {"xi": xi, "xi_ci": (xi / f, xi * f), "xi_err": float(err[1]), "C": C, "C_err": float(err[0]),
-           "n": int(n)}
+    f = np.exp(z * xi_err / xi) if np.isfinite(xi_err) else np.nan
+    out["xi_ci"] = (xi / f, xi * f)
     # no decay measured: an amplitude consistent with zero, or a length at a bound or shorter than
     # the spacing of the radii (then it only describes the first point)
-    step = float(np.min(np.diff(np.unique(x)))) if x.size > 1 else 0.0
-    if abs(C) <= 2.0 * err[0] or abs(C) < 1e-6 or xi >= 99.0 or xi < max(0.02, 0.5 * step):
+    # (an amplitude below 1e-3 is the bilinear and difference error of clean fields, compare_analytic.md)
+    if not abs(C) > 2.0 * C_err or abs(C) < 1e-3 or xi >= 99.0 or xi < max(0.02, 0.5 * out["step"]):
         out["xi"], out["xi_ci"] = np.nan, (np.nan, np.nan)
     return out
 
 
-def _fit_radii(A_x, A_z, err_x, err_z, x_rel, z_rel, radii, *, min_points, min_coverage, starts=None):
+def _fit_radii(A_x, A_z, err_x, err_z, x_rel, z_rel, radii, *, min_points, min_coverage):
     """The four parameters and their fit errors at each radius (m); errors of A optional (None).
 
-    ``starts`` (from a previous call's third return value) restarts each fit where it ended.
+    Also returns, per radius, ``(theta, fit_r, fit_theta)`` for the propagation of errors.
     """
     names = ("a_r", "b_r", "a_theta", "b_theta")
     vals = {k: np.full(len(radii), np.nan) for k in names + tuple(k + "_err" for k in names)}
     n_used = {"n_r": np.zeros(len(radii), int), "n_theta": np.zeros(len(radii), int)}
-    ends = []
+    fits = []
     for k, r in enumerate(radii):
         th, A_r, A_t = polar_components(A_x, A_z, x_rel, z_rel, r=r)
         s_r = s_t = None
@@ -276,12 +311,11 @@ def _fit_radii(A_x, A_z, err_x, err_z, x_rel, z_rel, radii, *, min_points, min_c
             s_t = np.sqrt(xt_**2 + zt_**2)
             if not np.isfinite(s_r).any() or np.nanmax(s_r) <= 0:
                 s_r = s_t = None
-        st_r, st_t = starts[k] if starts is not None else ({}, {})
         fit_r = fit_profile(th, np.cos(th) - A_r, kind="cos", min_points=min_points, min_coverage=min_coverage,
-                            sigma=s_r, **st_r)
+                            sigma=s_r)
         fit_t = fit_profile(th, A_t + np.sin(th), kind="sin", min_points=min_points, min_coverage=min_coverage,
-                            sigma=s_t, **st_t)
-        ends.append(tuple({"p0": f["p"], "f_scale": f["f_scale"]} if "p" in f else {} for f in (fit_r, fit_t)))
+                            sigma=s_t)
+        fits.append((th, fit_r, fit_t))
         for pre, fit in (("_r", fit_r), ("_theta", fit_t)):
             vals["a" + pre][k] = fit["a"]
             vals["b" + pre][k] = fit["b"]
@@ -289,21 +323,61 @@ def _fit_radii(A_x, A_z, err_x, err_z, x_rel, z_rel, radii, *, min_points, min_c
             vals["b" + pre + "_err"][k] = fit["b_err"]
         n_used["n_r"][k] = fit_r["n"]
         n_used["n_theta"][k] = fit_t["n"]
-    return vals, n_used, ends
+    return vals, n_used, fits
 
 
-def _jackknife_sd(samples):
-    """Delete-one jackknife standard deviation along axis 0 (NaN where any replicate is NaN)."""
-    s = np.asarray(samples, float)
-    K = s.shape[0]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
-        m = s.mean(axis=0)
-        return np.sqrt((K - 1) / K * np.sum((s - m) ** 2, axis=0))
+def _fit_series(fits, radii, shares, meas_var, grid):
+    """Each frame's share of the noise of every fit parameter (nt, 4, nr) and the floor variances (4, nr).
+
+    A parameter is ``influence . samples`` to first order, and a sample is a bilinear mix of nodes
+    projected on r_hat or theta_hat, so the frames' shares of ``A`` (compare/errors.py) map to the
+    parameters through the same weights; so do the per-node measurement variances (the floor).
+    """
+    nt = shares[0].shape[0]
+    series = np.full((nt, 4, len(radii)), np.nan)
+    floor = np.zeros((4, len(radii)))
+    flat = [sh.reshape(nt, -1) for sh in shares]
+    for k, (r, (th, fit_r, fit_t)) in enumerate(zip(radii, fits)):
+        idx, w = bilinear_weights(grid, r * np.sin(th), r * np.cos(th))
+        sx, sz = sample_shares(flat[0], idx, w), sample_shares(flat[1], idx, w)
+        s, c = np.sin(th), np.cos(th)
+        # d f_r = -(sin dA_x + cos dA_z), d f_theta = cos dA_x - sin dA_z (per sample)
+        for j, fit, (px, pz) in ((0, fit_r, (-s, -c)), (2, fit_t, (c, -s))):
+            if "influence" not in fit:
+                continue
+            ok = fit["ok"]
+            dy = px[ok] * sx[:, ok] + pz[ok] * sz[:, ok]
+            series[:, j:j + 2, k] = dy @ fit["influence"].T
+            if meas_var is not None:
+                for q in range(2):
+                    coef = fit["influence"][q]
+                    gx = np.zeros(flat[0].shape[1])
+                    gz = np.zeros_like(gx)
+                    np.add.at(gx, idx[ok], (coef * px[ok])[:, None] * w[ok])
+                    np.add.at(gz, idx[ok], (coef * pz[ok])[:, None] * w[ok])
+                    floor[j + q, k] = float(floor_variance(gx, meas_var[0]) + floor_variance(gz, meas_var[1]))
+    return series, floor
+
+
+def _covariance_with_floor(S, floor, tau, n):
+    """Covariance of the sums of the series ``S`` (nt, q), its diagonal raised to ``floor`` (q) keeping
+    the correlations."""
+    good = np.isfinite(S).all(axis=0)
+    q = S.shape[1]
+    cov = np.full((q, q), np.nan)
+    if good.any():
+        c = sum_covariance(S[:, good], tau=tau, n=n)
+        sd = np.sqrt(np.diag(c))
+        new = np.sqrt(np.fmax(np.diag(c), floor[good]))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            corr = np.where(np.outer(sd, sd) > 0, c / np.outer(sd, sd), 0.0)
+        np.fill_diagonal(corr, 1.0)
+        cov[np.ix_(good, good)] = corr * np.outer(new, new)
+    return cov
 
 
 def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_coverage: float = 0.6,
-              use_errors: bool = True, jackknife: bool = True) -> xr.Dataset:
+              use_errors: bool = True) -> xr.Dataset:
     """Per-radius fits of ``a_r, b_r, a_theta, b_theta`` and the decay lengths ``xi_ar``, ``xi_br``.
 
     Parameters
@@ -316,18 +390,18 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
     min_points, min_coverage : see :func:`fit_profile`.
     use_errors : bool
         Weight the samples by the standard errors of A when the steady state has them.
-    jackknife : bool
-        When the steady state carries time blocks (``A_block_*``), refit with each block left
-        out and take each uncertainty as the larger of the fit's and the delete-one jackknife's
-        (the jackknife sees what the fit cannot: correlations between radii and frames).
 
     Returns
     -------
     xarray.Dataset
         On dim ``r`` (m; coordinate ``r_over_R``): ``a_r, b_r, a_theta, b_theta`` and ``*_err``
-        (dimensionless), ``n_r``, ``n_theta`` samples used; on ``(r, theta)``: ``f_r``, ``f_theta``
-        data for plots; attributes ``xi_ar_over_R``, ``xi_br_over_R`` with ``*_ci_low/high``
-        (95 %, units of R) and ``jackknife_blocks``.
+        (dimensionless), ``n_r``, ``n_theta`` samples used; on ``(r, r_)``: ``*_cov`` (their
+        covariance between radii); on ``(r, theta)``: ``f_r``, ``f_theta`` data for plots;
+        attributes ``xi_ar_over_R``, ``xi_br_over_R`` with ``*_err`` and ``*_ci_low/high`` (95 %,
+        units of R), ``noise_tau_frames`` and ``noise_dof``.  The errors are those of the fits'
+        frames (compare/errors.py): each frame's share of ``A`` carried through the linearised
+        fits, with the integrated autocorrelation time of those shares; without frames, the
+        fits' own.
     """
     R = float(steady.attrs["intruder_radius"])
     rr = DEFAULT_R_OVER_R if r_over_R is None else np.asarray(r_over_R, float)
@@ -341,38 +415,40 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
     ex = steady["A_x_err"].values if have_err else None
     ez = steady["A_z_err"].values if have_err else None
     kw = {"min_points": min_points, "min_coverage": min_coverage}
-    vals, n_used, ends = _fit_radii(A_x, A_z, ex, ez, x_rel, z_rel, rr * R, **kw)
-    dar = decay_length(rr, 1.0 - vals["a_r"], vals["a_r_err"])
-    dbr = decay_length(rr, vals["b_r"] - 1.0, vals["b_r_err"])
-    n_blocks = 0
-    if jackknife and "A_block_x" in steady and steady.sizes.get("block", 0) >= 3:
-        bx, bz = steady["A_block_x"].values, steady["A_block_z"].values
-        bn = steady["block_n"].values.astype(float)
-        sx = np.nansum(np.where(bn > 0, bx * bn, 0), axis=0)
-        sz = np.nansum(np.where(bn > 0, bz * bn, 0), axis=0)
-        ntot = bn.sum(axis=0)
-        keep = np.isfinite(A_x)
-        reps = {k: [] for k in ("a_r", "b_r", "a_theta", "b_theta")}
-        xi_reps = {"ar": [], "br": []}
-        for k in range(bn.shape[0]):
-            n = ntot - bn[k]
-            with np.errstate(invalid="ignore", divide="ignore"):
-                jx = np.where(keep & (n > 0), (sx - np.where(bn[k] > 0, bx[k] * bn[k], 0)) / n, np.nan)
-                jz = np.where(keep & (n > 0), (sz - np.where(bn[k] > 0, bz[k] * bn[k], 0)) / n, np.nan)
-            v, _, _ = _fit_radii(jx, jz, ex, ez, x_rel, z_rel, rr * R, starts=ends, **kw)
-            for p in reps:
-                reps[p].append(v[p])
-            xi_reps["ar"].append(decay_length(rr, 1.0 - v["a_r"], v["a_r_err"])["xi"])
-            xi_reps["br"].append(decay_length(rr, v["b_r"] - 1.0, v["b_r_err"])["xi"])
-        n_blocks = bn.shape[0]
-        for p in reps:
-            jk = _jackknife_sd(reps[p])
-            vals[p + "_err"] = np.where(np.isfinite(jk), np.fmax(vals[p + "_err"], jk), vals[p + "_err"])
-        for key, d in (("ar", dar), ("br", dbr)):
-            jk = float(_jackknife_sd(xi_reps[key]))
-            if np.isfinite(d["xi"]) and np.isfinite(jk):
-                f = np.exp(_Z95 * max(d["xi_err"], jk) / d["xi"])
-                d["xi_ci"] = (d["xi"] / f, d["xi"] * f)
+    vals, n_used, fits = _fit_radii(A_x, A_z, ex, ez, x_rel, z_rel, rr * R, **kw)
+    names = ("a_r", "b_r", "a_theta", "b_theta")
+    covs = {p: np.diag(vals[p + "_err"] ** 2) for p in names}
+    tau, nt = np.nan, 0
+    if "Ap_x" in steady and steady.sizes.get("time", 0) >= 4:
+        nt = steady.sizes["time"]
+        cnt, valid = steady["n_frames"].values, np.isfinite(A_x) & np.isfinite(A_z)
+        shares = [frame_shares(steady[c].values, cnt, valid) for c in ("Ap_x", "Ap_z")]
+        meas = None
+        if "A_x_err_meas" in steady and np.isfinite(steady["A_x_err_meas"].values).any():
+            meas = [np.nan_to_num(steady[c].values.ravel() ** 2) for c in ("A_x_err_meas", "A_z_err_meas")]
+        grid = Grid(float(x_rel[0]), float(z_rel[0]), float(x_rel[1] - x_rel[0]), len(x_rel), len(z_rel))
+        series, floor = _fit_series(fits, rr * R, shares, meas, grid)
+        flat = series.reshape(nt, -1)
+        lattice = steady["frame_index"].values if "frame_index" in steady else np.arange(nt)
+        # the fits' own time correlation (pooled over all of them): large-scale patterns of the
+        # fluctuations need not decorrelate as fast as single nodes
+        tau = integrated_time(flat[:, np.isfinite(flat).all(axis=0)], lattice)
+        for j, p in enumerate(names):
+            covs[p] = _covariance_with_floor(series[:, j], floor[j], tau, nt)
+            vals[p + "_err"] = np.sqrt(np.diag(covs[p]))
+    dof = nt / tau - 1.0 if np.isfinite(tau) else np.nan
+    zq = t_quantile(dof)
+    decays = {}
+    for key, p, sign in (("ar", "a_r", -1.0), ("br", "b_r", 1.0)):
+        d = decay_length(rr, sign * (vals[p] - 1.0), vals[p + "_err"])
+        if "influence" in d and np.isfinite(tau):
+            ok = d["ok"]
+            G = d["influence"]  # (C, xi) from the y at the radii used, whose covariance is that of p
+            c = G @ np.nan_to_num(covs[p][np.ix_(ok, ok)]) @ G.T
+            d["C_err"], d["xi_err"] = (float(np.sqrt(max(c[i, i], 0.0))) for i in range(2))
+            d = _decay_verdict(d, z=zq)
+        decays[key] = d
+    dar, dbr = decays["ar"], decays["br"]
     n_theta_plot = 61
     theta_plot = np.linspace(-np.pi / 2, np.pi / 2, n_theta_plot)
     fr_plot = np.full((rr.size, n_theta_plot), np.nan)
@@ -383,7 +459,9 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
         ft_plot[k] = A_tp + np.sin(thp)
     units = {"units": "1"}
     ds = xr.Dataset(
-        {k: ("r", v, dict(units, long_name=k.replace("_err", " standard error"))) for k, v in vals.items()},
+        {**{k: ("r", v, dict(units, long_name=k.replace("_err", " standard error"))) for k, v in vals.items()},
+         **{p + "_cov": (("r", "r_"), covs[p], dict(units, long_name=f"covariance of {p} between radii"))
+            for p in names}},
         coords={"r": ("r", rr * R, {"units": "m", "long_name": "distance from the intruder centre"}),
                 "r_over_R": ("r", rr, {"units": "1", "long_name": "r / R"}),
                 "theta": ("theta", theta_plot, {"units": "rad",
@@ -397,6 +475,7 @@ def decompose(steady: xr.Dataset, *, r_over_R=None, min_points: int = 8, min_cov
         "intruder_radius": R,
         "xi_ar_over_R": dar["xi"], "xi_ar_ci_low": dar["xi_ci"][0], "xi_ar_ci_high": dar["xi_ci"][1],
         "xi_br_over_R": dbr["xi"], "xi_br_ci_low": dbr["xi_ci"][0], "xi_br_ci_high": dbr["xi_ci"][1],
-        "C_ar": dar["C"], "C_br": dbr["C"], "jackknife_blocks": n_blocks,
+        "xi_ar_err": dar["xi_err"], "xi_br_err": dbr["xi_err"],
+        "C_ar": dar["C"], "C_br": dbr["C"], "noise_tau_frames": tau, "noise_dof": dof, "n_frames": nt,
     })
     return ds

@@ -13,6 +13,7 @@ import logging
 import numpy as np
 import xarray as xr
 from numba import njit
+from scipy import stats
 
 __all__ = ["gradient", "strain_rate", "kinematics", "inertial_number"]
 
@@ -104,25 +105,27 @@ def _divergence_noise(err_x, err_z, dx):
     return np.sqrt(var)
 
 
-def _block_mean(f, block):
-    """Means of non-overlapping block x block tiles (NaN-aware; a tile needs half its nodes)."""
-    nz, nx = f.shape
-    nbz, nbx = nz // block, nx // block
-    t = f[: nbz * block, : nbx * block].reshape(nbz, block, nbx, block)
-    good = np.isfinite(t).sum(axis=(1, 3))
-    with np.errstate(invalid="ignore"):
-        m = np.where(np.isfinite(t), t, 0).sum(axis=(1, 3)) / np.maximum(good, 1)
-    return np.where(good >= block * block / 2, m, np.nan)
+def _frame_strain(steady):
+    """Strain rate of every frame's share of the noise of ``A`` (compare/errors.py): dict of (nt, nz, nx)."""
+    from compare.errors import frame_shares
+
+    cnt = steady["n_frames"].values
+    valid = np.isfinite(steady["A_x"].values) & np.isfinite(steady["A_z"].values)
+    sx = frame_shares(steady["Ap_x"].values, cnt, valid)
+    sz = frame_shares(steady["Ap_z"].values, cnt, valid)
+    dx = float(steady.attrs["grid_spacing"])
+    per = [strain_rate(a, b, dx=dx) for a, b in zip(sx, sz)]
+    return {k: np.stack([p[k] for p in per]) for k in ("D_xx", "D_zz", "D_xz", "divergence")}
 
 
 def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | None = None,
-               block: int = 4) -> xr.Dataset:
-    """Strain rate of the steady field ``A`` and a computed verdict on its divergence.
+               alpha: float = 0.05) -> xr.Dataset:
+    """Strain rate of the steady field ``A``, a verdict on its divergence, and the errors of its summaries.
 
     Parameters
     ----------
     steady : xarray.Dataset
-        From :func:`compare.steady.steady_state` (``A_x``, ``A_z``, their errors, ``A_half_*``).
+        From :func:`compare.steady.steady_state` (``A_x``, ``A_z``, their errors, ``Ap_*``).
     front_only : bool
         Summaries over the front half-space (at and below the centre, ``z_rel >= 0``) outside the
         intruder only (default True).
@@ -131,40 +134,75 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
         (the field's ``smoothing_length`` + one node) / R (0 if absent): within one smoothing length of the
         surface a node averages grains with the empty intruder, so ``u = p / rho_bar`` (DEM) or the
         window (PIV) sees a density step that reads as divergence.
-    block : int
-        Tile size (nodes) of the "divergence zero within noise" test: it holds when the RMS of
-        the tile means of the divergence is at most twice their noise (default 4, *chosen*).
+    alpha : float
+        Level of the "divergence zero within noise" test (default 0.05).
 
     Returns
     -------
     xarray.Dataset
         Maps ``shear_rate``, ``divergence``, ``vorticity``, ``D_xx``, ``D_xz``, ``D_zz`` (1/m),
-        ``divergence_noise`` (1/m, propagated), and attributes ``shear_rms``, ``divergence_rms``,
-        ``divergence_noise_rms`` (max of the propagated and split-half estimates),
-        ``divergence_rms_over_shear_rms``, ``max_shear_rate_over_v`` (1/m),
-        ``divergence_zero_within_noise`` (1 or 0, NaN without a noise estimate),
-        ``divergence_block_rms`` and ``divergence_block_noise_rms`` (1/m) behind it.
+        ``divergence_noise`` (1/m: the divergence of every frame's share of ``A``, summed with the
+        noise's time correlation, compare/errors.py), and attributes ``shear_rms``,
+        ``divergence_rms``, ``divergence_noise_rms``, ``divergence_noise_rms_split_half`` (a
+        model-free check: half the RMS difference of the two time halves), ``divergence_zero_p``
+        (p-value of ``sum div^2`` against its noise-only distribution) and
+        ``divergence_zero_within_noise`` (1 when ``p >= alpha``, NaN without a noise estimate),
+        ``divergence_rms_over_shear_rms``, ``max_shear_rate_over_v`` (1/m) and the standard errors
+        ``*_err`` of the last two (linearised).
     """
+    from compare.errors import integrated_time, quadratic_null, sum_variance
+
     dx = float(steady.attrs["grid_spacing"])
     R = float(steady.attrs["intruder_radius"])
     if margin is None:  # the smoothing layer, widened by the one node the difference stencil reaches
         smooth = float(steady.attrs.get("smoothing_length", 0.0))
         margin = (smooth + dx) / R if smooth > 0 else 0.0
     k = strain_rate(steady["A_x"].values, steady["A_z"].values, dx=dx)
-    noise = _divergence_noise(steady["A_x_err"].values, steady["A_z_err"].values, dx)
     X, Z = np.meshgrid(steady["x_rel"].values, steady["z_rel"].values)
     region = X**2 + Z**2 >= ((1.0 + margin) * R) ** 2
     if front_only:
         region &= Z >= 0
     div = k["divergence"]
-    ok = region & np.isfinite(div) & np.isfinite(k["shear_rate"])
+    sh = k["shear_rate"]
+    ok = region & np.isfinite(div) & np.isfinite(sh)
     nan = float("nan")
-    shear_rms = float(np.sqrt(np.mean(k["shear_rate"][ok] ** 2))) if ok.any() else nan
+    shear_rms = float(np.sqrt(np.mean(sh[ok] ** 2))) if ok.any() else nan
     div_rms = float(np.sqrt(np.mean(div[ok] ** 2))) if ok.any() else nan
-    okn = ok & np.isfinite(noise)
-    prop_rms = float(np.sqrt(np.mean(noise[okn] ** 2))) if okn.any() else nan
+    ratio = div_rms / shear_rms if shear_rms > 0 else nan
+    max_shear = float(np.max(sh[ok])) if ok.any() else nan
+    noise = np.full(div.shape, nan)
+    noise_rms = p_zero = within = max_err = ratio_err = nan
+    nt = steady.sizes.get("time", 0)
+    if "Ap_x" in steady and nt >= 4 and ok.any():
+        lattice = steady["frame_index"].values if "frame_index" in steady else np.arange(nt)
+        fr = _frame_strain(steady)
+        ddiv = fr["divergence"]
+        good = ok & np.isfinite(ddiv).all(axis=0)
+        # the divergence of the fluctuations decorrelates faster than they do: its own time
+        tau = integrated_time(ddiv[:, good], lattice) if good.any() else 1.0
+        noise = np.sqrt(sum_variance(ddiv, tau=tau, n=nt))
+        if "A_x_err_meas" in steady:  # the producers' per-vector uncertainties: a floor
+            floor = _divergence_noise(steady["A_x_err_meas"].values, steady["A_z_err_meas"].values, dx)
+            noise = np.where(np.isfinite(floor), np.fmax(noise, floor), noise)
+        okn = good & np.isfinite(noise)
+        if okn.any():
+            noise_rms = float(np.sqrt(np.mean(noise[okn] ** 2)))
+            c, nu, _ = quadratic_null([ddiv[:, None]], [noise[None] ** 2], okn)
+            if np.isfinite(c):
+                p_zero = float(stats.chi2.sf(np.sum(div[okn] ** 2) / c, nu))
+                within = float(p_zero >= alpha)
+            # linearised errors of the summaries: the frames' shares of max shear and of the ratio
+            i = np.unravel_index(np.argmax(np.where(ok, sh, -np.inf)), sh.shape)
+            half = 0.5 * (k["D_xx"] - k["D_zz"])
+            with np.errstate(invalid="ignore", divide="ignore"):
+                dsh = (half * 0.5 * (fr["D_xx"] - fr["D_zz"]) + k["D_xz"] * fr["D_xz"]) / sh
+            tau_sh = integrated_time(np.nan_to_num(dsh[:, good]), lattice)
+            max_err = float(np.sqrt(sum_variance(np.nan_to_num(dsh[:, i[0], i[1]]), tau=tau_sh, n=nt)))
+            nok = int(ok.sum())
+            s_div = np.nansum(np.where(ok, div * ddiv, 0), axis=(1, 2)) / (nok * div_rms)
+            s_sh = np.nansum(np.where(ok, sh * dsh, 0), axis=(1, 2)) / (nok * shear_rms)
+            ratio_err = float(ratio * np.sqrt(sum_variance(s_div / div_rms - s_sh / shear_rms, tau=tau_sh, n=nt)))
     split_rms = nan
-    d0 = d1 = None
     if "A_half_x" in steady:
         d0 = strain_rate(steady["A_half_x"].values[0], steady["A_half_z"].values[0], dx=dx)["divergence"]
         d1 = strain_rate(steady["A_half_x"].values[1], steady["A_half_z"].values[1], dx=dx)["divergence"]
@@ -172,25 +210,6 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
         if oks.any():
             # each half has twice the variance of the full mean: sd(full) = rms(d0 - d1) / 2
             split_rms = float(np.sqrt(np.mean((d0 - d1)[oks] ** 2)) / 2.0)
-    noise_rms = np.nanmax([prop_rms, split_rms]) if np.isfinite([prop_rms, split_rms]).any() else nan
-    ratio = div_rms / shear_rms if shear_rms > 0 else nan
-    # "zero within noise" is judged on block means (block x block nodes), where a coherent
-    # divergence stands out of the node noise; the block noise comes from the split halves
-    # (model-free), or from the propagated node noise when the halves are missing
-    blk_rms = blk_noise = nan
-    within = nan
-    bdiv = _block_mean(np.where(ok, div, np.nan), block)
-    if np.isfinite(bdiv).any():
-        blk_rms = float(np.sqrt(np.nanmean(bdiv**2)))
-        if "A_half_x" in steady:
-            bd = _block_mean(np.where(ok, d0 - d1, np.nan), block)
-            if np.isfinite(bd).any():
-                blk_noise = float(np.sqrt(np.nanmean(bd**2)) / 2.0)
-        if not np.isfinite(blk_noise) and np.isfinite(prop_rms):
-            blk_noise = prop_rms / block  # independent-node bound
-        if np.isfinite(blk_noise):
-            within = float(blk_rms <= 2.0 * blk_noise)
-    max_shear = float(np.max(k["shear_rate"][ok])) if ok.any() else nan
     d2 = ("z_rel", "x_rel")
     inv_m = {"units": "m-1"}
     out = xr.Dataset(
@@ -202,10 +221,10 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
     out.attrs.update({
         "summary_margin_over_R": float(margin),
         "intruder_radius": R, "grid_spacing": dx, "shear_rms": shear_rms, "divergence_rms": div_rms,
-        "divergence_noise_rms_propagated": prop_rms, "divergence_noise_rms_split_half": split_rms,
-        "divergence_noise_rms": noise_rms, "divergence_rms_over_shear_rms": ratio,
-        "max_shear_rate_over_v": max_shear, "divergence_zero_within_noise": within,
-        "divergence_block_rms": blk_rms, "divergence_block_noise_rms": blk_noise, "block_nodes": block,
+        "divergence_noise_rms": noise_rms, "divergence_noise_rms_split_half": split_rms,
+        "divergence_zero_p": p_zero, "divergence_zero_within_noise": within,
+        "divergence_rms_over_shear_rms": ratio, "divergence_rms_over_shear_rms_err": ratio_err,
+        "max_shear_rate_over_v": max_shear, "max_shear_rate_over_v_err": max_err,
     })
     return out
 

@@ -17,6 +17,7 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
+from compare.errors import frame_shares, integrated_time
 from compare.field import INTRUDER_VARS, Flag, FlowFieldError, Grid, check_grid_size
 
 __all__ = [
@@ -198,7 +199,8 @@ def intruder_frame(ds: xr.Dataset, *, frames=None, half_width: float = 3.0, abov
     Returns
     -------
     xarray.Dataset
-        ``u_x``, ``u_z`` (time, z_rel, x_rel) in m/s, NaN where a used node is invalid.
+        ``u_x``, ``u_z`` (time, z_rel, x_rel) in m/s, NaN where a used node is invalid; also
+        ``u_x_err``, ``u_z_err`` (m/s) when the field carries them.
     """
     name = _name(ds)
     radius = _require_intruder(ds, name)
@@ -213,27 +215,26 @@ def intruder_frame(ds: xr.Dataset, *, frames=None, half_width: float = 3.0, abov
                     what=f"{name}: the co-moving box of R = {radius:.4g} m",
                     fix="R / dx should be tens of nodes: check the field's grid spacing and intruder_radius (m)")
     flag = np.asarray(ds["flag"].values)
-    ux_all = np.asarray(ds["u_x"].values, float)
-    uz_all = np.asarray(ds["u_z"].values, float)
     xc = np.asarray(ds["intruder_x"].values, float)
     zc = np.asarray(ds["intruder_z"].values, float)
-    out_x = np.full((idx.size, z_rel.size, x_rel.size), np.nan)
-    out_z = np.full_like(out_x, np.nan)
+    comps = ["u_x", "u_z"] + (["u_x_err", "u_z_err"] if "u_x_err" in ds.variables and "u_z_err" in ds.variables
+                              else [])
+    src = {c: np.asarray(ds[c].values, float) for c in comps}
+    out = {c: np.full((idx.size, z_rel.size, x_rel.size), np.nan) for c in comps}
     X, Z = np.meshgrid(x_rel, z_rel)
     for n, k in enumerate(idx):
         good = (flag[k] == Flag.OK) | ((flag[k] == Flag.REPLACED) if use_replaced else False)
         if not np.isfinite(xc[k]) or not np.isfinite(zc[k]):
             continue
-        out_x[n] = resample_bilinear(np.where(good, ux_all[k], np.nan), grid, X + xc[k], Z + zc[k])
-        out_z[n] = resample_bilinear(np.where(good, uz_all[k], np.nan), grid, X + xc[k], Z + zc[k])
+        for c in comps:  # an uncertainty is interpolated like its vector (an upper bound for bilinear weights)
+            out[c][n] = resample_bilinear(np.where(good, src[c][k], np.nan), grid, X + xc[k], Z + zc[k])
     coords = {
         "time": ("time", np.asarray(ds["time"].values, float)[idx], {"units": "s"}),
         "z_rel": ("z_rel", z_rel, {"units": "m", "long_name": "depth below the intruder centre, z - z0"}),
         "x_rel": ("x_rel", x_rel, {"units": "m", "long_name": "offset from the intruder centre, x - x0"}),
     }
     return xr.Dataset(
-        {"u_x": (("time", "z_rel", "x_rel"), out_x, {"units": "m s-1"}),
-         "u_z": (("time", "z_rel", "x_rel"), out_z, {"units": "m s-1"}),
+        {**{c: (("time", "z_rel", "x_rel"), out[c], {"units": "m s-1"}) for c in comps},
          "intruder_v": ("time", np.asarray(ds["intruder_v"].values, float)[idx], {"units": "m s-1"})},
         coords=coords, attrs={"intruder_radius": radius, "grid_spacing": grid.dx})
 
@@ -328,12 +329,14 @@ def steady_state(
     Returns
     -------
     xarray.Dataset
-        ``A_x, A_z`` (1), ``A_x_err, A_z_err`` (1, standard errors), ``n_frames``;
+        ``A_x, A_z`` (1), ``A_x_err, A_z_err`` (1, standard errors, compare/errors.py), ``A_x_err_meas``,
+        ``A_z_err_meas`` (1, from ``u_x_err``, ``u_z_err`` alone; NaN without them), ``n_frames``;
         ``Ap_x, Ap_z`` (time, z_rel, x_rel), ``Ap_rms`` (RMS of |A'|), ``Ap_beneath`` (time,
         spatial mean of |A'| beneath), ``acf`` (lag), ``probe_Ap_z`` (time, probe),
         ``A_thirds_x/z`` (third, ...), ``A_half_x/z`` (half, ...), ``thirds_rms_diff`` and
         ``thirds_noise_rms`` (pair); attributes ``correlation_time_s``, ``zero_crossing_time_s``,
-        ``v0``, ``v_threshold``, ``n_selected``, ``intruder_radius``, ``grid_spacing``, ``dt``.
+        ``v0``, ``v_threshold``, ``n_selected``, ``intruder_radius``, ``grid_spacing``, ``dt``,
+        ``noise_tau_frames`` (integrated autocorrelation time of the noise of A, frames).
         ``correlation_time_s`` is NaN (and ``correlation_time_resolved`` 0) when ``A'`` decorrelates
         within one frame interval ``dt``: the frames then only bound it from above.
     """
@@ -419,12 +422,22 @@ def steady_state(
             tp = efolding_time(autocorrelation(s, max_lag=max_lag), dt)[0]
             probe_tau[p] = tp if tp >= dt else np.nan
 
-    # noise of A: RMS of A' over the effective number of independent frames
-    n_eff_factor = 1.0 if not (np.isfinite(tau) and tau > 0) else min(1.0, dt / (2.0 * tau))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        n_eff = np.maximum(count * n_eff_factor, 1.0)
-        A_x_err = np.where(enough, Ap_x_rms / np.sqrt(n_eff), np.nan)
-        A_z_err = np.where(enough, Ap_z_rms / np.sqrt(n_eff), np.nan)
+    # noise of A (compare/errors.py): each frame's share A'/n, summed with the integrated
+    # autocorrelation time of the shares pooled over the box; the producer's per-vector
+    # uncertainties, when stored, are a floor (they miss nothing A' sees, but A' may be short)
+    shares = [frame_shares(Ap_x, count, enough), frame_shares(Ap_z, count, enough)]
+    flat = np.concatenate([sh.reshape(nsel, -1) for sh in shares], axis=1)
+    tau_A = integrated_time(flat[:, np.isfinite(flat).all(axis=0)], k_of_t)
+    n_eff_factor = 1.0 / tau_A
+    scale = tau_A / max(1.0 - tau_A / nsel, 0.1)
+    meas = [np.full(count.shape, np.nan)] * 2
+    if "u_x_err" in box:
+        with np.errstate(invalid="ignore", divide="ignore"):
+            meas = [np.where(enough, np.sqrt(np.nansum(np.where(both, (box[c].values / v[:, None, None]) ** 2, 0),
+                                                       axis=0)) / np.maximum(count, 1), np.nan)
+                    for c in ("u_x_err", "u_z_err")]
+    A_x_err, A_z_err = (np.where(enough, np.sqrt(np.fmax(np.nansum(sh**2, axis=0) * scale, m**2)), np.nan)
+                        for sh, m in zip(shares, meas))
 
     def _subset_mean(sel):
         """Mean of u/v over a subset of frames, its count and the within-subset variance of |A'|."""
@@ -485,6 +498,8 @@ def steady_state(
             "A_z": (d2, A_z, {"units": "1", "long_name": "steady field A, z component (u_z / v, downward)"}),
             "A_x_err": (d2, A_x_err, {"units": "1", "long_name": "standard error of A_x"}),
             "A_z_err": (d2, A_z_err, {"units": "1", "long_name": "standard error of A_z"}),
+            "A_x_err_meas": (d2, meas[0], {"units": "1", "long_name": "standard error of A_x from u_x_err alone"}),
+            "A_z_err_meas": (d2, meas[1], {"units": "1", "long_name": "standard error of A_z from u_z_err alone"}),
             "n_frames": (d2, count.astype(np.int32), {"units": "1", "long_name": "frames with data"}),
             "Ap_x": (d3, Ap_x, {"units": "1", "long_name": "fluctuation A' x"}),
             "Ap_z": (d3, Ap_z, {"units": "1", "long_name": "fluctuation A' z"}),
@@ -495,6 +510,7 @@ def steady_state(
             "Ap_beneath": ("time", Ap_beneath,
                            {"units": "1", "long_name": "spatial mean of |A'| beneath the intruder"}),
             "intruder_v": ("time", v, {"units": "m s-1", "long_name": "intruder downward speed"}),
+            "frame_index": ("time", k_of_t, {"units": "1", "long_name": "frame number on the lattice of step dt"}),
             "acf": ("lag", acf, {"units": "1", "long_name": "autocorrelation of A' beneath the intruder"}),
             "probe_Ap_z": (("time", "probe"), probe_series, {"units": "1", "long_name": "A'_z at probe points"}),
             "probe_tau": ("probe", probe_tau, {"units": "s", "long_name": "e-folding time of A'_z at probe"}),
@@ -521,7 +537,7 @@ def steady_state(
             "intruder_radius": radius, "grid_spacing": float(box.attrs["grid_spacing"]),
             "v0": info["v0"], "v_threshold": info["v_threshold"], "n_selected": nsel,
             "n_frames_total": info["n_frames"], "dt": dt, "correlation_time_s": tau,
-            "zero_crossing_time_s": zero,
+            "zero_crossing_time_s": zero, "noise_tau_frames": tau_A,
             "correlation_time_resolved": resolved, "source": ds.attrs.get("source", ""), "name": name,
             "smoothing_length": float(ds.attrs.get("smoothing_length", 0.0)),
             "min_count": need,

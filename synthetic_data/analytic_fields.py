@@ -113,9 +113,22 @@ def simple_shear(G):
     return f
 
 
+def _correlated_noise(rng, shape, length):
+    """Unit-variance noise on ``shape``, white smoothed by a Gaussian of ``length`` nodes (0: white)."""
+    w = rng.standard_normal(shape)
+    if not length > 0:
+        return w
+    from scipy.ndimage import gaussian_filter
+
+    delta = np.zeros((int(8 * length) + 1,) * 2)
+    delta[delta.shape[0] // 2, delta.shape[1] // 2] = 1.0
+    gain = np.sqrt(np.sum(gaussian_filter(delta, length, mode="constant") ** 2))
+    return gaussian_filter(w, length, mode="reflect") / gain
+
+
 def make_field(A, *, R=R_DEFAULT, dx=DX_DEFAULT, nt=40, v0=4.0, tau=0.05, fps=2000.0, z_start=0.045,
                noise=0.0, holes=0.0, seed=0, source="piv", x_offset=0.0, grid=None, v_scale=None,
-               free_surface=True):
+               free_surface=True, noise_length=0.0, noise_rho=0.0):
     """A FlowField ``u = v(t) A(x - x0(t)) (+ noise v)`` with a decelerating intruder.
 
     Parameters
@@ -131,7 +144,15 @@ def make_field(A, *, R=R_DEFAULT, dx=DX_DEFAULT, nt=40, v0=4.0, tau=0.05, fps=20
         Standard deviation of added white noise in units of v (i.e. on A).
     holes : float
         Fraction of nodes randomly flagged outside in each frame.
+    noise_length : float
+        Correlation length of the noise in nodes: white noise smoothed by a Gaussian of this standard
+        deviation (0: white), rescaled to keep the standard deviation ``noise``, as PIV windows and
+        coarse-graining kernels correlate neighbouring nodes.
+    noise_rho : float
+        Frame-to-frame correlation coefficient of the noise (AR(1), in [0, 1)): 0 independent frames.
     """
+    if not 0 <= noise_rho < 1:
+        raise ValueError(f"noise_rho={noise_rho!r}: give the frame-to-frame correlation in [0, 1).")
     rng = np.random.default_rng(seed)
     t = np.arange(nt) / fps
     v = v0 * np.exp(-t / tau) if v_scale is None else np.asarray(v_scale, float)
@@ -143,11 +164,14 @@ def make_field(A, *, R=R_DEFAULT, dx=DX_DEFAULT, nt=40, v0=4.0, tau=0.05, fps=20
     u_x = np.empty((nt,) + grid.shape)
     u_z = np.empty_like(u_x)
     flag = np.full(u_x.shape, Flag.OK, np.int8)
+    e = None
     for k in range(nt):
         ax, az = A(X - xc[k], Z - zc[k], R)
         if noise:
-            ax = ax + noise * rng.standard_normal(ax.shape)
-            az = az + noise * rng.standard_normal(az.shape)
+            w = np.stack([_correlated_noise(rng, grid.shape, noise_length) for _ in range(2)])
+            e = w if e is None else noise_rho * e + np.sqrt(1 - noise_rho**2) * w
+            ax = ax + noise * e[0]
+            az = az + noise * e[1]
         u_x[k] = v[k] * ax
         u_z[k] = v[k] * az
         inside = (X - xc[k]) ** 2 + (Z - zc[k]) ** 2 < R**2

@@ -1,0 +1,239 @@
+"""The error model of the comparison: noise of time means that follows the data's correlation (docs/physics.md §5).
+
+``A`` is a time mean, and every quantity judged downstream (a node of ``A``, a fit parameter, a
+decay length, the divergence, a scalar) is, to first order, a linear functional ``q = g . A``.
+Its noise is then a sum over frames, ``q - q_true = sum_t s_q(t)`` with ``s_q(t) = g . c(t)`` and
+``c(t) = A'(t) / n`` (the frame's share of ``A`` at the nodes where it has data, 0 elsewhere).
+Applying ``g`` to whole frames keeps the correlation of the fluctuations in space and between
+components (a divergence-free ``A'`` gives divergence shares near zero); the correlation in time
+enters through the integrated autocorrelation time of the fluctuations, pooled over the box
+(:func:`integrated_time`).  :func:`sum_covariance` is the one estimator of
+``Cov(sum_t s)``; the per-vector uncertainties a producer stores (``u_x_err``, ``u_z_err``) give a
+floor under it (:func:`floor_variance`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from compare.field import Grid
+
+__all__ = ["frame_lattice", "frame_shares", "integrated_time", "sum_covariance", "sum_variance", "quadratic_null",
+           "bilinear_weights", "sample_shares", "floor_variance", "t_quantile"]
+
+def frame_lattice(t, dt) -> np.ndarray:
+    """Integer frame index of each time (s) on a lattice of step ``dt`` (s); gaps stay gaps."""
+    t = np.asarray(t, float)
+    if t.size < 2 or not (np.isfinite(dt) and dt > 0):
+        return np.arange(t.size)
+    return np.rint((t - t[0]) / dt).astype(int)
+
+
+def frame_shares(Ap, count, valid_A):
+    """Each frame's share ``A'(t) / n`` of the noise of a time mean (0 where the frame has no data).
+
+    Parameters
+    ----------
+    Ap : array (nt, ...)
+        Fluctuations about the mean, NaN where the frame has no data.
+    count : array (...)
+        Frames with data per node.
+    valid_A : bool array (...)
+        Nodes where the mean is reported; elsewhere the share is NaN (so stencils and samples that
+        would use them are NaN, as for ``A`` itself).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(np.isfinite(Ap), Ap, 0.0) / np.maximum(count, 1)
+    return np.where(valid_A[None], c, np.nan)
+
+
+def _pooled_acf_lag(z, k):
+    """Pooled lag-k autocorrelation of the columns of z (nlat, q; NaN gaps), each column of unit rms."""
+    p = z[: z.shape[0] - k] * z[k:]
+    good = np.isfinite(p)
+    return p[good].mean() if good.sum() >= 2 else np.nan
+
+
+def integrated_time(S, lattice, *, n: int | None = None) -> float:
+    """Integrated autocorrelation time (frames) of the series ``S`` (nt, q), pooled over its columns.
+
+    The pooled autocorrelation ``rho_k`` (each column normalised to unit rms, so every series counts
+    alike) is fitted over its leading lags (down to 0.1) by ``exp(-k / tau_e)`` as it is measured: a
+    series whose mean was removed has every ``rho_k`` lowered by about ``tau / n``, which makes the
+    tail of a windowed sum unusable when ``n / tau`` is a few tens (as in the demo).  Then
+    ``tau = coth(1 / (2 tau_e))`` = ``1 + 2 sum_k exp(-k / tau_e)``: 1 for independent frames,
+    about ``2 tau_e`` for slow ones.  ``Var(sum_t s) = sum_t s^2 tau / (1 - tau / n)``
+    (:func:`sum_covariance`).
+    """
+    from scipy.optimize import minimize_scalar
+
+    S = np.asarray(S, float)
+    if S.ndim == 1:
+        S = S[:, None]
+    nt = S.shape[0]
+    n = nt if n is None else n
+    lattice = np.asarray(lattice, int)
+    if nt < 4:
+        return 1.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(np.mean(S**2, axis=0))
+    keep = np.isfinite(rms) & (rms > 0)
+    if not keep.any():
+        return 1.0
+    nlat = int(lattice.max()) + 1
+    z = np.full((nlat, int(keep.sum())), np.nan)
+    z[lattice] = S[:, keep] / rms[keep]
+    lags, rho = [], []
+    for k in range(1, max(2, nlat // 4)):
+        r = _pooled_acf_lag(z, k)
+        if not np.isfinite(r):
+            break
+        lags.append(k)
+        rho.append(r)
+        if r < 0.1:
+            break
+    if not lags:
+        return 1.0
+    lags, rho = np.array(lags, float), np.array(rho)
+
+    def model(log_te):
+        te = np.exp(log_te)
+        e1 = np.exp(-1.0 / te)
+        tau = (1 + e1) / (1 - e1) if e1 < 1 - 1e-12 else 2.0 * te
+        b = min(tau / n, 0.9)
+        return (np.exp(-lags / te) - b) / (1 - b), tau
+
+    res = minimize_scalar(lambda q: np.sum((model(q)[0] - rho) ** 2), bounds=(np.log(1e-3), np.log(max(nlat, 2.0))),
+                          method="bounded")
+    return float(min(model(res.x)[1], 0.5 * n))
+
+
+def sum_covariance(S, *, tau: float, n: int | None = None) -> np.ndarray:
+    """``Cov(sum_t s(t))`` of series ``S`` (nt, q) with integrated time ``tau`` (frames): (q, q).
+
+    ``sum_t s s^T`` counts each frame once; ``tau`` (:func:`integrated_time`) turns that into the
+    variance of a sum of correlated frames, and ``1 / (1 - tau / n)`` undoes the removed mean.
+    """
+    S = np.nan_to_num(np.asarray(S, float))
+    if S.ndim == 1:
+        S = S[:, None]
+    n = S.shape[0] if n is None else n
+    return (S.T @ S) * tau / max(1.0 - tau / n, 0.1)
+
+
+def sum_variance(S, *, tau: float, n: int | None = None) -> np.ndarray:
+    """The diagonal of :func:`sum_covariance`: ``Var(sum_t s)`` of each column of ``S`` (nt, ...)."""
+    S = np.asarray(S, float)
+    n = S.shape[0] if n is None else n
+    return np.nansum(S**2, axis=0) * tau / max(1.0 - tau / n, 0.1)
+
+
+def _spatial_corr(S, mask, di, dj):
+    """Pooled correlation of channels (c, c') of frame shares S (nt, C, nz, nx) between nodes i and i + (di, dj)."""
+    nz, nx = mask.shape
+    a = (slice(max(0, -di), nz - max(0, di)), slice(max(0, -dj), nx - max(0, dj)))
+    b = (slice(max(0, di), nz - max(0, -di)), slice(max(0, dj), nx - max(0, -dj)))
+    both = mask[a] & mask[b]
+    if not both.any():
+        return None, a, b, both
+    sa = S[:, :, a[0], a[1]][:, :, both]  # (nt, C, m)
+    sb = S[:, :, b[0], b[1]][:, :, both]
+    num = np.einsum("tcm,tdm->cd", sa, sb)
+    den = np.sqrt(np.outer(np.sum(sa**2, axis=(0, 2)), np.sum(sb**2, axis=(0, 2))))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(den > 0, num / den, 0.0), a, b, both
+
+
+def quadratic_null(shares, variances, mask, *, max_lag: int = 8, small: float = 0.05):
+    """Null distribution of ``T = sum_{i in mask, c} e_c(i)^2`` for the noise ``e`` of independent fields.
+
+    ``T ~ s chi2(nu)`` (Satterthwaite: ``s nu = E[T]``, ``2 s^2 nu = Var[T] = 2 tr(Sigma^2)``).
+    ``Sigma`` between nodes ``i`` and ``j`` is ``sqrt(v(i) v(j)) rho(j - i)``, with ``rho`` the spatial
+    correlation of the frame shares (and between components) measured over the mask at lags up to
+    the first ring where every ``|rho| < small`` (at most ``max_lag`` nodes): the effective number of
+    independent nodes ``nu`` then follows the data, where a covariance estimated from a few tens
+    of effective frames could not.
+
+    Parameters
+    ----------
+    shares : list of arrays (nt_k, C, nz, nx)
+        Each field's frame shares (NaN or 0 outside the data).
+    variances : list of arrays (C, nz, nx)
+        Each field's variance of ``e`` per node and component.
+    mask : bool array (nz, nx)
+        Nodes in the statistic.
+
+    Returns
+    -------
+    (s, nu, E[T])
+    """
+    mask = np.asarray(mask, bool)
+    S = [np.nan_to_num(np.asarray(x, float)) for x in shares]
+    V = [np.nan_to_num(np.asarray(v, float)) for v in variances]
+    sd = [np.sqrt(v) for v in V]
+    mean = float(sum(np.sum(v[:, mask]) for v in V))
+    tr2 = 0.0
+    nz, nx = mask.shape
+    for L in range(0, min(max_lag, max(nz, nx) - 1) + 1):
+        ring_max = 0.0
+        for di in range(-L, L + 1):
+            for dj in range(-L, L + 1):
+                if max(abs(di), abs(dj)) != L:
+                    continue
+                acc = None
+                for Sk, sdk in zip(S, sd):
+                    rho, a, b, both = _spatial_corr(Sk, mask, di, dj)
+                    if rho is None:
+                        break
+                    ring_max = max(ring_max, float(np.max(np.abs(rho))) if L else 0.0)
+                    # sum over sources of sqrt(v_c(i) v_c'(i + d)) rho_cc'(d), per node pair
+                    term = sdk[:, a[0], a[1]][:, both][:, None, :] * sdk[:, b[0], b[1]][:, both][None, :, :] \
+                        * rho[:, :, None]
+                    acc = term if acc is None else acc + term
+                if acc is not None:
+                    tr2 += float(np.sum(acc**2))
+        if L and ring_max < small:
+            break
+    if not (mean > 0 and tr2 > 0):
+        return np.nan, np.nan, mean
+    return tr2 / mean, mean**2 / tr2, mean
+
+
+def t_quantile(dof, q: float = 0.975) -> float:
+    """Student-t quantile for ``dof`` effective degrees of freedom (normal when large or unknown)."""
+    from scipy import stats
+
+    if not (np.isfinite(dof) and dof > 0):
+        return float(stats.norm.ppf(q))
+    return float(stats.t.ppf(q, max(dof, 1.0)))
+
+
+def bilinear_weights(grid: Grid, x, z):
+    """Node indices (k, 4) into ``grid``'s flattened (z, x) array and weights (k, 4) of bilinear samples.
+
+    The same stencil as :func:`compare.steady.resample_bilinear` (edge cells clamped); samples outside
+    the grid get weight 0 (they are NaN there and never used).
+    """
+    fi = (np.asarray(z, float).ravel() - grid.z0) / grid.dx
+    fj = (np.asarray(x, float).ravel() - grid.x0) / grid.dx
+    nz, nx = grid.shape
+    i0 = np.clip(np.floor(fi).astype(int), 0, max(nz - 2, 0))
+    j0 = np.clip(np.floor(fj).astype(int), 0, max(nx - 2, 0))
+    ta = np.clip(fi - i0, 0.0, 1.0)
+    tb = np.clip(fj - j0, 0.0, 1.0)
+    i1 = np.minimum(i0 + 1, nz - 1)
+    j1 = np.minimum(j0 + 1, nx - 1)
+    idx = np.stack([i0 * nx + j0, i0 * nx + j1, i1 * nx + j0, i1 * nx + j1], axis=1)
+    w = np.stack([(1 - ta) * (1 - tb), (1 - ta) * tb, ta * (1 - tb), ta * tb], axis=1)
+    inside = (fi >= -1e-9) & (fi <= nz - 1 + 1e-9) & (fj >= -1e-9) & (fj <= nx - 1 + 1e-9)
+    return idx, np.where(inside[:, None], w, 0.0)
+
+
+def sample_shares(shares_flat, idx, w):
+    """Bilinear samples of every frame's shares (nt, nodes) at the stencils ``idx, w``: (nt, k)."""
+    return np.einsum("tkf,kf->tk", np.nan_to_num(shares_flat[:, idx]), w)
+
+
+def floor_variance(G, E_flat) -> np.ndarray:
+    """Variance of ``G @ A`` (G: (q, nodes)) from independent per-node measurement variances ``E``."""
+    return (np.asarray(G) ** 2) @ np.nan_to_num(E_flat)
