@@ -128,20 +128,14 @@ def sum_variance(S, *, tau: float, n: int | None = None) -> np.ndarray:
     return np.nansum(S**2, axis=0) * tau / max(1.0 - tau / n, 0.1)
 
 
-def _spatial_corr(S, mask, di, dj):
-    """Pooled correlation of channels (c, c') of frame shares S (nt, C, nz, nx) between nodes i and i + (di, dj)."""
-    nz, nx = mask.shape
-    a = (slice(max(0, -di), nz - max(0, di)), slice(max(0, -dj), nx - max(0, dj)))
-    b = (slice(max(0, di), nz - max(0, -di)), slice(max(0, dj), nx - max(0, -dj)))
-    both = mask[a] & mask[b]
-    if not both.any():
-        return None, a, b, both
-    sa = S[:, :, a[0], a[1]][:, :, both]  # (nt, C, m)
-    sb = S[:, :, b[0], b[1]][:, :, both]
-    num = np.einsum("tcm,tdm->cd", sa, sb)
-    den = np.sqrt(np.outer(np.sum(sa**2, axis=(0, 2)), np.sum(sb**2, axis=(0, 2))))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(den > 0, num / den, 0.0), a, b, both
+def _xcorr(a, b, shape):
+    """``sum_i a(i) b(i + d)`` for every lag d (FFT, zero padded), summed over leading axes: (P, Q)."""
+    fa = np.fft.rfft2(a, s=shape)
+    fb = np.fft.rfft2(b, s=shape)
+    x = np.conj(fa) * fb
+    while x.ndim > 2:
+        x = x.sum(axis=0)
+    return np.fft.irfft2(x, s=shape)
 
 
 def quadratic_null(shares, variances, mask, *, max_lag: int = 8, small: float = 0.05):
@@ -168,32 +162,43 @@ def quadratic_null(shares, variances, mask, *, max_lag: int = 8, small: float = 
     (s, nu, E[T])
     """
     mask = np.asarray(mask, bool)
-    S = [np.nan_to_num(np.asarray(x, float)) for x in shares]
-    V = [np.nan_to_num(np.asarray(v, float)) for v in variances]
-    sd = [np.sqrt(v) for v in V]
-    mean = float(sum(np.sum(v[:, mask]) for v in V))
-    tr2 = 0.0
     nz, nx = mask.shape
-    for L in range(0, min(max_lag, max(nz, nx) - 1) + 1):
-        ring_max = 0.0
-        for di in range(-L, L + 1):
-            for dj in range(-L, L + 1):
-                if max(abs(di), abs(dj)) != L:
-                    continue
-                acc = None
-                for Sk, sdk in zip(S, sd):
-                    rho, a, b, both = _spatial_corr(Sk, mask, di, dj)
-                    if rho is None:
-                        break
-                    ring_max = max(ring_max, float(np.max(np.abs(rho))) if L else 0.0)
-                    # sum over sources of sqrt(v_c(i) v_c'(i + d)) rho_cc'(d), per node pair
-                    term = sdk[:, a[0], a[1]][:, both][:, None, :] * sdk[:, b[0], b[1]][:, both][None, :, :] \
-                        * rho[:, :, None]
-                    acc = term if acc is None else acc + term
-                if acc is not None:
-                    tr2 += float(np.sum(acc**2))
-        if L and ring_max < small:
+    shape = (2 * nz, 2 * nx)
+    m = mask.astype(float)
+    cnt = np.rint(_xcorr(m, m, shape))
+    S = [np.where(mask, np.nan_to_num(np.asarray(x, float)), 0.0) for x in shares]
+    sd = [np.where(mask, np.sqrt(np.nan_to_num(np.asarray(v, float))), 0.0) for v in variances]
+    C = S[0].shape[1]
+    mean = float(sum(np.sum(x**2) for x in sd))
+    rho = []  # per source: (C, C, P, Q)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for x in S:
+            e = np.array([np.sum(x[:, c] ** 2) / max(mask.sum(), 1) for c in range(C)])
+            r = np.zeros((C, C) + shape)
+            for c in range(C):
+                for d in range(C):
+                    if e[c] > 0 and e[d] > 0:
+                        r[c, d] = np.where(cnt > 0, _xcorr(x[:, c], x[:, d], shape) / np.maximum(cnt, 1), 0.0) \
+                            / np.sqrt(e[c] * e[d])
+            rho.append(r)
+    # lag window: rings of Chebyshev radius L until every |rho| < small
+    di = np.fft.fftfreq(shape[0], 1.0 / shape[0]).astype(int)[:, None]
+    dj = np.fft.fftfreq(shape[1], 1.0 / shape[1]).astype(int)[None, :]
+    ring = np.maximum(np.abs(di), np.abs(dj))
+    L = 0
+    for L in range(1, min(max_lag, max(nz, nx) - 1) + 1):
+        on = ring == L
+        if max(float(np.max(np.abs(r[:, :, on]))) for r in rho) < small:
+            L -= 1
             break
+    win = (ring <= L) & (cnt > 0)
+    tr2 = 0.0
+    for a in range(len(S)):
+        for b in range(len(S)):
+            for c in range(C):
+                for d in range(C):
+                    w = _xcorr(sd[a][c] * sd[b][c], sd[a][d] * sd[b][d], shape)
+                    tr2 += float(np.sum((rho[a][c, d] * rho[b][c, d] * w)[win]))
     if not (mean > 0 and tr2 > 0):
         return np.nan, np.nan, mean
     return tr2 / mean, mean**2 / tr2, mean

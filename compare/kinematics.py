@@ -171,7 +171,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
     ratio = div_rms / shear_rms if shear_rms > 0 else nan
     max_shear = float(np.max(sh[ok])) if ok.any() else nan
     noise = np.full(div.shape, nan)
-    noise_rms = p_zero = within = max_err = ratio_err = nan
+    noise_rms = p_zero = within = max_err = ratio_err = tau_div = tau_sh = nan
     nt = steady.sizes.get("time", 0)
     if "Ap_x" in steady and nt >= 4 and ok.any():
         lattice = steady["frame_index"].values if "frame_index" in steady else np.arange(nt)
@@ -179,8 +179,8 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
         ddiv = fr["divergence"]
         good = ok & np.isfinite(ddiv).all(axis=0)
         # the divergence of the fluctuations decorrelates faster than they do: its own time
-        tau = integrated_time(ddiv[:, good], lattice) if good.any() else 1.0
-        noise = np.sqrt(sum_variance(ddiv, tau=tau, n=nt))
+        tau_div = integrated_time(ddiv[:, good], lattice) if good.any() else 1.0
+        noise = np.sqrt(sum_variance(ddiv, tau=tau_div, n=nt))
         if "A_x_err_meas" in steady:  # the producers' per-vector uncertainties: a floor
             floor = _divergence_noise(steady["A_x_err_meas"].values, steady["A_z_err_meas"].values, dx)
             noise = np.where(np.isfinite(floor), np.fmax(noise, floor), noise)
@@ -225,6 +225,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
         "divergence_zero_p": p_zero, "divergence_zero_within_noise": within,
         "divergence_rms_over_shear_rms": ratio, "divergence_rms_over_shear_rms_err": ratio_err,
         "max_shear_rate_over_v": max_shear, "max_shear_rate_over_v_err": max_err,
+        "divergence_noise_tau_frames": tau_div, "shear_noise_tau_frames": tau_sh, "n_frames": nt,
     })
     return out
 

@@ -15,7 +15,6 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import xarray as xr
-from scipy import stats
 
 from compare.decompose import decompose
 from compare.field import FlowFieldError, check_same_grid
@@ -44,7 +43,11 @@ DEFAULT_GRAIN_MASS = 1e-4  # kg, the paper's 0.1 g grain
 
 @dataclass
 class Analysis:
-    """One FlowField reduced: its steady state, kinematics, decomposition and checklist."""
+    """One FlowField reduced: its steady state, kinematics, decomposition and checklist.
+
+    ``errors`` maps a summary key to ``{"se", "dof", "log"}``: its standard error, the effective
+    degrees of freedom of that error and whether it is judged on log scale (decay lengths).
+    """
 
     label: str
     field: xr.Dataset
@@ -53,6 +56,37 @@ class Analysis:
     decomposition: xr.Dataset
     summary: dict
     problems: list = field(default_factory=list)
+    errors: dict = field(default_factory=dict)
+
+
+def _ap_errors(st):
+    """Standard errors and dof of A'_rms beneath (mean over the region) and at its largest node.
+
+    ``A'_rms`` at a node is ``sqrt(mean_t |A'|^2)``; a frame's share of its noise is
+    ``(|A'(t)|^2 - A'_rms^2) / (2 n A'_rms)`` (compare/errors.py), summed with its own time correlation.
+    """
+    from compare.errors import integrated_time, sum_variance
+
+    nt = st.sizes["time"]
+    out = {}
+    if nt < 4:
+        return out
+    q = st["Ap_x"].values ** 2 + st["Ap_z"].values ** 2
+    rms = st["Ap_rms"].values
+    cnt = np.maximum(st["n_frames"].values, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sh = np.where(np.isfinite(q), q - rms**2, 0.0) / (2 * cnt * rms)
+    fin = np.isfinite(rms) & (rms > 0)
+    lattice = st["frame_index"].values if "frame_index" in st else np.arange(nt)
+    ben = st["beneath"].values & fin
+    if ben.any():
+        tau = integrated_time(sh[:, ben], lattice)
+        out["A_prime_rms_beneath"] = (float(np.sqrt(sum_variance(sh[:, ben].mean(axis=1), tau=tau))), nt / tau - 1)
+    if fin.any():
+        i = np.unravel_index(np.nanargmax(np.where(fin, rms, np.nan)), rms.shape)
+        tau = integrated_time(sh[:, fin], lattice)
+        out["A_prime_rms_max"] = (float(np.sqrt(sum_variance(sh[:, i[0], i[1]], tau=tau))), nt / tau - 1)
+    return out
 
 
 def _f(x):
@@ -148,6 +182,28 @@ def analyse(ds: xr.Dataset, *, label: str, grain_mass: float | None = None, h0_o
         else:
             problems.append(f"{key}: no exponential decay could be fitted (too few radii with fits, "
                             "or an amplitude consistent with zero)")
+    # uncertainties of the scalars (compare/errors.py), each with the dof of its own time correlation
+    from compare.errors import t_quantile
+
+    errs = {}
+    for key, (se, dof) in _ap_errors(st).items():
+        errs[key] = {"se": se, "dof": dof, "log": False}
+    nt = kin.attrs.get("n_frames", 0)
+    tau_sh = kin.attrs.get("shear_noise_tau_frames", np.nan)
+    dof_sh = nt / tau_sh - 1 if np.isfinite(tau_sh) else np.nan
+    for key in ("max_shear_rate_over_v", "divergence_rms_over_shear_rms"):
+        errs[key] = {"se": kin.attrs.get(key + "_err", np.nan), "dof": dof_sh, "log": False}
+    if s["max_shear_rate_over_v"]:
+        errs["inertial_number"] = {"se": errs["max_shear_rate_over_v"]["se"] * s["inertial_number"]
+                                   / s["max_shear_rate_over_v"], "dof": dof_sh, "log": False}
+    for key, pre in (("xi_ar_over_R", "xi_ar"), ("xi_br_over_R", "xi_br")):
+        errs[key] = {"se": dec.attrs.get(pre + "_err", np.nan), "dof": dec.attrs.get("noise_dof", np.nan),
+                     "log": True}
+    errs = {k: e for k, e in errs.items() if s.get(k) is not None and np.isfinite(e["se"]) and e["se"] > 0}
+    for key, e in errs.items():
+        if not e["log"]:
+            h = t_quantile(e["dof"]) * e["se"]
+            s[key + "_ci"] = [_f(s[key] - h), _f(s[key] + h)]
     s["penetration_depth_m"], why = penetration_depth(ds)
     if why:
         problems.append(f"penetration depth: {why}")
@@ -157,30 +213,7 @@ def analyse(ds: xr.Dataset, *, label: str, grain_mass: float | None = None, h0_o
     for prob in problems:
         log.info("%s: %s", label, prob)
     return Analysis(label=label, field=ds, steady=st, kinematics=kin, decomposition=dec, summary=s,
-                    problems=problems)
-
-
-def _scalar_verdict(vals, cis, ref):
-    out = []
-    a, ca = vals[ref], cis[ref]
-    for k, (b, cb) in enumerate(zip(vals, cis)):
-        if k == ref:
-            out.append({"difference": 0.0, "verdict": "reference"})
-            continue
-        if a is None or b is None:
-            out.append({"difference": None, "verdict": "not computed"})
-            continue
-        d = b - a
-        if ca is None or cb is None or None in ca or None in cb:
-            out.append({"difference": d, "verdict": NOT_JUDGED})
-            continue
-        # standard deviations from the 95 % intervals (exact for symmetric ones, a fair width otherwise)
-        sa = (ca[1] - ca[0]) / (2 * 1.959963984540054)
-        sb = (cb[1] - cb[0]) / (2 * 1.959963984540054)
-        sig = np.hypot(sa, sb)
-        out.append({"difference": d, "sigma": float(sig),
-                    "verdict": AGREE if abs(d) <= 1.959963984540054 * sig else DIFFER})
-    return out
+                    problems=problems, errors=errs)
 
 
 def compare(analyses, *, reference: int = 0, require_same_grid: bool = True, alpha: float = 0.05) -> dict:
@@ -195,15 +228,21 @@ def compare(analyses, *, reference: int = 0, require_same_grid: bool = True, alp
         Check with :func:`compare.field.check_same_grid` that the fields share one grid (they are
         compared node by node in the box); False compares curves against r/R only.
     alpha : float
-        Significance level of the curve test (chi-square of the differences over the radii).
+        Family-wise error of the verdicts (default 0.05): Holm's procedure over every test the
+        comparison makes (compare/verdicts.py).
 
     Returns
     -------
     dict
         ``labels``; ``curves`` (xarray.Dataset of the parameters, errors and differences from the
-        reference on ``(source, r_over_R)``); ``curve_verdicts`` {param: [{label, chi2, dof, p,
-        verdict}]}; ``A_rms_difference`` [{label, rms, noise_rms, verdict}]; ``scalars``
-        {key: [{label, value, ci, difference, verdict}]}.
+        reference on ``(source, r_over_R)``); ``curve_verdicts`` {param: [{label, chi2 (sum of
+        squared standardised differences), dof (radii), nu (effective), p, p_holm, rms_diff,
+        max_abs_diff, effect, mdd, verdict}]}; ``A_rms_difference`` [{label, rms, noise_rms, p,
+        p_holm, mdd, verdict}]; ``scalars`` {key: [{label, value, ci, difference, sigma, p, p_holm,
+        effect, mdd, verdict}]}; ``family`` {alpha, method, n_tests, tests, verdict (per label),
+        detectable_at (alpha / m), power}.  ``mdd`` is the smallest difference detected with 80 %
+        power at ``alpha / m`` (for curves a uniform shift, for ``A`` an rms ``|dA|``, for decay
+        lengths in R from the reference's value).
     """
     if not analyses:
         raise ValueError("compare needs at least one Analysis.")
@@ -235,53 +274,103 @@ def compare(analyses, *, reference: int = 0, require_same_grid: bool = True, alp
         data[p + "_diff"] = (("source", "r_over_R"), val - val[reference], {"units": "1"})
         data[p + "_diff_err"] = (("source", "r_over_R"), np.hypot(err, err[reference]), {"units": "1"})
     curves = xr.Dataset(data, coords={"source": ("source", labels), "r_over_R": ("r_over_R", rr, {"units": "1"})})
-    curve_verdicts = {}
-    for p in PARAMETERS:
-        rows = []
-        for k, lab in enumerate(labels):
-            if k == reference:
-                continue
-            d = curves[p + "_diff"].values[k]
-            e = curves[p + "_diff_err"].values[k]
-            ok = np.isfinite(d) & np.isfinite(e) & (e > 0)
-            if not ok.any():
-                rows.append({"label": lab, "chi2": None, "dof": 0, "p": None, "verdict": "not computed"})
-                continue
-            chi2 = float(np.sum((d[ok] / e[ok]) ** 2))
-            dof = int(ok.sum())
-            pval = float(stats.chi2.sf(chi2, dof))
-            rows.append({"label": lab, "chi2": chi2, "dof": dof, "p": pval,
-                         "max_abs_diff": float(np.max(np.abs(d[ok]))),
-                         "verdict": AGREE if pval >= alpha else DIFFER})
-        curve_verdicts[p] = rows
+    # every judged difference of every input against the reference is one test of one family
+    from compare.errors import quadratic_null
+    from compare.verdicts import curve_test, field_test, holm, scalar_test
 
+    n_tests = sum(1 for _ in _judged(analyses, reference, same_grid))
+    level = alpha / max(n_tests, 1)  # the family's strictest level, for the detectable differences
+    tests = []  # (row, quantity)
+    curve_verdicts = {p: [] for p in PARAMETERS}
     a_rms = []
+    scalars = {key: [] for key in SUMMARY_KEYS}
     for k, a in enumerate(analyses):
+        for key in SUMMARY_KEYS:
+            vals = a.summary.get(key)
+            row = {"label": a.label, "value": vals, "ci": a.summary.get(key + "_ci")}
+            if k == reference:
+                row.update(difference=0.0, verdict="reference")
+            elif vals is None or ref.summary.get(key) is None:
+                row.update(difference=None, verdict="not computed")
+            else:
+                row["difference"] = vals - ref.summary[key]
+                ea, eb = ref.errors.get(key), a.errors.get(key)
+                if ea is None or eb is None:
+                    row["verdict"] = NOT_JUDGED
+                else:
+                    r = scalar_test(ref.summary[key], ea["se"], ea["dof"], vals, eb["se"], eb["dof"],
+                                    alpha_level=level, log=ea["log"])
+                    row.update({kk: r[kk] for kk in ("p", "sigma", "effect", "mdd") if kk in r})
+                    if r["p"] is None:
+                        row["verdict"] = NOT_JUDGED
+                    else:
+                        tests.append((row, key))
+            scalars[key].append(row)
         if k == reference:
             continue
+        da, db = ref.decomposition, a.decomposition
+        for p in PARAMETERS:
+            r = curve_test(da[p].values, da[p + "_cov"].values, _neff(da), db[p].values, db[p + "_cov"].values,
+                           _neff(db), alpha_level=level) if p + "_cov" in da and p + "_cov" in db else {"p": None}
+            row = {"label": a.label}
+            if r["p"] is None:
+                row.update(chi2=None, dof=0, p=None, verdict="not computed")
+            else:
+                row.update(chi2=r["T"], dof=r["K"], nu=r["nu"], p=r["p"], max_abs_diff=r["max_abs_diff"],
+                           rms_diff=r["rms_diff"], effect=r["effect"], mdd=r["mdd"])
+                tests.append((row, p))
+            curve_verdicts[p].append(row)
         row = {"label": a.label, "rms": None, "noise_rms": None, "verdict": "not computed"}
         sa, sb = ref.steady, a.steady
         if same_grid and sa["A_x"].shape == sb["A_x"].shape and np.isclose(
                 sa.attrs["intruder_radius"], sb.attrs["intruder_radius"]):
             dxx = sb["A_x"].values - sa["A_x"].values
             dzz = sb["A_z"].values - sa["A_z"].values
-            var = (sa["A_x_err"].values ** 2 + sa["A_z_err"].values ** 2 +
-                   sb["A_x_err"].values ** 2 + sb["A_z_err"].values ** 2)
-            ok = np.isfinite(dxx) & np.isfinite(dzz) & np.isfinite(var)
-            if ok.any():
-                rms = float(np.sqrt(np.mean(dxx[ok] ** 2 + dzz[ok] ** 2)))
-                noise = float(np.sqrt(np.mean(var[ok])))
-                row.update(rms=rms, noise_rms=noise, n_nodes=int(ok.sum()),
-                           verdict=AGREE if rms <= 2.0 * noise else DIFFER)
+            var = [np.stack([st["A_x_err"].values ** 2, st["A_z_err"].values ** 2]) for st in (sa, sb)]
+            ok = np.isfinite(dxx) & np.isfinite(dzz) & np.isfinite(var[0] + var[1]).all(axis=0)
+            if ok.any() and "Ap_x" in sa and "Ap_x" in sb:
+                shares = [np.stack([st["Ap_x"].values, st["Ap_z"].values], axis=1) for st in (sa, sb)]
+                sc, nu, mean = quadratic_null(shares, var, ok)
+                T = float(np.sum(dxx[ok] ** 2 + dzz[ok] ** 2))
+                r = field_test(T, int(ok.sum()), sc, nu, mean, alpha_level=level)
+                if r["p"] is not None:
+                    row.update(r, n_nodes=int(ok.sum()))
+                    tests.append((row, "A"))
         else:
             row["verdict"] = "not computed (different grids or radii: compare curves against r/R)"
         a_rms.append(row)
-
-    scalars = {}
-    for key in SUMMARY_KEYS:
-        vals = [a.summary.get(key) for a in analyses]
-        cis = [a.summary.get(key + "_ci") for a in analyses]
-        verdicts = _scalar_verdict(vals, cis, reference)
-        scalars[key] = [dict(label=lab, value=v, ci=c, **vd) for lab, v, c, vd in zip(labels, vals, cis, verdicts)]
+    # Holm over the family: a "differ" anywhere is a false alarm in at most alpha of equal comparisons
+    adj, rej = holm([r["p"] for r, _ in tests], alpha) if tests else ([], [])
+    family = []
+    for (row, q), pa, rj in zip(tests, adj, rej):
+        row["p_holm"] = float(pa)
+        row["verdict"] = DIFFER if rj else AGREE
+        family.append({"label": row["label"], "quantity": q, "p": row["p"], "p_holm": float(pa),
+                       "verdict": row["verdict"], "effect": row.get("effect", row.get("rms")),
+                       "smallest_detectable": row.get("mdd")})
+    by_label = {lab: (DIFFER if any(f["verdict"] == DIFFER for f in family if f["label"] == lab) else AGREE)
+                for lab in labels if lab != labels[reference]}
     return {"labels": labels, "reference": labels[reference], "curves": curves,
-            "curve_verdicts": curve_verdicts, "A_rms_difference": a_rms, "scalars": scalars}
+            "curve_verdicts": curve_verdicts, "A_rms_difference": a_rms, "scalars": scalars,
+            "family": {"alpha": alpha, "method": "holm", "n_tests": len(tests), "tests": family,
+                       "verdict": by_label, "detectable_at": level, "power": 0.8}}
+
+
+def _neff(dec):
+    """Effective number of independent frames behind a decomposition's errors (inf when unknown)."""
+    dof = float(dec.attrs.get("noise_dof", np.nan))
+    return dof + 1 if np.isfinite(dof) else np.inf
+
+
+def _judged(analyses, reference, same_grid):
+    """The tests a comparison will make (to size the family before making them)."""
+    ref = analyses[reference]
+    for k, a in enumerate(analyses):
+        if k == reference:
+            continue
+        for key in SUMMARY_KEYS:
+            if key in ref.errors and key in a.errors:
+                yield key
+        yield from PARAMETERS
+        if same_grid:
+            yield "A"

@@ -222,7 +222,7 @@ def _fig_kin(a):
     verdict = "zero within noise" if w == 1 else "not zero within noise" if w == 0 else "noise unknown"
     fig.suptitle(f"{a.label}: rms div / rms shear = {kin.attrs['divergence_rms_over_shear_rms']:.3g}; "
                  f"divergence {verdict} (rms {kin.attrs['divergence_rms']:.3g} vs noise "
-                 f"{kin.attrs['divergence_noise_rms']:.3g} 1/m)")
+                 f"{kin.attrs['divergence_noise_rms']:.3g} 1/m, p = {kin.attrs['divergence_zero_p']:.2g})")
     return fig
 
 
@@ -374,15 +374,24 @@ def measurement_quality(ds) -> dict:
             "triplet_residual_relative": rel}
 
 
-def write_summary(analyses, path) -> Path:
+def write_summary(analyses, path, comp=None) -> Path:
     """``summary.json``: ``{LABEL: {key: number or null, key_ci: [low, high]}}``, atomically, plus each
-    field's :func:`measurement_quality`."""
+    field's :func:`measurement_quality` and, with the comparison ``comp``, each non-reference input's
+    ``verdicts``: ``{"family": verdict, "alpha", "reference", "tests": {quantity: {p, p_holm, verdict,
+    effect, smallest_detectable}}}`` (compare.metrics.compare)."""
     out = {a.label: {k: a.summary.get(k) for k in SUMMARY_KEYS} for a in analyses}
     for a in analyses:
         for k in SUMMARY_KEYS:
             if a.summary.get(k + "_ci") is not None:
                 out[a.label][k + "_ci"] = a.summary[k + "_ci"]
         out[a.label].update(measurement_quality(a.field))
+    if comp is not None and "family" in comp:
+        fam = comp["family"]
+        for lab, verdict in fam["verdict"].items():
+            out[lab]["verdicts"] = _json_clean({
+                "family": verdict, "alpha": fam["alpha"], "reference": comp["reference"],
+                "tests": {t["quantity"]: {k: t[k] for k in ("p", "p_holm", "verdict", "effect", "smallest_detectable")}
+                          for t in fam["tests"] if t["label"] == lab}})
     with atomic_path(path) as tmp:
         tmp.write_text(json.dumps(out, indent=2, allow_nan=False))
     return Path(path)
@@ -419,14 +428,34 @@ def _html(analyses, comp, figures, *, title):
              "<p>Inputs: "
              f"{', '.join(e(a.label) + ' (' + e(str(a.field.attrs.get('source', '?'))) + ')' for a in analyses)}."
              f" Reference for differences: <b>{e(comp['reference'])}</b>.</p>"]
+    fam = comp.get("family", {})
+    if fam.get("tests"):
+        parts.append(f"<h2>Verdicts</h2><p>One family of {fam['n_tests']} tests (everything below that has a "
+                     f"p-value), Holm-controlled: the chance that this report says 'differ' anywhere when the flows "
+                     f"are equal is at most {fam['alpha']:g}. 'Smallest detectable' is the difference this data "
+                     f"would detect with {100 * fam['power']:.0f} % power at the family's strictest level "
+                     f"{fam['detectable_at']:.2g} (curves: a uniform shift; A: an rms |dA|; decay lengths: in R). "
+                     "Overall: " + "; ".join(f"<b>{e(k)}</b>: {e(v)}" for k, v in fam["verdict"].items()) + ".</p>"
+                     "<table><tr><th>source</th><th>quantity</th><th>effect</th><th>smallest detectable</th>"
+                     "<th>p</th><th>p (Holm)</th><th>verdict</th></tr>")
+        for t in sorted(fam["tests"], key=lambda t: t["p_holm"]):
+            cls = " class='differ'" if t["verdict"] == DIFFER else ""
+            parts.append(f"<tr><td>{e(t['label'])}</td><td>{e(t['quantity'])}</td><td>{_fmt(t['effect'])}</td>"
+                         f"<td>{_fmt(t['smallest_detectable'])}</td><td>{t['p']:.3g}</td><td>{t['p_holm']:.3g}</td>"
+                         f"<td{cls}>{e(t['verdict'])}</td></tr>")
+        parts.append("</table><p>Effects: scalars the difference from the reference (decay lengths the ratio minus 1), "
+                     "curves the rms of the differences over their standard errors, A the rms |dA| over the box.</p>")
     parts.append("<h2>Summary</h2><table><tr><th>quantity (unit)</th>" +
                  "".join(f"<th>{e(a.label)}</th>" for a in analyses) + "<th>verdict vs reference</th></tr>")
     for key in SUMMARY_KEYS:
         rows = comp["scalars"][key]
-        verdicts = "; ".join(f"{e(r['label'])}: {e(r['verdict'])}" for r in rows if r["verdict"] != "reference")
+        verdicts = "; ".join(f"{e(r['label'])}: {e(r['verdict'])}" + (f" (p Holm {r['p_holm']:.2g})" if "p_holm" in r
+                                                                      else "")
+                             for r in rows if r["verdict"] != "reference")
         parts.append(f"<tr><td>{e(key)} ({e(SUMMARY_UNITS[key])})</td>" +
                      "".join(f"<td>{_fmt(r['value'], r['ci'])}</td>" for r in rows) + f"<td>{verdicts}</td></tr>")
-    parts.append("</table><p>Brackets: 95 % confidence intervals. A verdict needs an uncertainty on both sides; "
+    parts.append("</table><p>Brackets: 95 % confidence intervals from the noise of the time mean, following its "
+                 "correlation in space and time (docs/physics.md §5). A verdict needs an uncertainty on both sides; "
                  "otherwise it reads 'not judged'.</p>")
     parts.append("<h2>Measurement quality</h2><table><tr><th>source</th><th>measured vectors (of nodes with data)</th>"
                  "<th>triplet residual rms (m/s)</th><th>relative to rms speed</th></tr>")
@@ -440,20 +469,27 @@ def _html(analyses, comp, figures, *, title):
                  "for independent errors of one size it is &radic;3 times the error of one vector.</p>")
     if len(analyses) > 1:
         parts.append("<h2>Fit parameters against r/R</h2><table><tr><th>parameter</th><th>source</th>"
-                     "<th>chi2 / dof</th><th>p</th><th>max |difference|</th><th>verdict</th></tr>")
+                     "<th>sum (d/&sigma;)&sup2; / radii (effective)</th><th>p</th><th>p (Holm)</th>"
+                     "<th>rms | max |difference|</th><th>smallest detectable shift</th><th>verdict</th></tr>")
         for p, rows in comp["curve_verdicts"].items():
             for r in rows:
-                chi = f"{r['chi2']:.3g} / {r['dof']}" if r["chi2"] is not None else "-"
-                pv = f"{r['p']:.3g}" if r["p"] is not None else "-"
-                md = f"{r.get('max_abs_diff', float('nan')):.3g}" if r["chi2"] is not None else "-"
+                have = r["chi2"] is not None
+                chi = f"{r['chi2']:.3g} / {r['dof']} ({r['nu']:.2g})" if have else "-"
+                pv = f"{r['p']:.3g}" if have else "-"
+                ph = f"{r['p_holm']:.3g}" if "p_holm" in r else "-"
+                md = f"{r['rms_diff']:.3g} | {r['max_abs_diff']:.3g}" if have else "-"
                 cls = " class='differ'" if r["verdict"] == DIFFER else ""
-                parts.append(f"<tr><td>{p}</td><td>{e(r['label'])}</td><td>{chi}</td><td>{pv}</td><td>{md}</td>"
-                             f"<td{cls}>{e(r['verdict'])}</td></tr>")
-        parts.append("</table><h2>RMS difference of A over the box</h2><table><tr><th>source</th><th>RMS |dA|</th>"
-                     "<th>expected from noise</th><th>verdict</th></tr>")
+                parts.append(f"<tr><td>{p}</td><td>{e(r['label'])}</td><td>{chi}</td><td>{pv}</td><td>{ph}</td>"
+                             f"<td>{md}</td><td>{_fmt(r.get('mdd'))}</td><td{cls}>{e(r['verdict'])}</td></tr>")
+        parts.append("</table><p>Adjacent radii share nodes: the test of a curve counts the correlation between "
+                     "its radii (effective number in brackets).</p><h2>RMS difference of A over the box</h2><table>"
+                     "<tr><th>source</th><th>RMS |dA|</th><th>expected from noise</th><th>p</th><th>p (Holm)</th>"
+                     "<th>smallest detectable</th><th>verdict</th></tr>")
         for r in comp["A_rms_difference"]:
+            pv = f"{r['p']:.3g}" if r.get("p") is not None else "-"
+            ph = f"{r['p_holm']:.3g}" if "p_holm" in r else "-"
             parts.append(f"<tr><td>{e(r['label'])}</td><td>{_fmt(r['rms'])}</td><td>{_fmt(r['noise_rms'])}</td>"
-                         f"<td>{e(r['verdict'])}</td></tr>")
+                         f"<td>{pv}</td><td>{ph}</td><td>{_fmt(r.get('mdd'))}</td><td>{e(r['verdict'])}</td></tr>")
         parts.append("</table>")
     parts.append("<h2>What could not be computed</h2>")
     anyp = False
@@ -537,7 +573,7 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
     with matplotlib.rc_context(_RC):
         figures = _draw_figures(analyses, out_dir, pdf=pdf)
     write_fits(analyses, out_dir / "fits.nc")
-    write_summary(analyses, out_dir / "summary.json")
+    write_summary(analyses, out_dir / "summary.json", comp)
     cj = {k: v for k, v in comp.items() if k != "curves"}
     cj["problems"] = {a.label: a.problems for a in analyses}
     with atomic_path(out_dir / "comparison.json") as tmp:

@@ -57,7 +57,13 @@ def test_report_files_and_interfaces(report):
     assert list(summary) == ["exp", "sim_linear"]  # labels default to the file stems
     for _lab, s in summary.items():
         assert set(SUMMARY_KEYS) <= set(s)
-        assert all(v is None or isinstance(v, (int, float, list)) for v in s.values())
+        assert all(v is None or isinstance(v, (int, float, list)) for k, v in s.items() if k != "verdicts")
+    # the non-reference input carries the family's verdicts, each with its effect and detectable size
+    ver = summary["sim_linear"]["verdicts"]
+    assert ver["family"] in ("agree within uncertainty", "differ") and ver["reference"] == "exp"
+    assert {"a_r", "b_r", "a_theta", "b_theta", "A", "xi_ar_over_R"} <= set(ver["tests"])
+    assert all(0 <= t["p"] <= t["p_holm"] <= 1 and t["smallest_detectable"] > 0 for t in ver["tests"].values())
+    assert "verdicts" not in summary["exp"]
     assert summary["sim_linear"]["penetration_depth_m"] == 0.42 and summary["exp"]["penetration_depth_m"] is None
     assert 0 < summary["exp"]["valid_fraction"] < 1 and summary["exp"]["triplet_residual_rms"] is None
     lo, hi = summary["exp"]["xi_ar_over_R_ci"]
@@ -75,6 +81,7 @@ def test_report_files_and_interfaces(report):
     assert "http://" not in page and "https://" not in page  # readable offline
     assert "What could not be computed" in page and "penetration depth" in page
     assert "Measurement quality" in page and "triplet residual" in page
+    assert "<h2>Verdicts</h2>" in page and "Holm" in page and "smallest detectable" in page
     assert re.search(r"too little valid data at r/R = [0-9., ]*2\.9", page)  # the partly empty field says what it lacks
     assert np.isnan(fits["a_r"].sel(source="exp").values[-1])
     assert np.isfinite(fits["a_r"].sel(source="sim_linear").values[-1])
