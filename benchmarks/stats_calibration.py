@@ -1,0 +1,263 @@
+"""Calibration of the comparison's error model and verdicts on analytic fields with correlated noise.
+
+Run: ``nice -n 10 python benchmarks/stats_calibration.py`` (200 realisations per condition, about an
+hour on a loaded 2-core machine) or ``--quick`` (30, minutes).  Writes
+``benchmarks/results/stats_calibration{,_quick}.md`` / ``.json`` and ``..._pvalues.png``.
+
+Every realisation goes through the real path (``compare.metrics.analyse`` and ``compare``) of a
+FlowField from ``synthetic_data.analytic_fields.make_field``: divergence-free stream-function
+fields of a decelerating intruder (R = 3 cm, R/dx = 10, 40 frames at 2 kHz), noise of standard
+deviation 0.05 v per component smoothed over 1 or 2 nodes (and AR(1) from frame to frame), 5 %
+holes.  Measured:
+
+- coverage of the 95 % intervals (value +- t(dof) x standard error) of a_r, b_r (field with
+  decaying b_r), a_theta, b_theta (field with constant b = 1.3) at every radius from 1.2 R, and of
+  the decay lengths xi_ar, xi_br, against the analytic truth and against the noise-free field's
+  result (which isolates the noise from the method's own discretisation error);
+- false "differ": pairs of realisations of one truth judged to differ anywhere (Holm family over
+  everything the report judges), and the uniformity of every test's p-values (Kolmogorov-Smirnov);
+- power: pairs whose xi_ar differs by 30 % judged to differ, at the demo's data size (R/dx = 3.9,
+  230 frames at 2333 Hz, v 0.9 -> 0.3 m/s), with this noise and with demo-like noise;
+- the divergence test: noise estimate against the measured rms of the divergence-free field.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+from _common import RESULTS, machine_info, write_results
+from scipy import stats
+
+from compare.errors import t_quantile
+from compare.metrics import analyse, compare
+from synthetic_data import analytic_fields as af
+
+R = af.R_DEFAULT
+BASE = {"noise": 0.05, "holes": 0.05, "nt": 40}
+CONDITIONS = {  # label: make_field options
+    "corr 1 node": {"noise_length": 1.0, "noise_rho": 0.0},
+    "corr 2 nodes": {"noise_length": 2.0, "noise_rho": 0.0},
+    "corr 1 node, frames rho 0.5": {"noise_length": 1.0, "noise_rho": 0.5},
+}
+DEMO = {"R": 0.0125, "dx": 0.0032, "nt": 230, "fps": 2333.0, "v0": 0.9, "tau": 0.09, "holes": 0.05}
+DEMO_NOISE = {"calibration noise (0.05, 1 node, rho 0.5)": {"noise": 0.05, "noise_length": 1.0, "noise_rho": 0.5},
+              "demo-like noise (0.2, 1 node, rho 0.9)": {"noise": 0.2, "noise_length": 1.0, "noise_rho": 0.9}}
+PARAMS = ("a_r", "b_r", "a_theta", "b_theta")
+
+
+def _fields(R_):
+    decaying = af.StreamField(R_, xi_a=0.5, xi_b=1.85, beta=0.3)
+    constant = af.StreamField(R_, xi_a=0.7, xi_b=None, beta=0.3)
+    return decaying, constant
+
+
+def _coverage_rows(an, truth, clean, xi_truth):
+    """Per parameter and radius (>= 1.2 R): (covered by truth, covered by clean, z vs truth); per xi too."""
+    dec = an.decomposition
+    q = dec["r_over_R"].values
+    far = q >= 1.15
+    zq = t_quantile(dec.attrs["noise_dof"])
+    out = {}
+    for p, tv in truth.items():
+        v, e = dec[p].values[far], dec[p + "_err"].values[far]
+        ok = np.isfinite(v) & np.isfinite(e)
+        out[p] = {"truth": list(np.abs(v - tv[far])[ok] <= zq * e[ok]),
+                  "clean": list(np.abs(v - clean[p].values[far])[ok] <= zq * e[ok]),
+                  "z": list(((v - tv[far]) / e)[ok])}
+    for key, xt in xi_truth.items():
+        lo, hi = dec.attrs[key + "_ci_low"], dec.attrs[key + "_ci_high"]
+        c = clean.attrs[key + "_over_R"]
+        if np.isfinite(lo):
+            half = np.log(hi / lo) / 2
+            out[key] = {"truth": [bool(lo <= xt <= hi)], "clean": [bool(lo <= c <= hi)],
+                        "z": [float(np.log(dec.attrs[key + "_over_R"] / xt) / (half / zq))]}
+    return out
+
+
+def _merge(acc, rows):
+    for k, d in rows.items():
+        for kk, v in d.items():
+            acc.setdefault(k, {}).setdefault(kk, []).extend(v)
+
+
+def _pair(a, b, acc, *, tag):
+    c = compare([a, b])
+    fam = c["family"]
+    acc.setdefault(tag + "_differ", []).append(fam["verdict"][b.label] == "differ")
+    for t in fam["tests"]:
+        acc.setdefault(tag + "_p", {}).setdefault(t["quantity"], []).append(t["p"])
+    return c
+
+
+def run_condition(opts, n, *, log):
+    dec_f, con_f = _fields(R)
+    clean_d = analyse(af.make_field(dec_f, nt=BASE["nt"]), label="clean").decomposition
+    clean_c = analyse(af.make_field(con_f, nt=BASE["nt"]), label="clean").decomposition
+    kw = dict(BASE, **opts)
+    cov, pairs, div = {}, {}, []
+    prev = None
+    for i in range(n):
+        seed = 1000 + i
+        a = analyse(af.make_field(dec_f, seed=seed, **kw), label=f"d{i}")
+        tr = dec_f.params(a.decomposition["r_over_R"].values)
+        _merge(cov, _coverage_rows(a, tr, clean_d, {"xi_ar": 0.5, "xi_br": 1.85}))
+        b = analyse(af.make_field(con_f, seed=50000 + seed, **kw), label=f"c{i}")
+        tb = con_f.params(b.decomposition["r_over_R"].values)
+        _merge(cov, _coverage_rows(b, {p: tb[p] for p in ("a_theta", "b_theta")}, clean_c, {}))
+        for an in (a, b):
+            k = an.kinematics.attrs
+            div.append((k["divergence_rms"], k["divergence_noise_rms"], k["divergence_zero_p"]))
+        if i % 2 == 1:
+            _pair(prev, a, pairs, tag="null")
+        prev = a
+        if (i + 1) % 10 == 0:
+            log(f"  {i + 1}/{n}")
+    return cov, pairs, np.array(div)
+
+
+def run_demo_size(noise, n, *, log):
+    base = af.StreamField(DEMO["R"], xi_a=1.25, xi_b=1.85, beta=0.3)
+    moved = af.StreamField(DEMO["R"], xi_a=1.25 * 1.3, xi_b=1.85, beta=0.3)
+    kw = dict(R=DEMO["R"], dx=DEMO["dx"], nt=DEMO["nt"], fps=DEMO["fps"], v0=DEMO["v0"], tau=DEMO["tau"],
+              holes=DEMO["holes"], z_start=1.5 * DEMO["R"], **noise)
+    acc = {}
+    for i in range(n):
+        a = analyse(af.make_field(base, seed=7000 + i, **kw), label="a")
+        b = analyse(af.make_field(moved, seed=8000 + i, **kw), label="b")
+        c = analyse(af.make_field(base, seed=9000 + i, **kw), label="c")
+        _pair(a, b, acc, tag="power")
+        _pair(a, c, acc, tag="null")
+        acc.setdefault("xi_ar_mdd", []).append(
+            next(r for r in compare([a, b])["scalars"]["xi_ar_over_R"] if r["label"] == "b").get("mdd"))
+        if (i + 1) % 10 == 0:
+            log(f"  {i + 1}/{n}")
+    return acc
+
+
+def _ks(p):
+    p = np.asarray([x for x in p if x is not None], float)
+    return (float(stats.kstest(p, "uniform").pvalue), int(p.size)) if p.size >= 5 else (None, int(p.size))
+
+
+def _hist_png(path, pvals_by_cond):
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    quants = sorted({q for d in pvals_by_cond.values() for q in d})
+    fig = Figure(figsize=(2.0 * len(quants), 1.8 * len(pvals_by_cond) + 0.6), constrained_layout=True)
+    FigureCanvasAgg(fig)
+    axs = fig.subplots(len(pvals_by_cond), len(quants), squeeze=False)
+    for r, (cond, d) in enumerate(pvals_by_cond.items()):
+        for c, q in enumerate(quants):
+            ax = axs[r, c]
+            p = [x for x in d.get(q, []) if x is not None]
+            if p:
+                ax.hist(p, bins=10, range=(0, 1), color="0.4")
+                ax.axhline(len(p) / 10, color="k", lw=0.8, ls="--")
+            ax.set_title(f"{q}" if r == 0 else "", fontsize=7)
+            ax.tick_params(labelsize=6)
+            if c == 0:
+                ax.set_ylabel(cond, fontsize=6)
+    fig.suptitle("p-values of two realisations of one truth (dashed: uniform)", fontsize=9)
+    fig.savefig(path, metadata={"Software": None})
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="30 realisations per condition, 15 demo-size pairs")
+    ap.add_argument("-n", type=int, default=None, help="realisations per condition (default 200, quick 30)")
+    ap.add_argument("--pairs", type=int, default=None, help="demo-size pairs per noise (default 100, quick 15)")
+    args = ap.parse_args(argv)
+    n = args.n or (30 if args.quick else 200)
+    npairs = args.pairs or (15 if args.quick else 100)
+    stem = "stats_calibration_quick" if args.quick else "stats_calibration"
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+
+    res = {"n": n, "pairs": npairs, "conditions": {}, "demo_size": {}}
+    pvals_png = {}
+    for cond, opts in CONDITIONS.items():
+        log(cond)
+        cov, pairs, div = run_condition(opts, n, log=log)
+        row = {}
+        for k, d in cov.items():
+            z = np.asarray(d["z"], float)
+            row[k] = {"coverage_truth": float(np.mean(d["truth"])), "coverage_clean": float(np.mean(d["clean"])),
+                      "n": len(d["truth"]), "z_sd": float(np.std(z)), "z_mean": float(np.mean(z))}
+        ks = {q: _ks(p) for q, p in pairs["null_p"].items()}
+        ratio = div[:, 1] / div[:, 0]
+        res["conditions"][cond] = {
+            "coverage": row, "false_differ": float(np.mean(pairs["null_differ"])),
+            "n_pairs": len(pairs["null_differ"]), "ks": ks,
+            "divergence": {"noise_over_rms_median": float(np.median(ratio)),
+                           "noise_over_rms_p05_p95": [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
+                           "within_20pct": float(np.mean(np.abs(ratio - 1) <= 0.2)),
+                           "zero_p_ks": _ks(div[:, 2])[0], "zero_rejected": float(np.mean(div[:, 2] < 0.05))}}
+        pvals_png[cond] = pairs["null_p"]
+    for label, noise in DEMO_NOISE.items():
+        log(f"demo size, {label}")
+        acc = run_demo_size(noise, npairs, log=log)
+        res["demo_size"][label] = {"power": float(np.mean(acc["power_differ"])),
+                                   "false_differ": float(np.mean(acc["null_differ"])), "pairs": npairs,
+                                   "ks": {q: _ks(p) for q, p in acc["null_p"].items()},
+                                   "xi_ar_mdd_median": float(np.nanmedian([m for m in acc["xi_ar_mdd"] if m]))}
+        pvals_png["demo size, " + label.split(" (")[0]] = acc["null_p"]
+    png = RESULTS / f"{stem}_pvalues.png"
+    _hist_png(png, pvals_png)
+    res["seconds"] = time.perf_counter() - t0
+    res["loadavg_before"], res["loadavg_after"] = load0, os.getloadavg()
+
+    md = ["# Calibration of the comparison's uncertainties and verdicts", "",
+          f"{n} realisations per condition through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, "
+          f"{BASE['nt']} frames, noise {BASE['noise']} v per component, {BASE['holes']:.0%} holes). Coverage of the "
+          "95 % intervals (value +- t(dof) x se) over every radius from 1.2 R and realisation, against the analytic "
+          "truth and against the noise-free field's own result (the difference is the method's discretisation "
+          "error, which no noise model contains). z: (value - truth) / se, whose sd should be 1.", "",
+          "| condition | quantity | coverage (truth) | coverage (noise-free) | sd z | mean z | n |",
+          "|---|---|---|---|---|---|---|"]
+    for cond, r in res["conditions"].items():
+        for k in PARAMS + ("xi_ar", "xi_br"):
+            if k in r["coverage"]:
+                c = r["coverage"][k]
+                md.append(f"| {cond} | {k} | {c['coverage_truth']:.1%} | {c['coverage_clean']:.1%} | {c['z_sd']:.2f} | "
+                          f"{c['z_mean']:+.2f} | {c['n']} |")
+    md += ["", "Two realisations of one truth (decaying-b field), judged as a report judges them: one Holm family "
+           "(alpha 0.05) over the four curves, A and every scalar with an uncertainty. KS: Kolmogorov-Smirnov p of "
+           "each test's p-values against uniform.", "",
+           "| condition | pairs | judged to differ (family-wise) | KS p per test (n) |", "|---|---|---|---|"]
+    for cond, r in res["conditions"].items():
+        ks = ", ".join(f"{q} {v[0]:.2g}" for q, v in sorted(r["ks"].items()) if v[0] is not None)
+        md.append(f"| {cond} | {r['n_pairs']} | {r['false_differ']:.1%} | {ks} |")
+    md += ["", f"At the demo's data size (R/dx = {DEMO['R'] / DEMO['dx']:.1f}, {DEMO['nt']} frames at {DEMO['fps']:g} Hz, "
+           f"v {DEMO['v0']} m/s decaying over {DEMO['tau'] * 1e3:.0f} ms): xi_ar = 1.25 R against 1.625 R (+30 %), "
+           "and against another realisation of 1.25 R.", "",
+           "| noise | pairs | power (judged to differ) | false differ | median smallest detectable xi_ar change (R) | "
+           "min KS p |", "|---|---|---|---|---|---|"]
+    for label, r in res["demo_size"].items():
+        kmin = min((v[0] for v in r["ks"].values() if v[0] is not None), default=np.nan)
+        md.append(f"| {label} | {r['pairs']} | {r['power']:.0%} | {r['false_differ']:.0%} | "
+                  f"{r['xi_ar_mdd_median']:.3g} | {kmin:.2g} |")
+    md += ["", "Divergence of the divergence-free fields: the noise estimate (the divergence of every frame's share "
+           "of A, summed with its own time correlation) against the measured rms.", "",
+           "| condition | noise / rms, median [5 %, 95 %] | within 20 % | 'not zero' at 5 % | KS p of the test |",
+           "|---|---|---|---|---|"]
+    for cond, r in res["conditions"].items():
+        d = r["divergence"]
+        md.append(f"| {cond} | {d['noise_over_rms_median']:.3f} [{d['noise_over_rms_p05_p95'][0]:.3f}, "
+                  f"{d['noise_over_rms_p05_p95'][1]:.3f}] | {d['within_20pct']:.0%} | {d['zero_rejected']:.1%} | "
+                  f"{d['zero_p_ks'] if d['zero_p_ks'] is not None else float('nan'):.2g} |")
+    md += ["", f"p-value histograms: `{png.name}`. Run time {res['seconds'] / 60:.1f} min, load average before / after "
+           f"{', '.join(f'{v:.1f}' for v in load0)} / {', '.join(f'{v:.1f}' for v in res['loadavg_after'])} "
+           "(a shared, loaded machine).", "",
+           f"Re-run: `nice -n 10 python benchmarks/stats_calibration.py{' --quick' if args.quick else ''}`."]
+    print(write_results(stem, md, res, indent=1, default=float, machine=machine_info()))
+
+
+if __name__ == "__main__":
+    main()
