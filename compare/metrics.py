@@ -57,6 +57,8 @@ class Analysis:
     summary: dict
     problems: list = field(default_factory=list)
     errors: dict = field(default_factory=dict)
+    members: list = field(default_factory=list)  # an ensemble's runs (compare/ensemble.py)
+    spread: dict = field(default_factory=dict)  # their standard deviation per summary key
 
 
 def _ap_errors(st):

@@ -428,6 +428,20 @@ def _html(analyses, comp, figures, *, title):
              "<p>Inputs: "
              f"{', '.join(e(a.label) + ' (' + e(str(a.field.attrs.get('source', '?'))) + ')' for a in analyses)}."
              f" Reference for differences: <b>{e(comp['reference'])}</b>.</p>"]
+    groups = [a for a in analyses if len(a.members) > 1]
+    if groups:
+        parts.append("<h2>Ensembles</h2><p>A group is the mean of its runs; its uncertainties are the spread between "
+                     "them (standard deviation / &radic;k, k &minus; 1 degrees of freedom), and its maps show "
+                     "its first run's fluctuations.</p><table><tr><th>group</th><th>runs</th>" +
+                     "".join(f"<th>spread of {e(k)}</th>" for k in ("xi_ar_over_R", "A_prime_rms_beneath",
+                                                                    "max_shear_rate_over_v", "penetration_depth_m")) +
+                     "</tr>")
+        for a in groups:
+            parts.append(f"<tr><td>{e(a.label)}</td><td>{e(', '.join(a.members))}</td>" +
+                         "".join(f"<td>{_fmt(a.spread.get(k))}</td>" for k in
+                                 ("xi_ar_over_R", "A_prime_rms_beneath", "max_shear_rate_over_v",
+                                  "penetration_depth_m")) + "</tr>")
+        parts.append("</table>")
     fam = comp.get("family", {})
     if fam.get("tests"):
         parts.append(f"<h2>Verdicts</h2><p>One family of {fam['n_tests']} tests (everything below that has a "
@@ -521,13 +535,18 @@ def _html(analyses, comp, figures, *, title):
 
 
 def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=None,
-                 require_same_grid: bool = True, steady_kwargs=None, progress: bool = False) -> Path:
+                 require_same_grid: bool = True, steady_kwargs=None, progress: bool = False,
+                 member_labels=None) -> Path:
     """Analyse and compare FlowFields and write the report directory.
 
     Parameters
     ----------
-    fields : list of xarray.Dataset
-        FlowFields (the first is the reference, e.g. the experiment).
+    fields : list of xarray.Dataset, or of lists of them
+        FlowFields (the first is the reference, e.g. the experiment); a list is a group of runs
+        (experiments, DEM seeds) compared as one ensemble (compare/ensemble.py): its mean, judged
+        against the spread between its runs.
+    member_labels : list of (list of str or None), optional
+        The runs' labels within each group (default ``LABEL[i]``).
     out_dir : path
         Output directory (created).
     labels : list of str
@@ -546,7 +565,7 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
     Path
         ``out_dir / "report.html"``.
     """
-    fields = list(fields)
+    fields = [list(f) if isinstance(f, (list, tuple)) else f for f in fields]
     if not fields:
         raise ValueError("write_report needs at least one FlowField.")
     labels = list(labels) if labels is not None else [f"field{k}" for k in range(len(fields))]
@@ -556,17 +575,26 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
         raise ValueError(f"labels {labels} are not unique; give each input its own --label.")
     out_dir = Path(out_dir)
     (out_dir / "figures").mkdir(parents=True, exist_ok=True)
-    if require_same_grid and len(fields) > 1:  # fail before the slow part
+    if member_labels is None:
+        member_labels = [[f"{lab}[{i}]" for i in range(len(f))] if isinstance(f, list) else None
+                         for lab, f in zip(labels, fields)]
+    runs = [(lab, ds) for lab, f, ml in zip(labels, fields, member_labels)
+            for lab, ds in (zip(ml, f) if isinstance(f, list) else [(lab, f)])]
+    if require_same_grid and len(runs) > 1:  # fail before the slow part
         from compare.field import check_same_grid
 
-        for lab, ds in zip(labels[1:], fields[1:]):
-            check_same_grid(fields[0], ds, names=(labels[0], lab))
-    it = zip(labels, fields)
+        for lab, ds in runs[1:]:
+            check_same_grid(runs[0][1], ds, names=(runs[0][0], lab))
+    it = runs
     if progress:
         from tqdm.auto import tqdm
 
-        it = tqdm(list(it), desc="analyse", unit="field")
-    analyses = [analyse(ds, label=lab, grain_mass=grain_mass, steady_kwargs=steady_kwargs) for lab, ds in it]
+        it = tqdm(runs, desc="analyse", unit="field")
+    done = {lab: analyse(ds, label=lab, grain_mass=grain_mass, steady_kwargs=steady_kwargs) for lab, ds in it}
+    from compare.ensemble import ensemble
+
+    analyses = [ensemble([done[m] for m in ml], label=lab) if isinstance(f, list) else done[lab]
+                for lab, f, ml in zip(labels, fields, member_labels)]
     comp = compare(analyses, require_same_grid=require_same_grid)
     import matplotlib
 

@@ -87,7 +87,11 @@ def _run_coarse_grain(args) -> int:
 def _add_compare(sub) -> None:
     p = sub.add_parser("compare",
                        help="FlowFields -> steady state, fits, verdicts: DIR/report.html, fits.nc, summary.json")
-    p.add_argument("fields", nargs="+", help="FlowField .nc files; the first is the reference (e.g. the experiment)")
+    p.add_argument("fields", nargs="*", help="FlowField .nc files; the first is the reference (e.g. the experiment)")
+    p.add_argument("--group", nargs="+", action="append", metavar=("LABEL", "FILE"),
+                   help="a group of runs compared as one ensemble (mean, spread between runs, verdicts against "
+                        "the spread): --group exp a.nc b.nc --group dem c.nc d.nc; the first group is the "
+                        "reference; not with positional fields")
     p.add_argument("-o", "--output", required=True, metavar="DIR", help="report directory")
     p.add_argument("--label", action="append", help="label of each input, in order (default: file stems)")
     p.add_argument("--pdf", action="store_true", help="also write a deterministic DIR/report.pdf")
@@ -107,21 +111,40 @@ def _run_compare(args) -> int:
     from compare.outputs import OutputError, check_output, output_lock
     from compare.report import write_report
 
-    labels = args.label or [Path(f).stem for f in args.fields]
-    if len(labels) != len(args.fields):
-        raise ValueError(f"{len(labels)} --label for {len(args.fields)} inputs: give one per input, in order.")
-    outdir = check_output(args.output, kind="folder", inputs=[("input field", f) for f in args.fields])
+    if args.group and args.fields:
+        raise ValueError("give FlowFields either as positional files or as --group LABEL FILE..., not both.")
+    if not args.group and not args.fields:
+        raise ValueError("give at least one FlowField .nc file (or --group LABEL FILE ...).")
+    if args.group:
+        bad = [g[0] for g in args.group if len(g) < 2]
+        if bad:
+            raise ValueError(f"--group {bad[0]} names no file: write --group LABEL FILE [FILE ...].")
+        if args.label:
+            raise ValueError("--label does not apply to --group (each group's first word is its label).")
+        labels = [g[0] for g in args.group]
+        files = [f for g in args.group for f in g[1:]]
+    else:
+        labels = args.label or [Path(f).stem for f in args.fields]
+        files = list(args.fields)
+        if len(labels) != len(files):
+            raise ValueError(f"{len(labels)} --label for {len(files)} inputs: give one per input, in order.")
+    outdir = check_output(args.output, kind="folder", inputs=[("input field", f) for f in files])
     written = {(outdir / n).resolve() for n in ("fits.nc", "summary.json", "comparison.json", "report.html",
                                                  "report.pdf")}
-    for f in args.fields:
+    for f in files:
         if Path(f).resolve() in written:
             raise OutputError(f"-o {outdir}: the report writes {outdir / Path(f).name}, which is the input field {f}: "
                               "write the report to another folder.")
-    fields = [open_flowfield(f) for f in args.fields]
+    if args.group:
+        fields = [[open_flowfield(f) for f in g[1:]] for g in args.group]
+        members = [[Path(f).stem for f in g[1:]] for g in args.group]
+    else:
+        fields = [open_flowfield(f) for f in files]
+        members = None
     with output_lock(outdir):
         out = write_report(fields, outdir, labels=labels, pdf=args.pdf, grain_mass=args.grain_mass,
                            require_same_grid=not args.any_grid, steady_kwargs={"v_fraction": args.v_fraction},
-                           progress=show_progress(args))
+                           progress=show_progress(args), member_labels=members)
     log.info("wrote %s", out)
     return 0
 
