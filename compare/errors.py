@@ -19,7 +19,7 @@ import numpy as np
 from compare.field import Grid
 
 __all__ = ["frame_lattice", "frame_shares", "integrated_time", "sum_covariance", "sum_variance", "quadratic_null",
-           "bilinear_weights", "sample_shares", "floor_variance", "t_quantile"]
+           "bilinear_weights", "sample_shares", "floor_variance", "max_error", "t_quantile"]
 
 def frame_lattice(t, dt) -> np.ndarray:
     """Integer frame index of each time (s) on a lattice of step ``dt`` (s); gaps stay gaps."""
@@ -202,6 +202,25 @@ def quadratic_null(shares, variances, mask, *, max_lag: int = 8, small: float = 
     if not (mean > 0 and tr2 > 0):
         return np.nan, np.nan, mean
     return tr2 / mean, mean**2 / tr2, mean
+
+
+def max_error(values, shares, *, tau: float, n: int | None = None, draws: int = 200) -> float:
+    """Standard error of ``max_i values_i`` by a multiplier bootstrap of the frames' shares (nt, N).
+
+    A maximum is no linear functional: which node is largest changes with the noise, and when many
+    nodes come close its spread is not that of any one node.  Each draw adds ``sum_t w_t s(t)``
+    (``w`` standard normal, scaled for the time correlation ``tau``) to the values, which keeps the
+    shares' spatial correlation; the error is the spread of the drawn maxima (seeded: reproducible).
+    """
+    v = np.asarray(values, float).ravel()
+    S = np.nan_to_num(np.asarray(shares, float).reshape(len(shares), -1))
+    ok = np.isfinite(v)
+    if not ok.any():
+        return np.nan
+    n = S.shape[0] if n is None else n
+    rng = np.random.default_rng(0)
+    w = rng.standard_normal((draws, S.shape[0])) * np.sqrt(tau / max(1.0 - tau / n, 0.1))
+    return float(np.std(np.max(v[ok] + w @ S[:, ok], axis=1), ddof=1))
 
 
 def t_quantile(dof, q: float = 0.975) -> float:

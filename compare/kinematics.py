@@ -150,7 +150,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
         ``divergence_rms_over_shear_rms``, ``max_shear_rate_over_v`` (1/m) and the standard errors
         ``*_err`` of the last two (linearised).
     """
-    from compare.errors import integrated_time, quadratic_null, sum_variance
+    from compare.errors import integrated_time, max_error, quadratic_null, sum_variance
 
     dx = float(steady.attrs["grid_spacing"])
     R = float(steady.attrs["intruder_radius"])
@@ -191,17 +191,22 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
             if np.isfinite(c):
                 p_zero = float(stats.chi2.sf(np.sum(div[okn] ** 2) / c, nu))
                 within = float(p_zero >= alpha)
-            # linearised errors of the summaries: the frames' shares of max shear and of the ratio
-            i = np.unravel_index(np.argmax(np.where(ok, sh, -np.inf)), sh.shape)
+            # errors of the summaries: the frames' shares of the shear (max: compare.errors.max_error)
             half = 0.5 * (k["D_xx"] - k["D_zz"])
             with np.errstate(invalid="ignore", divide="ignore"):
                 dsh = (half * 0.5 * (fr["D_xx"] - fr["D_zz"]) + k["D_xz"] * fr["D_xz"]) / sh
             tau_sh = integrated_time(np.nan_to_num(dsh[:, good]), lattice)
-            max_err = float(np.sqrt(sum_variance(np.nan_to_num(dsh[:, i[0], i[1]]), tau=tau_sh, n=nt)))
+            max_err = max_error(np.where(good, sh, np.nan), dsh, tau=tau_sh, n=nt)
+            # the divergence is mostly noise: Var(sum div^2) = 2 tr(S^2) + 4 (mu' S mu) is that of a
+            # quadratic form (mu' S mu from the data, less the tr(S^2) its noise adds); the shear,
+            # mostly signal, is linearised
+            T = float(np.sum(div[okn] ** 2))
+            q = float(sum_variance(np.sum(np.where(okn, div * np.nan_to_num(ddiv), 0), axis=(1, 2)), tau=tau_div, n=nt))
+            tr2 = c * c * nu if np.isfinite(c) else 0.0
+            var_rel_div = (2 * tr2 + 4 * max(q - tr2, 0.0)) / (4 * T * T) if T > 0 else nan
             nok = int(ok.sum())
-            s_div = np.nansum(np.where(ok, div * ddiv, 0), axis=(1, 2)) / (nok * div_rms)
-            s_sh = np.nansum(np.where(ok, sh * dsh, 0), axis=(1, 2)) / (nok * shear_rms)
-            ratio_err = float(ratio * np.sqrt(sum_variance(s_div / div_rms - s_sh / shear_rms, tau=tau_sh, n=nt)))
+            s_sh = np.nansum(np.where(ok, sh * dsh, 0), axis=(1, 2)) / (nok * shear_rms * shear_rms)
+            ratio_err = float(ratio * np.sqrt(var_rel_div + sum_variance(s_sh, tau=tau_sh, n=nt)))
     split_rms = nan
     if "A_half_x" in steady:
         d0 = strain_rate(steady["A_half_x"].values[0], steady["A_half_z"].values[0], dx=dx)["divergence"]

@@ -65,9 +65,10 @@ def _ap_errors(st):
     """Standard errors and dof of A'_rms beneath (mean over the region) and at its largest node.
 
     ``A'_rms`` at a node is ``sqrt(mean_t |A'|^2)``; a frame's share of its noise is
-    ``(|A'(t)|^2 - A'_rms^2) / (2 n A'_rms)`` (compare/errors.py), summed with its own time correlation.
+    ``(|A'(t)|^2 - A'_rms^2) / (2 n A'_rms)`` (compare/errors.py), summed with its own time correlation
+    (the maximum by compare.errors.max_error).
     """
-    from compare.errors import integrated_time, sum_variance
+    from compare.errors import integrated_time, max_error, sum_variance
 
     nt = st.sizes["time"]
     out = {}
@@ -85,9 +86,8 @@ def _ap_errors(st):
         tau = integrated_time(sh[:, ben], lattice)
         out["A_prime_rms_beneath"] = (float(np.sqrt(sum_variance(sh[:, ben].mean(axis=1), tau=tau))), nt / tau - 1)
     if fin.any():
-        i = np.unravel_index(np.nanargmax(np.where(fin, rms, np.nan)), rms.shape)
         tau = integrated_time(sh[:, fin], lattice)
-        out["A_prime_rms_max"] = (float(np.sqrt(sum_variance(sh[:, i[0], i[1]], tau=tau))), nt / tau - 1)
+        out["A_prime_rms_max"] = (max_error(np.where(fin, rms, np.nan), sh, tau=tau), nt / tau - 1)
     return out
 
 
