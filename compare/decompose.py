@@ -105,8 +105,8 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
     sigma : array, optional
         Per-sample standard errors of ``f`` (used as weights when given).
     p0 : (a, b), optional
-        Start of the robust fit (skips the search over b and the plain first fit; used by the
-        jackknife replicates, with ``f_scale`` of the full fit).
+        Start of the robust fit (skips the search over b and the plain first fit; with the
+        ``f_scale`` of an earlier fit).
 
     Returns
     -------

@@ -293,7 +293,6 @@ def steady_state(
     beneath: tuple[float, float] = (1.0, 2.5),
     beneath_half_width: float = 1.0,
     probe_depths: tuple[float, ...] = (1.25, 1.5, 2.0),
-    jackknife_blocks: int = 8,
     name: str | None = None,
 ) -> xr.Dataset:
     """The steady field ``A``, the fluctuations ``A'`` and the steady-state diagnostics of one FlowField.
@@ -320,9 +319,6 @@ def steady_state(
     probe_depths : tuple of float
         Depths below the centre (R) on the axis of the probe points whose A'_z series and
         correlation times are reported (the paper's three points beneath the intruder).
-    jackknife_blocks : int
-        Number of contiguous time blocks whose means are kept (``A_block_*``) for jackknife
-        uncertainties downstream (default 8; none with fewer than 6 frames).
     name : str, optional
         Name of the field in error messages (default its file or source).
 
@@ -473,27 +469,11 @@ def steady_state(
     half = np.zeros(nsel, int)
     half[order[nsel // 2:]] = 1
     halves = [_subset_mean(half == h) for h in range(2)]
-    # contiguous time blocks for delete-one jackknife errors downstream (decompose)
-    n_blocks = int(min(jackknife_blocks, nsel // 2))
-    block_of = np.zeros(nsel, int)
-    if n_blocks >= 3:
-        block_of[order] = np.arange(nsel) * n_blocks // nsel
-    blocks = [_subset_mean(block_of == b) for b in range(max(n_blocks, 0))] if n_blocks >= 3 else []
-
     d3 = ("time", "z_rel", "x_rel")
     d2 = ("z_rel", "x_rel")
     one = {"units": "1"}
-    if blocks:
-        extra_blocks = {
-            "A_block_x": (("block",) + d2, np.stack([b[0] for b in blocks]), one),
-            "A_block_z": (("block",) + d2, np.stack([b[1] for b in blocks]), one),
-            "block_n": (("block",) + d2, np.stack([b[2] for b in blocks]).astype(np.int32), one),
-        }
-    else:
-        extra_blocks = {}
     out = xr.Dataset(
         {
-            **extra_blocks,
             "A_x": (d2, A_x, {"units": "1", "long_name": "steady field A, x component (u_x / v)"}),
             "A_z": (d2, A_z, {"units": "1", "long_name": "steady field A, z component (u_z / v, downward)"}),
             "A_x_err": (d2, A_x_err, {"units": "1", "long_name": "standard error of A_x"}),
