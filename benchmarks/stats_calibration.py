@@ -165,26 +165,12 @@ def _hist_png(path, pvals_by_cond):
     fig.savefig(path, metadata={"Software": None})
 
 
-def main(argv=None):
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="30 realisations per condition, 15 demo-size pairs")
-    ap.add_argument("-n", type=int, default=None, help="realisations per condition (default 200, quick 30)")
-    ap.add_argument("--pairs", type=int, default=None, help="demo-size pairs per noise (default 100, quick 15)")
-    args = ap.parse_args(argv)
-    n = args.n or (30 if args.quick else 200)
-    npairs = args.pairs or (15 if args.quick else 100)
-    stem = "stats_calibration_quick" if args.quick else "stats_calibration"
-    load0 = os.getloadavg()
-    t0 = time.perf_counter()
-
-    def log(msg):
-        print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
-
-    res = {"n": n, "pairs": npairs, "conditions": {}, "demo_size": {}}
-    pvals_png = {}
-    for cond, opts in CONDITIONS.items():
+def run_jobs(jobs, n, npairs, *, log):
+    """Run the named conditions and demo-size noises; the results dict (p-values kept for the histograms)."""
+    res = {"n": n, "pairs": npairs, "conditions": {}, "demo_size": {}, "pvalues": {}}
+    for cond in (j for j in jobs if j in CONDITIONS):
         log(cond)
-        cov, pairs, div = run_condition(opts, n, log=log)
+        cov, pairs, div = run_condition(CONDITIONS[cond], n, log=log)
         row = {}
         for k, d in cov.items():
             z = np.asarray(d["z"], float)
@@ -199,28 +185,30 @@ def main(argv=None):
                            "noise_over_rms_p05_p95": [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
                            "within_20pct": float(np.mean(np.abs(ratio - 1) <= 0.2)),
                            "zero_p_ks": _ks(div[:, 2])[0], "zero_rejected": float(np.mean(div[:, 2] < 0.05))}}
-        pvals_png[cond] = pairs["null_p"]
-    for label, noise in DEMO_NOISE.items():
+        res["pvalues"][cond] = pairs["null_p"]
+    for label in (j for j in jobs if j in DEMO_NOISE):
         log(f"demo size, {label}")
-        acc = run_demo_size(noise, npairs, log=log)
+        acc = run_demo_size(DEMO_NOISE[label], npairs, log=log)
         res["demo_size"][label] = {"power": float(np.mean(acc["power_differ"])),
                                    "false_differ": float(np.mean(acc["null_differ"])), "pairs": npairs,
                                    "ks": {q: _ks(p) for q, p in acc["null_p"].items()},
                                    "xi_ar_mdd_median": float(np.nanmedian([m for m in acc["xi_ar_mdd"] if m]))}
-        pvals_png["demo size, " + label.split(" (")[0]] = acc["null_p"]
-    png = RESULTS / f"{stem}_pvalues.png"
-    _hist_png(png, pvals_png)
-    res["seconds"] = time.perf_counter() - t0
-    res["loadavg_before"], res["loadavg_after"] = load0, os.getloadavg()
+        res["pvalues"]["demo size, " + label.split(" (")[0]] = acc["null_p"]
+    return res
 
-    md = ["# Calibration of the comparison's uncertainties and verdicts", "",
-          f"{n} realisations per condition through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, "
-          f"{BASE['nt']} frames, noise {BASE['noise']} v per component, {BASE['holes']:.0%} holes). Coverage of the "
-          "95 % intervals (value +- t(dof) x se) over every radius from 1.2 R and realisation, against the analytic "
-          "truth and against the noise-free field's own result (the difference is the method's discretisation "
-          "error, which no noise model contains). z: (value - truth) / se, whose sd should be 1.", "",
-          "| condition | quantity | coverage (truth) | coverage (noise-free) | sd z | mean z | n |",
-          "|---|---|---|---|---|---|---|"]
+
+def tables(res, *, quick):
+    """The markdown of a (merged) results dict."""
+    n, md = res["n"], []
+    md += ["# Calibration of the comparison's uncertainties and verdicts", "",
+           f"{n} realisations per condition through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, "
+           f"{BASE['nt']} frames, noise {BASE['noise']} v per component, {BASE['holes']:.0%} holes). Coverage of the "
+           "95 % intervals (value +- t(dof) x se) over every radius from 1.2 R and realisation, against the analytic "
+           "truth and against the noise-free field's own result (the difference is the method's discretisation "
+           "error, which no noise model contains). z: (value - truth) / se, whose sd should be 1 (a little more "
+           "for t-distributed errors of few degrees of freedom).", "",
+           "| condition | quantity | coverage (truth) | coverage (noise-free) | sd z | mean z | n |",
+           "|---|---|---|---|---|---|---|"]
     for cond, r in res["conditions"].items():
         for k in PARAMS + ("xi_ar", "xi_br"):
             if k in r["coverage"]:
@@ -230,7 +218,7 @@ def main(argv=None):
     md += ["", "Two realisations of one truth (decaying-b field), judged as a report judges them: one Holm family "
            "(alpha 0.05) over the four curves, A and every scalar with an uncertainty. KS: Kolmogorov-Smirnov p of "
            "each test's p-values against uniform.", "",
-           "| condition | pairs | judged to differ (family-wise) | KS p per test (n) |", "|---|---|---|---|"]
+           "| condition | pairs | judged to differ (family-wise) | KS p per test |", "|---|---|---|---|"]
     for cond, r in res["conditions"].items():
         ks = ", ".join(f"{q} {v[0]:.2g}" for q, v in sorted(r["ks"].items()) if v[0] is not None)
         md.append(f"| {cond} | {r['n_pairs']} | {r['false_differ']:.1%} | {ks} |")
@@ -238,11 +226,12 @@ def main(argv=None):
            f"v {DEMO['v0']} m/s decaying over {DEMO['tau'] * 1e3:.0f} ms): xi_ar = 1.25 R against 1.625 R (+30 %), "
            "and against another realisation of 1.25 R.", "",
            "| noise | pairs | power (judged to differ) | false differ | median smallest detectable xi_ar change (R) | "
-           "min KS p |", "|---|---|---|---|---|---|"]
+           "min KS p (test) |", "|---|---|---|---|---|---|"]
     for label, r in res["demo_size"].items():
-        kmin = min((v[0] for v in r["ks"].values() if v[0] is not None), default=np.nan)
+        ks = [(v[0], q) for q, v in r["ks"].items() if v[0] is not None]
+        kmin = min(ks, default=(np.nan, "-"))
         md.append(f"| {label} | {r['pairs']} | {r['power']:.0%} | {r['false_differ']:.0%} | "
-                  f"{r['xi_ar_mdd_median']:.3g} | {kmin:.2g} |")
+                  f"{r['xi_ar_mdd_median']:.3g} | {kmin[0]:.2g} ({kmin[1]}) |")
     md += ["", "Divergence of the divergence-free fields: the noise estimate (the divergence of every frame's share "
            "of A, summed with its own time correlation) against the measured rms.", "",
            "| condition | noise / rms, median [5 %, 95 %] | within 20 % | 'not zero' at 5 % | KS p of the test |",
@@ -252,11 +241,56 @@ def main(argv=None):
         md.append(f"| {cond} | {d['noise_over_rms_median']:.3f} [{d['noise_over_rms_p05_p95'][0]:.3f}, "
                   f"{d['noise_over_rms_p05_p95'][1]:.3f}] | {d['within_20pct']:.0%} | {d['zero_rejected']:.1%} | "
                   f"{d['zero_p_ks'] if d['zero_p_ks'] is not None else float('nan'):.2g} |")
-    md += ["", f"p-value histograms: `{png.name}`. Run time {res['seconds'] / 60:.1f} min, load average before / after "
-           f"{', '.join(f'{v:.1f}' for v in load0)} / {', '.join(f'{v:.1f}' for v in res['loadavg_after'])} "
-           "(a shared, loaded machine).", "",
-           f"Re-run: `nice -n 10 python benchmarks/stats_calibration.py{' --quick' if args.quick else ''}`."]
-    print(write_results(stem, md, res, indent=1, default=float, machine=machine_info()))
+    stem = "stats_calibration_quick" if quick else "stats_calibration"
+    md += ["", f"p-value histograms: `{stem}_pvalues.png`. Run time {res['seconds'] / 60:.1f} min of CPU-process "
+           f"wall time (summed over the parts run side by side), load average at the start "
+           f"{', '.join(f'{v:.1f}' for v in res['loadavg_before'])} (a shared, loaded machine).", "",
+           f"Re-run: `nice -n 10 python benchmarks/stats_calibration.py{' --quick' if quick else ''}` (or in parts: "
+           "`--only JOB ... --part-out FILE`, then `--merge FILE ...`)."]
+    return md
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="30 realisations per condition, 15 demo-size pairs")
+    ap.add_argument("-n", type=int, default=None, help="realisations per condition (default 200, quick 30)")
+    ap.add_argument("--pairs", type=int, default=None, help="demo-size pairs per noise (default 100, quick 15)")
+    ap.add_argument("--only", nargs="+", type=int, metavar="JOB",
+                    help=f"run only these jobs (0-{len(CONDITIONS) + len(DEMO_NOISE) - 1}: the conditions, then the "
+                         "demo-size noises) and write their partial JSON to --part-out")
+    ap.add_argument("--part-out", help="partial results file of --only")
+    ap.add_argument("--merge", nargs="+", metavar="PART", help="merge partial JSONs into the results tables")
+    args = ap.parse_args(argv)
+    from _common import read_json, write_json
+
+    jobs = list(CONDITIONS) + list(DEMO_NOISE)
+    if args.merge:
+        parts = [read_json(p) for p in args.merge]
+        res = {"n": parts[0]["n"], "pairs": parts[0]["pairs"], "conditions": {}, "demo_size": {}, "pvalues": {},
+               "seconds": sum(p["seconds"] for p in parts), "loadavg_before": parts[0]["loadavg_before"]}
+        for p in parts:
+            for k in ("conditions", "demo_size", "pvalues"):
+                res[k].update(p[k])
+        res["conditions"] = {c: res["conditions"][c] for c in CONDITIONS if c in res["conditions"]}
+        res["demo_size"] = {c: res["demo_size"][c] for c in DEMO_NOISE if c in res["demo_size"]}
+    else:
+        n = args.n or (30 if args.quick else 200)
+        npairs = args.pairs or (15 if args.quick else 100)
+        load0 = os.getloadavg()
+        t0 = time.perf_counter()
+
+        def log(msg):
+            print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
+
+        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, log=log)
+        res["seconds"] = time.perf_counter() - t0
+        res["loadavg_before"], res["loadavg_after"] = load0, os.getloadavg()
+        if args.only:
+            write_json(args.part_out or RESULTS / f"_part_{'_'.join(map(str, args.only))}.json", res, default=float)
+            return
+    stem = "stats_calibration_quick" if args.quick else "stats_calibration"
+    _hist_png(RESULTS / f"{stem}_pvalues.png", res["pvalues"])
+    print(write_results(stem, tables(res, quick=args.quick), res, indent=1, default=float, machine=machine_info()))
 
 
 if __name__ == "__main__":
