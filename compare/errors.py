@@ -1,0 +1,263 @@
+"""The error model of the comparison: noise of time means that follows the data's correlation (docs/physics.md §5).
+
+``A`` is a time mean, and every quantity judged downstream (a node of ``A``, a fit parameter, a
+decay length, the divergence, a scalar) is, to first order, a linear functional ``q = g . A``.
+Its noise is then a sum over frames, ``q - q_true = sum_t s_q(t)`` with ``s_q(t) = g . c(t)`` and
+``c(t) = A'(t) / n`` (the frame's share of ``A`` at the nodes where it has data, 0 elsewhere).
+Applying ``g`` to whole frames keeps the correlation of the fluctuations in space and between
+components (a divergence-free ``A'`` gives divergence shares near zero); the correlation in time
+enters through the integrated autocorrelation time of the fluctuations, pooled over the box
+(:func:`integrated_time`).  :func:`sum_covariance` is the one estimator of
+``Cov(sum_t s)``; the per-vector uncertainties a producer stores (``u_x_err``, ``u_z_err``) give a
+floor under it (:func:`floor_variance`).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from compare.field import Grid
+
+__all__ = ["frame_lattice", "frame_shares", "integrated_time", "sum_covariance", "sum_variance", "quadratic_null",
+           "bilinear_weights", "sample_shares", "floor_variance", "max_error", "t_quantile"]
+
+def frame_lattice(t, dt) -> np.ndarray:
+    """Integer frame index of each time (s) on a lattice of step ``dt`` (s); gaps stay gaps."""
+    t = np.asarray(t, float)
+    if t.size < 2 or not (np.isfinite(dt) and dt > 0):
+        return np.arange(t.size)
+    return np.rint((t - t[0]) / dt).astype(int)
+
+
+def frame_shares(Ap, count, valid_A):
+    """Each frame's share ``A'(t) / n`` of the noise of a time mean (0 where the frame has no data).
+
+    Parameters
+    ----------
+    Ap : array (nt, ...)
+        Fluctuations about the mean, NaN where the frame has no data.
+    count : array (...)
+        Frames with data per node.
+    valid_A : bool array (...)
+        Nodes where the mean is reported; elsewhere the share is NaN (so stencils and samples that
+        would use them are NaN, as for ``A`` itself).
+    """
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(np.isfinite(Ap), Ap, 0.0) / np.maximum(count, 1)
+    return np.where(valid_A[None], c, np.nan)
+
+
+def _pooled_acf_lag(z, k):
+    """Pooled lag-k autocorrelation of the columns of z (nlat, q; NaN gaps), each column of unit rms."""
+    p = z[: z.shape[0] - k] * z[k:]
+    good = np.isfinite(p)
+    return p[good].mean() if good.sum() >= 2 else np.nan
+
+
+def integrated_time(S, lattice, *, n: int | None = None) -> float:
+    """Integrated autocorrelation time (frames) of the series ``S`` (nt, q), pooled over its columns.
+
+    The pooled autocorrelation ``rho_k`` (each column normalised to unit rms, so every series counts
+    alike) is fitted over its leading lags (down to 0.1) by ``exp(-k / tau_e)`` as it is measured: a
+    series whose mean was removed has every ``rho_k`` lowered by about ``tau / n``, which makes the
+    tail of a windowed sum unusable when ``n / tau`` is a few tens (as in the demo).  Then
+    ``tau = coth(1 / (2 tau_e))`` = ``1 + 2 sum_k exp(-k / tau_e)``: 1 for independent frames,
+    about ``2 tau_e`` for slow ones.  ``Var(sum_t s) = sum_t s^2 tau / (1 - tau / n)``
+    (:func:`sum_covariance`).
+    """
+    from scipy.optimize import minimize_scalar
+
+    S = np.asarray(S, float)
+    if S.ndim == 1:
+        S = S[:, None]
+    nt = S.shape[0]
+    n = nt if n is None else n
+    lattice = np.asarray(lattice, int)
+    if nt < 4:
+        return 1.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(np.mean(S**2, axis=0))
+    keep = np.isfinite(rms) & (rms > 0)
+    if not keep.any():
+        return 1.0
+    nlat = int(lattice.max()) + 1
+    z = np.full((nlat, int(keep.sum())), np.nan)
+    z[lattice] = S[:, keep] / rms[keep]
+    lags, rho = [], []
+    for k in range(1, max(2, nlat // 4)):
+        r = _pooled_acf_lag(z, k)
+        if not np.isfinite(r):
+            break
+        lags.append(k)
+        rho.append(r)
+        if r < 0.1:
+            break
+    if not lags:
+        return 1.0
+    lags, rho = np.array(lags, float), np.array(rho)
+
+    def model(log_te):
+        te = np.exp(log_te)
+        e1 = np.exp(-1.0 / te)
+        tau = (1 + e1) / (1 - e1) if e1 < 1 - 1e-12 else 2.0 * te
+        b = min(tau / n, 0.9)
+        return (np.exp(-lags / te) - b) / (1 - b), tau
+
+    res = minimize_scalar(lambda q: np.sum((model(q)[0] - rho) ** 2), bounds=(np.log(1e-3), np.log(max(nlat, 2.0))),
+                          method="bounded")
+    return float(min(model(res.x)[1], 0.5 * n))
+
+
+def sum_covariance(S, *, tau: float, n: int | None = None) -> np.ndarray:
+    """``Cov(sum_t s(t))`` of series ``S`` (nt, q) with integrated time ``tau`` (frames): (q, q).
+
+    ``sum_t s s^T`` counts each frame once; ``tau`` (:func:`integrated_time`) turns that into the
+    variance of a sum of correlated frames, and ``1 / (1 - tau / n)`` undoes the removed mean.
+    """
+    S = np.nan_to_num(np.asarray(S, float))
+    if S.ndim == 1:
+        S = S[:, None]
+    n = S.shape[0] if n is None else n
+    return (S.T @ S) * tau / max(1.0 - tau / n, 0.1)
+
+
+def sum_variance(S, *, tau: float, n: int | None = None) -> np.ndarray:
+    """The diagonal of :func:`sum_covariance`: ``Var(sum_t s)`` of each column of ``S`` (nt, ...)."""
+    S = np.asarray(S, float)
+    n = S.shape[0] if n is None else n
+    return np.nansum(S**2, axis=0) * tau / max(1.0 - tau / n, 0.1)
+
+
+def _xcorr(a, b, shape):
+    """``sum_i a(i) b(i + d)`` for every lag d (FFT, zero padded), summed over leading axes: (P, Q)."""
+    fa = np.fft.rfft2(a, s=shape)
+    fb = np.fft.rfft2(b, s=shape)
+    x = np.conj(fa) * fb
+    while x.ndim > 2:
+        x = x.sum(axis=0)
+    return np.fft.irfft2(x, s=shape)
+
+
+def quadratic_null(shares, variances, mask, *, max_lag: int = 8, small: float = 0.05):
+    """Null distribution of ``T = sum_{i in mask, c} e_c(i)^2`` for the noise ``e`` of independent fields.
+
+    ``T ~ s chi2(nu)`` (Satterthwaite: ``s nu = E[T]``, ``2 s^2 nu = Var[T] = 2 tr(Sigma^2)``).
+    ``Sigma`` between nodes ``i`` and ``j`` is ``sqrt(v(i) v(j)) rho(j - i)``, with ``rho`` the spatial
+    correlation of the frame shares (and between components) measured over the mask at lags up to
+    the first ring where every ``|rho| < small`` (at most ``max_lag`` nodes): the effective number of
+    independent nodes ``nu`` then follows the data, where a covariance estimated from a few tens
+    of effective frames could not.
+
+    Parameters
+    ----------
+    shares : list of arrays (nt_k, C, nz, nx)
+        Each field's frame shares (NaN or 0 outside the data).
+    variances : list of arrays (C, nz, nx)
+        Each field's variance of ``e`` per node and component.
+    mask : bool array (nz, nx)
+        Nodes in the statistic.
+
+    Returns
+    -------
+    (s, nu, E[T])
+    """
+    mask = np.asarray(mask, bool)
+    nz, nx = mask.shape
+    shape = (2 * nz, 2 * nx)
+    m = mask.astype(float)
+    cnt = np.rint(_xcorr(m, m, shape))
+    S = [np.where(mask, np.nan_to_num(np.asarray(x, float)), 0.0) for x in shares]
+    sd = [np.where(mask, np.sqrt(np.nan_to_num(np.asarray(v, float))), 0.0) for v in variances]
+    C = S[0].shape[1]
+    mean = float(sum(np.sum(x**2) for x in sd))
+    rho = []  # per source: (C, C, P, Q)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for x in S:
+            e = np.array([np.sum(x[:, c] ** 2) / max(mask.sum(), 1) for c in range(C)])
+            r = np.zeros((C, C) + shape)
+            for c in range(C):
+                for d in range(C):
+                    if e[c] > 0 and e[d] > 0:
+                        r[c, d] = np.where(cnt > 0, _xcorr(x[:, c], x[:, d], shape) / np.maximum(cnt, 1), 0.0) \
+                            / np.sqrt(e[c] * e[d])
+            rho.append(r)
+    # lag window: rings of Chebyshev radius L until every |rho| < small
+    di = np.fft.fftfreq(shape[0], 1.0 / shape[0]).astype(int)[:, None]
+    dj = np.fft.fftfreq(shape[1], 1.0 / shape[1]).astype(int)[None, :]
+    ring = np.maximum(np.abs(di), np.abs(dj))
+    L = 0
+    for L in range(1, min(max_lag, max(nz, nx) - 1) + 1):
+        on = ring == L
+        if max(float(np.max(np.abs(r[:, :, on]))) for r in rho) < small:
+            L -= 1
+            break
+    win = (ring <= L) & (cnt > 0)
+    tr2 = 0.0
+    for a in range(len(S)):
+        for b in range(len(S)):
+            for c in range(C):
+                for d in range(C):
+                    w = _xcorr(sd[a][c] * sd[b][c], sd[a][d] * sd[b][d], shape)
+                    tr2 += float(np.sum((rho[a][c, d] * rho[b][c, d] * w)[win]))
+    if not (mean > 0 and tr2 > 0):
+        return np.nan, np.nan, mean
+    return tr2 / mean, mean**2 / tr2, mean
+
+
+def max_error(values, shares, *, tau: float, n: int | None = None, draws: int = 200) -> float:
+    """Standard error of ``max_i values_i`` by a multiplier bootstrap of the frames' shares (nt, N).
+
+    A maximum is no linear functional: which node is largest changes with the noise, and when many
+    nodes come close its spread is not that of any one node.  Each draw adds ``sum_t w_t s(t)``
+    (``w`` standard normal, scaled for the time correlation ``tau``) to the values, which keeps the
+    shares' spatial correlation; the error is the spread of the drawn maxima (seeded: reproducible).
+    """
+    v = np.asarray(values, float).ravel()
+    S = np.nan_to_num(np.asarray(shares, float).reshape(len(shares), -1))
+    ok = np.isfinite(v)
+    if not ok.any():
+        return np.nan
+    n = S.shape[0] if n is None else n
+    rng = np.random.default_rng(0)
+    w = rng.standard_normal((draws, S.shape[0])) * np.sqrt(tau / max(1.0 - tau / n, 0.1))
+    return float(np.std(np.max(v[ok] + w @ S[:, ok], axis=1), ddof=1))
+
+
+def t_quantile(dof, q: float = 0.975) -> float:
+    """Student-t quantile for ``dof`` effective degrees of freedom (normal when large or unknown)."""
+    from scipy import stats
+
+    if not (np.isfinite(dof) and dof > 0):
+        return float(stats.norm.ppf(q))
+    return float(stats.t.ppf(q, max(dof, 1.0)))
+
+
+def bilinear_weights(grid: Grid, x, z):
+    """Node indices (k, 4) into ``grid``'s flattened (z, x) array and weights (k, 4) of bilinear samples.
+
+    The same stencil as :func:`compare.steady.resample_bilinear` (edge cells clamped); samples outside
+    the grid get weight 0 (they are NaN there and never used).
+    """
+    fi = (np.asarray(z, float).ravel() - grid.z0) / grid.dx
+    fj = (np.asarray(x, float).ravel() - grid.x0) / grid.dx
+    nz, nx = grid.shape
+    i0 = np.clip(np.floor(fi).astype(int), 0, max(nz - 2, 0))
+    j0 = np.clip(np.floor(fj).astype(int), 0, max(nx - 2, 0))
+    ta = np.clip(fi - i0, 0.0, 1.0)
+    tb = np.clip(fj - j0, 0.0, 1.0)
+    i1 = np.minimum(i0 + 1, nz - 1)
+    j1 = np.minimum(j0 + 1, nx - 1)
+    idx = np.stack([i0 * nx + j0, i0 * nx + j1, i1 * nx + j0, i1 * nx + j1], axis=1)
+    w = np.stack([(1 - ta) * (1 - tb), (1 - ta) * tb, ta * (1 - tb), ta * tb], axis=1)
+    inside = (fi >= -1e-9) & (fi <= nz - 1 + 1e-9) & (fj >= -1e-9) & (fj <= nx - 1 + 1e-9)
+    return idx, np.where(inside[:, None], w, 0.0)
+
+
+def sample_shares(shares_flat, idx, w):
+    """Bilinear samples of every frame's shares (nt, nodes) at the stencils ``idx, w``: (nt, k)."""
+    return np.einsum("tkf,kf->tk", np.nan_to_num(shares_flat[:, idx]), w)
+
+
+def floor_variance(G, E_flat) -> np.ndarray:
+    """Variance of ``G @ A`` (G: (q, nodes)) from independent per-node measurement variances ``E``."""
+    return (np.asarray(G) ** 2) @ np.nan_to_num(E_flat)
