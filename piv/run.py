@@ -58,7 +58,8 @@ from piv.masks import (
 )
 
 __all__ = ["run_piv", "try_pair", "piv_grid", "resolve_calibration", "PairJob", "PairOutput", "process_pair",
-           "prepare", "apply_preprocess", "PREPROCESS_STEPS"]
+           "prepare", "apply_preprocess", "PREPROCESS_STEPS", "correlate_pairs", "triplet_pairs", "write_pairs",
+           "input_files"]
 
 log = logging.getLogger(__name__)
 
@@ -502,7 +503,7 @@ def _code_version() -> dict:
     return dict(_CODE)
 
 
-def _input_files(src: FrameSource) -> list[Path]:
+def input_files(src: FrameSource) -> list[Path]:
     """The files a source reads: its frames (a folder), else the file(s) holding them."""
     if src.kind == "folder":
         return [src.path / name for name in src.names]
@@ -613,7 +614,7 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     parts = output.with_name(output.name + ".parts")
     partial, record_path = parts / "pairs.nc", parts / "inputs.json"
     try:
-        files = _input_files(src)
+        files = input_files(src)
         _check_piv_output(output, src, files, mask)
         with output_lock(output):
             if parts.exists() and not resume:
@@ -777,9 +778,10 @@ def _run(plan: _Plan, output: Path, parts: Path, partial: Path, record_path: Pat
     return output
 
 
-def _add_triplet_residual(plan: _Plan, partial: Path, pool=None) -> None:
+def _add_triplet_residual(plan: _Plan, partial: Path, pool=None, done: dict | None = None) -> None:
     """Correlate (k, k + 2) for up to ``plan.triplets`` triplets of finished pairs and write the
-    triplet residual (piv.consistency) into ``partial``: per node, and its rms over the run."""
+    triplet residual (piv.consistency) into ``partial``: per node, and its rms over the run.
+    ``done`` maps k to the (k, k + 2) PairOutput already correlated elsewhere (:func:`triplet_pairs`)."""
     import netCDF4
     import xarray as xr
 
@@ -802,6 +804,11 @@ def _add_triplet_residual(plan: _Plan, partial: Path, pool=None) -> None:
                     stored[j] = (row["u_x"].values / scale, row["u_z"].values / scale, row["flag"].values)
     jobs, used = [], []
     for k in ks:
+        if done is not None:  # correlated by a distributed run; the frames it could not read are missing
+            if k in done:
+                jobs.append(_Ready(done[k]))
+                used.append(k)
+            continue
         try:
             a, b = plan.source[k], plan.source[k + 2]
         except FrameError as exc:
@@ -845,6 +852,66 @@ class _Ready:
 
     def exception(self):
         return None
+
+
+# ------------------------------------------------------------- a run in pieces
+def correlate_pairs(plan: _Plan, pairs, *, step: int = 1, bad_frames: str = "raise") -> list[PairOutput]:
+    """Correlate the pairs (k, k + ``step``) for ``k`` in ``pairs`` of a :func:`prepare` plan, here and in
+    order: one piece of a run whose pieces run elsewhere (``synthetic_data.workflows.batch`` sends the
+    plan and a chunk of ``plan.pairs`` to each Dask task); :func:`write_pairs` joins them.
+
+    ``bad_frames``: "raise" a :class:`FrameError` naming the frame, "flag" the pair outside (as
+    ``skip_bad_frames``), or "drop" it (the triplets' (k, k + 2), which :func:`run_piv` skips).
+    """
+    if bad_frames not in ("raise", "flag", "drop"):
+        raise ValueError(f"bad_frames={bad_frames!r}: choose raise, flag or drop.")
+    out = []
+    for k in pairs:
+        k = int(k)
+        try:
+            a, b = plan.source[k], plan.source[k + step]
+        except FrameError as exc:
+            if bad_frames == "raise":
+                raise FrameError(f"{exc} -- in pair ({k}, {k + step}). Fix or replace the frame, or set "
+                                 "skip_bad_frames to flag the pairs that use it invalid and go on.",
+                                 index=exc.index, name=exc.name) from exc
+            log.warning("skipping pair (%d, %d): %s", k, k + step, exc)
+            if bad_frames == "flag":
+                out.append(_bad_output(plan, k))
+            continue
+        out.append(process_pair(_make_job(plan, k, a, b, k2=k + step)))
+    return out
+
+
+def triplet_pairs(plan: _Plan) -> list[int]:
+    """The first frames k of the triplets whose (k, k + 2) pairs a complete run correlates for its
+    triplet residual (the same choice :func:`run_piv` makes from the pairs on disk)."""
+    from piv.consistency import pick_triplets
+
+    return pick_triplets(plan.pairs, plan.triplets) if plan.triplets > 0 else []
+
+
+def write_pairs(plan: _Plan, outputs, output, *, triplets=None) -> Path:
+    """Write the FlowField of a plan from its pairs correlated by :func:`correlate_pairs` (``outputs``,
+    every pair of ``plan.pairs`` in order) and the (k, k + 2) outputs of :func:`triplet_pairs` (the
+    triplet residual): the file :func:`run_piv` writes for the same plan, put in place atomically and
+    under ``OUTPUT.lock`` (one writer per output).
+    """
+    output = Path(output)
+    outputs = list(outputs)
+    if [o.k for o in outputs] != [int(k) for k in plan.pairs]:
+        raise ValueError(f"{output}: write_pairs needs every pair of the plan in order ({len(plan.pairs)} pairs), "
+                         f"got {len(outputs)}.")
+    _check_piv_output(output, plan.source, input_files(plan.source), None)
+    partial = output.with_name(output.name + ".parts") / "pairs.nc"
+    with output_lock(output):
+        shutil.rmtree(partial.parent, ignore_errors=True)
+        partial.parent.mkdir(parents=True)
+        write_flowfield(_dataset(plan, outputs, with_track=True, input_name=str(plan.source.path)), partial)
+        _add_triplet_residual(plan, partial, done={o.k: o for o in (triplets or [])})
+        os.replace(partial, output)
+        shutil.rmtree(partial.parent)
+    return output
 
 
 # ------------------------------------------------------------------------------ try

@@ -34,6 +34,34 @@ def _fresh(p: argparse.ArgumentParser, what: str) -> None:
 
 # ---- subcommands (each owned by its package's issue; keep them thin) --------------------
 
+def _add_batch(sub) -> None:
+    p = sub.add_parser("batch", help="a campaign (TOML: videos, DEM scenes and seeds, comparisons) as Dask tasks",
+                       description="Run every PIV, DEM run, coarse-graining and comparison of a campaign file as "
+                                   "dask.distributed tasks (the `campaign` extra); finished outputs are kept, outputs "
+                                   "made from other inputs are refused. docs/design.md, 'Campaigns', gives the format.")
+    p.add_argument("campaign", help="campaign TOML file, or a shipped campaign's name (demo)")
+    p.add_argument("-o", "--output", metavar="DIR", help="output folder (default: the file's output = key)")
+    p.add_argument("--workers", type=int, default=None, metavar="N",
+                   help="LocalCluster worker processes, one thread each (default: the number of cores)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="use a running Dask scheduler (e.g. tcp://host:8786) "
+                   "instead of a LocalCluster; its workers must see the campaign's files")
+    p.add_argument("--dry-run", action="store_true", help="check the campaign and list what would run")
+    _common(p)
+    p.set_defaults(func=_run_batch)
+
+
+def _run_batch(args) -> int:
+    from synthetic_data.workflows.batch import describe, run_campaign
+
+    if not args.verbose:  # the scheduler's and workers' own log lines say nothing a user needs
+        logging.getLogger("distributed").setLevel(logging.ERROR)
+    summary = run_campaign(args.campaign, output=args.output, scheduler=args.scheduler, workers=args.workers,
+                           progress=show_progress(args), dry_run=args.dry_run)
+    if not args.quiet:
+        print(describe(summary))
+    return 0
+
+
 def _add_coarse_grain(sub) -> None:
     p = sub.add_parser("coarse-grain", help="DEM trajectory -> FlowField (source=dem) on a PIV or bed grid")
     p.add_argument("trajectory", help="trajectory .nc written by `granflow dem run`")
@@ -52,36 +80,46 @@ def _add_coarse_grain(sub) -> None:
 
 
 def _run_coarse_grain(args) -> int:
-    from compare.netcdf import open_flowfield, write_flowfield
-    from compare.outputs import check_output
-    from dem.coarse_grain import coarse_grain, matched_width
-    from dem.trajectory import open_trajectory
-
-    check_output(args.output, kind="file", inputs=[("trajectory", args.trajectory), ("--like field", args.like)])
     frames = None
     if args.frames:
         try:
             frames = slice(*[int(s) if s else None for s in args.frames.split(":")])
         except (TypeError, ValueError) as exc:
             raise ValueError(f"--frames {args.frames!r}: write START:STOP[:STEP] with integers, e.g. 0:100:2") from exc
-    traj = open_trajectory(args.trajectory)
-    like = open_flowfield(args.like) if args.like else None
-    width = args.width
+    coarse_grain_file(args.trajectory, args.output, like=args.like, width=args.width, cutoff=args.cutoff,
+                      frames=frames, dx=args.dx, local_density=args.local_density, normalise=args.normalise,
+                      progress=show_progress(args))
+    return 0
+
+
+def coarse_grain_file(trajectory, output, *, like=None, width=None, cutoff=3.0, frames=None, dx=None,
+                      local_density=False, normalise="rho_bar", progress=False):
+    """What `granflow coarse-grain` does (and each coarse-graining task of `granflow batch`): the trajectory
+    file coarse-grained on the grid of the FlowField file ``like`` (or the bed's), written atomically to
+    ``output``; ``width`` in m, or "matched" to ``like``'s final PIV window."""
+    from compare.netcdf import open_flowfield, write_flowfield
+    from compare.outputs import check_output
+    from dem.coarse_grain import coarse_grain, matched_width
+    from dem.trajectory import open_trajectory
+
+    check_output(output, kind="file", inputs=[("trajectory", trajectory), ("--like field", like)])
+    traj = open_trajectory(trajectory)
+    like_ff = open_flowfield(like) if like else None
     if width == "matched":
-        if like is None:
+        if like_ff is None:
             raise ValueError("--width matched needs --like PIV.nc (the window to match).")
-        width = matched_width(like)
+        width = matched_width(like_ff)
     elif width is not None:
         try:
             width = float(width)
         except ValueError:
             raise ValueError(f"--width {width!r}: give metres (e.g. 0.0025) or 'matched'.") from None
-    ff = coarse_grain(traj, like=like, width=width, cutoff=args.cutoff, frames=frames, dx=args.dx,
-                      local_density=args.local_density, normalise=args.normalise, progress=show_progress(args))
-    ff.attrs["input"] = str(args.trajectory)
-    write_flowfield(ff, args.output)
-    log.info("wrote %s (%d frames)", args.output, ff.sizes["time"])
-    return 0
+    ff = coarse_grain(traj, like=like_ff, width=width, cutoff=cutoff, frames=frames, dx=dx,
+                      local_density=local_density, normalise=normalise, progress=progress)
+    ff.attrs["input"] = str(trajectory)
+    write_flowfield(ff, output)
+    log.info("wrote %s (%d frames)", output, ff.sizes["time"])
+    return output
 
 
 def _add_compare(sub) -> None:
@@ -101,29 +139,38 @@ def _add_compare(sub) -> None:
 
 
 def _run_compare(args) -> int:
+    compare_files(args.fields, args.output, labels=args.label, pdf=args.pdf, grain_mass=args.grain_mass,
+                  v_fraction=args.v_fraction, any_grid=args.any_grid, progress=show_progress(args))
+    return 0
+
+
+def compare_files(fields, output, *, labels=None, pdf=False, grain_mass=None, v_fraction=0.15, any_grid=False,
+                  progress=False):
+    """What `granflow compare` does (and each comparison task of `granflow batch`): the FlowField files
+    ``fields`` (the first the reference) analysed and reported into the folder ``output``."""
     from pathlib import Path
 
     from compare.netcdf import open_flowfield
     from compare.outputs import OutputError, check_output, output_lock
     from compare.report import write_report
 
-    labels = args.label or [Path(f).stem for f in args.fields]
-    if len(labels) != len(args.fields):
-        raise ValueError(f"{len(labels)} --label for {len(args.fields)} inputs: give one per input, in order.")
-    outdir = check_output(args.output, kind="folder", inputs=[("input field", f) for f in args.fields])
+    labels = labels or [Path(f).stem for f in fields]
+    if len(labels) != len(fields):
+        raise ValueError(f"{len(labels)} --label for {len(fields)} inputs: give one per input, in order.")
+    outdir = check_output(output, kind="folder", inputs=[("input field", f) for f in fields])
     written = {(outdir / n).resolve() for n in ("fits.nc", "summary.json", "comparison.json", "report.html",
                                                  "report.pdf")}
-    for f in args.fields:
+    for f in fields:
         if Path(f).resolve() in written:
             raise OutputError(f"-o {outdir}: the report writes {outdir / Path(f).name}, which is the input field {f}: "
                               "write the report to another folder.")
-    fields = [open_flowfield(f) for f in args.fields]
+    opened = [open_flowfield(f) for f in fields]
     with output_lock(outdir):
-        out = write_report(fields, outdir, labels=labels, pdf=args.pdf, grain_mass=args.grain_mass,
-                           require_same_grid=not args.any_grid, steady_kwargs={"v_fraction": args.v_fraction},
-                           progress=show_progress(args))
+        out = write_report(opened, outdir, labels=labels, pdf=pdf, grain_mass=grain_mass,
+                           require_same_grid=not any_grid, steady_kwargs={"v_fraction": v_fraction},
+                           progress=progress)
     log.info("wrote %s", out)
-    return 0
+    return out
 
 
 def _add_render(sub) -> None:
@@ -403,7 +450,7 @@ def _run_demo(args) -> int:
 
 
 # every subcommand, in the order `granflow --help` lists them
-SUBCOMMANDS = (_add_coarse_grain, _add_compare, _add_dem, _add_demo, _add_piv, _add_render)
+SUBCOMMANDS = (_add_batch, _add_coarse_grain, _add_compare, _add_dem, _add_demo, _add_piv, _add_render)
 
 
 def build_parser() -> argparse.ArgumentParser:
