@@ -600,7 +600,7 @@ def _submit_all(client, tasks: list[Task], token: str) -> tuple[list, dict]:
     prepared = {}
     for t in tasks:
         where[t.key] = str(t.output)
-        if t.finished:
+        if t.finished:  # its dependents read it from disk
             continue
         if t.kind == "dem":
             from dem.prepare import packing_hash
@@ -672,23 +672,24 @@ def run_campaign(campaign, *, output=None, scheduler: str | None = None, workers
     kept = [t.key for t in tasks if t.finished]
     todo = [t for t in tasks if not t.finished]
     summary = {"output": str(c.output), "kept": kept, "written": [], "failed": {}}
-    if dry_run or not todo:
-        if not dry_run:
-            log.info("%s: every output is finished (%d kept)", c.output, len(kept))
-        summary["todo"] = [t.key for t in todo]
+    if dry_run:
+        return {**summary, "todo": [t.key for t in todo]}
+    if not todo:
+        log.info("%s: every output is finished (%d kept)", c.output, len(kept))
+        write_record(c.output / SUMMARY, summary)
         return summary
     if workers is not None and (int(workers) != workers or workers < 1):
         raise ValueError(f"--workers {workers!r}: give a whole number of worker processes >= 1.")
     distributed = _distributed()
     c.output.mkdir(parents=True, exist_ok=True)
     cluster = None
-    saved_env = dict(os.environ)
     try:
         if scheduler is None:
             n = int(workers or os.cpu_count() or 1)
             cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=WORKER_ENV,
                                                dashboard_address=":8787" if progress else None,
-                                               silence_logs=logging.ERROR)
+                                               silence_logs=logging.INFO if log.isEnabledFor(logging.DEBUG)
+                                               else logging.CRITICAL)  # a failed task is reported below
             client = distributed.Client(cluster)
         else:
             try:
@@ -698,22 +699,20 @@ def run_campaign(campaign, *, output=None, scheduler: str | None = None, workers
                               "(`dask scheduler`, then `dask worker ADDRESS --nthreads 1`) or leave "
                               "--scheduler out to run on a LocalCluster.") from None
         with client:
-            _run(client, c, todo, summary, progress)
+            _run(client, c, tasks, summary, progress)
     finally:
         if cluster is not None:
             cluster.close()
-        os.environ.clear()
-        os.environ.update(saved_env)
         write_record(c.output / SUMMARY, summary)
     if summary["failed"]:
         first, msg = next(iter(summary["failed"].items()))
-        raise BatchError(f"{len(summary['failed'])} of {len(todo)} outputs failed, first {first}: {msg}. "
+        raise BatchError(f"{len(summary['failed'])} of {len(todo)} outputs failed, first {first}: {msg.rstrip('.')}. "
                          f"The {len(summary['written']) + len(kept)} finished outputs are kept in {c.output}; "
                          "fix the cause and rerun to make only the rest.")
     return summary
 
 
-def _run(client, c: Campaign, todo: list[Task], summary: dict, progress: bool) -> None:
+def _run(client, c: Campaign, tasks: list[Task], summary: dict, progress: bool) -> None:
     from tqdm import tqdm
 
     distributed = _distributed()
@@ -721,7 +720,7 @@ def _run(client, c: Campaign, todo: list[Task], summary: dict, progress: bool) -
     if progress:
         print(f"granflow batch: dashboard {link}" if link else
               "granflow batch: no dashboard (pip install bokeh for one)", file=sys.stderr)
-    futures, writers = _submit_all(client, todo, uuid.uuid4().hex[:8])
+    futures, writers = _submit_all(client, tasks, uuid.uuid4().hex[:8])
     by_future = {f.key: k for k, f in writers.items()}
     bar = tqdm(total=len(futures), desc="batch", unit="task", disable=not progress)
     try:

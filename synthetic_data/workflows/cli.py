@@ -53,8 +53,12 @@ def _add_batch(sub) -> None:
 def _run_batch(args) -> int:
     from synthetic_data.workflows.batch import describe, run_campaign
 
-    if not args.verbose:  # the scheduler's and workers' own log lines say nothing a user needs
-        logging.getLogger("distributed").setLevel(logging.ERROR)
+    if not args.verbose:  # the scheduler's own log lines (set up when it is imported) say nothing a user needs
+        try:
+            import distributed  # noqa: F401
+        except ImportError:
+            pass  # run_campaign says what to install
+        logging.getLogger("distributed").setLevel(logging.CRITICAL)
     summary = run_campaign(args.campaign, output=args.output, scheduler=args.scheduler, workers=args.workers,
                            progress=show_progress(args), dry_run=args.dry_run)
     if not args.quiet:
