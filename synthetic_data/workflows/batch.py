@@ -137,10 +137,14 @@ def _name(where, value, key="name"):
     return value
 
 
-def _unknown(where, table: dict, known, hint=""):
+def _unknown(where, table: dict, known):
+    import difflib
+
     bad = sorted(set(table) - set(known))
     if bad:
-        _fail(where, f"unknown key(s) {', '.join(bad)}{hint}; known: {', '.join(sorted(known))}.")
+        near = difflib.get_close_matches(bad[0], known, n=1)
+        _fail(where, f"unknown key {bad[0]!r}" + (f" (did you mean {near[0]!r}?)" if near else
+                                                 f"; known: {', '.join(sorted(known))}") + ".")
 
 
 def _path(base: Path, value, where, key):

@@ -22,6 +22,7 @@ from dem.scene import load_scene
 from synthetic_data.camera import Camera
 from synthetic_data.workflows.cli import main
 
+pytestmark = pytest.mark.slow
 pytest.importorskip("distributed", reason="granflow batch needs the campaign extra (dask.distributed)")
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -54,7 +55,7 @@ HOOK = textwrap.dedent(f"""
     import os, time
     from pathlib import Path
     import piv.run as run
-    real = run.correlate_pairs
+    real = getattr(run.correlate_pairs, "real", run.correlate_pairs)  # a preload may run twice
     def held(plan, pairs, **kw):
         hold = Path(os.environ["GRANFLOW_TEST_HOLD"])
         if hold.exists() and plan.source.path.name == "v2" and kw.get("step", 1) == 1 and {HOLD_AT} in pairs:
@@ -63,6 +64,7 @@ HOOK = textwrap.dedent(f"""
             while hold.exists() and time.monotonic() - t0 < 120:
                 time.sleep(0.05)
         return real(plan, pairs, **kw)
+    held.real = real
     run.correlate_pairs = held
 """)
 
@@ -172,13 +174,13 @@ def test_changed_input_is_refused_naming_the_file_and_what_is_made_from_it(local
 
 def test_campaign_errors_name_the_entry_and_the_fix(inputs, tmp_path, capsys):
     cases = [
-        ("[[video]]\npath = 'v1'\nwindws = [32]\n", "[[video]] #1 (v1): unknown key(s) windws"),
+        ("[[video]]\npath = 'v1'\nwindws = [32]\n", "[[video]] #1: unknown key 'windws' (did you mean 'windows'?)"),
         ("[[video]]\npath = 'nowhere'\n", "[[video]] nowhere: path = "),
         ("[[video]]\npath = 'v1'\n[[compare]]\npiv = 'v1'\ndem = 'x'\n", "[[compare]] #1: dem = 'x' must name"),
         ("[[video]]\npath = 'v1'\n[[video]]\npath = 'v1'\n", "two [[video]] entries are named 'v1'"),
         ("[[scene]]\nscene = 'tiny.toml'\nseeds = [1, 1]\n", "seeds = [1, 1] lists a seed twice"),
         ("[[video]]\npath = 'v1'\nwindows = [31]\n", "PIV settings"),
-        ("[vido]\n", "unknown key(s) vido"),
+        ("[vido]\n", "unknown key 'vido' (did you mean 'video'?)"),
     ]
     for text, expected in cases:
         f = inputs / "bad.toml"
