@@ -177,7 +177,8 @@ def load_campaign(path, *, output=None) -> Campaign:
     _unknown(str(p), raw, ("output", "piv", "video", "scene", "compare"))
     if output is None and "output" not in raw:
         raise CampaignError(f"{p}: no output folder: set output = \"DIR\" in the file or pass -o DIR.")
-    out = Path(output) if output is not None else _path(base, raw["output"], str(p), "output")
+    # absolute: the workers may run elsewhere, in another folder
+    out = Path(output).absolute() if output is not None else _path(base, raw["output"], str(p), "output")
     check_output(out, kind="folder", inputs=[("campaign file", p)])
 
     piv_keys = _settings_keys() | set(PIV_KEYS) | set(BATCH_KEYS)
@@ -512,9 +513,10 @@ def _render(trajectory, folder, seed, record):
 
     folder = Path(folder)
     folder.parent.mkdir(parents=True, exist_ok=True)
+    go_on = read_record(record_path(folder)) == record  # the frames of a killed render of the same inputs are kept
     write_record(record_path(folder), record)
     traj = open_trajectory(trajectory)
-    render_trajectory(traj, demo_camera(traj), folder, seed=seed, resume=True)
+    render_trajectory(traj, demo_camera(traj), folder, seed=seed, resume=go_on, fresh=not go_on)
     return str(folder)
 
 
