@@ -17,6 +17,7 @@ atomically; there is one task per output.  dask is imported only here, when a ba
 from __future__ import annotations
 
 import dataclasses
+import functools
 import json
 import logging
 import math
@@ -45,7 +46,7 @@ from compare.provenance import config_hash, granflow_version
 
 log = logging.getLogger(__name__)
 
-__all__ = ["CampaignError", "BatchError", "load_campaign", "plan_tasks", "run_campaign", "describe",
+__all__ = ["CampaignError", "BatchError", "TaskError", "load_campaign", "plan_tasks", "run_campaign", "describe",
            "CAMPAIGN_DIR", "WORKER_ENV"]
 
 CAMPAIGN_DIR = Path(__file__).parent / "campaigns"  # shipped campaigns, loaded by name (e.g. "demo")
@@ -483,14 +484,33 @@ def _mark_finished(c: Campaign, tasks: list[Task]) -> None:
 
 # ---------------------------------------------------------------------------- task bodies
 # Each runs on a Dask worker, takes plain arguments (paths, settings, the records) and returns the
-# path it wrote; the single-run functions do the work. ``_write`` tasks write their record first:
-# an output is finished only when it exists beside a matching record.
+# path it wrote; the single-run functions do the work. Writing tasks write their record first: an
+# output is finished only when it exists beside a matching record.
+class TaskError(RuntimeError):
+    """A task failed: its error's type and text, sent back as plain text (a deep traceback, as a
+    RecursionError's, can keep Dask from sending the error at all, and the batch would wait forever)."""
+
+
+def _task(fn):
+    @functools.wraps(fn)
+    def run(*args):
+        try:
+            return fn(*args)
+        except Exception as exc:  # noqa: BLE001 - every error reaches the client as one line
+            err = TaskError(f"{type(exc).__name__}: {exc}")
+        raise err  # outside the except block: no chained context to send
+
+    return run
+
+
+@_task
 def _prepare(scene):
     from dem.prepare import prepare
 
     return prepare(scene)
 
 
+@_task
 def _dem_run(scene, output, record, packing):
     from compare.outputs import ResumeError
     from dem.run import run_impact
@@ -506,6 +526,7 @@ def _dem_run(scene, output, record, packing):
     return str(output)
 
 
+@_task
 def _render(trajectory, folder, seed, record):
     from dem.trajectory import open_trajectory
     from synthetic_data.video import render_trajectory
@@ -520,6 +541,7 @@ def _render(trajectory, folder, seed, record):
     return str(folder)
 
 
+@_task
 def _piv_plan(frames, settings, options, after=None):
     from piv.frames import open_frames
     from piv.run import prepare
@@ -529,6 +551,7 @@ def _piv_plan(frames, settings, options, after=None):
     return prepare(open_frames(frames, channel=options["channel"]), settings=PIVSettings(**settings), **opts)
 
 
+@_task
 def _piv_chunk(plan, index, size, skip_bad_frames):
     from piv.run import correlate_pairs
 
@@ -536,12 +559,14 @@ def _piv_chunk(plan, index, size, skip_bad_frames):
     return correlate_pairs(plan, pairs, bad_frames="flag" if skip_bad_frames else "raise")
 
 
+@_task
 def _piv_triplets(plan):
     from piv.run import correlate_pairs, triplet_pairs
 
     return correlate_pairs(plan, triplet_pairs(plan), step=2, bad_frames="drop")
 
 
+@_task
 def _piv_write(plan, triplets, chunks, output, record):
     from piv.run import write_pairs
 
@@ -553,6 +578,7 @@ def _piv_write(plan, triplets, chunks, output, record):
     return str(output)
 
 
+@_task
 def _coarse_grain(trajectory, piv, output, width, record):
     from synthetic_data.workflows.cli import coarse_grain_file
 
@@ -563,6 +589,7 @@ def _coarse_grain(trajectory, piv, output, width, record):
     return str(output)
 
 
+@_task
 def _compare(fields, labels, folder, pdf, record):
     from synthetic_data.workflows.cli import compare_files
 
@@ -740,7 +767,8 @@ def _run(client, c: Campaign, tasks: list[Task], summary: dict, progress: bool) 
                 log.info("wrote %s", c.output / key)
             else:
                 exc = f.exception()
-                summary["failed"][key] = f"{type(exc).__name__}: {exc}" if exc is not None else f.status
+                summary["failed"][key] = (str(exc) if isinstance(exc, TaskError) else f"{type(exc).__name__}: {exc}"
+                                          if exc is not None else f.status)
                 log.error("%s failed: %s", c.output / key, summary["failed"][key])
     except BaseException:
         client.cancel(futures)

@@ -252,6 +252,21 @@ def test_batch_on_a_separately_started_scheduler_gives_identical_outputs(cluster
         _same_data(out / rel, local / rel)
 
 
+def test_a_failing_task_fails_only_what_is_made_from_it(cluster, inputs, reference, capsys):
+    address, *_ = cluster
+    shutil.copytree(inputs / "v2", inputs / "v3")
+    frame = inputs / "v3" / "frame_00005.tif"
+    frame.write_bytes(frame.read_bytes()[:200])  # truncated
+    (inputs / "bad_frame.toml").write_text("[piv]\nwindows = [32, 16]\nall_frames = true\n"
+                                           "[[video]]\npath = 'v1'\n[[video]]\npath = 'v3'\n")
+    out = inputs / "bad_frame"
+    assert main(["batch", str(inputs / "bad_frame.toml"), "-o", str(out), "--scheduler", address, "-q"]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "1 of 2 outputs failed, first piv/v3.nc: FrameError: frame 5" in err, err
+    xr.testing.assert_identical(open_flowfield(out / "piv" / "v1.nc"), open_flowfield(reference / "v1.nc"))
+    assert not (out / "piv" / "v3.nc").exists()
+
+
 def test_worker_killed_mid_batch_keeps_finished_outputs_and_the_rerun_makes_only_the_rest(cluster, inputs,
                                                                                            reference, await_marker):
     address, work, procs = cluster
