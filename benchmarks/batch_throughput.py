@@ -4,9 +4,10 @@ A campaign of 4 videos (``demo_trajectory`` rendered by ``render_trajectory`` at
 photon and read noise; R = 6.35 cm at 1 m/s decelerating at 2 m/s^2, a different seed each) is cached
 under benchmarks/_work/.  Each is PIV'd (64 -> 32 -> 16, 50 %, intruder tracked and masked, 8 triplets)
 in chunks of 16 pairs, by ``run_campaign`` with ``workers=1`` and then ``workers=2`` (a LocalCluster of
-one-thread workers each time, started and stopped inside the timing, numba caches warm).  The
-throughput is the pairs correlated (the triplets' included) over the wall time of the whole batch; the
-start and stop of an empty LocalCluster of the same size is timed apart and shown beside it.
+one-thread workers as `granflow batch` starts them, numba caches warm).  The throughput is the pairs
+correlated (the triplets' included) over the wall time of the batch; the start and stop of the cluster
+is timed apart and shown beside it, and the workers' CPU time gives the speed-up the split of the work
+allows on cores of their own (the machine is shared).
 
     nice -n 10 python benchmarks/batch_throughput.py               # 4 videos of 60 frames (< 5 min quiet)
     python benchmarks/batch_throughput.py --frames 30 --videos 4   # a quicker look
@@ -40,6 +41,10 @@ def make_videos(n_videos: int, n_frames: int) -> list[Path]:
     out = []
     for i in range(n_videos):
         folder = WORK / f"video{n_frames}_{i}"
+        longer = WORK / f"video60_{i}"
+        if n_frames < 60 and (longer / SIDECAR).exists():  # the first frames of the default video
+            out.append(short_video(longer, n_frames))
+            continue
         if not (folder / SIDECAR).exists():
             t0 = time.perf_counter()
             traj = demo_trajectory(n_frames, seed=20 + i, camera=cam, v0=1.0, intruder_radius=0.0635,
@@ -75,17 +80,32 @@ def campaign_file(videos: list[Path], name: str = "campaign") -> Path:
     return path
 
 
-def cluster_overhead(workers: int) -> float:
-    """Seconds to start and stop an empty LocalCluster like the batch's."""
+def local_cluster(workers: int):
+    """A LocalCluster as `granflow batch` starts one (one-thread workers, WORKER_ENV), and its client."""
     import distributed
 
     from synthetic_data.workflows.batch import WORKER_ENV
 
+    cluster = distributed.LocalCluster(n_workers=workers, threads_per_worker=1, env=WORKER_ENV,
+                                       dashboard_address=None, silence_logs=logging.CRITICAL)
+    return cluster, distributed.Client(cluster)
+
+
+def cluster_overhead(workers: int) -> float:
+    """Seconds to start and stop an empty LocalCluster like the batch's."""
     t0 = time.perf_counter()
-    with distributed.LocalCluster(n_workers=workers, threads_per_worker=1, env=WORKER_ENV, dashboard_address=None,
-                                  silence_logs=logging.CRITICAL) as cluster, distributed.Client(cluster):
-        pass
+    cluster, client = local_cluster(workers)
+    client.close()
+    cluster.close()
     return time.perf_counter() - t0
+
+
+def _cpu_seconds() -> float:
+    """User + system CPU time of this (worker) process, all its threads (s)."""
+    import resource
+
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
 
 
 def pairs_done(out: Path) -> int:
@@ -118,33 +138,45 @@ def main(argv=None) -> int:
     for n in args.workers:
         out = WORK / f"out_{n}"
         shutil.rmtree(out, ignore_errors=True)
-        load0 = loadavg()
-        t0 = time.perf_counter()
-        run_campaign(camp, output=out, workers=n)
-        wall = time.perf_counter() - t0
-        pairs = pairs_done(out)
         start = cluster_overhead(n)
+        cluster, client = local_cluster(n)
+        try:  # the batch on this cluster (--scheduler), so the workers' CPU time can be read
+            cpu0 = client.run(_cpu_seconds)
+            load0 = loadavg()
+            t0 = time.perf_counter()
+            run_campaign(camp, output=out, scheduler=cluster.scheduler_address)
+            wall = time.perf_counter() - t0
+            cpu = [client.run(_cpu_seconds)[w] - c for w, c in cpu0.items()]
+        finally:
+            client.close()
+            cluster.close()
+        pairs = pairs_done(out)
         rows.append({"workers": n, "videos": len(videos), "frames": args.frames, "pairs": pairs, "wall_s": wall,
                      "pairs_per_s": pairs / wall, "cluster_start_stop_s": start,
-                     "pairs_per_s_cluster_up": pairs / max(wall - start, 1e-9), "load_before": load0,
-                     "load_after": loadavg()})
-        print(f"{n} worker(s): {pairs} pairs in {wall:.1f} s = {pairs / wall:.2f} pairs/s "
-              f"(cluster start+stop {start:.1f} s; load {load_text(load0)})", file=sys.stderr)
-    base = rows[0]["pairs_per_s"]
+                     "pairs_per_s_with_start": pairs / (wall + start), "worker_cpu_s": cpu,
+                     "load_before": load0, "load_after": loadavg()})
+        print(f"{n} worker(s): {pairs} pairs in {wall:.1f} s = {pairs / wall:.2f} pairs/s, worker CPU "
+              f"{', '.join(f'{c:.0f}' for c in cpu)} s (cluster start+stop {start:.1f} s; load {load_text(load0)})",
+              file=sys.stderr)
+    base, base_start, cpu1 = rows[0]["pairs_per_s"], rows[0]["pairs_per_s_with_start"], sum(rows[0]["worker_cpu_s"])
     for r in rows:
         r["speedup"] = r["pairs_per_s"] / base
-        r["speedup_cluster_up"] = r["pairs_per_s_cluster_up"] / rows[0]["pairs_per_s_cluster_up"]
+        r["speedup_with_start"] = r["pairs_per_s_with_start"] / base_start
+        r["cpu_bound"] = cpu1 / max(r["worker_cpu_s"])  # the speed-up if each worker had its core to itself
     lines = ["# granflow batch: campaign throughput on LocalCluster workers", "",
              f"{len(videos)} videos of {args.frames} frames, 1024 x 1024 px, 8 bit with photon and read noise; PIV "
-             "64 -> 32 -> 16 at 50 %, intruder tracked and masked, 8 triplets, chunks of 16 pairs. Wall time of "
-             "`run_campaign` (LocalCluster start and stop included); the start and stop of an empty cluster of "
-             "the same size is timed apart.", "",
-             "| workers | pairs | wall (s) | pairs/s | × 1 worker | cluster start+stop (s) | × 1 worker, cluster up "
-             "| load average before → after |",
-             "|---|---|---|---|---|---|---|---|"]
+             "64 -> 32 -> 16 at 50 %, intruder tracked and masked, 8 triplets, chunks of 16 pairs; numba caches "
+             "warm. Wall time of `run_campaign` on a LocalCluster of one-thread workers as `granflow batch` starts "
+             "one (already up); its start and stop is timed apart and added in the next column. The CPU bound is "
+             "the 1-worker CPU time over the busiest worker's: the speed-up when every worker has a core to "
+             "itself, whatever the machine's load.", "",
+             "| workers | pairs | wall (s) | pairs/s | × 1 worker | cluster start+stop (s) | × 1 worker, start+stop "
+             "included | worker CPU (s) | CPU bound | load average before → after |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         lines.append(f"| {r['workers']} | {r['pairs']} | {r['wall_s']:.1f} | {r['pairs_per_s']:.2f} | "
-                     f"{r['speedup']:.2f} | {r['cluster_start_stop_s']:.1f} | {r['speedup_cluster_up']:.2f} | "
+                     f"{r['speedup']:.2f} | {r['cluster_start_stop_s']:.1f} | {r['speedup_with_start']:.2f} | "
+                     f"{', '.join(f'{c:.0f}' for c in r['worker_cpu_s'])} | {r['cpu_bound']:.2f} | "
                      f"{load_text(r['load_before'])} → {load_text(r['load_after'])} |")
     lines += ["", "Command: `nice -n 10 python benchmarks/batch_throughput.py` "
               f"(--videos {args.videos} --frames {args.frames}). Target: 2 workers ≥ 1.8 × 1 worker."]
