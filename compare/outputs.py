@@ -291,12 +291,14 @@ def config_changes(old: dict, new: dict, *, what: str = "") -> list[str]:
             if a.get(k) != b.get(k)]
 
 
-def code_digest(package_dir) -> str:
+def code_digest(package_dir, *, exclude=()) -> str:
     """Short sha1 of a package's Python sources (its code version for resumes: a run is continued
-    bit for bit only by the code that started it)."""
+    bit for bit only by the code that started it), leaving out the sub-folders named in ``exclude``."""
     package = Path(package_dir)
     h = hashlib.sha1()
     for p in sorted(package.rglob("*.py")):
+        if p.relative_to(package).parts[0] in exclude:
+            continue
         h.update(str(p.relative_to(package)).encode())
         h.update(p.read_bytes())
     return h.hexdigest()[:12]

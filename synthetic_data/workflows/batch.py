@@ -27,6 +27,7 @@ import shutil
 import sys
 import tomllib
 import uuid
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -344,8 +345,8 @@ def _code(*packages) -> dict:
 
     mods = {"compare": compare, "dem": dem, "piv": piv, "synthetic_data": synthetic_data}
     for name in packages:
-        if name not in _CODE:
-            _CODE[name] = code_digest(Path(mods[name].__file__).parent)
+        if name not in _CODE:  # the library: the workflows (this batch among them) make no pixel
+            _CODE[name] = code_digest(Path(mods[name].__file__).parent, exclude=("workflows",))
     return {"granflow": granflow_version(), **{n: _CODE[n] for n in packages}}
 
 
@@ -665,7 +666,11 @@ def _submit_all(client, tasks: list[Task], token: str) -> tuple[list, dict]:
     return futures, writers
 
 
-def _dashboard(client) -> str | None:
+def _dashboard(client, *, local: bool) -> str | None:
+    import importlib.util
+
+    if local and importlib.util.find_spec("bokeh") is None:  # the address would serve nothing
+        return None
     try:
         if "dashboard" in client.scheduler_info().get("services", {}):
             return client.dashboard_link
@@ -719,10 +724,12 @@ def run_campaign(campaign, *, output=None, scheduler: str | None = None, workers
     try:
         if scheduler is None:
             n = int(workers or os.cpu_count() or 1)
-            cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=WORKER_ENV,
-                                               dashboard_address=":8787" if progress else None,
-                                               silence_logs=logging.INFO if log.isEnabledFor(logging.DEBUG)
-                                               else logging.CRITICAL)  # a failed task is reported below
+            with warnings.catch_warnings():  # "port 8787 is in use, using another": the address is printed
+                warnings.simplefilter("ignore", UserWarning)
+                cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True, env=WORKER_ENV,
+                                                   dashboard_address=":8787" if progress else None,
+                                                   silence_logs=logging.INFO if log.isEnabledFor(logging.DEBUG)
+                                                   else logging.CRITICAL)  # a failed task is reported below
             client = distributed.Client(cluster)
         else:
             try:
@@ -732,7 +739,7 @@ def run_campaign(campaign, *, output=None, scheduler: str | None = None, workers
                               "(`dask scheduler`, then `dask worker ADDRESS --nthreads 1`) or leave "
                               "--scheduler out to run on a LocalCluster.") from None
         with client:
-            _run(client, c, tasks, summary, progress)
+            _run(client, c, tasks, summary, progress, local=scheduler is None)
     finally:
         if cluster is not None:
             cluster.close()
@@ -745,14 +752,14 @@ def run_campaign(campaign, *, output=None, scheduler: str | None = None, workers
     return summary
 
 
-def _run(client, c: Campaign, tasks: list[Task], summary: dict, progress: bool) -> None:
+def _run(client, c: Campaign, tasks: list[Task], summary: dict, progress: bool, local: bool) -> None:
     from tqdm import tqdm
 
     distributed = _distributed()
-    link = _dashboard(client)
+    link = _dashboard(client, local=local)
     if progress:
         print(f"granflow batch: dashboard {link}" if link else
-              "granflow batch: no dashboard (pip install bokeh for one)", file=sys.stderr)
+              "granflow batch: no dashboard (pip install 'bokeh>=3.1' for one)", file=sys.stderr)
     futures, writers = _submit_all(client, tasks, uuid.uuid4().hex[:8])
     by_future = {f.key: k for k, f in writers.items()}
     bar = tqdm(total=len(futures), desc="batch", unit="task", disable=not progress)
