@@ -3,13 +3,13 @@
 A campaign of 4 videos (``demo_trajectory`` rendered by ``render_trajectory`` at 1024 x 1024 px, 8 bit,
 photon and read noise; R = 6.35 cm at 1 m/s decelerating at 2 m/s^2, a different seed each) is cached
 under benchmarks/_work/.  Each is PIV'd (64 -> 32 -> 16, 50 %, intruder tracked and masked, 8 triplets)
-in chunks of 16 pairs, by ``run_campaign`` with ``workers=1`` and then ``workers=2`` (a LocalCluster of
+in chunks of 8 pairs, by ``run_campaign`` with ``workers=1`` and then ``workers=2`` (a LocalCluster of
 one-thread workers as `granflow batch` starts them, numba caches warm).  The throughput is the pairs
 correlated (the triplets' included) over the wall time of the batch; the start and stop of the cluster
 is timed apart and shown beside it, and the workers' CPU time gives the speed-up the split of the work
 allows on cores of their own (the machine is shared).
 
-    nice -n 10 python benchmarks/batch_throughput.py               # 4 videos of 60 frames (< 5 min quiet)
+    nice -n 10 python benchmarks/batch_throughput.py               # 4 videos of 40 frames (< 5 min quiet)
     python benchmarks/batch_throughput.py --frames 30 --videos 4   # a quicker look
 
 Writes benchmarks/results/batch_throughput.md and batch_throughput.json.
@@ -71,8 +71,9 @@ def short_video(full: Path, n_frames: int) -> Path:
     return sub
 
 
-def campaign_file(videos: list[Path], name: str = "campaign") -> Path:
-    text = ["[piv]", "windows = [64, 32, 16]", "overlap = 0.5", "intruder_radius = 0.0635", "chunk_pairs = 16", ""]
+def campaign_file(videos: list[Path], name: str = "campaign", chunk_pairs: int = 8) -> Path:
+    text = ["[piv]", "windows = [64, 32, 16]", "overlap = 0.5", "intruder_radius = 0.0635",
+            f"chunk_pairs = {chunk_pairs}", ""]
     for v in videos:
         text += ["[[video]]", f'path = "{v}"', ""]
     path = WORK / f"{name}.toml"
@@ -122,15 +123,17 @@ def pairs_done(out: Path) -> int:
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--videos", type=int, default=4, help="videos in the campaign (default 4)")
-    ap.add_argument("--frames", type=int, default=60, help="frames per video (default 60)")
+    ap.add_argument("--frames", type=int, default=40, help="frames per video (default 40)")
     ap.add_argument("--workers", type=int, nargs="+", default=[1, 2], help="LocalCluster sizes (default 1 2)")
+    ap.add_argument("--chunk-pairs", type=int, default=8, help="frame pairs per task (default 8, the batch's)")
+    ap.add_argument("--stem", default="batch_throughput", help="results file stem (default batch_throughput)")
     args = ap.parse_args(argv)
 
     from synthetic_data.workflows.batch import run_campaign
 
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
     videos = make_videos(args.videos, args.frames)
-    camp = campaign_file(videos)
+    camp = campaign_file(videos, chunk_pairs=args.chunk_pairs)
     # warm the numba caches on 6 frames (a first compile would be timed in the first configuration only)
     shutil.rmtree(WORK / "warm", ignore_errors=True)
     run_campaign(campaign_file([short_video(videos[0], 6)], "warm"), output=WORK / "warm", workers=1)
@@ -165,7 +168,7 @@ def main(argv=None) -> int:
         r["cpu_bound"] = cpu1 / max(r["worker_cpu_s"])  # the speed-up if each worker had its core to itself
     lines = ["# granflow batch: campaign throughput on LocalCluster workers", "",
              f"{len(videos)} videos of {args.frames} frames, 1024 x 1024 px, 8 bit with photon and read noise; PIV "
-             "64 -> 32 -> 16 at 50 %, intruder tracked and masked, 8 triplets, chunks of 16 pairs; numba caches "
+             f"64 -> 32 -> 16 at 50 %, intruder tracked and masked, 8 triplets, chunks of {args.chunk_pairs} pairs; numba caches "
              "warm. Wall time of `run_campaign` on a LocalCluster of one-thread workers as `granflow batch` starts "
              "one (already up); its start and stop is timed apart and added in the next column. The CPU bound is "
              "the 1-worker CPU time over the busiest worker's: the speed-up when every worker has a core to "
@@ -179,8 +182,9 @@ def main(argv=None) -> int:
                      f"{', '.join(f'{c:.0f}' for c in r['worker_cpu_s'])} | {r['cpu_bound']:.2f} | "
                      f"{load_text(r['load_before'])} → {load_text(r['load_after'])} |")
     lines += ["", "Command: `nice -n 10 python benchmarks/batch_throughput.py` "
-              f"(--videos {args.videos} --frames {args.frames}). Target: 2 workers ≥ 1.8 × 1 worker."]
-    print(write_results("batch_throughput", lines, {"rows": rows}, machine=machine_info()))
+              f"(--videos {args.videos} --frames {args.frames} --chunk-pairs {args.chunk_pairs}). Target: 2 workers "
+              "≥ 1.8 × 1 worker."]
+    print(write_results(args.stem, lines, {"rows": rows}, machine=machine_info()))
     return 0
 
 

@@ -73,7 +73,9 @@ PIV_KEYS = {  # run_piv options a [[video]] / [piv] may set, and their defaults 
     "preprocess": None, "channel": "gray", "all_frames": False, "triplets": 8, "skip_bad_frames": False,
     "intruder_margin_px": 2.0,
 }
-BATCH_KEYS = {"chunk_pairs": 16}  # frame pairs per PIV task: ~0.4 s each at 1024^2, so seconds per task
+# frame pairs per PIV task: ~0.35 s each at 1024^2, a few seconds a task; 8 balanced 2 workers better
+# than 16 (1.77 x against 1.64 x 1 worker, benchmarks/results/batch_throughput.md and _chunks16.md)
+BATCH_KEYS = {"chunk_pairs": 8}
 
 
 @dataclass(frozen=True)
