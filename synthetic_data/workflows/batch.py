@@ -74,7 +74,7 @@ PIV_KEYS = {  # run_piv options a [[video]] / [piv] may set, and their defaults 
     "intruder_margin_px": 2.0,
 }
 # frame pairs per PIV task: ~0.35 s each at 1024^2, a few seconds a task; 8 balanced 2 workers better
-# than 16 (1.77 x against 1.64 x 1 worker, benchmarks/results/batch_throughput.md and _chunks16.md)
+# than 16 (1.77 x against 1.64 x 1 worker: benchmarks/results/batch_throughput.md, batch_throughput_chunks16.md)
 BATCH_KEYS = {"chunk_pairs": 8}
 
 
