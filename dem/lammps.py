@@ -49,6 +49,7 @@ from pathlib import Path
 
 import numpy as np
 
+from compare.netcdf import atomic_path
 from compare.outputs import check_output, output_lock
 from dem.damping import damping_coefficient, hertz_restitution, lammps_restitution
 from dem.prepare import Packing, free_surface, packing_fraction, prepare
@@ -374,11 +375,14 @@ def contact_force_sum(pos, rad, kind, intruder, scene: Scene) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------------ the run
-def drive(job: dict) -> dict | None:
+def drive(job: dict, *, result=None) -> dict | None:
     """Run one job (on every MPI rank alike); rank 0 returns the frames, the others None.
 
     ``job``: ``script`` (the input), ``masses`` (kg, by atom id), ``nper``, ``n_total``, ``dt``,
     ``stop``, ``rest_speed``, ``radius`` (the intruder's, m), ``max_frames``, ``progress``.
+    ``result`` (under mpirun): the .npz rank 0 writes the frames to, after which every rank ends MPI
+    together (MPI_Finalize is collective): a rank that exits first makes mpirun end the job, and it
+    killed rank 0 in the middle of a 75 MB write.
     """
     lmp = open_lammps()
     try:
@@ -430,9 +434,16 @@ def drive(job: dict) -> dict | None:
         out = {k: np.array(val) for k, val in keep.items()}
         out.update(time=np.array(times), angle=np.array(angles), stop=stop, wall=wall,
                    steps=(len(times) - 1) * nper, version=lmp.version(), ranks=lmp.extract_setting("world_size"))
+        if result is not None:
+            with atomic_path(result) as tmp:
+                with open(tmp, "wb") as fh:
+                    np.savez(fh, **{k: np.asarray(v) for k, v in out.items()})
         return out
     finally:
-        lmp.close()
+        if result is None:
+            lmp.close()
+        else:
+            lmp.finalize()  # close, then MPI_Finalize on every rank together
 
 
 def _mpirun(ranks: int) -> list[str] | None:
@@ -600,9 +611,7 @@ def binary_restitution(scene: Scene, pair: str, speed: float, *, sizes=None, dt:
 def _main(argv=None) -> int:
     """``python -m dem.lammps JOB.json`` (under mpirun): run the job, rank 0 saves the frames."""
     spec = json.loads(Path((argv or sys.argv[1:])[0]).read_text())
-    res = drive(spec)
-    if res is not None:
-        np.savez(spec["result"], **{k: np.asarray(v) for k, v in res.items()})
+    drive(spec, result=spec["result"])
     return 0
 
 
