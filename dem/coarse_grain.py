@@ -203,6 +203,7 @@ def _deviations(x, z, v_x, v_z, u_x, u_z, grid: Grid) -> np.ndarray:
     between nodes; NaN where a neighbouring node has no value or the grain is off the grid)."""
     fi, fj = (z - grid.z0) / grid.dx, (x - grid.x0) / grid.dx
     inside = (fi >= 0) & (fi <= grid.nz - 1) & (fj >= 0) & (fj <= grid.nx - 1)
+    fi, fj = np.where(inside, fi, 0.0), np.where(inside, fj, 0.0)  # absent grains (NaN): any node, dropped below
     i = np.clip(np.floor(fi).astype(np.int64), 0, max(grid.nz - 2, 0))
     j = np.clip(np.floor(fj).astype(np.int64), 0, max(grid.nx - 2, 0))
     i1, j1 = np.minimum(i + 1, grid.nz - 1), np.minimum(j + 1, grid.nx - 1)
