@@ -53,7 +53,7 @@ from compare.netcdf import atomic_path
 from compare.outputs import check_output, output_lock
 from dem.damping import damping_coefficient, hertz_restitution, lammps_restitution
 from dem.prepare import Packing, free_surface, packing_fraction, prepare
-from dem.scene import G, Scene, load_scene
+from dem.scene import REST_FRAMES, G, Scene, load_scene, rest_count
 from dem.trajectory import make_trajectory, write_trajectory
 
 log = logging.getLogger(__name__)
@@ -422,8 +422,8 @@ def drive(job: dict, *, result=None) -> dict | None:
                 bar.update()
             depth = -x[-1, 1] + R  # the intruder's lowest point below the surface (m)
             touched = touched or depth > 0
-            rest = rest + 1 if touched and math.hypot(v[-1, 0], v[-1, 1]) < job["rest_speed"] else 0
-            if job["stop"] == "rest" and rest >= 10:
+            rest = rest_count(rest, touched, math.hypot(v[-1, 0], v[-1, 1]), job["rest_speed"])
+            if job["stop"] == "rest" and rest >= REST_FRAMES:
                 stop = "rest"
                 break
         wall = _time.perf_counter() - t_wall

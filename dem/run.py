@@ -29,7 +29,7 @@ from compare.provenance import granflow_version
 from dem.build import engine_for
 from dem.engine import BlowUpError
 from dem.prepare import prepare
-from dem.scene import G, Scene, load_scene
+from dem.scene import REST_FRAMES, G, Scene, load_scene, rest_count
 from dem.stability import advice, choose_dt, largest_contact
 from dem.trajectory import ENERGY, make_trajectory, write_trajectory
 
@@ -240,8 +240,8 @@ def _run_impact(scene, output, *, resume, fresh, progress, cache_dir, packing, m
                                   f"{e:.4g} J (the system only dissipates){at}; {text}.", cause=cause, fix=fix,
                                   contact=c)
             meta["touched"] = bool(meta["touched"] or depth > 0)
-            meta["rest_frames"] = meta["rest_frames"] + 1 if (meta["touched"] and speed < scene.run.rest_speed) else 0
-            at_rest = scene.run.stop == "rest" and meta["rest_frames"] >= 10
+            meta["rest_frames"] = rest_count(meta["rest_frames"], meta["touched"], speed, scene.run.rest_speed)
+            at_rest = scene.run.stop == "rest" and meta["rest_frames"] >= REST_FRAMES
             limit = max_frames is not None and frame >= max_frames
             if len(buf) >= scene.run.frames_per_chunk or at_rest or limit or frame >= n_total:
                 meta["frame"] = frame

@@ -143,6 +143,15 @@ class Run:
     energy: str = "on"
 
 
+REST_FRAMES = 10  # consecutive output frames below rest_speed that end a `stop = "rest"` run
+
+
+def rest_count(count: int, touched: bool, speed: float, rest_speed: float) -> int:
+    """Consecutive output frames the intruder has been at rest after ``count`` of them: one more if
+    it has touched the bed and moves slower than ``rest_speed`` (m/s), else none (both engines)."""
+    return count + 1 if touched and speed < rest_speed else 0
+
+
 SECTIONS = {"bed": Bed, "contact": Contact, "walls": Walls, "intruder": Intruder,
             "preparation": Preparation, "run": Run}
 
