@@ -5,10 +5,10 @@ field, PSM-1 f_sigma = 7 kN/m at 0.4 mm/px, each disk's stress field from its co
 law, PSF 0.7 px, pixel integration, 2 % sensor noise, 8 bit), 512 x 512 px, mean diameters 10, 20, 30 px, loads
 spread by rendering at mean centre fringe orders 0.05 ... 0.8 (exponential contact forces within each), seeds
 0-2.  Truth: each disk's summed contact-force magnitude (N) from the renderer's contacts.  G² per disk from
-:func:`piv.force_proxy.gradient_squared` at the true centres plus an error of ``centre_error`` px rms (the
+:func:`piv.grains.force_proxy.gradient_squared` at the true centres plus an error of ``centre_error`` px rms (the
 tracker's acceptance: 0.05 px), for rims of 0-3 px.  Per size class (the two diameters apart): the binned
 median of G² against F gives the peak force ``F_peak`` beyond which G² falls (fringes denser than the pixels);
-:class:`piv.force_proxy.ForceCalibration` is fitted on the disks with F <= F_peak and its R² reported, with
+:class:`piv.grains.force_proxy.ForceCalibration` is fitted on the disks with F <= F_peak and its R² reported, with
 ``f_sat`` (the saturation force of the fit), Spearman's rho and whether the binned medians rise monotonically.
 
 Then end to end on a DEM run (the shipped ``test_small`` scene, 1 m/s impact, its first 80 frames): the video
@@ -28,7 +28,7 @@ import time
 import _common  # noqa: F401  (this tree first on sys.path)
 import numpy as np
 
-from piv.force_proxy import ForceCalibration, gradient_squared, peak_force
+from piv.grains.force_proxy import ForceCalibration, gradient_squared, peak_force
 from synthetic_data.flows import Uniform
 from synthetic_data.pairs import photoelastic_pair
 

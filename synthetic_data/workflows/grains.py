@@ -2,7 +2,7 @@
 
 :func:`grain_flowfield` joins the packages: the velocity by :func:`dem.coarse_grain.coarse_grain`, the
 granular temperature, D²_min, spin and contact pressure by :func:`dem.grain_fields.grain_fields` with the same
-kernel, and, when a video is given, each grain's force from its G² (:mod:`piv.force_proxy`) through a
+kernel, and, when a video is given, each grain's force from its G² (:mod:`piv.grains.force_proxy`) through a
 calibration instead of the trajectory's ``force``.  :func:`calibrate_render` fits that calibration on a video
 rendered from a trajectory (``granflow render --photoelastic``), against the contact forces the renderer drew.
 docs/physics.md §9 has the definitions and units.
@@ -19,8 +19,8 @@ from compare.field import GRAIN_ATTRIBUTE_UNITS, GRAIN_VARS, Grid
 from dem.coarse_grain import coarse_grain
 from dem.grain_fields import D2MIN_LAG, grain_fields
 from dem.trajectory import KIND_GRAIN, validate_trajectory
-from piv.force_proxy import ATTRIBUTE_UNITS as G2_UNITS
-from piv.force_proxy import RIM_PX, ForceCalibration, gradient_squared, peak_force
+from piv.grains.force_proxy import ATTRIBUTE_UNITS as G2_UNITS
+from piv.grains.force_proxy import RIM_PX, ForceCalibration, gradient_squared, peak_force
 
 __all__ = ["grain_flowfield", "grain_g2", "calibrate_render"]
 
@@ -78,7 +78,7 @@ def _calibrations(calibration):
     if isinstance(calibration, dict) and calibration and all(isinstance(c, ForceCalibration)
                                                              for c in calibration.values()):
         return sorted((float(r), c) for r, c in calibration.items())
-    raise ValueError("calibration must be a piv.force_proxy.ForceCalibration or {radius (m): ForceCalibration} "
+    raise ValueError("calibration must be a piv.grains.force_proxy.ForceCalibration or {radius (m): ForceCalibration} "
                      "(one per disk size: calibrate_render gives it).")
 
 
@@ -104,7 +104,7 @@ def calibrate_render(traj, video, *, contact_law, rim_px=RIM_PX, frames=None, bi
     Returns
     -------
     dict
-        ``{radius (m): ForceCalibration}``, each fitted below its :func:`piv.force_proxy.peak_force`.
+        ``{radius (m): ForceCalibration}``, each fitted below its :func:`piv.grains.force_proxy.peak_force`.
     """
     from synthetic_data.photoelastic import contact_forces
 

@@ -4,7 +4,7 @@ render (2 % noise, 8 bit): monotonic and calibrated."""
 import numpy as np
 import pytest
 
-from piv.force_proxy import ForceCalibration, gradient_squared, peak_force
+from piv.grains.force_proxy import ForceCalibration, gradient_squared, peak_force
 
 
 def test_a_linear_ramp_gives_its_squared_slope_in_every_direction():
