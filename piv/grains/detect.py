@@ -446,7 +446,8 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                  level: float | None = None, threshold: float = 0.15, noise_threshold: float = 2.0,
                  edge_inset: float = 1.0, overlap: float = 0.35,
                  min_support: float = 0.4, max_shift: float = 2.0, half_width: float = 2.5,
-                 refine: bool = True, fit: dict | None = None, pre_radius: float = 0.5) -> Detections:
+                 refine: bool = True, fit: dict | None = None, pre_radius: float = 0.5,
+                 profile: bool = True, profile_fit: dict | None = None) -> Detections:
     """Every disk of one frame: centre, radius, size class.
 
     Parameters
@@ -489,6 +490,12 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         Candidates closer than twice this fraction of the smallest radius to a stronger one are not fitted (1).
     refine : bool
         Fit the edge ring (sub-pixel); False keeps the filter's integer maxima.
+    profile : bool
+        Then fit each disk's edge model to the frame's own intensities (:func:`piv.grains.profile_fit.fit_edges`,
+        the fringes' light included); a disk whose model fit fails, keeps too few sectors (``min_support``) or
+        moves more than ``max_shift`` keeps its edge-ring fit.
+    profile_fit : dict, optional
+        Options of :func:`piv.grains.profile_fit.fit_edges` (``blur``, ``rim_depth``, ``rim_width``, ``arc``, ...).
 
     Returns
     -------
@@ -569,4 +576,13 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
     sc = np.abs(fit_r[:, None] - radii[None, :]).argmin(axis=1)       # the class the fitted edge says
     keep = _suppress(c, r, radii[sc], np.argsort(-(score * support), kind="stable"), float(overlap))
     c, r, fit_r, support, score, sc = c[keep], r[keep], fit_r[keep], support[keep], score[keep], sc[keep]
+    if profile and c.size:
+        from .profile_fit import fit_edges
+
+        # started from the class's radius: the edge-ring radius sits about a px outside the edge (the blur)
+        pc, pr, pr_rad, psup = fit_edges(img, c, r, radii[sc], blocked=blocked, **(profile_fit or {}))
+        use = ((psup >= min_support) & (np.hypot(pc - c, pr - r) <= max_shift)
+               & (np.abs(pr_rad - radii[sc]) <= np.maximum(max_shift, 0.08 * radii[sc])))
+        c, r = np.where(use, pc, c), np.where(use, pr, r)
+        fit_r, support = np.where(use, pr_rad, fit_r), np.where(use, psup, support)
     return Detections(c, r, fit_r, sc.astype(np.int8), score, support)

@@ -155,3 +155,24 @@ def test_granflow_track_command(tmp_path, pack):
     assert traj.attrs["source"] == "tracking" and traj.attrs["channel"] == "gray" and traj.sizes["particle"] > 100
     # bad input: one line naming the option and the fix
     assert main(["track", str(tmp_path / "v"), "-o", str(out), "--diameters", "0.006", "0.004", "--quiet"]) == 2
+
+
+def test_edge_model_fit_centres_disks_of_a_body_channel_to_hundredths_of_a_px():
+    # the red channel of the PeGS look (bodies bright, fringes faint), 2 % noise, 8 bit: the edge-model fit
+    # (measured 0.053 px rms per axis at 20 px in benchmarks/results/grains.md) against the edge-ring fit alone
+    from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
+
+    a, _, tr = photoelastic_pair(Uniform(0.3, 0.2), (192, 192), seed=4, disk_diameter_px=20.0, force_change=0.3,
+                                 noise=0.02, bit_depth=8, style=PhotoelasticStyle(channels=(PEGS_RGB[0],)))
+    radii = np.unique(np.round(tr.radius, 9))
+    rms = {}
+    for profile in (False, True):
+        det = detect_disks(a, radii, profile=profile)
+        d, j = cKDTree(np.column_stack([tr.cols_a, tr.rows_a])).query(np.column_stack([det.col, det.row]))
+        ok = (d < 0.5 * tr.radius[j]) & _inside(tr.cols_a, tr.rows_a, tr.radius, a.shape)[j]
+        assert ok.sum() > 60
+        e2 = (det.col[ok] - tr.cols_a[j[ok]]) ** 2 + (det.row[ok] - tr.rows_a[j[ok]]) ** 2
+        rms[profile] = np.sqrt(e2.mean() / 2)
+        if profile:     # the model's radius is the disk's own (the edge-ring fit's sits a px outside)
+            assert abs(np.median(det.radius[ok] - tr.radius[j[ok]])) < 0.15
+    assert rms[True] < 0.075 and rms[True] < 0.6 * rms[False]

@@ -1,0 +1,386 @@
+"""Sub-pixel disk centres from all the light at a disk's edge: a least-squares fit of the edge's image model.
+
+The edge-ring fit of :mod:`piv.grains.detect` finds each ray's steepest step on a frame capped at the disk
+bodies' floor; where a bright fringe meets the rim the step is shaped differently (the blurred rim dip is
+filled, the cap flattens the inside), and its peak moves by a few tenths of a px.  Those shifts do not
+average out over a disk (the fringes sit at its contacts), so they, not the noise, set that fit's centre
+error (0.11-0.25 px rms on noise-free renders against 0.13-0.30 px at 2 % noise).
+
+Here the frame's own intensities are modelled near the edge (docs/physics.md §7, "Grain tracking"; the
+image formation of docs/physics.md §8).  In the plane, before the camera's blur, a pixel whose centre lies
+``u`` px outside the edge (negative inside) shows
+
+    B (1 - cov(u) - cov(v)) + (a + slope b u) rho(u) cov(u) + a' rho(v) cov(v),
+
+``cov`` the pixel's area on the disk (a 1 px ramp), ``rho`` the dark rim (depth ``rim_depth`` at the edge,
+back to 1 over ``rim_width`` px), ``B`` the gap's level, ``a + b u`` the disk's light just inside its rim
+(the fringe pattern, unknown: free in every sector of ``arc`` px of rim; the slope ``b`` only with
+``slope=1``), ``v`` the distance to the nearest neighbour's edge and ``a'`` that neighbour's light in the
+sector (a disk touching another has no gap behind its edge).  The camera's blur (a Gaussian of ``blur`` px)
+is applied to those profiles in ``u`` (tabulated once).  One Gauss-Newton fit per disk over the pixels within
+``band`` px of its edge: ``B``, the radius and the centre shared, the sectors' light eliminated (Schur
+complement); the first iteration fits the light with the geometry held; every sector is weighted by
+``min(1, median / its residual variance)`` (a sector whose fringes the model cannot follow weighs little).
+The disks are fitted in turn, each seeing its neighbours where their own fits put them, over ``passes``
+sweeps.
+
+Measured (``benchmarks/grains_detect.py``): on the body channel of the PeGS look (``PEGS_RGB[0]``) at 2 %
+noise, 8 bit, the centre error halves (0.17 / 0.11 / 0.08 -> 0.08 / 0.05 / 0.04 px at 12 / 20 / 30 px mean
+diameter); on dark-field renders, whose disk bodies stand 0.04 of full scale above the gaps and whose
+light at the rim is nearly all fringe, it is no better than the edge-ring fit (a slope inside, ``slope=1``,
+is worse at 2 % noise: the free slope trades against the edge).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+from scipy.spatial import cKDTree
+
+__all__ = ["fit_edges", "edge_tables"]
+
+_STEP = 1.0 / 32.0        # px: the tables' spacing in u
+_UMAX = 8.0               # px: the tables' reach either side of the edge
+_TABLES: dict = {}
+
+
+def edge_tables(blur: float, rim_depth: float, rim_width: float) -> np.ndarray:
+    """The blurred edge profiles of the model, rows ``C, Ka, Kb`` and their u-derivatives, on
+    ``u = -_UMAX .. _UMAX`` step ``_STEP`` (px): ``C = G * cov``, ``Ka = G * (rho cov)``, ``Kb = G * (u rho cov)``."""
+    key = (round(float(blur), 4), round(float(rim_depth), 4), round(float(rim_width), 4))
+    if key not in _TABLES:
+        fine = 8
+        h = _STEP / fine
+        pad = 4.0 * max(blur, 0.1) + 1.0
+        uf = np.arange(-_UMAX - pad, _UMAX + pad + 0.5 * h, h)
+        cov = np.clip(0.5 - uf, 0.0, 1.0)
+        tt = np.maximum(-uf / rim_width, 0.0)
+        rho = np.where(tt < 1.0, 1.0 - rim_depth * (1.0 - tt) ** 2, 1.0)
+        prof = [cov, rho * cov, uf * rho * cov]
+        if blur > 0:
+            k = np.arange(-np.ceil(4 * blur / h), np.ceil(4 * blur / h) + 1) * h
+            g = np.exp(-0.5 * (k / blur) ** 2)
+            g /= g.sum()
+            prof = [np.convolve(p, g, mode="same") for p in prof]
+        u = np.arange(-_UMAX, _UMAX + 0.5 * _STEP, _STEP)
+        rows = [np.interp(u, uf, p) for p in prof]
+        rows += [np.gradient(p, _STEP) for p in rows]
+        _TABLES[key] = np.ascontiguousarray(np.array(rows))
+    return _TABLES[key]
+
+
+@njit(cache=True, inline="always")
+def _look(tab, row, u):
+    x = (u + _UMAX) * (1.0 / _STEP)
+    i = int(x)
+    if i < 0:
+        return tab[row, 0]
+    if i >= tab.shape[1] - 1:
+        return tab[row, tab.shape[1] - 1]
+    f = x - i
+    return tab[row, i] * (1.0 - f) + tab[row, i + 1] * f
+
+
+@njit(cache=True)
+def _solve_spd(a, g, n, out):
+    """Solve the n x n symmetric positive system ``a x = g`` by Cholesky (in place in ``a``); False if not
+    positive.  ``a`` holds the lower triangle on return; ``out`` the solution."""
+    for j in range(n):
+        s = a[j, j]
+        for k in range(j):
+            s -= a[j, k] * a[j, k]
+        if not s > 0.0:
+            return False
+        a[j, j] = np.sqrt(s)
+        for i in range(j + 1, n):
+            s = a[i, j]
+            for k in range(j):
+                s -= a[i, k] * a[j, k]
+            a[i, j] = s / a[j, j]
+    for i in range(n):
+        s = g[i]
+        for k in range(i):
+            s -= a[i, k] * out[k]
+        out[i] = s / a[i, i]
+    for i in range(n - 1, -1, -1):
+        s = out[i]
+        for k in range(i + 1, n):
+            s -= a[k, i] * out[k]
+        out[i] = s / a[i, i]
+    return True
+
+
+@njit(cache=True, inline="always")
+def _inv3(h, o):
+    """Inverse of the symmetric 3 x 3 ``h`` into ``o`` (cofactors); False if singular."""
+    c00 = h[1, 1] * h[2, 2] - h[1, 2] * h[1, 2]
+    c01 = h[0, 2] * h[1, 2] - h[0, 1] * h[2, 2]
+    c02 = h[0, 1] * h[1, 2] - h[0, 2] * h[1, 1]
+    det = h[0, 0] * c00 + h[0, 1] * c01 + h[0, 2] * c02
+    if not det > 0.0:
+        return False
+    o[0, 0] = c00 / det
+    o[0, 1] = o[1, 0] = c01 / det
+    o[0, 2] = o[2, 0] = c02 / det
+    o[1, 1] = (h[0, 0] * h[2, 2] - h[0, 2] * h[0, 2]) / det
+    o[1, 2] = o[2, 1] = (h[0, 1] * h[0, 2] - h[0, 0] * h[1, 2]) / det
+    o[2, 2] = (h[0, 0] * h[1, 1] - h[0, 1] * h[0, 1]) / det
+    return True
+
+
+@njit(cache=True)
+def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, slope, out):
+    """The joint fit of every disk (module docstring); ``out[k] = col, row, radius, support``.
+
+    Parameters per disk: global ``B, R, col, row`` and per sector ``a, b, a'``; Gauss-Newton with the
+    sectors' parameters eliminated (Schur complement), each sector weighted by how well it fits."""
+    nr, nc = img.shape
+    nd = cols.size
+    mmax = 12
+    for k in range(nd):
+        mmax = max(mmax, int(2.0 * np.pi * (radii[k] + 1.0) / arc) + 1)
+    sp = np.zeros((mmax, 3))             # a, b, a'
+    hss = np.zeros((mmax, 3, 3))
+    hsg = np.zeros((mmax, 3, 4))
+    rs = np.zeros((mmax, 3))
+    ssr = np.zeros(mmax)
+    cnt = np.zeros(mmax, np.int64)
+    wsec = np.ones(mmax)
+    buf = np.zeros(mmax)
+    inv = np.zeros((3, 3))
+    hgg = np.zeros((4, 4))
+    rg = np.zeros(4)
+    x4 = np.zeros(4)
+    js = np.zeros(3)
+    jg = np.zeros(4)
+    for k in range(nd):
+        c = cols[k]
+        r = rows[k]
+        rad = radii[k]
+        m = max(12, int(2.0 * np.pi * rad / arc))
+        bb = 0.0
+        for s in range(m):
+            wsec[s] = 1.0
+            for q in range(3):
+                sp[s, q] = 0.0
+        n_used = 0
+        for it in range(n_iter):
+            for s in range(m):
+                ssr[s] = 0.0
+                cnt[s] = 0
+                for p in range(3):
+                    rs[s, p] = 0.0
+                    for q in range(3):
+                        hss[s, p, q] = 0.0
+                    for q in range(4):
+                        hsg[s, p, q] = 0.0
+            for p in range(4):
+                rg[p] = 0.0
+                for q in range(4):
+                    hgg[p, q] = 0.0
+            reach = rad + band_out + 1.0
+            i0 = max(int(np.floor(r - reach)), 0)
+            i1 = min(int(np.ceil(r + reach)), nr - 1)
+            j0 = max(int(np.floor(c - reach)), 0)
+            j1 = min(int(np.ceil(c + reach)), nc - 1)
+            for i in range(i0, i1 + 1):
+                dz = i - r
+                for j in range(j0, j1 + 1):
+                    dx = j - c
+                    d = np.sqrt(dx * dx + dz * dz)
+                    u = d - rad
+                    if u < -band_in or u > band_out or blocked[i, j] or d < 1e-6:
+                        continue
+                    # the nearest neighbour's edge (px outside it; negative inside)
+                    v = 1e9
+                    for e in range(nb_start[k], nb_start[k + 1]):
+                        o = nb_idx[e]
+                        vv = np.sqrt((j - cols[o]) ** 2 + (i - rows[o]) ** 2) - radii[o]
+                        v = min(v, vv)
+                    if v < nb_cut:
+                        continue
+                    phi = np.arctan2(dz, dx)
+                    if phi < 0.0:
+                        phi += 2.0 * np.pi
+                    s = min(int(phi * m / (2.0 * np.pi)), m - 1)
+                    cu = _look(tab, 0, u)
+                    ka = _look(tab, 1, u)
+                    kb = _look(tab, 2, u) * slope
+                    cv = 0.0
+                    kv = 0.0
+                    if v < _UMAX:
+                        cv = _look(tab, 0, v)
+                        kv = _look(tab, 1, v)
+                    gap = 1.0 - cu - cv
+                    res = img[i, j] - (bb * gap + sp[s, 0] * ka + sp[s, 1] * kb + sp[s, 2] * kv)
+                    # d model / d u, and u = |p - c| - R
+                    du = -bb * _look(tab, 3, u) + sp[s, 0] * _look(tab, 4, u) + sp[s, 1] * _look(tab, 5, u) * slope
+                    js[0] = ka
+                    js[1] = kb
+                    js[2] = kv
+                    jg[0] = gap
+                    if it == 0:               # the light first, the geometry held
+                        jg[1] = jg[2] = jg[3] = 0.0
+                    else:
+                        jg[1] = -du
+                        jg[2] = -du * dx / d
+                        jg[3] = -du * dz / d
+                    w = wsec[s]
+                    ssr[s] += res * res
+                    cnt[s] += 1
+                    for p in range(3):
+                        rs[s, p] += w * js[p] * res
+                        for q in range(3):
+                            hss[s, p, q] += w * js[p] * js[q]
+                        for q in range(4):
+                            hsg[s, p, q] += w * js[p] * jg[q]
+                    for p in range(4):
+                        rg[p] += w * jg[p] * res
+                        for q in range(4):
+                            hgg[p, q] += w * jg[p] * jg[q]
+            # eliminate the sectors: S = Hgg - sum Hgs Hss^-1 Hsg, r' = rg - sum Hgs Hss^-1 rs
+            for s in range(m):
+                if cnt[s] == 0:
+                    continue
+                tr = hss[s, 0, 0] + hss[s, 1, 1] + hss[s, 2, 2]
+                for p in range(3):
+                    hss[s, p, p] += 1e-6 * tr + 1e-12
+                if not _inv3(hss[s], inv):
+                    cnt[s] = 0
+                    continue
+                hss[s] = inv
+                for p in range(4):
+                    for q in range(3):
+                        t = 0.0
+                        for e in range(3):
+                            t += hsg[s, e, p] * inv[e, q]
+                        for e2 in range(4):
+                            hgg[p, e2] -= t * hsg[s, q, e2]
+                        rg[p] -= t * rs[s, q]
+            if it == 0:
+                for p in range(1, 4):
+                    for q in range(4):
+                        hgg[p, q] = 0.0
+                        hgg[q, p] = 0.0
+                    hgg[p, p] = 1.0
+                    rg[p] = 0.0
+            trg = hgg[0, 0] + hgg[1, 1] + hgg[2, 2] + hgg[3, 3]
+            for p in range(4):
+                hgg[p, p] += 1e-9 * trg + 1e-12
+            if not _solve_spd(hgg, rg.copy(), 4, x4):
+                n_used = 0
+                break
+            step = max(abs(x4[1]), abs(x4[2]), abs(x4[3]))
+            if step > 1.0:                      # a damped step: the tables are good to several px only
+                for p in range(1, 4):
+                    x4[p] /= step
+            bb += x4[0]
+            rad += x4[1]
+            c += x4[2]
+            r += x4[3]
+            for s in range(m):
+                if cnt[s] == 0:
+                    continue
+                for q in range(3):
+                    t = rs[s, q]
+                    for e in range(4):
+                        t -= hsg[s, q, e] * x4[e]
+                    buf[q] = t
+                for q in range(3):
+                    t = 0.0
+                    for e in range(3):
+                        t += hss[s, q, e] * buf[e]
+                    sp[s, q] += t
+            # sector weights: a sector fitting worse than the median (fringes the model cannot follow, a
+            # neighbour's overlap) weighs less, in proportion
+            p = 0
+            for s in range(m):
+                if cnt[s] >= 6:
+                    buf[p] = ssr[s] / (cnt[s] - 3)
+                    p += 1
+            if p < 8:
+                n_used = 0
+                break
+            med = np.median(buf[:p])
+            n_used = 0
+            for s in range(m):
+                if cnt[s] >= 6:
+                    wsec[s] = min(1.0, med / max(ssr[s] / (cnt[s] - 3), 1e-30))
+                    n_used += wsec[s] > 0.25
+                else:
+                    wsec[s] = 0.0
+            if abs(rad - radii[k]) > 3.0 or abs(c - cols[k]) > 3.0 or abs(r - rows[k]) > 3.0:
+                n_used = 0
+                break
+        out[k, 0] = c
+        out[k, 1] = r
+        out[k, 2] = rad
+        out[k, 3] = n_used / m
+        if n_used > 0:               # the neighbours of the disks fitted after this one see it where it is
+            cols[k] = c
+            rows[k] = r
+            radii[k] = rad
+
+
+def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim_depth: float = 0.35,
+              rim_width: float = 1.2, arc: float = 3.0, band: float = 2.5, iterations: int = 5, nb_cut: float = -2.5,
+              passes: int = 2, slope: float = 0.0):
+    """Centres and radii of disks by the edge-model fit (module docstring), from first estimates.
+
+    Parameters
+    ----------
+    image : 2D array
+        The frame (its units; not capped).
+    cols, rows, radii : arrays (n,)
+        First estimates of the centres and edge radii (px), within about a px; each disk's neighbours are
+        the other disks of this list.
+    blocked : 2D bool array, optional
+        Pixels left out (mask, intruder).
+    blur : float
+        Gaussian blur of the edge (px): the optics' PSF with the pixel's own extent (sqrt(0.7^2 + 1/12) for the
+        renders' 0.7 px PSF).
+    rim_depth, rim_width : float
+        The dark rim at a disk's edge: fractional darkening at the edge (1) and its width (px).
+    arc : float
+        Sector length along the rim (px): each sector has its own light and gap level.
+    band : float
+        Pixels within this distance of the edge (px) enter the fit.
+    iterations : int
+        Gauss-Newton iterations (the first fits the light only).
+    nb_cut : float
+        Pixels deeper than this inside a neighbour (px, negative) are left out.
+    passes : int
+        Sweeps over the disks (each fit sees its neighbours' latest fits).
+    slope : {0, 1}
+        1 adds a radial slope of the light inside each sector.
+
+    Returns
+    -------
+    (col, row, radius, support) arrays (px, px, px, 1): support is the fraction of sectors kept.
+    """
+    img = np.ascontiguousarray(image, np.float64)
+    cols = np.ascontiguousarray(cols, np.float64)
+    rows = np.ascontiguousarray(rows, np.float64)
+    radii = np.ascontiguousarray(radii, np.float64)
+    n = cols.size
+    out = np.zeros((n, 4))
+    if n == 0:
+        return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+    if blocked is None:
+        blocked = np.zeros(img.shape, np.bool_)
+    pairs = cKDTree(np.column_stack([cols, rows])).query_pairs(2.0 * radii.max() + band + 2.0, output_type="ndarray")
+    if pairs.size:
+        d = np.hypot(cols[pairs[:, 0]] - cols[pairs[:, 1]], rows[pairs[:, 0]] - rows[pairs[:, 1]])
+        pairs = pairs[d < radii[pairs[:, 0]] + radii[pairs[:, 1]] + band + 2.0]
+        both = np.concatenate([pairs, pairs[:, ::-1]])
+        both = both[np.lexsort((both[:, 1], both[:, 0]))]
+        start = np.searchsorted(both[:, 0], np.arange(n + 1)).astype(np.int64)
+        idx = np.ascontiguousarray(both[:, 1], np.int64)
+    else:
+        start, idx = np.zeros(n + 1, np.int64), np.zeros(0, np.int64)
+    cols, rows, radii = cols.copy(), rows.copy(), radii.copy()
+    for _ in range(passes):
+        _fit(img, np.ascontiguousarray(blocked, np.bool_), cols, rows, radii, start, idx,
+             edge_tables(blur, rim_depth, rim_width), float(arc), float(band), float(band), int(iterations),
+             float(nb_cut), float(slope), out)
+    return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
