@@ -10,25 +10,24 @@ Here the frame's own intensities are modelled near the edge (docs/physics.md §7
 image formation of docs/physics.md §8).  In the plane, before the camera's blur, a pixel whose centre lies
 ``u`` px outside the edge (negative inside) shows
 
-    B (1 - cov(u) - cov(v)) + (a + slope b u) rho(u) cov(u) + a' rho(v) cov(v),
+    B (1 - cov(u) - cov(v)) + a rho(u) cov(u) + a' rho(v) cov(v),
 
 ``cov`` the pixel's area on the disk (a 1 px ramp), ``rho`` the dark rim (depth ``rim_depth`` at the edge,
-back to 1 over ``rim_width`` px), ``B`` the gap's level, ``a + b u`` the disk's light just inside its rim
-(the fringe pattern, unknown: free in every sector of ``arc`` px of rim; the slope ``b`` only with
-``slope=1``), ``v`` the distance to the nearest neighbour's edge and ``a'`` that neighbour's light in the
-sector (a disk touching another has no gap behind its edge).  The camera's blur (a Gaussian of ``blur`` px)
-is applied to those profiles in ``u`` (tabulated once).  One Gauss-Newton fit per disk over the pixels within
-``band`` px of its edge: ``B``, the radius and the centre shared, the sectors' light eliminated (Schur
-complement); the first iteration fits the light with the geometry held; every sector is weighted by
-``min(1, median / its residual variance)`` (a sector whose fringes the model cannot follow weighs little).
-The disks are fitted in turn, each seeing its neighbours where their own fits put them, over ``passes``
-sweeps.
+back to 1 over ``rim_width`` px), ``B`` the gap's level, ``a`` the disk's light just inside its rim
+(the fringe pattern, unknown: free in every sector of ``arc`` px of rim), ``v`` the distance to the
+nearest neighbour's edge and ``a'`` that neighbour's light in the sector (a disk touching another has no
+gap behind its edge). The camera's blur (a Gaussian of ``blur`` px) is applied to those profiles in ``u``
+(tabulated once). One Gauss-Newton fit per disk over the pixels within ``band`` px of its edge: ``B``, the
+radius and the centre shared, the sectors' light eliminated (Schur complement); the first iteration fits the
+light with the geometry held; every sector is weighted by ``min(1, median / its residual variance)`` (a sector
+whose fringes the model cannot follow weighs little). The disks are fitted in turn, each seeing its neighbours
+where their own fits put them, over ``passes`` sweeps.
 
 Measured (``benchmarks/grains_detect.py``): on the body channel of the PeGS look (``PEGS_RGB[0]``) at 2 %
 noise, 8 bit, the centre error halves (0.17 / 0.11 / 0.08 -> 0.08 / 0.05 / 0.04 px at 12 / 20 / 30 px mean
 diameter); on dark-field renders, whose disk bodies stand 0.04 of full scale above the gaps and whose
-light at the rim is nearly all fringe, it is no better than the edge-ring fit (a slope inside, ``slope=1``,
-is worse at 2 % noise: the free slope trades against the edge).
+light at the rim is nearly all fringe, it is no better than the edge-ring fit (a radial slope of the
+light in each sector as well was worse at 2 % noise: the free slope trades against the edge).
 """
 
 from __future__ import annotations
@@ -45,8 +44,8 @@ _TABLES: dict = {}
 
 
 def edge_tables(blur: float, rim_depth: float, rim_width: float) -> np.ndarray:
-    """The blurred edge profiles of the model, rows ``C, Ka, Kb`` and their u-derivatives, on
-    ``u = -_UMAX .. _UMAX`` step ``_STEP`` (px): ``C = G * cov``, ``Ka = G * (rho cov)``, ``Kb = G * (u rho cov)``."""
+    """The blurred edge profiles of the model, rows ``C, Ka`` and their u-derivatives, on ``u = -_UMAX .. _UMAX``
+    step ``_STEP`` (px): ``C = G * cov``, ``Ka = G * (rho cov)``."""
     key = (round(float(blur), 4), round(float(rim_depth), 4), round(float(rim_width), 4))
     if key not in _TABLES:
         fine = 8
@@ -56,7 +55,7 @@ def edge_tables(blur: float, rim_depth: float, rim_width: float) -> np.ndarray:
         cov = np.clip(0.5 - uf, 0.0, 1.0)
         tt = np.maximum(-uf / rim_width, 0.0)
         rho = np.where(tt < 1.0, 1.0 - rim_depth * (1.0 - tt) ** 2, 1.0)
-        prof = [cov, rho * cov, uf * rho * cov]
+        prof = [cov, rho * cov]
         if blur > 0:
             k = np.arange(-np.ceil(4 * blur / h), np.ceil(4 * blur / h) + 1) * h
             g = np.exp(-0.5 * (k / blur) ** 2)
@@ -81,7 +80,7 @@ def _look(tab, row, u):
     return tab[row, i] * (1.0 - f) + tab[row, i + 1] * f
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _solve_spd(a, g, n, out):
     """Solve the n x n symmetric positive system ``a x = g`` by Cholesky (in place in ``a``); False if not
     positive.  ``a`` holds the lower triangle on return; ``out`` the solution."""
@@ -110,49 +109,28 @@ def _solve_spd(a, g, n, out):
     return True
 
 
-@njit(cache=True, inline="always")
-def _inv3(h, o):
-    """Inverse of the symmetric 3 x 3 ``h`` into ``o`` (cofactors); False if singular."""
-    c00 = h[1, 1] * h[2, 2] - h[1, 2] * h[1, 2]
-    c01 = h[0, 2] * h[1, 2] - h[0, 1] * h[2, 2]
-    c02 = h[0, 1] * h[1, 2] - h[0, 2] * h[1, 1]
-    det = h[0, 0] * c00 + h[0, 1] * c01 + h[0, 2] * c02
-    if not det > 0.0:
-        return False
-    o[0, 0] = c00 / det
-    o[0, 1] = o[1, 0] = c01 / det
-    o[0, 2] = o[2, 0] = c02 / det
-    o[1, 1] = (h[0, 0] * h[2, 2] - h[0, 2] * h[0, 2]) / det
-    o[1, 2] = o[2, 1] = (h[0, 1] * h[0, 2] - h[0, 0] * h[1, 2]) / det
-    o[2, 2] = (h[0, 0] * h[1, 1] - h[0, 1] * h[0, 1]) / det
-    return True
-
-
 @njit(cache=True)
-def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, slope, out):
-    """The joint fit of every disk (module docstring); ``out[k] = col, row, radius, support``.
+def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, out):
+    """The fit of every disk in turn (module docstring); ``out[k] = col, row, radius, support``.
 
-    Parameters per disk: global ``B, R, col, row`` and per sector ``a, b, a'``; Gauss-Newton with the
-    sectors' parameters eliminated (Schur complement), each sector weighted by how well it fits."""
+    Gauss-Newton on ``B, R, col, row`` with each sector's ``a, a'`` eliminated (Schur complement): every pixel
+    of the band adds to its sector's 2 x 2 block ``hss``, the coupling ``hsg`` and the 4 x 4 ``hgg``."""
     nr, nc = img.shape
     nd = cols.size
     mmax = 12
     for k in range(nd):
-        mmax = max(mmax, int(2.0 * np.pi * (radii[k] + 1.0) / arc) + 1)
-    sp = np.zeros((mmax, 3))             # a, b, a'
-    hss = np.zeros((mmax, 3, 3))
-    hsg = np.zeros((mmax, 3, 4))
-    rs = np.zeros((mmax, 3))
+        mmax = max(mmax, int(2.0 * np.pi * (radii[k] + 3.0) / arc) + 1)
+    sp = np.zeros((mmax, 2))             # a, a'
+    hss = np.zeros((mmax, 3))            # the 2 x 2 blocks: 00, 01, 11
+    hsg = np.zeros((mmax, 2, 4))
+    rs = np.zeros((mmax, 2))
     ssr = np.zeros(mmax)
     cnt = np.zeros(mmax, np.int64)
     wsec = np.ones(mmax)
     buf = np.zeros(mmax)
-    inv = np.zeros((3, 3))
     hgg = np.zeros((4, 4))
     rg = np.zeros(4)
     x4 = np.zeros(4)
-    js = np.zeros(3)
-    jg = np.zeros(4)
     for k in range(nd):
         c = cols[k]
         r = rows[k]
@@ -161,42 +139,47 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
         bb = 0.0
         for s in range(m):
             wsec[s] = 1.0
-            for q in range(3):
-                sp[s, q] = 0.0
+            sp[s, 0] = 0.0
+            sp[s, 1] = 0.0
         n_used = 0
         for it in range(n_iter):
-            for s in range(m):
-                ssr[s] = 0.0
-                cnt[s] = 0
-                for p in range(3):
-                    rs[s, p] = 0.0
-                    for q in range(3):
-                        hss[s, p, q] = 0.0
-                    for q in range(4):
-                        hsg[s, p, q] = 0.0
-            for p in range(4):
-                rg[p] = 0.0
-                for q in range(4):
-                    hgg[p, q] = 0.0
-            reach = rad + band_out + 1.0
-            i0 = max(int(np.floor(r - reach)), 0)
-            i1 = min(int(np.ceil(r + reach)), nr - 1)
-            j0 = max(int(np.floor(c - reach)), 0)
-            j1 = min(int(np.ceil(c + reach)), nc - 1)
+            ssr[:m] = 0.0
+            cnt[:m] = 0
+            rs[:m] = 0.0
+            hss[:m] = 0.0
+            hsg[:m] = 0.0
+            hgg[:] = 0.0
+            rg[:] = 0.0
+            # the annulus row by row: |dx| between the inner and outer circles
+            r_in = max(rad - band_in - 1.0, 0.0)
+            r_out = rad + band_out + 1.0
+            i0 = max(int(np.ceil(r - r_out)), 0)
+            i1 = min(int(np.floor(r + r_out)), nr - 1)
             for i in range(i0, i1 + 1):
                 dz = i - r
-                for j in range(j0, j1 + 1):
+                h_out = np.sqrt(max(r_out * r_out - dz * dz, 0.0))
+                h_in = np.sqrt(max(r_in * r_in - dz * dz, 0.0))
+                ja = max(int(np.ceil(c - h_out)), 0)
+                jb = min(int(np.floor(c + h_out)), nc - 1)
+                jc = int(np.ceil(c - h_in)) if h_in > 0 else jb + 1       # columns jc..jd are inside the band
+                jd = int(np.floor(c + h_in)) if h_in > 0 else jb
+                for j in range(ja, jb + 1):
+                    if jc < j < jd:
+                        continue
+                    if blocked[i, j]:
+                        continue
                     dx = j - c
+                    dz = i - r
                     d = np.sqrt(dx * dx + dz * dz)
                     u = d - rad
-                    if u < -band_in or u > band_out or blocked[i, j] or d < 1e-6:
+                    if u < -band_in or u > band_out or d < 1e-6:
                         continue
-                    # the nearest neighbour's edge (px outside it; negative inside)
-                    v = 1e9
+                    v = 1e9                              # the nearest neighbour's edge (px outside it; negative inside)
                     for e in range(nb_start[k], nb_start[k + 1]):
                         o = nb_idx[e]
-                        vv = np.sqrt((j - cols[o]) ** 2 + (i - rows[o]) ** 2) - radii[o]
-                        v = min(v, vv)
+                        q2 = (j - cols[o]) ** 2 + (i - rows[o]) ** 2
+                        if q2 < (radii[o] + 4.0) ** 2:          # farther, the neighbour's edge is out of the blur
+                            v = min(v, np.sqrt(q2) - radii[o])
                     if v < nb_cut:
                         continue
                     phi = np.arctan2(dz, dx)
@@ -205,58 +188,79 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
                     s = min(int(phi * m / (2.0 * np.pi)), m - 1)
                     cu = _look(tab, 0, u)
                     ka = _look(tab, 1, u)
-                    kb = _look(tab, 2, u) * slope
                     cv = 0.0
                     kv = 0.0
                     if v < _UMAX:
                         cv = _look(tab, 0, v)
                         kv = _look(tab, 1, v)
                     gap = 1.0 - cu - cv
-                    res = img[i, j] - (bb * gap + sp[s, 0] * ka + sp[s, 1] * kb + sp[s, 2] * kv)
-                    # d model / d u, and u = |p - c| - R
-                    du = -bb * _look(tab, 3, u) + sp[s, 0] * _look(tab, 4, u) + sp[s, 1] * _look(tab, 5, u) * slope
-                    js[0] = ka
-                    js[1] = kb
-                    js[2] = kv
-                    jg[0] = gap
-                    if it == 0:               # the light first, the geometry held
-                        jg[1] = jg[2] = jg[3] = 0.0
-                    else:
-                        jg[1] = -du
-                        jg[2] = -du * dx / d
-                        jg[3] = -du * dz / d
+                    res = img[i, j] - (bb * gap + sp[s, 0] * ka + sp[s, 1] * kv)
+                    g1 = 0.0
+                    g2 = 0.0
+                    g3 = 0.0
+                    if it > 0:                           # the first iteration fits the light, the geometry held
+                        du = -bb * _look(tab, 2, u) + sp[s, 0] * _look(tab, 3, u)      # d model / d u; u = |p - c| - R
+                        g1 = -du
+                        g2 = -du * dx / d
+                        g3 = -du * dz / d
                     w = wsec[s]
                     ssr[s] += res * res
                     cnt[s] += 1
-                    for p in range(3):
-                        rs[s, p] += w * js[p] * res
-                        for q in range(3):
-                            hss[s, p, q] += w * js[p] * js[q]
-                        for q in range(4):
-                            hsg[s, p, q] += w * js[p] * jg[q]
-                    for p in range(4):
-                        rg[p] += w * jg[p] * res
-                        for q in range(4):
-                            hgg[p, q] += w * jg[p] * jg[q]
+                    rs[s, 0] += w * ka * res
+                    rs[s, 1] += w * kv * res
+                    hss[s, 0] += w * ka * ka
+                    hss[s, 1] += w * ka * kv
+                    hss[s, 2] += w * kv * kv
+                    hsg[s, 0, 0] += w * ka * gap
+                    hsg[s, 0, 1] += w * ka * g1
+                    hsg[s, 0, 2] += w * ka * g2
+                    hsg[s, 0, 3] += w * ka * g3
+                    hsg[s, 1, 0] += w * kv * gap
+                    hsg[s, 1, 1] += w * kv * g1
+                    hsg[s, 1, 2] += w * kv * g2
+                    hsg[s, 1, 3] += w * kv * g3
+                    jg0 = gap
+                    rg[0] += w * jg0 * res
+                    rg[1] += w * g1 * res
+                    rg[2] += w * g2 * res
+                    rg[3] += w * g3 * res
+                    hgg[0, 0] += w * jg0 * jg0
+                    hgg[0, 1] += w * jg0 * g1
+                    hgg[0, 2] += w * jg0 * g2
+                    hgg[0, 3] += w * jg0 * g3
+                    hgg[1, 1] += w * g1 * g1
+                    hgg[1, 2] += w * g1 * g2
+                    hgg[1, 3] += w * g1 * g3
+                    hgg[2, 2] += w * g2 * g2
+                    hgg[2, 3] += w * g2 * g3
+                    hgg[3, 3] += w * g3 * g3
+            for p in range(4):
+                for q in range(p):
+                    hgg[p, q] = hgg[q, p]
             # eliminate the sectors: S = Hgg - sum Hgs Hss^-1 Hsg, r' = rg - sum Hgs Hss^-1 rs
             for s in range(m):
                 if cnt[s] == 0:
                     continue
-                tr = hss[s, 0, 0] + hss[s, 1, 1] + hss[s, 2, 2]
-                for p in range(3):
-                    hss[s, p, p] += 1e-6 * tr + 1e-12
-                if not _inv3(hss[s], inv):
+                ridge = 1e-6 * (hss[s, 0] + hss[s, 2]) + 1e-12
+                h00 = hss[s, 0] + ridge
+                h01 = hss[s, 1]
+                h11 = hss[s, 2] + ridge
+                det = h00 * h11 - h01 * h01
+                if not det > 0.0:
                     cnt[s] = 0
                     continue
-                hss[s] = inv
+                i00 = h11 / det
+                i01 = -h01 / det
+                i11 = h00 / det
+                hss[s, 0] = i00                  # now the inverse
+                hss[s, 1] = i01
+                hss[s, 2] = i11
                 for p in range(4):
-                    for q in range(3):
-                        t = 0.0
-                        for e in range(3):
-                            t += hsg[s, e, p] * inv[e, q]
-                        for e2 in range(4):
-                            hgg[p, e2] -= t * hsg[s, q, e2]
-                        rg[p] -= t * rs[s, q]
+                    t0 = hsg[s, 0, p] * i00 + hsg[s, 1, p] * i01
+                    t1 = hsg[s, 0, p] * i01 + hsg[s, 1, p] * i11
+                    for q in range(4):
+                        hgg[p, q] -= t0 * hsg[s, 0, q] + t1 * hsg[s, 1, q]
+                    rg[p] -= t0 * rs[s, 0] + t1 * rs[s, 1]
             if it == 0:
                 for p in range(1, 4):
                     for q in range(4):
@@ -271,7 +275,7 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
                 n_used = 0
                 break
             step = max(abs(x4[1]), abs(x4[2]), abs(x4[3]))
-            if step > 1.0:                      # a damped step: the tables are good to several px only
+            if step > 1.0:                      # a damped step: the model is linearised about the last fit
                 for p in range(1, 4):
                     x4[p] /= step
             bb += x4[0]
@@ -281,22 +285,19 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             for s in range(m):
                 if cnt[s] == 0:
                     continue
-                for q in range(3):
-                    t = rs[s, q]
-                    for e in range(4):
-                        t -= hsg[s, q, e] * x4[e]
-                    buf[q] = t
-                for q in range(3):
-                    t = 0.0
-                    for e in range(3):
-                        t += hss[s, q, e] * buf[e]
-                    sp[s, q] += t
+                b0 = rs[s, 0]
+                b1 = rs[s, 1]
+                for e in range(4):
+                    b0 -= hsg[s, 0, e] * x4[e]
+                    b1 -= hsg[s, 1, e] * x4[e]
+                sp[s, 0] += hss[s, 0] * b0 + hss[s, 1] * b1
+                sp[s, 1] += hss[s, 1] * b0 + hss[s, 2] * b1
             # sector weights: a sector fitting worse than the median (fringes the model cannot follow, a
             # neighbour's overlap) weighs less, in proportion
             p = 0
             for s in range(m):
                 if cnt[s] >= 6:
-                    buf[p] = ssr[s] / (cnt[s] - 3)
+                    buf[p] = ssr[s] / (cnt[s] - 2)
                     p += 1
             if p < 8:
                 n_used = 0
@@ -305,7 +306,7 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             n_used = 0
             for s in range(m):
                 if cnt[s] >= 6:
-                    wsec[s] = min(1.0, med / max(ssr[s] / (cnt[s] - 3), 1e-30))
+                    wsec[s] = min(1.0, med / max(ssr[s] / (cnt[s] - 2), 1e-30))
                     n_used += wsec[s] > 0.25
                 else:
                     wsec[s] = 0.0
@@ -323,8 +324,8 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
 
 
 def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim_depth: float = 0.35,
-              rim_width: float = 1.2, arc: float = 3.0, band: float = 2.5, iterations: int = 5, nb_cut: float = -2.5,
-              passes: int = 2, slope: float = 0.0):
+              rim_width: float = 1.2, arc: float = 3.0, band: float = 2.5, iterations: int = 3, nb_cut: float = -2.5,
+              passes: int = 2):
     """Centres and radii of disks by the edge-model fit (module docstring), from first estimates.
 
     Parameters
@@ -351,8 +352,6 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
         Pixels deeper than this inside a neighbour (px, negative) are left out.
     passes : int
         Sweeps over the disks (each fit sees its neighbours' latest fits).
-    slope : {0, 1}
-        1 adds a radial slope of the light inside each sector.
 
     Returns
     -------
@@ -382,5 +381,5 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
     for _ in range(passes):
         _fit(img, np.ascontiguousarray(blocked, np.bool_), cols, rows, radii, start, idx,
              edge_tables(blur, rim_depth, rim_width), float(arc), float(band), float(band), int(iterations),
-             float(nb_cut), float(slope), out)
+             float(nb_cut), out)
     return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
