@@ -60,7 +60,8 @@ def run_detect():
     from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
 
     rows, lines = [], ["| channel | mean d (px) | seed | disks | detected | false | centre rms (px) | small / large | "
-                       "class ok | ms / 512² frame |", "|---|---|---|---|---|---|---|---|---|---|"]
+                       "edge-ring fit alone (px) | class ok | ms / 512² frame (CPU) |",
+                       "|---|---|---|---|---|---|---|---|---|---|---|"]
     for chan in ("dark green", "red (bodies)"):
         for dd in (12.0, 20.0, 30.0):
             for seed in (1, 2):
@@ -70,14 +71,16 @@ def run_detect():
                                              force_change=0.3, noise=0.02, bit_depth=8, style=style)
                 radii = np.unique(np.round(tr.radius, 9))
                 detect_disks(a, radii)
-                t = time.perf_counter()
+                t = time.process_time()
                 det = detect_disks(a, radii)
-                ms = 1e3 * (time.perf_counter() - t)
+                ms = 1e3 * (time.process_time() - t)
                 s = score(det, tr.cols_a, tr.rows_a, tr.radius, a.shape)
-                rows.append({"channel": chan, "d_px": dd, "seed": seed, "ms": ms, **s})
+                ring = score(detect_disks(a, radii, profile=False), tr.cols_a, tr.rows_a, tr.radius, a.shape)
+                rows.append({"channel": chan, "d_px": dd, "seed": seed, "cpu_ms": ms, **s,
+                             "edge_ring_rms_px": ring["rms_px"]})
                 lines.append(f"| {chan} | {dd:.0f} | {seed} | {s['n']} | {100 * s['detected']:.2f} % | "
                              f"{100 * s['false']:.2f} % | {s['rms_px']:.3f} | {s['rms_small_px']:.3f} / "
-                             f"{s['rms_large_px']:.3f} | {100 * s['class_ok']:.1f} % | {ms:.0f} |")
+                             f"{s['rms_large_px']:.3f} | {ring['rms_px']:.3f} | {100 * s['class_ok']:.1f} % | {ms:.0f} |")
                 print(lines[-1], flush=True)
     return lines, rows
 

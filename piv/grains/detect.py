@@ -41,7 +41,7 @@ import cv2
 import numpy as np
 from numba import njit
 
-__all__ = ["Detections", "detect_disks", "floor_level", "ring_filter", "refine_centres"]
+__all__ = ["Detections", "detect_disks", "detect_near", "floor_level", "ring_filter", "refine_centres"]
 
 log = logging.getLogger(__name__)
 
@@ -552,6 +552,49 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
     cols, rows, score, sc, rad = cols[near], rows[near], score[near], sc[near], rad[near]
     # every candidate is fitted, then the fits compete: two candidates on one disk converge on it, and a ring
     # of the wrong size class locked on a fringe fits a weaker, partial edge
+    return _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, blocked=blocked, level=level, sigma=sigma,
+                           edge_inset=edge_inset, half_width=half_width, fit=fit, max_shift=max_shift,
+                           min_support=min_support, overlap=overlap, profile=profile, profile_fit=profile_fit)[0]
+
+
+def detect_near(image, cols, rows, size_class, radii_px, *, level: float, mask=None, sigma: float = 0.7,
+                edge_inset: float = 1.0, overlap: float = 0.35, min_support: float = 0.4, max_shift: float = 2.0,
+                half_width: float = 2.5, fit: dict | None = None, profile: bool = True,
+                profile_fit: dict | None = None):
+    """The disks of a frame sought where they are expected: no full-frame search, the edge-ring fit started at
+    each predicted centre (``cols, rows`` px, class ``size_class``), then the checks, the competition and the
+    edge-model fit of :func:`detect_disks` (its parameters; ``level`` the disk bodies' floor, required).
+
+    A prediction more than ``max_shift`` (px; or 8 % of its radius) from the disk's edge finds no disk: it is
+    dropped, as is one whose disk a stronger fit claims.
+
+    Returns
+    -------
+    (Detections, index) : the disks found and, for each, the index of the prediction it came from.
+    """
+    img = np.asarray(image)
+    radii = _check_radii(radii_px)
+    cols = np.asarray(cols, float)
+    sc = np.asarray(size_class, np.int64)
+    if img.ndim != 2 or cols.shape != np.shape(rows) or sc.shape != cols.shape:
+        raise ValueError("detect_near needs one grey frame and one predicted col, row and size class per disk.")
+    if sc.size and (sc.min() < 0 or sc.max() >= radii.size):
+        raise ValueError(f"size_class must index radii_px (0..{radii.size - 1}).")
+    blocked = None if mask is None else np.asarray(mask, bool)
+    if cols.size == 0:
+        return Detections.empty(), np.zeros(0, np.int64)
+    gx, gz = _gradients(np.minimum(img.astype(np.float32), np.float32(level)), sigma)
+    return _fit_candidates(img, gx, gz, cols, np.asarray(rows, float), radii[sc], np.ones(cols.size), radii,
+                           blocked=blocked, level=level, sigma=sigma, edge_inset=edge_inset, half_width=half_width,
+                           fit=fit, max_shift=max_shift, min_support=min_support, overlap=overlap, profile=profile,
+                           profile_fit=profile_fit)
+
+
+def _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, *, blocked, level, sigma, edge_inset, half_width, fit,
+                    max_shift, min_support, overlap, profile, profile_fit):
+    """Steps 3 and 4 of the module docstring (and the edge-model fit) for candidates at ``cols, rows`` with class
+    radii ``rad`` (px): the Detections and, for each, the index of the candidate it came from."""
+    src = np.arange(np.size(cols))
     c, r, fit_r, support = refine_centres(gx, gz, cols, rows, rad - edge_inset, blocked=blocked,
                                           half_width=half_width, **(fit or {}))
     fit_r = fit_r + edge_inset
@@ -561,7 +604,7 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         ii = np.clip(np.round(r).astype(int), 0, img.shape[0] - 1)
         jj = np.clip(np.round(c).astype(int), 0, img.shape[1] - 1)
         ok &= ~blocked[ii, jj]
-    c, r, fit_r, support, score = c[ok], r[ok], fit_r[ok], support[ok], score[ok]
+    c, r, fit_r, support, score, src = c[ok], r[ok], fit_r[ok], support[ok], score[ok], src[ok]
     # a disk's body is at least the floor level, a gap below it: the fitted disk's mean inside must lie above
     # a third of the way from the gaps' level (the median of what is below the cap) to the cap
     smooth = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
@@ -572,10 +615,11 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
         mid = gap + 0.35 * (float(level) - gap)
         body = _interior(smooth, c, r, fit_r, frac=(0.15, 0.35, 0.55)).mean(axis=1)
         lit = body >= mid
-        c, r, fit_r, support, score = c[lit], r[lit], fit_r[lit], support[lit], score[lit]
+        c, r, fit_r, support, score, src = c[lit], r[lit], fit_r[lit], support[lit], score[lit], src[lit]
     sc = np.abs(fit_r[:, None] - radii[None, :]).argmin(axis=1)       # the class the fitted edge says
     keep = _suppress(c, r, radii[sc], np.argsort(-(score * support), kind="stable"), float(overlap))
-    c, r, fit_r, support, score, sc = c[keep], r[keep], fit_r[keep], support[keep], score[keep], sc[keep]
+    c, r, fit_r, support, score, sc, src = (c[keep], r[keep], fit_r[keep], support[keep], score[keep], sc[keep],
+                                            src[keep])
     if profile and c.size:
         from .profile_fit import fit_edges
 
@@ -585,4 +629,4 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                & (np.abs(pr_rad - radii[sc]) <= np.maximum(max_shift, 0.08 * radii[sc])))
         c, r = np.where(use, pc, c), np.where(use, pr, r)
         fit_r, support = np.where(use, pr_rad, fit_r), np.where(use, psup, support)
-    return Detections(c, r, fit_r, sc.astype(np.int8), score, support)
+    return Detections(c, r, fit_r, sc.astype(np.int8), score, support), src

@@ -13,6 +13,10 @@ Grier 1996).  Two choices are ours:
 - **Size classes never mix**: the class enters as a third coordinate ``CLASS_GAP`` px apart, beyond any
   search range, so a small disk is never linked to a large one.
 
+Followed blocks (:mod:`piv.grains.follow`: disks sought at their predictions, ids local to a block) are joined
+by :func:`link_blocks`: trackpy links each block's last frame, moved on by its disks' velocities, to the next
+block's first.
+
 ``memory`` frames a disk may be missed (hidden behind the intruder's edge for a moment, a failed fit) and
 keep its id; the frames where it was missed have no detection (the trajectory writes NaN there).
 """
@@ -23,7 +27,7 @@ import logging
 
 import numpy as np
 
-__all__ = ["link_disks", "CLASS_GAP", "require_trackpy"]
+__all__ = ["link_disks", "link_blocks", "CLASS_GAP", "require_trackpy"]
 
 log = logging.getLogger(__name__)
 
@@ -119,6 +123,94 @@ def link_disks(frames, *, search_range_px: float, memory: int = 2, predict: str 
     df = pd.DataFrame({c: np.concatenate(kept[c]) for c in cols})
     particle = np.concatenate(labels)
     # ids in the order tracks start
+    _, first = np.unique(particle, return_index=True)
+    order = np.unique(particle)[np.argsort(first, kind="stable")]
+    remap = np.empty(order.max() + 1, np.int64)
+    remap[order] = np.arange(order.size)
+    df["track"] = remap[particle]
+    return df
+
+
+def _block_velocity(last, prev):
+    """Velocity (px per frame) of each disk of a block's last frame from the frame before (same ids); a disk
+    seen once takes its nearest neighbour's."""
+    from scipy.spatial import cKDTree
+
+    (k1, d1, id1), (k0, d0, id0) = last, prev
+    vc, vr = np.zeros(len(d1)), np.zeros(len(d1))
+    common, i1, i0 = np.intersect1d(id1, id0, return_indices=True)
+    vc[i1] = (d1.col[i1] - d0.col[i0]) / (k1 - k0)
+    vr[i1] = (d1.row[i1] - d0.row[i0]) / (k1 - k0)
+    have = np.zeros(len(d1), bool)
+    have[i1] = True
+    if have.any() and not have.all():
+        _, j = cKDTree(np.column_stack([d1.col[have], d1.row[have]])).query(
+            np.column_stack([d1.col[~have], d1.row[~have]]))
+        vc[~have], vr[~have] = vc[have][j], vr[have][j]
+    return vc, vr
+
+
+def link_blocks(blocks, *, search_range_px: float):
+    """Join blocks of followed frames into tracks.
+
+    Parameters
+    ----------
+    blocks : iterable of lists of (int, Detections, ids)
+        Consecutive blocks from :func:`piv.grains.follow.follow_block`, in frame order; ids local to each block.
+    search_range_px : float
+        Largest distance (px) between where a disk of a block's last frame is predicted (its velocity) and
+        where the next block's first frame shows it.
+
+    Returns
+    -------
+    pandas.DataFrame
+        As :func:`link_disks`.
+    """
+    import pandas as pd
+
+    tp = require_trackpy()
+    if not (np.isfinite(search_range_px) and search_range_px > 0):
+        raise ValueError(f"search_range_px={search_range_px!r} must be a positive distance in px.")
+    cols = ("frame", "col", "row", "radius", "size_class", "score", "support")
+    kept = {c: [] for c in cols}
+    tracks = []
+    n_tracks = 0
+    tail = None                      # the last block's last two frames and its local -> global ids
+    for block in blocks:
+        block = list(block)
+        if not block:
+            continue
+        local = np.unique(np.concatenate([ids for _, _, ids in block])) if block else np.zeros(0, np.int64)
+        glob = np.full(local.size, -1, np.int64)
+        k_first, d_first, id_first = block[0]
+        if tail is not None and len(tail[0][1]) and len(d_first):
+            (k1, d1, id1), to_global = tail[0], tail[2]
+            vc, vr = _block_velocity(tail[0], tail[1]) if tail[1] is not None else (0.0, 0.0)
+            step = k_first - k1
+            a = np.column_stack([d1.col + vc * step, d1.row + vr * step, d1.size_class * CLASS_GAP])
+            b = np.column_stack([d_first.col, d_first.row, d_first.size_class * CLASS_GAP])
+            labs = [np.asarray(lab) for _, lab in tp.link_iter(iter([(0, a), (1, b)]), float(search_range_px),
+                                                               memory=0)]
+            la, lb = labs
+            common, ia, ib = np.intersect1d(la, lb, return_indices=True)
+            glob[np.searchsorted(local, id_first[ib])] = to_global[id1[ia]]
+        new = glob < 0
+        glob[new] = n_tracks + np.arange(int(new.sum()))
+        n_tracks += int(new.sum())
+        for k, det, ids in block:
+            for c, v in zip(cols, (np.full(len(det), int(k)), det.col, det.row, det.radius, det.size_class,
+                                   det.score, det.support)):
+                kept[c].append(np.asarray(v))
+            tracks.append(glob[np.searchsorted(local, ids)])
+        lookup = dict(zip(local.tolist(), glob.tolist()))
+        last_ids = block[-1][2]
+        to_global = np.full(int(last_ids.max()) + 1 if last_ids.size else 0, -1, np.int64)
+        to_global[last_ids] = [lookup[i] for i in last_ids.tolist()]
+        tail = (block[-1], block[-2] if len(block) > 1 else None, to_global)
+    if not tracks or not sum(len(x) for x in tracks):
+        return pd.DataFrame({c: np.zeros(0) for c in cols + ("track",)})
+    df = pd.DataFrame({c: np.concatenate(kept[c]) for c in cols})
+    particle = np.concatenate(tracks)
     _, first = np.unique(particle, return_index=True)
     order = np.unique(particle)[np.argsort(first, kind="stable")]
     remap = np.empty(order.max() + 1, np.int64)

@@ -68,7 +68,7 @@ def edge_tables(blur: float, rim_depth: float, rim_width: float) -> np.ndarray:
     return _TABLES[key]
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, fastmath=True, inline="always")
 def _look(tab, row, u):
     x = (u + _UMAX) * (1.0 / _STEP)
     i = int(x)
@@ -78,6 +78,26 @@ def _look(tab, row, u):
         return tab[row, tab.shape[1] - 1]
     f = x - i
     return tab[row, i] * (1.0 - f) + tab[row, i + 1] * f
+
+
+@njit(cache=True, fastmath=True, inline="always")
+def _turn(dx, dz):
+    """The angle of (dx, dz) in turns, 0..1, to within 2e-3 (a polynomial arctangent: the sector index only)."""
+    ax = abs(dx)
+    az = abs(dz)
+    mx = max(ax, az)
+    if mx == 0.0:
+        return 0.0
+    t = min(ax, az) / mx
+    t2 = t * t
+    a = t * (0.1591549 + t2 * (-0.0528301 + t2 * (0.0277226 - 0.0106815 * t2)))    # atan(t) / 2 pi
+    if az > ax:
+        a = 0.25 - a
+    if dx < 0.0:
+        a = 0.5 - a
+    if dz < 0.0:
+        a = 1.0 - a
+    return a
 
 
 @njit(cache=True, inline="always")
@@ -109,7 +129,7 @@ def _solve_spd(a, g, n, out):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, out):
     """The fit of every disk in turn (module docstring); ``out[k] = col, row, radius, support``.
 
@@ -182,10 +202,7 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
                             v = min(v, np.sqrt(q2) - radii[o])
                     if v < nb_cut:
                         continue
-                    phi = np.arctan2(dz, dx)
-                    if phi < 0.0:
-                        phi += 2.0 * np.pi
-                    s = min(int(phi * m / (2.0 * np.pi)), m - 1)
+                    s = min(int(_turn(dx, dz) * m), m - 1)
                     cu = _look(tab, 0, u)
                     ka = _look(tab, 1, u)
                     cv = 0.0

@@ -30,7 +30,8 @@ from compare.provenance import config_hash, granflow_version
 from compare.trajectory import make_trajectory, write_trajectory
 from piv.frames import CHANNELS, FrameSource, open_frames
 from piv.grains.detect import Detections, detect_disks, floor_level
-from piv.grains.link import link_disks
+from piv.grains.follow import follow_block
+from piv.grains.link import link_blocks, link_disks
 from piv.masks import check_intruder_radius, container_mask, disk_mask, load_static_mask, mask_from_image
 from piv.run import AUTO_MASK, _mask_digest, resolve_calibration
 
@@ -41,7 +42,8 @@ log = logging.getLogger(__name__)
 DEFAULT_THICKNESS = 3.18e-3   # m: the scene default grain thickness (docs/physics.md §1)
 DEFAULT_DENSITY = 1200.0      # kg m-3: PSM-1, the scene default (docs/physics.md §1)
 TRACK_ATTRIBUTE_UNITS = {"fps": "Hz", "m_per_px": "m", "origin_px": "px", "diameters": "m", "search_range_px": "px",
-                         "memory": "frames", "density": "kg m-3", "level": "frame counts", "intruder_margin_px": "px"}
+                         "memory": "frames", "refresh": "frames", "profile": "1", "density": "kg m-3",
+                         "level": "frame counts", "intruder_margin_px": "px"}
 
 _WORKER: dict = {}
 
@@ -56,13 +58,35 @@ def _detect_frames(ks):
     return [(k, _detect_one(src[k], k, p)) for k in ks]
 
 
-def _detect_one(img, k, p) -> Detections:
+def _frame_mask(shape, k, p):
     mask = p["static"]
     c = p["intruder"]
     if c is not None and np.isfinite(c[k]).all():
-        hide = disk_mask(img.shape, c[k][None, :], p["intruder_px"], margin_px=p["margin"])
+        hide = disk_mask(shape, c[k][None, :], p["intruder_px"], margin_px=p["margin"])
         mask = hide if mask is None else (mask | hide)
-    return detect_disks(img, p["radii_px"], mask=mask, level=p["level"])
+    return mask
+
+
+def _detect_one(img, k, p) -> Detections:
+    return detect_disks(img, p["radii_px"], mask=_frame_mask(img.shape, k, p), level=p["level"],
+                        profile=p["profile"])
+
+
+def _follow_frames(ks):
+    src, p = _WORKER["source"], _WORKER["params"]
+
+    def frames():
+        for k in ks:
+            img = src[k]
+            boxes = []
+            c = p["intruder"]
+            if c is not None and np.isfinite(c[k]).all():     # disks come out from behind the intruder
+                h = p["intruder_px"] + p["margin"] + 4.0 * max(p["radii_px"])
+                boxes.append((c[k][1] - h, c[k][1] + h, c[k][0] - h, c[k][0] + h))
+            yield k, img, _frame_mask(img.shape, k, p), boxes
+
+    return list(follow_block(frames(), p["radii_px"], level=p["level"], memory=p["memory"],
+                             detect_kw={"profile": p["profile"]}))
 
 
 def _static_mask(mask, source, cal):
@@ -158,7 +182,7 @@ def track_grains(input, output, *, diameters, fps=None, m_per_px=None, origin_px
                  mask=None, channel: str = "gray", search_range_px: float | None = None, memory: int = 2,
                  thickness: float = DEFAULT_THICKNESS, density: float = DEFAULT_DENSITY, rho_bar=None,
                  level=None, workers: int = 1, intruder_margin_px: float = 2.0, frames=None,
-                 progress: bool = False) -> Path:
+                 progress: bool = False, refresh: int | None = None, profile: bool = True) -> Path:
     """Detect, link and write every disk of a video as a trajectory (``granflow track``).
 
     Parameters
@@ -191,6 +215,14 @@ def track_grains(input, output, *, diameters, fps=None, m_per_px=None, origin_px
         Track only the first N frames.
     progress : bool
         tqdm progress bar.
+    refresh : int, optional
+        Follow the disks (:mod:`piv.grains.follow`): the full-frame detector on the first two frames of every
+        block of ``refresh`` frames, each disk sought at its prediction in the others, blocks joined by trackpy;
+        a disk entering during a block is found at the next.  None: the full detector on every frame, every
+        frame linked by trackpy.
+    profile : bool
+        End each detection with the edge-model fit (:mod:`piv.grains.profile_fit`; ``False`` is faster and
+        keeps the edge-ring fit's centres).
     """
     from tqdm.auto import tqdm
 
@@ -211,6 +243,8 @@ def track_grains(input, output, *, diameters, fps=None, m_per_px=None, origin_px
         search_range_px = 0.6 * radii_px[0]
     if int(workers) != workers or workers < 1:
         raise ValueError(f"workers={workers!r} must be a whole number >= 1.")
+    if refresh is not None and (int(refresh) != refresh or refresh < 3):
+        raise ValueError(f"refresh={refresh!r} must be a whole number of frames >= 3 (or None: detect every frame).")
     n = len(source) if frames is None else min(int(frames), len(source))
     static = _static_mask(mask, source, cal)
     centres, r_int_px = None, None
@@ -223,33 +257,38 @@ def track_grains(input, output, *, diameters, fps=None, m_per_px=None, origin_px
         first = _detect_mask_first(source, static, centres, r_int_px, intruder_margin_px)
         level = floor_level(source[0], radii_px, mask=first)
     params = {"static": static, "intruder": centres, "intruder_px": r_int_px, "margin": float(intruder_margin_px),
-              "radii_px": radii_px, "level": float(level)}
+              "radii_px": radii_px, "level": float(level), "profile": bool(profile), "memory": int(memory)}
     cfg = {"diameters": d.tolist(), "cal": {k: (list(v) if isinstance(v, tuple) else v) for k, v in cal.items()},
            "mask": _mask_digest(mask), "channel": channel, "search_range_px": float(search_range_px),
            "memory": int(memory), "level": float(level), "n_frames": n, "shape": list(source.shape),
-           "intruder_margin_px": float(intruder_margin_px)}
-    chunks = [list(range(i, min(i + 4, n))) for i in range(0, n, 4)]
+           "intruder_margin_px": float(intruder_margin_px), "refresh": refresh, "profile": bool(profile)}
+    size = 4 if refresh is None else int(refresh)
+    chunks = [list(range(i, min(i + size, n))) for i in range(0, n, size)]
+    work = _detect_frames if refresh is None else _follow_frames
 
     def detections():
         bar = tqdm(total=n, desc="track", unit="frame", disable=not progress)
         if workers == 1:
             _init_worker(source, params)
-            results = map(_detect_frames, chunks)
+            results = map(work, chunks)
             pool = None
         else:
             pool = ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(source, params))
-            results = pool.map(_detect_frames, chunks)
+            results = pool.map(work, chunks)
         try:
             for chunk in results:
-                for k, det in chunk:
-                    bar.update(1)
-                    yield k, det
+                bar.update(len(chunk))
+                yield chunk
         finally:
             bar.close()
             if pool is not None:
                 pool.shutdown(cancel_futures=True)
 
-    df = link_disks(detections(), search_range_px=float(search_range_px), memory=int(memory))
+    if refresh is None:
+        df = link_disks((kd for chunk in detections() for kd in chunk), search_range_px=float(search_range_px),
+                        memory=int(memory))
+    else:
+        df = link_blocks(detections(), search_range_px=float(search_range_px))
     area = None
     if rho_bar is None:
         rows = np.arange(source.shape[0])[:, None]
@@ -267,6 +306,7 @@ def track_grains(input, output, *, diameters, fps=None, m_per_px=None, origin_px
     ds = tracks_to_trajectory(df, n_frames=n, cal=cal, thickness=thickness, density=density, rho_bar=rho_bar,
                               bed_area_m2=area, intruder=intr, class_radii_m=0.5 * d,
                               attrs={"diameters": d, "search_range_px": float(search_range_px), "memory": int(memory),
+                                     "refresh": int(refresh or 1), "profile": int(bool(profile)),
                                      "level": float(level), "channel": channel, "input": where,
                                      "intruder_margin_px": float(intruder_margin_px),
                                      "config_hash": config_hash(cfg), "granflow_version": granflow_version(),

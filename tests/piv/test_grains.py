@@ -176,3 +176,44 @@ def test_edge_model_fit_centres_disks_of_a_body_channel_to_hundredths_of_a_px():
         if profile:     # the model's radius is the disk's own (the edge-ring fit's sits a px outside)
             assert abs(np.median(det.radius[ok] - tr.radius[j[ok]])) < 0.15
     assert rms[True] < 0.075 and rms[True] < 0.6 * rms[False]
+
+
+def test_following_disks_from_their_predictions_matches_full_detection():
+    # a dense pack moving 3 px right and 1.5 px down per frame, forces redrawn 30 % every frame, 2 % noise, 8 bit:
+    # blocks of 6 frames (full detection on 2 of them) against the full detector on every frame
+    import sys
+    from pathlib import Path
+
+    from piv.grains.detect import floor_level
+    from piv.grains.follow import follow_block
+    from piv.grains.link import link_blocks
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
+    from grains_detect import moving_pack
+
+    nf, step, shape = 12, (3.0, 1.5), (192, 192)
+    imgs = moving_pack(nf, shape=shape, step_px=step, seed=5)
+    _, _, tr = photoelastic_pair(Uniform(0.0, 0.0), shape, seed=5, disk_diameter_px=20.0, noise=0.02, bit_depth=8)
+    radii = np.unique(np.round(tr.radius, 9))
+    level = floor_level(imgs[0], radii)
+    blocks = [list(follow_block(((k, imgs[k], None) for k in range(b, min(b + 6, nf))), radii, level=level))
+              for b in range(0, nf, 6)]
+    df = link_blocks(iter(blocks), search_range_px=0.6 * radii[0])
+    truth = np.full(len(df), -1)
+    found = []
+    for k in range(nf):
+        sel = df["frame"].to_numpy() == k
+        tc, trr = tr.cols_a + k * step[0], tr.rows_a + k * step[1]
+        d, j = cKDTree(np.column_stack([tc, trr])).query(df.loc[sel, ["col", "row"]].to_numpy())
+        truth[sel] = np.where(d < 0.5 * tr.radius[j], j, -1)
+        inside = np.flatnonzero(_inside(tc, trr, tr.radius, shape))
+        found.append(np.isin(inside, j[d < 0.5 * tr.radius[j]]).mean())
+        assert np.sqrt(np.mean(d[d < 0.5 * tr.radius[j]] ** 2) / 2) < 0.3
+    # disks entering during a block wait for the next one's full detection: a few % of the frame's edge
+    assert np.mean(found) > 0.96 and min(found) > 0.9
+    df = df.assign(truth=truth).sort_values(["track", "frame"])
+    t, f, g = df["track"].to_numpy(), df["frame"].to_numpy(), df["truth"].to_numpy()
+    link = (t[1:] == t[:-1]) & (g[1:] >= 0) & (g[:-1] >= 0)
+    assert link.sum() > 0.9 * len(df) * (nf - 1) / nf and np.all(g[1:][link] == g[:-1][link])
+    # every disk seen in both blocks keeps one track across the junction
+    assert df.groupby("truth")["track"].nunique().drop(-1, errors="ignore").median() == 1

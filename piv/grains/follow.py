@@ -1,0 +1,179 @@
+"""Following disks through a run of frames: each disk sought where its velocity puts it (no full-frame search).
+
+The full-frame detector (:func:`piv.grains.detect.detect_disks`: the edge filter by FFT, every candidate
+fitted) costs most of a tracked frame.  Within a *block* of consecutive frames, once the disks are known,
+each is sought only near its prediction (:func:`piv.grains.detect.detect_near`: the edge-ring fit started
+there, then the same checks and fits):
+
+- the first two frames of a block are detected in full; their disks are paired by mutual nearest
+  neighbours closer than ``pair_range`` px (a disk moves less than its radius per frame), which gives each
+  a velocity (an unpaired disk takes its nearest paired neighbour's);
+- in every later frame a disk is sought at ``last position + velocity x frames since seen``; a disk found
+  updates its velocity, one not found coasts for up to ``memory`` frames, then is dropped;
+- disks entering during a block are sought by the full detector in *entry boxes* only: strips along the
+  frame's four edges ``entry_width`` px wide (default 4 largest radii) and any box the caller gives (round the
+  intruder, behind which disks hide); a disk found there farther than the smallest radius from every followed
+  disk is followed from then on.
+
+Block ids are local; :func:`piv.grains.link.link_blocks` joins blocks with trackpy.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .detect import Detections, detect_disks, detect_near
+
+__all__ = ["follow_block"]
+
+
+def _pair(c0, r0, c1, r1, reach):
+    """Mutual nearest neighbours closer than ``reach`` (px): indices into frame 0 and frame 1."""
+    if not (c0.size and c1.size):
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    d01, j01 = cKDTree(np.column_stack([c1, r1])).query(np.column_stack([c0, r0]))
+    _, j10 = cKDTree(np.column_stack([c0, r0])).query(np.column_stack([c1, r1]))
+    i0 = np.flatnonzero((d01 < reach) & (j10[j01] == np.arange(c0.size)))
+    return i0, j01[i0]
+
+
+def _nearest_velocity(c, r, have, vc, vr):
+    """Velocities of the disks without one (``~have``): their nearest neighbour's that has one."""
+    if have.all() or not have.any():
+        return np.where(have, vc, 0.0), np.where(have, vr, 0.0)
+    _, j = cKDTree(np.column_stack([c[have], r[have]])).query(np.column_stack([c[~have], r[~have]]))
+    vc, vr = vc.copy(), vr.copy()
+    vc[~have], vr[~have] = vc[have][j], vr[have][j]
+    return vc, vr
+
+
+def _entries(img, mask, boxes, radii, level, kw):
+    """Full detection in each box (row0, row1, col0, col1) px of the frame, in frame coordinates."""
+    out = []
+    for r0, r1, c0, c1 in boxes:
+        r0, c0 = max(int(r0), 0), max(int(c0), 0)
+        r1, c1 = min(int(r1), img.shape[0]), min(int(c1), img.shape[1])
+        if r1 - r0 < 2 * radii.max() + 4 or c1 - c0 < 2 * radii.max() + 4:
+            continue
+        sub = None if mask is None else mask[r0:r1, c0:c1]
+        if sub is not None and sub.all():
+            continue
+        d = detect_disks(img[r0:r1, c0:c1], radii, mask=sub, level=level, **kw)
+        out.append(Detections(d.col + c0, d.row + r0, d.radius, d.size_class, d.score, d.support))
+    return out
+
+
+def _boxes(shape, width, extra):
+    """The entry boxes of a frame: strips ``width`` px wide along its four edges, and ``extra``."""
+    nr, nc = shape
+    return [(0, width, 0, nc), (nr - width, nr, 0, nc), (0, nr, 0, width), (0, nr, nc - width, nc)] + list(extra or [])
+
+
+def _new_disks(img, mask, det, boxes, radii, level, kw):
+    """Disks of the entry boxes farther than the smallest radius from every disk of ``det`` (and from each other:
+    the boxes overlap at the corners)."""
+    parts = _entries(img, mask, boxes, radii, level, kw)
+    if not parts:
+        return Detections.empty()
+    new = _concat(parts)
+    if len(det) and len(new):
+        d, _ = cKDTree(np.column_stack([det.col, det.row])).query(np.column_stack([new.col, new.row]))
+        new = _take(new, d > radii.min())
+    if len(new) > 1:
+        keep = np.ones(len(new), bool)
+        for _, j in cKDTree(np.column_stack([new.col, new.row])).query_pairs(radii.min()):
+            keep[j] = False
+        new = _take(new, keep)
+    return new
+
+
+def _take(d, sel):
+    return Detections(d.col[sel], d.row[sel], d.radius[sel], d.size_class[sel], d.score[sel], d.support[sel])
+
+
+def _concat(parts):
+    return Detections(*(np.concatenate([getattr(d, f) for d in parts]) for f in
+                        ("col", "row", "radius", "size_class", "score", "support")))
+
+
+def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range: float | None = None,
+                 entry_width: float | None = None, detect_kw: dict | None = None):
+    """Disks of a block of consecutive frames, each with a block-local id.
+
+    Parameters
+    ----------
+    frames : iterable of (int, image, mask or None[, boxes])
+        Frame index (consecutive), grey frame, the pixels to leave out (the intruder, a static mask) and,
+        optionally, more entry boxes ``(row0, row1, col0, col1)`` px for that frame.
+    radii_px : sequence of float
+        Radius of each size class (px).
+    level : float
+        The disk bodies' floor level (frame counts; :func:`piv.grains.detect.floor_level`).
+    memory : int
+        Frames a disk may go unfound and still be sought.
+    pair_range : float, optional
+        Largest displacement (px) between the block's first two frames; default the smallest radius.
+    entry_width : float, optional
+        Width of the entry strips along the frame's edges (px); default 4 times the largest radius.
+    detect_kw : dict, optional
+        More options of the detectors (``profile``, ``max_shift``, ...).
+
+    Yields
+    ------
+    (k, Detections, ids) : frame index, its disks, and their block-local ids (int64).
+    """
+    radii = np.asarray(radii_px, float)
+    kw = dict(detect_kw or {})
+    reach = float(radii.min() if pair_range is None else pair_range)
+    st = None         # the block's disks: last position, velocity (px per frame), class, frames unfound, id
+    next_id = 0
+    prev = prev_ids = None
+    ew = float(4.0 * radii.max() if entry_width is None else entry_width)
+    for n, item in enumerate(frames):
+        k, img, mask = item[:3]
+        if n < 2:
+            det = detect_disks(img, radii, mask=mask, level=level, **kw)
+            ids = np.arange(next_id, next_id + len(det))
+            vc, vr = np.zeros(len(det)), np.zeros(len(det))
+            if n == 1:
+                i0, i1 = _pair(prev.col, prev.row, det.col, det.row, reach)
+                ids[i1] = prev_ids[i0]
+                have = np.zeros(len(det), bool)
+                have[i1] = True
+                vc[i1], vr[i1] = det.col[i1] - prev.col[i0], det.row[i1] - prev.row[i0]
+                vc, vr = _nearest_velocity(det.col, det.row, have, vc, vr)
+            next_id = max(next_id, int(ids.max()) + 1 if ids.size else 0)
+            prev, prev_ids = det, ids
+            st = {"c": det.col.copy(), "r": det.row.copy(), "vc": vc, "vr": vr,
+                  "cls": det.size_class.astype(np.int64), "miss": np.zeros(len(det), np.int64), "id": ids.copy()}
+        else:
+            ahead = st["miss"] + 1.0
+            det, src = detect_near(img, st["c"] + st["vc"] * ahead, st["r"] + st["vr"] * ahead, st["cls"], radii,
+                                   level=level, mask=mask, **kw)
+            ids = st["id"][src]
+            found = np.zeros(st["c"].size, bool)
+            found[src] = True
+            st["vc"][src] = (det.col - st["c"][src]) / ahead[src]
+            st["vr"][src] = (det.row - st["r"][src]) / ahead[src]
+            st["c"][src], st["r"][src] = det.col, det.row
+            st["cls"][src] = det.size_class
+            st["miss"][src] = 0
+            st["miss"][~found] += 1
+            st = {key: v[st["miss"] <= memory] for key, v in st.items()}
+            new = _new_disks(img, mask, det, _boxes(img.shape, ew, item[3] if len(item) > 3 else None), radii,
+                             level, kw)
+            if len(new):
+                nid = np.arange(next_id, next_id + len(new))
+                next_id += len(new)
+                det, ids = _concat([det, new]), np.concatenate([ids, nid])
+                # an entering disk moves as its nearest followed neighbour
+                have = np.concatenate([np.ones(st["c"].size, bool), np.zeros(len(new), bool)])
+                c, r = np.concatenate([st["c"], new.col]), np.concatenate([st["r"], new.row])
+                vc, vr = _nearest_velocity(c, r, have, np.concatenate([st["vc"], np.zeros(len(new))]),
+                                           np.concatenate([st["vr"], np.zeros(len(new))]))
+                st = {"c": c, "r": r, "vc": vc, "vr": vr,
+                      "cls": np.concatenate([st["cls"], new.size_class.astype(np.int64)]),
+                      "miss": np.concatenate([st["miss"], np.zeros(len(new), np.int64)]),
+                      "id": np.concatenate([st["id"], nid])}
+        yield int(k), det, np.asarray(ids, np.int64)
