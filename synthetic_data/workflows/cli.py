@@ -399,6 +399,10 @@ def _add_track(sub) -> None:
                    "where frames are capped before edges are sought; default measured on the first frame")
     p.add_argument("--workers", type=int, default=1, help="processes detecting disks")
     p.add_argument("--frames", type=int, metavar="N", help="track only the first N frames")
+    p.add_argument("--refresh", type=int, metavar="N", help="follow the disks from their predictions in blocks of N "
+                   "frames (full detection on 2 frames a block and in entry strips; faster); default every frame")
+    p.add_argument("--no-profile", action="store_true", help="skip the edge-model fit of the centres (faster; "
+                   "the edge-ring fit's centres)")
     _common(p)
     p.set_defaults(func=_run_track)
 
@@ -412,7 +416,8 @@ def _run_track(args) -> int:
                         origin_px=args.origin_px, intruder_radius=args.intruder_radius, mask=args.mask,
                         channel=args.channel, search_range_px=args.search_range, memory=args.memory,
                         thickness=args.thickness, density=args.density, rho_bar=args.rho_bar, level=args.level,
-                        workers=args.workers, frames=args.frames, progress=show_progress(args))
+                        workers=args.workers, frames=args.frames, progress=show_progress(args),
+                        refresh=args.refresh, profile=not args.no_profile)
     log.info("wrote %s", path)
     return 0
 

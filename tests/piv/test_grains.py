@@ -153,6 +153,13 @@ def test_granflow_track_command(tmp_path, pack):
     assert main(["track", str(tmp_path / "v"), "-o", str(out), "--diameters", *d, "--quiet"]) == 0
     traj = open_trajectory(out)
     assert traj.attrs["source"] == "tracking" and traj.attrs["channel"] == "gray" and traj.sizes["particle"] > 100
+    # followed in blocks, without the edge-model fit: the same disks
+    out2 = tmp_path / "grains_follow.nc"
+    assert main(["track", str(tmp_path / "v"), "-o", str(out2), "--diameters", *d, "--refresh", "4", "--no-profile",
+                 "--quiet"]) == 0
+    t2 = open_trajectory(out2)
+    assert t2.attrs["refresh"] == 4 and t2.attrs["profile"] == 0
+    assert abs(t2.sizes["particle"] - traj.sizes["particle"]) <= 0.03 * traj.sizes["particle"]
     # bad input: one line naming the option and the fix
     assert main(["track", str(tmp_path / "v"), "-o", str(out), "--diameters", "0.006", "0.004", "--quiet"]) == 2
 
