@@ -14,8 +14,9 @@
   field, 352 x 288 px at 0.25 mm/px, 2333 frames/s, 2 % noise, 8 bit), tracked with ``granflow track``'s
   function over 100 frames; a link is a pair of consecutive detections of one track both within half a
   radius of a truth disk, an error when those truth disks differ.
-- ``speed``: 1024 x 1024 frames (the dense pack, 20 px mean diameter, moving 0.5 px per frame), detection in
-  2 worker processes with linking in the main one, frames per second of wall time.
+- ``speed``: 1024 x 1024 frames (the dense pack, 20 px mean diameter, moving 0.5 px per frame): ``track_grains``
+  with and without the edge-model fit, detecting every frame or following the disks in blocks of 8 frames;
+  CPU time per frame in one process, and frames per second of wall time with 2 detection workers.
 """
 
 from __future__ import annotations
@@ -162,12 +163,21 @@ def _link_video(work: Path) -> Path:
 
 
 def run_link(work: Path):
+    lines, out_rows = [], []
+    for refresh in (None, 8):
+        text, res = _link_one(work, refresh)
+        lines += text
+        out_rows.append(res)
+    return lines, out_rows
+
+
+def _link_one(work: Path, refresh):
     import xarray as xr
 
     from piv.grains.run import track_grains
 
     folder = _link_video(work)
-    out = track_grains(folder, work / "grains.nc", diameters=[0.0043, 0.006], frames=100)
+    out = track_grains(folder, work / "grains.nc", diameters=[0.0043, 0.006], frames=100, refresh=refresh)
     tr, g = xr.open_dataset(folder / "truth.nc"), xr.open_dataset(out)
     mpp = float(tr.m_per_px)
     oc, orow = (float(v) for v in tr.origin_px)
@@ -196,10 +206,11 @@ def run_link(work: Path):
             n_links += int(both.sum())
             n_err += int((ids[both] != prev[both]).sum())
         prev = ids
-    res = {"frames": int(g.sizes["time"]), "tracks": int(g.sizes["particle"]), "detected": n_found / n_truth,
+    res = {"refresh": refresh, "frames": int(g.sizes["time"]), "tracks": int(g.sizes["particle"]), "detected": n_found / n_truth,
            "false": n_false / n_det, "links": n_links, "link_errors": n_err,
            "max_grain_speed_px_per_frame": float(np.max(speed))}
-    line = (f"test_small, v0 = 3 m/s, {res['frames']} frames: {res['links']} links, {res['link_errors']} linking errors; "
+    how = "every frame detected" if refresh is None else f"followed in blocks of {refresh} frames"
+    line = (f"test_small, v0 = 3 m/s, {res['frames']} frames, {how}: {res['links']} links, {res['link_errors']} linking errors; "
             f"{100 * res['detected']:.1f} % of the disks inside the frame detected, {100 * res['false']:.2f} % of the "
             f"detections false; {res['tracks']} tracks; fastest grain {res['max_grain_speed_px_per_frame']:.1f} px/frame.")
     print(line)
@@ -229,6 +240,8 @@ def moving_pack(n_frames, *, shape=(1024, 1024), disk_diameter_px=20.0, step_px=
 
 
 def run_speed(work: Path, n_frames: int = 40, workers: int = 2):
+    import xarray as xr
+
     from piv.grains.run import track_grains
     from synthetic_data.camera import Camera
     from synthetic_data.video import write_video_folder
@@ -239,44 +252,34 @@ def run_speed(work: Path, n_frames: int = 40, workers: int = 2):
                                                                          origin_px=(512.0, 0.0), fps=2333.0),
                            bit_depth=8, fmt="png")
     d = [2 * 20.0 / 2.4 * 4e-4, 2 * 20.0 * 1.4 / 2.4 * 4e-4]
-    track_grains(folder, work / "speed.nc", diameters=d, frames=4)              # compile, warm the caches
-    load0 = loadavg()
-    t = time.perf_counter()
-    out = track_grains(folder, work / "speed.nc", diameters=d, workers=workers)
-    wall = time.perf_counter() - t
-    import xarray as xr
-
-    n_tracks = xr.open_dataset(out).sizes["particle"]
-    from piv.frames import open_frames
-    from piv.grains.detect import floor_level
-    from piv.grains.link import link_disks
-
-    src = open_frames(folder)
-    radii = 0.5 * np.asarray(d) / 4e-4
-    level = floor_level(src[0], radii)
-    # CPU time of each stage in this one process: on a machine shared by many jobs, wall time measures the
-    # queue, CPU time the work
-    t = time.process_time()
-    imgs = [src[k] for k in range(n_frames)]
-    t_read = (time.process_time() - t) / n_frames
-    t = time.process_time()
-    dets = [(k, detect_disks(im, radii, level=level)) for k, im in enumerate(imgs)]
-    t_det = (time.process_time() - t) / n_frames
-    t = time.process_time()
-    link_disks(iter(dets), search_range_px=0.6 * radii[0])
-    t_link = (time.process_time() - t) / n_frames
-    res = {"frames": n_frames, "workers": workers, "wall_s": wall, "fps": n_frames / wall, "tracks": int(n_tracks),
-           "disks_per_frame": float(np.mean([len(v) for _, v in dets])), "read_ms": 1e3 * t_read,
-           "detect_ms": 1e3 * t_det, "link_ms": 1e3 * t_link, "load_before": load0, "load_after": loadavg(),
-           "fps_2_idle_cores_bound": 2.0 / (t_read + t_det + t_link)}
-    line = (f"1024 x 1024 px, dense pack of 20 px disks (~{n_tracks} tracks), {n_frames} frames with {workers} detection "
-            f"workers + linking: {res['fps']:.1f} frames/s ({wall:.1f} s wall, reading PNGs included); load average "
-            f"{load0[0]:.1f} before, {res['load_after'][0]:.1f} after (a shared, loaded machine). CPU time per frame "
-            f"in one process: read {res['read_ms']:.0f} ms, detect {res['detect_ms']:.0f} ms, link {res['link_ms']:.0f} ms "
-            f"({res['disks_per_frame']:.0f} disks), so at most {res['fps_2_idle_cores_bound']:.1f} frames/s on 2 idle "
-            "cores.")
-    print(line)
-    return [line], res
+    lines, rows = ["| detection | edge-model fit | CPU per frame, one process (ms) | tracks | bound on 2 idle cores "
+                   "(frames/s) | wall, 2 workers (frames/s) |", "|---|---|---|---|---|---|"], []
+    for refresh, profile in ((None, True), (None, False), (8, True), (8, False)):
+        kw = dict(diameters=d, refresh=refresh, profile=profile)
+        track_grains(folder, work / "speed.nc", frames=4 if refresh is None else 12, **kw)    # compile, warm caches
+        # CPU time of the whole command in one process (reading the PNGs, detection, linking, writing): on a
+        # machine shared by many jobs wall time measures the queue, CPU time the work
+        t = time.process_time()
+        out = track_grains(folder, work / "speed.nc", workers=1, **kw)
+        cpu = (time.process_time() - t) / n_frames
+        wall = float("nan")
+        if refresh is not None:
+            load0 = loadavg()
+            t = time.perf_counter()
+            track_grains(folder, work / "speed.nc", workers=workers, **kw)
+            wall = n_frames / (time.perf_counter() - t)
+        n_tracks = int(xr.open_dataset(out).sizes["particle"])
+        rows.append({"refresh": refresh, "profile": profile, "cpu_ms_per_frame": 1e3 * cpu, "tracks": n_tracks,
+                     "fps_2_idle_cores_bound": 2.0 / cpu, "fps_wall_2_workers": wall,
+                     "load": None if refresh is None else [load0, loadavg()]})
+        lines.append(f"| {'every frame' if refresh is None else f'followed, blocks of {refresh}'} | "
+                     f"{'yes' if profile else 'no'} | {1e3 * cpu:.0f} | {n_tracks} | {2.0 / cpu:.1f} | "
+                     f"{'' if refresh is None else f'{wall:.1f} (load {load0[0]:.1f})'} |")
+        print(lines[-1], flush=True)
+    lines += ["", f"1024 x 1024 px, a dense pack of 20 px disks (~2600 in a frame) moving 0.5, 0.3 px per frame, "
+              f"{n_frames} frames (PNG). The bound is 2 / (CPU per frame): both cores busy, detection split "
+              "between them."]
+    return lines, rows
 
 
 def main():

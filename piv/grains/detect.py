@@ -606,13 +606,14 @@ def _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, *, blocked, leve
         ok &= ~blocked[ii, jj]
     c, r, fit_r, support, score, src = c[ok], r[ok], fit_r[ok], support[ok], score[ok], src[ok]
     # a disk's body is at least the floor level, a gap below it: the fitted disk's mean inside must lie above
-    # a third of the way from the gaps' level (the median of what is below the cap) to the cap
+    # a fifth of the way from the gaps' level (the frame's 5 % quantile: gaps are its darkest pixels) to the cap.
+    # The median of what is below the cap, used before, counts unloaded bodies of small disks in the dark field
+    # as gaps and left out 3-4 % of 12 px disks (benchmarks/results/grains.md)
     smooth = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
     sub = smooth[::4, ::4]
-    below = sub[sub < level]
-    if below.size and c.size:
-        gap = float(np.median(below))
-        mid = gap + 0.35 * (float(level) - gap)
+    if sub.size and c.size:
+        gap = float(np.quantile(sub, 0.05))
+        mid = gap + 0.2 * (float(level) - gap)
         body = _interior(smooth, c, r, fit_r, frac=(0.15, 0.35, 0.55)).mean(axis=1)
         lit = body >= mid
         c, r, fit_r, support, score, src = c[lit], r[lit], fit_r[lit], support[lit], score[lit], src[lit]
