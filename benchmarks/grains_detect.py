@@ -6,7 +6,9 @@
   changed by 30 % between the frames; frame a is measured), mean diameters 12, 20, 30 px, seeds 1 and 2; the
   dark-field green channel the PIV benchmarks use, and the red channel of the PeGS look (``PEGS_RGB[0]``: the
   disk bodies, near bright field).  Detected: a truth disk (centre 2 px inside the frame) with a detection
-  within half its radius; false: a detection with no truth disk within half a radius.
+  within half its radius; false: a detection with no truth disk within half a radius.  Centre rms per axis with
+  the edge-model fit (the default), with the edge-ring fit alone, and the edge model's own bound (the rms of
+  its standard uncertainties, ``fit_edges(uncertainty=True)``: fringes unknown, light free per sector).
 - ``crlb``: the Cramer-Rao bound of one disk's centre in those frames (Fisher information of its x shift,
   the renderer's noise variance): the full model (fringes known) and the silhouette alone (the disk unloaded).
 - ``real``: the PeGS photograph (/work/shared/real, red channel), against a hand count.
@@ -34,6 +36,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from _common import loadavg, machine_info, write_results  # noqa: E402
 
 from piv.grains.detect import detect_disks  # noqa: E402
+from piv.grains.profile_fit import fit_edges  # noqa: E402
 from synthetic_data.flows import Uniform  # noqa: E402
 from synthetic_data.pairs import photoelastic_pair  # noqa: E402
 
@@ -61,8 +64,8 @@ def run_detect():
     from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
 
     rows, lines = [], ["| channel | mean d (px) | seed | disks | detected | false | centre rms (px) | small / large | "
-                       "edge-ring fit alone (px) | class ok | ms / 512² frame (CPU) |",
-                       "|---|---|---|---|---|---|---|---|---|---|---|"]
+                       "edge-ring fit alone (px) | the edge model's bound (px) | class ok | ms / 512² frame (CPU) |",
+                       "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for chan in ("dark green", "red (bodies)"):
         for dd in (12.0, 20.0, 30.0):
             for seed in (1, 2):
@@ -77,11 +80,15 @@ def run_detect():
                 ms = 1e3 * (time.process_time() - t)
                 s = score(det, tr.cols_a, tr.rows_a, tr.radius, a.shape)
                 ring = score(detect_disks(a, radii, profile=False), tr.cols_a, tr.rows_a, tr.radius, a.shape)
+                # the edge model's own bound at this noise: rms of the fit's standard uncertainties (per axis)
+                sig = fit_edges(a, det.col, det.row, radii[det.size_class], uncertainty=True)[4]
+                bound = float(np.sqrt(np.nanmean(sig ** 2)))
                 rows.append({"channel": chan, "d_px": dd, "seed": seed, "cpu_ms": ms, **s,
-                             "edge_ring_rms_px": ring["rms_px"]})
+                             "edge_ring_rms_px": ring["rms_px"], "edge_model_bound_px": bound})
                 lines.append(f"| {chan} | {dd:.0f} | {seed} | {s['n']} | {100 * s['detected']:.2f} % | "
                              f"{100 * s['false']:.2f} % | {s['rms_px']:.3f} | {s['rms_small_px']:.3f} / "
-                             f"{s['rms_large_px']:.3f} | {ring['rms_px']:.3f} | {100 * s['class_ok']:.1f} % | {ms:.0f} |")
+                             f"{s['rms_large_px']:.3f} | {ring['rms_px']:.3f} | {bound:.3f} | {100 * s['class_ok']:.1f} % | "
+                             f"{ms:.0f} |")
                 print(lines[-1], flush=True)
     return lines, rows
 

@@ -131,7 +131,8 @@ def _solve_spd(a, g, n, out):
 
 @njit(cache=True, fastmath=True)
 def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, out):
-    """The fit of every disk in turn (module docstring); ``out[k] = col, row, radius, support``.
+    """The fit of every disk in turn (module docstring); ``out[k] = col, row, radius, support, sigma_col,
+    sigma_row``.
 
     Gauss-Newton on ``B, R, col, row`` with each sector's ``a, a'`` eliminated (Schur complement): every pixel
     of the band adds to its sector's 2 x 2 block ``hss``, the coupling ``hsg`` and the 4 x 4 ``hgg``."""
@@ -157,6 +158,9 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
         rad = radii[k]
         m = max(12, int(2.0 * np.pi * rad / arc))
         bb = 0.0
+        s2_noise = 0.0
+        out[k, 4] = 0.0
+        out[k, 5] = 0.0
         for s in range(m):
             wsec[s] = 1.0
             sp[s, 0] = 0.0
@@ -291,6 +295,15 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             if not _solve_spd(hgg, rg.copy(), 4, x4):
                 n_used = 0
                 break
+            # (S^-1)_pp = |L^-1 e_p|^2 for the centre's two coordinates (units of the noise variance)
+            for p in (2, 3):
+                y = np.zeros(4)
+                for i2 in range(p, 4):
+                    t = 1.0 if i2 == p else 0.0
+                    for e in range(p, i2):
+                        t -= hgg[i2, e] * y[e]
+                    y[i2] = t / hgg[i2, i2]
+                out[k, 2 + p] = (y * y).sum()
             step = max(abs(x4[1]), abs(x4[2]), abs(x4[3]))
             if step > 1.0:                      # a damped step: the model is linearised about the last fit
                 for p in range(1, 4):
@@ -321,6 +334,8 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
                 break
             med = np.median(buf[:p])
             n_used = 0
+            if it > 0:
+                s2_noise = med
             for s in range(m):
                 if cnt[s] >= 6:
                     wsec[s] = min(1.0, med / max(ssr[s] / (cnt[s] - 2), 1e-30))
@@ -334,6 +349,9 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
         out[k, 1] = r
         out[k, 2] = rad
         out[k, 3] = n_used / m
+        # the centre's standard uncertainty: the noise variance the sectors' residuals say, through S^-1
+        out[k, 4] = np.sqrt(out[k, 4] * s2_noise) if n_used > 0 else np.nan
+        out[k, 5] = np.sqrt(out[k, 5] * s2_noise) if n_used > 0 else np.nan
         if n_used > 0:               # the neighbours of the disks fitted after this one see it where it is
             cols[k] = c
             rows[k] = r
@@ -342,7 +360,7 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
 
 def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim_depth: float = 0.35,
               rim_width: float = 1.2, arc: float = 3.0, band: float = 2.5, iterations: int = 3, nb_cut: float = -2.5,
-              passes: int = 2):
+              passes: int = 2, uncertainty: bool = False):
     """Centres and radii of disks by the edge-model fit (module docstring), from first estimates.
 
     Parameters
@@ -369,19 +387,24 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
         Pixels deeper than this inside a neighbour (px, negative) are left out.
     passes : int
         Sweeps over the disks (each fit sees its neighbours' latest fits).
+    uncertainty : bool
+        Also return each centre's standard uncertainty (px; col and row): the noise variance estimated from
+        the sectors' residuals (their median) through the inverse of the fit's normal matrix, the sectors'
+        light eliminated -- the model's own Cramer-Rao bound at the frame's noise.
 
     Returns
     -------
-    (col, row, radius, support) arrays (px, px, px, 1): support is the fraction of sectors kept.
+    (col, row, radius, support) arrays (px, px, px, 1): support is the fraction of sectors kept; with
+    ``uncertainty``, a fifth: (n, 2) standard uncertainties of col and row (px, NaN where the fit failed).
     """
     img = np.ascontiguousarray(image, np.float64)
     cols = np.ascontiguousarray(cols, np.float64)
     rows = np.ascontiguousarray(rows, np.float64)
     radii = np.ascontiguousarray(radii, np.float64)
     n = cols.size
-    out = np.zeros((n, 4))
+    out = np.zeros((n, 6))
     if n == 0:
-        return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+        return (out[:, 0], out[:, 1], out[:, 2], out[:, 3]) + ((out[:, 4:],) if uncertainty else ())
     if blocked is None:
         blocked = np.zeros(img.shape, np.bool_)
     pairs = cKDTree(np.column_stack([cols, rows])).query_pairs(2.0 * radii.max() + band + 2.0, output_type="ndarray")
@@ -399,4 +422,4 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
         _fit(img, np.ascontiguousarray(blocked, np.bool_), cols, rows, radii, start, idx,
              edge_tables(blur, rim_depth, rim_width), float(arc), float(band), float(band), int(iterations),
              float(nb_cut), out)
-    return out[:, 0], out[:, 1], out[:, 2], out[:, 3]
+    return (out[:, 0], out[:, 1], out[:, 2], out[:, 3]) + ((out[:, 4:].copy(),) if uncertainty else ())

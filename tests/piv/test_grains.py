@@ -183,6 +183,11 @@ def test_edge_model_fit_centres_disks_of_a_body_channel_to_hundredths_of_a_px():
         if profile:     # the model's radius is the disk's own (the edge-ring fit's sits a px outside)
             assert abs(np.median(det.radius[ok] - tr.radius[j[ok]])) < 0.15
     assert rms[True] < 0.075 and rms[True] < 0.6 * rms[False]
+    # its own standard uncertainty (noise from the residuals through the normal matrix) is the error it makes
+    from piv.grains.profile_fit import fit_edges
+
+    sig = fit_edges(a, det.col, det.row, radii[det.size_class], uncertainty=True)[4]
+    assert 0.7 < np.sqrt(np.nanmean(sig[ok] ** 2)) / rms[True] < 1.4
 
 
 def test_following_disks_from_their_predictions_matches_full_detection():
