@@ -82,7 +82,9 @@ def run_detect():
                 ring = score(detect_disks(a, radii, profile=False), tr.cols_a, tr.rows_a, tr.radius, a.shape)
                 # the edge model's own bound at this noise: rms of the fit's standard uncertainties (per axis)
                 sig = fit_edges(a, det.col, det.row, radii[det.size_class], uncertainty=True)[4]
-                bound = float(np.sqrt(np.nanmean(sig ** 2)))
+                whole = ((det.col - det.radius > 2) & (det.col + det.radius < a.shape[1] - 3)
+                         & (det.row - det.radius > 2) & (det.row + det.radius < a.shape[0] - 3))   # as score's
+                bound = float(np.sqrt(np.nanmean(sig[whole] ** 2)))
                 rows.append({"channel": chan, "d_px": dd, "seed": seed, "cpu_ms": ms, **s,
                              "edge_ring_rms_px": ring["rms_px"], "edge_model_bound_px": bound})
                 lines.append(f"| {chan} | {dd:.0f} | {seed} | {s['n']} | {100 * s['detected']:.2f} % | "

@@ -21,12 +21,17 @@ Chosen by measurement (``benchmarks/grains_detect.py``; docs/physics.md §7, "Gr
    and the centre moved; two rounds.  The radius is ``R - edge_inset + a`` plus the inset; ``support`` is the
    fraction of rays that kept an edge; the size class is the one nearest the fitted radius.
 4. **The fits compete**: strongest first (response times support), a fit overlapping a kept one by more than
-   ``overlap`` of the smaller radius is dropped, and a fit whose inside is not lit (its mean a third of the
-   way from the gaps' level to the floor) is a gap, not a disk.
+   ``overlap`` of the smaller radius is dropped, and a fit whose inside is not lit (its mean a fifth of the way
+   from the gaps' level, the frame's 5 % quantile, to the floor) is a gap, not a disk.
+5. **The edge-model fit** (``profile``, :mod:`piv.grains.profile_fit`): the frame's own intensities near each
+   edge fitted by a model of the edge's image with the disk's light free in every sector; a disk whose fit fails
+   keeps step 3's centre.
 
-The centre error is set by the silhouette's contrast against the noise, not by the method: on dark-field
-renders at 2 % noise it is within 10-65 % of the Cramér-Rao bound of a detector that does not know the fringes
-(``benchmarks/results/grains.md``).
+Step 3's centre error is not noise but the fringes shaping each ray's step (0.11-0.25 px rms on noise-free
+renders, 0.13-0.30 px at 2 % noise); step 5 halves it in a body channel, where it reaches its own noise bound,
+and leaves it in the dark field (``benchmarks/results/grains.md``).
+
+:func:`detect_near` runs steps 3-5 from predicted centres, without the full-frame search (:mod:`piv.grains.follow`).
 
 Image coordinates: columns ``col`` (x) and rows ``row`` (z, downward), pixel centres at integers
 (docs/design.md, "Geometry").

@@ -43,8 +43,8 @@ def test_detection_finds_every_disk_of_a_dense_photoelastic_pack(pack):
     ok = hit & inside[j]
     assert np.all(det.size_class[ok] == (tr.radius[j[ok]] > tr.radius.mean()))
     assert np.all(np.abs(det.radius[ok] - tr.radius[j[ok]]) < 1.5)
-    # centre error: measured 0.15 px rms per axis at this noise (the silhouette's contrast sets it,
-    # benchmarks/results/grains.md); unbiased
+    # centre error: measured 0.15 px rms per axis at this noise in the dark field (the fringes' light at the rim
+    # sets it, benchmarks/results/grains.md); unbiased
     ex, ez = det.col[ok] - tr.cols_a[j[ok]], det.row[ok] - tr.rows_a[j[ok]]
     assert np.sqrt(np.mean(ex ** 2 + ez ** 2) / 2) < 0.2
     assert abs(ex.mean()) < 0.04 and abs(ez.mean()) < 0.04
