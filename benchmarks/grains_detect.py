@@ -17,7 +17,7 @@
   function over 100 frames; a link is a pair of consecutive detections of one track both within half a
   radius of a truth disk, an error when those truth disks differ.
 - ``speed``: 1024 x 1024 frames (the dense pack, 20 px mean diameter, moving 0.5 px per frame): ``track_grains``
-  with and without the edge-model fit, detecting every frame or following the disks in blocks of 8 frames;
+  with and without the edge-model fit, detecting every frame or following the disks in blocks of 16 frames;
   CPU time per frame in one process, and frames per second of wall time with 2 detection workers.
 """
 
@@ -173,7 +173,7 @@ def _link_video(work: Path) -> Path:
 
 def run_link(work: Path):
     lines, out_rows = [], []
-    for refresh in (None, 8):
+    for refresh in (None, 16):
         text, res = _link_one(work, refresh)
         lines += text
         out_rows.append(res)
@@ -263,7 +263,7 @@ def run_speed(work: Path, n_frames: int = 40, workers: int = 2):
     d = [2 * 20.0 / 2.4 * 4e-4, 2 * 20.0 * 1.4 / 2.4 * 4e-4]
     lines, rows = ["| detection | edge-model fit | CPU per frame, one process (ms) | tracks | bound on 2 idle cores "
                    "(frames/s) | wall, 2 workers (frames/s) |", "|---|---|---|---|---|---|"], []
-    for refresh, profile in ((None, True), (None, False), (8, True), (8, False)):
+    for refresh, profile in ((None, True), (None, False), (16, True), (16, False)):
         kw = dict(diameters=d, refresh=refresh, profile=profile)
         track_grains(folder, work / "speed.nc", frames=4 if refresh is None else 12, **kw)    # compile, warm caches
         # CPU time of the whole command in one process (reading the PNGs, detection, linking, writing): on a

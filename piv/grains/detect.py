@@ -21,8 +21,8 @@ Chosen by measurement (``benchmarks/grains_detect.py``; docs/physics.md §7, "Gr
    and the centre moved; two rounds.  The radius is ``R - edge_inset + a`` plus the inset; ``support`` is the
    fraction of rays that kept an edge; the size class is the one nearest the fitted radius.
 4. **The fits compete**: strongest first (response times support), a fit overlapping a kept one by more than
-   ``overlap`` of the smaller radius is dropped, and a fit whose inside is not lit (its mean a fifth of the way
-   from the gaps' level, the frame's 5 % quantile, to the floor) is a gap, not a disk.
+   ``overlap`` of the smaller radius is dropped, and a fit whose inside is not lit (its mean a third of the way
+   from the gaps' level to the floor) is a gap, not a disk.
 5. **The edge-model fit** (``profile``, :mod:`piv.grains.profile_fit`): the frame's own intensities near each
    edge fitted by a model of the edge's image with the disk's light free in every sector; a disk whose fit fails
    keeps step 3's centre.
@@ -611,14 +611,15 @@ def _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, *, blocked, leve
         ok &= ~blocked[ii, jj]
     c, r, fit_r, support, score, src = c[ok], r[ok], fit_r[ok], support[ok], score[ok], src[ok]
     # a disk's body is at least the floor level, a gap below it: the fitted disk's mean inside must lie above
-    # a fifth of the way from the gaps' level (the frame's 5 % quantile: gaps are its darkest pixels) to the cap.
-    # The median of what is below the cap, used before, counts unloaded bodies of small disks in the dark field
-    # as gaps and left out 3-4 % of 12 px disks (benchmarks/results/grains.md)
+    # a third of the way from the gaps' level (the median of what is below the cap, the mask left out) to the cap.
+    # It loses 3-4 % of 12 px dark-field disks (their unloaded bodies count as gaps), but the gaps' 5 % or
+    # 25 % quantile instead took 9.5 % or 0.63 % false detections on the impact video (benchmarks/results/grains.md)
     smooth = cv2.GaussianBlur(img.astype(np.float32), (0, 0), sigma)
-    sub = smooth[::4, ::4]
-    if sub.size and c.size:
-        gap = float(np.quantile(sub, 0.05))
-        mid = gap + 0.2 * (float(level) - gap)
+    sub = smooth[::4, ::4] if blocked is None else smooth[::4, ::4][~blocked[::4, ::4]]
+    below = sub[sub < level]
+    if below.size and c.size:
+        gap = float(np.median(below))
+        mid = gap + 0.35 * (float(level) - gap)
         body = _interior(smooth, c, r, fit_r, frac=(0.15, 0.35, 0.55)).mean(axis=1)
         lit = body >= mid
         c, r, fit_r, support, score, src = c[lit], r[lit], fit_r[lit], support[lit], score[lit], src[lit]
