@@ -562,16 +562,67 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                            min_support=min_support, overlap=overlap, profile=profile, profile_fit=profile_fit)[0]
 
 
+@njit(cache=True)
+def _local_peak(gx, gz, cols, rows, radii, reach, out):
+    """For each disk, the offset within +-``reach`` px (1 px steps) of the largest mean inward gradient on its circle
+    of radius ``radii`` (the edge filter of step 2, evaluated only there): ``out[k] = col, row, response``."""
+    nr, nc = gx.shape
+    mmax = 16
+    for k in range(cols.size):
+        mmax = max(mmax, int(np.pi * radii[k]) + 1)
+    ca = np.empty(mmax)
+    sa = np.empty(mmax)
+    for k in range(cols.size):
+        m = max(16, int(np.pi * radii[k]))          # a sample every 2 px of the circle
+        for q in range(m):
+            phi = 2.0 * np.pi * (q + 0.5) / m
+            ca[q] = np.cos(phi)
+            sa[q] = np.sin(phi)
+        best = -1e30
+        bc = cols[k]
+        br = rows[k]
+        for oz in range(-reach, reach + 1):
+            for ox in range(-reach, reach + 1):
+                c = cols[k] + ox
+                r = rows[k] + oz
+                acc = 0.0
+                n = 0
+                for q in range(m):
+                    x = c + radii[k] * ca[q]
+                    z = r + radii[k] * sa[q]
+                    j = int(np.floor(x))
+                    i = int(np.floor(z))
+                    if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
+                        continue
+                    fx = x - j
+                    fz = z - i
+                    vx = ((1 - fz) * ((1 - fx) * gx[i, j] + fx * gx[i, j + 1])
+                          + fz * ((1 - fx) * gx[i + 1, j] + fx * gx[i + 1, j + 1]))
+                    vz = ((1 - fz) * ((1 - fx) * gz[i, j] + fx * gz[i, j + 1])
+                          + fz * ((1 - fx) * gz[i + 1, j] + fx * gz[i + 1, j + 1]))
+                    acc -= vx * ca[q] + vz * sa[q]
+                    n += 1
+                if n > m // 2 and acc / n > best:
+                    best = acc / n
+                    bc = c
+                    br = r
+        out[k, 0] = bc
+        out[k, 1] = br
+        out[k, 2] = best
+
+
 def detect_near(image, cols, rows, size_class, radii_px, *, level: float, mask=None, sigma: float = 0.7,
                 edge_inset: float = 1.0, overlap: float = 0.35, min_support: float = 0.4, max_shift: float = 2.0,
                 half_width: float = 2.5, fit: dict | None = None, profile: bool = True,
-                profile_fit: dict | None = None):
+                profile_fit: dict | None = None, search: int = 0):
     """The disks of a frame sought where they are expected: no full-frame search, the edge-ring fit started at
     each predicted centre (``cols, rows`` px, class ``size_class``), then the checks, the competition and the
     edge-model fit of :func:`detect_disks` (its parameters; ``level`` the disk bodies' floor, required).
 
-    A prediction more than ``max_shift`` (px; or 8 % of its radius) from the disk's edge finds no disk: it is
-    dropped, as is one whose disk a stronger fit claims.
+    With ``search`` (px), each prediction first moves to the best whole-px offset within +-``search`` of the edge
+    filter (step 2 evaluated there only): a disk that accelerated is found again.  A fit more than ``max_shift``
+    (px; or 8 % of its radius) from where it started finds no disk: it is dropped, as is one whose disk a
+    stronger fit claims.
 
     Returns
     -------
@@ -589,7 +640,13 @@ def detect_near(image, cols, rows, size_class, radii_px, *, level: float, mask=N
     if cols.size == 0:
         return Detections.empty(), np.zeros(0, np.int64)
     gx, gz = _gradients(np.minimum(img.astype(np.float32), np.float32(level)), sigma)
-    return _fit_candidates(img, gx, gz, cols, np.asarray(rows, float), radii[sc], np.ones(cols.size), radii,
+    rows = np.asarray(rows, float)
+    if search > 0:
+        pk = np.zeros((cols.size, 3))
+        _local_peak(gx, gz, np.ascontiguousarray(cols), np.ascontiguousarray(rows),
+                    np.ascontiguousarray(radii[sc] - edge_inset), int(search), pk)
+        cols, rows = pk[:, 0], pk[:, 1]
+    return _fit_candidates(img, gx, gz, cols, rows, radii[sc], np.ones(cols.size), radii,
                            blocked=blocked, level=level, sigma=sigma, edge_inset=edge_inset, half_width=half_width,
                            fit=fit, max_shift=max_shift, min_support=min_support, overlap=overlap, profile=profile,
                            profile_fit=profile_fit)

@@ -8,8 +8,9 @@ there, then the same checks and fits):
 - the first two frames of a block are detected in full; their disks are paired by mutual nearest
   neighbours closer than ``pair_range`` px (a disk moves less than its radius per frame), which gives each
   a velocity (an unpaired disk takes its nearest paired neighbour's);
-- in every later frame a disk is sought at ``last position + velocity x frames since seen``; a disk found
-  updates its velocity, one not found coasts for up to ``memory`` frames, then is dropped;
+- in every later frame a disk is sought at ``last position + velocity x frames since seen``, moved first to
+  the edge filter's best whole-px offset within ``search`` px (a disk that accelerated); a disk found updates
+  its velocity, one not found coasts for up to ``memory`` frames, then is dropped;
 - disks entering during a block are sought by the full detector in *entry boxes* only: strips along the
   frame's four edges ``entry_width`` px wide (default 3 largest radii) and any box the caller gives (round the
   intruder, behind which disks hide); a disk found there farther than the smallest radius from every followed
@@ -98,7 +99,7 @@ def _concat(parts):
 
 
 def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range: float | None = None,
-                 entry_width: float | None = None, detect_kw: dict | None = None):
+                 entry_width: float | None = None, search: int = 3, detect_kw: dict | None = None):
     """Disks of a block of consecutive frames, each with a block-local id.
 
     Parameters
@@ -116,6 +117,8 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
         Largest displacement (px) between the block's first two frames; default the smallest radius.
     entry_width : float, optional
         Width of the entry strips along the frame's edges (px); default 3 times the largest radius.
+    search : int
+        Each prediction is first moved to the edge filter's best whole-px offset within +-search px.
     detect_kw : dict, optional
         More options of the detectors (``profile``, ``max_shift``, ...).
 
@@ -127,7 +130,10 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
     kw = dict(detect_kw or {})
     # from a prediction one round of the edge-ring fit does as well as two (0.223 against 0.224 px rms on a moving
     # dark-field pack) at three quarters of the cost
-    near_kw = {**kw, "fit": {"rounds": 1, **(kw.get("fit") or {})}}
+    # a disk that accelerated is sought within +-search px of its prediction: without it, on the impact video,
+    # predictions that outran their decelerating disks fitted the gaps (1.8 % false detections; 0.9 % with 2 px,
+    # 0.7 % with 3 px, benchmarks/results/grains.md)
+    near_kw = {**kw, "fit": {"rounds": 1, **(kw.get("fit") or {})}, "search": int(search)}
     reach = float(radii.min() if pair_range is None else pair_range)
     st = None         # the block's disks: last position, velocity (px per frame), class, frames unfound, id
     next_id = 0
