@@ -221,10 +221,10 @@ def test_following_disks_from_their_predictions_matches_full_detection():
         inside = np.flatnonzero(_inside(tc, trr, tr.radius, shape))
         found.append(np.isin(inside, j[d < 0.5 * tr.radius[j]]).mean())
         assert np.sqrt(np.mean(d[d < 0.5 * tr.radius[j]] ** 2) / 2) < 0.3
-    # disks entering during a block wait for the next one's full detection: a few % of the frame's edge
+    # disks entering during a block are found in the entry strips along the frame's edges
     assert np.mean(found) > 0.96 and min(found) > 0.9
     df = df.assign(truth=truth).sort_values(["track", "frame"])
-    t, f, g = df["track"].to_numpy(), df["frame"].to_numpy(), df["truth"].to_numpy()
+    t, g = df["track"].to_numpy(), df["truth"].to_numpy()
     link = (t[1:] == t[:-1]) & (g[1:] >= 0) & (g[:-1] >= 0)
     assert link.sum() > 0.9 * len(df) * (nf - 1) / nf and np.all(g[1:][link] == g[:-1][link])
     # every disk seen in both blocks keeps one track across the junction
