@@ -26,7 +26,7 @@ from numba import njit
 
 from piv.pair.peak import Subpixel, _offset3
 
-__all__ = ["window_uncertainty", "scatter_uncertainty", "replaced_uncertainty"]
+__all__ = ["window_uncertainty", "scatter_uncertainty", "replaced_uncertainty", "error_correlation"]
 
 
 @njit(cache=True)
@@ -282,6 +282,38 @@ def _averaging_gain(weights, w, step):
             ov = max(0.0, 1 - abs(a[0] - b[0]) * step[0] / w) * max(0.0, 1 - abs(a[1] - b[1]) * step[1] / w)
             ww += g[a] * g[b] * ov
     return np.sqrt(ww) / g.sum()
+
+
+def error_correlation(weights=None, window=16, steps=(8.0, 8.0), half=3):
+    """Correlation of the final vectors' errors between lattice nodes (1 at lag 0): ``(2 half + 1)^2``.
+
+    Overlapping windows share pixels, and with correlation averaging a vector is the weighted mean of
+    its 3 x 3 block of windows, so the errors of neighbouring vectors are not independent.  Windows
+    ``d`` lattice steps apart share ``max(0, 1 - |d| step / window)`` of their pixels per axis, and a
+    window's error is a sum over its pixels, so two windows' errors correlate as their shared area;
+    two vectors' as ``sum_mm' g_m g_m' overlap(m, m' + lag)`` over their blocks (the expression of
+    :func:`_averaging_gain` at a lag).  At 50 % overlap with the 4 / 2 / 1 weights it is 0.75 at one
+    node, 0.30 at two, 0.05 at three (per axis; the 2D kernel is the product): a mean over many nodes
+    has about (1 + 2 (0.75 + 0.30 + 0.05))^2 = 10 times the variance independent nodes would give.
+    """
+    g = np.array([[1.0]]) if weights is None else np.array(
+        [[weights[abs(i)][abs(j)] for j in (-1, 0, 1)] for i in (-1, 0, 1)], float)
+    b = g.shape[0] // 2
+    lags = np.arange(-half, half + 1)
+
+    def cov(li, lj):
+        tot = 0.0
+        for ai in range(-b, b + 1):
+            for aj in range(-b, b + 1):
+                for bi in range(-b, b + 1):
+                    for bj in range(-b, b + 1):
+                        di, dj = ai - bi - li, aj - bj - lj
+                        ov = max(0.0, 1 - abs(di) * steps[0] / window) * max(0.0, 1 - abs(dj) * steps[1] / window)
+                        tot += g[ai + b, aj + b] * g[bi + b, bj + b] * ov
+        return tot
+
+    c = np.array([[cov(i, j) for j in lags] for i in lags])
+    return c / c[half, half]
 
 
 def scatter_uncertainty(ou, ov, good, *, weights=None, window=16, steps=(8.0, 8.0)):

@@ -8,7 +8,7 @@ from compare.field import Flag
 from piv.pair import correlate_pair
 from piv.pair.fft import correlate_windows
 from piv.pair.peak import find_peaks
-from piv.pair.uncertainty import scatter_uncertainty, window_uncertainty
+from piv.pair.uncertainty import error_correlation, scatter_uncertainty, window_uncertainty
 from piv.settings import PIVSettings
 from synthetic_data.flows import Uniform
 from synthetic_data.pairs import particle_image_pair, photoelastic_pair
@@ -99,3 +99,35 @@ def test_replaced_vectors_carry_their_neighbours_and_the_fills_error():
     e = np.hypot(res.dcol[rep] - 1.3, res.drow[rep] - 0.7)
     s = np.hypot(res.dcol_err[rep], res.drow_err[rep])
     assert np.mean(e < 2.45 * s) >= 0.8  # the 95 % circle of two components
+
+
+def test_neighbouring_vectors_errors_correlate_as_their_shared_pixels():
+    # 50 % overlap and 4 / 2 / 1 correlation averaging: the stated correlation of the errors at lags of
+    # 1, 2, 3 nodes (0.75, 0.30, 0.05 per axis) is the measured one of real vectors on noisy 8-bit images
+    rho = error_correlation(((4.0, 2.0), (2.0, 1.0)), window=16, steps=(8.0, 8.0), half=3)
+    assert rho[3, 3] == 1.0 and rho[3, 4] == pytest.approx(0.75) and rho[3, 5] == pytest.approx(0.30)
+    assert rho[4, 4] == pytest.approx(0.75 ** 2) and rho.sum() == pytest.approx(3.2 ** 2)
+    c = 7.5 + 8 * np.arange(31)
+    rows, cols = np.meshgrid(c, c, indexing="ij")
+    errs = []
+    for seed in (0,):
+        a, b = particle_image_pair(Uniform(dcol=1.3, drow=-0.7), (256, 256), seed=seed, noise=0.05, bit_depth=8)
+        res = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+        for e in (res.dcol - 1.3, res.drow + 0.7):
+            e = np.where(res.flag == Flag.OK, e, np.nan)[2:-2, 2:-2]
+            errs.append(e - np.nanmean(e))
+
+    def corr(li, lj):
+        num = den = 0.0
+        for e in errs:
+            x, y = e[: e.shape[0] - li, : e.shape[1] - lj], e[li:, lj:]
+            ok = np.isfinite(x) & np.isfinite(y)
+            num += np.sum(x[ok] * y[ok])
+            den += np.sqrt(np.sum(x[ok] ** 2) * np.sum(y[ok] ** 2))
+        return num / den
+
+    for li, lj in ((0, 1), (1, 0), (1, 1), (0, 2), (2, 0), (0, 3)):
+        assert corr(li, lj) == pytest.approx(rho[3 + li, 3 + lj], abs=0.08), (li, lj)
+    # without averaging the vectors share only their windows' pixels: 0.5 at one node, none at two
+    alone = error_correlation(None, window=16, steps=(8.0, 8.0), half=2)
+    assert alone[2, 3] == pytest.approx(0.5) and alone[2, 4] == 0.0
