@@ -178,9 +178,11 @@ def _window_sums(img, nc, nr, half):
     return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
 
 
-def window_truth(traj, k, cam, nc, nr, *, window=16, margin_px=2.0):
+def window_truth(traj, k, cam, nc, nr, *, window=16, margin_px=2.0, weight=None):
     """(dcol, drow) px per node of the pair (k, k + 1) as a deforming-window vector with correlation
-    averaging sees the DEM grains (module docstring, step 4); NaN where masked or no grain."""
+    averaging sees the DEM grains (module docstring, step 4); NaN where masked or no grain.  ``weight``
+    (rows, columns): weigh the grain-covered points by it (e.g. the image's gradient energy) instead of
+    alike (area)."""
     grains = traj["kind"].values == 0
     x0, z0 = traj["x"].values[k][grains], traj["z"].values[k][grains]
     x1, z1 = traj["x"].values[k + 1][grains], traj["z"].values[k + 1][grains]
@@ -193,6 +195,8 @@ def window_truth(traj, k, cam, nc, nr, *, window=16, margin_px=2.0):
     _raster(cm[ok], rm[ok], rad[ok], ((x1 - x0) / cam.m_per_px)[ok], ((z1 - z0) / cam.m_per_px)[ok],
             (a1 - a0)[ok], cnt, sc, sr)
     half = window // 2
+    if weight is not None:
+        cnt, sc, sr = cnt * weight, sc * weight, sr * weight
     n = _window_sums(cnt, nc, nr, half)
     with np.errstate(invalid="ignore", divide="ignore"):
         tc = np.where(n > 0, _window_sums(sc, nc, nr, half) / n, np.nan)

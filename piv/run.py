@@ -65,7 +65,8 @@ log = logging.getLogger(__name__)
 
 AUTO_MASK = "auto"  # mask=AUTO_MASK: piv.masks.container_mask of frames sampled over the sequence
 RUN_ATTRIBUTE_UNITS = {**ATTRIBUTE_UNITS, "impact_time": "s", "rest_time": "s", "triplet_residual_rms": "m s-1",
-                       "triplet_samples": "1", "triplet_first_frames": "1"}
+                       "triplet_samples": "1", "triplet_first_frames": "1",
+                       "u_err_correlation": "1 (JSON square kernel over lattice lags -h..h)"}
 
 
 # ------------------------------------------------------------------ pure per-pair work
@@ -437,6 +438,18 @@ def _bad_output(plan: _Plan, k: int) -> PairOutput:
 
 
 # --------------------------------------------------------------------------- output
+def _error_kernel(settings):
+    """Correlation of the final vectors' errors between lattice nodes (piv.pair.uncertainty.error_correlation):
+    what compare needs to propagate u_x_err / u_z_err over many nodes (compare.paired)."""
+    from piv.pair.multipass import _AVERAGE
+    from piv.pair.uncertainty import error_correlation
+
+    w, step = float(settings.windows[-1]), float(settings.step(len(settings.windows) - 1))
+    weights = _AVERAGE.get(settings.correlation_average)
+    half = int(np.ceil(w / step - 1e-9)) + (weights is not None)  # the farthest lag with shared pixels
+    return error_correlation(weights, window=w, steps=(step, step), half=half)
+
+
 def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_name: str):
     cal = plan.cal
     fps, mpp = cal["fps"], cal["m_per_px"]
@@ -469,6 +482,7 @@ def _dataset(plan: _Plan, outs: list[PairOutput], *, with_track: bool, input_nam
         input=input_name, fps=fps, m_per_px=mpp, origin_px=np.asarray(cal["origin_px"], float),
         config_hash=plan.hash, settings_json=json.dumps(plan.settings.to_dict()),
         roi=plan.roi or "none", smoothing_length=0.5 * plan.settings.windows[-1] * mpp, **kw)
+    ds.attrs["u_err_correlation"] = json.dumps(_error_kernel(plan.settings).round(4).tolist())
     if tr is not None:
         if tr.impact_frame is not None:
             ds.attrs["impact_time"] = tr.impact_frame / fps
