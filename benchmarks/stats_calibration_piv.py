@@ -376,7 +376,8 @@ QUANTITIES = PARAMS + ("xi_ar", "xi_br", "A_x", "A_z")
 
 
 def z_scores(rows, method):
-    """z = (PIV - truth) / sigma per quantity (decay lengths on log scale), pooled over the rows."""
+    """z = (PIV - truth) / sigma per quantity (decay lengths on log scale), pooled over the rows; also the
+    four fit parameters pooled (``fit parameters``)."""
     out = {q: [] for q in QUANTITIES}
     for r in rows:
         se = r["se"].get(method)
@@ -386,6 +387,7 @@ def z_scores(rows, method):
         with np.errstate(invalid="ignore", divide="ignore"):
             z = np.log(p / t) / (s / p) if r.get("log") else (p - t) / s
         out[r["quantity"]] += z[np.isfinite(z)].tolist()
+    out["fit parameters"] = sum((out[q] for q in PARAMS), [])
     return {q: np.array(v) for q, v in out.items()}
 
 
@@ -396,7 +398,7 @@ def coverage_table(rows_by_truth):
     for tname, rows in rows_by_truth.items():
         zs = {m: z_scores(rows, m) for m in METHODS}
         data[tname] = {}
-        for q in QUANTITIES:
+        for q in QUANTITIES + ("fit parameters",):
             cells, d = [], {}
             for m in METHODS:
                 z = zs[m][q]
@@ -436,6 +438,27 @@ def plot(zs, path):
     bx.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=130)
+
+
+def vector_summary(piv, truth, cam):
+    """Per-vector figures of one realisation against the window truth, OK vectors at 1.3-3 R from the
+    intruder centre, both components: coverage of 1.96 sigma, median |error|, share of |error| > 1 px and
+    its share of the summed squared error, and the slope of error on truth (|error| < 1 px; 0 = unbiased)."""
+    scale = cam.m_per_px * cam.fps
+    X, Z = np.meshgrid(piv["x"].values, piv["z"].values)
+    d = np.hypot(X[None] - truth["intruder_x"].values[:, None, None],
+                 Z[None] - truth["intruder_z"].values[:, None, None]) / float(piv.attrs["intruder_radius"])
+    ok = (piv["flag"].values == 0) & (d > 1.3) & (d < 3.0)
+    e, t, s = ([(piv[c].values - truth[c].values)[ok] / scale for c in ("u_x", "u_z")],
+               [truth[c].values[ok] / scale for c in ("u_x", "u_z")], [piv[c].values[ok] / scale for c in ("u_x_err", "u_z_err")])
+    e, t, s = (np.concatenate(x) for x in (e, t, s))
+    keep = np.isfinite(e) & np.isfinite(s)
+    e, t, s = e[keep], t[keep], s[keep]
+    small = np.abs(e) < 1.0
+    return {"n": int(e.size), "coverage_196": float(np.mean(np.abs(e) <= 1.96 * s)), "median_abs_error_px": float(np.median(np.abs(e))),
+            "median_sigma_px": float(np.median(s)), "share_above_1px": float(np.mean(~small)),
+            "their_share_of_sum_e2": float(np.sum(e[~small] ** 2) / np.sum(e**2)),
+            "slope_error_on_truth": float(np.polyfit(t[small], e[small], 1)[0]), "rms_truth_px": float(np.sqrt(np.mean(t**2)))}
 
 
 def truth_widths(piv, traj):
@@ -481,12 +504,13 @@ def main(argv=None):
             truths = truth_fields(piv, traj, cam, meta["first"], truth_widths(piv, traj), work)
             a = analyse(piv, label="piv", r_over_R=RADII)
             res = {"rho": rho.tolist(), "rows": {k: paired(a, f, rho) for k, f in truths.items()},
+                   "vectors": vector_summary(piv, truths["window"], cam),
                    "n_pairs": int(piv.sizes["time"]), "n_steady": int(a.steady.sizes["time"]),
                    "valid_share": float(np.mean(np.isfinite(a.steady["A_x"].values)))}
             cache.write_text(json.dumps(res))
         for k, v in res["rows"].items():
             rows_by_truth.setdefault(k, []).extend(v)
-        extra.append({kk: res[kk] for kk in ("n_pairs", "n_steady", "valid_share")})
+        extra.append({kk: res.get(kk) for kk in ("n_pairs", "n_steady", "valid_share", "vectors")})
         print(f"realisation {r} done", flush=True)
     table, data = coverage_table(rows_by_truth)
     zs = z_scores(rows_by_truth["window"], "meas_corr")
@@ -510,6 +534,16 @@ def main(argv=None):
              "rms z = rms of (PIV - truth) / sigma (1 when calibrated). Machine: 2 cores shared with other "
              f"jobs; load average before/after {load_text(load0)} / {load_text(load1)}.", "",
              "Methods: " + "; ".join(f"`{k}` {v}" for k, v in METHODS.items()) + ".", ""] + table
+    vec = [x["vectors"] for x in extra if x.get("vectors")]
+    if vec:
+        med = {k: float(np.median([v[k] for v in vec])) for k in vec[0]}
+        lines += ["", "Per vector (OK vectors 1.3-3 R from the intruder centre, both components, median over realisations; "
+                  "window truth): 1.96 sigma covers {:.1f} %; median |error| {:.3f} px against median sigma {:.3f} px "
+                  "(rms truth {:.2f} px); {:.1f} % of the vectors err by more than 1 px and carry {:.0f} % of the summed "
+                  "squared error; slope of the error on the truth (|error| < 1 px) {:+.3f}: the vectors are shrunk "
+                  "towards zero.".format(100 * med["coverage_196"], med["median_abs_error_px"], med["median_sigma_px"],
+                                         med["rms_truth_px"], 100 * med["share_above_1px"],
+                                         100 * med["their_share_of_sum_e2"], med["slope_error_on_truth"])]
     lines += ["", f"Pairs per realisation {extra[0]['n_pairs']}, in the steady state {extra[0]['n_steady']}. "
               "Stage times (s, 0 when cached): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items())
               + f"; this process's CPU {time.process_time() - cpu0:.0f} s (PIV workers not included).", "",
