@@ -463,11 +463,10 @@ def vector_summary(piv, truth, cam):
 
 def truth_widths(piv, traj):
     """The Gaussian coarse-grainings compared beside the window truth: (width m, normalisation)."""
-    from dem.coarse_grain import matched_width
+    from dem.coarse_grain import matched_width, response_width
 
     d = float(2 * np.mean(traj["radius"].values[traj["kind"].values == 0]))
-    w_box = matched_width(piv)
-    w_resp = float(np.sqrt(w_box**2 + 0.5 * (0.5 * 2 * float(piv.attrs["smoothing_length"])) ** 2))
+    w_box, w_resp = matched_width(piv), response_width(piv)
     return {f"Gaussian W/sqrt12 = {w_box * 1e3:.2f} mm, local": (w_box, "local"),
             f"Gaussian response-matched {w_resp * 1e3:.2f} mm, local": (w_resp, "local"),
             f"Gaussian response-matched {w_resp * 1e3:.2f} mm, rho_bar": (w_resp, "rho_bar"),
@@ -534,6 +533,14 @@ def main(argv=None):
              "rms z = rms of (PIV - truth) / sigma (1 when calibrated). Machine: 2 cores shared with other "
              f"jobs; load average before/after {load_text(load0)} / {load_text(load1)}.", "",
              "Methods: " + "; ".join(f"`{k}` {v}" for k, v in METHODS.items()) + ".", ""] + table
+    from scipy import stats
+
+    ks = []
+    for m in ("meas_corr", "paired"):
+        zf = z_scores(rows_by_truth["window"], m)["fit parameters"]
+        ks.append(f"{m} {stats.kstest(2 * stats.norm.sf(np.abs(zf)), 'uniform').pvalue:.2g}")
+    lines += ["", "Kolmogorov-Smirnov p of the fit parameters' p-values against uniform (window truth; the radii of "
+              "one realisation are correlated, so this is optimistic): " + ", ".join(ks) + "."]
     vec = [x["vectors"] for x in extra if x.get("vectors")]
     if vec:
         med = {k: float(np.median([v[k] for v in vec])) for k in vec[0]}

@@ -22,7 +22,8 @@ from compare.field import Flag, FlowFieldError, Grid, check_grid_size, make_flow
 from compare.provenance import config_hash
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
-__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error", "frame_correlation"]
+__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error", "frame_correlation",
+           "matched_width", "response_width"]
 
 log = logging.getLogger(__name__)
 
@@ -282,6 +283,30 @@ def matched_width(like: xr.Dataset) -> float:
         raise ValueError("the field has no smoothing_length attribute (half its final PIV window, m): "
                          "give the kernel width in metres instead of 'matched'.")
     return 2.0 * half / np.sqrt(12.0)
+
+
+def response_width(like: xr.Dataset) -> float:
+    """Kernel width (m) with the variance of a PIV field's vector response: the final window and its
+    correlation averaging.
+
+    With correlation averaging a vector is the weighted mean of the 3 x 3 block of windows one lattice step
+    ``s`` apart (weights 1 / 2 / 1 per axis for "binomial", 1 / 1 / 1 for "box"), so its response per axis
+    is the box window convolved with those offsets: variance ``W^2 / 12 + s^2 / 2`` (binomial) or
+    ``W^2 / 12 + 2 s^2 / 3`` (box).  At 16 px windows and 50 % overlap on 0.4 mm/px, 2.92 mm against
+    :func:`matched_width`'s 1.85 mm; on PIV of the rendered demo run the coarse-grained field (local density)
+    then lies 0.019 px rms from the vectors' window truth, frame by frame, against 0.043 px with 1.85 mm and
+    0.056 px with the default width (benchmarks/results/stats_calibration_piv.md).  Fields without the
+    PIV settings (``settings_json``) get :func:`matched_width`.
+    """
+    w_box = matched_width(like)
+    try:
+        st = json.loads(like.attrs["settings_json"])
+    except (KeyError, TypeError, ValueError):
+        return w_box
+    W = 2.0 * float(like.attrs["smoothing_length"])
+    s = W * (1.0 - float(st.get("overlap", 0.5)))
+    spread = {"binomial": 0.5, "box": 2.0 / 3.0}.get(st.get("correlation_average", "none"), 0.0)
+    return float(np.sqrt(w_box**2 + spread * s * s))
 
 
 def coarse_grain(

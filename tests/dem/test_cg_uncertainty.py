@@ -102,3 +102,25 @@ def test_frame_to_frame_correlation_of_the_sampling_error_is_the_grains_velocity
         e = ff["u_x"].values - U[0]
         r = np.corrcoef(e[:-1].ravel(), e[1:].ravel())[0, 1]
         assert r == pytest.approx(ff.attrs["cg_err_frame_correlation"], abs=0.12)
+
+
+def test_response_width_is_the_variance_of_the_averaged_window():
+    import json
+
+    import xarray as xr
+
+    from dem.coarse_grain import matched_width, response_width
+
+    mpp = 4e-4
+    for avg, overlap in (("binomial", 0.5), ("box", 0.5), ("binomial", 0.75), ("none", 0.5)):
+        ds = xr.Dataset(attrs={"smoothing_length": 8 * mpp,
+                               "settings_json": json.dumps({"overlap": overlap, "correlation_average": avg})})
+        # the 1D response: a 16 px box at each of the 3 block offsets, weighted; its variance
+        step = round(16 * (1 - overlap))
+        g = {"binomial": (1, 2, 1), "box": (1, 1, 1), "none": (0, 1, 0)}[avg]
+        x = (np.arange(-8000, 8000) + 0.5) * 0.005  # px, cell midpoints
+        resp = sum(wt * ((np.abs(x - o * step) < 8).astype(float)) for wt, o in zip(g, (-1, 0, 1)))
+        var = np.sum(resp * x**2) / np.sum(resp)
+        assert response_width(ds) == pytest.approx(np.sqrt(var) * mpp, rel=0.01), avg
+    assert response_width(xr.Dataset(attrs={"smoothing_length": 8 * mpp})) == matched_width(
+        xr.Dataset(attrs={"smoothing_length": 8 * mpp}))
