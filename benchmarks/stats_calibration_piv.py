@@ -31,12 +31,16 @@ at every node of the box (both components):
 - ``meas, independent``: the PIV's per-vector uncertainties alone (u_x_err, u_z_err) propagated as
   compare's floor does, every node and frame independent;
 - ``meas, correlated``: the same with the spatial correlation of neighbouring vectors' errors that the
-  PIV states (``u_err_correlation``, piv/pair/uncertainty.py) -- the paired interval.
+  PIV states (``u_err_correlation``, piv/pair/uncertainty.py): what the PIV alone can say;
+- ``paired``: compare.paired.paired_errors, the per-frame difference PIV - truth's frame-to-frame scatter
+  with the correlated per-vector floor: what a paired report of PIV against the DEM of one run can say.
 
 Coverage = fraction of |PIV - truth| <= 1.96 sigma over realisations and radii (target 93-97 %);
 z = (PIV - truth) / sigma histograms and p-value histograms in ``stats_calibration_piv.png``.
-A Gaussian coarse-graining of the same mid-pair states (``dem.coarse_grain.deposit_frame``, width
-matched to the PIV response) is compared with the window truth to show the kernel's bias.
+Gaussian coarse-grainings of the same mid-pair states (``dem.coarse_grain.deposit_frame``; widths
+``matched_width``, ``response_width`` and one grain diameter) stand in for the window truth in further
+rows, to show the kernel's bias.  ``vector_summary`` gives the per-vector coverage, the outliers' share
+and the slope of the error on the truth (the PIV's shrinkage).
 Writes ``benchmarks/results/stats_calibration_piv.md`` / ``.json`` (``--quick``: ``_quick``).
 """
 
