@@ -12,8 +12,9 @@ with 50 % overlap on the same nodes (7.5 + 8k px) and the same mask (the cylinde
 ``windef.simple_multipass`` with ``num_iterations=3``, pure NumPy and Rust (``piv_vs_openpiv.py``; the
 RMS figures are the pure run's), in one process pinned to CPU 0 with one thread.
 
-Truth: the disks' rigid motion averaged over the disk pixels of each 16 px window
-(``piv_accuracy.disk_window_truth`` on the pair's own DiskTruth). In-bed nodes: windows at most 5 %
+Truth: the disks' rigid motion averaged over the disk pixels of each final window
+(``piv_accuracy.disk_window_truth`` on the pair's own DiskTruth; 16 px for OpenPIV and the default, the
+config's own final window otherwise: 'disks', ``PIVSettings.for_disks`` of the size measured on frame a). In-bed nodes: windows at most 5 %
 masked with disk pixels in them. Per case, pooled over the seeds: RMS error, bias and outliers
 (|error| > 0.5 px) over the nodes every tool reports; '% valid' = in-bed nodes whose vector was
 measured and passed validation (granflow flag OK, OpenPIV flag 0: neither replaced nor dropped);
@@ -35,6 +36,7 @@ from _common import WORK, load_text, machine_info, pin_to_core, run_pinned, time
 from piv_accuracy import cylinder_mask, disk_window_truth, make_flow, nodes
 
 CACHE = WORK / "piv_photoelastic"
+TRUTH_WINDOWS = (16, 32, 48, 64)  # px: the final windows a config may use, each with its own truth
 
 # one direction for every uniform displacement: the default uniform case's (2.37, -1.62) px
 _DIRECTION = np.arctan2(-1.62, 2.37)
@@ -103,7 +105,7 @@ def pair_files(c, seed, shape, fmt):
     import cv2
 
     folder = CACHE / f"{shape[0]}x{shape[1]}" / f"{case_key(c)}_s{seed}_{fmt}"
-    if (folder / "truth.npz").exists():
+    if (folder / "truth.npz").exists() and "tc64" in np.load(folder / "truth.npz").files:
         return folder
     from synthetic_data.pairs import photoelastic_pair
 
@@ -117,11 +119,13 @@ def pair_files(c, seed, shape, fmt):
         if not cv2.imwrite(str(folder / f"frame_{k}{suffix}"), img, flags):
             raise RuntimeError(f"could not write {folder / f'frame_{k}{suffix}'}")
     cols, rows = nodes(shape)
-    tc, tr = disk_window_truth(flow, shape, seed, cols, rows, truth=truth)
+    tw = {}
+    for w in TRUTH_WINDOWS:
+        tw[f"tc{w}"], tw[f"tr{w}"] = disk_window_truth(flow, shape, seed, cols, rows, window=w, truth=truth)
     mask = cylinder_mask(flow, shape)
     if mask is not None:
         np.save(folder / "mask.npy", mask)
-    np.savez(folder / "truth.npz", tc=tc, tr=tr)
+    np.savez(folder / "truth.npz", tc=tw["tc16"], tr=tw["tr16"], **tw)
     return folder
 
 
@@ -131,7 +135,8 @@ def read_pair(folder):
     src = open_frames(folder)
     mask = np.load(folder / "mask.npy") if (folder / "mask.npy").exists() else None
     t = np.load(folder / "truth.npz")
-    return src[0], src[1], mask, t["tc"], t["tr"], [str(folder / n) for n in src.names]
+    truths = {w: (t[f"tc{w}"], t[f"tr{w}"]) for w in TRUTH_WINDOWS}
+    return src[0], src[1], mask, t["tc"], t["tr"], [str(folder / n) for n in src.names], truths
 
 
 def in_bed(mask, tc, cols, rows, window=16, bar=0.05):
@@ -148,11 +153,20 @@ def in_bed(mask, tc, cols, rows, window=16, bar=0.05):
 
 # -- tools --------------------------------------------------------------------------------------------
 
-def granflow_configs(names):
-    """Named granflow settings to compare ('default' = PIVSettings())."""
+def _for_disks(frame):
+    """PIVSettings.for_disks with the disks' size measured on the frame (piv.disk_scale)."""
+    from piv.disk_scale import disk_diameter
     from piv.settings import PIVSettings
 
-    known = {"default": PIVSettings(), "no highpass": PIVSettings(highpass=0.0)}
+    return PIVSettings.for_disks(disk_diameter(frame))
+
+
+def granflow_configs(names):
+    """Named granflow settings to compare ('default' = PIVSettings(); 'disks' = PIVSettings.for_disks
+    of the disk size measured on frame a, a callable of the frame)."""
+    from piv.settings import PIVSettings
+
+    known = {"default": PIVSettings(), "no highpass": PIVSettings(highpass=0.0), "disks": _for_disks}
     if hasattr(PIVSettings, "photoelastic"):
         known["photoelastic"] = PIVSettings.photoelastic()
     missing = [n for n in names if n not in known]
@@ -201,18 +215,21 @@ def evaluate(c, seeds, shape, fmt, configs, py, backends):
     cols, rows = nodes(shape)
     pairs = [read_pair(pair_files(c, s, shape, fmt)) for s in seeds]
     per = {}  # tool -> list over seeds of (dc, dr, reported, valid, wall, cpu)
+    final = {}  # tool -> final window (px) per seed: the truth its vectors are judged against
     for name, s in configs.items():
-        per[name] = []
+        per[name], final[name] = [], []
         for a, b, mask, *_ in pairs:
-            t = time_calls(lambda a=a, b=b, s=s, mask=mask: correlate_pair(a, b, cols=cols, rows=rows, settings=s,
-                                                                           mask=mask), 1, warm=False)
+            st = s(a) if callable(s) else s  # a config sized on the frame: its time includes the sizing
+            t = time_calls(lambda a=a, b=b, s=s, mask=mask: correlate_pair(
+                a, b, cols=cols, rows=rows, settings=s(a) if callable(s) else s, mask=mask), 1, warm=False)
             r = t.result
             per[name].append((r.dcol, r.drow, (r.flag == Flag.OK) | (r.flag == Flag.REPLACED), r.flag == Flag.OK,
                               t.fastest, t.cpu_fastest))
+            final[name].append(st.windows[-1])
     if py is not None:
         with tempfile.TemporaryDirectory() as tmp:
             jobs = []
-            for k, (_, _, mask, _, _, files) in enumerate(pairs):
+            for k, (_, _, mask, _, _, files, _) in enumerate(pairs):
                 mpath = ""
                 if mask is not None:
                     mpath = str(Path(tmp) / f"mask{k}.npy")
@@ -229,9 +246,10 @@ def evaluate(c, seeds, shape, fmt, configs, py, backends):
                     if mask is not None:  # OpenPIV's masked vectors are exact zeros
                         rep &= ~((dc == 0) & (dr == 0))
                     per[f"openpiv {backend}"].append((dc, dr, rep, valid & rep, wall, cpu))
+                final[f"openpiv {backend}"] = [16] * len(pairs)
     tools = {}
     common = []
-    for k, (_, _, mask, tc, _, _) in enumerate(pairs):
+    for k, (_, _, mask, tc, *_) in enumerate(pairs):
         bed = in_bed(mask, tc, cols, rows)
         com = bed.copy()
         for runs in per.values():
@@ -239,7 +257,8 @@ def evaluate(c, seeds, shape, fmt, configs, py, backends):
         common.append((bed, com))
     for name, runs in per.items():
         ec, eo, seed_rms, valid, reported = [], [], [], [], []
-        for (dc, dr, rep, val, _, _), (bed, com), (_, _, _, tc, tr, _) in zip(runs, common, pairs):
+        for (dc, dr, rep, val, _, _), (bed, com), p, w in zip(runs, common, pairs, final[name]):
+            tc, tr = p[6][w]  # the truth of the tool's own final window
             e = (dc[com] - tc[com], dr[com] - tr[com])
             ec.append(e)
             seed_rms.append(float(np.sqrt(np.mean(e[0] ** 2 + e[1] ** 2))) if com.any() else float("nan"))
@@ -248,17 +267,19 @@ def evaluate(c, seeds, shape, fmt, configs, py, backends):
             valid.append(100 * float(np.mean(val[bed])))
             reported.append(100 * float(np.mean(rep[bed])))
         tools[name] = {"common": pooled(ec), "own": pooled(eo), "seed_rms_px": seed_rms,
+                       "final_window_px": sorted(set(final[name])),
                        "valid_pct": float(np.mean(valid)), "valid_pct_min": float(np.min(valid)),
                        "reported_pct": float(np.mean(reported)),
                        "seconds": float(min(r[4] for r in runs)), "cpu_seconds": float(min(r[5] for r in runs))}
     ref = per.get("openpiv pure")
     if ref is not None:  # each granflow config against OpenPIV on the nodes the two of them report
-        for name in configs:
+        for name in configs:  # each against the truth of its own final window
             eg, er_, seeds_ratio = [], [], []
             for k, (bed, _) in enumerate(common):
                 tc, tr = pairs[k][3], pairs[k][4]
+                gc, gr = pairs[k][6][final[name][k]]
                 both = bed & per[name][k][2] & ref[k][2]
-                g = (per[name][k][0][both] - tc[both], per[name][k][1][both] - tr[both])
+                g = (per[name][k][0][both] - gc[both], per[name][k][1][both] - gr[both])
                 o = (ref[k][0][both] - tc[both], ref[k][1][both] - tr[both])
                 eg.append(g)
                 er_.append(o)
@@ -287,7 +308,7 @@ def acceptance(rows, configs, ref="openpiv pure"):
             g, g0 = r["tools"][name], r0["tools"][name]
             o = r["tools"].get(ref)
             vs = g.get("vs_openpiv")
-            out.append({"flow": fl, "disk": d, "config": name,
+            out.append({"flow": fl, "disk": d, "config": name, "final_px": g.get("final_window_px", [16]),
                         "rms_0_px": g0["own"]["rms_px"], "rms_30_px": g["own"]["rms_px"],
                         "force_ratio": _ratio(g["own"]["rms_px"], g0["own"]["rms_px"]),
                         "default_0_px": r0["tools"]["default"]["own"]["rms_px"] if "default" in r0["tools"] else None,
@@ -317,7 +338,8 @@ def write_tables(out, stem):
         f"tool; OpenPIV {out.get('openpiv_version', '-')} windef simple_multipass (num_iterations=3).",
         f"Load average before/after: {load_text(out['load_before'])} / {load_text(out['load_after'])} "
         "(2 cores shared with other jobs: wall times are inflated; CPU time beside them).",
-        "Errors against the disks' rigid motion averaged over each 16 px window's disk pixels, pooled over the "
+        "Errors against the disks' rigid motion averaged over the disk pixels of each final window (16 px; "
+        "'disks': the config's own final window, listed as 'final px'), pooled over the "
         "seeds, on the in-bed nodes every tool reports ('own': every in-bed vector the tool reports). "
         "'valid %' = in-bed nodes measured and passing validation (granflow OK, OpenPIV flag 0; mean over seeds, "
         "min in brackets). Times: fastest correlation call over the seeds, files read beforehand.",
@@ -335,7 +357,9 @@ def write_tables(out, stem):
     ]
     for r in out["acceptance"]:
         seeds = ", ".join(f(x, 2) for x in r["vs_openpiv_seeds"])
-        lines.append(f"| {r['flow']} | {r['disk']:g} | {r['config']} | {f(r['rms_0_px'])} | {f(r['rms_30_px'])} | "
+        cfg = r["config"] + ("" if r.get("final_px", [16]) == [16] else
+                             " (final " + "/".join(str(x) for x in r["final_px"]) + " px)")
+        lines.append(f"| {r['flow']} | {r['disk']:g} | {cfg} | {f(r['rms_0_px'])} | {f(r['rms_30_px'])} | "
                      f"{f(r['force_ratio'], 2)} | {f(_ratio(r['rms_30_px'], r.get('default_0_px')), 2)} | "
                      f"{f(r['openpiv_rms_30_px'])} | {f(r['openpiv_force_ratio'], 2)} | "
                      f"{f(r['vs_openpiv'], 2)} ({seeds}) | {f(r['valid_pct_30'], 1)} ({f(r['valid_pct_30_min'], 1)}) | "
@@ -395,6 +419,7 @@ def main(argv=None):
 
     w = np.random.default_rng(0).random((128, 128)).astype(np.float32)
     for s in configs.values():
+        s = s(w) if callable(s) else s
         correlate_pair(w, np.roll(w, 1, 1), cols=nodes((128, 128))[0], rows=nodes((128, 128))[1], settings=s)
     t0 = time.perf_counter()
     for c in case_grid(args.quick):

@@ -22,6 +22,8 @@ FFT_BACKENDS = ("auto", "scipy", "numpy", "cv2")
 INTERPOLATIONS = ("bspline5", "bspline", "cubic", "linear")
 PREDICTOR_FIELDS = ("bilinear", "bicubic")
 CORRELATION_AVERAGES = ("binomial", "box", "none")
+# PIVSettings.for_disks: final window (px) per mean disk diameter (1), as the disks' size is estimated
+WINDOW_PER_DIAMETER = 2.4
 
 
 def _tuple_of_ints(name, value):
@@ -394,6 +396,30 @@ class PIVSettings:
         texture was seen to change (the default decides per pair); ``overrides`` as keyword options
         (docs/physics.md §7)."""
         return cls(**{"fringe_threshold": 2.0, "fringe_detect": 0.0, **overrides})
+
+    @classmethod
+    def for_disks(cls, disk_px: float, **overrides) -> PIVSettings:
+        """Settings for photoelastic disks of mean diameter ``disk_px`` (px; e.g.
+        ``piv.disk_scale.disk_diameter(frame)``): the final window spans ``WINDOW_PER_DIAMETER``
+        diameters (a multiple of 16 px, 16 to 64), after one pass of twice its size, and the robust
+        correlation (chosen per pair, as by default) divides its planes by the changed pixels'
+        overlap (``overlap_normalise``). Why: under changing contact forces a window's error is its
+        fringes' change, which falls with the number of whole disks it holds, not with its pixels;
+        a disk moves rigidly, so a window inside one resolves nothing the flow has. Photoelastic
+        renders with the forces changed by 30 % (512^2, 2 % noise, 8 bit; docs/physics.md §7): 30 px
+        disks 0.29 -> 0.14 px RMS, 16 px disks 0.11 -> 0.07 (errors against each window's own truth).
+        Disks under 10 px keep the default windows. The vectors stay on the caller's nodes; their
+        spatial response is the larger window's. ``overrides`` as keyword options."""
+        d = float(disk_px)
+        if not (np.isfinite(d) and d > 0):
+            raise ValueError(f"disk_px={disk_px!r} must be a positive diameter (px), e.g. "
+                             "piv.disk_scale.disk_diameter(frame).")
+        final = 16 * int(min(4, max(1, np.floor(WINDOW_PER_DIAMETER * d / 16.0 + 0.5))))
+        if final == 16:
+            return cls(**overrides)
+        # windows up to half off the image are kept: with 64 px windows the 0.25 bar dropped the two
+        # outer rows of nodes (10 % of a 512^2 frame's)
+        return cls(**{"windows": (2 * final, final), "overlap_normalise": True, "mask_fraction": 0.5, **overrides})
 
     def step(self, k: int) -> int:
         """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1

@@ -65,7 +65,9 @@ def _overlap_normalise(planes, good):
     the same samples (a mask, the pixels whose texture changed), so without it the zero shift keeps
     every good sample and any other shift fewer, which pulls the peak towards the predictor (towards
     no displacement in the first pass) in proportion to the masked share. ``good``: (m, w, w) float32,
-    1 on good samples. The division is capped at 4x (shifts where a quarter of the samples overlap)."""
+    1 on good samples. Shifts where fewer than half the zero shift's samples overlap are zeroed, not
+    amplified: divided up to 4x there, a window at the image's edge (its off-image part masked) put its
+    peak 14 px off on a plain 512^2 disk pair."""
     import scipy.fft as sfft
 
     w = good.shape[-1]
@@ -73,7 +75,8 @@ def _overlap_normalise(planes, good):
     g = sfft.irfft2(f.real * f.real + f.imag * f.imag, s=(w, w), axes=(-2, -1), workers=1)
     g0 = g[:, :1, :1]
     with np.errstate(invalid="ignore", divide="ignore"):
-        planes *= np.where(g0 > 0.5, g0 / np.maximum(g, 0.25 * g0), 1.0)  # g0 < 1: no good sample
+        gain = np.where(g >= 0.5 * g0, g0 / np.maximum(g, 0.5 * g0), 0.0)
+        planes *= np.where(g0 > 0.5, gain, 1.0)  # g0 < 1: no good sample
 
 
 @njit(cache=True, fastmath=True)
