@@ -19,7 +19,7 @@ from piv.pair.predictor import _box_filter_complete, _refined_predictor, _window
 from piv.pair.screening import _image_std, _mask_counts, _masked_fraction, _texture_tables, _window_std
 from piv.pair.uncertainty import replaced_uncertainty, scatter_uncertainty
 from piv.pair.validation import _good_neighbours, _validate_pass
-from piv.pair.windows import _correlate_set
+from piv.pair.windows import _correlate_set, window_sigma
 from piv.settings import PIVSettings
 from piv.validate import replace_invalid, smooth_field
 
@@ -153,17 +153,25 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         # correlation (not counted as masked)
         from piv.pair.changes import changed_pixels
 
-        first = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None, detect=True)
+        coeffs = {}  # the frames' spline coefficients, for both correlations
+        first = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None, detect=True, coeffs=coeffs)
         share = first.changed_share
-        if (settings.fringe_detect == 0.0 or share > settings.fringe_detect
-                or (settings.max_incoherence > 0.0 and first.incoherence > settings.max_incoherence)):
+        if _goes_robust(settings, share, first.incoherence):
             ignore = changed_pixels(a, b, first.dcol, first.drow, cols, rows,
                                     threshold=settings.fringe_threshold, mask=mask)
             if ignore is not None:
-                second = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore)
+                second = _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, coeffs=coeffs)
                 return _flag_incoherent(replace(second, changed_share=share, robust=True), settings)
+            # no first vector to register with: nothing to leave out (the first's uncertainties were skipped)
         return _flag_incoherent(first, settings)
     return _flag_incoherent(_correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, None), settings)
+
+
+def _goes_robust(settings, share, incoherence):
+    """Whether a pair is correlated again without its changed pixels: its texture changed (a share of
+    ``settings.fringe_detect`` or more of its registered pixels, 0 = always) or it is incoherent."""
+    return (settings.fringe_detect == 0.0 or share > settings.fringe_detect
+            or (settings.max_incoherence > 0.0 and incoherence > settings.max_incoherence))
 
 
 def _flag_incoherent(res, settings):
@@ -183,10 +191,12 @@ def _flag_incoherent(res, settings):
                    n_rejected=int(res.flag.size - masked.sum() - res.n_blank), **errs)
 
 
-def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=False):
+def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=False, coeffs=None):
     """correlate_pair on checked (and high-passed) frames, without the pair-level incoherence test;
     ``ignore``: pixels left out of the windows like masked ones but not counted in a window's masked
-    fraction (None: none). ``detect``: measure the final pass's ``changed_share``."""
+    fraction (None: none). ``detect``: measure the final pass's ``changed_share``, and when it sends the
+    pair to the robust correlation (_goes_robust) skip the uncertainties of this one, which is dropped
+    (NaN errors). ``coeffs``: a dict of the frames' B-spline coefficients per order, filled as needed."""
     shape = a.shape
     final = _final_lattice(cols, rows, shape)
     use_mask = mask is not None or ignore is not None
@@ -205,7 +215,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
     if settings.min_texture > 0.0:
         sat, gr, gc = _texture_tables(raw_a, raw_b, lats, settings.windows)
         ref_std = _image_std(raw_a, raw_b, mask)
-    coeffs = {}  # B-spline coefficients per order, computed once per pair when first needed
+    coeffs = {} if coeffs is None else coeffs  # B-spline coefficients per order, once per pair when first needed
     a_s = b_s = None
     # predictor on its lattice: (dcol, drow) arrays and the lattice
     pu = np.zeros((1, 1))
@@ -274,8 +284,9 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                 groups = [(np.arange(n), region)]
             else:  # a few windows: each cluster of them is deformed over its own bounding region
                 groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
+            later = []  # (positions, job) of deferred uncertainties (``detect``)
             for pos, where in groups:
-                stats = {} if last_pass else None
+                stats = {"defer": detect} if last_pass else None
                 out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1,
@@ -283,8 +294,11 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                                      normalise=settings.overlap_normalise,
                                      mirror=settings.mirror_mask and last_pass and ignore is None,
                                      solo=frac[sel[pos]] > _AVERAGE_MASKED, stats=stats)
-                if stats:
-                    sig_r[pos], sig_c[pos] = stats["sigma"]
+                if stats is not None:
+                    if "later" in stats:
+                        later.append((pos, stats["later"]))
+                    else:
+                        sig_r[pos], sig_c[pos] = stats["sigma"]
                 for dst, x in zip((pr, pc, energy, ddr, ddc, p1, p2), out[:7]):
                     dst[pos] = x
                 odr[pos], odc[pos] = out[8] if out[8] is not None else out[3:5]
@@ -335,16 +349,26 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                                                                threshold=settings.fringe_threshold)
                 log.debug("pair done: %d windows correlated, %d of %d final vectors rejected, %d masked",
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
+                dropped = False  # this result gives way to the robust correlation: no uncertainties
+                if later:
+                    judged = residual[np.isfinite(residual)]
+                    dropped = _goes_robust(settings, extra.get("changed_share", float("nan")),
+                                           float(np.median(judged)) if judged.size else float("nan"))
+                    if not dropped:
+                        for pos, job in later:
+                            sig_r[pos], sig_c[pos] = window_sigma(job)
+                        raw_err[0, sel], raw_err[1, sel] = sig_c, sig_r
                 err = raw_err.reshape(2, lat.ny, lat.nx)
-                # the larger of the windows' own statistics and their neighbours' scatter (docs/physics.md §7)
-                if settings.correlation_average != "none":
-                    own_u, own_v = ou.reshape(lat.ny, lat.nx), ov.reshape(lat.ny, lat.nx)
-                else:
-                    own_u, own_v = du, dv
-                sc = scatter_uncertainty(own_u, own_v, np.isfinite(own_u) & np.isfinite(own_v) & ~skip,
-                                         weights=_AVERAGE.get(settings.correlation_average), window=w,
-                                         steps=(lat.sr, lat.sc))
-                err = np.fmax(err, np.where(np.isfinite(err), sc, np.nan))
+                if not dropped:
+                    # the larger of the windows' own statistics and their neighbours' scatter (docs/physics.md §7)
+                    if settings.correlation_average != "none":
+                        own_u, own_v = ou.reshape(lat.ny, lat.nx), ov.reshape(lat.ny, lat.nx)
+                    else:
+                        own_u, own_v = du, dv
+                    sc = scatter_uncertainty(own_u, own_v, np.isfinite(own_u) & np.isfinite(own_v) & ~skip,
+                                             weights=_AVERAGE.get(settings.correlation_average), window=w,
+                                             steps=(lat.sr, lat.sc))
+                    err = np.fmax(err, np.where(np.isfinite(err), sc, np.nan))
                 return replace(_finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height,
                                        residual, err), **extra)
             # predictor for the next correlation: every node filled (masked ones too)

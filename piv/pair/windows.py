@@ -113,6 +113,16 @@ def _mirror_masked(wa, wb, good, ks):
                     wb[k, i, j] = 0.0
 
 
+def window_sigma(job):
+    """The (row, column) standard errors (px) of a set of windows' vectors by correlation statistics
+    (piv.pair.uncertainty.window_uncertainty) from what :func:`_correlate_set` kept of them (``job``)."""
+    from piv.pair.uncertainty import window_uncertainty
+
+    args, kw, scale = job
+    sig = window_uncertainty(*args, **kw)
+    return sig[0] * scale, sig[1] * scale
+
+
 def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, where, mode, kk,
                    pu, pv, plat, method, debias, fft, binned=False, average=None, normalise=False,
                    mirror=False, solo=None, stats=None):
@@ -129,7 +139,8 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
     (pr, pc, energy, ddr, ddc, p1, p2) per window: the predictor applied at its centre, the
     windows' energy, the peak offset (image px) and the first and second peaks; then the FFT
     size used (px). ``stats``: a dict to receive ``"sigma"``, the (row, column) standard errors (px)
-    of the windows' vectors by correlation statistics (piv.pair.uncertainty), or None."""
+    of the windows' vectors by correlation statistics (piv.pair.uncertainty), or None; with
+    ``stats["defer"]`` set it receives ``"later"``, what :func:`window_sigma` needs, instead."""
     n = sel.size
     pr = np.zeros(n)  # the predictor applied at each centre (zero without one)
     pc = np.zeros(n)
@@ -247,11 +258,13 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         ok = np.isfinite(out[0]) & np.isfinite(out[1])
         ddr[ok], ddc[ok] = out[0][ok], out[1][ok]
     if stats is not None:
-        from piv.pair.uncertainty import window_uncertainty
-
-        sig = window_uncertainty(kept_w[0], kept_w[1], summed, sel=sel, nx=lat.nx, ny=lat.ny, weights=average,
-                                 steps=(lat.sr / scale, lat.sc / scale), method=method)
-        stats["sigma"] = (sig[0] * scale, sig[1] * scale)
+        job = ((kept_w[0], kept_w[1], summed),
+               {"sel": sel, "nx": lat.nx, "ny": lat.ny, "weights": average, "steps": (lat.sr / scale, lat.sc / scale),
+                "method": method}, scale)
+        if stats.get("defer"):
+            stats["later"] = job
+        else:
+            stats["sigma"] = window_sigma(job)
     if scale != 1:
         ddr *= scale
         ddc *= scale
