@@ -358,6 +358,12 @@ def prepare(input, *, settings=None, fps=None, m_per_px=None, origin_px=None, in
     else:
         pairs = list(range(n - 1))
     steps = _check_preprocess(preprocess)
+    if "highpass" in steps and settings.highpass > 0:
+        # the correlation high-passes both frames itself (settings.highpass): a second high-pass before it
+        # only cost time (two Gaussian blurs a frame) and narrowed the band twice
+        log.info("--preprocess highpass: the correlation already high-passes (highpass=%g px); step skipped",
+                 settings.highpass)
+        steps = tuple(st for st in steps if st != "highpass")
     bg = None
     if any(st.startswith("background") for st in steps):
         from piv.preprocess import background
@@ -606,7 +612,8 @@ def run_piv(input, output, *, settings=None, fps=None, m_per_px=None, origin_px=
     preprocess : sequence of str or comma-separated str, optional
         ``piv.preprocess`` steps applied to both frames of every pair, in order: "background"
         (subtract the sequence minimum of 50 frames sampled over the processed span),
-        "background-median", "highpass", "clahe", "normalize".  Default none.
+        "background-median", "highpass" (skipped when ``settings.highpass`` > 0: the correlation
+        high-passes the frames itself), "clahe", "normalize".  Default none.
     channel : {"gray", "red", "green", "blue"}
         What a colour frame gives: its grey mix (default) or the one channel the signal is in
         (``piv.frames.CHANNELS``); recorded in the run's configuration.

@@ -241,3 +241,16 @@ def test_mask_kernels_geometry():
     assert not out[1:, 1:].any()  # centres >= 10 px from the edges (col 290 of 300) keep a 16 px window inside
     with pytest.raises(ValueError, match="radius_px"):
         roi_nodes(cols, rows, (1.0, 1.0), 0.0)
+
+
+def test_preprocess_highpass_is_not_done_twice(tmp_path):
+    # the correlation high-passes the frames itself (settings.highpass): --preprocess highpass is skipped then
+    from piv.run import prepare
+
+    frames, _ = sequence(Uniform(*SHIFT), 3, (96, 112), seed=4, kind="particles", bit_depth=16)
+    for k, f in enumerate(frames):
+        cv2.imwrite(str(tmp_path / f"frame_{k:05d}.tif"), f)
+    (tmp_path / "granflow.json").write_text(json.dumps({"fps": FPS, "m_per_px": MPP, "origin_px": list(ORIGIN)}))
+    assert prepare(tmp_path, settings=SETTINGS, preprocess="highpass,clahe").preprocess == ("clahe",)
+    plain = PIVSettings(windows=(32, 16), iterations=(1, 2), highpass=0.0)
+    assert prepare(tmp_path, settings=plain, preprocess="highpass").preprocess == ("highpass",)
