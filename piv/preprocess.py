@@ -92,42 +92,21 @@ def highpass(img, *, sigma: float = 4.0, mask=None):
     return highpass_frames([img], sigma=sigma, mask=mask)[0]
 
 
-def _box_widths(sigma):
-    """Odd widths (px) of three successive box filters whose sum of variances is nearest sigma^2
-    (Kovesi 2010, fast almost-Gaussian filtering): ``m`` boxes of ``wl`` px, then 3 - m of wl + 2."""
-    wl = int(np.floor(np.sqrt(4.0 * sigma * sigma + 1.0)))
-    wl -= 1 - wl % 2
-    m = int(round((12.0 * sigma * sigma - 3 * wl * wl - 12 * wl - 9) / (-4.0 * wl - 4)))
-    return [wl] * min(max(m, 0), 3) + [wl + 2] * (3 - min(max(m, 0), 3))
-
-
-def _lowpass(img, sigma):
-    """Gaussian low-pass of width ``sigma`` (px), reflecting borders. From 4 px on, three box filters
-    (a quadratic B-spline, its width 2-4 % under sigma): each costs the same at any width, where OpenCV's
-    6 sigma taps cost 20 ms per 1024^2 frame at sigma = 8 (boxes: 6 ms)."""
-    import cv2
-
-    if sigma < 4.0:
-        k = _odd(6 * sigma + 1)
-        return cv2.GaussianBlur(img, (k, k), sigma, borderType=cv2.BORDER_REFLECT)
-    out = img
-    for w in _box_widths(sigma):
-        out = cv2.blur(out, (w, w), borderType=cv2.BORDER_REFLECT)
-    return out
-
-
 def highpass_frames(frames, *, sigma: float = 4.0, mask=None) -> list:
     """:func:`highpass` of several frames under one ``mask``, its blurred share computed once."""
+    import cv2
+
     frames = [_image(f, "img" if len(frames) == 1 else f"frame {i}") for i, f in enumerate(frames)]
     if not (np.isfinite(sigma) and sigma > 0):
         raise ValueError(f"sigma={sigma!r} px must be positive.")
+    k = _odd(6 * sigma + 1)
     if mask is None:
-        return [img - _lowpass(img, sigma) for img in frames]
+        return [img - cv2.GaussianBlur(img, (k, k), sigma, borderType=cv2.BORDER_REFLECT) for img in frames]
     keep = (~np.asarray(mask, bool)).astype(np.float32)
-    share = np.maximum(_lowpass(keep, sigma), 1e-6)
+    share = np.maximum(cv2.GaussianBlur(keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT), 1e-6)
     out = []
     for img in frames:
-        hp = img - _lowpass(img * keep, sigma) / share
+        hp = img - cv2.GaussianBlur(img * keep, (k, k), sigma, borderType=cv2.BORDER_REFLECT) / share
         hp[keep == 0] = 0.0
         out.append(hp)
     return out
