@@ -408,7 +408,9 @@ class PIVSettings:
         a disk moves rigidly, so a window inside one resolves nothing the flow has. Photoelastic
         renders with the forces changed by 30 % (512^2, 2 % noise, 8 bit; docs/physics.md §7): 30 px
         disks 0.29 -> 0.14 px RMS, 16 px disks 0.11 -> 0.07 (errors against each window's own truth).
-        Disks under 10 px keep the default windows. The vectors stay on the caller's nodes; their
+        Disks under 10 px keep the default windows. Not for flow round an intruder: there the large
+        windows span its gradient (16 px disks round a moving cylinder 0.069 -> 0.112 px unchanged).
+        The vectors stay on the caller's nodes; their
         spatial response is the larger window's. ``overrides`` as keyword options."""
         d = float(disk_px)
         if not (np.isfinite(d) and d > 0):
