@@ -92,30 +92,71 @@ def _pair(a, b, acc, *, tag):
     return c
 
 
-def run_condition(opts, n, *, log):
+def run_condition(opts, n, npairs, *, lo=0, hi=None, log):
+    """Realisations ``lo``..``hi`` of one condition: raw coverage rows, null-pair p-values, divergence rows.
+
+    Realisation i of the decaying field (seed 1000 + i) serves the coverage when i < n and the
+    null pairs (2j, 2j + 1) when i < 2 npairs; the constant-b field (seed 51000 + i) the coverage
+    of a_theta, b_theta when i < n.
+    """
     dec_f, con_f = _fields(R)
     clean_d = analyse(af.make_field(dec_f, nt=BASE["nt"]), label="clean").decomposition
     clean_c = analyse(af.make_field(con_f, nt=BASE["nt"]), label="clean").decomposition
     kw = dict(BASE, **opts)
+    total = max(n, 2 * npairs)
+    hi = total if hi is None else min(hi, total)
+    if lo % 2:
+        raise ValueError(f"--range {lo} {hi}: start at an even realisation (the null pairs are (2j, 2j + 1)).")
     cov, pairs, div = {}, {}, []
     prev = None
-    for i in range(n):
+    for i in range(lo, hi):
         seed = 1000 + i
         a = analyse(af.make_field(dec_f, seed=seed, **kw), label=f"d{i}")
-        tr = dec_f.params(a.decomposition["r_over_R"].values)
-        _merge(cov, _coverage_rows(a, tr, clean_d, {"xi_ar": 0.5, "xi_br": 1.85}))
-        b = analyse(af.make_field(con_f, seed=50000 + seed, **kw), label=f"c{i}")
-        tb = con_f.params(b.decomposition["r_over_R"].values)
-        _merge(cov, _coverage_rows(b, {p: tb[p] for p in ("a_theta", "b_theta")}, clean_c, {}))
-        for an in (a, b):
+        done = [a]
+        if i < n:
+            tr = dec_f.params(a.decomposition["r_over_R"].values)
+            _merge(cov, _coverage_rows(a, tr, clean_d, {"xi_ar": 0.5, "xi_br": 1.85}))
+            b = analyse(af.make_field(con_f, seed=50000 + seed, **kw), label=f"c{i}")
+            tb = con_f.params(b.decomposition["r_over_R"].values)
+            _merge(cov, _coverage_rows(b, {p: tb[p] for p in ("a_theta", "b_theta")}, clean_c, {}))
+            done.append(b)
+        for an in done:
             k = an.kinematics.attrs
             div.append((k["divergence_rms"], k["divergence_noise_rms"], k["divergence_zero_p"]))
-        if i % 2 == 1:
+        if i % 2 == 1 and i < 2 * npairs:
             _pair(prev, a, pairs, tag="null")
         prev = a
-        if (i + 1) % 10 == 0:
-            log(f"  {i + 1}/{n}")
-    return cov, pairs, np.array(div)
+        if (i + 1) % 20 == 0:
+            log(f"  {i + 1}/{hi}")
+    return {"cov": cov, "null_p": pairs.get("null_p", {}), "null_differ": pairs.get("null_differ", []),
+            "div": [list(map(float, d)) for d in div]}
+
+
+def summarise_condition(raw):
+    """The table rows of one condition from its (merged) raw records."""
+    row = {}
+    for k, d in raw["cov"].items():
+        z = np.asarray(d["z"], float)
+        row[k] = {"coverage_truth": float(np.mean(d["truth"])), "coverage_clean": float(np.mean(d["clean"])),
+                  "n": len(d["truth"]), "z_sd": float(np.std(z)), "z_mean": float(np.mean(z))}
+    div = np.asarray(raw["div"], float)
+    ratio = div[:, 1] / div[:, 0]
+    return {"coverage": row, "false_differ": float(np.mean(raw["null_differ"])),
+            "n_pairs": len(raw["null_differ"]), "ks": {q: _ks(p) for q, p in raw["null_p"].items()},
+            "divergence": {"noise_over_rms_median": float(np.median(ratio)),
+                           "noise_over_rms_p05_p95": [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
+                           "within_20pct": float(np.mean(np.abs(ratio - 1) <= 0.2)), "n": int(len(div)),
+                           "zero_p_ks": _ks(div[:, 2])[0], "zero_rejected": float(np.mean(div[:, 2] < 0.05))}}
+
+
+def merge_raw(a, b):
+    """Concatenate the raw records of two ranges of one condition."""
+    out = {"cov": {}, "null_p": {}, "null_differ": a["null_differ"] + b["null_differ"], "div": a["div"] + b["div"]}
+    for src in (a, b):
+        _merge(out["cov"], src["cov"])
+        for q, p in src["null_p"].items():
+            out["null_p"].setdefault(q, []).extend(p)
+    return out
 
 
 def run_demo_size(noise, n, *, log):
@@ -165,35 +206,28 @@ def _hist_png(path, pvals_by_cond):
     fig.savefig(path, metadata={"Software": None})
 
 
-def run_jobs(jobs, n, npairs, *, log):
-    """Run the named conditions and demo-size noises; the results dict (p-values kept for the histograms)."""
-    res = {"n": n, "pairs": npairs, "conditions": {}, "demo_size": {}, "pvalues": {}}
+def run_jobs(jobs, n, npairs, ndemo, *, rng=(0, None), log):
+    """Run the named conditions (realisations ``rng``) and demo-size noises: raw records per job."""
+    res = {"n": n, "pairs": npairs, "demo_pairs": ndemo, "raw": {}, "demo_size": {}, "pvalues": {}}
     for cond in (j for j in jobs if j in CONDITIONS):
         log(cond)
-        cov, pairs, div = run_condition(CONDITIONS[cond], n, log=log)
-        row = {}
-        for k, d in cov.items():
-            z = np.asarray(d["z"], float)
-            row[k] = {"coverage_truth": float(np.mean(d["truth"])), "coverage_clean": float(np.mean(d["clean"])),
-                      "n": len(d["truth"]), "z_sd": float(np.std(z)), "z_mean": float(np.mean(z))}
-        ks = {q: _ks(p) for q, p in pairs["null_p"].items()}
-        ratio = div[:, 1] / div[:, 0]
-        res["conditions"][cond] = {
-            "coverage": row, "false_differ": float(np.mean(pairs["null_differ"])),
-            "n_pairs": len(pairs["null_differ"]), "ks": ks,
-            "divergence": {"noise_over_rms_median": float(np.median(ratio)),
-                           "noise_over_rms_p05_p95": [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
-                           "within_20pct": float(np.mean(np.abs(ratio - 1) <= 0.2)),
-                           "zero_p_ks": _ks(div[:, 2])[0], "zero_rejected": float(np.mean(div[:, 2] < 0.05))}}
-        res["pvalues"][cond] = pairs["null_p"]
+        res["raw"][cond] = run_condition(CONDITIONS[cond], n, npairs, lo=rng[0], hi=rng[1], log=log)
     for label in (j for j in jobs if j in DEMO_NOISE):
         log(f"demo size, {label}")
-        acc = run_demo_size(DEMO_NOISE[label], npairs, log=log)
+        acc = run_demo_size(DEMO_NOISE[label], ndemo, log=log)
         res["demo_size"][label] = {"power": float(np.mean(acc["power_differ"])),
-                                   "false_differ": float(np.mean(acc["null_differ"])), "pairs": npairs,
+                                   "false_differ": float(np.mean(acc["null_differ"])), "pairs": ndemo,
                                    "ks": {q: _ks(p) for q, p in acc["null_p"].items()},
                                    "xi_ar_mdd_median": float(np.nanmedian([m for m in acc["xi_ar_mdd"] if m]))}
         res["pvalues"]["demo size, " + label.split(" (")[0]] = acc["null_p"]
+    return res
+
+
+def finish(res):
+    """Summarise the raw records of every condition (after any merge) into ``conditions`` and ``pvalues``."""
+    res["conditions"] = {c: summarise_condition(res["raw"][c]) for c in CONDITIONS if c in res["raw"]}
+    pv = {c: res["raw"][c]["null_p"] for c in CONDITIONS if c in res["raw"]}
+    res["pvalues"] = {**pv, **{k: v for k, v in res["pvalues"].items() if k not in pv}}
     return res
 
 
@@ -252,12 +286,18 @@ def tables(res, *, quick):
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="30 realisations per condition, 15 demo-size pairs")
-    ap.add_argument("-n", type=int, default=None, help="realisations per condition (default 200, quick 30)")
+    ap.add_argument("--quick", action="store_true", help="30 realisations and 15 null pairs per condition, "
+                                                         "15 demo-size pairs")
+    ap.add_argument("-n", type=int, default=None, help="realisations per condition for the coverage (default 200)")
+    ap.add_argument("--null-pairs", type=int, default=None,
+                    help="pairs of realisations of one truth per condition (default 200: the KS test of "
+                         "uniform p-values needs them to see a departure)")
     ap.add_argument("--pairs", type=int, default=None, help="demo-size pairs per noise (default 100, quick 15)")
     ap.add_argument("--only", nargs="+", type=int, metavar="JOB",
                     help=f"run only these jobs (0-{len(CONDITIONS) + len(DEMO_NOISE) - 1}: the conditions, then the "
                          "demo-size noises) and write their partial JSON to --part-out")
+    ap.add_argument("--range", nargs=2, type=int, metavar=("LO", "HI"),
+                    help="with --only: realisations LO..HI-1 of the conditions (LO even), to split one condition")
     ap.add_argument("--part-out", help="partial results file of --only")
     ap.add_argument("--merge", nargs="+", metavar="PART", help="merge partial JSONs into the results tables")
     args = ap.parse_args(argv)
@@ -266,28 +306,36 @@ def main(argv=None):
     jobs = list(CONDITIONS) + list(DEMO_NOISE)
     if args.merge:
         parts = [read_json(p) for p in args.merge]
-        res = {"n": parts[0]["n"], "pairs": parts[0]["pairs"], "conditions": {}, "demo_size": {}, "pvalues": {},
-               "seconds": sum(p["seconds"] for p in parts), "loadavg_before": parts[0]["loadavg_before"]}
+        res = {"n": parts[0]["n"], "pairs": parts[0]["pairs"], "demo_pairs": parts[0]["demo_pairs"], "raw": {},
+               "demo_size": {}, "pvalues": {}, "seconds": sum(p["seconds"] for p in parts),
+               "cpu_seconds": sum(p["cpu_seconds"] for p in parts), "loadavg_before": parts[0]["loadavg_before"]}
         for p in parts:
-            for k in ("conditions", "demo_size", "pvalues"):
-                res[k].update(p[k])
-        res["conditions"] = {c: res["conditions"][c] for c in CONDITIONS if c in res["conditions"]}
+            for c, raw in p["raw"].items():
+                res["raw"][c] = merge_raw(res["raw"][c], raw) if c in res["raw"] else raw
+            res["demo_size"].update(p["demo_size"])
+            res["pvalues"].update(p["pvalues"])
         res["demo_size"] = {c: res["demo_size"][c] for c in DEMO_NOISE if c in res["demo_size"]}
     else:
         n = args.n or (30 if args.quick else 200)
-        npairs = args.pairs or (15 if args.quick else 100)
+        npairs = args.null_pairs or (15 if args.quick else 200)
+        ndemo = args.pairs or (15 if args.quick else 100)
         load0 = os.getloadavg()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
 
         def log(msg):
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
 
-        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, log=log)
-        res["seconds"] = time.perf_counter() - t0
+        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, ndemo,
+                       rng=tuple(args.range) if args.range else (0, None), log=log)
+        res["seconds"], res["cpu_seconds"] = time.perf_counter() - t0, time.process_time() - c0
         res["loadavg_before"], res["loadavg_after"] = load0, os.getloadavg()
         if args.only:
-            write_json(args.part_out or RESULTS / f"_part_{'_'.join(map(str, args.only))}.json", res, default=float)
+            tag = "_".join(map(str, args.only)) + (f"_{args.range[0]}_{args.range[1]}" if args.range else "")
+            write_json(args.part_out or RESULTS / f"_part_{tag}.json", res, default=float)
             return
+    finish(res)
+    raw = res.pop("raw")  # the p-values stay (pvalues); the per-realisation rows are summarised
+    res["raw_sizes"] = {c: len(r["div"]) for c, r in raw.items()}
     stem = "stats_calibration_quick" if args.quick else "stats_calibration"
     _hist_png(RESULTS / f"{stem}_pvalues.png", res["pvalues"])
     print(write_results(stem, tables(res, quick=args.quick), res, indent=1, default=float, machine=machine_info()))

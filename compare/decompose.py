@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 #: Default radii of the fits, in R: from just outside the intruder to the box's 3R half width.
 DEFAULT_R_OVER_R = np.round(np.arange(1.1, 3.01, 0.1), 10)
 _Z95 = 1.959963984540054
+_SCALE_MADS = 2.0  # soft-L1 scale in residual MADs (fit_profile says why)
 
 
 def polar_components(A_x, A_z, x_rel, z_rel, *, r, n_theta=None):
@@ -101,7 +102,11 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
     min_coverage : float
         Fraction of [-pi/2, pi/2] the valid samples must span, on both sides of theta = 0.
     f_scale : float, optional
-        Soft-L1 scale (default from the residual spread of a first plain fit).
+        Soft-L1 scale (default twice the residual spread (MAD) of a first plain fit: at one spread
+        the loss bends within the noise itself, and the fit's linearised influence, which the errors
+        propagate, overstated the variance of the parameters by 5-10 % and made the curve tests
+        conservative (benchmarks/results/stats_calibration.md); at two, samples within the noise
+        count nearly as in least squares and outliers still count less).
     sigma : array, optional
         Per-sample standard errors of ``f`` (used as weights when given).
     p0 : (a, b), optional
@@ -162,7 +167,7 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
             if scale is None:
                 r0 = first.fun
                 mad = 1.4826 * np.median(np.abs(r0 - np.median(r0)))
-                scale = max(mad, 1e-6 * max(1.0, float(np.max(np.abs(y * w)))))
+                scale = max(_SCALE_MADS * mad, 1e-6 * max(1.0, float(np.max(np.abs(y * w)))))
         else:
             start, scale = np.clip(np.asarray(p0, float), lo, hi), f_scale
         sol = least_squares(resid, start, jac=jac, bounds=bounds, method="trf", loss="soft_l1", f_scale=scale)

@@ -18,7 +18,8 @@ import numpy as np
 
 from compare.field import Grid
 
-__all__ = ["frame_lattice", "frame_shares", "integrated_time", "sum_covariance", "sum_variance", "quadratic_null",
+__all__ = ["frame_lattice", "frame_shares", "integrated_time", "sum_covariance", "sum_variance", "frames_dof",
+           "quadratic_null",
            "bilinear_weights", "sample_shares", "floor_variance", "max_error", "t_quantile"]
 
 def frame_lattice(t, dt) -> np.ndarray:
@@ -57,13 +58,17 @@ def _pooled_acf_lag(z, k):
 def integrated_time(S, lattice, *, n: int | None = None) -> float:
     """Integrated autocorrelation time (frames) of the series ``S`` (nt, q), pooled over its columns.
 
-    The pooled autocorrelation ``rho_k`` (each column normalised to unit rms, so every series counts
-    alike) is fitted over its leading lags (down to 0.1) by ``exp(-k / tau_e)`` as it is measured: a
-    series whose mean was removed has every ``rho_k`` lowered by about ``tau / n``, which makes the
-    tail of a windowed sum unusable when ``n / tau`` is a few tens (as in the demo).  Then
-    ``tau = coth(1 / (2 tau_e))`` = ``1 + 2 sum_k exp(-k / tau_e)``: 1 for independent frames,
-    about ``2 tau_e`` for slow ones.  ``Var(sum_t s) = sum_t s^2 tau / (1 - tau / n)``
-    (:func:`sum_covariance`).
+    The pooled autocorrelation ``r_k`` (each column normalised to unit rms, so every series counts
+    alike) of series whose mean was removed is lowered at every lag by about ``b = tau / n``:
+    ``r_k = (rho_k - b) / (1 - b)``.  An exponential ``exp(-k / tau_e)`` fitted to the leading lags
+    (down to 0.1) as it is measured gives ``b`` and the tail: it is stable where the tail of ``r_k``
+    is lost in the noise (``n / tau`` a few tens, as in the demo).  Then ``rho_k = r_k (1 - b) + b``
+    is summed over its initial monotone sequence (Geyer 1992: the lags while it is positive and not
+    above the lag before) and the fitted exponential beyond: ``tau = 1 + 2 sum_k rho_k``, 1 for
+    independent frames.  The window matters for the derivatives of the noise (divergence, shear),
+    whose correlation falls faster than exponentially: the exponential alone overstated their
+    ``tau`` by 5 % (benchmarks/results/stats_calibration.md).
+    ``Var(sum_t s) = sum_t s^2 tau / (1 - tau / n)`` (:func:`sum_covariance`).
     """
     from scipy.optimize import minimize_scalar
 
@@ -83,18 +88,18 @@ def integrated_time(S, lattice, *, n: int | None = None) -> float:
     nlat = int(lattice.max()) + 1
     z = np.full((nlat, int(keep.sum())), np.nan)
     z[lattice] = S[:, keep] / rms[keep]
-    lags, rho = [], []
+    meas = []
     for k in range(1, max(2, nlat // 4)):
         r = _pooled_acf_lag(z, k)
         if not np.isfinite(r):
             break
-        lags.append(k)
-        rho.append(r)
-        if r < 0.1:
-            break
-    if not lags:
+        meas.append(r)
+    if not meas:
         return 1.0
-    lags, rho = np.array(lags, float), np.array(rho)
+    meas = np.array(meas)
+    lead = np.flatnonzero(meas < 0.1)
+    lags = np.arange(1.0, (lead[0] + 2) if lead.size else meas.size + 1)
+    rho_fit = meas[: lags.size]
 
     def model(log_te):
         te = np.exp(log_te)
@@ -103,9 +108,20 @@ def integrated_time(S, lattice, *, n: int | None = None) -> float:
         b = min(tau / n, 0.9)
         return (np.exp(-lags / te) - b) / (1 - b), tau
 
-    res = minimize_scalar(lambda q: np.sum((model(q)[0] - rho) ** 2), bounds=(np.log(1e-3), np.log(max(nlat, 2.0))),
-                          method="bounded")
-    return float(min(model(res.x)[1], 0.5 * n))
+    res = minimize_scalar(lambda q: np.sum((model(q)[0] - rho_fit) ** 2),
+                          bounds=(np.log(1e-3), np.log(max(nlat, 2.0))), method="bounded")
+    te, tau = float(np.exp(res.x)), model(res.x)[1]
+    e1 = np.exp(-1.0 / te)
+    for _ in range(2):  # b from the exponential, then once from the window's own tau
+        b = min(tau / n, 0.9)
+        rho = meas * (1 - b) + b
+        stop = np.flatnonzero((rho <= 0) | (rho > np.concatenate([[1.0], rho[:-1]])))
+        K = int(stop[0]) if stop.size else rho.size  # lags 1..K summed as measured
+        # where the sequence was cut by noise or the last lag, not by reaching zero: the exponential's tail
+        last = rho[K - 1] if K else 1.0
+        tail = last * e1 / (1 - e1) if (not stop.size or rho[K] > 0) and e1 < 1 - 1e-12 else 0.0
+        tau = float(min(1 + 2 * (rho[:K].sum() + tail), 0.5 * n))
+    return tau
 
 
 def sum_covariance(S, *, tau: float, n: int | None = None) -> np.ndarray:
@@ -126,6 +142,25 @@ def sum_variance(S, *, tau: float, n: int | None = None) -> np.ndarray:
     S = np.asarray(S, float)
     n = S.shape[0] if n is None else n
     return np.nansum(S**2, axis=0) * tau / max(1.0 - tau / n, 0.1)
+
+
+def frames_dof(S, *, tau: float, n: int | None = None) -> float:
+    """Degrees of freedom of :func:`sum_variance` from frames' shares ``S`` (nt, ...) of kurtosis ``k``.
+
+    ``sum_t s^2`` over ``n / tau`` effective frames has a relative variance ``(k - 1) tau / n``, so
+    ``dof = 2 n / (tau (k - 1)) - 1``: ``n / tau - 1`` for normal shares (``k = 3``), fewer for the
+    heavy-tailed shares of a squared noise (``|A'|^2``: ``k`` near 9 at one node, which made the
+    t test of ``A'_rms`` beneath reject 12 % of equal pairs at 5 %).  ``k`` is pooled over the columns
+    and taken as at least 3.
+    """
+    S = np.asarray(S, float).reshape(len(S), -1)
+    n = S.shape[0] if n is None else n
+    m2 = np.nanmean(S**2, axis=0)
+    ok = np.isfinite(m2) & (m2 > 0)
+    if not ok.any() or not tau > 0:
+        return np.nan
+    kurt = float(np.mean(np.nanmean(S[:, ok] ** 4, axis=0) / m2[ok] ** 2))
+    return float(max(2.0 * n / (tau * max(kurt - 1.0, 2.0)) - 1.0, 1.0))  # never more than normal shares
 
 
 def _xcorr(a, b, shape):
@@ -205,12 +240,18 @@ def quadratic_null(shares, variances, mask, *, max_lag: int = 8, small: float = 
 
 
 def max_error(values, shares, *, tau: float, n: int | None = None, draws: int = 200) -> float:
-    """Standard error of ``max_i values_i`` by a multiplier bootstrap of the frames' shares (nt, N).
+    """Standard error of ``max_i values_i`` by an antithetic multiplier bootstrap of the frames' shares (nt, N).
 
     A maximum is no linear functional: which node is largest changes with the noise, and when many
-    nodes come close its spread is not that of any one node.  Each draw adds ``sum_t w_t s(t)``
-    (``w`` standard normal, scaled for the time correlation ``tau``) to the values, which keeps the
-    shares' spatial correlation; the error is the spread of the drawn maxima (seeded: reproducible).
+    nodes come close its spread is far below that of any one node (an extreme value).  Each draw
+    ``W = sum_t w_t s(t)`` (``w`` standard normal, scaled for the time correlation ``tau``) has the
+    noise of ``values``, and ``values + W``, ``values - W`` are two fields with independent noise
+    (``values`` holds one noise already, ``W`` another of the same covariance): half the difference
+    of their maxima has the spread of the maximum of one field, with the noise's spatial
+    correlation, whether one node dominates or many tie (the spread of ``max(values + W)`` alone
+    mixes in the fixed noise of ``values`` and overstated the error of a maximum of pure noise
+    twofold).  Exact when the spread of the maximum scales with the noise's (one node, or a tie);
+    between the two it is a little low.  Seeded: reproducible.
     """
     v = np.asarray(values, float).ravel()
     S = np.nan_to_num(np.asarray(shares, float).reshape(len(shares), -1))
@@ -220,7 +261,9 @@ def max_error(values, shares, *, tau: float, n: int | None = None, draws: int = 
     n = S.shape[0] if n is None else n
     rng = np.random.default_rng(0)
     w = rng.standard_normal((draws, S.shape[0])) * np.sqrt(tau / max(1.0 - tau / n, 0.1))
-    return float(np.std(np.max(v[ok] + w @ S[:, ok], axis=1), ddof=1))
+    W = w @ S[:, ok]
+    half = 0.5 * (np.max(v[ok] + W, axis=1) - np.max(v[ok] - W, axis=1))
+    return float(np.sqrt(np.mean(half**2)))
 
 
 def t_quantile(dof, q: float = 0.975) -> float:

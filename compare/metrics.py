@@ -22,7 +22,7 @@ from compare.kinematics import inertial_number, kinematics
 from compare.steady import steady_state
 
 __all__ = ["SUMMARY_KEYS", "PARAMETERS", "Analysis", "analyse", "compare", "penetration_depth",
-           "AGREE", "DIFFER", "NOT_JUDGED"]
+           "AGREE", "DIFFER", "NOT_JUDGED", "UNJUDGED"]
 
 log = logging.getLogger(__name__)
 
@@ -38,6 +38,12 @@ SUMMARY_UNITS = {
 }
 PARAMETERS = ("a_r", "b_r", "a_theta", "b_theta")
 AGREE, DIFFER, NOT_JUDGED = "agree within uncertainty", "differ", "not judged (no uncertainty)"
+#: Reported with an interval but never judged, and why (docs/physics.md §5, "Verdicts").
+UNJUDGED = {
+    "A_prime_rms_max": "not judged (an extreme value: the maximum over thousands of nodes of a field that is "
+                       "mostly noise has a spread no bootstrap over a few tens of frames can give; its interval "
+                       "is conservative)",
+}
 DEFAULT_GRAIN_MASS = 1e-4  # kg, the paper's 0.1 g grain
 
 
@@ -66,9 +72,10 @@ def _ap_errors(st):
 
     ``A'_rms`` at a node is ``sqrt(mean_t |A'|^2)``; a frame's share of its noise is
     ``(|A'(t)|^2 - A'_rms^2) / (2 n A'_rms)`` (compare/errors.py), summed with its own time correlation
-    (the maximum by compare.errors.max_error).
+    (the maximum by compare.errors.max_error).  Squares of the noise have heavy tails: the degrees of
+    freedom follow the shares' kurtosis (compare.errors.frames_dof).
     """
-    from compare.errors import integrated_time, max_error, sum_variance
+    from compare.errors import frames_dof, integrated_time, max_error, sum_variance
 
     nt = st.sizes["time"]
     out = {}
@@ -84,10 +91,11 @@ def _ap_errors(st):
     ben = st["beneath"].values & fin
     if ben.any():
         tau = integrated_time(sh[:, ben], lattice)
-        out["A_prime_rms_beneath"] = (float(np.sqrt(sum_variance(sh[:, ben].mean(axis=1), tau=tau))), nt / tau - 1)
+        s_ben = sh[:, ben].mean(axis=1)
+        out["A_prime_rms_beneath"] = (float(np.sqrt(sum_variance(s_ben, tau=tau))), frames_dof(s_ben, tau=tau))
     if fin.any():
         tau = integrated_time(sh[:, fin], lattice)
-        out["A_prime_rms_max"] = (max_error(np.where(fin, rms, np.nan), sh, tau=tau), nt / tau - 1)
+        out["A_prime_rms_max"] = (max_error(np.where(fin, rms, np.nan), sh, tau=tau), frames_dof(sh[:, fin], tau=tau))
     return out
 
 
@@ -297,7 +305,9 @@ def compare(analyses, *, reference: int = 0, require_same_grid: bool = True, alp
             else:
                 row["difference"] = vals - ref.summary[key]
                 ea, eb = ref.errors.get(key), a.errors.get(key)
-                if ea is None or eb is None:
+                if key in UNJUDGED:
+                    row["verdict"] = UNJUDGED[key]
+                elif ea is None or eb is None:
                     row["verdict"] = NOT_JUDGED
                 else:
                     r = scalar_test(ref.summary[key], ea["se"], ea["dof"], vals, eb["se"], eb["dof"],
@@ -371,7 +381,7 @@ def _judged(analyses, reference, same_grid):
         if k == reference:
             continue
         for key in SUMMARY_KEYS:
-            if key in ref.errors and key in a.errors:
+            if key in ref.errors and key in a.errors and key not in UNJUDGED:
                 yield key
         yield from PARAMETERS
         if same_grid:

@@ -39,11 +39,12 @@ def test_intervals_cover_the_truth_under_spatially_correlated_noise():
     # The truth is the noise-free field's result: at R/dx = 6 the method's own discretisation error
     # (about 0.3 standard errors here) is no noise, and no noise model should contain it.
     clean = af.make_field(SF, dx=R / 6, nt=20)
-    ref = decompose(steady_state(clean), r_over_R=RADII)
-    truth = {p: ref[p].values for p in SF.params(RADII)}
+    radii = np.round(np.arange(1.3, 2.71, 0.2), 2)  # (20 frames at R/dx = 6: near 93-94 %)
+    ref = decompose(steady_state(clean), r_over_R=radii)
+    truth = {p: ref[p].values for p in SF.params(radii)}
     z, covered = {p: [] for p in truth}, []
     for seed in range(40):
-        dec = decompose(steady_state(_noisy(clean, seed)), r_over_R=RADII)
+        dec = decompose(steady_state(_noisy(clean, seed)), r_over_R=radii)
         # the 95 % interval: t quantile of the errors' effective degrees of freedom (normal if not given)
         q = stats.t.ppf(0.975, dec.attrs["noise_dof"]) if "noise_dof" in dec.attrs else 1.96
         for p, t in truth.items():
@@ -88,3 +89,39 @@ def test_per_vector_uncertainties_are_a_floor():
     assert med == pytest.approx(0.2 / np.sqrt(20), rel=0.15) and med > 5 * np.nanmedian(st0["A_x_err"].values)
     d, d0 = decompose(st, r_over_R=RADII), decompose(st0, r_over_R=RADII)
     assert np.all(d["a_r_err"].values > 3 * d0["a_r_err"].values)
+
+
+def test_integrated_time_of_a_correlation_faster_than_exponential():
+    # the divergence and shear of moving, smoothed noise decorrelate like a Gaussian in the lag; an
+    # exponential fitted to the leading lags overstated tau by 17 % here (5 % on the calibration's
+    # divergence, which made its test reject 1 % instead of 5 %)
+    from compare.errors import integrated_time
+
+    rng = np.random.default_rng(1)
+    h = np.exp(-0.5 * (np.arange(-6, 7) / 1.0) ** 2)
+    h /= np.sqrt(np.sum(h**2))
+    want = np.correlate(h, h, "full").sum()  # 3.54 frames
+    got = []
+    for _ in range(10):
+        e = rng.standard_normal((52, 300))
+        x = np.stack([np.convolve(e[:, j], h, mode="valid") for j in range(300)], axis=1)
+        got.append(integrated_time(x - x.mean(axis=0), np.arange(40)))
+    assert np.mean(got) == pytest.approx(want, rel=0.05)
+
+
+@pytest.mark.parametrize("peak", [0.0, 10.0])
+def test_error_of_a_maximum_whether_nodes_tie_or_one_dominates(peak):
+    # the maximum of 200 nodes of equal truth (pure noise, as A'_rms of a uniform noise) spreads far
+    # less than any node; the bootstrap of max(values + W) alone gave twice its spread (issue 15)
+    from compare.errors import max_error
+
+    rng = np.random.default_rng(2)
+    mu = np.zeros(200)
+    mu[7] = peak / np.sqrt(40)  # peak in units of the mean's noise
+    maxima, errs = [], []
+    for _ in range(200):
+        x = mu + rng.standard_normal((40, 200))
+        v = x.mean(axis=0)
+        maxima.append(v.max())
+        errs.append(max_error(v, (x - v) / 40, tau=1.0))
+    assert np.sqrt(np.mean(np.square(errs))) == pytest.approx(np.std(maxima), rel=0.12)
