@@ -122,3 +122,22 @@ def test_fit_profile_is_robust_and_decay_length_has_honest_ci():
         cover += d["xi_ci"][0] <= 0.6 <= d["xi_ci"][1]
     assert cover >= 16  # a 95 % interval covers the truth in (nearly) 19 of 20 cases
     assert np.isnan(decay_length(q, np.zeros_like(q) + 1e-4 * np.sin(q), np.full(q.size, 0.01))["xi"])
+
+
+def test_fit_errors_from_the_linearised_influence_match_the_spread_of_the_fits():
+    # the errors of a_r, b_r, ... propagate each frame's share through the fit's linearised influence;
+    # with the soft-L1 scale at one residual spread the loss bends within the noise and the influence
+    # overstated the variance by 20 % (curve tests too conservative, issue 15); at two, within 12 %
+    from compare.decompose import fit_profile
+
+    rng = np.random.default_rng(3)
+    th = np.linspace(-np.pi / 2, np.pi / 2, 40)
+    sig = 0.02
+    est, var = [], []
+    for _ in range(600):
+        y = 0.8 * np.cos(1.3 * th) + sig * rng.standard_normal(th.size)
+        f = fit_profile(th, y, kind="cos", sigma=np.full(th.size, sig))
+        est.append((f["a"], f["b"]))
+        var.append(np.sum(f["influence"] ** 2, axis=1) * sig**2)
+    ratio = np.var(est, axis=0) / np.mean(var, axis=0)
+    assert np.all((ratio > 0.88) & (ratio < 1.12)), ratio

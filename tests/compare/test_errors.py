@@ -125,3 +125,17 @@ def test_error_of_a_maximum_whether_nodes_tie_or_one_dominates(peak):
         maxima.append(v.max())
         errs.append(max_error(v, (x - v) / 40, tau=1.0))
     assert np.sqrt(np.mean(np.square(errs))) == pytest.approx(np.std(maxima), rel=0.12)
+
+
+def test_degrees_of_freedom_follow_the_kurtosis_of_the_shares():
+    # a squared noise (|A'|^2 of two normal components: exponential, kurtosis 9) estimates its own
+    # variance from 40 frames as well as about 9 normal frames would (the sample kurtosis of 40
+    # frames is biased low: about 16 here, still far from the 39 of normal shares)
+    from compare.errors import frames_dof
+
+    rng = np.random.default_rng(4)
+    x = rng.standard_normal((40, 500))
+    q = x**2 + rng.standard_normal((40, 500)) ** 2
+    assert frames_dof(x - x.mean(axis=0), tau=1.0) == pytest.approx(39.0)
+    assert 8.0 < frames_dof(q - q.mean(axis=0), tau=1.0) < 20.0
+    assert frames_dof(x - x.mean(axis=0), tau=2.0) == pytest.approx(19.0)

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from compare.field import FlowFieldError
-from compare.metrics import AGREE, DIFFER, SUMMARY_KEYS, analyse, compare, penetration_depth
+from compare.metrics import AGREE, DIFFER, SUMMARY_KEYS, UNJUDGED, analyse, compare, penetration_depth
 from synthetic_data import analytic_fields as af
 
 R = af.R_DEFAULT
@@ -25,6 +25,10 @@ def test_same_flow_agrees_and_a_different_flow_differs():
     assert rms["sim"]["verdict"] == AGREE and rms["potential"]["verdict"] == DIFFER
     xi = {r["label"]: r for r in c["scalars"]["xi_ar_over_R"]}
     assert xi["sim"]["verdict"] == AGREE
+    # the maximum of A'_rms is reported with its interval and never judged (no calibrated test exists)
+    amax = {r["label"]: r for r in c["scalars"]["A_prime_rms_max"]}
+    assert amax["sim"]["verdict"] == UNJUDGED["A_prime_rms_max"] and len(amax["sim"]["ci"]) == 2
+    assert all(t["quantity"] not in UNJUDGED for t in c["family"]["tests"])
     assert c["curves"]["a_r_diff"].sel(source="sim").notnull().all()
     assert set(c["scalars"]) == set(SUMMARY_KEYS)
     # summary checklist values are numbers of the right size
