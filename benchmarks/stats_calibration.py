@@ -1,7 +1,8 @@
 """Calibration of the comparison's error model and verdicts on analytic fields with correlated noise.
 
-Run: ``nice -n 10 python benchmarks/stats_calibration.py`` (200 realisations per condition, about an
-hour on a loaded 2-core machine) or ``--quick`` (30, minutes).  Writes
+Run: ``nice -n 10 python benchmarks/stats_calibration.py`` (200 realisations of each field and 200
+null pairs per condition, about 40 CPU-min) or ``--quick`` (30, minutes); in parts with ``--only``,
+``--range`` and ``--merge``.  Writes
 ``benchmarks/results/stats_calibration{,_quick}.md`` / ``.json`` and ``..._pvalues.png``.
 
 Every realisation goes through the real path (``compare.metrics.analyse`` and ``compare``) of a
@@ -92,13 +93,14 @@ def _pair(a, b, acc, *, tag):
     return c
 
 
-def run_condition(opts, n, npairs, *, lo=0, hi=None, log):
+def run_condition(opts, n, npairs, *, n_const=None, lo=0, hi=None, log):
     """Realisations ``lo``..``hi`` of one condition: raw coverage rows, null-pair p-values, divergence rows.
 
     Realisation i of the decaying field (seed 1000 + i) serves the coverage when i < n and the
     null pairs (2j, 2j + 1) when i < 2 npairs; the constant-b field (seed 51000 + i) the coverage
-    of a_theta, b_theta when i < n.
+    of a_theta, b_theta when i < n_const (default n).
     """
+    n_const = n if n_const is None else n_const
     dec_f, con_f = _fields(R)
     clean_d = analyse(af.make_field(dec_f, nt=BASE["nt"]), label="clean").decomposition
     clean_c = analyse(af.make_field(con_f, nt=BASE["nt"]), label="clean").decomposition
@@ -116,6 +118,7 @@ def run_condition(opts, n, npairs, *, lo=0, hi=None, log):
         if i < n:
             tr = dec_f.params(a.decomposition["r_over_R"].values)
             _merge(cov, _coverage_rows(a, tr, clean_d, {"xi_ar": 0.5, "xi_br": 1.85}))
+        if i < n_const:
             b = analyse(af.make_field(con_f, seed=50000 + seed, **kw), label=f"c{i}")
             tb = con_f.params(b.decomposition["r_over_R"].values)
             _merge(cov, _coverage_rows(b, {p: tb[p] for p in ("a_theta", "b_theta")}, clean_c, {}))
@@ -206,12 +209,13 @@ def _hist_png(path, pvals_by_cond):
     fig.savefig(path, metadata={"Software": None})
 
 
-def run_jobs(jobs, n, npairs, ndemo, *, rng=(0, None), log):
+def run_jobs(jobs, n, npairs, ndemo, *, n_const=None, rng=(0, None), log):
     """Run the named conditions (realisations ``rng``) and demo-size noises: raw records per job."""
-    res = {"n": n, "pairs": npairs, "demo_pairs": ndemo, "raw": {}, "demo_size": {}, "pvalues": {}}
+    res = {"n": n, "n_const": n if n_const is None else n_const, "pairs": npairs, "demo_pairs": ndemo, "raw": {},
+           "demo_size": {}, "pvalues": {}}
     for cond in (j for j in jobs if j in CONDITIONS):
         log(cond)
-        res["raw"][cond] = run_condition(CONDITIONS[cond], n, npairs, lo=rng[0], hi=rng[1], log=log)
+        res["raw"][cond] = run_condition(CONDITIONS[cond], n, npairs, n_const=n_const, lo=rng[0], hi=rng[1], log=log)
     for label in (j for j in jobs if j in DEMO_NOISE):
         log(f"demo size, {label}")
         acc = run_demo_size(DEMO_NOISE[label], ndemo, log=log)
@@ -234,9 +238,12 @@ def finish(res):
 def tables(res, *, quick):
     """The markdown of a (merged) results dict."""
     n, md = res["n"], []
+    nc = res.get("n_const", n)
     md += ["# Calibration of the comparison's uncertainties and verdicts", "",
-           f"{n} realisations per condition through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, "
-           f"{BASE['nt']} frames, noise {BASE['noise']} v per component, {BASE['holes']:.0%} holes). Coverage of the "
+           f"Realisations through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, {BASE['nt']} frames, noise "
+           f"{BASE['noise']} v per component, {BASE['holes']:.0%} holes): up to {n} of the decaying-b field per condition "
+           f"(a_r, b_r, xi_ar, xi_br; the same realisations make the null pairs) and {nc} of the constant-b field "
+           "(a_theta, b_theta). Coverage of the "
            "95 % intervals (value +- t(dof) x se) over every radius from 1.2 R and realisation, against the analytic "
            "truth and against the noise-free field's own result (the difference is the method's discretisation "
            "error, which no noise model contains). z: (value - truth) / se, whose sd should be 1 (a little more "
@@ -249,12 +256,16 @@ def tables(res, *, quick):
                 c = r["coverage"][k]
                 md.append(f"| {cond} | {k} | {c['coverage_truth']:.1%} | {c['coverage_clean']:.1%} | {c['z_sd']:.2f} | "
                           f"{c['z_mean']:+.2f} | {c['n']} |")
-    md += ["", "Two realisations of one truth (decaying-b field), judged as a report judges them: one Holm family "
-           "(alpha 0.05) over the four curves, A and every scalar with an uncertainty. KS: Kolmogorov-Smirnov p of "
-           "each test's p-values against uniform.", "",
+    md += ["", "Two realisations of one truth (decaying-b field, realisations 2j and 2j + 1), judged as a report "
+           "judges them: one Holm family (alpha 0.05) over the four curves, A and every scalar with an uncertainty "
+           "but A_prime_rms_max, which is reported and not judged (the maximum over thousands of nodes of a field "
+           "that is pure noise here: an extreme value whose spread no bootstrap over 40 frames gives, "
+           "docs/physics.md §5). KS: Kolmogorov-Smirnov p of each test's p-values against uniform (uniform: "
+           "KS p > 0.01; **bold** where not).", "",
            "| condition | pairs | judged to differ (family-wise) | KS p per test |", "|---|---|---|---|"]
     for cond, r in res["conditions"].items():
-        ks = ", ".join(f"{q} {v[0]:.2g}" for q, v in sorted(r["ks"].items()) if v[0] is not None)
+        ks = ", ".join((f"**{q} {v[0]:.2g}**" if v[0] < 0.01 else f"{q} {v[0]:.2g}")
+                       for q, v in sorted(r["ks"].items()) if v[0] is not None)
         md.append(f"| {cond} | {r['n_pairs']} | {r['false_differ']:.1%} | {ks} |")
     md += ["", f"At the demo's data size (R/dx = {DEMO['R'] / DEMO['dx']:.1f}, {DEMO['nt']} frames at {DEMO['fps']:g} Hz, "
            f"v {DEMO['v0']} m/s decaying over {DEMO['tau'] * 1e3:.0f} ms): xi_ar = 1.25 R against 1.625 R (+30 %), "
@@ -276,11 +287,12 @@ def tables(res, *, quick):
                   f"{d['noise_over_rms_p05_p95'][1]:.3f}] | {d['within_20pct']:.0%} | {d['zero_rejected']:.1%} | "
                   f"{d['zero_p_ks'] if d['zero_p_ks'] is not None else float('nan'):.2g} |")
     stem = "stats_calibration_quick" if quick else "stats_calibration"
-    md += ["", f"p-value histograms: `{stem}_pvalues.png`. Run time {res['seconds'] / 60:.1f} min of CPU-process "
-           f"wall time (summed over the parts run side by side), load average at the start "
+    md += ["", f"p-value histograms: `{stem}_pvalues.png`. Run time {res.get('cpu_seconds', np.nan) / 60:.1f} CPU-min, "
+           f"{res['seconds'] / 60:.1f} min of wall time summed over the parts run side by side, load average at the start "
            f"{', '.join(f'{v:.1f}' for v in res['loadavg_before'])} (a shared, loaded machine).", "",
            f"Re-run: `nice -n 10 python benchmarks/stats_calibration.py{' --quick' if quick else ''}` (or in parts: "
-           "`--only JOB ... --part-out FILE`, then `--merge FILE ...`)."]
+           "`--only JOB [--range LO HI] ... --part-out FILE`, then `--merge FILE ...`; this table: each condition "
+           "in ranges of 50 realisations, `--only C -n 400 --const 40 --null-pairs 200 --range LO HI`)."]
     return md
 
 
@@ -289,6 +301,8 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="30 realisations and 15 null pairs per condition, "
                                                          "15 demo-size pairs")
     ap.add_argument("-n", type=int, default=None, help="realisations per condition for the coverage (default 200)")
+    ap.add_argument("--const", type=int, default=None,
+                    help="realisations of the constant-b field (coverage of a_theta, b_theta; default -n)")
     ap.add_argument("--null-pairs", type=int, default=None,
                     help="pairs of realisations of one truth per condition (default 200: the KS test of "
                          "uniform p-values needs them to see a departure)")
@@ -306,7 +320,8 @@ def main(argv=None):
     jobs = list(CONDITIONS) + list(DEMO_NOISE)
     if args.merge:
         parts = [read_json(p) for p in args.merge]
-        res = {"n": parts[0]["n"], "pairs": parts[0]["pairs"], "demo_pairs": parts[0]["demo_pairs"], "raw": {},
+        res = {"n": parts[0]["n"], "n_const": parts[0].get("n_const", parts[0]["n"]), "pairs": parts[0]["pairs"],
+               "demo_pairs": parts[0]["demo_pairs"], "raw": {},
                "demo_size": {}, "pvalues": {}, "seconds": sum(p["seconds"] for p in parts),
                "cpu_seconds": sum(p["cpu_seconds"] for p in parts), "loadavg_before": parts[0]["loadavg_before"]}
         for p in parts:
@@ -325,7 +340,7 @@ def main(argv=None):
         def log(msg):
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
 
-        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, ndemo,
+        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, ndemo, n_const=args.const,
                        rng=tuple(args.range) if args.range else (0, None), log=log)
         res["seconds"], res["cpu_seconds"] = time.perf_counter() - t0, time.process_time() - c0
         res["loadavg_before"], res["loadavg_after"] = load0, os.getloadavg()

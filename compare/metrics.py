@@ -38,7 +38,8 @@ SUMMARY_UNITS = {
 }
 PARAMETERS = ("a_r", "b_r", "a_theta", "b_theta")
 AGREE, DIFFER, NOT_JUDGED = "agree within uncertainty", "differ", "not judged (no uncertainty)"
-#: Reported with an interval but never judged, and why (docs/physics.md §5, "Verdicts").
+#: Reported with an interval but not judged between single runs, and why (docs/physics.md §5, "Verdicts");
+#: between ensembles of two runs or more their errors are the spread between runs, and they are judged.
 UNJUDGED = {
     "A_prime_rms_max": "not judged (an extreme value: the maximum over thousands of nodes of a field that is "
                        "mostly noise has a spread no bootstrap over a few tens of frames can give; its interval "
@@ -305,7 +306,7 @@ def compare(analyses, *, reference: int = 0, require_same_grid: bool = True, alp
             else:
                 row["difference"] = vals - ref.summary[key]
                 ea, eb = ref.errors.get(key), a.errors.get(key)
-                if key in UNJUDGED:
+                if key in UNJUDGED and not _ensembles(ref, a):
                     row["verdict"] = UNJUDGED[key]
                 elif ea is None or eb is None:
                     row["verdict"] = NOT_JUDGED
@@ -368,6 +369,11 @@ def compare(analyses, *, reference: int = 0, require_same_grid: bool = True, alp
                        "verdict": by_label, "detectable_at": level, "power": 0.8}}
 
 
+def _ensembles(*analyses):
+    """Whether every analysis is an ensemble of two runs or more (errors from the spread between runs)."""
+    return all(len(a.members) >= 2 for a in analyses)
+
+
 def _neff(dec):
     """Effective number of independent frames behind a decomposition's errors (inf when unknown)."""
     dof = float(dec.attrs.get("noise_dof", np.nan))
@@ -381,7 +387,7 @@ def _judged(analyses, reference, same_grid):
         if k == reference:
             continue
         for key in SUMMARY_KEYS:
-            if key in ref.errors and key in a.errors and key not in UNJUDGED:
+            if key in ref.errors and key in a.errors and (key not in UNJUDGED or _ensembles(ref, a)):
                 yield key
         yield from PARAMETERS
         if same_grid:

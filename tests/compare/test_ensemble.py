@@ -38,6 +38,8 @@ def test_ensemble_mean_and_spread_and_verdicts_against_the_spread():
     other = ensemble(_runs(1.0, [7, 8, 9], gain=0.1), label="dem2")
     c = compare([ens, same, other])
     assert c["family"]["verdict"] == {"dem": "agree within uncertainty", "dem2": DIFFER}
+    # the maximum of A'_rms, not judged between single runs, is judged against the spread between runs
+    assert {t["quantity"] for t in c["family"]["tests"] if t["label"] == "dem"} >= {"A_prime_rms_max"}
     # a single run is itself, relabelled
     assert ensemble(runs[:1], label="one").summary == runs[0].summary
     page = _html([ens, same, other], c, [], title="t")
