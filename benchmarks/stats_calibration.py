@@ -272,6 +272,10 @@ def tables(res, *, quick):
            "and against another realisation of 1.25 R.", "",
            "| noise | pairs | power (judged to differ) | false differ | median smallest detectable xi_ar change (R) | "
            "min KS p (test) |", "|---|---|---|---|---|---|"]
+    if not res["demo_size"]:
+        md.append("| not re-run with this error model (the machine's CPU went to the 200 null pairs per condition); "
+                  "the run before it (git history of this file: 60 pairs per noise) judged 100 % and 98 % of the "
+                  "+30 % pairs to differ | | | | | |")
     for label, r in res["demo_size"].items():
         ks = [(v[0], q) for q, v in r["ks"].items() if v[0] is not None]
         kmin = min(ks, default=(np.nan, "-"))
