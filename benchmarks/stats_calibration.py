@@ -47,6 +47,30 @@ DEMO = {"R": 0.0125, "dx": 0.0032, "nt": 230, "fps": 2333.0, "v0": 0.9, "tau": 0
 DEMO_NOISE = {"calibration noise (0.05, 1 node, rho 0.5)": {"noise": 0.05, "noise_length": 1.0, "noise_rho": 0.5},
               "demo-like noise (0.2, 1 node, rho 0.9)": {"noise": 0.2, "noise_length": 1.0, "noise_rho": 0.9}}
 PARAMS = ("a_r", "b_r", "a_theta", "b_theta")
+#: What the diagnosis of this benchmark found behind a test whose p-values are not uniform.
+DIAGNOSIS = {
+    "A": "the test of sum |dA|^2 has nu ~ 1000 effective nodes, so a 1 % error in the noise variance "
+         "moves its p-values; with correlated frames the integrated time of 40 frames is estimated 3 % low "
+         "(the per-series normalisation of the autocorrelation, a ratio bias of order rho / n), and the null "
+         "holds no uncertainty of that scale",
+    "b_r": "with correlated frames (as xi_br); the estimated correlation between radii is also lower than "
+           "the measured one (0.72-0.75 against 0.76-0.79 between adjacent radii), which narrows the null",
+    "a_r": "the estimated correlation between radii is lower than the measured one, which narrows the null",
+    "a_theta": "the fits' linearised errors (soft-L1) overstated the variance by 8 % at a scale of one MAD; "
+               "at two the remainder is within the spread of 100-200 pairs",
+    "b_theta": "as a_theta",
+    "xi_br_over_R": "the decay length's error is right on average (sd of log xi over realisations / rms error "
+                    "1.01) but the pairs' z spreads 7 % wider: an error that varies with the estimate (corr "
+                    "+0.33) and, with correlated frames, the integrated time of the pooled fits, not of xi's own",
+    "max_shear_rate_over_v": "conservative with correlated frames only (independent frames: sd of the values / "
+                             "rms error 1.04): on 40 fields, error 1.48 times the spread; the shares at the peak "
+                             "(the intruder's surface) decorrelate in 1.45 frames, the region's pooled tau is 2.02",
+    "inertial_number": "the maximum shear rate times a constant: as max_shear_rate_over_v",
+    "divergence_rms_over_shear_rms": "conservative: Var(sum div^2) takes the positive part of a noisy "
+                                     "estimate of mu' S mu, which is zero for a divergence-free field",
+    "A_prime_rms_beneath": "liberal in the lowest bin (10-11 % below 5 %) while the error is right on average: "
+                           "not diagnosed",
+}
 
 
 def _fields(R_):
@@ -267,6 +291,12 @@ def tables(res, *, quick):
         ks = ", ".join((f"**{q} {v[0]:.2g}**" if v[0] < 0.01 else f"{q} {v[0]:.2g}")
                        for q, v in sorted(r["ks"].items()) if v[0] is not None)
         md.append(f"| {cond} | {r['n_pairs']} | {r['false_differ']:.1%} | {ks} |")
+    bad = [(cond, q, v[0]) for cond, r in res["conditions"].items() for q, v in sorted(r["ks"].items())
+           if v[0] is not None and v[0] < 0.01]
+    if bad:
+        md += ["", "Not uniform (KS p < 0.01), with what the diagnosis found (docs/physics.md §5):", ""]
+        for cond, q, k in bad:
+            md.append(f"- {cond}, {q} (KS p {k:.2g}): {DIAGNOSIS.get(q, 'not diagnosed')}")
     md += ["", f"At the demo's data size (R/dx = {DEMO['R'] / DEMO['dx']:.1f}, {DEMO['nt']} frames at {DEMO['fps']:g} Hz, "
            f"v {DEMO['v0']} m/s decaying over {DEMO['tau'] * 1e3:.0f} ms): xi_ar = 1.25 R against 1.625 R (+30 %), "
            "and against another realisation of 1.25 R.", "",
