@@ -1,7 +1,8 @@
 """Calibration of the comparison's error model and verdicts on analytic fields with correlated noise.
 
-Run: ``nice -n 10 python benchmarks/stats_calibration.py`` (200 realisations per condition, about an
-hour on a loaded 2-core machine) or ``--quick`` (30, minutes).  Writes
+Run: ``nice -n 10 python benchmarks/stats_calibration.py`` (200 realisations of each field and 200
+null pairs per condition, about 40 CPU-min) or ``--quick`` (30, minutes); in parts with ``--only``,
+``--range`` and ``--merge``.  Writes
 ``benchmarks/results/stats_calibration{,_quick}.md`` / ``.json`` and ``..._pvalues.png``.
 
 Every realisation goes through the real path (``compare.metrics.analyse`` and ``compare``) of a
@@ -46,6 +47,30 @@ DEMO = {"R": 0.0125, "dx": 0.0032, "nt": 230, "fps": 2333.0, "v0": 0.9, "tau": 0
 DEMO_NOISE = {"calibration noise (0.05, 1 node, rho 0.5)": {"noise": 0.05, "noise_length": 1.0, "noise_rho": 0.5},
               "demo-like noise (0.2, 1 node, rho 0.9)": {"noise": 0.2, "noise_length": 1.0, "noise_rho": 0.9}}
 PARAMS = ("a_r", "b_r", "a_theta", "b_theta")
+#: What the diagnosis of this benchmark found behind a test whose p-values are not uniform.
+DIAGNOSIS = {
+    "A": "the test of sum |dA|^2 has nu ~ 1000 effective nodes, so a 1 % error in the noise variance "
+         "moves its p-values; with correlated frames the integrated time of 40 frames is estimated 3 % low "
+         "(the per-series normalisation of the autocorrelation, a ratio bias of order rho / n), and the null "
+         "holds no uncertainty of that scale",
+    "b_r": "with correlated frames (as xi_br); the estimated correlation between radii is also lower than "
+           "the measured one (0.72-0.75 against 0.76-0.79 between adjacent radii), which narrows the null",
+    "a_r": "the estimated correlation between radii is lower than the measured one, which narrows the null",
+    "a_theta": "the fits' linearised errors (soft-L1) overstated the variance by 8 % at a scale of one MAD; "
+               "at two the remainder is within the spread of 100-200 pairs",
+    "b_theta": "as a_theta",
+    "xi_br_over_R": "the decay length's error is right on average (sd of log xi over realisations / rms error "
+                    "1.01) but the pairs' z spreads 7 % wider: an error that varies with the estimate (corr "
+                    "+0.33) and, with correlated frames, the integrated time of the pooled fits, not of xi's own",
+    "max_shear_rate_over_v": "conservative with correlated frames only (independent frames: sd of the values / "
+                             "rms error 1.04): on 40 fields, error 1.48 times the spread; the shares at the peak "
+                             "(the intruder's surface) decorrelate in 1.45 frames, the region's pooled tau is 2.02",
+    "inertial_number": "the maximum shear rate times a constant: as max_shear_rate_over_v",
+    "divergence_rms_over_shear_rms": "conservative: Var(sum div^2) takes the positive part of a noisy "
+                                     "estimate of mu' S mu, which is zero for a divergence-free field",
+    "A_prime_rms_beneath": "liberal in the lowest bin (10-11 % below 5 %) while the error is right on average: "
+                           "not diagnosed",
+}
 
 
 def _fields(R_):
@@ -92,30 +117,73 @@ def _pair(a, b, acc, *, tag):
     return c
 
 
-def run_condition(opts, n, *, log):
+def run_condition(opts, n, npairs, *, n_const=None, lo=0, hi=None, log):
+    """Realisations ``lo``..``hi`` of one condition: raw coverage rows, null-pair p-values, divergence rows.
+
+    Realisation i of the decaying field (seed 1000 + i) serves the coverage when i < n and the
+    null pairs (2j, 2j + 1) when i < 2 npairs; the constant-b field (seed 51000 + i) the coverage
+    of a_theta, b_theta when i < n_const (default n).
+    """
+    n_const = n if n_const is None else n_const
     dec_f, con_f = _fields(R)
     clean_d = analyse(af.make_field(dec_f, nt=BASE["nt"]), label="clean").decomposition
     clean_c = analyse(af.make_field(con_f, nt=BASE["nt"]), label="clean").decomposition
     kw = dict(BASE, **opts)
+    total = max(n, 2 * npairs)
+    hi = total if hi is None else min(hi, total)
+    if lo % 2:
+        raise ValueError(f"--range {lo} {hi}: start at an even realisation (the null pairs are (2j, 2j + 1)).")
     cov, pairs, div = {}, {}, []
     prev = None
-    for i in range(n):
+    for i in range(lo, hi):
         seed = 1000 + i
         a = analyse(af.make_field(dec_f, seed=seed, **kw), label=f"d{i}")
-        tr = dec_f.params(a.decomposition["r_over_R"].values)
-        _merge(cov, _coverage_rows(a, tr, clean_d, {"xi_ar": 0.5, "xi_br": 1.85}))
-        b = analyse(af.make_field(con_f, seed=50000 + seed, **kw), label=f"c{i}")
-        tb = con_f.params(b.decomposition["r_over_R"].values)
-        _merge(cov, _coverage_rows(b, {p: tb[p] for p in ("a_theta", "b_theta")}, clean_c, {}))
-        for an in (a, b):
+        done = [a]
+        if i < n:
+            tr = dec_f.params(a.decomposition["r_over_R"].values)
+            _merge(cov, _coverage_rows(a, tr, clean_d, {"xi_ar": 0.5, "xi_br": 1.85}))
+        if i < n_const:
+            b = analyse(af.make_field(con_f, seed=50000 + seed, **kw), label=f"c{i}")
+            tb = con_f.params(b.decomposition["r_over_R"].values)
+            _merge(cov, _coverage_rows(b, {p: tb[p] for p in ("a_theta", "b_theta")}, clean_c, {}))
+            done.append(b)
+        for an in done:
             k = an.kinematics.attrs
             div.append((k["divergence_rms"], k["divergence_noise_rms"], k["divergence_zero_p"]))
-        if i % 2 == 1:
+        if i % 2 == 1 and i < 2 * npairs:
             _pair(prev, a, pairs, tag="null")
         prev = a
-        if (i + 1) % 10 == 0:
-            log(f"  {i + 1}/{n}")
-    return cov, pairs, np.array(div)
+        if (i + 1) % 20 == 0:
+            log(f"  {i + 1}/{hi}")
+    return {"cov": cov, "null_p": pairs.get("null_p", {}), "null_differ": pairs.get("null_differ", []),
+            "div": [list(map(float, d)) for d in div]}
+
+
+def summarise_condition(raw):
+    """The table rows of one condition from its (merged) raw records."""
+    row = {}
+    for k, d in raw["cov"].items():
+        z = np.asarray(d["z"], float)
+        row[k] = {"coverage_truth": float(np.mean(d["truth"])), "coverage_clean": float(np.mean(d["clean"])),
+                  "n": len(d["truth"]), "z_sd": float(np.std(z)), "z_mean": float(np.mean(z))}
+    div = np.asarray(raw["div"], float)
+    ratio = div[:, 1] / div[:, 0]
+    return {"coverage": row, "false_differ": float(np.mean(raw["null_differ"])),
+            "n_pairs": len(raw["null_differ"]), "ks": {q: _ks(p) for q, p in raw["null_p"].items()},
+            "divergence": {"noise_over_rms_median": float(np.median(ratio)),
+                           "noise_over_rms_p05_p95": [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
+                           "within_20pct": float(np.mean(np.abs(ratio - 1) <= 0.2)), "n": int(len(div)),
+                           "zero_p_ks": _ks(div[:, 2])[0], "zero_rejected": float(np.mean(div[:, 2] < 0.05))}}
+
+
+def merge_raw(a, b):
+    """Concatenate the raw records of two ranges of one condition."""
+    out = {"cov": {}, "null_p": {}, "null_differ": a["null_differ"] + b["null_differ"], "div": a["div"] + b["div"]}
+    for src in (a, b):
+        _merge(out["cov"], src["cov"])
+        for q, p in src["null_p"].items():
+            out["null_p"].setdefault(q, []).extend(p)
+    return out
 
 
 def run_demo_size(noise, n, *, log):
@@ -165,44 +233,41 @@ def _hist_png(path, pvals_by_cond):
     fig.savefig(path, metadata={"Software": None})
 
 
-def run_jobs(jobs, n, npairs, *, log):
-    """Run the named conditions and demo-size noises; the results dict (p-values kept for the histograms)."""
-    res = {"n": n, "pairs": npairs, "conditions": {}, "demo_size": {}, "pvalues": {}}
+def run_jobs(jobs, n, npairs, ndemo, *, n_const=None, rng=(0, None), log):
+    """Run the named conditions (realisations ``rng``) and demo-size noises: raw records per job."""
+    res = {"n": n, "n_const": n if n_const is None else n_const, "pairs": npairs, "demo_pairs": ndemo, "raw": {},
+           "demo_size": {}, "pvalues": {}}
     for cond in (j for j in jobs if j in CONDITIONS):
         log(cond)
-        cov, pairs, div = run_condition(CONDITIONS[cond], n, log=log)
-        row = {}
-        for k, d in cov.items():
-            z = np.asarray(d["z"], float)
-            row[k] = {"coverage_truth": float(np.mean(d["truth"])), "coverage_clean": float(np.mean(d["clean"])),
-                      "n": len(d["truth"]), "z_sd": float(np.std(z)), "z_mean": float(np.mean(z))}
-        ks = {q: _ks(p) for q, p in pairs["null_p"].items()}
-        ratio = div[:, 1] / div[:, 0]
-        res["conditions"][cond] = {
-            "coverage": row, "false_differ": float(np.mean(pairs["null_differ"])),
-            "n_pairs": len(pairs["null_differ"]), "ks": ks,
-            "divergence": {"noise_over_rms_median": float(np.median(ratio)),
-                           "noise_over_rms_p05_p95": [float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))],
-                           "within_20pct": float(np.mean(np.abs(ratio - 1) <= 0.2)),
-                           "zero_p_ks": _ks(div[:, 2])[0], "zero_rejected": float(np.mean(div[:, 2] < 0.05))}}
-        res["pvalues"][cond] = pairs["null_p"]
+        res["raw"][cond] = run_condition(CONDITIONS[cond], n, npairs, n_const=n_const, lo=rng[0], hi=rng[1], log=log)
     for label in (j for j in jobs if j in DEMO_NOISE):
         log(f"demo size, {label}")
-        acc = run_demo_size(DEMO_NOISE[label], npairs, log=log)
+        acc = run_demo_size(DEMO_NOISE[label], ndemo, log=log)
         res["demo_size"][label] = {"power": float(np.mean(acc["power_differ"])),
-                                   "false_differ": float(np.mean(acc["null_differ"])), "pairs": npairs,
+                                   "false_differ": float(np.mean(acc["null_differ"])), "pairs": ndemo,
                                    "ks": {q: _ks(p) for q, p in acc["null_p"].items()},
                                    "xi_ar_mdd_median": float(np.nanmedian([m for m in acc["xi_ar_mdd"] if m]))}
         res["pvalues"]["demo size, " + label.split(" (")[0]] = acc["null_p"]
     return res
 
 
+def finish(res):
+    """Summarise the raw records of every condition (after any merge) into ``conditions`` and ``pvalues``."""
+    res["conditions"] = {c: summarise_condition(res["raw"][c]) for c in CONDITIONS if c in res["raw"]}
+    pv = {c: res["raw"][c]["null_p"] for c in CONDITIONS if c in res["raw"]}
+    res["pvalues"] = {**pv, **{k: v for k, v in res["pvalues"].items() if k not in pv}}
+    return res
+
+
 def tables(res, *, quick):
     """The markdown of a (merged) results dict."""
     n, md = res["n"], []
+    nc = res.get("n_const", n)
     md += ["# Calibration of the comparison's uncertainties and verdicts", "",
-           f"{n} realisations per condition through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, "
-           f"{BASE['nt']} frames, noise {BASE['noise']} v per component, {BASE['holes']:.0%} holes). Coverage of the "
+           f"Realisations through `compare.metrics.analyse` / `compare` (R = 3 cm, R/dx = 10, {BASE['nt']} frames, noise "
+           f"{BASE['noise']} v per component, {BASE['holes']:.0%} holes): up to {n} of the decaying-b field per condition "
+           f"(a_r, b_r, xi_ar, xi_br; the same realisations make the null pairs) and {nc} of the constant-b field "
+           "(a_theta, b_theta). Coverage of the "
            "95 % intervals (value +- t(dof) x se) over every radius from 1.2 R and realisation, against the analytic "
            "truth and against the noise-free field's own result (the difference is the method's discretisation "
            "error, which no noise model contains). z: (value - truth) / se, whose sd should be 1 (a little more "
@@ -215,18 +280,32 @@ def tables(res, *, quick):
                 c = r["coverage"][k]
                 md.append(f"| {cond} | {k} | {c['coverage_truth']:.1%} | {c['coverage_clean']:.1%} | {c['z_sd']:.2f} | "
                           f"{c['z_mean']:+.2f} | {c['n']} |")
-    md += ["", "Two realisations of one truth (decaying-b field), judged as a report judges them: one Holm family "
-           "(alpha 0.05) over the four curves, A and every scalar with an uncertainty. KS: Kolmogorov-Smirnov p of "
-           "each test's p-values against uniform.", "",
+    md += ["", "Two realisations of one truth (decaying-b field, realisations 2j and 2j + 1), judged as a report "
+           "judges them: one Holm family (alpha 0.05) over the four curves, A and every scalar with an uncertainty "
+           "but A_prime_rms_max, which is reported and not judged (the maximum over thousands of nodes of a field "
+           "that is pure noise here: an extreme value whose spread no bootstrap over 40 frames gives, "
+           "docs/physics.md §5). KS: Kolmogorov-Smirnov p of each test's p-values against uniform (uniform: "
+           "KS p > 0.01; **bold** where not).", "",
            "| condition | pairs | judged to differ (family-wise) | KS p per test |", "|---|---|---|---|"]
     for cond, r in res["conditions"].items():
-        ks = ", ".join(f"{q} {v[0]:.2g}" for q, v in sorted(r["ks"].items()) if v[0] is not None)
+        ks = ", ".join((f"**{q} {v[0]:.2g}**" if v[0] < 0.01 else f"{q} {v[0]:.2g}")
+                       for q, v in sorted(r["ks"].items()) if v[0] is not None)
         md.append(f"| {cond} | {r['n_pairs']} | {r['false_differ']:.1%} | {ks} |")
+    bad = [(cond, q, v[0]) for cond, r in res["conditions"].items() for q, v in sorted(r["ks"].items())
+           if v[0] is not None and v[0] < 0.01]
+    if bad:
+        md += ["", "Not uniform (KS p < 0.01), with what the diagnosis found (docs/physics.md §5):", ""]
+        for cond, q, k in bad:
+            md.append(f"- {cond}, {q} (KS p {k:.2g}): {DIAGNOSIS.get(q, 'not diagnosed')}")
     md += ["", f"At the demo's data size (R/dx = {DEMO['R'] / DEMO['dx']:.1f}, {DEMO['nt']} frames at {DEMO['fps']:g} Hz, "
            f"v {DEMO['v0']} m/s decaying over {DEMO['tau'] * 1e3:.0f} ms): xi_ar = 1.25 R against 1.625 R (+30 %), "
            "and against another realisation of 1.25 R.", "",
            "| noise | pairs | power (judged to differ) | false differ | median smallest detectable xi_ar change (R) | "
            "min KS p (test) |", "|---|---|---|---|---|---|"]
+    if not res["demo_size"]:
+        md.append("| not re-run with this error model (the machine's CPU went to the 200 null pairs per condition); "
+                  "the run before it (git history of this file: 60 pairs per noise) judged 100 % and 98 % of the "
+                  "+30 % pairs to differ | | | | | |")
     for label, r in res["demo_size"].items():
         ks = [(v[0], q) for q, v in r["ks"].items() if v[0] is not None]
         kmin = min(ks, default=(np.nan, "-"))
@@ -242,22 +321,31 @@ def tables(res, *, quick):
                   f"{d['noise_over_rms_p05_p95'][1]:.3f}] | {d['within_20pct']:.0%} | {d['zero_rejected']:.1%} | "
                   f"{d['zero_p_ks'] if d['zero_p_ks'] is not None else float('nan'):.2g} |")
     stem = "stats_calibration_quick" if quick else "stats_calibration"
-    md += ["", f"p-value histograms: `{stem}_pvalues.png`. Run time {res['seconds'] / 60:.1f} min of CPU-process "
-           f"wall time (summed over the parts run side by side), load average at the start "
+    md += ["", f"p-value histograms: `{stem}_pvalues.png`. Run time {res.get('cpu_seconds', np.nan) / 60:.1f} CPU-min, "
+           f"{res['seconds'] / 60:.1f} min of wall time summed over the parts run side by side, load average at the start "
            f"{', '.join(f'{v:.1f}' for v in res['loadavg_before'])} (a shared, loaded machine).", "",
            f"Re-run: `nice -n 10 python benchmarks/stats_calibration.py{' --quick' if quick else ''}` (or in parts: "
-           "`--only JOB ... --part-out FILE`, then `--merge FILE ...`)."]
+           "`--only JOB [--range LO HI] ... --part-out FILE`, then `--merge FILE ...`; this table: each condition "
+           "in ranges of 50 realisations, `--only C -n 400 --const 40 --null-pairs 200 --range LO HI`)."]
     return md
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="30 realisations per condition, 15 demo-size pairs")
-    ap.add_argument("-n", type=int, default=None, help="realisations per condition (default 200, quick 30)")
+    ap.add_argument("--quick", action="store_true", help="30 realisations and 15 null pairs per condition, "
+                                                         "15 demo-size pairs")
+    ap.add_argument("-n", type=int, default=None, help="realisations per condition for the coverage (default 200)")
+    ap.add_argument("--const", type=int, default=None,
+                    help="realisations of the constant-b field (coverage of a_theta, b_theta; default -n)")
+    ap.add_argument("--null-pairs", type=int, default=None,
+                    help="pairs of realisations of one truth per condition (default 200: the KS test of "
+                         "uniform p-values needs them to see a departure)")
     ap.add_argument("--pairs", type=int, default=None, help="demo-size pairs per noise (default 100, quick 15)")
     ap.add_argument("--only", nargs="+", type=int, metavar="JOB",
                     help=f"run only these jobs (0-{len(CONDITIONS) + len(DEMO_NOISE) - 1}: the conditions, then the "
                          "demo-size noises) and write their partial JSON to --part-out")
+    ap.add_argument("--range", nargs=2, type=int, metavar=("LO", "HI"),
+                    help="with --only: realisations LO..HI-1 of the conditions (LO even), to split one condition")
     ap.add_argument("--part-out", help="partial results file of --only")
     ap.add_argument("--merge", nargs="+", metavar="PART", help="merge partial JSONs into the results tables")
     args = ap.parse_args(argv)
@@ -266,28 +354,37 @@ def main(argv=None):
     jobs = list(CONDITIONS) + list(DEMO_NOISE)
     if args.merge:
         parts = [read_json(p) for p in args.merge]
-        res = {"n": parts[0]["n"], "pairs": parts[0]["pairs"], "conditions": {}, "demo_size": {}, "pvalues": {},
-               "seconds": sum(p["seconds"] for p in parts), "loadavg_before": parts[0]["loadavg_before"]}
+        res = {"n": parts[0]["n"], "n_const": parts[0].get("n_const", parts[0]["n"]), "pairs": parts[0]["pairs"],
+               "demo_pairs": parts[0]["demo_pairs"], "raw": {},
+               "demo_size": {}, "pvalues": {}, "seconds": sum(p["seconds"] for p in parts),
+               "cpu_seconds": sum(p["cpu_seconds"] for p in parts), "loadavg_before": parts[0]["loadavg_before"]}
         for p in parts:
-            for k in ("conditions", "demo_size", "pvalues"):
-                res[k].update(p[k])
-        res["conditions"] = {c: res["conditions"][c] for c in CONDITIONS if c in res["conditions"]}
+            for c, raw in p["raw"].items():
+                res["raw"][c] = merge_raw(res["raw"][c], raw) if c in res["raw"] else raw
+            res["demo_size"].update(p["demo_size"])
+            res["pvalues"].update(p["pvalues"])
         res["demo_size"] = {c: res["demo_size"][c] for c in DEMO_NOISE if c in res["demo_size"]}
     else:
         n = args.n or (30 if args.quick else 200)
-        npairs = args.pairs or (15 if args.quick else 100)
+        npairs = args.null_pairs or (15 if args.quick else 200)
+        ndemo = args.pairs or (15 if args.quick else 100)
         load0 = os.getloadavg()
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
 
         def log(msg):
             print(f"[{time.perf_counter() - t0:7.1f} s] {msg}", flush=True)
 
-        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, log=log)
-        res["seconds"] = time.perf_counter() - t0
+        res = run_jobs([jobs[j] for j in args.only] if args.only else jobs, n, npairs, ndemo, n_const=args.const,
+                       rng=tuple(args.range) if args.range else (0, None), log=log)
+        res["seconds"], res["cpu_seconds"] = time.perf_counter() - t0, time.process_time() - c0
         res["loadavg_before"], res["loadavg_after"] = load0, os.getloadavg()
         if args.only:
-            write_json(args.part_out or RESULTS / f"_part_{'_'.join(map(str, args.only))}.json", res, default=float)
+            tag = "_".join(map(str, args.only)) + (f"_{args.range[0]}_{args.range[1]}" if args.range else "")
+            write_json(args.part_out or RESULTS / f"_part_{tag}.json", res, default=float)
             return
+    finish(res)
+    raw = res.pop("raw")  # the p-values stay (pvalues); the per-realisation rows are summarised
+    res["raw_sizes"] = {c: len(r["div"]) for c, r in raw.items()}
     stem = "stats_calibration_quick" if args.quick else "stats_calibration"
     _hist_png(RESULTS / f"{stem}_pvalues.png", res["pvalues"])
     print(write_results(stem, tables(res, quick=args.quick), res, indent=1, default=float, machine=machine_info()))
