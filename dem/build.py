@@ -67,11 +67,12 @@ def grain_mass(scene: Scene, rad) -> np.ndarray:
 
 def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, dt_fraction=None,
                drag: float = 0.0, intruder: dict | None = None, omega=None, angle=None, box=None,
-               threads=None, energy: bool | None = None) -> Engine:
+               threads=None, energy: bool | None = None, sleep_every: int | None = None) -> Engine:
     """The Engine of ``scene`` for these particles (SI units).
 
     ``k_n`` overrides the scene's stiffness (preparation); the time step follows it.  ``energy``
-    (default ``[run] energy``) books the dissipated energy.
+    (default ``[run] energy``) books the dissipated energy.  ``sleep_every`` (steps per output
+    frame: the impact run's) turns on the scene's sleeping grains when ``[run] sleep = "on"``.
     """
     k_n = scene.k_n if k_n is None else float(k_n)
     k_scale = k_n / scene.k_n
@@ -79,10 +80,15 @@ def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, d
     en, mu = pair_tables(e_n=scene.contact.e_n, mu=scene.contact.mu, wall_e_n=scene.walls.e_n,
                          wall_mu=scene.walls.mu)
     mass = np.where(np.asarray(kind) == 0, grain_mass(scene, rad), 1.0)
+    r = scene.run
+    sleep = None
+    if sleep_every is not None and r.sleep == "on":
+        sleep = dict(speed=r.sleep_speed, force=r.sleep_force, frames=r.sleep_frames, every=int(sleep_every),
+                     reach=r.sleep_reach, wake_speed=r.wake_speed)
     return Engine(pos, vel, rad, mass, kind, k=k_n * scene.m_mean * G / scene.d_mean, dt=dt, e_n=en, mu=mu,
                   d_mean=scene.d_mean, hertz=scene.contact.model == "hertz",
                   friction=scene.friction,
                   k_t_ratio=scene.contact.k_t_ratio, gamma_t_ratio=scene.contact.gamma_t_ratio,
                   ending=scene.contact.ending, gravity=(0.0, G), skin=scene.run.skin * scene.d_mean,
                   intruder=intruder, omega=omega, angle=angle, drag=drag, box=box, threads=threads,
-                  energy=scene.run.energy == "on" if energy is None else energy)
+                  energy=scene.run.energy == "on" if energy is None else energy, sleep=sleep)

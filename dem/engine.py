@@ -28,6 +28,7 @@ import numpy as np
 
 from dem.damping import damping_table
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
+from dem.sleep import ASLEEP, AWAKE, frozen_force_magnitudes, sleep_check, work_weights
 from dem.stability import (  # noqa: F401  (BlowUpError: raised here, imported from here by callers)
     OVERLAP_MAX,
     OVERLAP_WARN,
@@ -54,6 +55,8 @@ from dem.stepper import (
     P_K,
     P_KT,
     P_OVLMAX,
+    P_WAKEA,
+    P_WAKEV2,
     REBUILD,
     contact_energy,
     make_stepper,
@@ -115,12 +118,20 @@ class Engine:
         Angular velocity (rad/s) and angle (rad), internal sense (+x towards +z).
     energy : bool
         Book the energy each contact dissipates (:meth:`energies`; a compile-time switch).
+    sleep : dict, optional
+        Freeze grains at rest far from the intruder (dem.sleep): ``speed`` (m/s: it and its listed
+        neighbours slower), ``force`` (net force below half this fraction of its weight to fall
+        asleep; a frozen grain wakes when its net force exceeds this fraction), ``frames`` (checks
+        in a row), ``every`` (steps between checks), ``reach`` (in intruder bounding radii from its
+        centre: never asleep nearer), ``wake_speed`` (m/s: a listed neighbour faster wakes it).
     """
+
+    SLEEP_KEYS = ("speed", "force", "frames", "every", "reach", "wake_speed")
 
     def __init__(self, pos, vel, radius, mass, kind, *, k, dt, e_n, mu, d_mean, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
                  skin=None, intruder=None, overlap_max=OVERLAP_MAX, overlap_warn=OVERLAP_WARN, omega=None,
-                 angle=None, drag=0.0, box=None, threads=None, energy=True):
+                 angle=None, drag=0.0, box=None, threads=None, energy=True, sleep=None):
         pos = np.ascontiguousarray(pos, float).reshape(-1, 2).copy()
         n = pos.shape[0]
         radius = np.asarray(radius, float).reshape(-1)
@@ -175,6 +186,12 @@ class Engine:
         prm[P_IHALFSKIN] = 0.5 * self.skin
         self.prm = prm
         self.k = float(k)
+        self.sleep = self._sleep_params(sleep)
+        self.awake = np.where(mobile, AWAKE, ASLEEP).astype(np.int8)  # dem.sleep states; walls never wake
+        self.fnet = np.zeros((n, 3))  # a frozen grain's net force (N) and torque (N m)
+        self.calm = np.zeros(n, np.int64)  # checks in a row at rest
+        self.nstep = 0  # steps since t = 0 (sleep checks every ``sleep["every"]``)
+        self.nfrozen = 0
         # intruder
         self.q = np.zeros(3)
         self.u = np.zeros(3)
@@ -237,7 +254,31 @@ class Engine:
 
     def _stepper(self):
         return make_stepper(hertz=self.hertz, friction=self.friction, ogive=self.intruder_shape == "ogive",
-                            parallel=self.threads > 1, energy=self.energy)
+                            parallel=self.threads > 1, energy=self.energy, sleep=self.sleep is not None)
+
+    def _sleep_params(self, sleep):
+        """The sleep switches checked (``ValueError`` naming the key); the wake thresholds into ``prm``."""
+        if sleep is None:
+            return None
+        sleep = dict(sleep)
+        unknown = set(sleep) ^ set(self.SLEEP_KEYS)
+        if unknown:
+            raise ValueError(f"Engine: sleep needs exactly the keys {', '.join(self.SLEEP_KEYS)}; "
+                             f"got {', '.join(sorted(sleep))}.")
+        for key in self.SLEEP_KEYS:
+            v = sleep[key]
+            if not (isinstance(v, (int, float, np.number)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Engine: sleep {key} = {v!r} must be a positive number.")
+        for key in ("frames", "every"):
+            if int(sleep[key]) != sleep[key]:
+                raise ValueError(f"Engine: sleep {key} = {sleep[key]!r} must be a whole number.")
+        if not sleep["wake_speed"] > sleep["speed"]:
+            raise ValueError(f"Engine: sleep wake_speed = {sleep['wake_speed']!r} m/s must exceed speed = "
+                             f"{sleep['speed']!r} m/s (a grain just asleep would wake its neighbours).")
+        g = math.hypot(*self.prm[[P_GX, P_GZ]])
+        self.prm[P_WAKEA] = sleep["force"] * g
+        self.prm[P_WAKEV2] = sleep["wake_speed"] ** 2
+        return sleep
 
     @property
     def has_intruder(self) -> bool:
@@ -262,7 +303,8 @@ class Engine:
         """Re-sort particles by cell and rebuild the neighbour lists, keeping contact history."""
         cell, ncx, ncz, x0, z0 = self._grid()
         perm, cstart = cell_sort(self.pos, cell, ncx, ncz, x0, z0)
-        for name in ("pos", "vel", "rad", "kind", "mass", "minv", "iinv", "w", "ang", "pid", "frc", "trq", "fmag"):
+        for name in ("pos", "vel", "rad", "kind", "mass", "minv", "iinv", "w", "ang", "pid", "frc", "trq", "fmag",
+                     "awake", "fnet", "calm"):
             setattr(self, name, np.ascontiguousarray(getattr(self, name)[perm]))
         start, nbr = half_list(self.pos, self.rad, self.minv, cstart, ncx, ncz, cell, x0, z0, self.skin)
         if self.friction:
@@ -279,6 +321,7 @@ class Engine:
         nch, n = self.bounds.size - 1, self.pos.shape[0]
         if getattr(self, "buf", None) is None or self.buf.shape[:2] != (nch, n):
             self.buf = np.zeros((nch, n, 4))
+            self.wbuf = np.zeros((nch, n), np.int8)
         self._rebuild_intruder(perm)
         self.nrebuild += 1
 
@@ -318,6 +361,24 @@ class Engine:
         if self._need_forces:  # forces of the initial state, no time advance
             self._call(1, 2, self.time - self.dt, record and nsteps == 0)
             self._need_forces = False
+            if record and nsteps == 0:
+                self._record_frozen()
+        left = int(nsteps)
+        every = int(self.sleep["every"]) if self.sleep is not None else left
+        while left > 0:  # in pieces that end at the sleep checks
+            piece = min(left, every - self.nstep % every) if self.sleep is not None else left
+            self._advance_by(piece, record and piece == left)
+            left -= piece
+            self.nstep += piece
+            if record and left == 0:
+                self._record_frozen()
+            if self.sleep is not None and self.nstep % every == 0:
+                self._sleep_check()
+        if not (np.isfinite(self.pos).all() and np.isfinite(self.vel).all() and np.isfinite(self.q).all()):
+            bad = np.flatnonzero(~(np.isfinite(self.pos).all(axis=1) & np.isfinite(self.vel).all(axis=1)))
+            raise nonfinite_error(self, int(bad[0]) if bad.size else -1, self.time)
+
+    def _advance_by(self, nsteps, record):
         left, mode = int(nsteps), 0
         while left > 0:
             status, done = self._call(left, mode, self.time, record)
@@ -331,15 +392,36 @@ class Engine:
             # the drift of the next step happened; its force half is pending after the rebuild
             self.rebuild() if status == REBUILD else self._rebuild_intruder()
             mode = 1
-        if not (np.isfinite(self.pos).all() and np.isfinite(self.vel).all() and np.isfinite(self.q).all()):
-            bad = np.flatnonzero(~(np.isfinite(self.pos).all(axis=1) & np.isfinite(self.vel).all(axis=1)))
-            raise nonfinite_error(self, int(bad[0]) if bad.size else -1, self.time)
+
+    def _sleep_check(self):
+        """Who falls asleep and who wakes near the intruder (dem.sleep.sleep_check); thread blocks
+        re-balanced on the work left."""
+        sp = self.sleep
+        reach = sp["reach"] * float(self.ip[I_RB]) if self.has_intruder else 0.0
+        g = self.prm[[P_GX, P_GZ]]
+        self.nfrozen, fell, woke = sleep_check(
+            self.pos, self.vel, self.w, self.rad, self.minv, self.iinv, self.frc, self.trq, self.start, self.nbr,
+            self.dfp, self.awake, self.fnet, self.calm, self.q, reach, float(g[0]), float(g[1]), float(sp["speed"]),
+            0.5 * self.prm[P_WAKEA], int(sp["frames"]), self.friction, self.ediss)
+        if fell or woke:
+            self._balance()
+
+    def _record_frozen(self):
+        """The recorded forces ``fmag`` completed with the skipped contacts between frozen bodies."""
+        if self.sleep is None or self.nfrozen == 0:
+            return
+        p = self.prm
+        law = (p[P_K], p[P_KT] * p[P_K], p[P_GTR], p[P_FLOOR], p[P_DT])
+        frozen_force_magnitudes(self.pos, self.rad, self.minv, self.kind, self.start, self.nbr, self.hist,
+                                self.awake, self.fmag, self.c_tab, self.mu_tab, law, p[P_INVD], self.hertz,
+                                self.friction)
 
     def _call(self, nsteps, mode, t0, record):
         status, done, who, ovl = self._advance(
             self.pos, self.vel, self.w, self.ang, self.rad, self.minv, self.iinv, self.kind, self.frc,
             self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.dfp, self.bounds,
-            self.buf, self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr, self.ihist, self.idfp,
+            self.buf, self.awake, self.fnet, self.wbuf, self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr,
+            self.ihist, self.idfp,
             self.prm, self.c_tab, self.mu_tab, self.ediss, t0, nsteps, mode, record)
         if status == NONFINITE:
             self.buf[:] = 0.0
@@ -351,7 +433,7 @@ class Engine:
     # ---- checkpoints ---------------------------------------------------------------------
     _STATE = ("pos", "vel", "w", "ang", "rad", "kind", "mass", "minv", "iinv", "pid", "frc", "trq", "fmag",
               "pos0", "start", "nbr", "hist", "dfp", "q", "u", "ip", "ifrc", "q0", "inbr", "ihist", "idfp",
-              "ediss", "prm")
+              "ediss", "prm", "awake", "fnet", "calm")
 
     def state_dict(self) -> dict:
         """Every array the stepper reads (copies), so a run restored by :meth:`load_state`
@@ -359,6 +441,8 @@ class Engine:
         st = {name: np.array(getattr(self, name), copy=True) for name in self._STATE}
         st["time"] = np.array(self.time)
         st["need_forces"] = np.array(self._need_forces)
+        st["nstep"] = np.array(self.nstep)
+        st["nfrozen"] = np.array(self.nfrozen)
         return st
 
     def load_state(self, st: dict) -> None:
@@ -370,15 +454,23 @@ class Engine:
             setattr(self, name, np.ascontiguousarray(st[name]))
         self.time = float(st["time"])
         self._need_forces = bool(st["need_forces"])
+        self.nstep, self.nfrozen = int(st["nstep"]), int(st["nfrozen"])
         self._balance()
         self.buf = np.zeros((self.bounds.size - 1, self.pos.shape[0], 4))
+        self.wbuf = np.zeros((self.bounds.size - 1, self.pos.shape[0]), np.int8)
 
     def _balance(self):
-        """Thread blocks of rows with equal work (list entries + particles)."""
+        """Thread blocks of rows with equal work (list entries + particles; with frozen grains, the
+        pairs and grains still computed)."""
         n = self.pos.shape[0]
         nch = max(1, min(self.threads, n))
-        target = np.linspace(0, self.start[-1] + n, nch + 1)
-        cum = self.start[:-1] + np.arange(n)
+        if self.sleep is not None and self.nfrozen and nch > 1:
+            wts = work_weights(self.start, self.nbr, self.awake)
+            cum = np.cumsum(wts) - wts
+            target = np.linspace(0, float(wts.sum()), nch + 1)
+        else:
+            target = np.linspace(0, self.start[-1] + n, nch + 1)
+            cum = self.start[:-1] + np.arange(n)
         b = np.searchsorted(cum, target[1:-1])
         self.bounds = np.concatenate([[0], b, [n]]).astype(np.int64)
 

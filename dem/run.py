@@ -187,7 +187,7 @@ def _run_impact(scene, output, *, resume, fresh, progress, cache_dir, packing, m
     pk = packing if packing is not None else prepare(scene, cache_dir=cache_dir, progress=progress)
     dt, nper = frame_steps(scene)
     intr = place_intruder(scene, pk.pos, pk.radius, pk.kind)
-    eng = engine_for(scene, pk.pos, pk.vel, pk.radius, pk.kind, intruder=intr, omega=pk.omega)
+    eng = engine_for(scene, pk.pos, pk.vel, pk.radius, pk.kind, intruder=intr, omega=pk.omega, sleep_every=nper)
     eng.dt = dt
     eng.prm[0] = dt
     mobile = pk.kind == 0

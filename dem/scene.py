@@ -46,7 +46,14 @@ against :data:`SCHEMA` (TOML type, unit, range) before anything else: a wrong on
     ``skin`` (neighbour-list skin as a fraction of the mean diameter, 0.3), ``frames_per_chunk``
     (output frames per written chunk and checkpoint, 50), ``energy`` ("on": the energy budget per
     frame, the dissipation booked contact by contact, +33 % per step; "off": the dissipated energy is
-    NaN in the trajectory).
+    NaN in the trajectory).  Sleeping grains (docs/physics.md §2, "Sleeping grains"): ``sleep``
+    ("off" | "on": grains at rest far from the intruder are frozen until a contact wakes them),
+    ``sleep_speed`` (m/s, a grain and its listed neighbours slower than it, 0.002), ``sleep_frames``
+    (output frames in a row at rest before it sleeps, 3), ``sleep_force`` (fraction of the grain's
+    weight: its net force must be below half of it to sleep, and a frozen grain wakes when it exceeds
+    it, 0.5), ``sleep_reach`` (intruder bounding radii from its centre within which no grain
+    sleeps, 3), ``wake_speed`` (m/s, a listed awake neighbour faster than it wakes a frozen grain,
+    0.02; above ``sleep_speed``).
 
 Derived quantities (mean diameter and mass, k, tau_c, time step) are properties of
 :class:`Scene`; all are in SI units.
@@ -141,6 +148,12 @@ class Run:
     skin: float = 0.3
     frames_per_chunk: int = 50
     energy: str = "on"
+    sleep: str = "off"
+    sleep_speed: float = 0.002
+    sleep_frames: int = 3
+    sleep_force: float = 0.5
+    sleep_reach: float = 3.0
+    wake_speed: float = 0.02
 
 
 REST_FRAMES = 10  # consecutive output frames below rest_speed that end a `stop = "rest"` run
@@ -276,6 +289,12 @@ SCHEMA: dict[str, dict[str, Key]] = {
         "skin": Key("number", lo=0.0, hi=10.0, lo_open=True),
         "frames_per_chunk": Key("integer", lo=1),
         "energy": Key("choice", choices=("on", "off")),
+        "sleep": Key("choice", choices=("off", "on")),
+        "sleep_speed": Key("number", unit="m/s", lo=0.0, hi=1e3, lo_open=True, example="0.002"),
+        "sleep_frames": Key("integer", lo=1, example="3"),
+        "sleep_force": Key("number", lo=0.0, hi=1e6, lo_open=True, example="0.5"),
+        "sleep_reach": Key("number", lo=1.0, hi=1e3, example="3.0"),
+        "wake_speed": Key("number", unit="m/s", lo=0.0, hi=1e3, lo_open=True, example="0.02"),
     },
 }
 
@@ -539,6 +558,9 @@ def _validate(scene: Scene, where: str) -> None:
     _check(r.rest_speed > 0, f"{where}: [run] rest_speed (m/s) must be positive.")
     _check(isinstance(r.frames_per_chunk, int) and r.frames_per_chunk >= 1,
            f"{where}: [run] frames_per_chunk must be a positive integer.")
+    _check(r.wake_speed > r.sleep_speed,
+           f"{where}: [run] wake_speed = {r.wake_speed!r} m/s must exceed sleep_speed = {r.sleep_speed!r} m/s "
+           "(else a grain just asleep would wake its neighbours); raise wake_speed.")
     # every value in range can still combine into a degenerate scene (a v_f of 1e-266 m/s: k_n = 0)
     for name, what in (("d_mean", "mean grain diameter (m)"), ("m_mean", "mean grain mass (kg)"),
                        ("k_n", "stiffness k_n from [contact] k_n, force_1pct or v_f"), ("k", "stiffness k (N/m)"),
@@ -572,7 +594,7 @@ def make_scene(raw: dict, *, name: str = "scene", path=None) -> Scene:
                 v = tuple(float(x) for x in v)
             elif isinstance(v, bool) or v is None:
                 pass
-            elif isinstance(v, int) and key not in ("seed", "frames_per_chunk"):
+            elif isinstance(v, int) and key not in ("seed", "frames_per_chunk", "sleep_frames"):
                 v = float(v)
             kw[key] = v
         try:

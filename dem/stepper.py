@@ -11,8 +11,8 @@ a finished step).
 The neighbour lists are built outside the stepper (dem.neighbours), when it asks for a rebuild.
 
 The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
-the compile-time switches (Hertz, friction, ogive, parallel), so code a scene does not use is
-folded away.  Compiled apart and shared by the variants: the law, :func:`dem.contact.contact_force`,
+the compile-time switches (Hertz, friction, ogive, parallel, energy, sleep), so code a scene does
+not use is folded away.  Compiled apart and shared by the variants: the law, :func:`dem.contact.contact_force`,
 once per (Hertz, friction), inlined by LLVM (the comment above it says why), and the intruder's
 geometry kernels (plain calls, which LLVM inlines; numba-inlined, both were copied into every
 variant with :func:`intruder_forces` before one was pruned).  Walls are fixed particles, so the
@@ -27,6 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from dem.contact import KIND_INTRUDER, KIND_WALL, contact_end, contact_force, hertz_factor
+from dem.sleep import AWAKE, WAKE, WOKEN, doze, frozen_pair
 
 # numba keys each kernel's cache on its own file; dem/__init__.py drops the package's cache when
 # any of its sources changes, so the dem.contact kernels inlined here are never stale.
@@ -36,7 +37,7 @@ OK, REBUILD, REBUILD_INTRUDER, OVERLAP, NONFINITE = 0, 1, 2, 3, 4
 
 # indices into the parameter vector ``prm``
 (P_DT, P_K, P_KT, P_GTR, P_FLOOR, P_GX, P_GZ, P_VACC, P_VOMEGA, P_DRAG, P_INVD, P_HALFSKIN2,
- P_OVLMAX, P_IHALFSKIN, NPRM) = range(15)
+ P_OVLMAX, P_IHALFSKIN, P_WAKEA, P_WAKEV2, NPRM) = range(17)
 # intruder state vectors: q = (x, z, angle), u = (v_x, v_z, omega), ip = (R, 1/m, 1/I, tail, R_bound, active)
 I_R, I_MINV, I_IINV, I_TAIL, I_RB, I_ACTIVE = range(6)
 
@@ -106,14 +107,16 @@ def first_nonfinite(pos, vel, lo, hi):
 
 
 @njit(cache=True, inline="always")
-def kick_drift(pos, vel, w, ang, frc, trq, minv, iinv, pos0, bounds, chmax, chbad, dt, gx, gz, drag, friction):
-    """First half kick and drift of the grains, per thread block: the largest squared displacement
-    since the last rebuild into ``chmax``, the first non-finite slot (or -1) into ``chbad``."""
+def kick_drift(pos, vel, w, ang, frc, trq, minv, iinv, pos0, awake, bounds, chmax, chbad, dt, gx, gz, drag, friction,
+               sleep):
+    """First half kick and drift of the grains (the awake ones, with ``sleep``), per thread block: the
+    largest squared displacement since the last rebuild into ``chmax``, the first non-finite slot (or
+    -1) into ``chbad``."""
     for c in prange(bounds.size - 1):
         dmax = 0.0
         dsum = 0.0  # finite unless a position is (one add: the search below runs only then)
         for i in range(bounds[c], bounds[c + 1]):
-            if minv[i] == 0.0:
+            if minv[i] == 0.0 or (sleep and awake[i] <= 0):
                 continue
             vel[i, 0] += 0.5 * dt * (frc[i, 0] * minv[i] + gx - drag * vel[i, 0])
             vel[i, 1] += 0.5 * dt * (frc[i, 1] * minv[i] + gz - drag * vel[i, 1])
@@ -143,8 +146,10 @@ def kick_drift_intruder(q, u, ifrc, ip, dt, gx, gz):
 
 
 @njit(cache=True, inline="always")
-def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, dt, gx, gz, drag, kick, rec, friction):
-    """Sum the thread buffers into the forces (zeroing them) and, with ``kick``, the second half kick."""
+def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, wbuf, dt, gx, gz, drag, wake_acc, kick, rec,
+                 friction, sleep):
+    """Sum the thread buffers into the forces (zeroing them) and, with ``kick``, the second half kick;
+    with ``sleep``, frozen grains move ``fnet`` on and wake or stay (dem.sleep.doze), unkicked."""
     nch = buf.shape[0]
     for i in prange(vel.shape[0]):
         fx = 0.0
@@ -162,13 +167,24 @@ def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, dt, gx, gz, drag, kick
             if rec:
                 fm += buf[c, i, 3]
                 buf[c, i, 3] = 0.0
+        frozen = False
+        if sleep:
+            flags = 0
+            for c in range(nch):
+                flags |= wbuf[c, i]
+                wbuf[c, i] = 0
+            if awake[i] == WOKEN:
+                awake[i] = AWAKE
+            elif awake[i] <= 0 and minv[i] != 0.0:
+                woke, fx, fz, tq = doze(i, fx, fz, tq, flags, frc, trq, fnet, awake, minv, gx, gz, wake_acc)
+                frozen = not woke
         frc[i, 0] = fx
         frc[i, 1] = fz
         if rec:
             fmag[i] = fm
         if friction:
             trq[i] = tq
-        if minv[i] == 0.0 or not kick:
+        if minv[i] == 0.0 or not kick or frozen:
             continue
         vel[i, 0] += 0.5 * dt * (fx * minv[i] + gx - drag * vel[i, 0])
         vel[i, 1] += 0.5 * dt * (fz * minv[i] + gz - drag * vel[i, 1])
@@ -224,12 +240,13 @@ def contact_law(prm):
 
 
 @njit(cache=True, inline="always")
-def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, chmax, chwho, dacc,
-                 law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, energy):
+def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, wbuf, chmax, chwho, dacc,
+                 law, inv_d, c_tab, mu_tab, wake_v2, rec, book, hertz, friction, energy, sleep):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
     the largest overlap per block (of the pair's smaller diameter) and its list entry into chmax,
     chwho; with ``energy`` (compile-time) and ``book`` the energy dissipated (J; normal, tangential,
-    wall contacts) added to dacc[block]."""
+    wall contacts) added to dacc[block]; with ``sleep``, pairs of two frozen bodies skipped and
+    frozen grains flagged (dem.sleep.frozen_pair)."""
     for c in prange(bounds.size - 1):
         bmax = 0.0
         who = 0
@@ -244,6 +261,8 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
             fmi = 0.0
             for m in range(start[i], start[i + 1]):
                 j = nbr[m]
+                if sleep and frozen_pair(c, i, j, awake, vel, wbuf, wake_v2):
+                    continue
                 ex = xi - pos[j, 0]
                 ez = zi - pos[j, 1]
                 rs = ri + rad[j]
@@ -317,18 +336,20 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
 
 
 @njit(cache=True, inline="always")
-def intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist, idfp,
-                    law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, ogive, energy):
+def intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, wbuf, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist,
+                    idfp, law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, ogive, energy, sleep):
     """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
     buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps (of the smaller diameter)
     into chmax[0] and, as -(m + 1), their list entry into chwho[0]; dissipation as
-    :func:`grain_forces`, into dacc[0]."""
+    :func:`grain_forces`, into dacc[0]; with ``sleep`` every listed frozen grain is woken."""
     ifx = 0.0
     ifz = 0.0
     itq = 0.0
     if ip[I_ACTIVE] > 0.0:  # 1: free intruder, 2: fixed obstacle (tests: a flat floor)
         for m in range(inbr.size):
             i = inbr[m]
+            if sleep and awake[i] <= 0:
+                wbuf[0, i] |= WAKE
             if ogive:
                 nx, nz, dist, lx, lz = geometry_ogive(pos[i, 0], pos[i, 1], q, ip)
             else:
@@ -435,7 +456,8 @@ def book_dissipation(dacc, ediss):
 _STEPPERS = {}
 
 
-def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True, energy: bool = True):
+def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True, energy: bool = True,
+                 sleep: bool = False):
     """The compiled stepper for this combination of contact laws (cached per combination).
 
     ``hertz`` multiplies the linear law by the Hertz factor, ``friction`` adds the tangential
@@ -443,7 +465,10 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     The flags are compile-time constants: code for what the scene does not use is not compiled.
     ``parallel=False`` compiles a serial stepper: small systems (tests, a few hundred grains) lose
     more to waking threads every step than they gain, above all on a busy machine.  ``energy``
-    books the energy every contact dissipates (+33 % per step on the demo bed, one thread).
+    books the energy every contact dissipates (+33 % per step on the demo bed, one thread).  ``sleep``
+    freezes the grains whose ``awake`` state (dem.sleep) is <= 0: not moved, their mutual contacts
+    skipped, woken by the force phases (flags in ``wbuf``, per thread block) or when ``fnet``
+    exceeds ``prm[P_WAKEA]`` times their mass.
 
     ``advance(...)`` runs up to ``nsteps`` steps from time ``t0`` and returns (status, steps done,
     particle slot, overlap): OK after all of them; REBUILD / REBUILD_INTRUDER after a drift that
@@ -456,20 +481,21 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     (``idfp`` for the intruder's list), (list entries, 2), hold each listed contact's last
     dissipative forces (N; along n and t).
     """
-    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel), bool(energy))
+    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel), bool(energy), bool(sleep))
     if key in _STEPPERS:
         return _STEPPERS[key]
-    HERTZ, FRICTION, OGIVE, PARALLEL, ENERGY = key
+    HERTZ, FRICTION, OGIVE, PARALLEL, ENERGY, SLEEP = key
 
     @njit(cache=True, parallel=PARALLEL, error_model="numpy")
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
-                start, nbr, hist, dfp, bounds, buf,
+                start, nbr, hist, dfp, bounds, buf, awake, fnet, wbuf,
                 q, u, ip, ifrc, q0, inbr, ihist, idfp,
                 prm, c_tab, mu_tab, ediss, t0, nsteps, mode, record):
         nch = bounds.size - 1
         if PARALLEL:  # (keeps PARALLEL in the closure, so the two variants cache apart)
             nch = bounds.size - 1
         dt, gx, drag, inv_d = prm[P_DT], prm[P_GX], prm[P_DRAG], prm[P_INVD]
+        wake_acc, wake_v2 = prm[P_WAKEA], prm[P_WAKEV2]
         law = contact_law(prm)
         moving = ip[I_ACTIVE] == 1.0
         chmax = np.zeros(nch)
@@ -478,8 +504,8 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
         for step in range(nsteps):
             gz = gravity_z(prm, t0 + step * dt)
             if not (mode != 0 and step == 0):
-                kick_drift(pos, vel, w, ang, frc, trq, minv, iinv, pos0, bounds, chmax, chwho, dt, gx, gz, drag,
-                           FRICTION)
+                kick_drift(pos, vel, w, ang, frc, trq, minv, iinv, pos0, awake, bounds, chmax, chwho, dt, gx, gz, drag,
+                           FRICTION, SLEEP)
                 if moving:
                     kick_drift_intruder(q, u, ifrc, ip, dt, gx, gz)
                 status, who = list_guard(chmax, chwho, q, q0, u, ip, prm, moving)
@@ -488,11 +514,12 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                     return status, step, who, 0.0
             rec = record and step == nsteps - 1
             kick = not (mode == 2 and step == 0)  # (no kick before this sample either: nothing to book)
-            grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, chmax, chwho, dacc,
-                         law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, ENERGY)
-            intruder_forces(pos, vel, w, rad, minv, kind, buf, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist,
-                            idfp, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, OGIVE, ENERGY)
-            sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, dt, gx, gz, drag, kick, rec, FRICTION)
+            grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, wbuf, chmax, chwho,
+                         dacc, law, inv_d, c_tab, mu_tab, wake_v2, rec, kick, HERTZ, FRICTION, ENERGY, SLEEP)
+            intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, wbuf, chmax, chwho, dacc, q, u, ip, ifrc, inbr,
+                            ihist, idfp, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, OGIVE, ENERGY, SLEEP)
+            sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, wbuf, dt, gx, gz, drag, wake_acc, kick,
+                         rec, FRICTION, SLEEP)
             if moving and kick:
                 kick_intruder(u, ifrc, ip, dt, gx, gz)
             c = overlap_guard(chmax, prm[P_OVLMAX])
