@@ -67,12 +67,14 @@ def grain_mass(scene: Scene, rad) -> np.ndarray:
 
 def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, dt_fraction=None,
                drag: float = 0.0, intruder: dict | None = None, omega=None, angle=None, box=None,
-               threads=None, energy: bool | None = None, sleep_every: int | None = None) -> Engine:
+               threads=None, energy: bool | None = None, sleep_every: int | None = None,
+               friction: bool | None = None) -> Engine:
     """The Engine of ``scene`` for these particles (SI units).
 
     ``k_n`` overrides the scene's stiffness (preparation); the time step follows it.  ``energy``
     (default ``[run] energy``) books the dissipated energy.  ``sleep_every`` (steps per output
     frame: the impact run's) turns on the scene's sleeping grains when ``[run] sleep = "on"``.
+    ``friction`` overrides the scene's tangential-history switch (benchmarks: True at mu = 0).
     """
     k_n = scene.k_n if k_n is None else float(k_n)
     k_scale = k_n / scene.k_n
@@ -87,7 +89,7 @@ def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, d
                      reach=r.sleep_reach, wake_speed=r.wake_speed)
     return Engine(pos, vel, rad, mass, kind, k=k_n * scene.m_mean * G / scene.d_mean, dt=dt, e_n=en, mu=mu,
                   d_mean=scene.d_mean, hertz=scene.contact.model == "hertz",
-                  friction=scene.friction,
+                  friction=scene.friction if friction is None else friction,
                   k_t_ratio=scene.contact.k_t_ratio, gamma_t_ratio=scene.contact.gamma_t_ratio,
                   ending=scene.contact.ending, gravity=(0.0, G), skin=scene.run.skin * scene.d_mean,
                   intruder=intruder, omega=omega, angle=angle, drag=drag, box=box, threads=threads,

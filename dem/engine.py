@@ -28,7 +28,7 @@ import numpy as np
 
 from dem.damping import damping_table
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
-from dem.sleep import ASLEEP, AWAKE, frozen_force_magnitudes, sleep_check, work_weights
+from dem.sleep import ASLEEP, AWAKE, frozen_force_magnitudes, sleep_check, transpose, work_weights
 from dem.stability import (  # noqa: F401  (BlowUpError: raised here, imported from here by callers)
     OVERLAP_MAX,
     OVERLAP_WARN,
@@ -277,7 +277,7 @@ class Engine:
                              f"{sleep['speed']!r} m/s (a grain just asleep would wake its neighbours).")
         g = math.hypot(*self.prm[[P_GX, P_GZ]])
         self.prm[P_WAKEA] = sleep["force"] * g
-        self.prm[P_WAKEV2] = sleep["wake_speed"] ** 2
+        self.prm[P_WAKEV2] = -1.0  # the wake speed squared once a grain is frozen (a check sets it)
         return sleep
 
     @property
@@ -315,13 +315,13 @@ class Engine:
         else:
             self.dfp = np.zeros((nbr.size, 2))
         self.start, self.nbr = start, nbr
+        self.rstart, self.rnbr = transpose(start, nbr) if self.sleep is not None else (self.start, self.nbr)
         self.pos0 = self.pos.copy()
         self._perm_last = perm
         self._balance()
         nch, n = self.bounds.size - 1, self.pos.shape[0]
         if getattr(self, "buf", None) is None or self.buf.shape[:2] != (nch, n):
             self.buf = np.zeros((nch, n, 4))
-            self.wbuf = np.zeros((nch, n), np.int8)
         self._rebuild_intruder(perm)
         self.nrebuild += 1
 
@@ -402,9 +402,10 @@ class Engine:
         self.nfrozen, fell, woke = sleep_check(
             self.pos, self.vel, self.w, self.rad, self.minv, self.iinv, self.frc, self.trq, self.start, self.nbr,
             self.dfp, self.awake, self.fnet, self.calm, self.q, reach, float(g[0]), float(g[1]), float(sp["speed"]),
-            0.5 * self.prm[P_WAKEA], int(sp["frames"]), self.friction, self.ediss)
+            float(sp["wake_speed"]), 0.5 * self.prm[P_WAKEA], int(sp["frames"]), self.friction, self.ediss)
         if fell or woke:
             self._balance()
+        self.prm[P_WAKEV2] = sp["wake_speed"] ** 2 if self.nfrozen else -1.0  # (no frozen grain: no wake phase)
 
     def _record_frozen(self):
         """The recorded forces ``fmag`` completed with the skipped contacts between frozen bodies."""
@@ -420,9 +421,8 @@ class Engine:
         status, done, who, ovl = self._advance(
             self.pos, self.vel, self.w, self.ang, self.rad, self.minv, self.iinv, self.kind, self.frc,
             self.trq, self.fmag, self.pos0, self.start, self.nbr, self.hist, self.dfp, self.bounds,
-            self.buf, self.awake, self.fnet, self.wbuf, self.q, self.u, self.ip, self.ifrc, self.q0, self.inbr,
-            self.ihist, self.idfp,
-            self.prm, self.c_tab, self.mu_tab, self.ediss, t0, nsteps, mode, record)
+            self.buf, self.awake, self.fnet, self.rstart, self.rnbr, self.q, self.u, self.ip, self.ifrc, self.q0,
+            self.inbr, self.ihist, self.idfp, self.prm, self.c_tab, self.mu_tab, self.ediss, t0, nsteps, mode, record)
         if status == NONFINITE:
             self.buf[:] = 0.0
             raise nonfinite_error(self, int(who), t0 + (done + 1) * self.dt)
@@ -457,7 +457,7 @@ class Engine:
         self.nstep, self.nfrozen = int(st["nstep"]), int(st["nfrozen"])
         self._balance()
         self.buf = np.zeros((self.bounds.size - 1, self.pos.shape[0], 4))
-        self.wbuf = np.zeros((self.bounds.size - 1, self.pos.shape[0]), np.int8)
+        self.rstart, self.rnbr = transpose(self.start, self.nbr) if self.sleep is not None else (self.start, self.nbr)
 
     def _balance(self):
         """Thread blocks of rows with equal work (list entries + particles; with frozen grains, the

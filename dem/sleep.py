@@ -6,15 +6,19 @@ every step, so it keeps carrying its load; a contact between two frozen bodies (
 particles) is skipped with its tangential history kept, since neither body moves.  A frozen grain
 carries ``fnet`` (N, N m): its net force (contacts and gravity) and torque when it fell asleep, moved
 on every step by the change of its computed contacts (the skipped ones cannot change).  It wakes
-when |fnet| exceeds ``wake_acc`` times its mass (a fraction of its weight), when a listed awake
-neighbour moves faster than the wake speed, or when the intruder comes near; woken, it starts from
-rest under ``fnet``, so its skipped contacts are in its first kick.
+within the step when |fnet| exceeds ``wake_acc`` times its mass (a fraction of its weight), the
+intruder lists it or a listed awake neighbour moves faster than the wake speed, and at the check of
+every output frame when the intruder is near; woken, it starts from rest under ``fnet``, so
+its skipped contacts are in its first kick.  A frozen grain listed with an awake one faster than the
+wake speed wakes at the next step (:func:`wake_struck`).
 
-States per slot (``awake``): AWAKE; WOKEN (woke at the last step: its frozen neighbours re-base
-``fnet``, since their computed contacts just gained this one); ASLEEP; DROWSY (frozen at the last
-check: re-based at the next step).  Wall particles are ASLEEP for good.  The per-step pieces are
-inlined into the stepper (dem.stepper); the check of every output frame (who falls asleep, who
-wakes near the intruder) runs between stepper calls (:func:`sleep_check`).
+States per slot (``awake``): AWAKE; WOKEN (woke in this step's force sum, AWAKE at its end); ASLEEP;
+DROWSY (asleep, its computed contacts changed: a neighbour fell asleep or woke; ``fnet`` re-based
+at the next step); WAKING (asleep, listed by the intruder or by a fast neighbour: wakes in this
+step's force sum).  Wall
+particles are ASLEEP for good.  The force loop only reads the states (a store there, even one never
+made, cost 50 % of a step: measured, benchmarks/results/dem_skip.md); the per-step pieces are
+inlined into the stepper (dem.stepper); the check runs between stepper calls (:func:`sleep_check`).
 """
 
 from __future__ import annotations
@@ -26,54 +30,68 @@ from numba import njit
 
 from dem.contact import contact_force, hertz_factor
 
-AWAKE, WOKEN, ASLEEP, DROWSY = 1, 2, 0, -1  # awake > 0, frozen <= 0
-WAKE, REBASE = 1, 2  # per-thread flags the force phases raise on a frozen grain (bits of ``wbuf``)
+AWAKE, WOKEN, ASLEEP, DROWSY, WAKING = 1, 2, 0, -1, -2  # awake > 0, frozen <= 0
 
 
 @njit(cache=True, inline="always")
-def frozen_pair(c, i, j, awake, vel, wbuf, wake_v2):
-    """True when both bodies of a listed pair are frozen (skip it).  With one frozen, flag it in
-    thread block c's ``wbuf``: REBASE if the other woke at the last step, WAKE if the other moves
-    faster than sqrt(wake_v2) (m/s)."""
-    si, sj = awake[i], awake[j]
-    if si <= 0 and sj <= 0:
-        return True
-    if si <= 0 or sj <= 0:
-        a, b = (i, j) if si > 0 else (j, i)  # a awake, b frozen
-        if awake[a] == WOKEN:
-            wbuf[c, b] |= REBASE
-        elif vel[a, 0] * vel[a, 0] + vel[a, 1] * vel[a, 1] > wake_v2:
-            wbuf[c, b] |= WAKE
-    return False
-
-
-@njit(cache=True, inline="always")
-def doze(i, fx, fz, tq, flags, frc, trq, fnet, awake, minv, gx, gz, wake_acc):
+def doze(i, fx, fz, tq, frc, trq, fnet, awake, minv, gx, gz, wake_acc):
     """A frozen grain i after this step's contacts (fx, fz, tq: its computed ones, N and N m):
-    ``fnet`` moved on by their change since the last step (unless re-based), then woken if asked or
-    if |fnet| > wake_acc / minv.  Returns (woke, the contact force and torque to store: the full
-    ones, fnet less gravity, when it woke)."""
-    if awake[i] == DROWSY or flags & REBASE:
-        awake[i] = ASLEEP
-    else:
+    ``fnet`` moved on by their change since the last step (unless its computed set changed), then
+    woken if WAKING or if |fnet| > wake_acc / minv.  Returns (woke, the contact force and torque to
+    store: the full ones, fnet less gravity, when it woke)."""
+    st = awake[i]
+    if st == ASLEEP:
         fnet[i, 0] += fx - frc[i, 0]
         fnet[i, 1] += fz - frc[i, 1]
         fnet[i, 2] += tq - trq[i]
-    if flags & WAKE or (fnet[i, 0] * fnet[i, 0] + fnet[i, 1] * fnet[i, 1]) * minv[i] * minv[i] > wake_acc * wake_acc:
+    awake[i] = ASLEEP
+    if st == WAKING or (fnet[i, 0] * fnet[i, 0] + fnet[i, 1] * fnet[i, 1]) * minv[i] * minv[i] > wake_acc * wake_acc:
         awake[i] = WOKEN
         return True, fnet[i, 0] - gx / minv[i], fnet[i, 1] - gz / minv[i], fnet[i, 2]
     return False, fx, fz, tq
 
 
+@njit(cache=True, inline="always")
+def wake_struck(vel, minv, awake, start, nbr, rstart, rnbr, wake_v2):
+    """Every frozen grain listed with an awake one faster than sqrt(wake_v2) (m/s) set WAKING: it wakes
+    in this step's force sum, before the fast one reaches it (serial: a phase of its own)."""
+    for i in range(awake.size):
+        if awake[i] <= 0 or vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] <= wake_v2:
+            continue
+        for m in range(start[i], start[i + 1]):
+            if awake[nbr[m]] <= 0 and minv[nbr[m]] != 0.0:
+                awake[nbr[m]] = WAKING
+        for m in range(rstart[i], rstart[i + 1]):
+            if awake[rnbr[m]] <= 0 and minv[rnbr[m]] != 0.0:
+                awake[rnbr[m]] = WAKING
+
+
+@njit(cache=True, inline="always")
+def woken_neighbours(awake, start, nbr, rstart, rnbr):
+    """After a force sum in which grains woke: each WOKEN grain AWAKE, its frozen neighbours DROWSY
+    (their computed contacts gain it at the next step).  ``rstart, rnbr``: the half list transposed."""
+    for i in range(awake.size):
+        if awake[i] != WOKEN:
+            continue
+        awake[i] = AWAKE
+        for m in range(start[i], start[i + 1]):
+            if awake[nbr[m]] == ASLEEP:
+                awake[nbr[m]] = DROWSY
+        for m in range(rstart[i], rstart[i + 1]):
+            if awake[rnbr[m]] == ASLEEP:
+                awake[rnbr[m]] = DROWSY
+
+
 @njit(cache=True)
 def sleep_check(pos, vel, w, rad, minv, iinv, frc, trq, start, nbr, dfp, awake, fnet, calm, q, reach, gx, gz,
-                v_sleep, a_sleep, n_calm, friction, ediss):
+                v_sleep, v_wake, a_sleep, n_calm, friction, ediss):
     """One check (every output frame).  A grain falls asleep after ``n_calm`` checks in a row at which
     it and every listed neighbour were slower than ``v_sleep`` (m/s; rotation as w r), its net force
     was below ``a_sleep`` times its mass and it was farther than ``reach`` (m; 0: no intruder) from
     the intruder's centre ``q``; its kinetic energy is booked as dissipated (``ediss[0]``, J) and the
     dissipative forces of its frozen pairs dropped (their second half would act on no one).  A
-    frozen grain nearer than ``reach`` wakes.  Returns (grains frozen, fell asleep, woke)."""
+    frozen grain nearer than ``reach``, or with a listed neighbour faster than ``v_wake``, wakes.
+    Returns (grains frozen, fell asleep, woke)."""
     n = pos.shape[0]
     speed = np.zeros(n)
     for i in range(n):
@@ -96,8 +114,8 @@ def sleep_check(pos, vel, w, rad, minv, iinv, frc, trq, start, nbr, dfp, awake, 
         near = ex * ex + ez * ez < reach * reach
         mi = 1.0 / minv[i]
         if awake[i] <= 0:
-            if near:
-                awake[i] = WOKEN
+            if near or hood[i] > v_wake:
+                awake[i] = AWAKE
                 frc[i, 0], frc[i, 1], trq[i] = fnet[i, 0] - gx * mi, fnet[i, 1] - gz * mi, fnet[i, 2]
                 woke += 1
             else:
@@ -118,8 +136,8 @@ def sleep_check(pos, vel, w, rad, minv, iinv, frc, trq, start, nbr, dfp, awake, 
         awake[i] = DROWSY
         fell += 1
         frozen += 1
-    if fell:
-        for i in range(n):  # their computed contacts lost the new sleepers': re-base at the next step
+    if fell or woke:
+        for i in range(n):  # their computed contacts changed: re-base at the next step
             if awake[i] == ASLEEP and minv[i] != 0.0:
                 awake[i] = DROWSY
         if dfp.shape[0] == nbr.size:
@@ -155,6 +173,16 @@ def frozen_force_magnitudes(pos, rad, minv, kind, start, nbr, hist, awake, fmag,
             fm = math.sqrt(f[0] * f[0] + f[1] * f[1])
             fmag[i] += fm
             fmag[j] += fm
+
+
+def transpose(start, nbr):
+    """The half list transposed (numpy): for each slot j, the rows i < j that list it (start, entries)."""
+    n = start.size - 1
+    row = np.repeat(np.arange(n), np.diff(start))
+    order = np.argsort(nbr, kind="stable")
+    rstart = np.zeros(n + 1, np.int64)
+    np.cumsum(np.bincount(nbr, minlength=n), out=rstart[1:])
+    return rstart, np.ascontiguousarray(row[order], np.int64)
 
 
 def work_weights(start, nbr, awake):

@@ -27,7 +27,7 @@ import numpy as np
 from numba import njit, prange
 
 from dem.contact import KIND_INTRUDER, KIND_WALL, contact_end, contact_force, hertz_factor
-from dem.sleep import AWAKE, WAKE, WOKEN, doze, frozen_pair
+from dem.sleep import WAKING, doze, wake_struck, woken_neighbours
 
 # numba keys each kernel's cache on its own file; dem/__init__.py drops the package's cache when
 # any of its sources changes, so the dem.contact kernels inlined here are never stale.
@@ -146,11 +146,13 @@ def kick_drift_intruder(q, u, ifrc, ip, dt, gx, gz):
 
 
 @njit(cache=True, inline="always")
-def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, wbuf, dt, gx, gz, drag, wake_acc, kick, rec,
+def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, dt, gx, gz, drag, wake_acc, kick, rec,
                  friction, sleep):
     """Sum the thread buffers into the forces (zeroing them) and, with ``kick``, the second half kick;
-    with ``sleep``, frozen grains move ``fnet`` on and wake or stay (dem.sleep.doze), unkicked."""
+    with ``sleep``, frozen grains move ``fnet`` on and wake or stay (dem.sleep.doze), unkicked.
+    Returns the number of grains woken."""
     nch = buf.shape[0]
+    nwoke = 0
     for i in prange(vel.shape[0]):
         fx = 0.0
         fz = 0.0
@@ -168,16 +170,11 @@ def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, wbuf, dt,
                 fm += buf[c, i, 3]
                 buf[c, i, 3] = 0.0
         frozen = False
-        if sleep:
-            flags = 0
-            for c in range(nch):
-                flags |= wbuf[c, i]
-                wbuf[c, i] = 0
-            if awake[i] == WOKEN:
-                awake[i] = AWAKE
-            elif awake[i] <= 0 and minv[i] != 0.0:
-                woke, fx, fz, tq = doze(i, fx, fz, tq, flags, frc, trq, fnet, awake, minv, gx, gz, wake_acc)
-                frozen = not woke
+        if sleep and awake[i] <= 0 and minv[i] != 0.0:
+            woke, fx, fz, tq = doze(i, fx, fz, tq, frc, trq, fnet, awake, minv, gx, gz, wake_acc)
+            frozen = not woke
+            if woke:
+                nwoke += 1
         frc[i, 0] = fx
         frc[i, 1] = fz
         if rec:
@@ -190,6 +187,7 @@ def sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, wbuf, dt,
         vel[i, 1] += 0.5 * dt * (fz * minv[i] + gz - drag * vel[i, 1])
         if friction:
             w[i] += 0.5 * dt * (tq * iinv[i] - drag * w[i])
+    return nwoke
 
 
 @njit(cache=True, inline="always")
@@ -240,13 +238,13 @@ def contact_law(prm):
 
 
 @njit(cache=True, inline="always")
-def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, wbuf, chmax, chwho, dacc,
-                 law, inv_d, c_tab, mu_tab, wake_v2, rec, book, hertz, friction, energy, sleep):
+def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, chmax, chwho, dacc,
+                 law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, energy, sleep):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
     the largest overlap per block (of the pair's smaller diameter) and its list entry into chmax,
     chwho; with ``energy`` (compile-time) and ``book`` the energy dissipated (J; normal, tangential,
-    wall contacts) added to dacc[block]; with ``sleep``, pairs of two frozen bodies skipped and
-    frozen grains flagged (dem.sleep.frozen_pair)."""
+    wall contacts) added to dacc[block]; with ``sleep``, pairs of two frozen bodies skipped (their
+    history kept: neither moves).  ``awake`` is only read here (dem.sleep says why)."""
     for c in prange(bounds.size - 1):
         bmax = 0.0
         who = 0
@@ -261,7 +259,7 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
             fmi = 0.0
             for m in range(start[i], start[i + 1]):
                 j = nbr[m]
-                if sleep and frozen_pair(c, i, j, awake, vel, wbuf, wake_v2):
+                if sleep and awake[i] <= 0 and awake[j] <= 0:
                     continue
                 ex = xi - pos[j, 0]
                 ez = zi - pos[j, 1]
@@ -336,7 +334,7 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
 
 
 @njit(cache=True, inline="always")
-def intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, wbuf, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist,
+def intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist,
                     idfp, law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, ogive, energy, sleep):
     """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
     buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps (of the smaller diameter)
@@ -348,8 +346,8 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, wbuf, chmax, chwho
     if ip[I_ACTIVE] > 0.0:  # 1: free intruder, 2: fixed obstacle (tests: a flat floor)
         for m in range(inbr.size):
             i = inbr[m]
-            if sleep and awake[i] <= 0:
-                wbuf[0, i] |= WAKE
+            if sleep and awake[i] <= 0 and minv[i] != 0.0:
+                awake[i] = WAKING
             if ogive:
                 nx, nz, dist, lx, lz = geometry_ogive(pos[i, 0], pos[i, 1], q, ip)
             else:
@@ -467,8 +465,9 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     more to waking threads every step than they gain, above all on a busy machine.  ``energy``
     books the energy every contact dissipates (+33 % per step on the demo bed, one thread).  ``sleep``
     freezes the grains whose ``awake`` state (dem.sleep) is <= 0: not moved, their mutual contacts
-    skipped, woken by the force phases (flags in ``wbuf``, per thread block) or when ``fnet``
-    exceeds ``prm[P_WAKEA]`` times their mass.
+    skipped, woken when listed by the intruder or with a grain faster than sqrt(``prm[P_WAKEV2]``), or
+    when ``fnet`` exceeds ``prm[P_WAKEA]`` times their mass (``rstart, rnbr``, the half list
+    transposed, find their neighbours).
 
     ``advance(...)`` runs up to ``nsteps`` steps from time ``t0`` and returns (status, steps done,
     particle slot, overlap): OK after all of them; REBUILD / REBUILD_INTRUDER after a drift that
@@ -488,7 +487,7 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
 
     @njit(cache=True, parallel=PARALLEL, error_model="numpy")
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
-                start, nbr, hist, dfp, bounds, buf, awake, fnet, wbuf,
+                start, nbr, hist, dfp, bounds, buf, awake, fnet, rstart, rnbr,
                 q, u, ip, ifrc, q0, inbr, ihist, idfp,
                 prm, c_tab, mu_tab, ediss, t0, nsteps, mode, record):
         nch = bounds.size - 1
@@ -512,14 +511,18 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
                 if status != OK:
                     book_dissipation(dacc, ediss)
                     return status, step, who, 0.0
+            if SLEEP and wake_v2 >= 0.0:  # (< 0: no grain frozen at the last check, dem.engine)
+                wake_struck(vel, minv, awake, start, nbr, rstart, rnbr, wake_v2)
             rec = record and step == nsteps - 1
             kick = not (mode == 2 and step == 0)  # (no kick before this sample either: nothing to book)
-            grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, wbuf, chmax, chwho,
-                         dacc, law, inv_d, c_tab, mu_tab, wake_v2, rec, kick, HERTZ, FRICTION, ENERGY, SLEEP)
-            intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, wbuf, chmax, chwho, dacc, q, u, ip, ifrc, inbr,
+            grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, chmax, chwho,
+                         dacc, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, ENERGY, SLEEP)
+            intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, chmax, chwho, dacc, q, u, ip, ifrc, inbr,
                             ihist, idfp, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, OGIVE, ENERGY, SLEEP)
-            sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, wbuf, dt, gx, gz, drag, wake_acc, kick,
-                         rec, FRICTION, SLEEP)
+            nwoke = sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, dt, gx, gz, drag, wake_acc,
+                                 kick, rec, FRICTION, SLEEP)
+            if SLEEP and nwoke > 0:
+                woken_neighbours(awake, start, nbr, rstart, rnbr)
             if moving and kick:
                 kick_intruder(u, ifrc, ip, dt, gx, gz)
             c = overlap_guard(chmax, prm[P_OVLMAX])
