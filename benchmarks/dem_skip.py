@@ -54,6 +54,11 @@ def impact(sc, pk, frames, *, sigma=0.0, seed=0, friction=None):
         vel[g] += np.random.default_rng(seed).normal(scale=sigma, size=(int(g.sum()), 2))
     dt, nper = frame_steps(sc)
     t0, c0 = time.perf_counter(), time.process_time()
+    if sc.run.sleep == "on":  # the check's kernels compiled (or loaded) here, not in the timed frames
+        warm = sc.replace(run={"sleep_speed": 500.0, "wake_speed": 1e3, "sleep_force": 1e6, "sleep_frames": 1})
+        w = engine_for(warm, pk.pos, np.zeros_like(vel), pk.radius, pk.kind, sleep_every=1, threads=1,
+                       friction=friction)
+        w.step(2, record=True)
     eng = engine_for(sc, pk.pos, vel, pk.radius, pk.kind, intruder=place_intruder(sc, pk.pos, pk.radius, pk.kind),
                      omega=pk.omega, sleep_every=nper, threads=1, friction=friction)
     eng.dt = eng.prm[0] = dt

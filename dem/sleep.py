@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, prange
 
 from dem.contact import contact_force, hertz_factor
 
@@ -54,16 +54,19 @@ def doze(i, fx, fz, tq, frc, trq, fnet, awake, minv, gx, gz, wake_acc):
 @njit(cache=True, inline="always")
 def wake_struck(vel, minv, awake, start, nbr, rstart, rnbr, wake_v2):
     """Every frozen grain listed with an awake one faster than sqrt(wake_v2) (m/s) set WAKING: it wakes
-    in this step's force sum, before the fast one reaches it (serial: a phase of its own)."""
-    for i in range(awake.size):
-        if awake[i] <= 0 or vel[i, 0] * vel[i, 0] + vel[i, 1] * vel[i, 1] <= wake_v2:
+    in this step's force sum, before the fast one reaches it.  Walks the frozen grains' neighbours
+    (few while little sleeps) and writes only their own states."""
+    for i in prange(awake.size):
+        if awake[i] > 0 or minv[i] == 0.0:
             continue
         for m in range(start[i], start[i + 1]):
-            if awake[nbr[m]] <= 0 and minv[nbr[m]] != 0.0:
-                awake[nbr[m]] = WAKING
+            j = nbr[m]
+            if awake[j] > 0 and vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] > wake_v2:
+                awake[i] = WAKING
         for m in range(rstart[i], rstart[i + 1]):
-            if awake[rnbr[m]] <= 0 and minv[rnbr[m]] != 0.0:
-                awake[rnbr[m]] = WAKING
+            j = rnbr[m]
+            if awake[j] > 0 and vel[j, 0] * vel[j, 0] + vel[j, 1] * vel[j, 1] > wake_v2:
+                awake[i] = WAKING
 
 
 @njit(cache=True, inline="always")
