@@ -189,6 +189,10 @@ def main(argv=None):
         runs = scene_cases(sc, pk, frames, f"{name}_{int(ms)}ms_", a, want)
         data["scenes"][name] = {"ms": ms, "grains": pk.n_grains, "runs": runs}
         lines += table(name, sc, pk, ms, runs, a.seeds)
+    lines += ["What the figures decide (docs/physics.md §2, \"Sleeping grains\", \"Verlet skin\", \"Tangential "
+              "force\"): sleeping stays off (during an impact the bed keeps moving, < 0.4 % of it sleeps, nothing is "
+              "gained; looser thresholds freeze the far field and change the depth by many spreads); mu = 0 without "
+              "the history is 1.45 x on the same trajectory (the mu0 on/off rows); the skin stays 0.3 d.", ""]
     C.write_results("dem_skip", lines, data, machine=machine)
     print("\n".join(lines))
 
