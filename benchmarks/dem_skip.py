@@ -205,8 +205,10 @@ def table(name, sc, pk, ms, runs, seeds):
         vals = np.array([at(runs[f"seed {s}"], t) for s in range(1, seeds + 1) if f"seed {s}" in runs] +
                         [at(base, t)])
         spread[t] = vals.std(axis=0, ddof=1) if len(vals) > 2 else np.full(2, np.nan)
+    loads = [r["load"][0] for r in runs.values() if "load" in r]
     lines = [f"## {name}: {pk.n_grains} grains, R = {sc.intruder.radius * 100:.2f} cm at {sc.intruder.v0:g} m/s, "
-             f"v_f = {sc.contact.v_f or 300:g} m/s, {ms:g} ms", "",
+             f"v_f = {sc.contact.v_f or 300:g} m/s, {ms:g} ms (1-min load average during the runs "
+             f"{min(loads):.1f}-{max(loads):.1f} on 2 cores)", "",
              "spread (s.d. of the base and perturbed runs): " + ", ".join(
                  f"{t} ms: {spread[t][0] * 1e3:.3f} mm, {spread[t][1]:.4f} m/s" for t in times), "",
              "| case | CPU s | wall s | first call s (JIT or cache) | particle-steps/s (CPU) | vs base | steps per "
