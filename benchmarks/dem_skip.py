@@ -193,7 +193,12 @@ def main(argv=None):
               "force\"): sleeping stays off (during an impact the bed keeps moving, < 0.4 % of it sleeps, nothing is "
               "gained; looser thresholds freeze the far field and change the depth by many spreads); mu = 0 without "
               "the history is 1.45 x on the same trajectory (the mu0 on/off rows); the skin stays 0.3 d.", ""]
-    C.write_results("dem_skip", lines, data, machine=machine)
+    for sc_data in data["scenes"].values():  # per-frame series to 0.1 um, 10 um/s, 1 us: the file stays small
+        for r in sc_data["runs"].values():
+            for key, nd in (("depth_m", 7), ("speed_m_s", 5), ("time_s", 6)):
+                if key in r:
+                    r[key] = [round(x, nd) for x in r[key]]
+    C.write_results("dem_skip", lines, data, machine=machine, indent=None)
     print("\n".join(lines))
 
 
