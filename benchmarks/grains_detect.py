@@ -38,7 +38,7 @@ from _common import loadavg, machine_info, write_results  # noqa: E402
 from piv.grains.detect import detect_disks  # noqa: E402
 from piv.grains.profile_fit import fit_edges  # noqa: E402
 from synthetic_data.flows import Uniform  # noqa: E402
-from synthetic_data.pairs import photoelastic_pair  # noqa: E402
+from synthetic_data.pairs import moving_pack, photoelastic_pair  # noqa: E402
 
 HAND_COUNT = {"pegs_step09-0001.jpg": {"small": 15, "large": 14, "total": 29,
               "note": "counted by eye on the full frame (29 disks: 15 of about 52 px radius, 14 of about 75 px)"}}
@@ -224,28 +224,6 @@ def _link_one(work: Path, refresh):
             f"detections false; {res['tracks']} tracks; fastest grain {res['max_grain_speed_px_per_frame']:.1f} px/frame.")
     print(line)
     return [line], res
-
-
-def moving_pack(n_frames, *, shape=(1024, 1024), disk_diameter_px=20.0, step_px=(0.5, 0.3), seed=7):
-    """Frames of one dense photoelastic pack moving rigidly by ``step_px`` per frame, every contact force
-    redrawn as ``(1 + 0.3 xi)`` of its mean in each frame, 2 % noise, 8 bit."""
-    from synthetic_data.photoelastic import PhotoelasticStyle, render_disks
-    from synthetic_data.sensor import Sensor, expose
-
-    _, _, tr = photoelastic_pair(Uniform(0.0, 0.0), shape, seed=seed, disk_diameter_px=disk_diameter_px,
-                                 noise=0.02, bit_depth=8)
-    rng = np.random.default_rng(seed)
-    style = PhotoelasticStyle(texture_seed=seed)
-    out, sensor = [], None
-    for k in range(n_frames):
-        con = tr.contacts_a
-        xi = rng.standard_normal(int(con.pair.max()) + 1)
-        con = con.replace(normal=con.normal * np.maximum(1.0 + 0.3 * xi[con.pair], 0.0))
-        irr = render_disks(tr.cols_a + k * step_px[0], tr.rows_a + k * step_px[1], tr.radius, shape=shape,
-                           m_per_px=4e-4, contacts=con, angle=tr.angle_mid, ids=np.arange(tr.radius.size), style=style)
-        sensor = sensor or Sensor().with_noise(0.02, mean_signal=float(irr.mean()))
-        out.append(expose(irr, sensor, seed=seed * 1000 + k))
-    return np.stack(out)
 
 
 def run_speed(work: Path, n_frames: int = 40, workers: int = 2):

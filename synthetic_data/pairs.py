@@ -26,7 +26,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from .flows import CylinderFlow, Flow
+from .flows import CylinderFlow, Flow, Uniform
 from .packing import random_packing
 from .photoelastic import Contacts, PhotoelasticStyle, render_disks
 from .render import DiskStyle, render_pixels, to_bit_depth
@@ -604,3 +604,22 @@ def sequence(flow, n_frames, shape=(512, 512), *, seed, kind="disks", disk_diame
         return DiskTruth(cm, rm, rad, ang0 + (k + 0.5) * turn, ca, ra, cb, rb, turn, flow)
 
     return frames, truth
+
+
+def moving_pack(n_frames, *, shape=(1024, 1024), disk_diameter_px=20.0, step_px=(0.5, 0.3), seed=7):
+    """Frames of one dense photoelastic pack moving rigidly by ``step_px`` per frame, every contact force
+    redrawn as ``(1 + 0.3 xi)`` of its mean in each frame, 2 % noise, 8 bit."""
+    _, _, tr = photoelastic_pair(Uniform(0.0, 0.0), shape, seed=seed, disk_diameter_px=disk_diameter_px,
+                                 noise=0.02, bit_depth=8)
+    rng = np.random.default_rng(seed)
+    style = PhotoelasticStyle(texture_seed=seed)
+    out, sensor = [], None
+    for k in range(n_frames):
+        con = tr.contacts_a
+        xi = rng.standard_normal(int(con.pair.max()) + 1)
+        con = con.replace(normal=con.normal * np.maximum(1.0 + 0.3 * xi[con.pair], 0.0))
+        irr = render_disks(tr.cols_a + k * step_px[0], tr.rows_a + k * step_px[1], tr.radius, shape=shape,
+                           m_per_px=4e-4, contacts=con, angle=tr.angle_mid, ids=np.arange(tr.radius.size), style=style)
+        sensor = sensor or Sensor().with_noise(0.02, mean_signal=float(irr.mean()))
+        out.append(expose(irr, sensor, seed=seed * 1000 + k))
+    return np.stack(out)

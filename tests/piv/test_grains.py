@@ -193,15 +193,11 @@ def test_edge_model_fit_centres_disks_of_a_body_channel_to_hundredths_of_a_px():
 def test_following_disks_from_their_predictions_matches_full_detection():
     # a dense pack moving 3 px right and 1.5 px down per frame, forces redrawn 30 % every frame, 2 % noise, 8 bit:
     # blocks of 6 frames (full detection on 2 of them) against the full detector on every frame
-    import sys
-    from pathlib import Path
 
     from piv.grains.detect import floor_level
     from piv.grains.follow import follow_block
     from piv.grains.link import link_blocks
-
-    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "benchmarks"))
-    from grains_detect import moving_pack
+    from synthetic_data.pairs import moving_pack
 
     nf, step, shape = 12, (3.0, 1.5), (192, 192)
     imgs = moving_pack(nf, shape=shape, step_px=step, seed=5)
