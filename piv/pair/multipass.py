@@ -284,9 +284,10 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                 groups = [(np.arange(n), region)]
             else:  # a few windows: each cluster of them is deformed over its own bounding region
                 groups = [(pos, _region_buffers(lat, sel[pos], w)) for pos in _clusters(sel, lat)]
-            later = []  # (positions, job) of deferred uncertainties (``detect``)
+            later = []  # (positions, job) of deferred uncertainties (``detect``, final iteration only: windows
+            # an earlier iteration's refinement leaves alone keep that iteration's errors)
             for pos, where in groups:
-                stats = {"defer": detect} if last_pass else None
+                stats = {"defer": detect and last} if last_pass else None
                 out = _correlate_set(ia, ib, a, b, mask_arr, use_mask, lat, w, sel[pos], rflat, cflat,
                                      where, mode, kk, pu, pv, plat, method, debias, settings.fft,
                                      binned=settings.bin_first_pass and k == 0 and npass > 1,
