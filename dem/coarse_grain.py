@@ -22,7 +22,8 @@ from compare.field import Flag, FlowFieldError, Grid, check_grid_size, make_flow
 from compare.provenance import config_hash
 from dem.trajectory import KIND_GRAIN, validate_trajectory
 
-__all__ = ["coarse_grain", "bed_grid", "kernel_normalisation", "deposit_frame", "sampling_error", "frame_correlation"]
+__all__ = ["coarse_grain", "bed_grid", "analysis_window", "kernel_normalisation", "deposit_frame", "sampling_error",
+           "frame_correlation"]
 
 log = logging.getLogger(__name__)
 
@@ -196,6 +197,43 @@ def bed_grid(traj, *, dx: float | None = None) -> Grid:
     r_int = float(a["intruder_radius"])   # NaN in a tracked trajectory of a video without an intruder
     z_min = -2.0 * r_int if np.isfinite(r_int) else float(np.nanmin(z_all))
     return Grid.covering(x_min=x_min, x_max=x_max, z_min=z_min, z_max=z_max, dx=dx)
+
+
+def analysis_window(traj, *, dx: float | None = None, v_fraction: float = 0.15, half_width: float = 3.0,
+                    above: float = 1.5, below: float = 4.0, margin: int = 2) -> tuple[Grid, np.ndarray]:
+    """The part of a trajectory the steady-state analysis reads (compare.steady.steady_state with the
+    same box and ``v_fraction``): (grid, frame indices).
+
+    Frames: the span from the first to the last frame with the intruder submerged (centre deeper
+    than R) and moving at ``v_fraction`` of its fastest speed or more; the field keeps the intruder
+    track of every frame, so the analysis finds the same speed scale and the same frames.  Grid: the
+    nodes of :func:`bed_grid` (same spacing and origin, so each node's value is the one of the full
+    field) covering the co-moving box at every one of those frames, plus ``margin`` nodes for the
+    box's bilinear resampling.
+    """
+    from compare.steady import box_coordinates
+
+    full = bed_grid(traj, dx=dx)
+    R = float(traj.attrs["intruder_radius"])
+    zc = np.asarray(traj["intruder_z"].values, float)
+    xc = np.asarray(traj["intruder_x"].values, float)
+    v = np.asarray(traj["intruder_v_z"].values, float)
+    keep = np.isfinite(zc) & (zc > R) & np.isfinite(v) & (v >= v_fraction * np.nanmax(v)) & (v > 0)
+    if not keep.any():
+        raise FlowFieldError(f"no frame has the intruder submerged and faster than {v_fraction:g} of its top speed: "
+                             "nothing for the analysis; coarse-grain the whole trajectory instead.")
+    sel = np.flatnonzero(keep)
+    frames = np.arange(sel[0], sel[-1] + 1)
+    x_rel, z_rel = box_coordinates(R, full.dx, half_width=half_width, above=above, below=below)
+    pad = margin * full.dx
+    lo_x, hi_x = np.nanmin(xc[frames]) + x_rel[0] - pad, np.nanmax(xc[frames]) + x_rel[-1] + pad
+    lo_z, hi_z = np.nanmin(zc[frames]) + z_rel[0] - pad, np.nanmax(zc[frames]) + z_rel[-1] + pad
+    j0 = max(0, int(np.floor((lo_x - full.x0) / full.dx)))
+    j1 = min(full.nx - 1, int(np.ceil((hi_x - full.x0) / full.dx)))
+    i0 = max(0, int(np.floor((lo_z - full.z0) / full.dx)))
+    i1 = min(full.nz - 1, int(np.ceil((hi_z - full.z0) / full.dx)))
+    grid = Grid(x0=full.x0 + j0 * full.dx, z0=full.z0 + i0 * full.dx, dx=full.dx, nx=j1 - j0 + 1, nz=i1 - i0 + 1)
+    return grid, frames
 
 
 def _deviations(x, z, v_x, v_z, u_x, u_z, grid: Grid) -> np.ndarray:

@@ -18,6 +18,7 @@ import dataclasses
 import logging
 import math
 import os
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -83,12 +84,22 @@ class Packing:
 
 
 def packing_hash(scene: Scene) -> str:
-    """Hash of everything that makes the packing: bed, contact, walls, preparation, time step."""
+    """Hash of everything that makes the packing: bed, contact, walls, preparation, time step.
+
+    Not the intruder, the scene's name or the rest of ``[run]``: the paper's scenes of one bed and
+    contact law (every intruder, every run) share one packing (:func:`packing_file`).
+    """
     cfg = {k: dataclasses.asdict(getattr(scene, k)) for k in ("bed", "contact", "walls", "preparation")}
     cfg["dt_fraction"] = scene.run.dt_fraction
     cfg["skin"] = scene.run.skin
     cfg["version"] = PREP_VERSION
     return config_hash(cfg)
+
+
+def packing_file(scene: Scene, folder) -> Path:
+    """Where the packing of ``scene`` is cached in ``folder``: named by its hash alone, so every scene
+    with the same bed, contact and preparation finds it."""
+    return Path(folder) / f"packing-{packing_hash(scene)}.nc"
 
 
 def free_surface(pos, radius, kind, *, width: float, bin_width: float) -> float:
@@ -112,6 +123,30 @@ def packing_fraction(pos, radius, kind, *, x_min, x_max, z_min, z_max) -> float:
 
 STIFFEN_FACTOR = 1.1  # stiffness ratio of one preparation stage
 RATTLER_SHARE = 0.002  # fastest share of the grains left out of the settling speed
+
+
+class _StageClock:
+    """Wall and CPU time (s) and simulated time (s) of each preparation stage, for the packing's attrs."""
+
+    def __init__(self):
+        self.stages, self._wall, self._cpu, self._t = [], time.perf_counter(), time.process_time(), 0.0
+
+    def lap(self, name, eng, *, sim=None):
+        """End stage ``name`` at ``eng``'s time (or after ``sim`` s simulated on engines since rebuilt)."""
+        w, c = time.perf_counter(), time.process_time()
+        self.stages.append((name, w - self._wall, c - self._cpu, eng.time - self._t if sim is None else sim))
+        self._wall, self._cpu, self._t = w, c, eng.time
+
+    def attrs(self) -> dict:
+        out = {}
+        for name, w, c, sim in self.stages:
+            out[f"prep_{name}_wall_s"], out[f"prep_{name}_cpu_s"], out[f"prep_{name}_sim_s"] = w, c, sim
+        out["prep_wall_s"] = sum(s[1] for s in self.stages)
+        out["prep_cpu_s"] = sum(s[2] for s in self.stages)
+        return out
+
+    def summary(self) -> str:
+        return ", ".join(f"{n} {w:.0f} s wall / {c:.0f} s CPU / {sim:.3g} s simulated" for n, w, c, sim in self.stages)
 
 
 def _rms_speed(eng) -> float:
@@ -152,6 +187,7 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
     from tqdm.auto import tqdm
 
     p = scene.preparation
+    clock = _StageClock()
     n = grain_count(scene)
     gpos, grad, gvel = lattice(scene, n=n, seed=p.seed)
     height = -gpos[:, 1].min() + 3 * max(scene.bed.diameters)
@@ -164,6 +200,7 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
     eng = engine_for(scene, pos, vel, rad, kind, k_n=k_prep, drag=p.drag, energy=False)
     bar = tqdm(total=4, desc=f"prepare {scene.name} ({n} grains)", disable=not progress, leave=False)
     t_settle = _settle(eng, scene, max_time=p.max_settle_time, label="settle", bar=bar)
+    clock.lap("settle", eng)
     bar.update()
     if p.gamma > 0 and p.vibration_time > 0:
         eng.prm[P_DRAG] = 0.0  # the vibration is not damped
@@ -176,8 +213,10 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
             bar.set_postfix_str(f"vibrate: t={eng.time:.3f} s")
         eng.prm[P_VACC] = 0.0
         eng.prm[P_DRAG] = p.drag
+    clock.lap("vibrate", eng)
     bar.update()
     t_settle2 = _settle(eng, scene, max_time=p.max_settle_time, label="settle again", bar=bar)
+    clock.lap("settle_again", eng)
     bar.update()
     # stiffen to the run's k_n in small geometric stages, with drag, then settle at the run
     # stiffness. Each stage raises the elastic energy at fixed overlaps by its factor; with a
@@ -186,13 +225,17 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
     if not math.isclose(k_prep, scene.k_n):
         stages = max(1, int(math.ceil(abs(math.log(scene.k_n / k_prep)) / math.log(STIFFEN_FACTOR))))
         st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
+        t_stiff = 0.0
         for s in range(1, stages + 1):
             k_s = k_prep * (scene.k_n / k_prep) ** (s / stages)
             eng = engine_for(scene, st["pos"], st["vel"], rad, kind, k_n=k_s, drag=p.drag, omega=st["w"],
                              energy=False)
             eng.step(int(20 / scene.run.dt_fraction))  # ~20 collision times at this stiffness
             st = dict(pos=eng.ordered("pos"), vel=eng.ordered("vel"), w=eng.ordered("w"))
+            t_stiff += eng.time
+        clock.lap("stiffen", eng, sim=t_stiff)
         _settle(eng, scene, max_time=p.max_settle_time, label="settle stiff", bar=bar)
+        clock.lap("settle_stiff", eng)
     bar.update()
     bar.close()
     pos = eng.ordered("pos")
@@ -210,8 +253,9 @@ def build_packing(scene: Scene, *, progress: bool = False) -> Packing:
              "bed_depth": depth, "bed_width": scene.bed.width, "bed_x_min": -0.5 * scene.bed.width,
              "bed_x_max": 0.5 * scene.bed.width, "packing_fraction": phi, "n_grains": n,
              "settle_time_s": t_settle, "settle_again_time_s": t_settle2, "k_n_prep": k_prep,
-             "granflow_version": granflow_version()}
-    log.info("%s: prepared %d grains, depth %.4g m, packing fraction %.3f", scene.name, n, depth, phi)
+             "granflow_version": granflow_version(), **clock.attrs()}
+    log.info("%s: prepared %d grains, depth %.4g m, packing fraction %.3f; stages %s", scene.name, n, depth, phi,
+             clock.summary())
     return Packing(pos=pos, radius=rad_o, mass=mass, kind=kind_o, vel=eng.ordered("vel"),
                    omega=eng.ordered("w"), attrs=attrs)
 
@@ -220,7 +264,8 @@ def cached_packing_path(scene: Scene, *, cache_dir=None) -> Path | None:
     """The path of the cached packing of ``scene`` if one exists (shipped first, then the cache)."""
     h = packing_hash(scene)
     for folder in (PACKING_DIR, Path(cache_dir) if cache_dir else default_cache_dir()):
-        for cand in (folder / f"{scene.name}-{h}.nc", folder / f"{scene.name}.nc"):
+        # by hash (shared); by scene name and hash, or shipped by name, as older granflow saved them
+        for cand in (packing_file(scene, folder), folder / f"{scene.name}-{h}.nc", folder / f"{scene.name}.nc"):
             if cand.exists():
                 try:
                     with xr.open_dataset(cand, engine="netcdf4") as ds:
@@ -254,7 +299,7 @@ def prepare(scene: Scene, *, cache_dir=None, progress: bool = False, force: bool
             return pk
     pk = build_packing(scene, progress=progress)
     folder = Path(cache_dir) if cache_dir else default_cache_dir()
-    path = folder / f"{scene.name}-{pk.attrs['hash']}.nc"
+    path = packing_file(scene, folder)
     pk.save(path)
     log.info("%s: packing cached at %s", scene.name, path)
     pk.attrs["cache_hit"] = 0

@@ -166,3 +166,34 @@ def test_ogive_tail_is_masked_to_its_length():
     above = (np.abs(X) < 0.018) & (Z < zc - 0.032)
     assert np.all(ff.flag.values[0][tail] == Flag.MASKED)
     assert not np.any(ff.flag.values[0][above] == Flag.MASKED)
+
+
+def test_analysis_window_is_the_full_field_where_the_analysis_reads_it():
+    """analysis_window: the frames the steady state selects and the nodes its co-moving box covers;
+    the field there is the full bed field's, node for node."""
+    from dem.coarse_grain import analysis_window, bed_grid
+
+    nt = 12
+    traj = _traj(n=2500, nt=nt, box=(-0.15, 0.15, 0.0, 0.25), seed=4)
+    zc = np.linspace(0.0, 0.11, nt)  # R = 0.02 m: submerged from the third frame on
+    vz = np.linspace(3.0, 0.2, nt)  # below 0.15 of the top speed in the last frame
+    traj["intruder_z"].values[:] = zc
+    traj["intruder_v_z"].values[:] = vz
+    grid, frames = analysis_window(traj, dx=D / 2)
+    keep = (zc > 0.02) & (vz >= 0.15 * 3.0)
+    np.testing.assert_array_equal(frames, np.flatnonzero(keep))
+    full_grid = bed_grid(traj, dx=D / 2)
+    j0 = int(round((grid.x0 - full_grid.x0) / grid.dx))
+    i0 = int(round((grid.z0 - full_grid.z0) / grid.dx))
+    assert grid.nx < full_grid.nx and grid.dx == full_grid.dx
+    assert grid.x[0] <= -3 * 0.02 and grid.z[0] <= zc[frames[0]] - 1.5 * 0.02  # the box, with its margin
+    assert grid.z[-1] >= min(zc[frames[-1]] + 4 * 0.02, full_grid.z[-1])
+    full = coarse_grain(traj, dx=D / 2)
+    part = coarse_grain(traj, grid=grid, frames=frames)
+    sub = full.isel(time=frames, z=slice(i0, i0 + grid.nz), x=slice(j0, j0 + grid.nx))
+    for name in ("u_x", "u_z"):
+        np.testing.assert_allclose(part[name].values, sub[name].values, rtol=1e-12, atol=1e-15, equal_nan=True)
+    for name in ("u_x_err", "u_z_err"):  # ~0 for this rigid flow: the square root of a rounding error
+        np.testing.assert_allclose(part[name].values, sub[name].values, atol=1e-8, equal_nan=True)
+    np.testing.assert_array_equal(part["flag"].values, sub["flag"].values)
+    np.testing.assert_array_equal(part["frame_intruder_v"].values, vz)  # the whole track: same speed scale

@@ -22,7 +22,7 @@ def test_shipped_scenes_pass_and_the_count_is_the_builders():
     demo = load_scene("demo")
     assert round(estimate(demo).grains) == grain_count(demo)
     paper = estimate(load_scene("paper_R635_linear"))
-    assert 2.3e4 < paper.grains < 2.5e4 and 1 < paper.hours < 12 and paper.memory_bytes < 1e9
+    assert 3.0e4 < paper.grains < 3.2e4 and 1 < paper.hours < 12 and paper.memory_bytes < 1e9  # 0.90 m x 0.90 m
     assert estimate(demo, prepare=False).prepare_steps == 0 and estimate(demo, run=False).disk_bytes == 0
 
 

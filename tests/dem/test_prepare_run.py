@@ -1,5 +1,7 @@
 """Preparation (packing, cache) and the impact run (trajectory, resume, blow-up) on small scenes."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 import xarray as xr
@@ -52,6 +54,24 @@ def test_second_prepare_uses_the_cache(small, cache, monkeypatch):
     # a different preparation (seed) is a different hash, so it is not taken from the cache
     assert prep.packing_hash(sc.replace(preparation={"seed": 4})) != prep.packing_hash(sc)
     assert prep.cached_packing_path(sc.replace(preparation={"seed": 4}), cache_dir=cache) is None
+
+
+def test_scenes_of_one_bed_share_one_packing(small, cache, monkeypatch):
+    """The packing depends on bed, contact, walls and preparation only: another intruder, another run
+    length or frame rate, another scene name reuse it; another contact law or seed does not."""
+    sc, pk = small
+    monkeypatch.setattr(prep, "build_packing", lambda *a, **k: pytest.fail("prepared again"))
+    other = sc.replace(intruder={"radius": 0.5 * sc.intruder.radius, "v0": 1.0, "density": 7000.0,
+                                 "thickness": 0.002}, run={"duration": 0.05, "output_fps": 1000.0})
+    other = dataclasses.replace(other, name="another_scene")
+    assert prep.packing_hash(other) == prep.packing_hash(sc)
+    again = prep.prepare(other, cache_dir=cache)
+    assert again.attrs["cache_hit"] == 1
+    np.testing.assert_array_equal(again.pos, pk.pos)
+    for change in ({"contact": {"mu": 0.0}}, {"contact": {"model": "hertz"}}, {"preparation": {"seed": 9}},
+                   {"bed": {"depth": 0.06}}):
+        assert prep.packing_hash(sc.replace(**change)) != prep.packing_hash(sc), change
+    assert prep.packing_file(sc, cache).name == f"packing-{prep.packing_hash(sc)}.nc"
 
 
 def test_shipped_demo_packing_matches_its_scene():

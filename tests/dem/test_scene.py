@@ -15,7 +15,7 @@ def test_shipped_scenes_load_and_cover_the_paper():
     for r in ("R318", "R635", "R1015", "ogive465"):
         for m in ("linear", "hertz", "frictionless"):
             sc = load_scene(f"paper_{r}_{m}")
-            assert sc.bed.width == 0.9 and sc.bed.depth == 0.7 and sc.intruder.v0 == 4.0
+            assert sc.bed.width == 0.9 and sc.bed.depth == 0.9 and sc.intruder.v0 == 4.0  # deep: docs/physics.md §1
             assert (sc.contact.mu == 0) == (m == "frictionless")
             assert sc.contact.model == ("hertz" if m == "hertz" else "linear")
     assert load_scene("paper_ogive465_linear").intruder.shape == "ogive"

@@ -1,0 +1,92 @@
+"""Where a paper-bed preparation spends its time, and what a softer, more damped protocol saves.
+
+Prepares a column of the paper bed (the scene's depth, a reduced width: the settling of a column
+is the full bed's, with fewer grains) under protocol variants and reports each stage's wall, CPU and
+simulated time (dem.prepare's stage clock), the packing fraction and the settled depth:
+
+    python benchmarks/dem_prepare_speed.py --variant old      # the protocol before: k_n 1e5, drag 5 /s
+    python benchmarks/dem_prepare_speed.py --variant soft     # k_n 2e4, drag 5 /s
+    python benchmarks/dem_prepare_speed.py --variant soft_drag20
+    python benchmarks/dem_prepare_speed.py --table            # the table of every variant measured
+
+Each variant's row is kept in benchmarks/_work/prepare_speed/<variant>.json (run variants in parallel
+processes); --table writes benchmarks/results/dem_prepare_speed.md and .json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+import time
+
+import _common
+from _common import machine_info, write_results
+
+VARIANTS = {  # [preparation] overrides
+    "old": {"k_n": 1.0e5, "drag": 5.0},
+    "soft": {"k_n": 2.0e4, "drag": 5.0},
+    "soft_drag20": {"k_n": 2.0e4, "drag": 20.0},
+    "shipped": {},
+}
+STAGES = ("settle", "vibrate", "settle_again", "stiffen", "settle_stiff")
+
+
+def one(variant, scene_name, width):
+    from dem.prepare import prepare
+    from dem.scene import load_scene
+
+    sc = load_scene(scene_name)
+    # a small intruder so that it fits the column (the intruder is no input of the packing)
+    sc = sc.replace(bed={"width": width}, intruder={"radius": 0.2 * width}, preparation=VARIANTS[variant])
+    with tempfile.TemporaryDirectory() as tmp:
+        t0, c0 = time.perf_counter(), time.process_time()
+        pk = prepare(sc, cache_dir=tmp, force=True)
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    a = pk.attrs
+    row = {"variant": variant, "scene": scene_name, "width_m": width, "n_grains": pk.n_grains,
+           "k_n_prep": float(a["k_n_prep"]), "drag": sc.preparation.drag, "wall_s": wall, "cpu_s": cpu,
+           "packing_fraction": float(a["packing_fraction"]), "bed_depth_m": float(a["bed_depth"]),
+           "load": os.getloadavg()[0], "threads": os.environ.get("NUMBA_NUM_THREADS", "all")}
+    for s in STAGES:
+        for q in ("wall", "cpu", "sim"):
+            row[f"{s}_{q}_s"] = float(a.get(f"prep_{s}_{q}_s", float("nan")))
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--variant", choices=sorted(VARIANTS))
+    ap.add_argument("--scene", default="paper_R635_linear")
+    ap.add_argument("--width", type=float, default=0.15, help="column width (m)")
+    ap.add_argument("--table", action="store_true")
+    a = ap.parse_args(argv)
+    work = _common.WORK / "prepare_speed"
+    work.mkdir(parents=True, exist_ok=True)
+    if a.variant:
+        row = one(a.variant, a.scene, a.width)
+        _common.write_json(work / f"{a.variant}.json", row, indent=2)
+        print(json.dumps(row, indent=1))
+    if not a.table:
+        return 0
+    rows = [json.loads(p.read_text()) for p in sorted(work.glob("*.json"))]
+    md = ["# Preparation: where the time goes, and a faster protocol", "",
+          "A column of the paper bed (the scene's depth and protocol, a reduced width). Per stage: wall / CPU / "
+          "simulated time (s). Timings on a loaded machine (2 cores shared by several jobs): compare CPU times. "
+          "Command: `python benchmarks/dem_prepare_speed.py --variant V` per row, then `--table`.", "",
+          "| variant | grains | k_n prep | drag (1/s) | " + " | ".join(STAGES) + " | total wall / CPU (s) | "
+          "packing fraction | depth (m) | load |",
+          "|---|---|---|---|" + "---|" * len(STAGES) + "---|---|---|---|"]
+    for r in rows:
+        cells = [f"{r[s + '_wall_s']:.0f} / {r[s + '_cpu_s']:.0f} / {r[s + '_sim_s']:.3g}" for s in STAGES]
+        md.append(f"| {r['variant']} | {r['n_grains']} | {r['k_n_prep']:.3g} | {r['drag']:g} | " + " | ".join(cells)
+                  + f" | {r['wall_s']:.0f} / {r['cpu_s']:.0f} | {r['packing_fraction']:.4f} | {r['bed_depth_m']:.4f} |"
+                  f" {r['load']:.1f} |")
+    print(write_results("dem_prepare_speed", md, rows, indent=2, machine=machine_info()))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
