@@ -4,9 +4,10 @@ Prepares a column of the paper bed (the scene's depth, a reduced width: the sett
 is the full bed's, with fewer grains) under protocol variants and reports each stage's wall, CPU and
 simulated time (dem.prepare's stage clock), the packing fraction and the settled depth:
 
-    python benchmarks/dem_prepare_speed.py --variant old      # the protocol before: k_n 1e5, drag 5 /s
-    python benchmarks/dem_prepare_speed.py --variant soft     # k_n 2e4, drag 5 /s
-    python benchmarks/dem_prepare_speed.py --variant soft_drag20
+    python benchmarks/dem_prepare_speed.py --variant shipped  # the scene's bed and protocol (its cached packing)
+    python benchmarks/dem_prepare_speed.py --variant old --width 0.10   # the protocol before: k_n 1e5, drag 5 /s
+    python benchmarks/dem_prepare_speed.py --variant soft --width 0.10  # k_n 2e4, drag 5 /s
+    python benchmarks/dem_prepare_speed.py --variant soft_drag20 --width 0.10
     python benchmarks/dem_prepare_speed.py --table            # the table of every variant measured
 
 Each variant's row is kept in benchmarks/_work/prepare_speed/<variant>.json (run variants in parallel
@@ -20,7 +21,6 @@ import json
 import os
 import sys
 import tempfile
-import time
 
 import _common
 from _common import machine_info, write_results
@@ -39,17 +39,19 @@ def one(variant, scene_name, width):
     from dem.scene import load_scene
 
     sc = load_scene(scene_name)
-    # a small intruder so that it fits the column (the intruder is no input of the packing)
-    sc = sc.replace(bed={"width": width}, intruder={"radius": 0.2 * width}, preparation=VARIANTS[variant])
-    with tempfile.TemporaryDirectory() as tmp:
-        t0, c0 = time.perf_counter(), time.process_time()
-        pk = prepare(sc, cache_dir=tmp, force=True)
-        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    if width is None:  # the scene's own bed: its cached packing (the default cache) if one was made
+        pk = prepare(sc)
+    else:  # a small intruder so that it fits the column (the intruder is no input of the packing)
+        sc = sc.replace(bed={"width": width}, intruder={"radius": 0.2 * width}, preparation=VARIANTS[variant])
+        with tempfile.TemporaryDirectory() as tmp:
+            pk = prepare(sc, cache_dir=tmp, force=True)
     a = pk.attrs
-    row = {"variant": variant, "scene": scene_name, "width_m": width, "n_grains": pk.n_grains,
-           "k_n_prep": float(a["k_n_prep"]), "drag": sc.preparation.drag, "wall_s": wall, "cpu_s": cpu,
+    row = {"variant": variant, "scene": scene_name, "width_m": sc.bed.width, "n_grains": pk.n_grains,
+           "k_n_prep": float(a["k_n_prep"]), "drag": sc.preparation.drag, "wall_s": float(a["prep_wall_s"]),
+           "cpu_s": float(a["prep_cpu_s"]),
            "packing_fraction": float(a["packing_fraction"]), "bed_depth_m": float(a["bed_depth"]),
-           "load": os.getloadavg()[0], "threads": os.environ.get("NUMBA_NUM_THREADS", "all")}
+           "load": os.getloadavg()[0], "threads": os.environ.get("NUMBA_NUM_THREADS", "all"),
+           "cached": bool(a.get("cache_hit"))}
     for s in STAGES:
         for q in ("wall", "cpu", "sim"):
             row[f"{s}_{q}_s"] = float(a.get(f"prep_{s}_{q}_s", float("nan")))
@@ -60,14 +62,15 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--variant", choices=sorted(VARIANTS))
     ap.add_argument("--scene", default="paper_R635_linear")
-    ap.add_argument("--width", type=float, default=0.15, help="column width (m)")
+    ap.add_argument("--width", type=float, default=None,
+                    help="column width (m); default the scene's bed, whose packing is taken from the cache when made")
     ap.add_argument("--table", action="store_true")
     a = ap.parse_args(argv)
     work = _common.WORK / "prepare_speed"
     work.mkdir(parents=True, exist_ok=True)
     if a.variant:
         row = one(a.variant, a.scene, a.width)
-        _common.write_json(work / f"{a.variant}.json", row, indent=2)
+        _common.write_json(work / f"{a.variant}_{row['width_m']:g}m.json", row, indent=2)
         print(json.dumps(row, indent=1))
     if not a.table:
         return 0

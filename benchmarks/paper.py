@@ -1,6 +1,7 @@
 """The paper's table: docs/physics.md §6's checklist from granflow's DEM, beside the paper's values.
 
     python benchmarks/paper.py [--size small|large] [--quick] [--work DIR] [--only NAME ...] [--progress]
+    python benchmarks/paper.py --full [--quick] [--jobs 2] ...   (the full table: benchmarks/paper_full.py)
 
 For the R = 6.35 cm scene in the three force models (linear frictional, Hertz frictional, linear
 frictionless), and other radii for the collapse with R, each run's scene is derived from the
@@ -455,6 +456,10 @@ Written from the runs of 13 Dec 2026 (numbers rounded; a rerun differs by the ru
 
 def main(argv=None):
     argv = sys.argv[1:] if argv is None else argv
+    if "--full" in argv:  # the full table with seed spreads (and its --quick proof): benchmarks/paper_full.py
+        import paper_full
+
+        return paper_full.main(argv)
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--size", choices=sorted(BEDS), default="small")
     ap.add_argument("--quick", action="store_true", help="the linear R = 6.35 cm run only, small bed")
