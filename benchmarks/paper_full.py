@@ -214,6 +214,7 @@ def closure(size: str, work: Path) -> dict | None:
     from dem.trajectory import open_trajectory
     from piv.run import run_piv
     from piv.settings import PIVSettings
+    from synthetic_data.camera import Camera
     from synthetic_data.video import render_trajectory
     from synthetic_data.workflows.demo import demo_camera
 
@@ -222,6 +223,8 @@ def closure(size: str, work: Path) -> dict | None:
         return None
     st = PIVSettings(windows=(64, 32, 16), overlap=0.5)
     rec = {"run": run_record(case_scene(CLOSURE_CASE, size)), "piv": st.to_dict(), "render_seed": 1}
+    if size == "full":  # the paper-like camera (1024 x 1024 px at 0.4 mm/px, synthetic_data/camera.py), not the
+        rec["camera"] = "Camera()"  # whole 0.9 m bed; the quick bed fits a whole-bed camera of about that size
     rec = json.loads(json.dumps(rec, default=str))
     path = work / "cases" / "closure.json"
     if path.exists():
@@ -232,7 +235,8 @@ def closure(size: str, work: Path) -> dict | None:
     video, piv_path = work / "closure" / "video", work / "closure" / "piv.nc"
     t0 = time.perf_counter()
     if not (video / "granflow.json").exists():
-        render_trajectory(traj, demo_camera(traj), video, seed=1)
+        render_trajectory(traj, demo_camera(traj) if size == "quick" else Camera(fps=float(traj.attrs["output_fps"])),
+                          video, seed=1)
     t_render = time.perf_counter() - t0
     t0 = time.perf_counter()
     if not piv_path.exists():
