@@ -1,8 +1,10 @@
-"""The intruder's drag law fitted to its trajectory: M dv/dt = M g - h0 v^2 (- f0) (docs/physics.md §2).
+"""The intruder's drag law fitted to its trajectory: M dv/dt = M g - h0 v^2 (- f0 or - k z) (docs/physics.md §1).
 
 The paper gives the grains' force on a circular-nosed intruder as ``F ~ h0 v^2`` with
-``h0 / D ~ 5 kg/m^2`` (D = 2R) and no static term; an optional constant ``f0`` (N) stands for the
-depth-independent part of a static resistance, which a frictional intruder needs to stop at all.
+``h0 / D ~ 5 kg/m^2`` (D = 2R) and no static term; an optional static resistance, which a frictional
+intruder needs to stop at all, is either a constant ``f0`` (N) or grows with the depth ``z`` of the
+intruder's lowest point, ``k z`` (N/m, the hydrostatic-like form of the impact literature); ``S_z``
+below is then ``int z dt`` and ``k`` takes the place of ``f0``.
 The fit integrates the equation of motion instead of differentiating a noisy speed: from the window's
 first frame ``t_a``,
 
@@ -34,7 +36,7 @@ class DragFit:
     h0: float
     h0_err: float
     h0_over_D: float
-    f0: float
+    f0: float  # N (static="constant") or N/m (static="depth": the k of k z)
     f0_err: float
     residual_rms: float
     t_start: float
@@ -59,7 +61,7 @@ def _window(t, z, v, *, radius, v0, z_min, v_min_fraction):
     return i0, i1
 
 
-def fit_drag(t, z, v, *, mass: float, radius: float, static: bool = False, v0: float | None = None,
+def fit_drag(t, z, v, *, mass: float, radius: float, static: bool | str = False, v0: float | None = None,
              z_min: float | None = None, v_min_fraction: float = 0.25, g: float = G) -> DragFit:
     """Fit ``M dv/dt = M g - h0 v^2 (- f0)`` to an intruder trajectory.
 
@@ -71,8 +73,9 @@ def fit_drag(t, z, v, *, mass: float, radius: float, static: bool = False, v0: f
         Intruder mass M (kg).
     radius : float
         Intruder radius R (m): D = 2R for ``h0_over_D``, and the default start of the window.
-    static : bool
-        Also fit the constant static force ``f0`` (N); the paper's law has none (default).
+    static : False, True / "constant", or "depth"
+        Also fit a static force: a constant ``f0`` (N), or ``k z`` with z the depth of the lowest point
+        (``f0`` then holds k, N/m); the paper's law has none (default).
     v0 : float, optional
         Reference speed (m/s) for the window's end; default the trajectory's first speed.
     z_min : float, optional
@@ -82,6 +85,8 @@ def fit_drag(t, z, v, *, mass: float, radius: float, static: bool = False, v0: f
     g : float
         Gravity (m/s^2) along +z.
     """
+    if static not in (False, True, "constant", "depth"):
+        raise ValueError(f"fit_drag: static={static!r}: give False, True / 'constant' (f0, N) or 'depth' (k z, N/m).")
     t, z, v = (np.asarray(a, float) for a in (t, z, v))
     if not (t.shape == z.shape == v.shape and t.ndim == 1):
         raise ValueError(f"fit_drag: t, z and v must be 1D arrays of one length, got {t.shape}, {z.shape}, {v.shape}.")
@@ -91,21 +96,26 @@ def fit_drag(t, z, v, *, mass: float, radius: float, static: bool = False, v0: f
     t, z, v = t[ok], z[ok], v[ok]
     v0 = float(v[0]) if v0 is None else float(v0)
     i0, i1 = _window(t, z, v, radius=radius, v0=v0, z_min=z_min, v_min_fraction=v_min_fraction)
-    n_par = 2 if static else 1
+    n_par = 2 if static is not False else 1
     if i1 - i0 < n_par + 3:
         raise ValueError(f"fit_drag: {i1 - i0} frames between the submerged start ({t[min(i0, t.size - 1)]:.4g} s) "
                          f"and the speed's fall below {v_min_fraction:g} v0: too few; lower v_min_fraction or z_min.")
     tw, vw = t[i0:i1] - t[i0], v[i0:i1]
     S = np.concatenate([[0.0], np.cumsum(0.5 * (vw[1:] ** 2 + vw[:-1] ** 2) * np.diff(tw))])
     y = (vw - vw[0] - g * tw) * mass  # N s: the momentum the grains took, = -(h0 S + f0 t)
-    A = np.column_stack([-S, -tw]) if static else -S[:, None]
+    if static == "depth":
+        zl = z[i0:i1] + radius  # the lowest point's depth
+        base = np.concatenate([[0.0], np.cumsum(0.5 * (zl[1:] + zl[:-1]) * np.diff(tw))])
+    else:
+        base = tw
+    A = np.column_stack([-S, -base]) if static is not False else -S[:, None]
     coef, *_ = np.linalg.lstsq(A, y, rcond=None)
     res = y - A @ coef
     dof = max(1, y.size - n_par)
     cov = np.linalg.pinv(A.T @ A) * float(res @ res) / dof
     h0 = float(coef[0])
-    f0 = float(coef[1]) if static else 0.0
+    f0 = float(coef[1]) if static is not False else 0.0
     return DragFit(h0=h0, h0_err=float(np.sqrt(cov[0, 0])), h0_over_D=h0 / (2.0 * radius), f0=f0,
-                   f0_err=float(np.sqrt(cov[1, 1])) if static else 0.0,
+                   f0_err=float(np.sqrt(cov[1, 1])) if static is not False else 0.0,
                    residual_rms=float(np.sqrt(np.mean(res ** 2))) / mass, t_start=float(t[i0]),
                    t_end=float(t[i1 - 1]), n_frames=int(i1 - i0))

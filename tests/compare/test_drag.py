@@ -56,3 +56,18 @@ def test_window_and_bad_input():
         fit_drag(t, z, v, mass=M, radius=R, z_min=10.0)
     with pytest.raises(ValueError, match="mass"):
         fit_drag(t, z, v, mass=0.0, radius=R)
+
+
+def test_depth_static_term_recovered():
+    """M v' = M g - h0 v^2 - k z (z of the lowest point) integrated numerically, fitted back."""
+    from scipy.integrate import solve_ivp
+
+    h0, k = 0.6, 40.0
+    sol = solve_ivp(lambda _, y: [y[1], G - (h0 * y[1] ** 2 + k * (y[0] + R)) / M], (0, 0.4), [-R, 4.0],
+                    t_eval=np.arange(0, 0.4, 1 / FPS), rtol=1e-10, atol=1e-12)
+    z, v = sol.y
+    keep = v > 0.2
+    fit = fit_drag(sol.t[keep], z[keep], v[keep], mass=M, radius=R, static="depth", z_min=-R, v_min_fraction=0.0)
+    assert fit.h0 == pytest.approx(h0, rel=2e-3) and fit.f0 == pytest.approx(k, rel=2e-3)
+    with pytest.raises(ValueError, match="static"):
+        fit_drag(sol.t, z, v, mass=M, radius=R, static="linear")
