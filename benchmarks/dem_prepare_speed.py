@@ -110,10 +110,11 @@ def main(argv=None):
              and "v_f300" in r["variant"] or r["variant"] == "shipped"]
     for r in stiff:
         share = (r["stiffen_cpu_s"] + r["settle_stiff_cpu_s"]) / r["cpu_s"]
+        floor = r["settle_stiff_sim_s"] < 0.025
         md += ["", f"{r['variant']}: stiffening and the settling at the run's stiffness take {share:.0%} of the CPU time; "
-               f"the last settle runs its floor of 0.02 s ({r['settle_stiff_sim_s']:.3g} s simulated, "
-               f"{r['settle_stiff_cpu_s']:.0f} s CPU) at the run's step: 7 sound crossings of a 0.9 m bed at 300 m/s "
-               f"({r['width_m'] / 300 * 1e3:.1f} ms each here), after a stiffening with drag."]
+               f"the last settle ({r['settle_stiff_sim_s']:.3g} s simulated, {r['settle_stiff_cpu_s']:.0f} s CPU at the "
+               f"run's step) " + ("is its floor of 0.02 s" if floor else "ran past its 0.02 s floor to reach the "
+               "settling speed") + f"; a sound crossing of this bed at 300 m/s takes {r['width_m'] / 300 * 1e3:.1f} ms."]
     print(write_results("dem_prepare_speed", md, rows, indent=2, machine=machine_info()))
     return 0
 
