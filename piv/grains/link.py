@@ -68,7 +68,6 @@ def link_disks(frames, *, search_range_px: float, memory: int = 2, predict: str 
         One row per detection: ``frame``, ``col``, ``row``, ``radius`` (px), ``size_class``, ``score``,
         ``support`` and ``track`` (int, ids in the order the tracks start).
     """
-    import pandas as pd
     from scipy.spatial import cKDTree
 
     tp = require_trackpy()
@@ -118,17 +117,7 @@ def link_disks(frames, *, search_range_px: float, memory: int = 2, predict: str 
                     state["vel"] = (pos[ia] - ppos[ib]) / float(k - pk)
                     state["tree"] = cKDTree(pos[ia])
             prev = (k, lab, pos)
-    if not labels or not sum(len(x) for x in labels):
-        return pd.DataFrame({c: np.zeros(0) for c in cols + ("track",)})
-    df = pd.DataFrame({c: np.concatenate(kept[c]) for c in cols})
-    particle = np.concatenate(labels)
-    # ids in the order tracks start
-    _, first = np.unique(particle, return_index=True)
-    order = np.unique(particle)[np.argsort(first, kind="stable")]
-    remap = np.empty(order.max() + 1, np.int64)
-    remap[order] = np.arange(order.size)
-    df["track"] = remap[particle]
-    return df
+    return _table(kept, labels, cols)
 
 
 def _block_velocity(last, prev):
@@ -166,7 +155,6 @@ def link_blocks(blocks, *, search_range_px: float):
     pandas.DataFrame
         As :func:`link_disks`.
     """
-    import pandas as pd
 
     tp = require_trackpy()
     if not (np.isfinite(search_range_px) and search_range_px > 0):
@@ -207,6 +195,14 @@ def link_blocks(blocks, *, search_range_px: float):
         to_global = np.full(int(last_ids.max()) + 1 if last_ids.size else 0, -1, np.int64)
         to_global[last_ids] = [lookup[i] for i in last_ids.tolist()]
         tail = (block[-1], block[-2] if len(block) > 1 else None, to_global)
+    return _table(kept, tracks, cols)
+
+
+def _table(kept, tracks, cols):
+    """The detections (``kept``: column -> per-frame arrays) as one table, with ``track`` numbered
+    0, 1, ... in the order the tracks start (``tracks``: per-frame track ids)."""
+    import pandas as pd
+
     if not tracks or not sum(len(x) for x in tracks):
         return pd.DataFrame({c: np.zeros(0) for c in cols + ("track",)})
     df = pd.DataFrame({c: np.concatenate(kept[c]) for c in cols})
