@@ -352,9 +352,7 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
                           sum(m for _, m in correlated), int(rejected.sum()), rejected.size, int(skip.sum()))
                 dropped = False  # this result gives way to the robust correlation: no uncertainties
                 if later:
-                    judged = residual[np.isfinite(residual)]
-                    dropped = _goes_robust(settings, extra.get("changed_share", float("nan")),
-                                           float(np.median(judged)) if judged.size else float("nan"))
+                    dropped = _goes_robust(settings, extra.get("changed_share", float("nan")), _incoherence(residual))
                     if not dropped:
                         for pos, job in later:
                             sig_r[pos], sig_c[pos] = window_sigma(job)
@@ -387,10 +385,15 @@ def _correlate(a, b, raw_a, raw_b, cols, rows, settings, mask, ignore, detect=Fa
     raise AssertionError("unreachable: the last pass returns")
 
 
+def _incoherence(residual):
+    """The pair's incoherence (px): the median of its vectors' residuals against their neighbours."""
+    judged = residual[np.isfinite(residual)]
+    return float(np.median(judged)) if judged.size else float("nan")
+
+
 def _finish(du, dv, ratio, rejected, weak, skip, blank, settings, correlated, height, residual, err):
     flag = np.full(du.shape, Flag.OK, dtype=np.int8)
-    judged = residual[np.isfinite(residual)]
-    incoherence = float(np.median(judged)) if judged.size else float("nan")  # judged by _flag_incoherent
+    incoherence = _incoherence(residual)  # judged by _flag_incoherent
     n_rejected = int(rejected.sum())
     if settings.replace and n_rejected:
         # weak peaks come in clusters (next to the intruder, under changing fringes) where the
