@@ -17,7 +17,12 @@ Run: ``nice -n 10 python benchmarks/stats_calibration_piv.py [--realisations 12]
    positions, averaged over the grain-covered points of each final 16 px window, then over the 3 x 3
    block of windows with correlation averaging's 4 / 2 / 1 weights (a window 5-25 % masked by the
    intruder keeps its own plane and is not summed into its neighbours', as the PIV does); the intruder
-   track is the DEM's.  The truth field is given the PIV's gaps (NaN where the PIV vector is), so both
+   track is the DEM's.  The final pass measures its residual from the predictor with a gain g < 1 (it does
+   not undo the overlap weighting, PIVSettings.debias = "predictor"; g measured by ``final_pass_gain`` on
+   photoelastic pairs of the demo's disk size), so 1 - g of the predictor's lag stays in every vector: the
+   truth is ``t + (1 - g) (p - t)``, ``p`` the predictor's truth (32 px windows, the 3 x 3 mean of the
+   predictor filter).  The row ``window, final pass alone`` leaves that share out.  The truth field is
+   given the PIV's gaps (NaN where the PIV vector is), so both
    means average the same frames at each node: the DEM's fluctuations are common to both and do not
    count as error (the comparison is paired).
 5. Both fields are reduced by compare (steady state, fits at r/R = 1.5 ... 3.0); the truth's profiles
@@ -59,6 +64,7 @@ from numba import njit
 
 RADII = np.round(np.arange(1.5, 3.01, 0.25), 3)
 PARAMS = ("a_r", "b_r", "a_theta", "b_theta")
+FINAL_ONLY = "window, final pass alone (no predictor share)"
 MARGIN_FRAMES = 12  # rendered either side of the steady phase: the tracker's Savitzky-Golay window (21)
 MEAN_FRINGE_ORDER = 0.5  # centre fringe order of a disk under the median contact force (photoelastic_pair's)
 
@@ -151,6 +157,22 @@ def piv_stage(irr, meta, cam, traj, work: Path, r: int, *, noise: float, bits: i
     return open_flowfield(out), time.perf_counter() - t0
 
 
+def gain_stage(piv, traj, cam, work: Path) -> dict:
+    """:func:`final_pass_gain` at the run's settings and mean disk diameter (cached in ``work``)."""
+    d_px = float(2 * np.mean(traj["radius"].values[traj["kind"].values == 0])) / cam.m_per_px
+    st = piv.attrs["settings_json"]
+    path = work / "final_pass_gain.json"
+    if path.exists():
+        g = json.loads(path.read_text())
+        if g.get("settings_json") == st and abs(g.get("disk_px", -1) - d_px) < 1e-6:
+            return g
+    t0 = time.process_time()
+    gain, err = final_pass_gain(st, d_px)
+    g = {"gain": gain, "gain_err": err, "disk_px": d_px, "settings_json": st, "cpu_s": time.process_time() - t0}
+    path.write_text(json.dumps(g))
+    return g
+
+
 # ------------------------------------------------------------------------------------------ truth
 @njit(cache=True)
 def _raster(cols, rows, rad, dcol, drow, dth, cnt, sc, sr):
@@ -182,11 +204,16 @@ def _window_sums(img, nc, nr, half):
     return sat[r1, c1] - sat[r0, c1] - sat[r1, c0] + sat[r0, c0]
 
 
-def window_truth(traj, k, cam, nc, nr, *, window=16, margin_px=2.0, weight=None):
+def window_truth(traj, k, cam, nc, nr, *, window=16, margin_px=2.0, weight=None, predictor_gain=None,
+                 predictor_window=32, predictor_step=16, predictor_mask_fraction=0.5):
     """(dcol, drow) px per node of the pair (k, k + 1) as a deforming-window vector with correlation
     averaging sees the DEM grains (module docstring, step 4); NaN where masked or no grain.  ``weight``
     (rows, columns): weigh the grain-covered points by it (e.g. the image's gradient energy) instead of
-    alike (area)."""
+    alike (area).  ``predictor_gain`` g (1): the final pass measures its residual from the predictor with
+    gain g (:func:`final_pass_gain`), so the vector is ``t + (1 - g) (p - t)`` with ``p`` the predictor's
+    truth: ``predictor_window`` px windows on the previous pass's ``predictor_step`` px lattice, their
+    3 x 3 mean where all nine are at most ``predictor_mask_fraction`` masked (piv.pair.predictor's
+    ``_box_filter_complete``), the window alone elsewhere."""
     grains = traj["kind"].values == 0
     x0, z0 = traj["x"].values[k][grains], traj["z"].values[k][grains]
     x1, z1 = traj["x"].values[k + 1][grains], traj["z"].values[k + 1][grains]
@@ -228,7 +255,59 @@ def window_truth(traj, k, cam, nc, nr, *, window=16, margin_px=2.0, weight=None)
         out_r = np.where(use & (den > 0), num_r / den, np.nan)
     out_c = np.where(own & np.isfinite(tc), tc, out_c)
     out_r = np.where(own & np.isfinite(tr), tr, out_r)
+    if predictor_gain is not None:
+        pc, pr = _predictor_truth(cnt, sc, sr, masked, nc, nr, predictor_window, predictor_step, predictor_mask_fraction)
+        lag = 1.0 - float(predictor_gain)
+        out_c = np.where(np.isfinite(pc), out_c + lag * (pc - out_c), out_c)
+        out_r = np.where(np.isfinite(pr), out_r + lag * (pr - out_r), out_r)
     return out_c, out_r
+
+
+def _predictor_truth(cnt, sc, sr, masked, nc, nr, window, step, mask_fraction):
+    """The predictor's truth (px) at the nodes: grain-area means over ``window`` px windows, their 3 x 3
+    mean over the ``step`` px lattice about each node where all nine windows are at most ``mask_fraction``
+    masked (the PIV's predictor filter leaves nodes beside the mask alone), the centre window elsewhere."""
+    half = window // 2
+    sums = {}
+    for dr in (-step, 0, step):
+        for dc in (-step, 0, step):
+            n = _window_sums(cnt, nc + dc, nr + dr, half)
+            f = _window_sums(masked, nc + dc, nr + dr, half) / window**2
+            with np.errstate(invalid="ignore", divide="ignore"):
+                sums[dr, dc] = (np.where(n > 0, _window_sums(sc, nc + dc, nr + dr, half) / n, np.nan),
+                                np.where(n > 0, _window_sums(sr, nc + dc, nr + dr, half) / n, np.nan),
+                                f <= mask_fraction)
+    full = np.logical_and.reduce([np.isfinite(c) & ok for c, _, ok in sums.values()])
+    centre = sums[0, 0]
+    with np.errstate(invalid="ignore"):
+        mc = np.mean([c for c, _, _ in sums.values()], axis=0)
+        mr = np.mean([r for _, r, _ in sums.values()], axis=0)
+    return np.where(full, mc, centre[0]), np.where(full, mr, centre[1])
+
+
+def final_pass_gain(settings_json: str, disk_px: float, *, shift_px=0.25, seeds=(1, 2, 3), shape=(256, 256)):
+    """Gain (1) with which the PIV's final pass alone (its window, correlation averaging and peak fit, no
+    predictor) measures a uniform sub-pixel shift of photoelastic disks of ``disk_px`` px (2 % noise,
+    8 bit; synthetic_data.pairs.photoelastic_pair): the final pass does not undo the overlap weighting
+    (PIVSettings.debias "predictor"), which shrinks the residual it measures from the predictor.  Mean over
+    ``seeds`` and both components; returns (gain, its standard error)."""
+    from piv.pair import correlate_pair
+    from piv.settings import PIVSettings
+    from synthetic_data.flows import Uniform
+    from synthetic_data.pairs import photoelastic_pair
+
+    st = json.loads(settings_json)
+    w = int(st["windows"][-1])
+    final = PIVSettings(**{**st, "windows": (w,), "iterations": (1,), "first_overlap": None})
+    step = max(1, int(round(w * (1.0 - float(st.get("overlap", 0.5))))))
+    rows, cols = (a.astype(float) for a in np.mgrid[2 * w:shape[0] - 2 * w:step, 2 * w:shape[1] - 2 * w:step])
+    g = []
+    for seed in seeds:
+        a, b, *_ = photoelastic_pair(Uniform(shift_px, -shift_px), shape, seed=seed, disk_diameter_px=disk_px, noise=0.02)
+        res = correlate_pair(a, b, cols=cols, rows=rows, settings=final)
+        ok = res.flag == 0
+        g += [float(np.mean(res.dcol[ok])) / shift_px, -float(np.mean(res.drow[ok])) / shift_px]
+    return float(np.mean(g)), float(np.std(g, ddof=1) / np.sqrt(len(g)))
 
 
 def gaussian_truth(traj, k, grid, *, width, normalise="local"):
@@ -247,9 +326,11 @@ def gaussian_truth(traj, k, grid, *, width, normalise="local"):
         return np.where(keep, px / norm, np.nan), np.where(keep, pz / norm, np.nan)
 
 
-def truth_arrays(piv, traj, cam, first, widths, work: Path):
-    """The truths' (u_x, u_z) (m/s; (2, time, z, x)) of every PIV pair, the window truth and the Gaussian
-    coarse-grainings ``widths`` {name: (width m, normalisation)}: cached in ``work`` per set of pairs."""
+def truth_arrays(piv, traj, cam, first, widths, work: Path, gain: float):
+    """The truths' (u_x, u_z) (m/s; (2, time, z, x)) of every PIV pair: the window truth with the final
+    pass's predictor share (``gain``, :func:`final_pass_gain`), the same without it (:data:`FINAL_ONLY`),
+    and the Gaussian coarse-grainings ``widths`` {name: (width m, normalisation)}: cached in ``work`` per
+    set of pairs."""
     import hashlib
 
     from compare.field import Grid
@@ -257,9 +338,10 @@ def truth_arrays(piv, traj, cam, first, widths, work: Path):
     fps = cam.fps
     tb = piv["time_bnds"].values[:, 0] if "time_bnds" in piv else piv["time"].values - 0.5 / fps
     ks = first + np.rint(tb * fps).astype(int)
-    key = hashlib.sha256(ks.tobytes() + json.dumps(sorted(widths.items())).encode()).hexdigest()[:12]
+    key = hashlib.sha256(ks.tobytes() + json.dumps(sorted(widths.items())).encode()
+                         + f"gain {gain:.4f}".encode()).hexdigest()[:12]
     path = work / f"truth_{key}.npz"
-    names = ["window"] + list(widths)
+    names = ["window", FINAL_ONLY] + list(widths)
     if path.exists():
         z = np.load(path)
         return {n: z[f"f{i}"] for i, n in enumerate(names)}, ks
@@ -268,20 +350,21 @@ def truth_arrays(piv, traj, cam, first, widths, work: Path):
     nc, nr = (np.rint(a).astype(int) for a in cam.px_from_m(X, Z))
     out = {n: np.full((2, ks.size) + grid.shape, np.nan, np.float32) for n in names}
     for n, k in enumerate(ks):
-        tc, tr = window_truth(traj, int(k), cam, nc, nr)
-        out["window"][0, n], out["window"][1, n] = tc * cam.m_per_px * fps, tr * cam.m_per_px * fps
+        for name, g in (("window", gain), (FINAL_ONLY, None)):
+            tc, tr = window_truth(traj, int(k), cam, nc, nr, predictor_gain=g)
+            out[name][0, n], out[name][1, n] = tc * cam.m_per_px * fps, tr * cam.m_per_px * fps
         for name, (w, norm) in widths.items():
             out[name][0, n], out[name][1, n] = gaussian_truth(traj, int(k), grid, width=w, normalise=norm)
     np.savez(path, **{f"f{i}": out[n] for i, n in enumerate(names)})
     return out, ks
 
 
-def truth_fields(piv, traj, cam, first, widths, work: Path):
+def truth_fields(piv, traj, cam, first, widths, work: Path, gain: float):
     """Truth FlowFields on the PIV's grid and times (:func:`truth_arrays`), with the DEM's intruder track at
     mid-pair, NaN wherever the PIV vector is."""
     from compare.field import Flag, Grid, make_flowfield
 
-    arrays, ks = truth_arrays(piv, traj, cam, first, widths, work)
+    arrays, ks = truth_arrays(piv, traj, cam, first, widths, work, gain)
     grid = Grid.from_dataset(piv)
     fps = cam.fps
     gaps = ~(np.isfinite(piv["u_x"].values) & np.isfinite(piv["u_z"].values))
@@ -497,23 +580,28 @@ def main(argv=None):
     irr, meta, cam, t_render = render_stage(traj, work)
     rho = response_correlation()
     rows_by_truth, timing, extra = {}, {"dem run (s)": t_dem, "render (s)": t_render, "piv (s)": 0.0}, []
+    gain = None
     for r in range(nreal):
         piv, t_piv = piv_stage(irr, meta, cam, traj, work, r, noise=args.noise, bits=args.bits, workers=args.workers)
         timing["piv (s)"] += t_piv
+        if gain is None:
+            gain = gain_stage(piv, traj, cam, work)
+        version = {"rho": rho.tolist(), "gain": round(gain["gain"], 4)}
         cache = work / f"rows_{r:03d}.json"
-        if cache.exists() and json.loads(cache.read_text()).get("rho") == rho.tolist():
+        if cache.exists() and all(json.loads(cache.read_text()).get(k) == v for k, v in version.items()):
             res = json.loads(cache.read_text())
         else:
-            truths = truth_fields(piv, traj, cam, meta["first"], truth_widths(piv, traj), work)
+            truths = truth_fields(piv, traj, cam, meta["first"], truth_widths(piv, traj), work, gain["gain"])
             a = analyse(piv, label="piv", r_over_R=RADII)
-            res = {"rho": rho.tolist(), "rows": {k: paired(a, f, rho) for k, f in truths.items()},
+            res = {**version, "rows": {k: paired(a, f, rho) for k, f in truths.items()},
                    "vectors": vector_summary(piv, truths["window"], cam),
+                   "vectors_final_only": vector_summary(piv, truths[FINAL_ONLY], cam),
                    "n_pairs": int(piv.sizes["time"]), "n_steady": int(a.steady.sizes["time"]),
                    "valid_share": float(np.mean(np.isfinite(a.steady["A_x"].values)))}
             cache.write_text(json.dumps(res))
         for k, v in res["rows"].items():
             rows_by_truth.setdefault(k, []).extend(v)
-        extra.append({kk: res.get(kk) for kk in ("n_pairs", "n_steady", "valid_share", "vectors")})
+        extra.append({kk: res.get(kk) for kk in ("n_pairs", "n_steady", "valid_share", "vectors", "vectors_final_only")})
         print(f"realisation {r} done", flush=True)
     table, data = coverage_table(rows_by_truth)
     zs = z_scores(rows_by_truth["window"], "meas_corr")
@@ -532,8 +620,11 @@ def main(argv=None):
              f"{nreal} realisations of camera noise ({100 * args.noise:.0f} % rms, {args.bits} bit) each through "
              "the PIV (default settings, roi intruder) and compare (fits at r/R = "
              f"{RADII[0]}..{RADII[-1]}). Truth: the DEM grains' mid-pair rigid displacements through the vectors' "
-             "window response (module docstring), with the PIV's gaps; the Gaussian rows coarse-grain the same "
-             "mid-pair states instead. Cover = fraction of |PIV - truth| <= 1.96 sigma (target 93-97 %); "
+             "window response (module docstring), with the PIV's gaps: `window` with the final pass's share of its "
+             f"predictor (final-pass gain g = {gain['gain']:.3f} +- {gain['gain_err']:.3f}, measured by "
+             f"`final_pass_gain` on photoelastic pairs of {gain['disk_px']:.1f} px disks, so 1 - g of the predictor's "
+             "lag stays in the vectors), `window, final pass alone` without it (the truth of before); the Gaussian "
+             "rows coarse-grain the same mid-pair states instead. Cover = fraction of |PIV - truth| <= 1.96 sigma (target 93-97 %); "
              "rms z = rms of (PIV - truth) / sigma (1 when calibrated). Machine: 2 cores shared with other "
              f"jobs; load average before/after {load_text(load0)} / {load_text(load1)}.", "",
              "Methods: " + "; ".join(f"`{k}` {v}" for k, v in METHODS.items()) + ".", ""] + table
@@ -545,22 +636,43 @@ def main(argv=None):
         ks.append(f"{m} {stats.kstest(2 * stats.norm.sf(np.abs(zf)), 'uniform').pvalue:.2g}")
     lines += ["", "Kolmogorov-Smirnov p of the fit parameters' p-values against uniform (window truth; the radii of "
               "one realisation are correlated, so this is optimistic): " + ", ".join(ks) + "."]
-    vec = [x["vectors"] for x in extra if x.get("vectors")]
-    if vec:
+    lines += ["", "a_r per radius (window truths, paired intervals): mean over realisations of PIV - truth, its spread "
+              "between realisations, the median paired standard error, coverage.", "",
+              "| r/R | " + " | ".join(f"{t}: mean, spread, se, cover" for t in ("window", FINAL_ONLY)) + " |",
+              "|---|---|---|"]
+    per = {t: {} for t in ("window", FINAL_ONLY)}
+    for t in per:
+        for row in rows_by_truth.get(t, []):
+            if row["quantity"] == "a_r":
+                per[t].setdefault(row["r_over_R"], []).append((row["piv"] - row["truth"], row["se"]["paired"]))
+    for q in RADII:
+        cells = []
+        for t in per:
+            x = np.array(per[t].get(float(q), [(np.nan, np.nan)]), float)
+            ok = np.isfinite(x).all(axis=1)
+            cells.append(f"{np.mean(x[ok, 0]):+.3f}, {np.std(x[ok, 0]):.3f}, {np.median(x[ok, 1]):.3f}, "
+                         f"{100 * np.mean(np.abs(x[ok, 0]) <= 1.96 * x[ok, 1]):.0f} %" if ok.any() else "-")
+        lines.append(f"| {q:.2f} | " + " | ".join(cells) + " |")
+    for key, tname in (("vectors", "window"), ("vectors_final_only", FINAL_ONLY)):
+        vec = [x[key] for x in extra if x.get(key)]
+        if not vec:
+            continue
         med = {k: float(np.median([v[k] for v in vec])) for k in vec[0]}
-        lines += ["", "Per vector (OK vectors 1.3-3 R from the intruder centre, both components, median over realisations; "
-                  "window truth): 1.96 sigma covers {:.1f} %; median |error| {:.3f} px against median sigma {:.3f} px "
+        lines += ["", "Per vector against `{}` (OK vectors 1.3-3 R from the intruder centre, both components, median "
+                  "over realisations): 1.96 sigma covers {:.1f} %; median |error| {:.3f} px against median sigma {:.3f} px "
                   "(rms truth {:.2f} px); {:.1f} % of the vectors err by more than 1 px and carry {:.0f} % of the summed "
-                  "squared error; slope of the error on the truth (|error| < 1 px) {:+.3f}: the vectors are shrunk "
-                  "towards zero.".format(100 * med["coverage_196"], med["median_abs_error_px"], med["median_sigma_px"],
-                                         med["rms_truth_px"], 100 * med["share_above_1px"],
-                                         100 * med["their_share_of_sum_e2"], med["slope_error_on_truth"])]
+                  "squared error; slope of the error on the truth (|error| < 1 px) {:+.3f} (0 = not shrunk towards "
+                  "zero).".format(tname, 100 * med["coverage_196"], med["median_abs_error_px"], med["median_sigma_px"],
+                                  med["rms_truth_px"], 100 * med["share_above_1px"],
+                                  100 * med["their_share_of_sum_e2"], med["slope_error_on_truth"])]
     lines += ["", f"Pairs per realisation {extra[0]['n_pairs']}, in the steady state {extra[0]['n_steady']}. "
               "Stage times (s, 0 when cached): " + ", ".join(f"{k} {v:.0f}" for k, v in timing.items())
               + f"; this process's CPU {time.process_time() - cpu0:.0f} s (PIV workers not included).", "",
               f"![z and p-value histograms, window truth, meas_corr]({stem}.png)"]
     print(write_results(stem, lines, {"coverage": data, "meta": meta, "timing": timing, "realisations": extra,
-                                      "rho": rho.tolist()}, machine=machine_info()))
+                                      "rho": rho.tolist(), "final_pass_gain": {k: v for k, v in gain.items()
+                                                                               if k != "settings_json"}},
+                        machine=machine_info()))
 
 
 if __name__ == "__main__":
