@@ -20,7 +20,8 @@ from compare.decompose import _fit_radii, _fit_series, decay_length
 from compare.errors import bilinear_weights, frame_shares, integrated_time, sum_covariance, sum_variance
 from compare.field import Grid
 
-__all__ = ["error_kernel", "correlated_floor", "paired_errors"]
+__all__ = ["error_kernel", "correlated_floor", "paired_errors", "is_measured", "paired_reference",
+           "paired_verdicts"]
 
 PARAMETERS = ("a_r", "b_r", "a_theta", "b_theta")
 
@@ -102,7 +103,8 @@ def paired_errors(a, b, *, kernel=None, min_points: int = 8, min_coverage: float
         ``A_x``, ``A_z`` (nz, nx): the errors of ``A_a - A_b`` per node; ``a_r`` ... ``b_theta`` (radii):
         those of the parameters, and ``<p>_cov`` their covariance between radii; ``xi_ar``, ``xi_br``
         (R): those of the decay lengths of ``a`` (fitted with ``a``'s errors, ``b``'s curves alike);
-        ``tau_frames``, ``dof``: the difference's integrated autocorrelation time and its degrees of freedom.
+        ``tau_frames``, ``dof``: the difference's integrated autocorrelation time and its degrees of freedom;
+        ``shares`` (time, 2, nz, nx): the difference's frame shares of ``A_x``, ``A_z``.
     """
     sa, sb = a.steady, b.steady
     if sa["A_x"].shape != sb["A_x"].shape or sa.sizes["time"] != sb.sizes["time"] or not np.allclose(
@@ -119,7 +121,7 @@ def paired_errors(a, b, *, kernel=None, min_points: int = 8, min_coverage: float
     lattice = sa["frame_index"].values if "frame_index" in sa else np.arange(nt)
     flat = np.concatenate([s.reshape(nt, -1) for s in shares], axis=1)
     tau_A = integrated_time(flat[:, np.isfinite(flat).all(axis=0)], lattice)
-    out = {}
+    out = {"shares": np.stack(shares, axis=1)}
     meas = [np.nan_to_num(sa[c].values) for c in ("A_x_err_meas", "A_z_err_meas")]
     for c, sh, m in zip(("A_x", "A_z"), shares, meas):
         out[c] = np.where(valid, np.sqrt(np.fmax(sum_variance(sh, tau=tau_A), m**2)), np.nan)
@@ -156,3 +158,113 @@ def paired_errors(a, b, *, kernel=None, min_points: int = 8, min_coverage: float
                 out[key] = float(np.sqrt(max(g @ c @ g, 0.0)))
     out["tau_frames"], out["dof"] = tau, (nt / tau - 1.0 if np.isfinite(tau) else np.nan)
     return out
+
+
+def is_measured(ds) -> bool:
+    """Whether a FlowField is the measured side of a pair: it states per-vector uncertainties and is not a
+    simulation's coarse-graining (``source`` other than "dem")."""
+    return "u_x_err" in ds and ds.attrs.get("source") != "dem"
+
+
+def paired_reference(measured, reference):
+    """``reference`` on ``measured``'s times and nodes, NaN (flag OUTSIDE) wherever ``measured`` has no
+    vector, so both means average the same frames at each node (the pairing paired_errors needs).
+
+    Raises ``ValueError`` when the two do not share their times or grid.
+    """
+    from compare.field import Flag, check_same_grid
+
+    check_same_grid(measured, reference, names=("measured", "reference"))
+    t = measured["time"].values
+    missing = ~np.isin(np.round(t, 9), np.round(reference["time"].values, 9))
+    if missing.any():
+        raise ValueError(f"a paired comparison needs the reference at the measured field's times: "
+                         f"{int(missing.sum())} of its {t.size} times (first {t[missing][0]:.6g} s) are not in the "
+                         "reference; coarse-grain the DEM run at the PIV's mid-pair times (like=the PIV field).")
+    ref = reference.sel(time=t, method="nearest").copy(deep=True)
+    gap = ~(np.isfinite(measured["u_x"].values) & np.isfinite(measured["u_z"].values))
+    for c in ("u_x", "u_z", "u_x_err", "u_z_err"):
+        if c in ref:
+            ref[c].values[gap] = np.nan
+    ref["flag"].values[gap & (ref["flag"].values < Flag.MASKED)] = Flag.OUTSIDE
+    if "valid" in ref:
+        ref["valid"].values[:] = ref["flag"].values == Flag.OK
+    return ref
+
+
+def _paired_rows(comp, label, a, b, pe, a_is_reference, level):
+    """The tests of ``label`` against the reference that the pair's errors can judge, made again with them:
+    {(kind, key): new row fields}."""
+    from compare.errors import quadratic_null
+    from compare.verdicts import curve_test, field_test, scalar_test
+
+    sign = -1.0 if a_is_reference else 1.0  # the comparison's differences are label - reference
+    dof = float(pe["dof"]) if np.isfinite(pe["dof"]) else np.inf
+    out = {}
+    for p in PARAMETERS:
+        va, vb = a.decomposition[p].values, b.decomposition[p].values
+        lo, hi = (va, vb) if a_is_reference else (vb, va)
+        r = curve_test(lo, pe[p + "_cov"], dof + 1, hi, np.zeros_like(pe[p + "_cov"]), np.inf, alpha_level=level)
+        if r["p"] is not None:
+            out["curve", p] = {"chi2": r["T"], "dof": r["K"], "nu": r["nu"], "p": r["p"], "rms_diff": r["rms_diff"],
+                               "max_abs_diff": r["max_abs_diff"], "effect": r["effect"], "mdd": r["mdd"]}
+    for key, pre in (("xi_ar_over_R", "xi_ar"), ("xi_br_over_R", "xi_br")):
+        xa, xb = a.summary.get(key), b.summary.get(key)
+        if xa is None or xb is None or not np.isfinite(pe[pre]):
+            continue
+        lo, hi = (xa, xb) if a_is_reference else (xb, xa)
+        r = scalar_test(lo, pe[pre] * lo / xa, dof, hi, 0.0, np.inf, alpha_level=level, log=True)
+        if r["p"] is not None:
+            out["scalar", key] = {k: r[k] for k in ("p", "sigma", "effect", "mdd")}
+    sa, sb = a.steady, b.steady
+    dxx, dzz = sign * (sa["A_x"].values - sb["A_x"].values), sign * (sa["A_z"].values - sb["A_z"].values)
+    var = np.stack([pe["A_x"] ** 2, pe["A_z"] ** 2])
+    ok = np.isfinite(dxx) & np.isfinite(dzz) & np.isfinite(var).all(axis=0)
+    if ok.any():
+        sc, nu, mean = quadratic_null([pe["shares"]], [var], ok)
+        r = field_test(float(np.sum(dxx[ok] ** 2 + dzz[ok] ** 2)), int(ok.sum()), sc, nu, mean, alpha_level=level)
+        if r["p"] is not None:
+            out["field", "A"] = {**r, "n_nodes": int(ok.sum())}
+    return out
+
+
+def paired_verdicts(comp, label, a, b, pe, *, a_is_reference: bool, alpha: float = 0.05) -> dict:
+    """``comp`` (compare.metrics.compare) with the tests of ``label`` against the reference judged with the
+    errors of the pair (:func:`paired_errors` ``pe`` of the measured analysis ``a`` and the reference
+    ``b`` reduced on its frames and gaps): the four curves, the decay lengths and ``A``.  Their common
+    fluctuations cancel, so these tests see the measurement's error alone where compare's treat the two
+    as independent (conservative: p near 1).  Holm's procedure is then run again over the whole family;
+    the other tests keep their p-values.  Returns a new dict; each re-judged row carries ``paired: True``.
+    """
+    import copy
+
+    from compare.metrics import AGREE, DIFFER
+    from compare.verdicts import holm
+
+    comp = copy.deepcopy({k: v for k, v in comp.items() if k != "curves"}) | {"curves": comp.get("curves")}
+    fam = comp["family"]
+    level = fam["alpha"] / max(fam["n_tests"], 1)
+    new = _paired_rows(comp, label, a, b, pe, a_is_reference, level)
+    rows = []  # (row, quantity) of every judged test, in the family's order
+    for key, lst in comp["scalars"].items():
+        rows += [(r, key) for r in lst if "p_holm" in r]
+    for p, lst in comp["curve_verdicts"].items():
+        rows += [(r, p) for r in lst if "p_holm" in r]
+    rows += [(r, "A") for r in comp["A_rms_difference"] if "p_holm" in r]
+    for r, q in rows:
+        kind = "curve" if q in PARAMETERS else "field" if q == "A" else "scalar"
+        if r["label"] == label and (kind, q) in new:
+            r.update(new[kind, q], paired=True)
+    if not rows:
+        return comp
+    adj, rej = holm([r["p"] for r, _ in rows], alpha)
+    tests = []
+    for (r, q), pa, rj in zip(rows, adj, rej):
+        r["p_holm"], r["verdict"] = float(pa), DIFFER if rj else AGREE
+        tests.append({"label": r["label"], "quantity": q, "p": r["p"], "p_holm": float(pa), "verdict": r["verdict"],
+                      "effect": r.get("effect", r.get("rms")), "smallest_detectable": r.get("mdd"),
+                      "paired": bool(r.get("paired", False))})
+    fam.update(tests=tests, verdict={lab: DIFFER if any(t["verdict"] == DIFFER for t in tests if t["label"] == lab)
+                                     else AGREE for lab in fam["verdict"]})
+    fam.setdefault("paired", []).append(label)
+    return comp

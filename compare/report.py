@@ -504,11 +504,17 @@ def _html(analyses, comp, figures, *, title, grains=None):
                      "<th>p</th><th>p (Holm)</th><th>verdict</th></tr>")
         for t in sorted(fam["tests"], key=lambda t: t["p_holm"]):
             cls = " class='differ'" if t["verdict"] == DIFFER else ""
-            parts.append(f"<tr><td>{e(t['label'])}</td><td>{e(t['quantity'])}</td><td>{_fmt(t['effect'])}</td>"
+            q = t["quantity"] + (" (paired)" if t.get("paired") else "")
+            parts.append(f"<tr><td>{e(t['label'])}</td><td>{e(q)}</td><td>{_fmt(t['effect'])}</td>"
                          f"<td>{_fmt(t['smallest_detectable'])}</td><td>{t['p']:.3g}</td><td>{t['p_holm']:.3g}</td>"
                          f"<td{cls}>{e(t['verdict'])}</td></tr>")
         parts.append("</table><p>Effects: scalars the difference from the reference (decay lengths the ratio minus 1), "
                      "curves the rms of the differences over their standard errors, A the rms |dA| over the box.</p>")
+        if fam.get("paired"):
+            parts.append("<p>(paired): " + ", ".join(e(x) for x in fam["paired"]) + " and the reference are one "
+                         "realisation (the same grains): these tests use the error of their per-frame difference, in "
+                         "which the grains' common fluctuations cancel, with the measured field's per-vector errors "
+                         "as a floor (docs/physics.md §5, 'Paired errors').</p>")
     parts.append("<h2>Summary</h2><table><tr><th>quantity (unit)</th>" +
                  "".join(f"<th>{e(a.label)}</th>" for a in analyses) + "<th>verdict vs reference</th></tr>")
     for key in SUMMARY_KEYS:
@@ -588,7 +594,7 @@ def _html(analyses, comp, figures, *, title, grains=None):
 
 def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=None,
                  require_same_grid: bool = True, steady_kwargs=None, progress: bool = False,
-                 member_labels=None) -> Path:
+                 member_labels=None, paired=None) -> Path:
     """Analyse and compare FlowFields and write the report directory.
 
     Parameters
@@ -611,6 +617,11 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
         Fields must share one grid (checked); False compares curves against r/R only.
     steady_kwargs : dict, optional
         Options of :func:`compare.steady.steady_state`.
+    paired : list of str, optional
+        Labels of inputs that are one realisation with the reference (PIV of a rendered DEM run and that
+        run's coarse-graining at the PIV's times, on its grid): their curves, decay lengths and ``A`` are
+        judged with the errors of the pair (compare.paired), in which the grains' common fluctuations
+        cancel.  Default: the inputs whose attribute ``realisation`` equals the reference's.
 
     Returns
     -------
@@ -648,6 +659,7 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
     analyses = [ensemble([done[m] for m in ml], label=lab) if isinstance(f, list) else done[lab]
                 for lab, f, ml in zip(labels, fields, member_labels)]
     comp = compare(analyses, require_same_grid=require_same_grid)
+    comp = _pair_verdicts(comp, fields, labels, analyses, paired)
     import matplotlib
 
     with matplotlib.rc_context(_RC):
@@ -666,6 +678,42 @@ def write_report(fields, out_dir, *, labels=None, pdf: bool = False, grain_mass=
         tmp.write_text(page, encoding="utf-8")
     log.info("wrote %s", out_dir / "report.html")
     return out_dir / "report.html"
+
+
+def _paired_labels(fields, labels, paired):
+    """The inputs judged as one realisation with the reference (:func:`write_report`'s ``paired``)."""
+    if paired is not None:
+        unknown = sorted(set(paired) - set(labels[1:]))
+        if unknown:
+            raise ValueError(f"paired={unknown}: not the label of an input other than the reference "
+                             f"({labels[0]}); choose among {labels[1:]}.")
+        return list(paired)
+    ref = fields[0]
+    tag = None if isinstance(ref, list) else ref.attrs.get("realisation")
+    return [lab for lab, f in zip(labels[1:], fields[1:])
+            if tag and not isinstance(f, list) and f.attrs.get("realisation") == tag]
+
+
+def _pair_verdicts(comp, fields, labels, analyses, paired):
+    """``comp`` with the paired inputs judged by the errors of their pair (compare.paired)."""
+    from compare.paired import is_measured, paired_errors, paired_reference, paired_verdicts
+
+    for lab in _paired_labels(fields, labels, paired):
+        k = labels.index(lab)
+        if isinstance(fields[0], list) or isinstance(fields[k], list):
+            raise ValueError(f"paired={lab!r}: an ensemble is not one realisation; pair single runs.")
+        ref_measured = is_measured(fields[0])
+        if not (ref_measured or is_measured(fields[k])):
+            raise ValueError(f"{labels[0]} and {lab}: a paired comparison needs one measured field (with u_x_err, "
+                             "e.g. the PIV) and the reference of the same grains.")
+        mi, oi = (0, k) if ref_measured else (k, 0)
+        a = analyses[mi]
+        other = paired_reference(fields[mi], fields[oi])
+        b = analyse(other.sel(time=a.steady["time"].values), label=labels[oi] + " (paired)",
+                    r_over_R=a.decomposition["r_over_R"].values, steady_kwargs={"v_fraction": 0.0})
+        comp = paired_verdicts(comp, lab, a, b, paired_errors(a, b), a_is_reference=ref_measured)
+        log.info("%s judged against %s with the errors of the pair", lab, labels[0])
+    return comp
 
 
 def _draw_figures(analyses, out_dir, *, pdf):

@@ -78,3 +78,74 @@ def test_paired_errors_see_the_measurement_not_the_common_fluctuations():
     z = np.array(z)
     assert 0.7 < np.sqrt(np.mean(z**2)) < 1.35, np.sqrt(np.mean(z**2))
     assert np.median(ratio) < 0.35  # compare's errors hold the common fluctuations
+
+
+def _pair(seed, scale=1.0):
+    """A DEM-like truth with large grain fluctuations and the PIV-like measurement of the same grains
+    (its velocities times ``scale``: 1 measures them right, 0.95 shrinks them by 5 %)."""
+    import json
+
+    rng = np.random.default_rng(seed)
+    truth = make_field(potential, noise=0.15, noise_length=1.0, seed=seed, nt=30)
+    meas = _measured(truth, rng, 0.02)
+    meas["u_x"].values *= scale
+    meas["u_z"].values *= scale
+    meas.attrs["u_err_correlation"] = json.dumps(KERNEL.tolist())
+    return meas, truth
+
+
+def _judged(meas, truth):
+    from compare.metrics import compare
+    from compare.report import _pair_verdicts
+
+    a = analyse(meas, label="piv", r_over_R=RADII)
+    b = analyse(truth, label="dem", r_over_R=RADII)
+    comp = compare([a, b])
+    return comp, _pair_verdicts(comp, [meas, truth], ["piv", "dem"], [a, b], ["dem"])
+
+
+def test_paired_verdicts_of_equal_flows_agree_and_are_not_stuck_at_one():
+    comp, pc = _judged(*_pair(7))
+    assert pc["family"]["verdict"]["dem"] == comp["family"]["verdict"]["dem"] == "agree within uncertainty"
+    paired = {t["quantity"]: t for t in pc["family"]["tests"] if t.get("paired")}
+    assert {"a_r", "b_r", "a_theta", "b_theta", "A"} <= set(paired)
+    # unpaired, the grains' common fluctuations count twice: p = 1; paired they cancel
+    assert np.median([t["p"] for t in comp["family"]["tests"] if t["quantity"] in ("a_r", "a_theta", "A")]) > 0.99
+    assert np.median([paired[p]["p"] for p in ("a_r", "a_theta", "A")]) < 0.99
+    assert pc["family"]["paired"] == ["dem"] and pc["family"]["n_tests"] == comp["family"]["n_tests"]
+
+
+def test_paired_verdicts_see_a_shrinkage_that_the_grains_fluctuations_hide():
+    # the measured velocities 5 % low: only the pair's errors, free of the common fluctuations, see it
+    comp, pc = _judged(*_pair(7, scale=0.95))
+    assert comp["family"]["verdict"]["dem"] == "agree within uncertainty"
+    assert pc["family"]["verdict"]["dem"] == "differ"
+    a_r = next(r for r in pc["curve_verdicts"]["a_r"] if r["label"] == "dem")
+    assert a_r["paired"] and a_r["verdict"] == "differ"
+
+
+def test_paired_reference_takes_the_measured_fields_gaps_and_times():
+    from compare.paired import is_measured, paired_reference
+
+    meas, truth = _pair(2)
+    meas["u_x"].values[3, 5, 6] = np.nan
+    ref = paired_reference(meas, truth.isel(time=slice(None, None, -1)))  # any time order
+    assert np.isnan(ref["u_x"].values[3, 5, 6]) and ref["flag"].values[3, 5, 6] == 3
+    assert np.array_equal(ref["time"].values, meas["time"].values)
+    assert is_measured(meas) and not is_measured(truth.assign_attrs(source="dem"))
+    with pytest.raises(ValueError, match="mid-pair times"):
+        paired_reference(meas, truth.isel(time=slice(1, None)))
+
+
+def test_report_pairs_the_inputs_of_the_references_realisation():
+    from compare.report import _paired_labels
+
+    meas, truth = _pair(2)
+    other = truth.copy()
+    meas.attrs["realisation"] = truth.attrs["realisation"] = "run-1"
+    other.attrs["realisation"] = "run-2"
+    fields, labels = [meas, truth, other], ["piv", "dem", "dem2"]
+    assert _paired_labels(fields, labels, None) == ["dem"]
+    assert _paired_labels(fields, labels, ["dem2"]) == ["dem2"]
+    with pytest.raises(ValueError, match="not the label"):
+        _paired_labels(fields, labels, ["piv"])
