@@ -704,11 +704,21 @@ def _pair_verdicts(comp, fields, labels, analyses, paired):
             raise ValueError(f"paired={lab!r}: an ensemble is not one realisation; pair single runs.")
         ref_measured = is_measured(fields[0])
         if not (ref_measured or is_measured(fields[k])):
-            raise ValueError(f"{labels[0]} and {lab}: a paired comparison needs one measured field (with u_x_err, "
-                             "e.g. the PIV) and the reference of the same grains.")
+            msg = (f"{labels[0]} and {lab}: a paired comparison needs one measured field (with u_x_err, e.g. the "
+                   "PIV) and the reference of the same grains.")
+            if paired is not None:
+                raise ValueError(msg)
+            log.warning("%s judged unpaired", msg)
+            continue
         mi, oi = (0, k) if ref_measured else (k, 0)
         a = analyses[mi]
-        other = paired_reference(fields[mi], fields[oi])
+        try:
+            other = paired_reference(fields[mi], fields[oi])
+        except ValueError as exc:
+            if paired is not None:
+                raise
+            log.warning("%s: judged unpaired although of the reference's realisation: %s", lab, exc)
+            continue
         b = analyse(other.sel(time=a.steady["time"].values), label=labels[oi] + " (paired)",
                     r_over_R=a.decomposition["r_over_R"].values, steady_kwargs={"v_fraction": 0.0})
         comp = paired_verdicts(comp, lab, a, b, paired_errors(a, b), a_is_reference=ref_measured)
