@@ -134,10 +134,23 @@ def _conj_mul(fa, fb, w, energy):
         energy[k] = np.sqrt(ea * eb) * norm
 
 
+try:  # scipy.fft's own pocketfft binding: its public wrappers check their arguments for ~40 us a call,
+    # 10 ms of a 1024^2 pair's ~100 batches (the same transforms, bit for bit)
+    from scipy.fft._pocketfft import pypocketfft as _pocketfft
+except ImportError:  # another scipy layout: the public functions
+    _pocketfft = None
+
+
 def _fft_scipy(wa, wb, energy):
     import scipy.fft as sfft
 
     w = wa.shape[-1]
+    if _pocketfft is not None and wa.dtype == np.float32 and wb.dtype == np.float32:
+        axes = (wa.ndim - 2, wa.ndim - 1)
+        fa = _pocketfft.r2c(wa, axes, True, 0, None, 1).reshape(-1, w, w // 2 + 1)
+        fb = _pocketfft.r2c(wb, axes, True, 0, None, 1).reshape(-1, w, w // 2 + 1)
+        _conj_mul(fa, fb, w, energy)
+        return _pocketfft.c2r(fa, (1, 2), w, False, 2, None, 1)  # inverse, normalised by 1 / w^2
     fa = sfft.rfft2(wa, axes=(-2, -1), workers=1).reshape(-1, w, w // 2 + 1)
     fb = sfft.rfft2(wb, axes=(-2, -1), workers=1).reshape(-1, w, w // 2 + 1)
     _conj_mul(fa, fb, w, energy)

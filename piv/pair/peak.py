@@ -59,7 +59,7 @@ def _row_max(planes, k, i, j0, j1, sec):
     return sec
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _row_max3(planes, k, hm):
     """hm[i, j] = the largest of samples (i, j - 1), (i, j), (i, j + 1) of plane k (wrapping round):
     the first half of a separable 3 x 3 maximum filter."""

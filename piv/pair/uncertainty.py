@@ -105,6 +105,8 @@ def _window_statistics(wa, wb, planes, method, lag, out):
     bt = np.empty((w, w), dtype=np.float32)
     rb = np.empty((w + 2, w + 2), dtype=np.float32)  # b rolled by the whole-pixel peak, wrapped by one
     d = np.empty((w, w), dtype=np.float32)
+    ri = np.empty(w + 2, dtype=np.int64)
+    ci = np.empty(w + 2, dtype=np.int64)
     for k in range(n):
         bi, bj = _argmax2(planes[k])
         c0 = planes[k, bi, bj]
@@ -118,10 +120,14 @@ def _window_statistics(wa, wb, planes, method, lag, out):
                 mb += wb[k, i, j]
         ma = np.float32(ma / (w * w))
         mb = np.float32(mb / (w * w))
+        # the roll through index tables: a modulo per sample (an integer division) cost more than the rest
         for i in range(w + 2):
-            ii = (i - 1 + bi) % w
+            ri[i] = (i - 1 + bi) % w
+            ci[i] = (i - 1 + bj) % w
+        for i in range(w + 2):
+            ii = ri[i]
             for j in range(w + 2):
-                rb[i, j] = wb[k, ii, (j - 1 + bj) % w]
+                rb[i, j] = wb[k, ii, ci[j]]
         for i in range(w):
             for j in range(w):
                 # b(x + s0 + r) ~ b(x + s0) + r . grad b (central differences, circular)
@@ -150,29 +156,41 @@ def _combine(st, sel, nx, ny, weights, w, sr, sc, method, sig_r, sig_c):
     for k in range(n):
         where[sel[k]] = k
     tot = np.empty(5)
+    gain = np.full(512, np.nan)  # sum_y W(y)^2 / w^2 by which of the 3 x 3 block's windows are there
     for k in range(n):
         i0, j0 = sel[k] // nx, sel[k] % nx
         tot[:] = 0.0
         gsum = 0.0
-        ww = 0.0  # sum_y W(y)^2 / w^2
+        there = 0
         for di in range(-1, 2):
             for dj in range(-1, 2):
                 i, j = i0 + di, j0 + dj
                 if i < 0 or i >= ny or j < 0 or j >= nx or where[i * nx + j] < 0:
                     continue
+                there |= 1 << (3 * (di + 1) + dj + 1)
                 gm = weights[abs(di), abs(dj)]
                 if gm == 0.0:
                     continue
                 gsum += gm
-                tot += gm * st[where[i * nx + j]]
-                for ei in range(-1, 2):
-                    for ej in range(-1, 2):
-                        i2, j2 = i0 + ei, j0 + ej
-                        if i2 < 0 or i2 >= ny or j2 < 0 or j2 >= nx or where[i2 * nx + j2] < 0:
-                            continue
-                        oi = max(0.0, w - abs(di - ei) * sr)
-                        oj = max(0.0, w - abs(dj - ej) * sc)
-                        ww += gm * weights[abs(ei), abs(ej)] * oi * oj / (w * w)
+                m = where[i * nx + j]
+                for q in range(5):
+                    tot[q] += gm * st[m, q]
+        if np.isnan(gain[there]):
+            ww = 0.0
+            for di in range(-1, 2):
+                for dj in range(-1, 2):
+                    gm = weights[abs(di), abs(dj)]
+                    if gm == 0.0 or not there >> (3 * (di + 1) + dj + 1) & 1:
+                        continue
+                    for ei in range(-1, 2):
+                        for ej in range(-1, 2):
+                            if not there >> (3 * (ei + 1) + ej + 1) & 1:
+                                continue
+                            oi = max(0.0, w - abs(di - ei) * sr)
+                            oj = max(0.0, w - abs(dj - ej) * sc)
+                            ww += gm * weights[abs(ei), abs(ej)] * oi * oj / (w * w)
+            gain[there] = ww
+        ww = gain[there]
         c0 = tot[0]
         for axis in range(2):
             c1 = tot[1 + axis]
