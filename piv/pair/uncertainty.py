@@ -45,23 +45,39 @@ def _argmax2(plane):
 def _asymmetry_variance(d, axis, lag):
     """Variance of the sum of the terms d (w x w) about their mean: independent terms (lag 0), or
     with the covariance of neighbours along ``axis`` (lag 1), which white noise makes negative:
-    pixel i's noise enters the terms at i - e and i with opposite signs."""
+    pixel i's noise enters the terms at i - e and i with opposite signs. Float32 within a row,
+    float64 across rows, and one loop per axis without branches: the rows vectorise (2.6 x faster)."""
     w = d.shape[0]
     m = 0.0
     for i in range(w):
+        r = np.float32(0.0)
         for j in range(w):
-            m += d[i, j]
-    m /= w * w
+            r += d[i, j]
+        m += r
+    m = np.float32(m / (w * w))
     v0 = 0.0
     v1 = 0.0
     for i in range(w):
-        for j in range(w):
-            x = d[i, j] - m
-            v0 += x * x
-            if axis == 0 and i + 1 < w:
-                v1 += x * (d[i + 1, j] - m)
-            elif axis == 1 and j + 1 < w:
-                v1 += x * (d[i, j + 1] - m)
+        r0 = np.float32(0.0)
+        r1 = np.float32(0.0)
+        if axis == 0 and i + 1 < w:
+            for j in range(w):
+                x = d[i, j] - m
+                r0 += x * x
+                r1 += x * (d[i + 1, j] - m)
+        elif axis == 0:
+            for j in range(w):
+                x = d[i, j] - m
+                r0 += x * x
+        else:
+            for j in range(w - 1):
+                x = d[i, j] - m
+                r0 += x * x
+                r1 += x * (d[i, j + 1] - m)
+            x = d[i, w - 1] - m
+            r0 += x * x
+        v0 += r0
+        v1 += r1
     if lag == 0:
         return v0
     return max(v0 + 2.0 * v1, 0.25 * v0)  # a floor against the rare sample that cancels

@@ -111,6 +111,21 @@ def _mirror_masked(wa, wb, good, ks):
                     wb[k, i, j] = 0.0
 
 
+@njit(cache=True)
+def _put_windows(dst, idx, src):
+    """dst[idx[k]] = the k-th window of src (r, c, w, w), any strides, in row-major order of (r, c):
+    one pass instead of numpy's copy of a strided view then its fancy-indexed assignment."""
+    nr, nc, h, w = src.shape
+    k = 0
+    for r in range(nr):
+        for c in range(nc):
+            q = idx[k]
+            for i in range(h):
+                for j in range(w):
+                    dst[q, i, j] = src[r, c, i, j]
+            k += 1
+
+
 def window_sigma(job):
     """The (row, column) standard errors (px) of a set of windows' vectors by correlation statistics
     (piv.pair.uncertainty.window_uncertainty) from what :func:`_correlate_set` kept of them (``job``)."""
@@ -238,10 +253,10 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         energy[idx] = e
         ddr[idx], ddc[idx], p1[idx], p2[idx] = out
         if kept is not None:
-            kept[idx] = planes
-        if kept_w is not None:
-            kept_w[0][idx] = wa.reshape(m, w, w)
-            kept_w[1][idx] = wb.reshape(m, w, w)
+            _put_windows(kept, idx, planes.reshape((1,) + planes.shape))
+        if kept_w is not None:  # straight from the (strided) windows: a reshape would copy them first
+            _put_windows(kept_w[0], idx, wa if wa.ndim == 4 else wa.reshape((1,) + wa.shape))
+            _put_windows(kept_w[1], idx, wb if wb.ndim == 4 else wb.reshape((1,) + wb.shape))
     own = None
     summed = kept
     if average is not None and n:
