@@ -33,6 +33,9 @@ def _average_planes(planes, sel, nx, ny, weights, solo, out):
     beside the intruder, in the steepest gradient, their residuals differ from their neighbours') keep
     their own plane and are left out of their neighbours' sums."""
     n, h, w = planes.shape
+    hw = h * w
+    p = planes.reshape(n, hw)  # flat planes (contiguous): the sums vectorise (2.4 x faster than by rows)
+    o = out.reshape(n, hw)
     where = np.full(nx * ny, -1, dtype=np.int64)
     for k in range(n):
         if not solo[k]:
@@ -40,13 +43,9 @@ def _average_planes(planes, sel, nx, ny, weights, solo, out):
     for k in range(n):
         i0, j0 = sel[k] // nx, sel[k] % nx
         if solo[k]:
-            for i in range(h):
-                for j in range(w):
-                    out[k, i, j] = planes[k, i, j]
+            o[k, :] = p[k, :]
             continue
-        for i in range(h):
-            for j in range(w):
-                out[k, i, j] = 0.0
+        o[k, :] = 0.0
         for di in range(-1, 2):
             for dj in range(-1, 2):
                 i, j = i0 + di, j0 + dj
@@ -54,9 +53,8 @@ def _average_planes(planes, sel, nx, ny, weights, solo, out):
                     continue
                 m = where[i * nx + j]
                 g = np.float32(weights[abs(di), abs(dj)])
-                for a in range(h):
-                    for b in range(w):
-                        out[k, a, b] += g * planes[m, a, b]
+                for t in range(hw):
+                    o[k, t] += g * p[m, t]
 
 
 def _overlap_normalise(planes, good):
@@ -111,6 +109,21 @@ def _mirror_masked(wa, wb, good, ks):
                 else:
                     wa[k, i, j] = 0.0
                     wb[k, i, j] = 0.0
+
+
+@njit(cache=True)
+def _put_windows(dst, idx, src):
+    """dst[idx[k]] = the k-th window of src (r, c, w, w), any strides, in row-major order of (r, c):
+    one pass instead of numpy's copy of a strided view then its fancy-indexed assignment."""
+    nr, nc, h, w = src.shape
+    k = 0
+    for r in range(nr):
+        for c in range(nc):
+            q = idx[k]
+            for i in range(h):
+                for j in range(w):
+                    dst[q, i, j] = src[r, c, i, j]
+            k += 1
 
 
 def window_sigma(job):
@@ -240,10 +253,10 @@ def _correlate_set(ia, ib, a, b, mask, use_mask, lat, w, sel, rflat, cflat, wher
         energy[idx] = e
         ddr[idx], ddc[idx], p1[idx], p2[idx] = out
         if kept is not None:
-            kept[idx] = planes
-        if kept_w is not None:
-            kept_w[0][idx] = wa.reshape(m, w, w)
-            kept_w[1][idx] = wb.reshape(m, w, w)
+            _put_windows(kept, idx, planes.reshape((1,) + planes.shape))
+        if kept_w is not None:  # straight from the (strided) windows: a reshape would copy them first
+            _put_windows(kept_w[0], idx, wa if wa.ndim == 4 else wa.reshape((1,) + wa.shape))
+            _put_windows(kept_w[1], idx, wb if wb.ndim == 4 else wb.reshape((1,) + wb.shape))
     own = None
     summed = kept
     if average is not None and n:
