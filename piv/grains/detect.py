@@ -46,7 +46,8 @@ import cv2
 import numpy as np
 from numba import njit
 
-__all__ = ["Detections", "detect_disks", "detect_near", "floor_level", "ring_filter", "refine_centres"]
+__all__ = ["Detections", "detect_disks", "detect_near", "edge_model", "floor_level", "ring_filter",
+           "refine_centres"]
 
 log = logging.getLogger(__name__)
 
@@ -684,13 +685,28 @@ def _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, *, blocked, leve
     keep = _suppress(c, r, radii[sc], np.argsort(-(score * support), kind="stable"), float(overlap))
     c, r, fit_r, support, score, sc, src = (c[keep], r[keep], fit_r[keep], support[keep], score[keep], sc[keep],
                                             src[keep])
+    det = Detections(c, r, fit_r, sc.astype(np.int8), score, support)
     if profile and c.size:
-        from .profile_fit import fit_edges
+        det = edge_model(img, det, radii, blocked=blocked, min_support=min_support, max_shift=max_shift,
+                         profile_fit=profile_fit)
+    return det, src
 
-        # started from the class's radius: the edge-ring radius sits about a px outside the edge (the blur)
-        pc, pr, pr_rad, psup = fit_edges(img, c, r, radii[sc], blocked=blocked, **(profile_fit or {}))
-        use = ((psup >= min_support) & (np.hypot(pc - c, pr - r) <= max_shift)
-               & (np.abs(pr_rad - radii[sc]) <= np.maximum(max_shift, 0.08 * radii[sc])))
-        c, r = np.where(use, pc, c), np.where(use, pr, r)
-        fit_r, support = np.where(use, pr_rad, fit_r), np.where(use, psup, support)
-    return Detections(c, r, fit_r, sc.astype(np.int8), score, support), src
+
+def edge_model(image, det: Detections, radii_px, *, blocked=None, min_support: float = 0.4, max_shift: float = 2.0,
+               profile_fit: dict | None = None) -> Detections:
+    """Step 5 of the module docstring on detections ``det`` of the edge-ring fit: each disk's edge model fitted to
+    the frame's own intensities (:func:`piv.grains.profile_fit.fit_edges`, options ``profile_fit``), every disk of
+    ``det`` the others' neighbour; a disk whose model fit fails, keeps fewer than ``min_support`` of its sectors or
+    moves more than ``max_shift`` px (its radius more than that or 8 %) keeps its edge-ring fit."""
+    from .profile_fit import fit_edges
+
+    radii = np.asarray(radii_px, float)
+    if not len(det):
+        return det
+    c, r, nom = det.col, det.row, radii[det.size_class]
+    # started from the class's radius: the edge-ring radius sits about a px outside the edge (the blur)
+    pc, pr, pr_rad, psup = fit_edges(image, c, r, nom, blocked=blocked, **(profile_fit or {}))
+    use = ((psup >= min_support) & (np.hypot(pc - c, pr - r) <= max_shift)
+           & (np.abs(pr_rad - nom) <= np.maximum(max_shift, 0.08 * nom)))
+    return Detections(np.where(use, pc, c), np.where(use, pr, r), np.where(use, pr_rad, det.radius), det.size_class,
+                      det.score, np.where(use, psup, det.support))

@@ -130,17 +130,82 @@ def _solve_spd(a, g, n, out):
 
 
 @njit(cache=True, fastmath=True)
-def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, out):
-    """The fit of every disk in turn (module docstring); ``out[k] = col, row, radius, support, sigma_col,
-    sigma_row``.
+def _gather(img, blocked, k, c, r, r_in, r_out, m, cols, rows, radii, nb_start, nb_idx, tab, nb_cut, pix, tmp,
+            head):
+    """The pixels of the annulus ``r_in .. r_out`` (px) about ``(c, r)`` that disk ``k``'s fit may use (not blocked,
+    not deeper than ``nb_cut`` inside a neighbour), in ``pix`` rows ``col, row, intensity, C(v), Ka(v)`` (the
+    nearest neighbour's blurred edge profiles, fixed while this disk is fitted), ordered by the ``m`` sectors
+    about ``(c, r)`` (so the fit sums a sector's pixels in a run).  Returns their number."""
+    nr, nc = img.shape
+    n = 0
+    i0 = max(int(np.ceil(r - r_out)), 0)
+    i1 = min(int(np.floor(r + r_out)), nr - 1)
+    for i in range(i0, i1 + 1):
+        dz = i - r
+        h_out = np.sqrt(max(r_out * r_out - dz * dz, 0.0))
+        h_in = np.sqrt(max(r_in * r_in - dz * dz, 0.0))
+        ja = max(int(np.ceil(c - h_out)), 0)
+        jb = min(int(np.floor(c + h_out)), nc - 1)
+        jc = int(np.ceil(c - h_in)) if h_in > 0 else jb + 1       # columns jc..jd are inside the band
+        jd = int(np.floor(c + h_in)) if h_in > 0 else jb
+        for j in range(ja, jb + 1):
+            if jc < j < jd or blocked[i, j]:
+                continue
+            v = 1e9                              # the nearest neighbour's edge (px outside it; negative inside)
+            for e in range(nb_start[k], nb_start[k + 1]):
+                o = nb_idx[e]
+                q2 = (j - cols[o]) ** 2 + (i - rows[o]) ** 2
+                if q2 < (radii[o] + 4.0) ** 2:          # farther, the neighbour's edge is out of the blur
+                    v = min(v, np.sqrt(q2) - radii[o])
+            if v < nb_cut:
+                continue
+            tmp[n, 0] = j
+            tmp[n, 1] = i
+            tmp[n, 2] = img[i, j]
+            tmp[n, 3] = 0.0
+            tmp[n, 4] = 0.0
+            if v < _UMAX:
+                tmp[n, 3] = _look(tab, 0, v)
+                tmp[n, 4] = _look(tab, 1, v)
+            tmp[n, 5] = min(int(_turn(j - c, i - r) * m), m - 1)
+            n += 1
+    # counting sort by sector
+    head[:m + 1] = 0
+    for q in range(n):
+        head[int(tmp[q, 5]) + 1] += 1
+    for s in range(m):
+        head[s + 1] += head[s]
+    for q in range(n):
+        s = int(tmp[q, 5])
+        for e in range(5):
+            pix[head[s], e] = tmp[q, e]
+        head[s] += 1
+    return n
+
+
+@njit(cache=True, fastmath=True)
+def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, band_out, n_iter, nb_cut, tol, out):
+    """The fit of every disk in turn (module docstring); ``out[k] = col, row, radius, support,
+    sigma_col, sigma_row``.  Iterations stop early once a Gauss-Newton step moves the edge less than ``tol`` px.
 
     Gauss-Newton on ``B, R, col, row`` with each sector's ``a, a'`` eliminated (Schur complement): every pixel
-    of the band adds to its sector's 2 x 2 block ``hss``, the coupling ``hsg`` and the 4 x 4 ``hgg``."""
-    nr, nc = img.shape
+    of the band adds to its sector's 2 x 2 block ``hss``, the coupling ``hsg`` and the 4 x 4 ``hgg``.  The band's
+    pixels are gathered once per disk, ``slack`` px wider, and again only if the fit moves farther; the sums run
+    in registers along each sector's run of pixels."""
     nd = cols.size
     mmax = 12
+    rmax = 0.0
     for k in range(nd):
         mmax = max(mmax, int(2.0 * np.pi * (radii[k] + 3.0) / arc) + 1)
+        rmax = max(rmax, radii[k])
+    slack = 0.5
+    # room for the band's pixels of the largest disk, grown by 3 px (beyond, its fit fails)
+    ro = rmax + 3.0 + band_out + slack + 1.0
+    ri = max(rmax + 3.0 - band_in - slack - 1.0, 0.0)
+    npx = int(np.pi * (ro * ro - ri * ri) + 8.0 * ro) + 64
+    pix = np.empty((npx, 5))
+    tmp = np.empty((npx, 6))
+    head = np.zeros(mmax + 1, np.int64)
     sp = np.zeros((mmax, 2))             # a, a'
     hss = np.zeros((mmax, 3))            # the 2 x 2 blocks: 00, 01, 11
     hsg = np.zeros((mmax, 2, 4))
@@ -151,7 +216,9 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
     buf = np.zeros(mmax)
     hgg = np.zeros((4, 4))
     rg = np.zeros(4)
+    rg2 = np.zeros(4)
     x4 = np.zeros(4)
+    y = np.zeros(4)
     for k in range(nd):
         c = cols[k]
         r = rows[k]
@@ -166,95 +233,124 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             sp[s, 0] = 0.0
             sp[s, 1] = 0.0
         n_used = 0
+        npix = -1
+        gc = gr = grad = 0.0
         for it in range(n_iter):
             ssr[:m] = 0.0
             cnt[:m] = 0
             rs[:m] = 0.0
             hss[:m] = 0.0
             hsg[:m] = 0.0
-            hgg[:] = 0.0
-            rg[:] = 0.0
-            # the annulus row by row: |dx| between the inner and outer circles
-            r_in = max(rad - band_in - 1.0, 0.0)
-            r_out = rad + band_out + 1.0
-            i0 = max(int(np.ceil(r - r_out)), 0)
-            i1 = min(int(np.floor(r + r_out)), nr - 1)
-            for i in range(i0, i1 + 1):
-                dz = i - r
-                h_out = np.sqrt(max(r_out * r_out - dz * dz, 0.0))
-                h_in = np.sqrt(max(r_in * r_in - dz * dz, 0.0))
-                ja = max(int(np.ceil(c - h_out)), 0)
-                jb = min(int(np.floor(c + h_out)), nc - 1)
-                jc = int(np.ceil(c - h_in)) if h_in > 0 else jb + 1       # columns jc..jd are inside the band
-                jd = int(np.floor(c + h_in)) if h_in > 0 else jb
-                for j in range(ja, jb + 1):
-                    if jc < j < jd:
-                        continue
-                    if blocked[i, j]:
-                        continue
-                    dx = j - c
-                    dz = i - r
+            if npix < 0 or np.sqrt((c - gc) ** 2 + (r - gr) ** 2) + abs(rad - grad) > slack:
+                gc, gr, grad = c, r, rad
+                npix = _gather(img, blocked, k, c, r, max(rad - band_in - slack, 0.0), rad + band_out + slack, m,
+                               cols, rows, radii, nb_start, nb_idx, tab, nb_cut, pix, tmp, head)
+            geo = it > 0                         # the first iteration fits the light, the geometry held
+            h00 = h01 = h02 = h03 = h11 = h12 = h13 = h22 = h23 = h33 = 0.0
+            r0 = r1 = r2 = r3 = 0.0
+            cur = -1
+            e_ss = e_rs0 = e_rs1 = e_h0 = e_h1 = e_h2 = 0.0
+            e_g00 = e_g01 = e_g02 = e_g03 = e_g10 = e_g11 = e_g12 = e_g13 = 0.0
+            e_n = 0
+            a0 = a1 = w = 0.0
+            for q in range(npix + 1):
+                s = -1
+                if q < npix:
+                    dx = pix[q, 0] - c
+                    dz = pix[q, 1] - r
                     d = np.sqrt(dx * dx + dz * dz)
                     u = d - rad
                     if u < -band_in or u > band_out or d < 1e-6:
                         continue
-                    v = 1e9                              # the nearest neighbour's edge (px outside it; negative inside)
-                    for e in range(nb_start[k], nb_start[k + 1]):
-                        o = nb_idx[e]
-                        q2 = (j - cols[o]) ** 2 + (i - rows[o]) ** 2
-                        if q2 < (radii[o] + 4.0) ** 2:          # farther, the neighbour's edge is out of the blur
-                            v = min(v, np.sqrt(q2) - radii[o])
-                    if v < nb_cut:
-                        continue
                     s = min(int(_turn(dx, dz) * m), m - 1)
-                    cu = _look(tab, 0, u)
-                    ka = _look(tab, 1, u)
-                    cv = 0.0
-                    kv = 0.0
-                    if v < _UMAX:
-                        cv = _look(tab, 0, v)
-                        kv = _look(tab, 1, v)
-                    gap = 1.0 - cu - cv
-                    res = img[i, j] - (bb * gap + sp[s, 0] * ka + sp[s, 1] * kv)
-                    g1 = 0.0
-                    g2 = 0.0
-                    g3 = 0.0
-                    if it > 0:                           # the first iteration fits the light, the geometry held
-                        du = -bb * _look(tab, 2, u) + sp[s, 0] * _look(tab, 3, u)      # d model / d u; u = |p - c| - R
-                        g1 = -du
-                        g2 = -du * dx / d
-                        g3 = -du * dz / d
+                if s != cur:
+                    if cur >= 0:                 # the run of sector ``cur`` ends: its sums out of the registers
+                        ssr[cur] += e_ss
+                        cnt[cur] += e_n
+                        rs[cur, 0] += e_rs0
+                        rs[cur, 1] += e_rs1
+                        hss[cur, 0] += e_h0
+                        hss[cur, 1] += e_h1
+                        hss[cur, 2] += e_h2
+                        hsg[cur, 0, 0] += e_g00
+                        hsg[cur, 0, 1] += e_g01
+                        hsg[cur, 0, 2] += e_g02
+                        hsg[cur, 0, 3] += e_g03
+                        hsg[cur, 1, 0] += e_g10
+                        hsg[cur, 1, 1] += e_g11
+                        hsg[cur, 1, 2] += e_g12
+                        hsg[cur, 1, 3] += e_g13
+                    if s < 0:
+                        break
+                    cur = s
+                    e_ss = e_rs0 = e_rs1 = e_h0 = e_h1 = e_h2 = 0.0
+                    e_g00 = e_g01 = e_g02 = e_g03 = e_g10 = e_g11 = e_g12 = e_g13 = 0.0
+                    e_n = 0
+                    a0 = sp[s, 0]
+                    a1 = sp[s, 1]
                     w = wsec[s]
-                    ssr[s] += res * res
-                    cnt[s] += 1
-                    rs[s, 0] += w * ka * res
-                    rs[s, 1] += w * kv * res
-                    hss[s, 0] += w * ka * ka
-                    hss[s, 1] += w * ka * kv
-                    hss[s, 2] += w * kv * kv
-                    hsg[s, 0, 0] += w * ka * gap
-                    hsg[s, 0, 1] += w * ka * g1
-                    hsg[s, 0, 2] += w * ka * g2
-                    hsg[s, 0, 3] += w * ka * g3
-                    hsg[s, 1, 0] += w * kv * gap
-                    hsg[s, 1, 1] += w * kv * g1
-                    hsg[s, 1, 2] += w * kv * g2
-                    hsg[s, 1, 3] += w * kv * g3
-                    jg0 = gap
-                    rg[0] += w * jg0 * res
-                    rg[1] += w * g1 * res
-                    rg[2] += w * g2 * res
-                    rg[3] += w * g3 * res
-                    hgg[0, 0] += w * jg0 * jg0
-                    hgg[0, 1] += w * jg0 * g1
-                    hgg[0, 2] += w * jg0 * g2
-                    hgg[0, 3] += w * jg0 * g3
-                    hgg[1, 1] += w * g1 * g1
-                    hgg[1, 2] += w * g1 * g2
-                    hgg[1, 3] += w * g1 * g3
-                    hgg[2, 2] += w * g2 * g2
-                    hgg[2, 3] += w * g2 * g3
-                    hgg[3, 3] += w * g3 * g3
+                cu = _look(tab, 0, u)
+                ka = _look(tab, 1, u)
+                cv = pix[q, 3]
+                kv = pix[q, 4]
+                gap = 1.0 - cu - cv
+                res = pix[q, 2] - (bb * gap + a0 * ka + a1 * kv)
+                g1 = 0.0
+                g2 = 0.0
+                g3 = 0.0
+                if geo:
+                    du = -bb * _look(tab, 2, u) + a0 * _look(tab, 3, u)      # d model / d u; u = |p - c| - R
+                    g1 = -du
+                    g2 = -du * dx / d
+                    g3 = -du * dz / d
+                wka = w * ka
+                wkv = w * kv
+                e_ss += res * res
+                e_n += 1
+                e_rs0 += wka * res
+                e_rs1 += wkv * res
+                e_h0 += wka * ka
+                e_h1 += wka * kv
+                e_h2 += wkv * kv
+                e_g00 += wka * gap
+                e_g01 += wka * g1
+                e_g02 += wka * g2
+                e_g03 += wka * g3
+                e_g10 += wkv * gap
+                e_g11 += wkv * g1
+                e_g12 += wkv * g2
+                e_g13 += wkv * g3
+                wg = w * gap
+                w1 = w * g1
+                w2 = w * g2
+                r0 += wg * res
+                r1 += w1 * res
+                r2 += w2 * res
+                r3 += w * g3 * res
+                h00 += wg * gap
+                h01 += wg * g1
+                h02 += wg * g2
+                h03 += wg * g3
+                h11 += w1 * g1
+                h12 += w1 * g2
+                h13 += w1 * g3
+                h22 += w2 * g2
+                h23 += w2 * g3
+                h33 += w * g3 * g3
+            hgg[0, 0] = h00
+            hgg[0, 1] = h01
+            hgg[0, 2] = h02
+            hgg[0, 3] = h03
+            hgg[1, 1] = h11
+            hgg[1, 2] = h12
+            hgg[1, 3] = h13
+            hgg[2, 2] = h22
+            hgg[2, 3] = h23
+            hgg[3, 3] = h33
+            rg[0] = r0
+            rg[1] = r1
+            rg[2] = r2
+            rg[3] = r3
             for p in range(4):
                 for q in range(p):
                     hgg[p, q] = hgg[q, p]
@@ -292,12 +388,13 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             trg = hgg[0, 0] + hgg[1, 1] + hgg[2, 2] + hgg[3, 3]
             for p in range(4):
                 hgg[p, p] += 1e-9 * trg + 1e-12
-            if not _solve_spd(hgg, rg.copy(), 4, x4):
+                rg2[p] = rg[p]
+            if not _solve_spd(hgg, rg2, 4, x4):
                 n_used = 0
                 break
             # (S^-1)_pp = |L^-1 e_p|^2 for the centre's two coordinates (units of the noise variance)
             for p in (2, 3):
-                y = np.zeros(4)
+                y[:] = 0.0
                 for i2 in range(p, 4):
                     t = 1.0 if i2 == p else 0.0
                     for e in range(p, i2):
@@ -345,6 +442,8 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             if abs(rad - radii[k]) > 3.0 or abs(c - cols[k]) > 3.0 or abs(r - rows[k]) > 3.0:
                 n_used = 0
                 break
+            if it > 0 and step < tol:
+                break
         out[k, 0] = c
         out[k, 1] = r
         out[k, 2] = rad
@@ -360,7 +459,7 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
 
 def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim_depth: float = 0.35,
               rim_width: float = 1.2, arc: float = 3.0, band: float = 2.5, iterations: int = 3, nb_cut: float = -2.5,
-              passes: int = 2, uncertainty: bool = False):
+              passes: int = 2, tol: float = 0.0, uncertainty: bool = False):
     """Centres and radii of disks by the edge-model fit (module docstring), from first estimates.
 
     Parameters
@@ -382,7 +481,10 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
     band : float
         Pixels within this distance of the edge (px) enter the fit.
     iterations : int
-        Gauss-Newton iterations (the first fits the light only).
+        Gauss-Newton iterations (the first fits the light only) ...
+    tol : float
+        ... fewer once a step moves the centre and the radius less than ``tol`` px (0: all of them).  From a good
+        start (a followed disk's prediction) one step often gets there.
     nb_cut : float
         Pixels deeper than this inside a neighbour (px, negative) are left out.
     passes : int
@@ -397,8 +499,10 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
     (col, row, radius, support) arrays (px, px, px, 1): support is the fraction of sectors kept; with
     ``uncertainty``, a fifth: (n, 2) standard uncertainties of col and row (px, NaN where the fit failed).
     """
-    img = np.ascontiguousarray(image, np.float64)
-    cols = np.ascontiguousarray(cols, np.float64)
+    img = np.asarray(image)
+    if img.dtype not in (np.uint8, np.uint16, np.float32):    # those are read as they are: no float copy of the frame
+        img = img.astype(np.float64)
+    img = np.ascontiguousarray(img)
     rows = np.ascontiguousarray(rows, np.float64)
     radii = np.ascontiguousarray(radii, np.float64)
     n = cols.size
@@ -421,5 +525,5 @@ def fit_edges(image, cols, rows, radii, *, blocked=None, blur: float = 0.75, rim
     for _ in range(passes):
         _fit(img, np.ascontiguousarray(blocked, np.bool_), cols, rows, radii, start, idx,
              edge_tables(blur, rim_depth, rim_width), float(arc), float(band), float(band), int(iterations),
-             float(nb_cut), out)
+             float(nb_cut), float(tol), out)
     return (out[:, 0], out[:, 1], out[:, 2], out[:, 3]) + ((out[:, 4:].copy(),) if uncertainty else ())
