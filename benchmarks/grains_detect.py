@@ -226,14 +226,14 @@ def _link_one(work: Path, refresh):
     return [line], res
 
 
-def run_speed(work: Path, n_frames: int = 40, workers: int = 2):
+def run_speed(work: Path, n_frames: int = 64, workers: int = 2):
     import xarray as xr
 
     from piv.grains.run import track_grains
     from synthetic_data.camera import Camera
     from synthetic_data.video import write_video_folder
 
-    folder = work / "speed1024"
+    folder = work / f"speed1024_{n_frames}"         # 4 blocks of 16 frames: 2 for each of the 2 workers
     if not (folder / "granflow.json").exists():
         write_video_folder(folder, moving_pack(n_frames), camera=Camera(width_px=1024, height_px=1024, m_per_px=4e-4,
                                                                          origin_px=(512.0, 0.0), fps=2333.0),

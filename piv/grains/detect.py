@@ -563,52 +563,79 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                            min_support=min_support, overlap=overlap, profile=profile, profile_fit=profile_fit)[0]
 
 
+@njit(cache=True, inline="always")
+def _ring_mean(gx, gz, c, r, rad, ca, sa, m):
+    """The mean inward gradient on the circle of radius ``rad`` about ``(c, r)`` (``m`` samples); -1e30 when half
+    of it lies outside the frame."""
+    nr, nc = gx.shape
+    acc = 0.0
+    n = 0
+    for q in range(m):
+        x = c + rad * ca[q]
+        z = r + rad * sa[q]
+        j = int(np.floor(x))
+        i = int(np.floor(z))
+        if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
+            continue
+        fx = x - j
+        fz = z - i
+        vx = ((1 - fz) * ((1 - fx) * gx[i, j] + fx * gx[i, j + 1])
+              + fz * ((1 - fx) * gx[i + 1, j] + fx * gx[i + 1, j + 1]))
+        vz = ((1 - fz) * ((1 - fx) * gz[i, j] + fx * gz[i, j + 1])
+              + fz * ((1 - fx) * gz[i + 1, j] + fx * gz[i + 1, j + 1]))
+        acc -= vx * ca[q] + vz * sa[q]
+        n += 1
+    return acc / n if n > m // 2 else -1e30
+
+
 @njit(cache=True)
 def _local_peak(gx, gz, cols, rows, radii, reach, out):
-    """For each disk, the offset within +-``reach`` px (1 px steps) of the largest mean inward gradient on its circle
-    of radius ``radii`` (the edge filter of step 2, evaluated only there): ``out[k] = col, row, response``."""
-    nr, nc = gx.shape
+    """For each disk, the whole-px offset within +-``reach`` px of the largest mean inward gradient on its circle of
+    radius ``radii`` (the edge filter of step 2, evaluated only there), climbed to from the prediction: to the best
+    of the 3 x 3 offsets about the current one until that is the best (each offset evaluated once); ``out[k] =
+    col, row, response``.  The response falls off smoothly over a px or two from a disk's centre, so the climb ends
+    where the full search of the square would, at a ninth of its cost for a disk within a px of its prediction."""
     mmax = 16
     for k in range(cols.size):
         mmax = max(mmax, int(np.pi * radii[k]) + 1)
     ca = np.empty(mmax)
     sa = np.empty(mmax)
+    w = 2 * reach + 1
+    seen = np.empty((w, w))
     for k in range(cols.size):
         m = max(16, int(np.pi * radii[k]))          # a sample every 2 px of the circle
         for q in range(m):
             phi = 2.0 * np.pi * (q + 0.5) / m
             ca[q] = np.cos(phi)
             sa[q] = np.sin(phi)
-        best = -1e30
-        bc = cols[k]
-        br = rows[k]
-        for oz in range(-reach, reach + 1):
-            for ox in range(-reach, reach + 1):
-                c = cols[k] + ox
-                r = rows[k] + oz
-                acc = 0.0
-                n = 0
-                for q in range(m):
-                    x = c + radii[k] * ca[q]
-                    z = r + radii[k] * sa[q]
-                    j = int(np.floor(x))
-                    i = int(np.floor(z))
-                    if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
+        seen[:] = np.nan
+        ox = 0
+        oz = 0
+        best = _ring_mean(gx, gz, cols[k], rows[k], radii[k], ca, sa, m)
+        seen[reach, reach] = best
+        while True:
+            bx = ox
+            bz = oz
+            for dz in range(-1, 2):
+                for dx in range(-1, 2):
+                    tx = ox + dx
+                    tz = oz + dz
+                    if abs(tx) > reach or abs(tz) > reach:
                         continue
-                    fx = x - j
-                    fz = z - i
-                    vx = ((1 - fz) * ((1 - fx) * gx[i, j] + fx * gx[i, j + 1])
-                          + fz * ((1 - fx) * gx[i + 1, j] + fx * gx[i + 1, j + 1]))
-                    vz = ((1 - fz) * ((1 - fx) * gz[i, j] + fx * gz[i, j + 1])
-                          + fz * ((1 - fx) * gz[i + 1, j] + fx * gz[i + 1, j + 1]))
-                    acc -= vx * ca[q] + vz * sa[q]
-                    n += 1
-                if n > m // 2 and acc / n > best:
-                    best = acc / n
-                    bc = c
-                    br = r
-        out[k, 0] = bc
-        out[k, 1] = br
+                    v = seen[tz + reach, tx + reach]
+                    if np.isnan(v):
+                        v = _ring_mean(gx, gz, cols[k] + tx, rows[k] + tz, radii[k], ca, sa, m)
+                        seen[tz + reach, tx + reach] = v
+                    if v > best:
+                        best = v
+                        bx = tx
+                        bz = tz
+            if bx == ox and bz == oz:
+                break
+            ox = bx
+            oz = bz
+        out[k, 0] = cols[k] + ox
+        out[k, 1] = rows[k] + oz
         out[k, 2] = best
 
 
@@ -693,11 +720,12 @@ def _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, *, blocked, leve
 
 
 def edge_model(image, det: Detections, radii_px, *, blocked=None, min_support: float = 0.4, max_shift: float = 2.0,
-               profile_fit: dict | None = None) -> Detections:
+               profile_fit: dict | None = None, start=None) -> Detections:
     """Step 5 of the module docstring on detections ``det`` of the edge-ring fit: each disk's edge model fitted to
     the frame's own intensities (:func:`piv.grains.profile_fit.fit_edges`, options ``profile_fit``), every disk of
     ``det`` the others' neighbour; a disk whose model fit fails, keeps fewer than ``min_support`` of its sectors or
-    moves more than ``max_shift`` px (its radius more than that or 8 %) keeps its edge-ring fit."""
+    moves more than ``max_shift`` px (its radius more than that or 8 %) keeps its edge-ring fit.  ``start``: the
+    ``(cols, rows)`` px to start from instead of ``det``'s centres (a followed disk's prediction)."""
     from .profile_fit import fit_edges
 
     radii = np.asarray(radii_px, float)
@@ -705,7 +733,8 @@ def edge_model(image, det: Detections, radii_px, *, blocked=None, min_support: f
         return det
     c, r, nom = det.col, det.row, radii[det.size_class]
     # started from the class's radius: the edge-ring radius sits about a px outside the edge (the blur)
-    pc, pr, pr_rad, psup = fit_edges(image, c, r, nom, blocked=blocked, **(profile_fit or {}))
+    c0, r0 = (c, r) if start is None else start
+    pc, pr, pr_rad, psup = fit_edges(image, c0, r0, nom, blocked=blocked, **(profile_fit or {}))
     use = ((psup >= min_support) & (np.hypot(pc - c, pr - r) <= max_shift)
            & (np.abs(pr_rad - nom) <= np.maximum(max_shift, 0.08 * nom)))
     return Detections(np.where(use, pc, c), np.where(use, pr, r), np.where(use, pr_rad, det.radius), det.size_class,

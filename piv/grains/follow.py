@@ -24,7 +24,7 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .detect import Detections, detect_disks, detect_near
+from .detect import Detections, detect_disks, detect_near, edge_model
 
 __all__ = ["follow_block"]
 
@@ -99,7 +99,7 @@ def _concat(parts):
 
 
 def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range: float | None = None,
-                 entry_width: float | None = None, search: int = 3, detect_kw: dict | None = None):
+                 entry_width: float | None = None, search: int = 3, warm: float = 0.5, detect_kw: dict | None = None):
     """Disks of a block of consecutive frames, each with a block-local id.
 
     Parameters
@@ -119,6 +119,9 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
         Width of the entry strips along the frame's edges (px); default 3 times the largest radius.
     search : int
         Each prediction is first moved to the edge filter's best whole-px offset within +-search px.
+    warm : float
+        A disk the edge ring finds within this distance (px) of its prediction starts its edge-model fit at the
+        prediction (0: every fit starts at the edge ring's centre).
     detect_kw : dict, optional
         More options of the detectors (``profile``, ``max_shift``, ...).
 
@@ -128,6 +131,14 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
     """
     radii = np.asarray(radii_px, float)
     kw = dict(detect_kw or {})
+    profile = kw.pop("profile", True)
+    full_fit = kw.pop("profile_fit", None)
+    # in the followed frames the edge-model fit runs once a frame, over the followed disks and the new ones together
+    # (each the others' neighbour), in one sweep started at the predictions: on a moving body-channel pack as
+    # accurate as the full detector's two sweeps from the edge ring (0.055 against 0.058 px rms, 20 px disks), at
+    # half the cost
+    model_kw = {"min_support": kw.get("min_support", 0.4), "max_shift": kw.get("max_shift", 2.0),
+                "profile_fit": {"passes": 1, **(full_fit or {})}}
     # from a prediction one round of the edge-ring fit does as well as two (0.223 against 0.224 px rms on a moving
     # dark-field pack) at three quarters of the cost
     # a disk that accelerated is sought within +-search px of its prediction: without it, on the impact video,
@@ -142,7 +153,7 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
     for n, item in enumerate(frames):
         k, img, mask = item[:3]
         if n < 2:
-            det = detect_disks(img, radii, mask=mask, level=level, **kw)
+            det = detect_disks(img, radii, mask=mask, level=level, profile=profile, profile_fit=full_fit, **kw)
             ids = np.arange(next_id, next_id + len(det))
             vc, vr = np.zeros(len(det)), np.zeros(len(det))
             if n == 1:
@@ -159,7 +170,23 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
         else:
             ahead = st["miss"] + 1.0
             det, src = detect_near(img, st["c"] + st["vc"] * ahead, st["r"] + st["vr"] * ahead, st["cls"], radii,
-                                   level=level, mask=mask, **near_kw)
+                                   level=level, mask=mask, profile=False, **near_kw)
+            new = _new_disks(img, mask, det, _boxes(img.shape, ew, item[3] if len(item) > 3 else None), radii,
+                             level, {**kw, "profile": False})
+            if profile:
+                # a whole disk found within ``warm`` px of its prediction starts the fit there (the last fit moved on:
+                # closer than the edge ring, whose fringes shift it by 0.1-0.25 px), the others where the edge ring put
+                # them (a disk cut by the frame's edge fits few sectors: started at the prediction, it kept the last
+                # frame's error on dark-field renders)
+                pc, pr = (st["c"] + st["vc"] * ahead)[src], (st["r"] + st["vr"] * ahead)[src]
+                edge = radii[det.size_class] + 3.0
+                whole = ((det.col > edge) & (det.col < img.shape[1] - 1 - edge) & (det.row > edge)
+                         & (det.row < img.shape[0] - 1 - edge))
+                near = whole & (np.hypot(det.col - pc, det.row - pr) <= warm)
+                start = (np.concatenate([np.where(near, pc, det.col), new.col]),
+                         np.concatenate([np.where(near, pr, det.row), new.row]))
+                both = edge_model(img, _concat([det, new]), radii, blocked=mask, start=start, **model_kw)
+                det, new = _take(both, slice(0, len(det))), _take(both, slice(len(det), None))
             ids = st["id"][src]
             found = np.zeros(st["c"].size, bool)
             found[src] = True
@@ -170,8 +197,6 @@ def follow_block(frames, radii_px, *, level: float, memory: int = 2, pair_range:
             st["miss"][src] = 0
             st["miss"][~found] += 1
             st = {key: v[st["miss"] <= memory] for key, v in st.items()}
-            new = _new_disks(img, mask, det, _boxes(img.shape, ew, item[3] if len(item) > 3 else None), radii,
-                             level, kw)
             if len(new):
                 nid = np.arange(next_id, next_id + len(new))
                 next_id += len(new)

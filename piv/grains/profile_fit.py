@@ -131,7 +131,7 @@ def _solve_spd(a, g, n, out):
 
 @njit(cache=True, fastmath=True)
 def _gather(img, blocked, k, c, r, r_in, r_out, m, cols, rows, radii, nb_start, nb_idx, tab, nb_cut, pix, tmp,
-            head):
+            head, near):
     """The pixels of the annulus ``r_in .. r_out`` (px) about ``(c, r)`` that disk ``k``'s fit may use (not blocked,
     not deeper than ``nb_cut`` inside a neighbour), in ``pix`` rows ``col, row, intensity, C(v), Ka(v)`` (the
     nearest neighbour's blurred edge profiles, fixed while this disk is fitted), ordered by the ``m`` sectors
@@ -148,12 +148,18 @@ def _gather(img, blocked, k, c, r, r_in, r_out, m, cols, rows, radii, nb_start, 
         jb = min(int(np.floor(c + h_out)), nc - 1)
         jc = int(np.ceil(c - h_in)) if h_in > 0 else jb + 1       # columns jc..jd are inside the band
         jd = int(np.floor(c + h_in)) if h_in > 0 else jb
+        nn = 0                                   # the neighbours whose reach (radius + 4 px) this row crosses
+        for e in range(nb_start[k], nb_start[k + 1]):
+            o = nb_idx[e]
+            if abs(i - rows[o]) < radii[o] + 4.0:
+                near[nn] = o
+                nn += 1
         for j in range(ja, jb + 1):
             if jc < j < jd or blocked[i, j]:
                 continue
             v = 1e9                              # the nearest neighbour's edge (px outside it; negative inside)
-            for e in range(nb_start[k], nb_start[k + 1]):
-                o = nb_idx[e]
+            for e in range(nn):
+                o = near[e]
                 q2 = (j - cols[o]) ** 2 + (i - rows[o]) ** 2
                 if q2 < (radii[o] + 4.0) ** 2:          # farther, the neighbour's edge is out of the blur
                     v = min(v, np.sqrt(q2) - radii[o])
@@ -206,6 +212,10 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
     pix = np.empty((npx, 5))
     tmp = np.empty((npx, 6))
     head = np.zeros(mmax + 1, np.int64)
+    most = 1
+    for k in range(nd):
+        most = max(most, nb_start[k + 1] - nb_start[k])
+    near = np.empty(most, np.int64)
     sp = np.zeros((mmax, 2))             # a, a'
     hss = np.zeros((mmax, 3))            # the 2 x 2 blocks: 00, 01, 11
     hsg = np.zeros((mmax, 2, 4))
@@ -244,7 +254,7 @@ def _fit(img, blocked, cols, rows, radii, nb_start, nb_idx, tab, arc, band_in, b
             if npix < 0 or np.sqrt((c - gc) ** 2 + (r - gr) ** 2) + abs(rad - grad) > slack:
                 gc, gr, grad = c, r, rad
                 npix = _gather(img, blocked, k, c, r, max(rad - band_in - slack, 0.0), rad + band_out + slack, m,
-                               cols, rows, radii, nb_start, nb_idx, tab, nb_cut, pix, tmp, head)
+                               cols, rows, radii, nb_start, nb_idx, tab, nb_cut, pix, tmp, head, near)
             geo = it > 0                         # the first iteration fits the light, the geometry held
             h00 = h01 = h02 = h03 = h11 = h12 = h13 = h22 = h23 = h33 = 0.0
             r0 = r1 = r2 = r3 = 0.0

@@ -225,3 +225,68 @@ def test_following_disks_from_their_predictions_matches_full_detection():
     assert link.sum() > 0.9 * len(df) * (nf - 1) / nf and np.all(g[1:][link] == g[:-1][link])
     # every disk seen in both blocks keeps one track across the junction
     assert df.groupby("truth")["track"].nunique().drop(-1, errors="ignore").median() == 1
+
+
+def test_fast_paths_give_the_slow_paths_centres():
+    # the 8-bit body channel of the PeGS look, 2 % noise, a pack moving 0.6, 0.4 px per frame with forces redrawn
+    from piv.grains.detect import _gradients, _local_peak, _ring_mean, detect_near, floor_level
+    from piv.grains.follow import follow_block
+    from piv.grains.profile_fit import fit_edges
+    from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
+
+    style = PhotoelasticStyle(channels=(PEGS_RGB[0],), texture_seed=6)
+    a, _, tr = photoelastic_pair(Uniform(0.6, 0.4), (192, 192), seed=6, disk_diameter_px=20.0, force_change=0.3,
+                                 noise=0.02, bit_depth=8, style=style)
+    a8 = a                                        # 8-bit counts
+    assert a8.dtype == np.uint8
+    radii = np.unique(np.round(tr.radius, 9))
+    level = floor_level(a8, radii)
+    # the edge-model fit reads an 8-bit frame as it is: the centres of its float copy
+    det = detect_disks(a8, radii, level=level, profile=False)
+    f8 = fit_edges(a8, det.col, det.row, radii[det.size_class])
+    f64 = fit_edges(a8.astype(np.float64), det.col, det.row, radii[det.size_class])
+    assert np.nanmax(np.abs(np.subtract(f8[:3], f64[:3]))) < 1e-9
+    # the search climbed from each prediction ends where the full search of the +-3 px square does
+    rng = np.random.default_rng(6)
+    inside = np.flatnonzero(_inside(tr.cols_a, tr.rows_a, tr.radius, a.shape, margin=6.0))
+    pc = tr.cols_a[inside] + rng.uniform(-2.5, 2.5, inside.size)
+    pr = tr.rows_a[inside] + rng.uniform(-2.5, 2.5, inside.size)
+    cls = (tr.radius[inside] > tr.radius.mean()).astype(np.int64)
+    gx, gz = _gradients(np.minimum(a8.astype(np.float32), np.float32(level)), 0.7)
+    ring = radii[cls] - 1.0
+    climbed = np.zeros((inside.size, 3))
+    _local_peak(gx, gz, pc, pr, ring, 3, climbed)
+    full = np.zeros((inside.size, 2))
+    for k in range(inside.size):
+        m = max(16, int(np.pi * ring[k]))
+        phi = 2.0 * np.pi * (np.arange(m) + 0.5) / m
+        resp = [(_ring_mean(gx, gz, pc[k] + ox, pr[k] + oz, ring[k], np.cos(phi), np.sin(phi), m), ox, oz)
+                for oz in range(-3, 4) for ox in range(-3, 4)]
+        best = max(resp, key=lambda t: t[0])
+        full[k] = pc[k] + best[1], pr[k] + best[2]
+    same = np.all(np.abs(climbed[:, :2] - full) < 1e-9, axis=1)
+    assert same.mean() >= 0.98
+    d1, s1 = detect_near(a8, climbed[:, 0], climbed[:, 1], cls, radii, level=level)
+    d2, s2 = detect_near(a8, full[:, 0], full[:, 1], cls, radii, level=level)
+    both, i1, i2 = np.intersect1d(s1, s2, return_indices=True)
+    ok = same[both]
+    assert ok.sum() > 0.95 * inside.size
+    assert np.max(np.hypot(d1.col[i1] - d2.col[i2], d1.row[i1] - d2.row[i2])[ok]) < 0.005
+    # followed frames (one sweep of the fit, started at the predictions) centre as well as the full detector with
+    # its two sweeps: the two paths differ by 0.04-0.06 px rms per disk, the size of either's error, as one sweep
+    # and two do on one frame (the fit's sector weights follow the path), not in accuracy
+    from synthetic_data.pairs import moving_pack
+
+    imgs = moving_pack(6, shape=(192, 192), step_px=(0.6, 0.4), seed=6)
+    err = {"followed": [], "every frame": []}
+    lev = floor_level(imgs[0], radii)
+    followed = list(follow_block(((k, imgs[k], None) for k in range(6)), radii, level=lev))
+    _, _, tr0 = photoelastic_pair(Uniform(0.0, 0.0), (192, 192), seed=6, disk_diameter_px=20.0, noise=0.02,
+                                  bit_depth=8)
+    for k, dk, _ in followed[2:]:
+        tc, trr = tr0.cols_a + 0.6 * k, tr0.rows_a + 0.4 * k
+        for name, d in (("followed", dk), ("every frame", detect_disks(imgs[k], radii, level=lev))):
+            dd, j = cKDTree(np.column_stack([tc, trr])).query(np.column_stack([d.col, d.row]))
+            ok = (dd < 0.5 * tr0.radius[j]) & _inside(tc, trr, tr0.radius, (192, 192))[j]
+            err[name].append(np.mean(dd[ok] ** 2) / 2)
+    assert np.sqrt(np.mean(err["followed"])) < 1.1 * np.sqrt(np.mean(err["every frame"]))
