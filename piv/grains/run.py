@@ -152,8 +152,10 @@ def tracks_to_trajectory(df, *, n_frames: int, cal: dict, thickness: float = DEF
         if class_radii_m is None:
             radius = df.groupby("track")["radius"].median().reindex(np.arange(n)).to_numpy() * mpp
         else:   # the size class's stated radius: the fitted edge radius carries the blur's bias (about +0.5 px)
-            cls = df.groupby("track")["size_class"].agg(lambda v: np.bincount(v).argmax())
-            radius = np.asarray(class_radii_m, float)[cls.reindex(np.arange(n)).to_numpy(int)]
+            cr = np.asarray(class_radii_m, float)
+            votes = np.zeros((n, cr.size), np.int64)        # each track's class: the one most of its detections had
+            np.add.at(votes, (t, df["size_class"].to_numpy(int)), 1)
+            radius = cr[votes.argmax(axis=1)]
     else:
         radius = np.zeros(0)
     mass = density * np.pi * radius ** 2 * thickness
