@@ -648,9 +648,9 @@ def detect_near(image, cols, rows, size_class, radii_px, *, level: float, mask=N
     edge-model fit of :func:`detect_disks` (its parameters; ``level`` the disk bodies' floor, required).
 
     With ``search`` (px), each prediction first moves to the best whole-px offset within +-``search`` of the edge
-    filter (step 2 evaluated there only): a disk that accelerated is found again.  A fit more than ``max_shift``
-    (px; or 8 % of its radius) from where it started finds no disk: it is dropped, as is one whose disk a
-    stronger fit claims.
+    filter (step 2 evaluated there only, climbed to from the prediction): a disk that accelerated is found again.
+    A fit more than ``max_shift`` (px; or 8 % of its radius) from where it started finds no disk: it is dropped,
+    as is one whose disk a stronger fit claims.
 
     Returns
     -------

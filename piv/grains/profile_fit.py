@@ -21,7 +21,9 @@ gap behind its edge). The camera's blur (a Gaussian of ``blur`` px) is applied t
 radius and the centre shared, the sectors' light eliminated (Schur complement); the first iteration fits the
 light with the geometry held; every sector is weighted by ``min(1, median / its residual variance)`` (a sector
 whose fringes the model cannot follow weighs little). The disks are fitted in turn, each seeing its neighbours
-where their own fits put them, over ``passes`` sweeps.
+where their own fits put them, over ``passes`` sweeps. Each disk's band is gathered once per fit, its pixels in
+runs by sector with the neighbour's edge profiles beside them (fixed while the disk is fitted), so that the
+iterations sum in registers.
 
 Measured (``benchmarks/grains_detect.py``): on the body channel of the PeGS look (``PEGS_RGB[0]``) at 2 %
 noise, 8 bit, the centre error halves (0.17 / 0.11 / 0.08 -> 0.08 / 0.05 / 0.04 px at 12 / 20 / 30 px mean
