@@ -590,52 +590,34 @@ def _ring_mean(gx, gz, c, r, rad, ca, sa, m):
 
 @njit(cache=True)
 def _local_peak(gx, gz, cols, rows, radii, reach, out):
-    """For each disk, the whole-px offset within +-``reach`` px of the largest mean inward gradient on its circle of
-    radius ``radii`` (the edge filter of step 2, evaluated only there), climbed to from the prediction: to the best
-    of the 3 x 3 offsets about the current one until that is the best (each offset evaluated once); ``out[k] =
-    col, row, response``.  The response falls off smoothly over a px or two from a disk's centre, so the climb ends
-    where the full search of the square would, at a ninth of its cost for a disk within a px of its prediction."""
+    """For each disk, the offset within +-``reach`` px (1 px steps) of the largest mean inward gradient on its circle
+    of radius ``radii`` (the edge filter of step 2, evaluated only there): ``out[k] = col, row, response``.  The
+    whole square is searched: climbing from the prediction to the best of each 3 x 3 instead (a third of the cost)
+    stopped on lesser peaks of decelerating grains on the impact video (1208 tracks against 1078, 14014 links
+    against 14229, benchmarks/results/grains.md)."""
     mmax = 16
     for k in range(cols.size):
         mmax = max(mmax, int(np.pi * radii[k]) + 1)
     ca = np.empty(mmax)
     sa = np.empty(mmax)
-    w = 2 * reach + 1
-    seen = np.empty((w, w))
     for k in range(cols.size):
         m = max(16, int(np.pi * radii[k]))          # a sample every 2 px of the circle
         for q in range(m):
             phi = 2.0 * np.pi * (q + 0.5) / m
             ca[q] = np.cos(phi)
             sa[q] = np.sin(phi)
-        seen[:] = np.nan
-        ox = 0
-        oz = 0
-        best = _ring_mean(gx, gz, cols[k], rows[k], radii[k], ca, sa, m)
-        seen[reach, reach] = best
-        while True:
-            bx = ox
-            bz = oz
-            for dz in range(-1, 2):
-                for dx in range(-1, 2):
-                    tx = ox + dx
-                    tz = oz + dz
-                    if abs(tx) > reach or abs(tz) > reach:
-                        continue
-                    v = seen[tz + reach, tx + reach]
-                    if np.isnan(v):
-                        v = _ring_mean(gx, gz, cols[k] + tx, rows[k] + tz, radii[k], ca, sa, m)
-                        seen[tz + reach, tx + reach] = v
-                    if v > best:
-                        best = v
-                        bx = tx
-                        bz = tz
-            if bx == ox and bz == oz:
-                break
-            ox = bx
-            oz = bz
-        out[k, 0] = cols[k] + ox
-        out[k, 1] = rows[k] + oz
+        best = -1e30
+        bc = cols[k]
+        br = rows[k]
+        for oz in range(-reach, reach + 1):
+            for ox in range(-reach, reach + 1):
+                v = _ring_mean(gx, gz, cols[k] + ox, rows[k] + oz, radii[k], ca, sa, m)
+                if v > best:
+                    best = v
+                    bc = cols[k] + ox
+                    br = rows[k] + oz
+        out[k, 0] = bc
+        out[k, 1] = br
         out[k, 2] = best
 
 
@@ -648,7 +630,7 @@ def detect_near(image, cols, rows, size_class, radii_px, *, level: float, mask=N
     edge-model fit of :func:`detect_disks` (its parameters; ``level`` the disk bodies' floor, required).
 
     With ``search`` (px), each prediction first moves to the best whole-px offset within +-``search`` of the edge
-    filter (step 2 evaluated there only, climbed to from the prediction): a disk that accelerated is found again.
+    filter (step 2 evaluated there only): a disk that accelerated is found again.
     A fit more than ``max_shift`` (px; or 8 % of its radius) from where it started finds no disk: it is dropped,
     as is one whose disk a stronger fit claims.
 

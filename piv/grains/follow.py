@@ -9,10 +9,10 @@ there, then the same checks and fits):
   neighbours closer than ``pair_range`` px (a disk moves less than its radius per frame), which gives each
   a velocity (an unpaired disk takes its nearest paired neighbour's);
 - in every later frame a disk is sought at ``last position + velocity x frames since seen``, moved first to
-  the edge filter's best whole-px offset within ``search`` px (a disk that accelerated; climbed to from the
-  prediction); a disk found updates its velocity, one not found coasts for up to ``memory`` frames, then is
-  dropped; the edge-model fit then runs once over the frame's followed and new disks together, in one sweep,
-  each whole disk found within ``warm`` px of its prediction started there (the last fit moved on);
+  the edge filter's best whole-px offset within ``search`` px (a disk that accelerated); a disk found updates
+  its velocity, one not found coasts for up to ``memory`` frames, then is dropped; the edge-model fit then runs
+  once over the frame's followed and new disks together, in one sweep, each whole disk found within ``warm`` px
+  of its prediction started there (the last fit moved on);
 - disks entering during a block are sought by the full detector in *entry boxes* only: strips along the
   frame's four edges ``entry_width`` px wide (default 3 largest radii) and any box the caller gives (round the
   intruder, behind which disks hide); a disk found there farther than the smallest radius from every followed

@@ -229,7 +229,7 @@ def test_following_disks_from_their_predictions_matches_full_detection():
 
 def test_fast_paths_give_the_slow_paths_centres():
     # the 8-bit body channel of the PeGS look, 2 % noise, a pack moving 0.6, 0.4 px per frame with forces redrawn
-    from piv.grains.detect import _gradients, _local_peak, _ring_mean, detect_near, floor_level
+    from piv.grains.detect import floor_level
     from piv.grains.follow import follow_block
     from piv.grains.profile_fit import fit_edges
     from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
@@ -246,32 +246,6 @@ def test_fast_paths_give_the_slow_paths_centres():
     f8 = fit_edges(a8, det.col, det.row, radii[det.size_class])
     f64 = fit_edges(a8.astype(np.float64), det.col, det.row, radii[det.size_class])
     assert np.nanmax(np.abs(np.subtract(f8[:3], f64[:3]))) < 1e-9
-    # the search climbed from each prediction ends where the full search of the +-3 px square does
-    rng = np.random.default_rng(6)
-    inside = np.flatnonzero(_inside(tr.cols_a, tr.rows_a, tr.radius, a.shape, margin=6.0))
-    pc = tr.cols_a[inside] + rng.uniform(-2.5, 2.5, inside.size)
-    pr = tr.rows_a[inside] + rng.uniform(-2.5, 2.5, inside.size)
-    cls = (tr.radius[inside] > tr.radius.mean()).astype(np.int64)
-    gx, gz = _gradients(np.minimum(a8.astype(np.float32), np.float32(level)), 0.7)
-    ring = radii[cls] - 1.0
-    climbed = np.zeros((inside.size, 3))
-    _local_peak(gx, gz, pc, pr, ring, 3, climbed)
-    full = np.zeros((inside.size, 2))
-    for k in range(inside.size):
-        m = max(16, int(np.pi * ring[k]))
-        phi = 2.0 * np.pi * (np.arange(m) + 0.5) / m
-        resp = [(_ring_mean(gx, gz, pc[k] + ox, pr[k] + oz, ring[k], np.cos(phi), np.sin(phi), m), ox, oz)
-                for oz in range(-3, 4) for ox in range(-3, 4)]
-        best = max(resp, key=lambda t: t[0])
-        full[k] = pc[k] + best[1], pr[k] + best[2]
-    same = np.all(np.abs(climbed[:, :2] - full) < 1e-9, axis=1)
-    assert same.mean() >= 0.98
-    d1, s1 = detect_near(a8, climbed[:, 0], climbed[:, 1], cls, radii, level=level)
-    d2, s2 = detect_near(a8, full[:, 0], full[:, 1], cls, radii, level=level)
-    both, i1, i2 = np.intersect1d(s1, s2, return_indices=True)
-    ok = same[both]
-    assert ok.sum() > 0.95 * inside.size
-    assert np.max(np.hypot(d1.col[i1] - d2.col[i2], d1.row[i1] - d2.row[i2])[ok]) < 0.005
     # followed frames (one sweep of the fit, started at the predictions) centre as well as the full detector with
     # its two sweeps: the two paths differ by 0.04-0.06 px rms per disk, the size of either's error, as one sweep
     # and two do on one frame (the fit's sector weights follow the path), not in accuracy
