@@ -46,7 +46,8 @@ import cv2
 import numpy as np
 from numba import njit
 
-__all__ = ["Detections", "detect_disks", "detect_near", "floor_level", "ring_filter", "refine_centres"]
+__all__ = ["Detections", "detect_disks", "detect_near", "edge_model", "floor_level", "ring_filter",
+           "refine_centres"]
 
 log = logging.getLogger(__name__)
 
@@ -562,11 +563,38 @@ def detect_disks(image, radii_px, *, mask=None, sigma: float = 0.7, ring_sigma: 
                            min_support=min_support, overlap=overlap, profile=profile, profile_fit=profile_fit)[0]
 
 
+@njit(cache=True, inline="always")
+def _ring_mean(gx, gz, c, r, rad, ca, sa, m):
+    """The mean inward gradient on the circle of radius ``rad`` about ``(c, r)`` (``m`` samples); -1e30 when half
+    of it lies outside the frame."""
+    nr, nc = gx.shape
+    acc = 0.0
+    n = 0
+    for q in range(m):
+        x = c + rad * ca[q]
+        z = r + rad * sa[q]
+        j = int(np.floor(x))
+        i = int(np.floor(z))
+        if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
+            continue
+        fx = x - j
+        fz = z - i
+        vx = ((1 - fz) * ((1 - fx) * gx[i, j] + fx * gx[i, j + 1])
+              + fz * ((1 - fx) * gx[i + 1, j] + fx * gx[i + 1, j + 1]))
+        vz = ((1 - fz) * ((1 - fx) * gz[i, j] + fx * gz[i, j + 1])
+              + fz * ((1 - fx) * gz[i + 1, j] + fx * gz[i + 1, j + 1]))
+        acc -= vx * ca[q] + vz * sa[q]
+        n += 1
+    return acc / n if n > m // 2 else -1e30
+
+
 @njit(cache=True)
 def _local_peak(gx, gz, cols, rows, radii, reach, out):
     """For each disk, the offset within +-``reach`` px (1 px steps) of the largest mean inward gradient on its circle
-    of radius ``radii`` (the edge filter of step 2, evaluated only there): ``out[k] = col, row, response``."""
-    nr, nc = gx.shape
+    of radius ``radii`` (the edge filter of step 2, evaluated only there): ``out[k] = col, row, response``.  The
+    whole square is searched: climbing from the prediction to the best of each 3 x 3 instead (a third of the cost)
+    stopped on lesser peaks of decelerating grains on the impact video (1208 tracks against 1078, 14014 links
+    against 14229, benchmarks/results/grains.md)."""
     mmax = 16
     for k in range(cols.size):
         mmax = max(mmax, int(np.pi * radii[k]) + 1)
@@ -583,29 +611,11 @@ def _local_peak(gx, gz, cols, rows, radii, reach, out):
         br = rows[k]
         for oz in range(-reach, reach + 1):
             for ox in range(-reach, reach + 1):
-                c = cols[k] + ox
-                r = rows[k] + oz
-                acc = 0.0
-                n = 0
-                for q in range(m):
-                    x = c + radii[k] * ca[q]
-                    z = r + radii[k] * sa[q]
-                    j = int(np.floor(x))
-                    i = int(np.floor(z))
-                    if i < 0 or j < 0 or i >= nr - 1 or j >= nc - 1:
-                        continue
-                    fx = x - j
-                    fz = z - i
-                    vx = ((1 - fz) * ((1 - fx) * gx[i, j] + fx * gx[i, j + 1])
-                          + fz * ((1 - fx) * gx[i + 1, j] + fx * gx[i + 1, j + 1]))
-                    vz = ((1 - fz) * ((1 - fx) * gz[i, j] + fx * gz[i, j + 1])
-                          + fz * ((1 - fx) * gz[i + 1, j] + fx * gz[i + 1, j + 1]))
-                    acc -= vx * ca[q] + vz * sa[q]
-                    n += 1
-                if n > m // 2 and acc / n > best:
-                    best = acc / n
-                    bc = c
-                    br = r
+                v = _ring_mean(gx, gz, cols[k] + ox, rows[k] + oz, radii[k], ca, sa, m)
+                if v > best:
+                    best = v
+                    bc = cols[k] + ox
+                    br = rows[k] + oz
         out[k, 0] = bc
         out[k, 1] = br
         out[k, 2] = best
@@ -620,9 +630,9 @@ def detect_near(image, cols, rows, size_class, radii_px, *, level: float, mask=N
     edge-model fit of :func:`detect_disks` (its parameters; ``level`` the disk bodies' floor, required).
 
     With ``search`` (px), each prediction first moves to the best whole-px offset within +-``search`` of the edge
-    filter (step 2 evaluated there only): a disk that accelerated is found again.  A fit more than ``max_shift``
-    (px; or 8 % of its radius) from where it started finds no disk: it is dropped, as is one whose disk a
-    stronger fit claims.
+    filter (step 2 evaluated there only): a disk that accelerated is found again.
+    A fit more than ``max_shift`` (px; or 8 % of its radius) from where it started finds no disk: it is dropped,
+    as is one whose disk a stronger fit claims.
 
     Returns
     -------
@@ -684,13 +694,30 @@ def _fit_candidates(img, gx, gz, cols, rows, rad, score, radii, *, blocked, leve
     keep = _suppress(c, r, radii[sc], np.argsort(-(score * support), kind="stable"), float(overlap))
     c, r, fit_r, support, score, sc, src = (c[keep], r[keep], fit_r[keep], support[keep], score[keep], sc[keep],
                                             src[keep])
+    det = Detections(c, r, fit_r, sc.astype(np.int8), score, support)
     if profile and c.size:
-        from .profile_fit import fit_edges
+        det = edge_model(img, det, radii, blocked=blocked, min_support=min_support, max_shift=max_shift,
+                         profile_fit=profile_fit)
+    return det, src
 
-        # started from the class's radius: the edge-ring radius sits about a px outside the edge (the blur)
-        pc, pr, pr_rad, psup = fit_edges(img, c, r, radii[sc], blocked=blocked, **(profile_fit or {}))
-        use = ((psup >= min_support) & (np.hypot(pc - c, pr - r) <= max_shift)
-               & (np.abs(pr_rad - radii[sc]) <= np.maximum(max_shift, 0.08 * radii[sc])))
-        c, r = np.where(use, pc, c), np.where(use, pr, r)
-        fit_r, support = np.where(use, pr_rad, fit_r), np.where(use, psup, support)
-    return Detections(c, r, fit_r, sc.astype(np.int8), score, support), src
+
+def edge_model(image, det: Detections, radii_px, *, blocked=None, min_support: float = 0.4, max_shift: float = 2.0,
+               profile_fit: dict | None = None, start=None) -> Detections:
+    """Step 5 of the module docstring on detections ``det`` of the edge-ring fit: each disk's edge model fitted to
+    the frame's own intensities (:func:`piv.grains.profile_fit.fit_edges`, options ``profile_fit``), every disk of
+    ``det`` the others' neighbour; a disk whose model fit fails, keeps fewer than ``min_support`` of its sectors or
+    moves more than ``max_shift`` px (its radius more than that or 8 %) keeps its edge-ring fit.  ``start``: the
+    ``(cols, rows)`` px to start from instead of ``det``'s centres (a followed disk's prediction)."""
+    from .profile_fit import fit_edges
+
+    radii = np.asarray(radii_px, float)
+    if not len(det):
+        return det
+    c, r, nom = det.col, det.row, radii[det.size_class]
+    # started from the class's radius: the edge-ring radius sits about a px outside the edge (the blur)
+    c0, r0 = (c, r) if start is None else start
+    pc, pr, pr_rad, psup = fit_edges(image, c0, r0, nom, blocked=blocked, **(profile_fit or {}))
+    use = ((psup >= min_support) & (np.hypot(pc - c, pr - r) <= max_shift)
+           & (np.abs(pr_rad - nom) <= np.maximum(max_shift, 0.08 * nom)))
+    return Detections(np.where(use, pc, c), np.where(use, pr, r), np.where(use, pr_rad, det.radius), det.size_class,
+                      det.score, np.where(use, psup, det.support))

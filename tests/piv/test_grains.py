@@ -225,3 +225,42 @@ def test_following_disks_from_their_predictions_matches_full_detection():
     assert link.sum() > 0.9 * len(df) * (nf - 1) / nf and np.all(g[1:][link] == g[:-1][link])
     # every disk seen in both blocks keeps one track across the junction
     assert df.groupby("truth")["track"].nunique().drop(-1, errors="ignore").median() == 1
+
+
+def test_fast_paths_give_the_slow_paths_centres():
+    # the 8-bit body channel of the PeGS look, 2 % noise, a pack moving 0.6, 0.4 px per frame with forces redrawn
+    from piv.grains.detect import floor_level
+    from piv.grains.follow import follow_block
+    from piv.grains.profile_fit import fit_edges
+    from synthetic_data.photoelastic import PEGS_RGB, PhotoelasticStyle
+
+    style = PhotoelasticStyle(channels=(PEGS_RGB[0],), texture_seed=6)
+    a, _, tr = photoelastic_pair(Uniform(0.6, 0.4), (192, 192), seed=6, disk_diameter_px=20.0, force_change=0.3,
+                                 noise=0.02, bit_depth=8, style=style)
+    a8 = a                                        # 8-bit counts
+    assert a8.dtype == np.uint8
+    radii = np.unique(np.round(tr.radius, 9))
+    level = floor_level(a8, radii)
+    # the edge-model fit reads an 8-bit frame as it is: the centres of its float copy
+    det = detect_disks(a8, radii, level=level, profile=False)
+    f8 = fit_edges(a8, det.col, det.row, radii[det.size_class])
+    f64 = fit_edges(a8.astype(np.float64), det.col, det.row, radii[det.size_class])
+    assert np.nanmax(np.abs(np.subtract(f8[:3], f64[:3]))) < 1e-9
+    # followed frames (one sweep of the fit, started at the predictions) centre as well as the full detector with
+    # its two sweeps: the two paths differ by 0.04-0.06 px rms per disk, the size of either's error, as one sweep
+    # and two do on one frame (the fit's sector weights follow the path), not in accuracy
+    from synthetic_data.pairs import moving_pack
+
+    imgs = moving_pack(6, shape=(192, 192), step_px=(0.6, 0.4), seed=6)
+    err = {"followed": [], "every frame": []}
+    lev = floor_level(imgs[0], radii)
+    followed = list(follow_block(((k, imgs[k], None) for k in range(6)), radii, level=lev))
+    _, _, tr0 = photoelastic_pair(Uniform(0.0, 0.0), (192, 192), seed=6, disk_diameter_px=20.0, noise=0.02,
+                                  bit_depth=8)
+    for k, dk, _ in followed[2:]:
+        tc, trr = tr0.cols_a + 0.6 * k, tr0.rows_a + 0.4 * k
+        for name, d in (("followed", dk), ("every frame", detect_disks(imgs[k], radii, level=lev))):
+            dd, j = cKDTree(np.column_stack([tc, trr])).query(np.column_stack([d.col, d.row]))
+            ok = (dd < 0.5 * tr0.radius[j]) & _inside(tc, trr, tr0.radius, (192, 192))[j]
+            err[name].append(np.mean(dd[ok] ** 2) / 2)
+    assert np.sqrt(np.mean(err["followed"])) < 1.1 * np.sqrt(np.mean(err["every frame"]))
