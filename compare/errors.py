@@ -55,20 +55,69 @@ def _pooled_acf_lag(z, k):
     return p[good].mean() if good.sum() >= 2 else np.nan
 
 
+def _measured_acf(rho, present, n):
+    """Expected pooled autocorrelation at lags 1..len(rho), as measured, of series whose true one is ``rho``.
+
+    Each series is mean-removed and normalised by its own rms, so the measured ``r_k`` is a ratio
+    of quadratic forms ``x' A_k x / x' x`` of the centred series, whose expectation is neither ``rho_k``
+    nor the closed form ``(rho_k - b) / (1 - b)`` of the removed mean alone (``b = tau / n``): the
+    ratio lowers it by another O(rho / n), 0.025 at lag 1 for AR(1) of rho 0.5 and 40 frames.  For
+    Gaussian series on the frames ``present`` (bool, lattice; up to 600 of them) it is exact:
+    ``sum_i c_i (V' A_k V)_ii`` over the eigenpairs ``(lambda_i, V_i)`` of the centred correlation,
+    ``c_i = lambda_i int_0^inf (1 + 2 t lambda_i)^-1 prod_j (1 + 2 t lambda_j)^-1/2 dt``.  Beyond,
+    the closed form with the ratio's second-order term
+    ``(2 / n) (rho_k sum_j rho_j^2 - sum_j rho_j rho_(k-j))``.
+    """
+    rho = np.asarray(rho, float)
+    K = rho.size
+    pos = np.flatnonzero(present)
+    nlat = int(present.size)
+    full = np.zeros(nlat)
+    full[0] = 1.0
+    full[1: min(K, nlat - 1) + 1] = rho[: nlat - 1]
+    if pos.size > 600:
+        b = min((1 + 2 * float(np.sum(full[1:] * (1 - np.arange(1, nlat) / n)))) / n, 0.9)
+        sym = np.concatenate([rho[::-1], [1.0], rho])
+        conv = np.convolve(sym, sym)[sym.size - 1:][1: K + 1]
+        return (rho - b) / (1 - b) + 2.0 / n * (rho * float(np.sum(sym**2)) - conv)
+    m = pos.size
+    C = full[np.abs(pos[:, None] - pos[None, :])]
+    M = np.eye(m) - 1.0 / m
+    lam, V = np.linalg.eigh(M @ C @ M)
+    lam = np.clip(lam, 0.0, None)
+    lam *= m / max(lam.sum(), 1e-300)
+    u = np.linspace(-12.0, 12.0, 800)  # t = exp(u): the integrand is smooth in log t
+    t = np.exp(u)[:, None]
+    f = np.exp(-0.5 * np.log1p(2 * t * lam).sum(axis=1, keepdims=True)) * lam / (1 + 2 * t * lam) * t
+    c = np.trapezoid(f, u, axis=0)
+    Vl = np.zeros((nlat, m))
+    Vl[pos] = V
+    out = np.full(K, np.nan)
+    for k in range(1, min(K, nlat - 1) + 1):
+        cnt = int(np.sum(present[:-k] & present[k:]))
+        if cnt:
+            out[k - 1] = m / cnt * float(np.sum(c * np.sum(Vl[:-k] * Vl[k:], axis=0)))
+    return out
+
+
 def integrated_time(S, lattice, *, n: int | None = None) -> float:
     """Integrated autocorrelation time (frames) of the series ``S`` (nt, q), pooled over its columns.
 
     The pooled autocorrelation ``r_k`` (each column normalised to unit rms, so every series counts
-    alike) of series whose mean was removed is lowered at every lag by about ``b = tau / n``:
-    ``r_k = (rho_k - b) / (1 - b)``.  An exponential ``exp(-k / tau_e)`` fitted to the leading lags
-    (down to 0.1) as it is measured gives ``b`` and the tail: it is stable where the tail of ``r_k``
-    is lost in the noise (``n / tau`` a few tens, as in the demo).  Then ``rho_k = r_k (1 - b) + b``
-    is summed over its initial monotone sequence (Geyer 1992: the lags while it is positive and not
-    above the lag before) and the fitted exponential beyond: ``tau = 1 + 2 sum_k rho_k``, 1 for
-    independent frames.  The window matters for the derivatives of the noise (divergence, shear),
-    whose correlation falls faster than exponentially: the exponential alone overstated their
-    ``tau`` by 5 % (benchmarks/results/stats_calibration.md).
-    ``Var(sum_t s) = sum_t s^2 tau / (1 - tau / n)`` (:func:`sum_covariance`).
+    alike) of series whose mean was removed is biased low at every lag: by about ``b = tau / n``
+    for the removed mean, ``r_k = (rho_k - b) / (1 - b)``, and by the normalisation (a ratio: another
+    O(rho / n)).  An exponential ``exp(-k / tau_e)`` is fitted to the leading lags (down to 0.1) as
+    they are expected to be measured (:func:`_expected_acf`, exact for Gaussian series); the
+    difference between its expected and its true autocorrelation is the bias removed from ``r_k``
+    (the closed form above beyond 600 frames).  The corrected ``rho_k`` is summed over its initial
+    monotone sequence (Geyer 1992: the lags while it is positive and not above the lag before) and the
+    fitted exponential beyond, each lag weighted by the share of frame pairs it has
+    (``1 - k / n`` without gaps): ``tau = 1 + 2 sum_k (n_k / n) rho_k``, so that
+    ``Var(sum_t s) = sum_t s^2 tau / (1 - tau / n)`` (:func:`sum_covariance`) is unbiased at any ``n``
+    (the sum of ``rho_k`` alone is the limit of many frames, 3 % high for rho 0.5 and 40 frames).
+    The window matters for the derivatives of the noise (divergence, shear), whose correlation
+    falls faster than exponentially: the exponential alone overstated their ``tau`` by 5 %
+    (benchmarks/results/stats_calibration.md).
     """
     from scipy.optimize import minimize_scalar
 
@@ -98,29 +147,35 @@ def integrated_time(S, lattice, *, n: int | None = None) -> float:
         return 1.0
     meas = np.array(meas)
     lead = np.flatnonzero(meas < 0.1)
-    lags = np.arange(1.0, (lead[0] + 2) if lead.size else meas.size + 1)
-    rho_fit = meas[: lags.size]
+    nfit = int(lead[0] + 1) if lead.size else meas.size
+    lags = np.arange(1.0, meas.size + 1)
 
-    def model(log_te):
-        te = np.exp(log_te)
-        e1 = np.exp(-1.0 / te)
-        tau = (1 + e1) / (1 - e1) if e1 < 1 - 1e-12 else 2.0 * te
-        b = min(tau / n, 0.9)
-        return (np.exp(-lags / te) - b) / (1 - b), tau
+    present = np.zeros(nlat, bool)
+    present[lattice] = True
+    pairs = np.array([np.sum(present[:-k] & present[k:]) for k in range(1, nlat)], float) / n  # n_k / n
 
-    res = minimize_scalar(lambda q: np.sum((model(q)[0] - rho_fit) ** 2),
+    def model(log_te):  # the closed form of the measured autocorrelation (the removed mean only)
+        e1 = np.exp(-1.0 / np.exp(log_te))
+        b = min((1 + 2 * float(np.sum(pairs * e1 ** np.arange(1, nlat)))) / n, 0.9)
+        return (e1**lags - b) / (1 - b)
+
+    res = minimize_scalar(lambda q: np.sum((model(q)[:nfit] - meas[:nfit]) ** 2),
                           bounds=(np.log(1e-3), np.log(max(nlat, 2.0))), method="bounded")
-    te, tau = float(np.exp(res.x)), model(res.x)[1]
-    e1 = np.exp(-1.0 / te)
-    for _ in range(2):  # b from the exponential, then once from the window's own tau
-        b = min(tau / n, 0.9)
-        rho = meas * (1 - b) + b
-        stop = np.flatnonzero((rho <= 0) | (rho > np.concatenate([[1.0], rho[:-1]])))
+    e1 = np.exp(-1.0 / float(np.exp(res.x)))
+    every = np.arange(1.0, nlat)
+    est = e1**every  # the true autocorrelation at every lag, first from the exponential
+    for _ in range(3):  # rho = r - (E[r | est] - est): the bias at the last estimate, model-free
+        rho = meas - (_measured_acf(est, present, n)[: meas.size] - est[: meas.size])
+        stop = np.flatnonzero(~(rho > 0) | (rho > np.concatenate([[1.0], rho[:-1]])))
         K = int(stop[0]) if stop.size else rho.size  # lags 1..K summed as measured
+        tot = float(np.sum(pairs[:K] * rho[:K]))
         # where the sequence was cut by noise or the last lag, not by reaching zero: the exponential's tail
+        cut = (not stop.size or rho[K] > 0) and e1 < 1 - 1e-12
         last = rho[K - 1] if K else 1.0
-        tail = last * e1 / (1 - e1) if (not stop.size or rho[K] > 0) and e1 < 1 - 1e-12 else 0.0
-        tau = float(min(1 + 2 * (rho[:K].sum() + tail), 0.5 * n))
+        if cut and K < pairs.size:
+            tot += last * float(np.sum(pairs[K:] * e1 ** np.arange(1, pairs.size - K + 1)))
+        tau = float(min(1 + 2 * tot, 0.5 * n))
+        est = np.concatenate([rho[:K], last * e1 ** np.arange(1, nlat - K) if cut else np.zeros(nlat - 1 - K)])
     return tau
 
 

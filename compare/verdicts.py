@@ -57,11 +57,20 @@ def scalar_test(a, sa, dofa, b, sb, dofb, *, alpha_level, log=False) -> dict:
 
 
 def _trace_sq(R, neff):
-    """``tr(R^2)`` of a correlation matrix, less the excess its estimate from ``neff`` frames carries."""
+    """``tr(R^2)`` of a correlation matrix, less the excess its estimate from ``neff`` frames carries.
+
+    A sample correlation ``r`` of ``neff`` frames has ``Var r = (1 - rho^2)^2 / neff`` and
+    ``E[r] = rho - rho (1 - rho^2) / (2 neff)`` to first order, so ``E[r^2] = rho^2 + (1 - rho^2)(1 -
+    2 rho^2) / neff``: each off-diagonal square is lowered by that excess at ``r`` (the former
+    ``K^2 / neff`` took every pair as uncorrelated, 13 % low for 12 radii correlated 0.85 apart and
+    20 frames; this is within 2 %, tests/compare/test_verdicts.py).
+    """
     K = R.shape[0]
-    tr2 = float(np.sum(R * R))
+    R2 = R * R
+    tr2 = float(np.sum(R2))
     if np.isfinite(neff) and neff > 1:
-        tr2 = (tr2 - K * K / neff) / (1 + 1 / neff)
+        r2 = np.clip(R2[~np.eye(K, dtype=bool)], 0.0, 1.0)
+        tr2 -= float(np.sum((1.0 - r2) * (1.0 - 2.0 * r2))) / neff
     return min(max(tr2, float(K)), float(K * K))
 
 

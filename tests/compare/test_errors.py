@@ -69,6 +69,28 @@ def test_integrated_time_of_independent_and_correlated_frames():
         assert integrated_time(x, np.arange(200)) == pytest.approx(want, rel=0.1)
 
 
+@pytest.mark.parametrize("rho", [0.3, 0.5])
+def test_variance_of_a_mean_of_40_correlated_frames_is_unbiased(rho):
+    # the pooled autocorrelation of mean-removed series, each normalised by its own rms, is biased
+    # low by O(rho / n) beyond the removed mean (a ratio): tau of 40 AR(1) frames came out 2-3 % low,
+    # which a test over ~1000 effective nodes sees (issue 15); and the window sums sum_k rho_k where
+    # 40 frames have sum_k (1 - k / n) rho_k
+    from compare.errors import integrated_time, sum_variance
+
+    n, q = 40, 100
+    rng = np.random.default_rng(5)
+    true = (1 + 2 * sum((1 - k / n) * rho**k for k in range(1, n))) / n  # Var of the mean, unit variance
+    ratio = []
+    for _ in range(40):
+        x = np.empty((n, q))
+        x[0] = rng.standard_normal(q)
+        for t in range(1, n):
+            x[t] = rho * x[t - 1] + np.sqrt(1 - rho**2) * rng.standard_normal(q)
+        s = (x - x.mean(axis=0)) / n
+        ratio.append(np.mean(sum_variance(s, tau=integrated_time(s, np.arange(n)))) / true)
+    assert np.mean(ratio) == pytest.approx(1.0, abs=0.015)
+
+
 def test_divergence_noise_is_the_rms_of_a_divergence_free_field():
     # correlated in space (2 nodes) and from frame to frame: independent-node propagation overstated it
     ds = af.make_field(SF, noise=0.05, holes=0.05, seed=4, noise_length=2.0, noise_rho=0.5)
@@ -100,7 +122,9 @@ def test_integrated_time_of_a_correlation_faster_than_exponential():
     rng = np.random.default_rng(1)
     h = np.exp(-0.5 * (np.arange(-6, 7) / 1.0) ** 2)
     h /= np.sqrt(np.sum(h**2))
-    want = np.correlate(h, h, "full").sum()  # 3.54 frames
+    acf = np.correlate(h, h, "full")  # lags -12..12
+    k = np.abs(np.arange(-12, 13))
+    want = np.sum(acf * (1 - k / 40))  # 3.45 frames: tau of 40 frames (3.54 for many)
     got = []
     for _ in range(10):
         e = rng.standard_normal((52, 300))
