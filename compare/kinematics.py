@@ -171,7 +171,7 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
     ratio = div_rms / shear_rms if shear_rms > 0 else nan
     max_shear = float(np.max(sh[ok])) if ok.any() else nan
     noise = np.full(div.shape, nan)
-    noise_rms = p_zero = within = max_err = ratio_err = tau_div = tau_sh = nan
+    noise_rms = p_zero = within = max_err = ratio_err = tau_div = tau_sh = tau_max = nan
     nt = steady.sizes.get("time", 0)
     if "Ap_x" in steady and nt >= 4 and ok.any():
         lattice = steady["frame_index"].values if "frame_index" in steady else np.arange(nt)
@@ -196,7 +196,14 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
             with np.errstate(invalid="ignore", divide="ignore"):
                 dsh = (half * 0.5 * (fr["D_xx"] - fr["D_zz"]) + k["D_xz"] * fr["D_xz"]) / sh
             tau_sh = integrated_time(np.nan_to_num(dsh[:, good]), lattice)
-            max_err = max_error(np.where(good, sh, np.nan), dsh, tau=tau_sh, n=nt)
+            # the maximum's own time: the shares within 2 nodes of the peak (the intruder's surface,
+            # where the noise moves past fastest) decorrelate faster than the region's pooled ones
+            # (1.45 against 2.02 frames with frames correlated 0.5, stats_calibration.md)
+            iz, ix = np.unravel_index(np.argmax(np.where(good, sh, -np.inf)), sh.shape)
+            near = np.zeros_like(good)
+            near[max(iz - 2, 0): iz + 3, max(ix - 2, 0): ix + 3] = True
+            tau_max = integrated_time(np.nan_to_num(dsh[:, good & near]), lattice)
+            max_err = max_error(np.where(good, sh, np.nan), dsh, tau=tau_max, n=nt)
             # the divergence is mostly noise: Var(sum div^2) = 2 tr(S^2) + 4 (mu' S mu) is that of a
             # quadratic form (mu' S mu from the data, less the tr(S^2) its noise adds); the shear,
             # mostly signal, is linearised
@@ -230,7 +237,8 @@ def kinematics(steady: xr.Dataset, *, front_only: bool = True, margin: float | N
         "divergence_zero_p": p_zero, "divergence_zero_within_noise": within,
         "divergence_rms_over_shear_rms": ratio, "divergence_rms_over_shear_rms_err": ratio_err,
         "max_shear_rate_over_v": max_shear, "max_shear_rate_over_v_err": max_err,
-        "divergence_noise_tau_frames": tau_div, "shear_noise_tau_frames": tau_sh, "n_frames": nt,
+        "divergence_noise_tau_frames": tau_div, "shear_noise_tau_frames": tau_sh,
+        "max_shear_noise_tau_frames": tau_max, "n_frames": nt,
     })
     return out
 

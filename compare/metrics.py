@@ -202,11 +202,13 @@ def analyse(ds: xr.Dataset, *, label: str, grain_mass: float | None = None, h0_o
     nt = kin.attrs.get("n_frames", 0)
     tau_sh = kin.attrs.get("shear_noise_tau_frames", np.nan)
     dof_sh = nt / tau_sh - 1 if np.isfinite(tau_sh) else np.nan
-    for key in ("max_shear_rate_over_v", "divergence_rms_over_shear_rms"):
-        errs[key] = {"se": kin.attrs.get(key + "_err", np.nan), "dof": dof_sh, "log": False}
+    tau_mx = kin.attrs.get("max_shear_noise_tau_frames", tau_sh)  # the peak's own time (compare/kinematics.py)
+    dof_mx = nt / tau_mx - 1 if np.isfinite(tau_mx) else np.nan
+    for key, dof in (("max_shear_rate_over_v", dof_mx), ("divergence_rms_over_shear_rms", dof_sh)):
+        errs[key] = {"se": kin.attrs.get(key + "_err", np.nan), "dof": dof, "log": False}
     if s["max_shear_rate_over_v"]:
         errs["inertial_number"] = {"se": errs["max_shear_rate_over_v"]["se"] * s["inertial_number"]
-                                   / s["max_shear_rate_over_v"], "dof": dof_sh, "log": False}
+                                   / s["max_shear_rate_over_v"], "dof": dof_mx, "log": False}
     for key, pre in (("xi_ar_over_R", "xi_ar"), ("xi_br_over_R", "xi_br")):
         errs[key] = {"se": dec.attrs.get(pre + "_err", np.nan), "dof": dec.attrs.get("noise_dof", np.nan),
                      "log": True}

@@ -111,3 +111,20 @@ def test_summaries_leave_out_the_smoothing_layer_next_to_the_intruder():
     assert skip.attrs["summary_margin_over_R"] == pytest.approx(0.3 + st.attrs["grid_spacing"] / R)
     assert skip.attrs["divergence_rms_over_shear_rms"] < 0.05
     assert keep.attrs["divergence_rms_over_shear_rms"] > 0.5
+
+
+def test_error_of_the_maximum_shear_takes_the_time_of_the_peak():
+    # with frames correlated 0.5 the shear's shares at the peak (the intruder's surface, where the
+    # noise moves past fastest) decorrelate faster than the region's pooled ones: the maximum's
+    # error takes the time of the shares within 2 nodes of the peak (issue 15)
+    from compare.steady import steady_state
+
+    sf = af.StreamField(af.R_DEFAULT, xi_a=0.5, xi_b=1.85, beta=0.3)
+    taus = []
+    for seed in range(3):
+        ds = af.make_field(sf, dx=af.R_DEFAULT / 6, nt=40, noise=0.05, holes=0.05, seed=seed, noise_length=1.0,
+                           noise_rho=0.5)
+        k = kinematics(steady_state(ds)).attrs
+        taus.append((k["max_shear_noise_tau_frames"], k["shear_noise_tau_frames"]))
+    peak, pooled = np.mean(taus, axis=0)
+    assert 1.0 <= peak < 0.95 * pooled
