@@ -22,16 +22,16 @@ import xarray as xr
 from scipy.optimize import least_squares
 
 from compare.errors import (
-    bilinear_weights,
+    cubic_weights,
     floor_variance,
     frame_shares,
     integrated_time,
+    sample_nodes,
     sample_shares,
     sum_covariance,
     t_quantile,
 )
 from compare.field import Grid
-from compare.steady import resample_bilinear
 
 __all__ = ["polar_components", "fit_profile", "decompose", "decay_length", "DEFAULT_R_OVER_R"]
 
@@ -68,10 +68,10 @@ def polar_components(A_x, A_z, x_rel, z_rel, *, r, n_theta=None):
     if n_theta is None:
         n_theta = max(9, int(np.ceil(np.pi * r / dx)) + 1)
     theta = np.linspace(-np.pi / 2, np.pi / 2, int(n_theta))
-    xs = r * np.sin(theta)
-    zs = r * np.cos(theta)
-    ax = resample_bilinear(A_x, grid, xs, zs)
-    az = resample_bilinear(A_z, grid, xs, zs)
+    # cubic samples (exact for quadratic A; bilinear beside gaps): the errors use the same weights
+    idx, w = cubic_weights(grid, r * np.sin(theta), r * np.cos(theta), np.isfinite(A_x) & np.isfinite(A_z))
+    ax = sample_nodes(A_x, idx, w)
+    az = sample_nodes(A_z, idx, w)
     A_r = np.sin(theta) * ax + np.cos(theta) * az
     A_t = np.cos(theta) * ax - np.sin(theta) * az
     return theta, A_r, A_t
@@ -138,7 +138,9 @@ def fit_profile(theta, f, *, kind: str, min_points: int = 8, min_coverage: float
     span = min(-th.min(), th.max()) if th.min() < 0 < th.max() else 0.0
     if 2 * span < min_coverage * np.pi:
         return nan
-    w = 1.0 / sigma[ok] if sigma is not None else np.ones_like(y)
+    # errors floored at a tenth of their median: a noise-free field's round-off errors (1e-17 beside
+    # 1e-5) would otherwise make the weights, and the fit, degenerate
+    w = 1.0 / np.fmax(sigma[ok], 0.1 * np.median(sigma[ok])) if sigma is not None else np.ones_like(y)
 
     def resid(p):
         return (_model(kind, p, th) - y) * w
@@ -342,8 +344,9 @@ def _fit_series(fits, radii, shares, meas_var, grid):
     series = np.full((nt, 4, len(radii)), np.nan)
     floor = np.zeros((4, len(radii)))
     flat = [sh.reshape(nt, -1) for sh in shares]
+    valid = (np.isfinite(shares[0][0]) & np.isfinite(shares[1][0]))  # as A (frame_shares: NaN elsewhere)
     for k, (r, (th, fit_r, fit_t)) in enumerate(zip(radii, fits)):
-        idx, w = bilinear_weights(grid, r * np.sin(th), r * np.cos(th))
+        idx, w = cubic_weights(grid, r * np.sin(th), r * np.cos(th), valid)
         sx, sz = sample_shares(flat[0], idx, w), sample_shares(flat[1], idx, w)
         s, c = np.sin(th), np.cos(th)
         # d f_r = -(sin dA_x + cos dA_z), d f_theta = cos dA_x - sin dA_z (per sample)

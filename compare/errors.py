@@ -19,8 +19,8 @@ import numpy as np
 from compare.field import Grid
 
 __all__ = ["frame_lattice", "frame_shares", "integrated_time", "sum_covariance", "sum_variance", "frames_dof",
-           "quadratic_null",
-           "bilinear_weights", "sample_shares", "floor_variance", "max_error", "t_quantile"]
+           "quadratic_null", "bilinear_weights", "cubic_weights", "sample_nodes", "sample_shares", "floor_variance",
+           "max_error", "t_quantile"]
 
 def frame_lattice(t, dt) -> np.ndarray:
     """Integer frame index of each time (s) on a lattice of step ``dt`` (s); gaps stay gaps."""
@@ -349,6 +349,50 @@ def bilinear_weights(grid: Grid, x, z):
     w = np.stack([(1 - ta) * (1 - tb), (1 - ta) * tb, ta * (1 - tb), ta * tb], axis=1)
     inside = (fi >= -1e-9) & (fi <= nz - 1 + 1e-9) & (fj >= -1e-9) & (fj <= nx - 1 + 1e-9)
     return idx, np.where(inside[:, None], w, 0.0)
+
+
+def _keys(t):
+    """Keys' cubic convolution weights (a = -1/2) of the nodes at offsets -1, 0, 1, 2 from a sample at ``t``."""
+    t = t[:, None]
+    return np.concatenate([(-t**3 + 2 * t**2 - t) / 2, (3 * t**3 - 5 * t**2 + 2) / 2,
+                           (-3 * t**3 + 4 * t**2 + t) / 2, (t**3 - t**2) / 2], axis=1)
+
+
+def cubic_weights(grid: Grid, x, z, valid):
+    """Node indices (k, 16) into ``grid``'s flattened (z, x) array and weights (k, 16) of cubic samples.
+
+    Keys' cubic convolution over the 4 x 4 nodes around each sample: exact for quadratic fields,
+    where bilinear interpolation misses ``t (1 - t) h^2 f'' / 2`` (it flattened the curved profiles of
+    ``A`` next to the intruder and biased ``a_theta`` low by 0.7 standard errors at 1.2 R,
+    benchmarks/results/stats_calibration.md).  Where the 4 x 4 stencil leaves the grid or meets an
+    invalid node (``valid``, bool (nz, nx)) the sample is bilinear (:func:`bilinear_weights`, padded
+    with zero weights); outside the grid every weight is 0.
+    """
+    nz, nx = grid.shape
+    fi = (np.asarray(z, float).ravel() - grid.z0) / grid.dx
+    fj = (np.asarray(x, float).ravel() - grid.x0) / grid.dx
+    i1 = np.floor(fi).astype(int)
+    j1 = np.floor(fj).astype(int)
+    ii = i1[:, None] + np.arange(-1, 3)
+    jj = j1[:, None] + np.arange(-1, 3)
+    ok = (ii.min(axis=1) >= 0) & (ii.max(axis=1) < nz) & (jj.min(axis=1) >= 0) & (jj.max(axis=1) < nx)
+    idx = (np.clip(ii, 0, nz - 1)[:, :, None] * nx + np.clip(jj, 0, nx - 1)[:, None, :]).reshape(-1, 16)
+    w = (_keys(fi - i1)[:, :, None] * _keys(fj - j1)[:, None, :]).reshape(-1, 16)
+    ok &= np.asarray(valid, bool).ravel()[idx].all(axis=1)
+    bidx, bw = bilinear_weights(grid, x, z)
+    pad_i = np.concatenate([bidx, np.repeat(bidx[:, :1], 12, axis=1)], axis=1)
+    pad_w = np.concatenate([bw, np.zeros((bw.shape[0], 12))], axis=1)
+    return np.where(ok[:, None], idx, pad_i), np.where(ok[:, None], w, pad_w)
+
+
+def sample_nodes(field, idx, w):
+    """Samples ``sum_f w[k, f] field[idx[k, f]]`` of a node field (nz, nx): NaN where a used node is NaN or
+    the sample is outside the grid (all weights 0)."""
+    f = np.asarray(field, float).ravel()[idx]
+    with np.errstate(invalid="ignore"):
+        out = np.sum(np.where(w != 0, f * w, 0.0), axis=1)
+        bad = ~np.isfinite(np.where(w != 0, f, 0.0)).all(axis=1) | ~(np.abs(w).sum(axis=1) > 0)
+    return np.where(bad, np.nan, out)
 
 
 def sample_shares(shares_flat, idx, w):

@@ -17,7 +17,7 @@ import numpy as np
 import xarray as xr
 from numba import njit
 
-from compare.errors import frame_shares, integrated_time
+from compare.errors import cubic_weights, frame_shares, integrated_time, sample_nodes
 from compare.field import INTRUDER_VARS, Flag, FlowFieldError, Grid, check_grid_size
 
 __all__ = [
@@ -226,8 +226,16 @@ def intruder_frame(ds: xr.Dataset, *, frames=None, half_width: float = 3.0, abov
         good = (flag[k] == Flag.OK) | ((flag[k] == Flag.REPLACED) if use_replaced else False)
         if not np.isfinite(xc[k]) or not np.isfinite(zc[k]):
             continue
-        for c in comps:  # an uncertainty is interpolated like its vector (an upper bound for bilinear weights)
-            out[c][n] = resample_bilinear(np.where(good, src[c][k], np.nan), grid, X + xc[k], Z + zc[k])
+        # the vectors by cubic convolution (exact for quadratic fields: bilinear samples flattened the
+        # curved flow beside the intruder, compare.errors.cubic_weights), bilinear beside gaps; an
+        # uncertainty bilinearly (an upper bound of its vector's, which cubic weights would not give)
+        vel = [np.where(good, src[c][k], np.nan) for c in ("u_x", "u_z")]
+        ci, cw = cubic_weights(grid, X + xc[k], Z + zc[k], np.isfinite(vel[0]) & np.isfinite(vel[1]))
+        for c in comps:
+            if c in ("u_x", "u_z"):
+                out[c][n] = sample_nodes(vel[c == "u_z"], ci, cw).reshape(X.shape)
+            else:
+                out[c][n] = resample_bilinear(np.where(good, src[c][k], np.nan), grid, X + xc[k], Z + zc[k])
     coords = {
         "time": ("time", np.asarray(ds["time"].values, float)[idx], {"units": "s"}),
         "z_rel": ("z_rel", z_rel, {"units": "m", "long_name": "depth below the intruder centre, z - z0"}),

@@ -141,3 +141,15 @@ def test_fit_errors_from_the_linearised_influence_match_the_spread_of_the_fits()
         var.append(np.sum(f["influence"] ** 2, axis=1) * sig**2)
     ratio = np.var(est, axis=0) / np.mean(var, axis=0)
     assert np.all((ratio > 0.88) & (ratio < 1.12)), ratio
+
+
+def test_cubic_samples_leave_no_discretisation_bias_in_a_theta():
+    # bilinear samples (of the frames onto the co-moving box and of A onto the half circles) flatten
+    # the curved profiles next to the intruder: a_theta came out 0.0019 low at 1.4 R (0.7 standard
+    # errors of the calibration's noise); cubic convolution is exact for quadratic fields
+    sfc = af.StreamField(R, xi_a=0.7, xi_b=None, beta=0.3)
+    q = np.array([1.4, 1.6, 2.0, 2.5])
+    dec = decompose(steady_state(af.make_field(sfc, nt=10)), r_over_R=q)
+    truth = sfc.params(q)
+    for k in ("a_r", "b_r", "a_theta", "b_theta"):
+        assert np.max(np.abs(dec[k].values - truth[k])) < 2e-4, k
