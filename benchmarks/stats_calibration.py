@@ -49,27 +49,45 @@ DEMO_NOISE = {"calibration noise (0.05, 1 node, rho 0.5)": {"noise": 0.05, "nois
 PARAMS = ("a_r", "b_r", "a_theta", "b_theta")
 #: What the diagnosis of this benchmark found behind a test whose p-values are not uniform.
 DIAGNOSIS = {
-    "A": "the test of sum |dA|^2 has nu ~ 1000 effective nodes, so a 1 % error in the noise variance "
-         "moves its p-values; with correlated frames the integrated time of 40 frames is estimated 3 % low "
-         "(the per-series normalisation of the autocorrelation, a ratio bias of order rho / n), and the null "
-         "holds no uncertainty of that scale",
-    "b_r": "with correlated frames (as xi_br); the estimated correlation between radii is also lower than "
-           "the measured one (0.72-0.75 against 0.76-0.79 between adjacent radii), which narrows the null",
+    "A": "with correlated frames, slightly liberal (10 % of the p-values below 0.05, mean p 0.46): the test of "
+         "sum |dA|^2 has nu ~ 1000 effective nodes, so a 1-2 % error in the noise variance moves its p-values; "
+         "the integrated time of 40 correlated frames is now unbiased on AR(1) series (within 1 %, "
+         "tests/compare/test_errors.py; it was 2-3 % low), what remains is not located; at the demo's size "
+         "(230 frames) the same test is conservative instead (mean p 0.60 over 50 pairs)",
+    "b_r": "with correlated frames, mildly liberal (25 % of the p-values below 0.2): as xi_br, its error is low "
+           "with correlated frames (sd z 1.13 in the coverage table)",
     "a_r": "the estimated correlation between radii is lower than the measured one, which narrows the null",
     "a_theta": "the fits' linearised errors (soft-L1) overstated the variance by 8 % at a scale of one MAD; "
                "at two the remainder is within the spread of 100-200 pairs",
     "b_theta": "as a_theta",
-    "xi_br_over_R": "the decay length's error is right on average (sd of log xi over realisations / rms error "
-                    "1.01) but the pairs' z spreads 7 % wider: an error that varies with the estimate (corr "
-                    "+0.33) and, with correlated frames, the integrated time of the pooled fits, not of xi's own",
-    "max_shear_rate_over_v": "conservative with correlated frames only (independent frames: sd of the values / "
-                             "rms error 1.04): on 40 fields, error 1.48 times the spread; the shares at the peak "
-                             "(the intruder's surface) decorrelate in 1.45 frames, the region's pooled tau is 2.02",
+    "xi_br_over_R": "with correlated frames, liberal (10 % of the p-values below 0.05; sd z 1.24 in the coverage "
+                    "table): the decay length's error is about 20 % low there and right with independent frames; "
+                    "the fits' pooled integrated time, not xi's own, is a candidate not tested",
+    "max_shear_rate_over_v": "conservative with correlated frames only (1 % of the p-values below 0.05, 28 % above "
+                             "0.8): the peak's own tau (1.9 frames against the region's 2.05) removed a little of "
+                             "it; the rest is not tau: at the peak node the linearised error of the shear is 1.24-"
+                             "1.29 times the spread over realisations even with tau = 1 (R/dx = 6, 27 realisations), "
+                             "where A_x at the same node is right (1.00)",
     "inertial_number": "the maximum shear rate times a constant: as max_shear_rate_over_v",
     "divergence_rms_over_shear_rms": "conservative: Var(sum div^2) takes the positive part of a noisy "
                                      "estimate of mu' S mu, which is zero for a divergence-free field",
     "A_prime_rms_beneath": "liberal in the lowest bin (10-11 % below 5 %) while the error is right on average: "
                            "not diagnosed",
+}
+
+
+#: What the diagnosis found behind a divergence test whose p-values are not uniform.
+DIVERGENCE_NOTE = ("with correlated frames the p-values pile up above 0.9 (2.7 times uniform) while 5.5 % fall "
+                   "below 0.05: the noise estimate is 1.5 % above the measured rms (median), which a chi2 of "
+                   "~1000 effective nodes reads as conservative, and it varies between realisations more than "
+                   "the null allows; the rms agreement itself (the acceptance line) holds")
+
+#: What the diagnosis found behind a coverage outside 93-97 %.
+COVERAGE_DIAGNOSIS = {
+    "xi_ar": "a bias, not the error bar: the decay fit itself is unbiased (the analytic 1 - a_r plus normal noise "
+             "of one realisation's covariance between radii: mean z -0.02, sd 0.96, 1500 draws), so the mean z "
+             "comes from a_r's own small bias (mean z about -0.1, coherent over the radii), which xi's relative "
+             "error of 0.8 % magnifies; its cause in the fits of a_r is not found",
 }
 
 
@@ -280,6 +298,12 @@ def tables(res, *, quick):
                 c = r["coverage"][k]
                 md.append(f"| {cond} | {k} | {c['coverage_truth']:.1%} | {c['coverage_clean']:.1%} | {c['z_sd']:.2f} | "
                           f"{c['z_mean']:+.2f} | {c['n']} |")
+    short = [(cond, k, r["coverage"][k]["coverage_truth"]) for cond, r in res["conditions"].items()
+             for k in PARAMS + ("xi_ar", "xi_br") if k in r["coverage"]
+             and not 0.93 <= r["coverage"][k]["coverage_truth"] <= 0.97]
+    if short:
+        md += ["", "Outside 93-97 %, with what the diagnosis found:", ""]
+        md += [f"- {cond}, {k} ({c:.1%}): {COVERAGE_DIAGNOSIS.get(k, 'not diagnosed')}" for cond, k, c in short]
     md += ["", "Two realisations of one truth (decaying-b field, realisations 2j and 2j + 1), judged as a report "
            "judges them: one Holm family (alpha 0.05) over the four curves, A and every scalar with an uncertainty "
            "but A_prime_rms_max, which is reported and not judged (the maximum over thousands of nodes of a field "
@@ -320,6 +344,8 @@ def tables(res, *, quick):
         md.append(f"| {cond} | {d['noise_over_rms_median']:.3f} [{d['noise_over_rms_p05_p95'][0]:.3f}, "
                   f"{d['noise_over_rms_p05_p95'][1]:.3f}] | {d['within_20pct']:.0%} | {d['zero_rejected']:.1%} | "
                   f"{d['zero_p_ks'] if d['zero_p_ks'] is not None else float('nan'):.2g} |")
+    if any((r["divergence"]["zero_p_ks"] or 1.0) < 0.01 for r in res["conditions"].values()):
+        md += ["", "Where the divergence test's p-values are not uniform (KS p < 0.01): " + DIVERGENCE_NOTE]
     stem = "stats_calibration_quick" if quick else "stats_calibration"
     md += ["", f"p-value histograms: `{stem}_pvalues.png`. Run time {res.get('cpu_seconds', np.nan) / 60:.1f} CPU-min, "
            f"{res['seconds'] / 60:.1f} min of wall time summed over the parts run side by side, load average at the start "
