@@ -84,6 +84,11 @@ DIVERGENCE_NOTE = ("with correlated frames the p-values pile up above 0.9 (2.7 t
 
 #: What the diagnosis found behind a coverage outside 93-97 %.
 COVERAGE_DIAGNOSIS = {
+    "a_theta": "the spread, not a bias (mean z -0.07 since the cubic samples removed the bilinear bias; sd z 1.11): "
+               "the error is about 10 % low at a 2-node correlation; 40 realisations of the constant-b field only "
+               "(their radii correlated: this coverage is itself uncertain by about 1.5 %); not diagnosed further",
+    "xi_br": "the spread (sd z 1.23, mean z +0.09): the decay length's error is about 20 % low with correlated frames, "
+             "as its KS line says",
     "xi_ar": "a bias, not the error bar: the decay fit itself is unbiased (the analytic 1 - a_r plus normal noise "
              "of one realisation's covariance between radii: mean z -0.02, sd 0.96, 1500 draws), so the mean z "
              "comes from a_r's own small bias (mean z about -0.1, coherent over the radii), which xi's relative "
@@ -351,8 +356,10 @@ def tables(res, *, quick):
            f"{res['seconds'] / 60:.1f} min of wall time summed over the parts run side by side, load average at the start "
            f"{', '.join(f'{v:.1f}' for v in res['loadavg_before'])} (a shared, loaded machine).", "",
            f"Re-run: `nice -n 10 python benchmarks/stats_calibration.py{' --quick' if quick else ''}` (or in parts: "
-           "`--only JOB [--range LO HI] ... --part-out FILE`, then `--merge FILE ...`; this table: each condition "
-           "in ranges of 50 realisations, `--only C -n 400 --const 40 --null-pairs 200 --range LO HI`)."]
+           "`--only JOB [--range LO HI] ... --part-out FILE`, then `--merge FILE ...`; this table: two parts side "
+           "by side, each job in turn, `OPENBLAS_NUM_THREADS=1 nice -n 10 python benchmarks/stats_calibration.py "
+           "-n 400 --const 40 --null-pairs 200 --pairs 50 --only J --part-out F` for J = 2, 0 and J = 3, 1, 4; one "
+           "BLAS thread: on the loaded machine OpenBLAS's threads made a 40 x 40 eigh take 0.13 s)."]
     return md
 
 
