@@ -8,7 +8,8 @@ m/s, the R = 3.18 cm bronze disk at 4 m/s) the same prepared bed is struck in ev
   ``--perturb`` m/s (seeded, as benchmarks/lammps_crosscheck.py): their s.d. is the spread;
 - ``sleep``: ``[run] sleep = "on"`` with its default thresholds (and any ``--sleep`` variants);
 - ``mu0 ...``: grains and walls at mu = 0 with the tangential history compiled in (friction=True) or out
-  (False, what such a scene runs), and the shipped frictionless variant (grains 0, walls 0.9: compiled in);
+  (False, what such a scene runs), and the shipped frictionless variant (grains 0, walls 0.9) with the
+  history on every pair (grain_friction=True, before) and on the wall pairs only (what it runs now);
 - ``skin s``: the Verlet skin at s d (base: 0.3 d).
 
 Per case: wall and CPU time of the steps (the first call, JIT compile or cache load, apart), particle-steps/s,
@@ -29,7 +30,7 @@ import _common as C
 import numpy as np
 
 from dem.build import engine_for
-from dem.prepare import prepare
+from dem.prepare import Packing, prepare
 from dem.run import frame_steps, place_intruder
 from dem.scene import load_scene, make_scene
 
@@ -45,7 +46,7 @@ def bed6k():
     return make_scene(raw, name="skip_bed")
 
 
-def impact(sc, pk, frames, *, sigma=0.0, seed=0, friction=None):
+def impact(sc, pk, frames, *, sigma=0.0, seed=0, friction=None, grain_friction=None):
     """Strike ``pk`` with ``sc`` for ``frames`` output frames on one thread: per-frame depth (m), speed (m/s)
     and frozen grains, with the timings."""
     vel = pk.vel.copy()
@@ -57,10 +58,10 @@ def impact(sc, pk, frames, *, sigma=0.0, seed=0, friction=None):
     if sc.run.sleep == "on":  # the check's kernels compiled (or loaded) here, not in the timed frames
         warm = sc.replace(run={"sleep_speed": 500.0, "wake_speed": 1e3, "sleep_force": 1e6, "sleep_frames": 1})
         w = engine_for(warm, pk.pos, np.zeros_like(vel), pk.radius, pk.kind, sleep_every=1, threads=1,
-                       friction=friction)
+                       friction=friction, grain_friction=grain_friction)
         w.step(2, record=True)
     eng = engine_for(sc, pk.pos, vel, pk.radius, pk.kind, intruder=place_intruder(sc, pk.pos, pk.radius, pk.kind),
-                     omega=pk.omega, sleep_every=nper, threads=1, friction=friction)
+                     omega=pk.omega, sleep_every=nper, threads=1, friction=friction, grain_friction=grain_friction)
     eng.dt = eng.prm[0] = dt
     eng.step(0, record=True)
     first = (time.perf_counter() - t0, time.process_time() - c0)
@@ -100,12 +101,39 @@ def mask_cost(sc, pk, steps):
     return out
 
 
+def history_cost(sc, pk, steps, rounds):
+    """Fastest CPU s per step (of ``rounds``, the variants alternated so that the machine's load hits all
+    alike) of the struck bed at mu = 0 on one thread: the history on every pair, on the wall pairs only
+    (walls at 0.9, what the shipped frictionless scenes run now) and nowhere (walls at 0 too)."""
+    grains0 = sc.replace(contact={"mu": 0.0})
+    variants = {"every pair": (grains0, True), "wall pairs": (grains0, None),
+                "none (walls mu = 0)": (sc.replace(contact={"mu": 0.0}, walls={"mu": 0.0}), None)}
+    dt, _ = frame_steps(sc)
+    engines = {}
+    for key, (s, gf) in variants.items():
+        eng = engine_for(s, pk.pos, pk.vel, pk.radius, pk.kind, intruder=place_intruder(s, pk.pos, pk.radius, pk.kind),
+                         omega=pk.omega, threads=1, grain_friction=gf)
+        eng.dt = eng.prm[0] = dt
+        eng.step(int(0.01 / dt))  # 10 ms in: the intruder in the bed (and the JIT done)
+        engines[key] = eng
+    best = {k: math.inf for k in variants}
+    for _ in range(rounds):
+        for key, eng in engines.items():
+            c0 = time.process_time()
+            eng.step(steps)
+            best[key] = min(best[key], (time.process_time() - c0) / steps)
+    return {"steps": steps, "rounds": rounds, "cpu_s_per_step": best, "load": C.loadavg()}
+
+
 CACHED_ONLY = False  # --cached-only: the table of what is in WORK, nothing run
+
+
+RERUN = ()  # --rerun: the cases run again even when cached (by the tag's last part: base, mu0_walls, ...)
 
 
 def case(tag, fresh, fn):
     path = WORK / f"{tag}.json"
-    if not fresh:
+    if not (fresh or any(tag.endswith("_" + r) for r in RERUN)):
         got = C.read_json(path)
         if got or CACHED_ONLY:
             return got or None
@@ -145,8 +173,15 @@ def scene_cases(sc, pk, frames, prefix, a, want):
         zero = sc.replace(contact={"mu": 0.0}, walls={"mu": 0.0})
         runs["mu0, history on"] = case(tag("mu0_on"), a.fresh, lambda: impact(zero, pk, frames, friction=True))
         runs["mu0, history off"] = case(tag("mu0_off"), a.fresh, lambda: impact(zero, pk, frames))
-        runs["mu0 grains, walls 0.9"] = case(tag("mu0_walls"), a.fresh,
-                                             lambda: impact(sc.replace(contact={"mu": 0.0}), pk, frames))
+        runs["mu0 grains, walls 0.9, history on every pair"] = case(
+            tag("mu0_walls"), a.fresh, lambda: impact(sc.replace(contact={"mu": 0.0}), pk, frames, grain_friction=True))
+        runs["mu0 grains, walls 0.9, history on wall pairs"] = case(
+            tag("mu0_walls_only"), a.fresh, lambda: impact(sc.replace(contact={"mu": 0.0}), pk, frames))
+    if "mu0" in want:
+        path = WORK / f"{prefix}history_cost.json"
+        if not CACHED_ONLY and (a.fresh or "history_cost" in RERUN or not C.read_json(path)):
+            C.write_json(path, history_cost(sc, pk, 1000, 5))
+        runs["history cost"] = C.read_json(path) or None
     if "mask" in want:
         path = WORK / f"{prefix}mask.json"
         if not CACHED_ONLY and (a.fresh or not C.read_json(path)):
@@ -170,9 +205,13 @@ def main(argv=None):
     ap.add_argument("--skins", type=float, nargs="*", default=list(SKINS), help="skins (of d) besides 0.3")
     ap.add_argument("--fresh", action="store_true")
     ap.add_argument("--cached-only", action="store_true", help="the table of the cached cases, nothing run")
+    ap.add_argument("--rerun", nargs="*", default=[], help="cases run again though cached (base, mu0_walls, ...)")
+    ap.add_argument("--packing", nargs="*", default=[], metavar="SCENE=FILE",
+                    help="a scene's packing from this file (one prepared before a preparation change)")
     a = ap.parse_args(argv)
-    global CACHED_ONLY
-    CACHED_ONLY = a.cached_only
+    global CACHED_ONLY, RERUN
+    CACHED_ONLY, RERUN = a.cached_only, tuple(a.rerun)
+    files = dict(p.split("=", 1) for p in a.packing)
     WORK.mkdir(parents=True, exist_ok=True)
     machine = C.machine_info()
     data = {"perturb_m_s": a.perturb, "seeds": a.seeds, "times_ms": TIMES_MS, "scenes": {}}
@@ -184,7 +223,7 @@ def main(argv=None):
     want = set(a.only) if a.only else {"base", "seeds", "sleep", "mu0", "skin", "mask"}
     for name, ms in zip(a.scenes, a.ms + [a.ms[-1]] * len(a.scenes)):
         sc = bed6k() if name == "bed6k" else load_scene(name)
-        pk = prepare(sc)
+        pk = Packing.load(files[name]) if name in files else prepare(sc)
         frames = int(round(ms * 1e-3 * sc.run.output_fps))
         runs = scene_cases(sc, pk, frames, f"{name}_{int(ms)}ms_", a, want)
         data["scenes"][name] = {"ms": ms, "grains": pk.n_grains, "runs": runs}
@@ -192,7 +231,9 @@ def main(argv=None):
     lines += ["What the figures decide (docs/physics.md §2, \"Sleeping grains\", \"Verlet skin\", \"Tangential "
               "force\"): sleeping stays off (during an impact the bed keeps moving, < 0.4 % of it sleeps, nothing is "
               "gained; looser thresholds freeze the far field and change the depth by many spreads); mu = 0 without "
-              "the history is 1.45 x on the same trajectory (the mu0 on/off rows); the skin stays 0.3 d.", ""]
+              "the history is 1.45 x on the same trajectory (the mu0 on/off rows), and the shipped frictionless scenes (walls at "
+              "0.9) keep the history on the wall pairs only, on the same trajectory (the two mu0-grains rows); the skin "
+              "stays 0.3 d.", ""]
     for sc_data in data["scenes"].values():  # per-frame series to 0.1 um, 10 um/s, 1 us: the file stays small
         for r in sc_data["runs"].values():
             for key, nd in (("depth_m", 7), ("speed_m_s", 5), ("time_s", 6)):
@@ -222,7 +263,7 @@ def table(name, sc, pk, ms, runs, seeds):
              "|" + "---|" * (9 + len(times))]
     mask = runs.get("mask")
     for key, r in runs.items():
-        if key == "mask":
+        if key in ("mask", "history cost"):
             continue
         cells = []
         for t in times:
@@ -242,6 +283,14 @@ def table(name, sc, pk, ms, runs, seeds):
                   f"{mask['awake'] * 1e6:.0f} us/step, every grain frozen ({mask['frozen_frozen']}) "
                   f"{mask['frozen'] * 1e6:.0f} us/step ({mask['frozen'] / mask['awake']:.2f}): the most a compact "
                   "list of live rows could save on a frozen pair."]
+    hc = runs.get("history cost")
+    if hc:
+        c = hc["cpu_s_per_step"]
+        ref = c["every pair"]
+        lines += ["", f"Tangential history at mu = 0 (grains and intruder), step cost of the struck bed 10 ms in, one "
+                  f"thread, fastest of {hc['rounds']} alternated rounds of {hc['steps']} steps (CPU): "
+                  + ", ".join(f"{k} {v * 1e6:.0f} us ({ref / v:.2f} x)" for k, v in c.items())
+                  + f"; load {hc['load'][0]:.1f}."]
     return lines + [""]
 
 

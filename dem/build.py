@@ -68,13 +68,15 @@ def grain_mass(scene: Scene, rad) -> np.ndarray:
 def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, dt_fraction=None,
                drag: float = 0.0, intruder: dict | None = None, omega=None, angle=None, box=None,
                threads=None, energy: bool | None = None, sleep_every: int | None = None,
-               friction: bool | None = None) -> Engine:
+               friction: bool | None = None, grain_friction: bool | None = None) -> Engine:
     """The Engine of ``scene`` for these particles (SI units).
 
     ``k_n`` overrides the scene's stiffness (preparation); the time step follows it.  ``energy``
     (default ``[run] energy``) books the dissipated energy.  ``sleep_every`` (steps per output
     frame: the impact run's) turns on the scene's sleeping grains when ``[run] sleep = "on"``.
-    ``friction`` overrides the scene's tangential-history switch (benchmarks: True at mu = 0).
+    ``friction`` overrides the scene's tangential-history switch (benchmarks: True at mu = 0), and
+    ``grain_friction`` whether grain–grain and grain–intruder pairs take the tangential law when the
+    scene's grains are frictionless (benchmarks: True, the history on every pair as before).
     """
     k_n = scene.k_n if k_n is None else float(k_n)
     k_scale = k_n / scene.k_n
@@ -93,4 +95,5 @@ def engine_for(scene: Scene, pos, vel, rad, kind, *, k_n: float | None = None, d
                   k_t_ratio=scene.contact.k_t_ratio, gamma_t_ratio=scene.contact.gamma_t_ratio,
                   ending=scene.contact.ending, gravity=(0.0, G), skin=scene.run.skin * scene.d_mean,
                   intruder=intruder, omega=omega, angle=angle, drag=drag, box=box, threads=threads,
-                  energy=scene.run.energy == "on" if energy is None else energy, sleep=sleep)
+                  energy=scene.run.energy == "on" if energy is None else energy, sleep=sleep,
+                  grain_friction=grain_friction)

@@ -26,6 +26,7 @@ import math
 import numba
 import numpy as np
 
+from dem.contact import KIND_GRAIN, KIND_INTRUDER
 from dem.damping import damping_table
 from dem.neighbours import cell_sort, half_list, intruder_list, remap_history
 from dem.sleep import ASLEEP, AWAKE, frozen_force_magnitudes, sleep_check, transpose, work_weights
@@ -100,6 +101,10 @@ class Engine:
         Mean diameter d (m), the Hertz law's length unit.
     hertz, friction : bool
         Force model switches (compile-time).
+    grain_friction : bool, optional
+        With ``friction``, whether the pairs without a wall particle (grain–grain, grain–intruder) take
+        the tangential law too (compile-time); default: whether ``mu`` gives any of them friction.
+        False keeps the history only for wall contacts (frictionless grains in frictional walls).
     k_t_ratio, gamma_t_ratio : float
         k_t / k and gamma_t / gamma_n.
     ending : {"force", "overlap"}
@@ -131,7 +136,7 @@ class Engine:
     def __init__(self, pos, vel, radius, mass, kind, *, k, dt, e_n, mu, d_mean, hertz=False,
                  friction=True, k_t_ratio=6 / 7, gamma_t_ratio=0.5, ending="force", gravity=(0.0, 9.81),
                  skin=None, intruder=None, overlap_max=OVERLAP_MAX, overlap_warn=OVERLAP_WARN, omega=None,
-                 angle=None, drag=0.0, box=None, threads=None, energy=True, sleep=None):
+                 angle=None, drag=0.0, box=None, threads=None, energy=True, sleep=None, grain_friction=None):
         pos = np.ascontiguousarray(pos, float).reshape(-1, 2).copy()
         n = pos.shape[0]
         radius = np.asarray(radius, float).reshape(-1)
@@ -173,6 +178,9 @@ class Engine:
         self.en_tab = np.ascontiguousarray(e_n, float)
         self.c_tab = damping_table(self.en_tab, ending, self.hertz)  # dimensionless, dem.contact.dashpot
         self.mu_tab = np.ascontiguousarray(mu, float)
+        free = [(KIND_GRAIN, KIND_GRAIN), (KIND_GRAIN, KIND_INTRUDER), (KIND_INTRUDER, KIND_GRAIN)]
+        self.grain_friction = (any(self.mu_tab[a, b] != 0.0 for a, b in free) if grain_friction is None
+                               else bool(grain_friction))
         prm = np.zeros(NPRM)
         prm[P_DT], prm[P_K], prm[P_KT], prm[P_GTR] = dt, k, k_t_ratio, gamma_t_ratio
         prm[P_FLOOR] = 0.0 if ending == "force" else -np.inf
@@ -254,7 +262,8 @@ class Engine:
 
     def _stepper(self):
         return make_stepper(hertz=self.hertz, friction=self.friction, ogive=self.intruder_shape == "ogive",
-                            parallel=self.threads > 1, energy=self.energy, sleep=self.sleep is not None)
+                            parallel=self.threads > 1, energy=self.energy, sleep=self.sleep is not None,
+                            grain_friction=self.grain_friction)
 
     def _sleep_params(self, sleep):
         """The sleep switches checked (``ValueError`` naming the key); the wake thresholds into ``prm``."""

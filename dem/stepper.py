@@ -11,7 +11,7 @@ a finished step).
 The neighbour lists are built outside the stepper (dem.neighbours), when it asks for a rebuild.
 
 The phases are inlined into :func:`make_stepper`'s ``advance``, compiled once per combination of
-the compile-time switches (Hertz, friction, ogive, parallel, energy, sleep), so code a scene does
+the compile-time switches (Hertz, friction, grain friction, ogive, parallel, energy, sleep), so code a scene does
 not use is folded away.  Compiled apart and shared by the variants: the law, :func:`dem.contact.contact_force`,
 once per (Hertz, friction), inlined by LLVM (the comment above it says why), and the intruder's
 geometry kernels (plain calls, which LLVM inlines; numba-inlined, both were copied into every
@@ -239,12 +239,14 @@ def contact_law(prm):
 
 @njit(cache=True, inline="always")
 def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, chmax, chwho, dacc,
-                 law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, energy, sleep):
+                 law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, gfric, energy, sleep):
     """Contacts of the half list (grain–grain, grain–wall), each thread block into its own buffer;
     the largest overlap per block (of the pair's smaller diameter) and its list entry into chmax,
     chwho; with ``energy`` (compile-time) and ``book`` the energy dissipated (J; normal, tangential,
     wall contacts) added to dacc[block]; with ``sleep``, pairs of two frozen bodies skipped (their
-    history kept: neither moves).  ``awake`` is only read here (dem.sleep says why)."""
+    history kept: neither moves).  With ``friction`` but not ``gfric`` (compile-time: grains frictionless,
+    walls not) only the pairs with a wall particle take the tangential law.  ``awake`` is only read here
+    (dem.sleep says why)."""
     for c in prange(bounds.size - 1):
         bmax = 0.0
         who = 0
@@ -296,10 +298,18 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
                 hf = hertz_factor(ri, rad[j], x, inv_d) if hertz else 1.0
                 ai = ri - 0.5 * x
                 aj = rad[j] - 0.5 * x
-                fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
-                    ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], ai * w[i] + aj * w[j],
-                    hist[m] if friction else 0.0, hf, cd, im, mu_tab[ki, kj], law, hertz, friction,
-                    dfp[m, 0] if energy else 0.0, dfp[m, 1] if energy else 0.0)
+                if friction and (gfric or ki == KIND_WALL or kj == KIND_WALL):
+                    fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
+                        ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], ai * w[i] + aj * w[j],
+                        hist[m], hf, cd, im, mu_tab[ki, kj], law, hertz, True,
+                        dfp[m, 0] if energy else 0.0, dfp[m, 1] if energy else 0.0)
+                    hist[m] = s
+                    tqi -= ai * ft
+                    buf[c, j, 2] -= aj * ft
+                else:  # no tangential law (frictionless scene, or a frictionless pair: its history stays 0)
+                    fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
+                        ex / dist, ez / dist, x, vel[i, 0] - vel[j, 0], vel[i, 1] - vel[j, 1], 0.0, 0.0, hf, cd, im,
+                        0.0, law, hertz, False, dfp[m, 0] if energy else 0.0, 0.0)
                 if energy:
                     dfp[m, 0] = fdn
                     dfp[m, 1] = fdt
@@ -309,10 +319,6 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
                     else:
                         dsn += dn
                         dst += dtan
-                if friction:
-                    hist[m] = s
-                    tqi -= ai * ft
-                    buf[c, j, 2] -= aj * ft
                 fxi += fx
                 fzi += fz
                 buf[c, j, 0] -= fx
@@ -335,7 +341,7 @@ def grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, bu
 
 @njit(cache=True, inline="always")
 def intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, chmax, chwho, dacc, q, u, ip, ifrc, inbr, ihist,
-                    idfp, law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, ogive, energy, sleep):
+                    idfp, law, inv_d, c_tab, mu_tab, rec, book, hertz, friction, gfric, ogive, energy, sleep):
     """Contacts of the intruder with its listed grains and wall particles (serial: a few hundred at most), into
     buffer 0 and ``ifrc`` (force and torque on the intruder); overlaps (of the smaller diameter)
     into chmax[0] and, as -(m + 1), their list entry into chwho[0]; dissipation as
@@ -382,19 +388,26 @@ def intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, chmax, chwho, dacc
             cx = lx - 0.5 * x * nx
             cz = lz - 0.5 * x * nz
             ai = ri - 0.5 * x
-            fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
-                nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx), ai * w[i],
-                ihist[m] if friction else 0.0, hf, cd, im, mu_tab[kind[i], KIND_INTRUDER], law, hertz, friction,
-                idfp[m, 0] if energy else 0.0, idfp[m, 1] if energy else 0.0)
+            tang = friction and (gfric or wall)
+            if tang:
+                fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
+                    nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx), ai * w[i],
+                    ihist[m], hf, cd, im, mu_tab[kind[i], KIND_INTRUDER], law, hertz, True,
+                    idfp[m, 0] if energy else 0.0, idfp[m, 1] if energy else 0.0)
+            else:  # as in grain_forces
+                fx, fz, ft, s, fdn, fdt, dn, dtan = contact_force(
+                    nx, nz, x, vel[i, 0] - (u[0] - u[2] * cz), vel[i, 1] - (u[1] + u[2] * cx), 0.0, 0.0, hf, cd,
+                    im, 0.0, law, hertz, False, idfp[m, 0] if energy else 0.0, 0.0)
             if energy:
                 idfp[m, 0] = fdn
                 idfp[m, 1] = fdt
             if energy and book:
                 dacc[0, 2 if wall else 0] += dn
                 dacc[0, 2 if wall else 1] += dtan
-            if friction:
+            if tang:
                 ihist[m] = s
                 buf[0, i, 2] -= ai * ft
+            if friction:
                 itq -= cx * fz - cz * fx
             buf[0, i, 0] += fx
             buf[0, i, 1] += fz
@@ -455,11 +468,13 @@ _STEPPERS = {}
 
 
 def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = True, energy: bool = True,
-                 sleep: bool = False):
+                 sleep: bool = False, grain_friction: bool = True):
     """The compiled stepper for this combination of contact laws (cached per combination).
 
     ``hertz`` multiplies the linear law by the Hertz factor, ``friction`` adds the tangential
-    spring, its history and the rotations, ``ogive`` gives the intruder its rectangular tail.
+    spring, its history and the rotations, ``grain_friction=False`` (with ``friction``) keeps them only
+    for the contacts of wall particles (grains and intruder frictionless, walls not: the shipped
+    frictionless scenes), ``ogive`` gives the intruder its rectangular tail.
     The flags are compile-time constants: code for what the scene does not use is not compiled.
     ``parallel=False`` compiles a serial stepper: small systems (tests, a few hundred grains) lose
     more to waking threads every step than they gain, above all on a busy machine.  ``energy``
@@ -480,10 +495,11 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
     (``idfp`` for the intruder's list), (list entries, 2), hold each listed contact's last
     dissipative forces (N; along n and t).
     """
-    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel), bool(energy), bool(sleep))
+    key = (bool(hertz), bool(friction), bool(ogive), bool(parallel), bool(energy), bool(sleep),
+           bool(grain_friction) or not friction)
     if key in _STEPPERS:
         return _STEPPERS[key]
-    HERTZ, FRICTION, OGIVE, PARALLEL, ENERGY, SLEEP = key
+    HERTZ, FRICTION, OGIVE, PARALLEL, ENERGY, SLEEP, GFRIC = key
 
     @njit(cache=True, parallel=PARALLEL, error_model="numpy")
     def advance(pos, vel, w, ang, rad, minv, iinv, kind, frc, trq, fmag, pos0,
@@ -516,9 +532,10 @@ def make_stepper(*, hertz: bool, friction: bool, ogive: bool, parallel: bool = T
             rec = record and step == nsteps - 1
             kick = not (mode == 2 and step == 0)  # (no kick before this sample either: nothing to book)
             grain_forces(pos, vel, w, rad, minv, kind, start, nbr, hist, dfp, bounds, buf, awake, chmax, chwho,
-                         dacc, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, ENERGY, SLEEP)
+                         dacc, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, GFRIC, ENERGY, SLEEP)
             intruder_forces(pos, vel, w, rad, minv, kind, buf, awake, chmax, chwho, dacc, q, u, ip, ifrc, inbr,
-                            ihist, idfp, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, OGIVE, ENERGY, SLEEP)
+                            ihist, idfp, law, inv_d, c_tab, mu_tab, rec, kick, HERTZ, FRICTION, GFRIC, OGIVE, ENERGY,
+                            SLEEP)
             nwoke = sum_and_kick(vel, w, frc, trq, fmag, minv, iinv, buf, awake, fnet, dt, gx, gz, drag, wake_acc,
                                  kick, rec, FRICTION, SLEEP)
             if SLEEP and nwoke > 0:

@@ -55,3 +55,33 @@ def test_disk_slides_above_the_friction_angle():
     eng.step(int(0.02 / eng.dt))
     acc = (eng.vel[0, 0] - v1) / (eng.time - t1)
     assert acc == pytest.approx(G * (math.sin(theta) - 0.8 * math.cos(theta)), rel=0.01)
+
+
+def test_frictionless_grains_in_frictional_walls_keep_their_trajectory_without_grain_history():
+    """Grains and intruder at mu = 0, walls at 0.9 (the shipped *_frictionless scenes): the tangential
+    law only on wall contacts gives the trajectory of the law on every pair (a zero cap there) to
+    1e-12, through an impact on the shipped demo bed, grain-wall rotations included."""
+    import numpy as np
+
+    from dem.build import engine_for
+    from dem.prepare import prepare
+    from dem.run import frame_steps, place_intruder
+    from dem.scene import load_scene
+
+    sc = load_scene("demo")
+    pk = prepare(sc, cache_dir="/nonexistent")  # the shipped packing
+    sc = sc.replace(contact={"mu": 0.0})
+    dt, _ = frame_steps(sc)
+    out = []
+    for grain_friction in (True, False):  # before (history on every pair), now
+        eng = engine_for(sc, pk.pos, pk.vel, pk.radius, pk.kind, omega=pk.omega, threads=1,
+                         intruder=place_intruder(sc, pk.pos, pk.radius, pk.kind), grain_friction=grain_friction)
+        eng.dt = eng.prm[0] = dt
+        eng.step(5000)  # 10.8 ms: the intruder is a grain diameter into the bed
+        assert eng.grain_friction is grain_friction and eng.friction
+        out.append((eng.ordered("pos"), eng.ordered("vel"), eng.ordered("w"), eng.q.copy(), eng.u.copy(),
+                    eng.inbr.size))
+    assert out[0][5] > 5 and out[0][4][1] < 0.99 * sc.intruder.v0  # grains against the intruder
+    assert np.abs(out[0][2]).max() > 0  # grains turned by the walls
+    for a, b in zip(out[0][:5], out[1][:5]):
+        np.testing.assert_allclose(b, a, rtol=0, atol=1e-12)

@@ -152,3 +152,51 @@ def test_other_models_run(name, cache, tmp_path):
     ds = open_trajectory(run_impact(sc, tmp_path / "t.nc", cache_dir=cache), load=True)
     assert ds.attrs["intruder_shape"] == sc.intruder.shape
     assert ds["intruder_v_z"].values[-1] < sc.intruder.v0  # slowed by the bed
+
+
+def _max_overlap(pk):
+    """Largest overlap of a grain with a grain or wall particle, of the pair's smaller diameter."""
+    from scipy.spatial import cKDTree
+
+    pairs = cKDTree(pk.pos).query_pairs(2 * pk.radius.max(), output_type="ndarray")
+    pairs = pairs[(pk.kind[pairs[:, 0]] == 0) | (pk.kind[pairs[:, 1]] == 0)]
+    i, j = pairs[:, 0], pairs[:, 1]
+    x = pk.radius[i] + pk.radius[j] - np.hypot(*(pk.pos[i] - pk.pos[j]).T)
+    return float(np.max(x / (2 * np.minimum(pk.radius[i], pk.radius[j]))))
+
+
+def test_quasistatic_stiffening_leaves_the_bed_at_rest_as_the_dynamic_one(small):
+    """The settled test_small bed taken as the soft bed of grains 4 x stiffer: the quasi-static stiff end
+    (dem.prepare.stiffen_quasistatic) leaves it at rest, and at rest when released without drag, with
+    overlaps shrunk by the stiffening and the packing fraction of prep-6's dynamic stiff end, in a
+    fraction of its steps."""
+    from dem.build import engine_for
+    from dem.relax import residual
+    from dem.stepper import P_DRAG
+
+    sc, pk = small
+    stiff = sc.replace(contact={"v_f": 2 * sc.contact.v_f}, preparation={"k_n": sc.k_n})
+    assert prep.stiffens(stiff) and not prep.stiffens(sc)
+    out = {}
+    box = pk.pos - [0.0, pk.attrs["bed_depth"]]  # the preparation's coordinates: the floor's face at z = 0
+    for how in ("dynamic", "quasistatic"):
+        eng = engine_for(stiff, box, pk.vel, pk.radius, pk.kind, k_n=sc.k_n, drag=stiff.preparation.drag,
+                         omega=pk.omega, energy=False)
+        clock = prep._StageClock()
+        eng = (prep.stiffen_quasistatic if how == "quasistatic" else prep.stiffen_dynamic)(eng, stiff, clock)
+        packed = prep.finish(eng, stiff, clock, t_settle=0.0, t_settle2=0.0)
+        force, _ = residual(eng, share=prep.RATTLER_SHARE)
+        eng.prm[P_DRAG] = 0.0
+        eng.step(int(0.005 / eng.dt))  # released: 5 ms of free dynamics at the run's stiffness
+        speed = residual(eng, share=prep.RATTLER_SHARE)[1]
+        m = 1.5 * sc.d_mean
+        phi = prep.packing_fraction(packed.pos, packed.radius, packed.kind, x_min=-0.5 * sc.bed.width + m,
+                                    x_max=0.5 * sc.bed.width - m, z_min=m, z_max=packed.attrs["bed_depth"] - m)
+        out[how] = dict(phi=phi, overlap=_max_overlap(packed), speed=speed, force=force,
+                        steps=clock.attrs_extra.get("prep_stiffen_steps"))
+    qs, dyn = out["quasistatic"], out["dynamic"]
+    assert qs["speed"] < stiff.preparation.settle_speed  # at rest after the release (rattlers aside)
+    assert qs["speed"] < dyn["speed"] and qs["force"] < 0.02 < dyn["force"]  # net force of the weight
+    assert qs["overlap"] < 2e-3 and qs["overlap"] < 2 * dyn["overlap"]  # of the smaller diameter
+    assert qs["phi"] == pytest.approx(dyn["phi"], rel=2e-3)
+    assert qs["steps"] < 20_000
