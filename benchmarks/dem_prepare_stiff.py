@@ -163,6 +163,11 @@ def impact(sc, pk, ms):
             "impact_cpu_s": time.process_time() - c0}
 
 
+def _sd(a) -> str:
+    """" ± s.d." of an array of more than one value, else ""."""
+    return f" ± {a.std(ddof=1):.4g}" if a.size > 1 else ""
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--scene", default="paper_R635_linear")
@@ -222,6 +227,19 @@ def main(argv=None):
                   f"{r['bed_depth_m']:.4f} | {r['max_overlap']:.2e} | {1e3 * r['rms_speed']:.3f} | {r['rms_force']:.2e} | "
                   f"{1e3 * r.get('release_s', 0):g} | {1e3 * r.get('release_rms_speed', np.nan):.3f} | "
                   f"{1e3 * r.get('release_max_speed', np.nan):.2f} | {r['soft_cpu_s']:.0f} | {r['load']:.1f} |")
+    for scene in sorted({r["scene"] for r in rows}):  # per scene and variant: mean +- s.d. over seeds
+        for v in sorted({r["variant"] for r in rows if r["scene"] == scene}):
+            rs = [r for r in rows if r["scene"] == scene and r["variant"] == v]
+            phi = np.array([r["packing_fraction"] for r in rs])
+            dep = np.array([r["impact_depth_m"][-1] for r in rs if "impact_depth_m" in r]) * 1e3
+            md += ["", f"{scene}, {v}: {len(rs)} seed(s), stiff end {np.mean([r['cpu_s'] for r in rs]):.1f} s CPU, "
+                   f"packing fraction {phi.mean():.4f}{_sd(phi)}"
+                   + (f", intruder depth after {rs[0]['impact_ms']:g} ms {dep.mean():.1f}{_sd(dep)} mm" if dep.size else "")
+                   + (f"; the packing it was re-softened from: fraction {rs[0]['from_packing_fraction']:.4f}, depth "
+                      f"{rs[0]['from_bed_depth_m']:.4f} m, max overlap {rs[0]['from_max_overlap']:.2e}"
+                      if "from_packing" in rs[0] else "") + "."]
+    md += ["", "The `fire` row is FIRE's first version (dem.relax.fire_relax: 3 stages, largest step 5 engine steps, "
+           "RMS net force 1e-3 of the weight); `damped` is the shipped stiff end (dem.prepare.stiffen_quasistatic)."]
     print(write_results("dem_prepare_stiff", md, rows, indent=2, machine=machine_info()))
     return 0
 
