@@ -72,9 +72,12 @@ def case(flow, disk, force, noise=0.02, bits=8):
     return {"flow": flow, "disk": disk, "force": force, "noise": noise, "bits": bits}
 
 
-def case_grid(quick):
+def case_grid(quick, acceptance_only=False):
     """The cases: the acceptance block (force change x disk size x flow at 2 % noise, 8 bit) and
-    one-factor sweeps round it at 16 px disks (noise, bit depth, displacement)."""
+    one-factor sweeps round it at 16 px disks (noise, bit depth, displacement); ``acceptance_only``:
+    the acceptance block at 0 and 30 % force change."""
+    if acceptance_only:
+        return [case(fl, d, f) for fl in ("uniform", "shear", "cylinder") for d in (8, 16, 30) for f in (0.0, 0.3)]
     if quick:
         return ([case("uniform", d, f) for d in (8, 16, 30) for f in (0.0, 0.3)]
                 + [case("cylinder", 16, f) for f in (0.0, 0.3)])
@@ -161,18 +164,58 @@ def _for_disks(frame):
     return PIVSettings.for_disks(disk_diameter(frame))
 
 
-def granflow_configs(names):
-    """Named granflow settings to compare ('default' = PIVSettings(); 'disks' = PIVSettings.for_disks
-    of the disk size measured on frame a, a callable of the frame)."""
+def _for_photoelastic(frame, **overrides):
+    """PIVSettings.for_photoelastic with the disks' size measured on the frame (piv.disk_scale)."""
+    from piv.disk_scale import disk_diameter
     from piv.settings import PIVSettings
 
-    known = {"default": PIVSettings(), "no highpass": PIVSettings(highpass=0.0), "disks": _for_disks}
+    return PIVSettings.for_photoelastic(disk_diameter(frame), **overrides)
+
+
+def _options(text):
+    """'key=value;key=value' -> dict of floats, bools ('true') and int tuples ('64x32')."""
+    out = {}
+    for item in filter(None, text.split(";")):
+        k, v = item.split("=")
+        v = v.strip()
+        out[k.strip()] = ({"true": True, "false": False}[v.lower()] if v.lower() in ("true", "false")
+                          else tuple(int(x) for x in v.split("x")) if "x" in v else float(v))
+    return out
+
+
+def granflow_configs(names):
+    """Named granflow settings to compare ('default' = PIVSettings(); 'disks' = PIVSettings.for_disks
+    and 'preset' = PIVSettings.for_photoelastic of the disk size measured on frame a, callables of the
+    frame). 'NAME[key=value;...]' overrides options of a named config."""
+    from piv.settings import PIVSettings
+
+    known = {"default": PIVSettings(), "no highpass": PIVSettings(highpass=0.0), "disks": _for_disks,
+             "preset": _for_photoelastic}
     if hasattr(PIVSettings, "photoelastic"):
         known["photoelastic"] = PIVSettings.photoelastic()
-    missing = [n for n in names if n not in known]
-    if missing:
-        raise SystemExit(f"--configs: unknown {missing}; choose from {sorted(known)}")
-    return {n: known[n] for n in names}
+    out = {}
+    for n in names:
+        base, _, opts = n.partition("[")
+        if base not in known:
+            raise SystemExit(f"--configs: unknown {n!r}; choose from {sorted(known)} (with [key=value;...])")
+        if not opts:
+            out[n] = known[base]
+            continue
+        kw = _options(opts.rstrip("]"))
+        if base == "disks":
+            out[n] = lambda f, kw=kw: _for_disks_with(f, kw)
+        elif base == "preset":
+            out[n] = lambda f, kw=kw: _for_photoelastic(f, **kw)
+        else:
+            out[n] = PIVSettings(**{**known[base].to_dict(), **kw})
+    return out
+
+
+def _for_disks_with(frame, kw):
+    from piv.disk_scale import disk_diameter
+    from piv.settings import PIVSettings
+
+    return PIVSettings.for_disks(disk_diameter(frame), **kw)
 
 
 def run_openpiv_batch(py, jobs, backend):
@@ -330,8 +373,9 @@ def write_tables(out, stem):
     lines = [
         "# PIV on photoelastic renders whose contact forces change: granflow vs OpenPIV windef",
         "",
-        f"`python benchmarks/piv_photoelastic.py{' --quick' if a['quick'] else ''}{' --rust' if rust else ''} "
-        f"--seeds {a['seeds']} "
+        f"`python benchmarks/piv_photoelastic.py{' --quick' if a['quick'] else ''}"
+        f"{' --acceptance' if a.get('acceptance') else ''}{' --rust' if rust else ''} "
+        f"--seeds {a['seeds']}{'' if a.get('first_seed', 1000) == 1000 else ' --first-seed ' + str(a['first_seed'])} "
         f"--size {a['size']} --configs {','.join(a['configs'])}`: {a['size']}x{a['size']} px "
         f"photoelastic_pair renders (dark field, physical stress-optic model, camera noise, integer counts), "
         f"written as files and read back; windows 64->32->16, 50 % overlap, the same nodes and mask for every "
@@ -387,7 +431,9 @@ def main(argv=None):
                     "force change 0 / 30 %%")
     ap.add_argument("--seeds", type=int, default=3)
     ap.add_argument("--size", type=int, default=512, help="image side (px)")
+    ap.add_argument("--first-seed", type=int, default=1000, help="seeds first-seed, +1, ... (tune on others)")
     ap.add_argument("--configs", default="default", help="granflow settings, comma-separated")
+    ap.add_argument("--acceptance", action="store_true", help="only the acceptance block, force change 0 / 30 %%")
     ap.add_argument("--no-openpiv", action="store_true", help="granflow only (iteration)")
     ap.add_argument("--rust", action="store_true", help="also time openpiv-rust")
     ap.add_argument("--format", default="png,tiff", help="file format for 8 bit, 12 bit")
@@ -397,7 +443,8 @@ def main(argv=None):
     args = ap.parse_args(argv)
     from _common import RESULTS
 
-    stem = args.stem or ("piv_photoelastic_quick" if args.quick else "piv_photoelastic")
+    stem = args.stem or ("piv_photoelastic_quick" if args.quick else
+                         "piv_photoelastic_acceptance" if args.acceptance else "piv_photoelastic")
     if args.table_only:
         write_tables(json.loads((RESULTS / f"{stem}.json").read_text()), stem)
         return
@@ -411,8 +458,9 @@ def main(argv=None):
         from piv_vs_openpiv import ensure_venv
 
         py, version = ensure_venv()
-    seeds = list(range(1000, 1000 + args.seeds))
-    out = {"args": {"quick": args.quick, "seeds": args.seeds, "size": args.size, "configs": list(configs)},
+    seeds = list(range(args.first_seed, args.first_seed + args.seeds))
+    out = {"args": {"quick": args.quick, "acceptance": args.acceptance, "seeds": args.seeds,
+                    "first_seed": args.first_seed, "size": args.size, "configs": list(configs)},
            "openpiv_version": version, "load_before": os.getloadavg(), "rows": []}
     # warm granflow's JIT on a small pair, untimed
     from piv.pair import correlate_pair
@@ -422,7 +470,7 @@ def main(argv=None):
         s = s(w) if callable(s) else s
         correlate_pair(w, np.roll(w, 1, 1), cols=nodes((128, 128))[0], rows=nodes((128, 128))[1], settings=s)
     t0 = time.perf_counter()
-    for c in case_grid(args.quick):
+    for c in case_grid(args.quick, args.acceptance):
         if args.match and args.match not in case_key(c):
             continue
         fmt = fmt8 if c["bits"] == 8 else fmt12

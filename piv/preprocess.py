@@ -2,14 +2,19 @@
 
 Each step removes something the correlation would otherwise lock onto: a static background
 (reflections, scratches, the box walls), slow illumination gradients (high-pass), uneven
-contrast (CLAHE, local normalisation). None of them modifies its input.
+contrast (CLAHE, local normalisation), photoelastic fringes that change with the contact forces
+(``compress_fringes``: the light above the gaps' level scaled down, which keeps the disks' silhouettes).
+None of them modifies its input.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["background", "subtract_background", "highpass", "highpass_frames", "clahe", "normalize_intensity"]
+__all__ = ["background", "subtract_background", "highpass", "highpass_frames", "clahe", "normalize_intensity",
+           "compress_fringes", "gap_level", "GAP_QUANTILE"]
+
+GAP_QUANTILE = 0.05  # share (1) of the pack's pixels at or below the gaps' level: the gaps are ~20 % of a dense pack
 
 
 def _image(img, name="img"):
@@ -175,3 +180,79 @@ def normalize_intensity(img, *, method: str = "minmax", size_px: int = 32):
     std = np.sqrt(np.maximum(sq - mean * mean, 0.0))
     floor = 1e-6 * max(float(std.max()), 1e-30)
     return ((img - mean) / np.maximum(std, floor)).astype(np.float32)
+
+
+def gap_level(img, *, mask=None):
+    """The light of the gaps between the disks and its noise, from the 3 x 3 median of a frame.
+
+    Returns ``(level, noise)`` (the frame's units): the ``GAP_QUANTILE`` of the median-filtered frame over
+    the grain pack (``piv.masks.container_mask``, less ``mask``; the dark surroundings of a real pack
+    would otherwise set it), and the robust sd (MAD) of the frame less its median over the darkest tenth
+    of the pack's pixels, where no fringe lies.
+    """
+    import cv2
+
+    from piv.masks import MaskError, container_mask
+
+    img = _image(img)
+    med = cv2.medianBlur(img, 3)
+    keep = np.ones(img.shape, bool) if mask is None else ~np.asarray(mask, bool)
+    try:
+        out = container_mask([img[::4, ::4]], scale_px=2.0).repeat(4, 0).repeat(4, 1)  # on a 4x subsample
+        bed = keep & ~out[:img.shape[0], :img.shape[1]]
+    except MaskError:
+        bed = keep
+    if bed.sum() >= 0.1 * img.size:
+        keep = bed
+    vals = med[keep]
+    if vals.size < 16:
+        raise ValueError("too few unmasked pixels to find the gaps' level; give a smaller mask.")
+    level = float(np.quantile(vals, GAP_QUANTILE))
+    dark = keep & (med <= np.quantile(vals, 0.1))
+    res = (img - med)[dark]
+    noise = float(1.4826 * np.median(np.abs(res - np.median(res))))
+    return level, noise
+
+
+def compress_fringes(frames, *, gain: float, cap_sd: float = 1.5, mask=None, level=None) -> list:
+    """Photoelastic frames with their fringes scaled down: what changes with the contact forces is kept small.
+
+    In a polariscope a disk's light is its unpolarised share plus the fringes, ``I0 sin^2(pi N)`` (dark
+    field), and N follows the contact forces, so between two frames whose forces change the fringes move
+    while the disk outlines, clipped at every disk's edge, move only with the grains. Each frame's 3 x 3
+    median (sensor noise down by ~2.4, edges kept) is kept up to a cap ``cap_sd`` noise sd above the gaps'
+    level (:func:`gap_level` of the first frame, the same cap for every frame) and the light above the cap is
+    multiplied by ``gain``: 0 leaves the silhouettes only (where the disk bodies meet the gaps), 1 the median
+    frames.
+
+    Parameters
+    ----------
+    frames : sequence of 2D arrays
+        The frames of a pair (intensity counts).
+    gain : float
+        Share (1, in [0, 1]) of the light above the cap that is kept.
+    cap_sd : float
+        The cap, in noise standard deviations (1) of the gaps above their level.
+    mask : bool array, optional
+        Pixels (True) left out of the level estimate (the intruder).
+    level : float, optional
+        The cap itself (the frames' units), instead of the estimate.
+    """
+    import cv2
+
+    if not (np.isfinite(gain) and 0.0 <= gain <= 1.0):
+        raise ValueError(f"gain={gain!r} must be in [0, 1] (the share of the fringes' light kept; 1 = unchanged).")
+    if not (np.isfinite(cap_sd) and cap_sd >= 0.0):
+        raise ValueError(f"cap_sd={cap_sd!r} must be >= 0 noise sd above the gaps' level, e.g. 1.5.")
+    frames = [_image(f, f"frame {i}") for i, f in enumerate(frames)]
+    if not frames:
+        raise ValueError("frames is empty; give the two frames of a pair.")
+    if level is None:
+        gap, noise = gap_level(frames[0], mask=mask)
+        level = gap + cap_sd * noise
+    c = np.float32(level)
+    out = []
+    for f in frames:
+        med = cv2.medianBlur(f, 3)
+        out.append(np.where(med > c, c + np.float32(gain) * (med - c), med).astype(np.float32))
+    return out

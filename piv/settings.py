@@ -24,6 +24,9 @@ PREDICTOR_FIELDS = ("bilinear", "bicubic")
 CORRELATION_AVERAGES = ("binomial", "box", "none")
 # PIVSettings.for_disks: final window (px) per mean disk diameter (1), as the disks' size is estimated
 WINDOW_PER_DIAMETER = 2.4
+# PIVSettings.for_photoelastic: the share of the fringes' light kept (fringe_gain, 1), on disks whose
+# windows exceed 16 px (chosen on seeds 2000-2001 of benchmarks/piv_photoelastic.py, docs/physics.md §7)
+PHOTOELASTIC_GAIN = 0.15
 
 
 def _tuple_of_ints(name, value):
@@ -174,6 +177,15 @@ class PIVSettings:
         the Gaussian tail. Costs a share of one band in four of the final region, ~3 % of a pair.
         With unchanged forces the robust correlation was 1 % better to 21 % worse than the plain
         one (worst next to a moving intruder), which is why it is chosen per pair.
+    fringe_gain : float
+        Share (1, in [0, 1]) of the light above the disk bodies' cap kept before correlating
+        (piv.preprocess.compress_fringes: each frame's 3 x 3 median, the light above ``cap_sd`` noise sd
+        over the gaps' level multiplied by this); 1 (default) = off. Photoelastic fringes follow the
+        contact forces while the disks' outlines move only with the grains, so a small gain trades the
+        fringes' information (most of a window's at unchanged forces) for force invariance; see
+        ``for_photoelastic`` and docs/physics.md §7.
+    cap_sd : float
+        The cap of ``fringe_gain``, in noise sd (1) of the gaps above their level (>= 0).
     overlap_normalise : bool
         Divide each partly masked window's correlation plane by its good samples' circular overlap
         at every shift (relative to zero shift; Padfield 2012), which removes the pull of a mask
@@ -296,6 +308,8 @@ class PIVSettings:
     highpass: float = 8.0
     fringe_threshold: float = 2.0
     fringe_detect: float = 0.08
+    fringe_gain: float = 1.0
+    cap_sd: float = 1.5
     overlap_normalise: bool = False
     mirror_mask: bool = True
     replace: bool = True
@@ -381,6 +395,14 @@ class PIVSettings:
                 raise ValueError(f"{name}={getattr(self, name)!r} must be >= 0 (0 disables the test)"
                                  + (" and < 1." if bounded else "."))
             object.__setattr__(self, name, v)
+        gain, cap = float(self.fringe_gain), float(self.cap_sd)
+        if not (0.0 <= gain <= 1.0):
+            raise ValueError(f"fringe_gain={self.fringe_gain!r} must be in [0, 1] (1 = off, e.g. 0.1 for photoelastic "
+                             "frames whose forces change).")
+        if not (np.isfinite(cap) and cap >= 0.0):
+            raise ValueError(f"cap_sd={self.cap_sd!r} must be >= 0 noise sd above the gaps' level, e.g. 1.5.")
+        object.__setattr__(self, "fringe_gain", gain)
+        object.__setattr__(self, "cap_sd", cap)
         for name, eg in (("mask_fraction", 0.05), ("predictor_mask_fraction", 0.5)):
             frac = float(getattr(self, name))
             if not (0.0 <= frac <= 1.0):
@@ -422,6 +444,22 @@ class PIVSettings:
         # windows up to half off the image are kept: with 64 px windows the 0.25 bar dropped the two
         # outer rows of nodes (10 % of a 512^2 frame's)
         return cls(**{"windows": (2 * final, final), "overlap_normalise": True, "mask_fraction": 0.5, **overrides})
+
+    @classmethod
+    def for_photoelastic(cls, disk_px: float, **overrides) -> PIVSettings:
+        """The preset for photoelastic video whose contact forces change between frames: ``for_disks(disk_px)``
+        (windows of ~2.4 disk diameters) on frames whose fringes are scaled down to ``PHOTOELASTIC_GAIN`` of
+        their light above the disk bodies' cap (``fringe_gain``, piv.preprocess.compress_fringes), with the
+        robust correlation on every pair (``fringe_detect = 0``). Why: the fringes follow the forces, the
+        disks' outlines only the grains, so the scaled-down frames correlate on what is fixed to the disks
+        and the error hardly grows when the forces change (docs/physics.md §7), at the price of the
+        fringes' information when they do not. Disks whose windows stay at 16 px (under ~10 px) get
+        ``for_disks`` alone: on 8 px disks the cap raised the error at 30 % force change (0.057 -> 0.07 px).
+        ``overrides`` as keyword options."""
+        base = cls.for_disks(disk_px)
+        if base.windows[-1] <= 16:  # disks under ~10 px: their fringes are blobs a cap does not leave out
+            return cls.for_disks(disk_px, **overrides)
+        return cls.for_disks(disk_px, **{"fringe_gain": PHOTOELASTIC_GAIN, "fringe_detect": 0.0, **overrides})
 
     def step(self, k: int) -> int:
         """Grid step (px) of intermediate pass ``k``: ``windows[k] * (1 - overlap)``, at least 1

@@ -142,6 +142,10 @@ def correlate_pair(a, b, *, cols, rows, settings: PIVSettings, mask=None) -> Pai
         raise ValueError(f"settings must be a piv.settings.PIVSettings, got {type(settings).__name__}.")
     a, b, mask = _check_images(a, b, mask)
     raw_a, raw_b = a, b  # texture is judged on the frames as recorded: a high-pass lends air a ramp
+    if settings.fringe_gain < 1.0:  # photoelastic fringes scaled down (PIVSettings.fringe_gain)
+        from piv.preprocess import compress_fringes
+
+        a, b = compress_fringes([a, b], gain=settings.fringe_gain, cap_sd=settings.cap_sd, mask=mask)
     if settings.highpass > 0:
         from piv.preprocess import highpass_frames
 

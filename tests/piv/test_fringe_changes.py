@@ -1,5 +1,7 @@
 """Robust correlation of photoelastic pairs whose fringes change (PIVSettings.fringe_threshold, piv.pair.changes)."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -46,6 +48,15 @@ def test_bad_fringe_threshold():
         PIVSettings(fringe_detect=-0.1)
     assert PIVSettings.photoelastic().fringe_threshold == 2.0
     assert PIVSettings.photoelastic(windows=(32, 16)).windows == (32, 16)
+    with pytest.raises(ValueError, match="fringe_gain"):
+        PIVSettings(fringe_gain=1.5)
+    with pytest.raises(ValueError, match="cap_sd"):
+        PIVSettings(cap_sd=-1.0)
+    with pytest.raises(ValueError, match="disk_px"):
+        PIVSettings.for_photoelastic(0.0)
+    assert PIVSettings.for_photoelastic(8.0).fringe_gain == 1.0  # small disks: for_disks alone
+    big = PIVSettings.for_photoelastic(30.0)
+    assert big.windows == (128, 64) and big.fringe_gain < 1 and big.fringe_detect == 0.0
 
 
 @pytest.mark.parametrize("force_change, bound", [(0.3, 0.75), (0.0, 1.0)])
@@ -83,3 +94,42 @@ def test_changed_share_of_noise_alone_is_below_the_gaussian_tail():
     c = b.copy()
     c[:, :60] += 3 * np.sin(np.arange(60) / 3.0)[None, :].astype(np.float32) * 4
     assert changed_share(a, c) > 0.06
+
+
+def _window_truth(truth, cols, rows, window):
+    """The disks' motion averaged over the disk pixels of each window (px; NaN over gaps only)."""
+    k = np.arange(window) - (window - 1) / 2.0
+    C = cols[..., None, None] + k[None, None, None, :] + 0 * k[None, None, :, None]
+    R = rows[..., None, None] + k[None, None, :, None] + 0 * k[None, None, None, :]
+    dc, dr = truth.displacement(C, R)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # windows over gaps only: NaN
+        return np.nanmean(dc.reshape(*cols.shape, -1), -1), np.nanmean(dr.reshape(*cols.shape, -1), -1)
+
+
+def test_photoelastic_preset_error_hardly_grows_when_the_forces_change():
+    """PIVSettings.for_photoelastic on 20 px disks (2 % noise, 8 bit, 256^2, one seed): with the contact
+    forces changed by 30 % between the frames the RMS error against each window's disk motion stays within
+    1.5 x its error at unchanged forces (the issue's bar; benchmarks/piv_photoelastic.py --acceptance), and
+    at 30 % it is below the default's; >= 90 % of the vectors valid."""
+    from piv.disk_scale import disk_diameter
+
+    cols, rows = _nodes()
+    out = {}
+    for f in (0.0, 0.3):
+        a, b, truth = photoelastic_pair(FLOW, (N, N), seed=43, disk_diameter_px=20.0, force_change=f, noise=0.02,
+                                        bit_depth=8)
+        st = PIVSettings.for_photoelastic(disk_diameter(a))
+        res = correlate_pair(a, b, cols=cols, rows=rows, settings=st)
+        tc, tr = _window_truth(truth, cols, rows, st.windows[-1])
+        use = ((res.flag == Flag.OK) | (res.flag == Flag.REPLACED)) & np.isfinite(tc)
+        out[f] = (float(np.sqrt(np.mean((res.dcol[use] - tc[use]) ** 2 + (res.drow[use] - tr[use]) ** 2))),
+                  float(np.mean(res.flag == Flag.OK)))
+        if f:
+            dflt = correlate_pair(a, b, cols=cols, rows=rows, settings=PIVSettings())
+            dc, dr = _window_truth(truth, cols, rows, 16)
+            ok = ((dflt.flag == Flag.OK) | (dflt.flag == Flag.REPLACED)) & np.isfinite(dc)
+            default30 = float(np.sqrt(np.mean((dflt.dcol[ok] - dc[ok]) ** 2 + (dflt.drow[ok] - dr[ok]) ** 2)))
+    assert out[0.3][0] <= 1.5 * out[0.0][0], out
+    assert out[0.3][0] < default30, (out, default30)
+    assert out[0.3][1] >= 0.9 and out[0.0][1] >= 0.9, out

@@ -107,3 +107,34 @@ def test_bad_inputs(call, words):
     with pytest.raises(ValueError) as err:
         call()
     assert words in str(err.value)
+
+
+def test_compress_fringes_keeps_the_silhouettes_and_scales_the_fringes():
+    """Gaps at 30 counts (noise 2), disk bodies at 40, a bright fringe at 150: the gaps' level and noise
+    are found, the cap sits 1.5 sd above the gaps, the light above it is scaled by the gain and a
+    gain of 1 returns the 3 x 3 median frame."""
+    from piv.preprocess import compress_fringes, gap_level
+
+    rng = np.random.default_rng(2)
+    img = np.full((128, 128), 40.0)
+    img[:, :26] = 30.0  # the gaps: a fifth of the frame
+    img[40:60, 60:100] = 150.0  # a fringe
+    img = img + rng.normal(0.0, 2.0, img.shape)
+    level, noise = gap_level(img)
+    assert level == pytest.approx(30.0, abs=2.0) and noise == pytest.approx(2.0, rel=0.35)
+    out, = compress_fringes([img], gain=0.1)
+    cap = level + 1.5 * noise
+    assert np.median(out[50, 70:90]) == pytest.approx(cap + 0.1 * (150.0 - cap), abs=1.0)
+    assert np.median(out[:, 5:20]) == pytest.approx(30.0, abs=1.0)  # the gaps as they were
+    same, = compress_fringes([img], gain=1.0)
+    import cv2
+
+    assert np.allclose(same, cv2.medianBlur(img.astype(np.float32), 3))
+
+
+@pytest.mark.parametrize("kw, words", [({"gain": 1.5}, "gain"), ({"gain": 0.1, "cap_sd": -1.0}, "cap_sd")])
+def test_compress_fringes_bad_arguments(kw, words):
+    from piv.preprocess import compress_fringes
+
+    with pytest.raises(ValueError, match=words):
+        compress_fringes([np.zeros((32, 32))], **kw)
