@@ -82,12 +82,22 @@ def measure(folder, out, *, shift, pack, **options):
     }
 
 
+def _preset(image):
+    """PIVSettings.for_photoelastic of the disk diameter measured on the grey frame."""
+    from piv.disk_scale import disk_diameter
+    from piv.settings import PIVSettings
+
+    return PIVSettings.for_photoelastic(disk_diameter(cv2.cvtColor(image.astype(np.uint8), cv2.COLOR_BGR2GRAY)))
+
+
 def main(argv=None):
     from piv.masks import container_mask
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--image", type=Path, default=DEFAULT_IMAGE)
     p.add_argument("--quick", action="store_true", help="one shift, one noise level")
+    p.add_argument("--configs", default="", help="only the configs whose name contains one of these (comma-separated)")
+    p.add_argument("--stem", default="piv_real", help="results file stem")
     args = p.parse_args(argv)
     if not args.image.is_file():
         raise SystemExit(f"{args.image}: no such image; give --image PATH (a real photoelastic photograph).")
@@ -100,7 +110,12 @@ def main(argv=None):
         "green + mask auto": {"channel": "green", "mask": "auto"},
         "red + mask auto": {"channel": "red", "mask": "auto"},
         "gray, no high-pass": {"settings": {"highpass": 0.0}},
+        # the photoelastic preset, sized by the disks measured on the grey frame (piv.disk_scale)
+        "photoelastic preset (gray)": {"settings": _preset(image)},
     }
+    if args.configs:
+        keys = [k.strip() for k in args.configs.split(",")]
+        configs = {n: c for n, c in configs.items() if any(k in n for k in keys)}
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for fmt in ("jpg", "png"):
@@ -116,9 +131,11 @@ def main(argv=None):
         return "-" if v is None else f"{v:.{d}f}"
 
     lines = ["# PIV on the real photoelastic photograph, known shifts", "",
-             f"`python benchmarks/piv_real.py{' --quick' if args.quick else ''}`: {args.image.name} moved by known "
+             f"`python benchmarks/piv_real.py{' --quick' if args.quick else ''}"
+             f"{' --configs ' + repr(args.configs) if args.configs else ''}`: {args.image.name} moved by known "
              "shifts (exact Fourier shift per channel), Gaussian noise (counts of 255), written as JPEG q90 or PNG and "
-             "read back by piv.run.run_piv (4 frames, 3 pairs, one triplet); windows 64-32-16, 50 % overlap. "
+             "read back by piv.run.run_piv (4 frames, 3 pairs, one triplet); windows 64-32-16, 50 % overlap (the preset: "
+             "its own, sized by the disks). "
              "Fringes do not change (one photograph). Statistics over the nodes inside the pack.", "",
              "| format | shift px | noise | config | valid % | replaced % | outside % | RMS px | median px | "
              "outliers % | triplet rms px | s |", "|" + "---|" * 12]
@@ -126,7 +143,7 @@ def main(argv=None):
         lines.append(f"| {r['format']} | {r['shift_px'][0]}, {r['shift_px'][1]} | {r['noise_counts']:g} | {r['config']} | "
                      f"{r['valid_pct']:.1f} | {r['replaced_pct']:.1f} | {r['outside_pct']:.1f} | {f(r['rms_px'])} | "
                      f"{f(r['median_px'])} | {f(r['outliers_pct'], 1)} | {f(r['triplet_rms_px'])} | {r['seconds']:.1f} |")
-    write_results("piv_real", lines, {"rows": rows, "image": args.image.name}, machine=machine_info())
+    write_results(args.stem, lines, {"rows": rows, "image": args.image.name}, machine=machine_info())
 
 
 if __name__ == "__main__":
