@@ -455,7 +455,11 @@ class PIVSettings:
         and the error hardly grows when the forces change (docs/physics.md §7), at the price of the
         fringes' information when they do not. Disks whose windows stay at 16 px (under ~10 px) get
         ``for_disks`` alone: on 8 px disks the cap raised the error at 30 % force change (0.057 -> 0.07 px).
-        ``overrides`` as keyword options."""
+        ``overrides`` as keyword options.
+
+        Experimental, not for real video yet: with unchanged forces it is 2.4-5 x the default's error, and on
+        the real photograph moved by a known shift it measured about half the shift (the robust pass's noise
+        scale is set by the compressed lit pixels; benchmarks/results/piv_real_preset_quick.md)."""
         base = cls.for_disks(disk_px)
         if base.windows[-1] <= 16:  # disks under ~10 px: their fringes are blobs a cap does not leave out
             return cls.for_disks(disk_px, **overrides)
