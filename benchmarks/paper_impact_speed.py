@@ -6,7 +6,9 @@ short window from the cached packing, one thread and two; the full run extrapola
 
 Each call prints one JSON row (and keeps it in benchmarks/_work/paper_impact_speed/); the first output
 frame (JIT or cache load, forces of the first state) is timed apart.  On a shared machine the two-thread
-figure is a lower bound of the speed-up: say the load beside it.
+figure is a lower bound of the speed-up: say the load beside it.  ``--table`` writes
+results/paper_impact_speed.md/.json from the kept rows (the speed-up of each two-thread row against the
+one-thread row of the same window).
 """
 
 from __future__ import annotations
@@ -28,7 +30,11 @@ def main(argv=None):
     ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--packing", default=None, help="a packing file (default: the scene's, from the cache)")
     ap.add_argument("--full-ms", type=float, default=310.0, help="length of the full run to extrapolate to (ms)")
+    ap.add_argument("--table", action="store_true", help="only write the results table from the kept rows")
     a = ap.parse_args(argv)
+    work = _common.WORK / "paper_impact_speed"
+    if a.table:
+        return table(work)
     from dem.build import engine_for
     from dem.prepare import Packing, prepare
     from dem.run import frame_steps, place_intruder
@@ -59,10 +65,34 @@ def main(argv=None):
            "full_run_cpu_min": cpu / sim_ms * a.full_ms / 60, "full_ms": a.full_ms,
            "depth_m": float(eng.q[1] + sc.intruder.radius), "speed_m_s": float(math.hypot(eng.u[0], eng.u[1])),
            "load_start": l0, "load_end": os.getloadavg()[0]}
-    work = _common.WORK / "paper_impact_speed"
     work.mkdir(parents=True, exist_ok=True)
     _common.write_json(work / f"{a.scene}_{eng.threads}threads_{a.ms:g}ms.json", row, indent=2)
     print(json.dumps(row, indent=1))
+    return 0
+
+
+def table(work) -> int:
+    rows = [_common.read_json(p) for p in sorted(work.glob("*.json"))]
+    if not rows:
+        raise SystemExit(f"paper_impact_speed: no rows in {work}: run it with --threads 1 and --threads 2 first")
+    one = {(r["scene"], round(r["sim_ms"], 6)): r for r in rows if r["threads"] == 1}
+    lines = ["# The full-size paper impact: time per simulated millisecond", "",
+             "`python benchmarks/paper_impact_speed.py --ms MS --threads T --packing FILE`, then `--table`: the "
+             "scene's bed from a packing file, the intruder placed at the surface at v0, MS of impact after a first "
+             "output frame timed apart (JIT or cache load). Wall time is the figure on a quiet machine (load < 1); "
+             "on a shared one only the one-thread CPU time means anything (the OpenMP threads spin at the step's "
+             "barriers). 'full run': the time per ms times --full-ms (the frictional run's time to rest).", "",
+             "| scene | grains | threads | simulated ms | steps | wall s | CPU s | wall s per ms | particle-steps/s (wall) "
+             "| speed-up (wall) | full run, wall min | load start / end |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in sorted(rows, key=lambda r: (r["scene"], r["sim_ms"], r["threads"])):
+        base = one.get((r["scene"], round(r["sim_ms"], 6)))
+        up = f"{base['wall_s'] / r['wall_s']:.2f}" if base and r["threads"] > 1 else ""
+        lines.append(f"| {r['scene']} | {r['grains']} | {r['threads']} | {r['sim_ms']:.2f} | {r['steps']} | "
+                     f"{r['wall_s']:.1f} | {r['cpu_s']:.1f} | {r['wall_s_per_ms']:.2f} | {r['psteps_wall']:.3g} | {up} | "
+                     f"{r['wall_s_per_ms'] * r['full_ms'] / 60:.1f} | {r['load_start']:.2f} / {r['load_end']:.2f} |")
+    _common.write_results("paper_impact_speed", lines, {"rows": rows}, machine=_common.machine_info())
+    print("\n".join(lines))
     return 0
 
 
