@@ -96,8 +96,9 @@ def main(argv=None):
           "column of the paper bed under a protocol variant (`--variant V --width W`), the shipped scene's own bed "
           "(`--variant shipped`), or a packing made elsewhere (`--variant LABEL --packing FILE`: the 0.40 m x "
           "0.40 m bed of benchmarks/paper_drag.py at the paper's stiffness, the quick table's beds at v_f = 40 m/s). "
-          "Timings on a loaded machine (2 cores shared by several jobs, one thread): compare CPU times. Then "
-          "`--table`.", "",
+          "Rows before stop 25: a loaded machine (2 cores shared by several jobs, one thread), compare CPU times; "
+          "'shipped': the paper scene's whole preparation on 2 threads of a quiet machine (`NUMBA_NUM_THREADS=2`). "
+          "Then `--table`.", "",
           "| variant | grains | k_n prep | drag (1/s) | " + " | ".join(STAGES) + " | total wall / CPU (s) | "
           "packing fraction | depth (m) | load |",
           "|---|---|---|---|" + "---|" * len(STAGES) + "---|---|---|---|"]
@@ -106,15 +107,21 @@ def main(argv=None):
         md.append(f"| {r['variant']} | {r['n_grains']} | {r['k_n_prep']:.3g} | {r['drag']:g} | " + " | ".join(cells)
                   + f" | {r['wall_s']:.0f} / {r['cpu_s']:.0f} | {r['packing_fraction']:.4f} | {r['bed_depth_m']:.4f} |"
                   f" {r['load']:.1f} |")
-    stiff = [r for r in rows if r["k_n_prep"] < 0.5 * 8.8e6 and np.isfinite(r["settle_stiff_cpu_s"])
-             and "v_f300" in r["variant"] or r["variant"] == "shipped"]
-    for r in stiff:
-        share = (r["stiffen_cpu_s"] + r["settle_stiff_cpu_s"]) / r["cpu_s"]
-        floor = r["settle_stiff_sim_s"] < 0.025
-        md += ["", f"{r['variant']}: stiffening and the settling at the run's stiffness take {share:.0%} of the CPU time; "
-               f"the last settle ({r['settle_stiff_sim_s']:.3g} s simulated, {r['settle_stiff_cpu_s']:.0f} s CPU at the "
-               f"run's step) " + ("is its floor of 0.02 s" if floor else "ran past its 0.02 s floor to reach the "
-               "settling speed") + f"; a sound crossing of this bed at 300 m/s takes {r['width_m'] / 300 * 1e3:.1f} ms."]
+    for r in rows:
+        if r["k_n_prep"] >= 0.5 * 8.8e6 or not ("v_f300" in r["variant"] or r["variant"] == "shipped"):
+            continue
+        line = f"{r['variant']} ({r.get('threads', 'all')} threads, load {r['load']:.1f}): "
+        if np.isfinite(r["settle_stiff_cpu_s"]):  # prep-6: stiffening in 64 stages, then a dynamic settle
+            share = (r["stiffen_cpu_s"] + r["settle_stiff_cpu_s"]) / r["cpu_s"]
+            floor = r["settle_stiff_sim_s"] < 0.025
+            line += (f"stiffening and the settling at the run's stiffness take {share:.0%} of the CPU time; the last "
+                     f"settle ({r['settle_stiff_sim_s']:.3g} s simulated, {r['settle_stiff_cpu_s']:.0f} s CPU at the run's "
+                     "step) " + ("is its floor of 0.02 s" if floor else "ran past its 0.02 s floor to reach the settling "
+                     "speed"))
+        else:  # the quasi-static stiff end (dem/relax.py): its damped stages are the whole 'stiffen' stage
+            line += (f"the quasi-static stiff end (dem/relax.py) takes {r['stiffen_cpu_s'] / r['cpu_s']:.0%} of the CPU "
+                     f"time, {r['stiffen_wall_s']:.0f} s wall; there is no separate settle at the run's stiffness")
+        md += ["", line + f"; a sound crossing of this bed at 300 m/s takes {r['width_m'] / 300 * 1e3:.1f} ms."]
     print(write_results("dem_prepare_speed", md, rows, indent=2, machine=machine_info()))
     return 0
 
