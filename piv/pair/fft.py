@@ -134,11 +134,25 @@ def _conj_mul(fa, fb, w, energy):
         energy[k] = np.sqrt(ea * eb) * norm
 
 
-try:  # scipy.fft's own pocketfft binding: its public wrappers check their arguments for ~40 us a call,
-    # 10 ms of a 1024^2 pair's ~100 batches (the same transforms, bit for bit)
-    from scipy.fft._pocketfft import pypocketfft as _pocketfft
-except ImportError:  # another scipy layout: the public functions
-    _pocketfft = None
+def _private_pocketfft():
+    """scipy.fft's own pocketfft binding, or None. Its public wrappers check their arguments for ~40 us a call,
+    10 ms of a 1024^2 pair's ~100 batches (the same transforms, bit for bit). The binding is private: it is
+    used only if this scipy has it *and* its r2c / c2r give the public functions' result on a probe, so a
+    changed layout or signature falls back to the public functions instead of failing a run."""
+    try:
+        import scipy.fft as sfft
+        from scipy.fft._pocketfft import pypocketfft as pp
+
+        probe = np.random.default_rng(0).random((2, 8, 8), dtype=np.float32)
+        f = pp.r2c(probe, (1, 2), True, 0, None, 1)
+        ok = np.array_equal(f, sfft.rfft2(probe, axes=(-2, -1), workers=1))
+        ok &= np.allclose(pp.c2r(f, (1, 2), 8, False, 2, None, 1), probe, atol=1e-6)
+        return pp if ok else None
+    except Exception:  # noqa: BLE001 -- any failure of a private API means: use the public one
+        return None
+
+
+_pocketfft = _private_pocketfft()
 
 
 def _fft_scipy(wa, wb, energy):
